@@ -1,0 +1,43 @@
+"""The central pattern generator of SPEC section 4: gait parameters to joint targets.
+
+theta_i(t) = mu_i + A_i sin(2 pi f t + phi_i), then clamped to within `rate_limit` of the
+joint's measured position (the authors' controller does this every frame), then to the joint
+limits. Batched torch, differentiable almost everywhere, no host syncs.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .robot import Robot
+
+
+class PatternGenerator:
+    def __init__(self, robot: Robot, frequency: float = 0.5, rate_limit: float = math.radians(5.0)):
+        if not (math.isfinite(frequency) and frequency > 0):
+            raise ValueError(f"CPG frequency must be > 0 Hz, got {frequency!r}")
+        if not (math.isfinite(rate_limit) and rate_limit > 0):
+            raise ValueError(f"CPG rate limit must be > 0 rad, got {rate_limit!r}")
+        self.frequency, self.rate_limit = frequency, rate_limit
+        self.lower = torch.as_tensor(robot.lower)
+        self.upper = torch.as_tensor(robot.upper)
+        self.n_joints = robot.n_joints
+
+    def raw(self, gait: torch.Tensor, time) -> torch.Tensor:
+        """Unclamped targets. gait: (B, n_joints, 3) as (phase, amplitude, offset); time: float or (B,)."""
+        if gait.shape[-2:] != (self.n_joints, 3):
+            raise ValueError(f"gait must have shape (B, {self.n_joints}, 3), got {tuple(gait.shape)}")
+        t = torch.as_tensor(time, dtype=gait.dtype, device=gait.device)
+        t = t.reshape(-1, 1) if t.ndim else t
+        phase, amplitude, offset = gait.unbind(-1)
+        return offset + amplitude * torch.sin(2.0 * math.pi * self.frequency * t + phase)
+
+    def __call__(self, gait: torch.Tensor, time, measured: torch.Tensor) -> torch.Tensor:
+        """Targets (B, n_joints) for the frame at `time` given the measured joint positions."""
+        target = self.raw(gait, time)
+        measured = measured.to(target.dtype)
+        target = torch.minimum(torch.maximum(target, measured - self.rate_limit), measured + self.rate_limit)
+        lower = self.lower.to(target.device, target.dtype)
+        upper = self.upper.to(target.device, target.dtype)
+        return torch.minimum(torch.maximum(target, lower), upper)

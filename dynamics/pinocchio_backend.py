@@ -1,0 +1,100 @@
+"""The reference backend: Pinocchio's rigid-body algorithms, one robot per call, in float64.
+
+Each substep: kinematics, mass matrix (crba), bias forces (nonLinearEffects) and stacked foot
+Jacobians in one `computeAllTerms`; contact and servo forces; one solve of
+(M + h D) a = tau + J^T f - b with the spring and damping gains D taken implicitly; then
+semi-implicit Euler, v += h a, q = integrate(q, h v). Free dynamics without any of that is
+`pinocchio.aba` (see `accelerations`).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from .contact import ContactParams, contact_forces
+from .robot import Robot
+from .servo import ServoParams, limit_torques, servo_torques
+
+# Solves per substep: one unlimited, one with the torque-limited joints held at their limit.
+TORQUE_LIMIT_PASSES = 2
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class PinocchioBackend:
+    """Holds the state of B robots as numpy arrays and steps them one by one."""
+
+    def __init__(self, robot: Robot, batch: int, contact: ContactParams, servo: ServoParams,
+                 substep: float):
+        self.robot, self.batch, self.contact, self.servo, self.h = robot, batch, contact, servo, substep
+        self.model = robot.model
+        self.datas = [self.model.createData() for _ in range(batch)]
+        nf = len(robot.foot_frames)
+        self.q = np.tile(pin.neutral(self.model), (batch, 1))
+        self.v = np.zeros((batch, self.model.nv))
+        self.anchor = np.zeros((batch, nf, 2))
+        self.touching = np.zeros((batch, nf), dtype=bool)
+        self.base_force = np.zeros((batch, 3))
+        self.last_force = np.zeros((batch, nf, 3))
+
+    # --- state -------------------------------------------------------------------------
+    def state(self) -> dict[str, np.ndarray]:
+        return {"q": self.q.copy(), "v": self.v.copy(), "anchor": self.anchor.copy(),
+                "touching": self.touching.copy(), "base_force": self.base_force.copy(),
+                "last_force": self.last_force.copy()}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        for key in ("q", "v", "anchor", "touching", "base_force", "last_force"):
+            getattr(self, key)[...] = np.asarray(state[key])
+
+    # --- physics -------------------------------------------------------------------------
+    def step_frame(self, targets: np.ndarray, substeps: int) -> None:
+        for b in range(self.batch):
+            for _ in range(substeps):
+                self.substep(b, targets[b])
+
+    def foot_positions_all(self) -> np.ndarray:
+        out = []
+        for q, data in zip(self.q, self.datas):
+            pin.framesForwardKinematics(self.model, data, q)
+            out.append([data.oMf[f].translation for f in self.robot.foot_frames])
+        return np.array(out)
+
+    def substep(self, b: int, target: np.ndarray) -> None:
+        model, data, robot, h = self.model, self.datas[b], self.robot, self.h
+        q, v = self.q[b], self.v[b]
+        pin.computeAllTerms(model, data, q, v)
+        pin.updateFramePlacements(model, data)
+        jac = np.concatenate([pin.getFrameJacobian(model, data, f, _LWA)[:3]
+                              for f in robot.foot_frames])            # (3F, nv)
+        pos = np.array([data.oMf[f].translation for f in robot.foot_frames])
+        vel = (jac @ v).reshape(-1, 3)
+        force, gain, self.anchor[b], self.touching[b] = contact_forces(
+            self.contact, h, pos, vel, robot.foot_radius, self.anchor[b], self.touching[b])
+        self.last_force[b] = force
+        vi, qd = robot.v_index, v[robot.v_index]
+        tau, servo_gain = servo_torques(self.servo, h, target, q[robot.q_index], qd)
+        rhs0 = jac.T @ force.ravel() - data.nle
+        rhs0[:3] += data.oMi[1].rotation.T @ self.base_force[b]   # world force at the base origin
+        lhs0 = np.triu(data.M)          # crba fills the upper triangle only
+        lhs0 += lhs0.T
+        lhs0.flat[:: lhs0.shape[0] + 1] *= 0.5
+        lhs0 += h * (jac.T * gain.ravel()) @ jac
+        limited = np.zeros(len(vi), dtype=bool)
+        sign = np.zeros(len(vi))
+        for _ in range(TORQUE_LIMIT_PASSES):
+            lhs, rhs = lhs0.copy(), rhs0.copy()
+            lhs[vi, vi] += h * np.where(limited, 0.0, servo_gain)
+            rhs[vi] += np.where(limited, sign * robot.effort, tau)
+            a = np.linalg.solve(lhs, rhs)
+            new_limited, sign = limit_torques(tau, servo_gain, qd, qd + h * a[vi], robot.effort, limited, sign)
+            if (new_limited == limited).all():
+                break
+            limited = new_limited
+        self.v[b] = v + h * a
+        self.q[b] = pin.integrate(model, q, h * self.v[b])
+
+    def accelerations(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Free dynamics (no contact, no servo): pinocchio.aba for each robot; tau over all dofs."""
+        return np.stack([pin.aba(self.model, self.datas[b], q[b], v[b], tau[b])
+                         for b in range(len(q))])

@@ -1,0 +1,148 @@
+"""`Simulator`: one interface over the physics backends, in 32 ms control frames.
+
+Readings come out as torch tensors; targets and forces go in as tensors or arrays. Bad input
+(wrong shape, NaN) is refused with an error, and a diverging state is raised, never passed on.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import torch
+
+from .contact import ContactParams
+from .robot import Robot
+from .servo import ServoParams
+
+FRAME = 0.032          # Webots basic time step of the authors' world (SPEC section 2)
+RUNAWAY_SPEED = 1.0e3  # m/s or rad/s: no walking robot gets near this unless the state diverged
+
+
+class SimulationDiverged(RuntimeError):
+    """The state became NaN or ran away; the message names the robots concerned."""
+
+
+def _backend(name: str):
+    if name == "pinocchio":
+        from .pinocchio_backend import PinocchioBackend
+        return PinocchioBackend
+    if name == "torch":
+        from .torch_backend import TorchBackend
+        return TorchBackend
+    raise ValueError(f"unknown backend {name!r}; choose 'pinocchio' or 'torch'")
+
+
+class Simulator:
+    def __init__(self, robot: Robot, backend: str = "pinocchio", batch: int = 1,
+                 substep: float = 0.016, frame: float = FRAME,
+                 contact: ContactParams | None = None, servo: ServoParams | None = None,
+                 device=None, dtype=None):
+        if not isinstance(batch, (int, np.integer)) or batch < 1:
+            raise ValueError(f"batch must be a positive integer, got {batch!r}")
+        if not (np.isfinite(substep) and substep > 0):
+            raise ValueError(f"substep must be > 0 seconds, got {substep!r}")
+        self.substeps = int(round(frame / substep))
+        if self.substeps < 1 or abs(self.substeps * substep - frame) > 1e-12:
+            raise ValueError(f"substep {substep!r} s must divide the control frame {frame} s")
+        self.robot, self.batch, self.frame, self.substep = robot, int(batch), frame, substep
+        self.backend_name = backend
+        self.contact = contact or ContactParams()
+        self.servo = servo or ServoParams()
+        kwargs = {} if backend == "pinocchio" else {"device": device, "dtype": dtype}
+        self._backend = _backend(backend)(robot, self.batch, self.contact, self.servo, substep, **kwargs)
+        self.dtype = dtype or torch.float64
+        self.device = torch.device(device or "cpu")
+        self.time = 0.0
+        self.reset()
+
+    # --- setup ---------------------------------------------------------------------------
+    def standing_configuration(self, joints=None) -> np.ndarray:
+        """q with the base level, the given joint angles (default: mid-range) and the lowest
+        foot sphere just touching the ground."""
+        robot = self.robot
+        q = pin.neutral(robot.model)
+        q[robot.q_index] = robot.middle_configuration() if joints is None else np.asarray(joints)
+        data = robot.model.createData()
+        pin.framesForwardKinematics(robot.model, data, q)
+        bottoms = [data.oMf[f].translation[2] - r for f, r in zip(robot.foot_frames, robot.foot_radius)]
+        q[2] = -min(bottoms)
+        return q
+
+    def reset(self, joints=None, height_offset: float = 0.0) -> None:
+        q = self.standing_configuration(joints)
+        q[2] += height_offset
+        nv = self.robot.model.nv
+        nf = len(self.robot.foot_frames)
+        self._backend.set_state({
+            "q": np.tile(q, (self.batch, 1)), "v": np.zeros((self.batch, nv)),
+            "anchor": np.zeros((self.batch, nf, 2)), "touching": np.zeros((self.batch, nf), bool),
+            "base_force": np.zeros((self.batch, 3)), "last_force": np.zeros((self.batch, nf, 3))})
+        self.time = 0.0
+
+    # --- stepping ------------------------------------------------------------------------
+    def _batched(self, value, width: int, what: str) -> np.ndarray:
+        array = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value, float)
+        if array.shape == (width,):
+            array = np.broadcast_to(array, (self.batch, width))
+        if array.shape != (self.batch, width):
+            raise ValueError(f"{what} must have shape ({self.batch}, {width}), got {array.shape}")
+        if not np.all(np.isfinite(array)):
+            rows = sorted(set(np.argwhere(~np.isfinite(array))[:, 0].tolist()))
+            raise ValueError(f"{what} contain NaN or infinite values (robots {rows})")
+        return np.ascontiguousarray(array, dtype=float)
+
+    def step(self, targets) -> None:
+        """Advance one control frame with the joint position targets held (B, n_joints)."""
+        if self.backend_name == "torch" and isinstance(targets, torch.Tensor):
+            self._backend.step_frame(targets, self.substeps)  # stays on the device, differentiable
+        else:
+            targets = self._batched(targets, self.robot.n_joints, "targets")
+            self._backend.step_frame(targets, self.substeps)
+            self._check()
+        self.time += self.frame
+
+    def _check(self) -> None:
+        q, v = self._backend.q, self._backend.v
+        q, v = (q.detach().cpu().numpy(), v.detach().cpu().numpy()) if isinstance(q, torch.Tensor) else (q, v)
+        bad = ~(np.all(np.isfinite(q), axis=1) & np.all(np.abs(v) < RUNAWAY_SPEED, axis=1))
+        if bad.any():
+            raise SimulationDiverged(
+                f"simulation diverged at t = {self.time:.3f} s for robots {np.flatnonzero(bad).tolist()} "
+                f"(NaN or speed above {RUNAWAY_SPEED:g}); try a smaller substep than {self.substep} s")
+
+    def apply_base_force(self, force) -> None:
+        """A constant world-frame force (B, 3) on the base origin, held until changed."""
+        self._backend.base_force[...] = self._batched(force, 3, "base force")
+
+    # --- readings ------------------------------------------------------------------------
+    def _out(self, array) -> torch.Tensor:
+        if isinstance(array, torch.Tensor):
+            return array
+        return torch.as_tensor(np.array(array), dtype=self.dtype, device=self.device)
+
+    def joint_positions(self) -> torch.Tensor:
+        return self._out(self._backend.q[:, self.robot.q_index])
+
+    def joint_velocities(self) -> torch.Tensor:
+        return self._out(self._backend.v[:, self.robot.v_index])
+
+    def base_pose(self) -> torch.Tensor:
+        """(B, 7): position and unit quaternion (x, y, z, w) of the base in the world."""
+        return self._out(self._backend.q[:, :7])
+
+    def contact_forces(self) -> torch.Tensor:
+        """(B, n_feet, 3): ground force on each foot, world frame, at the last substep."""
+        return self._out(self._backend.last_force)
+
+    def foot_positions(self) -> torch.Tensor:
+        """(B, n_feet, 3): foot sphere centres in the world frame."""
+        return self._out(self._backend.foot_positions_all())
+
+    def state_dict(self) -> dict:
+        state = {k: self._out(v) for k, v in self._backend.state().items()}
+        state["time"] = torch.tensor(self.time, dtype=torch.float64)
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.time = float(state["time"])
+        self._backend.set_state({k: (v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else v)
+                                 for k, v in state.items() if k != "time"})
