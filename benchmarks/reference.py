@@ -1,0 +1,305 @@
+"""The authors' Webots results: raw logs, the per-run summary, the mean curves, the statistic.
+
+SPEC section 7: per run, the best DistanceDifference seen up to the final generation; the 500
+most recent runs per arm; a one-sided Mann-Whitney U (SCOPE greater), scipy defaults.
+
+    python -m benchmarks.reference PATH   # PATH: a folder of logs, or the summary CSV
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import re
+import sys
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks import stats
+
+__all__ = [
+    "PAPER_N",
+    "LOG_COLUMNS",
+    "read_log",
+    "best_so_far",
+    "final_best",
+    "offspring_mean",
+    "parse_log_name",
+    "read_summary",
+    "scan_logs",
+    "most_recent",
+    "paper_statistic",
+    "mean_curves",
+    "main",
+]
+
+PAPER_N = 500  # runs per arm in the paper's sample: the most recent log files of each arm
+LOG_COLUMNS = ("Generation", "Individual", "DistanceDifference", "StabilityRatio", "Fitness")
+ARM_OF_PREFIX = {"DCT": "scope", "GA": "baseline"}
+# e.g. DCT-1_SC_DF_250524_110939.csv = 2025-05-24 11:09:39; a copy may end in " 2.csv".
+_LOG_NAME = re.compile(r"^(DCT|GA)-.*_(\d{6}_\d{6})(?: \d+)?\.csv$")
+
+
+def _finite(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text!r} is not a finite number")
+    return value
+
+
+def _bool(text: str) -> bool:
+    if text not in ("True", "False"):
+        raise ValueError(f"{text!r} is not True or False")
+    return text == "True"
+
+
+def _timestamp(text: str) -> np.datetime64:
+    return np.datetime64(datetime.fromisoformat(text), "s")
+
+
+def _read_table(path, columns: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Read CSV `path` into a structured array of `columns` (name -> (parser, dtype)).
+
+    The header must name every column (others are ignored); each row must have as many
+    fields as the header. Errors name the file and line. Returns (table, line numbers).
+    A dtype of None means text, sized to the longest value.
+    """
+    path = Path(path)
+    with path.open(newline="") as f:
+        reader = csv.reader(f)
+        header = [h.strip() for h in next(reader, [])]
+        missing = [name for name in columns if name not in header]
+        if missing:
+            raise ValueError(f"{path}:1: header {header} lacks column(s) {missing}")
+        fields = [(name, header.index(name), parse) for name, (parse, _) in columns.items()]
+        rows, lines = [], []
+        for row in reader:
+            if len(row) != len(header):
+                raise ValueError(
+                    f"{path}:{reader.line_num}: expected {len(header)} fields, got {len(row)}"
+                )
+            values = []
+            for name, i, parse in fields:
+                try:
+                    values.append(parse(row[i].strip()))
+                except ValueError as e:
+                    raise ValueError(f"{path}:{reader.line_num}: column {name}: {e}") from None
+            rows.append(tuple(values))
+            lines.append(reader.line_num)
+    if not rows:
+        raise ValueError(f"{path}: no data rows")
+    dtype = [
+        (name, dt or f"U{max(len(r[k]) for r in rows)}")
+        for k, (name, (_, dt)) in enumerate(columns.items())
+    ]
+    return np.array(rows, dtype=dtype), np.array(lines)
+
+
+def _check_generations(path, generation: np.ndarray, lines: np.ndarray) -> None:
+    """Generations must run 0, 1, 2, ... in order, none missing, so that arrays index them."""
+    steps = np.diff(generation, prepend=-1)
+    bad = np.flatnonzero((steps != 0) & (steps != 1))
+    if bad.size or generation[0] != 0:
+        i = bad[0] if bad.size else 0
+        prev = generation[i - 1] if i else "the header"
+        raise ValueError(
+            f"{path}:{lines[i]}: generation {generation[i]} follows {prev}; "
+            "expected generations 0, 1, 2, ... in order"
+        )
+
+
+def read_log(path) -> np.ndarray:
+    """One raw log, `Generation,Individual,DistanceDifference,StabilityRatio,Fitness`.
+
+    Returns a structured array with those fields (Generation and Individual int, the rest
+    float). Generation 0 holds the initial evaluations (100 in the authors' runs), each later
+    generation the children (2). Raises ValueError naming file and line on malformed input.
+    """
+    columns = {name: (int, np.int64) for name in LOG_COLUMNS[:2]}
+    columns.update({name: (_finite, np.float64) for name in LOG_COLUMNS[2:]})
+    log, lines = _read_table(path, columns)
+    _check_generations(path, log["Generation"], lines)
+    return log
+
+
+def _generation_starts(log: np.ndarray) -> np.ndarray:
+    """Index of each generation's first row (read_log guarantees 0, 1, 2, ... in order)."""
+    return np.flatnonzero(np.diff(log["Generation"], prepend=-1))
+
+
+def best_so_far(log: np.ndarray) -> np.ndarray:
+    """Per generation 0..G, the best DistanceDifference seen so far (the SPEC's statistic)."""
+    starts = _generation_starts(log)
+    return np.maximum.accumulate(np.maximum.reduceat(log["DistanceDifference"], starts))
+
+
+def final_best(log: np.ndarray) -> float:
+    """The best DistanceDifference of the whole run: best_so_far at the last generation."""
+    return float(best_so_far(log)[-1])
+
+
+def offspring_mean(log: np.ndarray) -> np.ndarray:
+    """Per generation 0..G, the mean DistanceDifference of that generation's evaluations."""
+    starts = _generation_starts(log)
+    counts = np.diff(starts, append=log.size)
+    return np.add.reduceat(log["DistanceDifference"], starts) / counts
+
+
+def parse_log_name(name) -> tuple[str, np.datetime64]:
+    """(arm, timestamp) from a log file name: DCT-* is scope, GA-* baseline.
+
+    DCT-1_SC_DF_250524_110939.csv -> ('scope', 2025-05-24T11:09:39).
+    """
+    name = Path(name).name
+    match = _LOG_NAME.match(name)
+    if match is None:
+        raise ValueError(
+            f"{name}: not a log name of the form DCT-..._YYMMDD_HHMMSS.csv or GA-..._YYMMDD_HHMMSS.csv"
+        )
+    try:
+        when = datetime.strptime(match[2], "%y%m%d_%H%M%S")
+    except ValueError as e:
+        raise ValueError(f"{name}: bad timestamp {match[2]!r} ({e})") from None
+    return ARM_OF_PREFIX[match[1]], np.datetime64(when, "s")
+
+
+SUMMARY_COLUMNS = {
+    "arm": (str, None),
+    "file": (str, None),
+    "timestamp": (_timestamp, "datetime64[s]"),
+    "recency_rank": (int, np.int64),
+    "in_paper_sample": (_bool, bool),
+    "generations": (int, np.int64),
+    "final_best": (_finite, np.float64),
+    "mean_best_over_generations": (_finite, np.float64),
+    "mean_offspring_distance": (_finite, np.float64),
+    "mean_stability_ratio": (_finite, np.float64),
+}
+
+
+def read_summary(path) -> np.ndarray:
+    """The per-run summary CSV (one row per run) as a structured array of SUMMARY_COLUMNS."""
+    summary, lines = _read_table(path, SUMMARY_COLUMNS)
+    bad = np.flatnonzero(~np.isin(summary["arm"], list(ARM_OF_PREFIX.values())))
+    if bad.size:
+        i = bad[0]
+        raise ValueError(f"{path}:{lines[i]}: arm {str(summary['arm'][i])!r} is not scope or baseline")
+    return summary
+
+
+def scan_logs(folder) -> np.ndarray:
+    """Every DCT-*/GA-* log below `folder`: arm, file, timestamp, final_best, path.
+
+    Arm and timestamp come from the file name; a log in a folder named scope/ or baseline/
+    must belong to that arm. Other files are ignored.
+    """
+    folder = Path(folder)
+    rows = []
+    for path in sorted(folder.rglob("*.csv")):
+        if not path.name.startswith(tuple(f"{prefix}-" for prefix in ARM_OF_PREFIX)):
+            continue
+        arm, when = parse_log_name(path)
+        if path.parent.name in ARM_OF_PREFIX.values() and path.parent.name != arm:
+            raise ValueError(f"{path}: a {arm} log (by its name) in the folder {path.parent.name}/")
+        rows.append((arm, path.name, when, final_best(read_log(path)), str(path)))
+    if not rows:
+        raise ValueError(f"{folder}: no log files named DCT-*.csv or GA-*.csv below it")
+    width = max(len(r[4]) for r in rows)
+    return np.array(rows, dtype=[
+        ("arm", "U8"), ("file", f"U{width}"), ("timestamp", "datetime64[s]"),
+        ("final_best", np.float64), ("path", f"U{width}"),
+    ])
+
+
+def most_recent(runs: np.ndarray, n: int = PAPER_N) -> dict:
+    """arm -> the rows of `runs` for the `n` most recent runs of that arm (all, if fewer).
+
+    Recency is the timestamp. A tie across the cut would make the choice arbitrary, so it is
+    an error. Where `runs` is the summary, its recency_rank column must agree (the selection is
+    ranks 0..n-1), and for n = PAPER_N so must its in_paper_sample flag.
+    """
+    sample = {}
+    for arm in ARM_OF_PREFIX.values():
+        rows = runs[runs["arm"] == arm]
+        rows = rows[np.argsort(-rows["timestamp"].astype(np.int64), kind="stable")]
+        if rows.size > n and rows["timestamp"][n - 1] == rows["timestamp"][n]:
+            raise ValueError(
+                f"{arm}: runs {n} and {n + 1} by recency share the timestamp "
+                f"{rows['timestamp'][n]}; the {n} most recent are ambiguous"
+            )
+        chosen = rows[:n]
+        names = runs.dtype.names
+        if "recency_rank" in names and sorted(chosen["recency_rank"]) != list(range(chosen.size)):
+            raise ValueError(f"{arm}: the summary's recency_rank disagrees with its timestamps")
+        if "in_paper_sample" in names and n == PAPER_N:
+            flagged = set(rows["file"][rows["in_paper_sample"]])
+            if flagged != set(chosen["file"]):
+                odd = sorted(flagged ^ set(chosen["file"]))
+                raise ValueError(
+                    f"{arm}: in_paper_sample disagrees with the {n} most recent runs, e.g. {odd[:3]}"
+                )
+        sample[arm] = chosen
+    return sample
+
+
+def paper_statistic(scope_scores, baseline_scores) -> tuple[float, float]:
+    """(U, p): one-sided Mann-Whitney U, SCOPE greater than baseline, scipy defaults."""
+    return stats.mann_whitney_greater(scope_scores, baseline_scores)
+
+
+MEAN_CURVE_COLUMNS = {"generation": (int, np.int64)} | {
+    f"{arm}_{what}": (_finite, np.float64)
+    for arm in ("scope", "baseline")
+    for what in ("mean_best_so_far", "mean_generation_average")
+}
+
+
+def mean_curves(path) -> np.ndarray:
+    """The authors' mean curves per generation 0..G over their 500 runs per arm.
+
+    Fields: generation, {scope,baseline}_mean_best_so_far, {scope,baseline}_mean_generation_average.
+    """
+    curves, lines = _read_table(path, MEAN_CURVE_COLUMNS)
+    g = curves["generation"]
+    bad = np.flatnonzero(g != np.arange(g.size))
+    if bad.size:
+        i = bad[0]
+        raise ValueError(f"{path}:{lines[i]}: generation {g[i]}, expected {i}")
+    return curves
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.reference",
+        description="The paper's statistic (SPEC section 7) from the authors' Webots results.",
+    )
+    parser.add_argument("path", type=Path, help="a folder of DCT-*/GA-* logs, or the summary CSV")
+    parser.add_argument("-n", type=int, default=PAPER_N, help="most recent runs per arm (%(default)s)")
+    args = parser.parse_args(argv)
+    if args.n < 1:
+        parser.error(f"-n must be at least 1, got {args.n}")
+    try:
+        if args.path.is_dir():
+            runs, kind = scan_logs(args.path), "raw logs"
+        else:
+            runs, kind = read_summary(args.path), "run summary"
+        sample = most_recent(runs, args.n)
+        scores = {arm: rows["final_best"] for arm, rows in sample.items()}
+        u, p = paper_statistic(scores["scope"], scores["baseline"])
+    except (OSError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(f"{args.path}: {kind}, {runs.size} runs; the {args.n} most recent per arm")
+    for arm, x in scores.items():
+        print(f"{arm:<9} n = {x.size:4d}  mean final best = {x.mean():.2f}")
+    gain = scores["scope"].mean() / scores["baseline"].mean() - 1
+    print(f"scope vs baseline: {gain:+.1%} in mean final best")
+    print(f"Mann-Whitney U (one-sided, scope greater): U = {u!r}, p = {p:.4g}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
