@@ -20,7 +20,7 @@ import numpy as np
 class ContactParams:
     stiffness: float = 2.0e5          # N/m, normal; static sinking about 2 mm per foot on the Mantis
     damping: float = 4.0e3            # N s/m, normal
-    tangential_stiffness: float = 2.0e5
+    tangential_stiffness: float = 2.0e5   # N/m: a held foot creeps well under 1 mm
     tangential_damping: float = 4.0e3
     friction: float = 12.0            # Coulomb coefficient (Webots world of the authors: 12)
 

@@ -15,7 +15,7 @@ import numpy as np
 @dataclass(frozen=True)
 class ServoParams:
     position_gain: float = 10.0       # 1/s: Webots' default P gain on velocity
-    velocity_gain: float = 1.0e4      # N m s/rad: stiffness of the velocity loop
+    velocity_gain: float = 1.0e4      # N m s/rad: velocity-loop stiffness (stiffer creeps less, but drifts at large substeps)
     max_velocity: float = 10.0        # rad/s (Webots default)
 
     def __post_init__(self):
