@@ -34,12 +34,14 @@ class ContactParams:
 
 
 def contact_forces(p: ContactParams, h: float, pos, vel, radius, anchor, touching):
-    """Forces on the feet at the start of a substep.
+    """Forces on the feet at the start of a substep, every pushing foot assumed to stick.
 
     pos, vel: (F, 3) foot centres and their velocities in the world frame; radius (F,);
     anchor: (F, 2) tangential anchors; touching: (F,) bool, whether each foot touched last
-    substep. Returns f_e (F, 3), gain (F, 3) for the implicit velocity terms, the new anchors
-    and the new touching flags.
+    substep. Returns f_e (F, 3) and gain (F, 3) (the force at the end of the substep is
+    f_e - gain * (vel_next - vel)), the normal force fn (F,) that bounds friction, the anchors
+    (moved to where a foot touched down) and the new touching flags. `limit_friction` then
+    lets the feet that would exceed the friction cone slip.
     """
     depth = radius - pos[:, 2]
     touching_now = depth > 0.0
@@ -48,22 +50,36 @@ def contact_forces(p: ContactParams, h: float, pos, vel, radius, anchor, touchin
     fn = pushing * (p.stiffness * depth - p.damping * vz)
     gz = pushing * (p.damping + h * p.stiffness)
     fz = pushing * (p.stiffness * depth) - gz * vz
-
-    # A foot that just touched down anchors where it is.
     anchor = np.where((touching_now & ~touching)[:, None], pos[:, :2], anchor)
-    stretch = pos[:, :2] - anchor
-    vt = vel[:, :2]
-    kt, ct = p.tangential_stiffness, p.tangential_damping
-    trial = -kt * stretch - ct * vt
-    size = np.sqrt(trial[:, 0] ** 2 + trial[:, 1] ** 2)
-    limit = p.friction * fn
-    stick = pushing & (size <= limit)
-    slip = pushing & ~stick
-    gt = stick * (ct + h * kt)
-    capped = trial * (slip * limit / np.maximum(size, 1e-300))[:, None]
-    ft = (stick * -kt)[:, None] * stretch - gt[:, None] * vt + capped
-    # Slipping drags the anchor so that the spring alone carries the capped force.
-    anchor = np.where(slip[:, None], pos[:, :2] + capped / kt, anchor)
-    force = np.column_stack([ft, fz])
-    gain = np.column_stack([gt, gt, gz])
-    return force, gain, anchor, touching_now
+    kt, gt = p.tangential_stiffness, pushing * (p.tangential_damping + h * p.tangential_stiffness)
+    ft = (pushing * -kt)[:, None] * (pos[:, :2] - anchor) - gt[:, None] * vel[:, :2]
+    return np.column_stack([ft, fz]), np.column_stack([gt, gt, gz]), fn, anchor, touching_now
+
+
+def limit_friction(p: ContactParams, force, gain, vel, vel_next, fn, slipping, direction):
+    """One active-set pass of the friction cone, like servo.limit_torques: a sticking foot
+    whose tangential force at the end of the substep would exceed mu fn slips, with a force of
+    mu fn along that predicted force (so it brakes the foot without overshooting), and no
+    implicit gain. Returns the new (slipping, direction) and the effective force and gain."""
+    predicted = force[:, :2] - gain[:, :2] * (vel_next[:, :2] - vel[:, :2])
+    size = np.sqrt(predicted[:, 0] ** 2 + predicted[:, 1] ** 2)
+    new = ~slipping & (size > p.friction * fn)
+    direction = np.where(new[:, None], predicted / np.maximum(size, 1e-300)[:, None], direction)
+    slipping = slipping | new
+    return slipping, direction, *slip_forces(p, force, gain, fn, slipping, direction)
+
+
+def slip_forces(p: ContactParams, force, gain, fn, slipping, direction):
+    """Force and gain with the slipping feet's tangential parts replaced by mu fn."""
+    force, gain = force.copy(), gain.copy()
+    force[:, :2] = np.where(slipping[:, None], (p.friction * fn)[:, None] * direction, force[:, :2])
+    gain[:, :2] = np.where(slipping[:, None], 0.0, gain[:, :2])
+    return force, gain
+
+
+def end_forces(p: ContactParams, pos, force, gain, vel, vel_next, slipping, anchor):
+    """Forces at the end of the substep, and the anchors: slipping drags a foot's anchor so
+    that its spring alone would carry the slip force."""
+    actual = force - gain * (vel_next - vel)
+    anchor = np.where(slipping[:, None], pos[:, :2] + actual[:, :2] / p.tangential_stiffness, anchor)
+    return actual, anchor

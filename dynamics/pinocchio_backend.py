@@ -11,12 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .contact import ContactParams, contact_forces
+from .contact import ContactParams, contact_forces, end_forces, limit_friction
 from .robot import Robot
-from .servo import ServoParams, limit_torques, servo_torques
+from .servo import ServoParams, limit_torques, servo_torques, stop_torques
 
-# Solves per substep: one unlimited, one with the torque-limited joints held at their limit.
-TORQUE_LIMIT_PASSES = 2
+# At most this many solves per substep: the first with no bound active, then active-set passes.
+ACTIVE_SET_PASSES = 4
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -69,28 +69,40 @@ class PinocchioBackend:
                               for f in robot.foot_frames])            # (3F, nv)
         pos = np.array([data.oMf[f].translation for f in robot.foot_frames])
         vel = (jac @ v).reshape(-1, 3)
-        force, gain, self.anchor[b], self.touching[b] = contact_forces(
+        force, gain, fn, anchor, self.touching[b] = contact_forces(
             self.contact, h, pos, vel, robot.foot_radius, self.anchor[b], self.touching[b])
-        self.last_force[b] = force
         vi, qd = robot.v_index, v[robot.v_index]
         tau, servo_gain = servo_torques(self.servo, h, target, q[robot.q_index], qd)
-        rhs0 = jac.T @ force.ravel() - data.nle
+        stop, stop_gain = stop_torques(self.servo, h, q[robot.q_index], qd, robot.lower, robot.upper)
+        rhs0 = -data.nle
         rhs0[:3] += data.oMi[1].rotation.T @ self.base_force[b]   # world force at the base origin
+        rhs0[vi] += stop
         lhs0 = np.triu(data.M)          # crba fills the upper triangle only
         lhs0 += lhs0.T
         lhs0.flat[:: lhs0.shape[0] + 1] *= 0.5
-        lhs0 += h * (jac.T * gain.ravel()) @ jac
-        limited = np.zeros(len(vi), dtype=bool)
-        sign = np.zeros(len(vi))
-        for _ in range(TORQUE_LIMIT_PASSES):
-            lhs, rhs = lhs0.copy(), rhs0.copy()
+        lhs0[vi, vi] += h * stop_gain
+
+        # Torque limits and friction cones as active sets: solve, then hold the joints and
+        # feet that would exceed their bounds at the bound, and solve again.
+        nf = len(pos)
+        limited, sign = np.zeros(len(vi), dtype=bool), np.zeros(len(vi))
+        slipping, direction = np.zeros(nf, dtype=bool), np.zeros((nf, 2))
+        f_eff, g_eff = force, gain
+        for _ in range(ACTIVE_SET_PASSES):
+            lhs = lhs0 + h * (jac.T * g_eff.ravel()) @ jac
+            rhs = rhs0 + jac.T @ f_eff.ravel()
             lhs[vi, vi] += h * np.where(limited, 0.0, servo_gain)
             rhs[vi] += np.where(limited, sign * robot.effort, tau)
             a = np.linalg.solve(lhs, rhs)
+            vel_next = (jac @ (v + h * a)).reshape(-1, 3)
             new_limited, sign = limit_torques(tau, servo_gain, qd, qd + h * a[vi], robot.effort, limited, sign)
-            if (new_limited == limited).all():
+            new_slipping, direction, f_eff, g_eff = limit_friction(
+                self.contact, force, gain, vel, vel_next, fn, slipping, direction)
+            if (new_limited == limited).all() and (new_slipping == slipping).all():
                 break
-            limited = new_limited
+            limited, slipping = new_limited, new_slipping
+        self.last_force[b], self.anchor[b] = end_forces(self.contact, pos, f_eff, g_eff, vel, vel_next,
+                                                        slipping, anchor)
         self.v[b] = v + h * a
         self.q[b] = pin.integrate(model, q, h * self.v[b])
 

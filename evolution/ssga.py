@@ -159,6 +159,13 @@ class SSGA:
         """Index within the generation: 0..P-1 in generation 0, then 0/1 for the children."""
         return self._individual
 
+    @property
+    def slot(self):
+        """(B,) population slot that the pending (asked, not yet told) individual fills."""
+        if self._generation == 0:
+            return torch.full((self.batch,), self._individual, dtype=torch.long)
+        return self._s["ranked"][:, -1 - self._individual].clone()
+
     # Copies, so callers cannot change the GA's state by writing into them.
     best_fitness = _view("best_fitness", "(B,) best fitness told so far (-inf before any).")
     best_genome = _view("best_genome", "(B, G) genome of best_fitness, replaced children "
