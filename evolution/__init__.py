@@ -1,6 +1,13 @@
 """Online evolution: the steady-state GA and the never-reset trial loop, with logs and resume."""
 from .presets import PRESETS, Preset, get_preset
 from .ssga import SSGA
-from .trial import TrialConfig, run_trial, run_trials
 
 __all__ = ["PRESETS", "Preset", "SSGA", "TrialConfig", "get_preset", "run_trial", "run_trials"]
+
+
+def __getattr__(name):
+    # Lazy, so that `python -m evolution.trial` does not import the module twice.
+    if name in ("TrialConfig", "run_trial", "run_trials"):
+        from . import trial
+        return getattr(trial, name)
+    raise AttributeError(f"module 'evolution' has no attribute {name!r}")

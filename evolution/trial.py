@@ -105,6 +105,14 @@ def _shared(configs: Sequence[TrialConfig]) -> TrialConfig:
     return first
 
 
+def _tensor(value) -> torch.Tensor:
+    """Python numbers as 0-d tensors that give the same number back (floats in float64)."""
+    if isinstance(value, torch.Tensor):
+        return value
+    dtype = torch.bool if isinstance(value, bool) else torch.int64 if isinstance(value, int) else torch.float64
+    return torch.tensor(value, dtype=dtype)
+
+
 def _slice(state: dict, b: int) -> dict:
     return {k: (v[b:b + 1].clone() if v.ndim else v) for k, v in state.items()}
 
@@ -132,7 +140,8 @@ class _Batch:
                          seeds=[s[0]]) for s in seeds]
         self.total = cfg.population + 2 * cfg.generations
         self.cfg = cfg
-        if resume and all((d / "checkpoint.pt").exists() for d in self.dirs):
+        self._just_loaded = resume and all((d / "checkpoint.pt").exists() for d in self.dirs)
+        if self._just_loaded:
             self._load()
         else:
             self._fresh()
@@ -165,8 +174,7 @@ class _Batch:
                      "best_distance": torch.as_tensor(self.best_distance[b:b + 1])}
             state.update({f"sim.{k}": v for k, v in _slice(sim, b).items()})
             state.update({f"controller.{k}": v for k, v in _slice(ctrl, b).items()})
-            state.update({f"ga.{k}": (v if isinstance(v, torch.Tensor) else torch.tensor(v))
-                          for k, v in self.gas[b].state_dict().items()})
+            state.update({f"ga.{k}": _tensor(v) for k, v in self.gas[b].state_dict().items()})
             write_torch(d / "checkpoint.pt", state)
             self._write_best(b)
 
@@ -184,7 +192,7 @@ class _Batch:
         self.sim.load_state_dict({k[4:]: v for k, v in joined.items() if k.startswith("sim.")})
         self.controller.load_state_dict({k[11:]: v for k, v in joined.items() if k.startswith("controller.")})
         for ga, s, d in zip(self.gas, states, self.dirs):
-            ga.load_state_dict({k[3:]: (v.item() if v.ndim == 0 and k != "ga.rng" else v)
+            ga.load_state_dict({k[3:]: (v.item() if v.ndim == 0 else v)
                                 for k, v in s.items() if k.startswith("ga.")})
             with open(d / "log.csv", "r+b") as log:   # drop rows written after the checkpoint
                 log.truncate(int(s["log_bytes"]))
@@ -207,7 +215,7 @@ class _Batch:
             generation, slot = ga.generation, self._slot(ga)
             ga.tell(torch.tensor([fitness[b]], dtype=torch.float64))
             with open(d / "log.csv", "a") as log:
-                log.write(f"{generation},{slot},{distance[b]!r},{ratio[b]!r},{fitness[b]!r}\n")
+                log.write(f"{generation},{slot},{float(distance[b])!r},{float(ratio[b])!r},{float(fitness[b])!r}\n")
         self.best_distance = np.maximum(self.best_distance, distance)
         self.done += 1
         if progress:
@@ -232,14 +240,14 @@ class _Batch:
         every = self.cfg.checkpoint_every
         while True:
             if self.frame % E == 0:
-                if self.frame > 0 and self._evaluating:
+                if self.frame > 0 and not self._just_loaded:  # a checkpoint is taken after the tell
                     self._finish_evaluation(progress)
                     gen_done = self.done - self.cfg.population
                     if self.done == self.total:
                         break
                     if gen_done >= 0 and gen_done % (2 * every) == 0:
                         self._save()
-                self._evaluating = True
+                self._just_loaded = False
                 self.pending = torch.cat([ga.ask() for ga in self.gas])
                 self.window_start = self._base_xy()
                 self.stable[:] = 0
@@ -280,7 +288,6 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
             todo.append(i)
     if todo:
         batch = _Batch([configs[i] for i in todo], [Path(out_dirs[i]) for i in todo], resume)
-        batch._evaluating = batch.frame > 0
         for i, r in zip(todo, batch.run(progress)):
             results[i] = r
     return results

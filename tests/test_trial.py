@@ -1,0 +1,89 @@
+"""The trial loop: determinism, batch independence, kill-and-resume, progress, validation."""
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.reference import read_log
+from evolution.trial import TrialConfig, run_trial, run_trials
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(population=6, generations=3, checkpoint_every=1)
+
+
+def _log(d: Path) -> bytes:
+    return (d / "log.csv").read_bytes()
+
+
+@pytest.fixture(scope="module")
+def alone(tmp_path_factory):
+    out = tmp_path_factory.mktemp("alone")
+    dirs = [out / f"t{k}" for k in range(2)]
+    for k, d in enumerate(dirs):
+        run_trial(TrialConfig(trial=k, **TINY), d)
+    return dirs
+
+
+def test_log_format_and_seeds(alone, tmp_path):
+    log = read_log(alone[0] / "log.csv")
+    assert (log["Generation"] == 0).sum() == 6 and len(log) == 6 + 2 * 3
+    assert sorted(log["Individual"][:6]) == list(range(1, 7))
+    assert np.all(log["DistanceDifference"] >= 0) and np.all((0 <= log["StabilityRatio"]) & (log["StabilityRatio"] <= 1))
+    again = tmp_path / "again"
+    run_trial(TrialConfig(trial=0, **TINY), again)
+    assert _log(again) == _log(alone[0])          # same seed: byte-identical
+    assert _log(alone[1]) != _log(alone[0])       # another trial index: another stream
+
+
+def test_batch_of_four_matches_alone(alone, tmp_path):
+    dirs = [tmp_path / f"b{k}" for k in range(4)]
+    run_trials([TrialConfig(trial=k, **TINY) for k in range(4)], dirs)
+    assert _log(dirs[0]) == _log(alone[0]) and _log(dirs[1]) == _log(alone[1])
+
+
+def test_progress_and_finished_trials_are_not_rerun(alone):
+    calls = []
+    result = run_trial(TrialConfig(trial=0, **TINY), alone[0], progress=calls.append)
+    assert calls == [] and result["evaluations"] == 6 + 2 * 3   # finished: read back, not rerun
+
+
+def test_killed_trial_resumes_to_identical_logs(alone, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "evolution.trial", "--population", "6", "--generations", "3",
+           "--checkpoint-every", "1", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=ROOT)
+    deadline = time.time() + 60
+    while time.time() < deadline and not (out / "checkpoint.pt").exists():
+        time.sleep(0.05)
+    time.sleep(np.random.default_rng().uniform(0.0, 0.8))  # a random moment after a checkpoint
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (out / "result.json").exists(), "the trial finished before it could be killed"
+    subprocess.run(cmd + ["--resume"], cwd=ROOT, check=True, capture_output=True)
+    assert _log(out) == _log(alone[0])
+
+
+def test_evolution_improves_on_the_initial_population(tmp_path):
+    result = run_trial(TrialConfig(population=10, generations=25, checkpoint_every=100), tmp_path)
+    log = read_log(tmp_path / "log.csv")
+    initial_best = log["DistanceDifference"][log["Generation"] == 0].max()
+    assert result["final_best"] > initial_best
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(arm="scope-7x9"), "scope-7x9"),
+    (dict(arm="scope-6x8"), "dense"),
+    (dict(arm="bogus"), "unknown arm"),
+    (dict(population=4), "population=4"),
+    (dict(mutation_rate=-0.1), "mutation_rate"),
+    (dict(generations=-1), "generations"),
+    (dict(preset="fast"), "preset"),
+])
+def test_bad_configuration_is_refused_before_running(change, message, tmp_path):
+    with pytest.raises(ValueError, match=message):
+        run_trial(TrialConfig(**{**TINY, **change}), tmp_path / "never")
+    assert not (tmp_path / "never").exists()
