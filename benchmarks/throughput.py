@@ -1,0 +1,249 @@
+"""Simulator speed against MuJoCo: `python -m benchmarks.throughput [--torch-batches 1,16,256,4096]`.
+
+Real-time factor (simulated seconds per CPU second) of the pinocchio backend on the Mantis on
+one core, and of MuJoCo on the same URDF walking the same tripod. Like is compared with like:
+each engine runs at the largest step whose 15 s tripod distance stays within 5 % of its own
+smallest-step distance. "physics" replays a recorded target sequence (the same motion, no
+pattern generator); "loop" is the closed loop with the pattern generator reading the joints.
+Times are this process's CPU time, single-threaded: other load on the machine does not count,
+and any extra thread would.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+import xml.etree.ElementTree as ET
+from contextlib import contextmanager
+
+import mujoco
+import numpy as np
+import torch
+
+from dynamics import (FRAME, ContactParams, PatternGenerator, ServoParams, SimulationDiverged, Simulator,
+                      load_robot, tripod_gait)
+
+FRAMES = 470                                    # one evaluation, 15.04 s (SPEC section 5)
+PINOCCHIO_STEPS = (0.002, 0.004, 0.008, 0.016, 0.032)
+MUJOCO_STEPS = (0.001, 0.002, 0.004, 0.008, 0.016)
+TOLERANCE = 0.05                                # distance off the smallest step's, relative
+
+
+# --- MuJoCo on the same URDF ---------------------------------------------------------------------
+
+def mujoco_spec(path) -> mujoco.MjSpec:
+    """MjSpec of a URDF on a free base, with no armature, damping or joint friction. Visuals and
+    mesh collisions are dropped: the dynamics come from the <inertial> elements alone."""
+    root = ET.parse(path).getroot()
+    for link in root.iter("link"):
+        for element in link.findall("visual") + [c for c in link.findall("collision")
+                                                 if c.find("geometry/mesh") is not None]:
+            link.remove(element)
+    spec = mujoco.MjSpec.from_string(ET.tostring(root, encoding="unicode"))
+    spec.worldbody.first_body().add_freejoint()
+    for joint in spec.joints:
+        joint.armature, joint.frictionloss = 0.0, 0.0
+        joint.damping[:], joint.stiffness[:] = 0.0, 0.0     # arrays (polynomial) in MuJoCo 4
+    return spec
+
+
+def mujoco_address(robot, model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+    """Where the robot's joints (in joint_names order) sit in MuJoCo's qpos and qvel."""
+    joints = [model.joint(name) for name in robot.joint_names]
+    return np.array([j.qposadr[0] for j in joints]), np.array([j.dofadr[0] for j in joints])
+
+
+def mujoco_state(robot, model, q, v) -> tuple[np.ndarray, np.ndarray]:
+    """Pinocchio (q, v) as MuJoCo (qpos, qvel). Pinocchio: quaternion xyzw and base linear
+    velocity in the base frame; MuJoCo: quaternion wxyz and linear velocity in the world."""
+    qadr, vadr = mujoco_address(robot, model)
+    qpos, qvel = np.zeros(model.nq), np.zeros(model.nv)
+    rotation = np.empty(9)
+    mujoco.mju_quat2Mat(rotation, q[[6, 3, 4, 5]])
+    qpos[:3], qpos[3:7], qpos[qadr] = q[:3], q[[6, 3, 4, 5]], q[robot.q_index]
+    qvel[:3], qvel[3:6], qvel[vadr] = rotation.reshape(3, 3) @ v[:3], v[3:6], v[robot.v_index]
+    return qpos, qvel
+
+
+class MujocoWalker:
+    """The Mantis in MuJoCo, stepped like `dynamics.Simulator` (32 ms frames of held targets).
+
+    The servo is a position actuator with the same gains and torque limits: kp = Kd Kp and
+    kv = Kd equal the Webots-like servo as long as the commanded velocity Kp (target - q) stays
+    under its limit, which the pattern generator's 5 deg clamp guarantees (0.87 < 10 rad/s).
+    """
+
+    def __init__(self, robot, timestep: float, contact: ContactParams | None = None,
+                 servo: ServoParams | None = None):
+        contact, servo = contact or ContactParams(), servo or ServoParams()
+        spec = mujoco_spec(robot.path)
+        spec.option.timestep = timestep
+        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST   # stiff servo damping
+        # Pyramidal cones with friction 12 regularize the normal force by mu^2: feet sink through.
+        spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+        spheres = 0
+        for geom in spec.geoms:     # only the foot spheres touch the ground, as in pinocchio
+            sphere = geom.type == mujoco.mjtGeom.mjGEOM_SPHERE
+            spheres += sphere
+            geom.contype, geom.conaffinity, geom.friction[0] = int(sphere), 0, contact.friction
+        if spheres != robot.n_legs:
+            raise RuntimeError(f"{robot.path}: MuJoCo imported {spheres} foot spheres for {robot.n_legs} legs")
+        floor = spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 1])
+        floor.contype, floor.conaffinity, floor.friction[0] = 0, 1, contact.friction
+        for name, effort in zip(robot.joint_names, robot.effort):
+            actuator = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            actuator.set_to_position(kp=servo.velocity_gain * servo.position_gain, kv=servo.velocity_gain)
+            actuator.forcelimited, actuator.forcerange = True, [-effort, effort]
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.qadr, _ = mujoco_address(robot, self.model)
+        self.substeps = round(FRAME / timestep)
+        self.start = mujoco_state(robot, self.model, Simulator(robot).standing_configuration(),
+                                  np.zeros(robot.model.nv))
+        self.reset()
+
+    def reset(self) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:], self.data.qvel[:] = self.start
+        mujoco.mj_forward(self.model, self.data)
+        self.time = 0.0
+
+    def step(self, targets) -> None:
+        self.data.ctrl[:] = np.asarray(targets).reshape(-1)
+        mujoco.mj_step(self.model, self.data, self.substeps)
+        self.time += FRAME
+        if self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:   # MuJoCo resets silently
+            raise RuntimeError(f"MuJoCo diverged at t = {self.time:.3f} s (timestep {self.model.opt.timestep})")
+
+    def joint_positions(self) -> torch.Tensor:
+        return torch.as_tensor(self.data.qpos[self.qadr])[None]
+
+    def base_pose(self) -> torch.Tensor:
+        """(1, 7) like Simulator.base_pose: position and quaternion xyzw."""
+        return torch.as_tensor(self.data.qpos[[0, 1, 2, 4, 5, 6, 3]])[None]
+
+
+# --- measuring -----------------------------------------------------------------------------------
+
+@contextmanager
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def walk(engine, robot, frames: int = FRAMES):
+    """The tripod in closed loop from a fresh start: (distance, targets (frames, n), CPU s)."""
+    engine.reset()
+    cpg, gait = PatternGenerator(robot), torch.as_tensor(tripod_gait(robot))[None]
+    start = engine.base_pose()[0, :2].clone()
+    targets = []
+    began = time.process_time()
+    for _ in range(frames):
+        target = cpg(gait, engine.time, engine.joint_positions())
+        engine.step(target)
+        targets.append(target[0])
+    cpu = time.process_time() - began
+    return float((engine.base_pose()[0, :2] - start).norm()), torch.stack(targets).numpy(), cpu
+
+
+def replay(engine, targets: np.ndarray, repeats: int) -> tuple[float, float]:
+    """Best CPU time of `repeats` replays of the targets from a fresh start, and the distance."""
+    best = np.inf
+    for _ in range(repeats):
+        engine.reset()
+        start = engine.base_pose()[0, :2].clone()
+        began = time.process_time()
+        for target in targets:
+            engine.step(target)
+        best = min(best, time.process_time() - began)
+    return best, float((engine.base_pose()[0, :2] - start).norm())
+
+
+def measure(engine, robot, repeats: int = 3) -> dict:
+    """Distance and real-time factors of one engine at one step."""
+    with one_thread():
+        distance, targets, loop_cpu = walk(engine, robot)
+        physics_cpu, replayed = replay(engine, targets, repeats)
+    if abs(replayed - distance) > 1e-6:     # else the timing would not be the walk's
+        raise RuntimeError(f"the replay went {replayed} m, the walk {distance} m")
+    seconds = len(targets) * FRAME
+    return {"distance": distance, "physics": seconds / physics_cpu, "loop": seconds / loop_cpu}
+
+
+def pinocchio_realtime_factor(substep: float, repeats: int = 3) -> float:
+    """Physics-only real-time factor of the pinocchio backend, Mantis tripod, one torch thread."""
+    robot = load_robot()
+    return measure(Simulator(robot, substep=substep), robot, repeats)["physics"]
+
+
+def sweep(make, steps, robot) -> tuple[list[dict], dict]:
+    """Measure each step; choose the largest step such that it and every smaller one stay within
+    TOLERANCE of the smallest step's distance (a diverging step counts as a failure)."""
+    rows = []
+    for step in steps:
+        try:
+            rows.append({"step": step, **measure(make(step), robot)})
+        except (SimulationDiverged, RuntimeError) as err:
+            rows.append({"step": step, "error": f"{type(err).__name__}: {err}"})
+    if "error" in rows[0]:
+        raise RuntimeError(f"the smallest step {steps[0]} s failed: {rows[0]['error']}")
+    reference, chosen = rows[0]["distance"], rows[0]
+    for row in rows:
+        if "error" in row or abs(row["distance"] / reference - 1) > TOLERANCE:
+            break
+        chosen = row
+    return rows, chosen
+
+
+def print_sweep(title: str, rows, chosen) -> None:
+    print(f"\n{title}\n  step s   15 s distance m   vs smallest   physics x RT   loop x RT")
+    reference = rows[0]["distance"]
+    for row in rows:
+        if "error" in row:
+            print(f"  {row['step']:<7g}  {row['error']}")
+            continue
+        mark = "  <- chosen" if row is chosen else ""
+        print(f"  {row['step']:<7g}  {row['distance']:15.3f}   {row['distance'] / reference - 1:+10.2%}"
+              f"   {row['physics']:12.1f}   {row['loop']:9.1f}{mark}")
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.throughput", description=__doc__.split("\n")[0])
+    parser.add_argument("--torch-batches", type=lambda s: tuple(int(b) for b in s.split(",")),
+                        help="also time the torch backend at these batch sizes, e.g. 1,16,256,4096")
+    parser.add_argument("--torch-device", default="cpu")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    robot = load_robot()
+    print(f"Mantis ({robot.path.name}), tripod for {FRAMES} frames ({FRAMES * FRAME:.2f} s), one core; "
+          f"x RT = simulated seconds per CPU second")
+
+    pin_rows, pin = sweep(lambda h: Simulator(robot, substep=h), PINOCCHIO_STEPS, robot)
+    print_sweep("pinocchio backend (semi-implicit Euler, implicit damping)", pin_rows, pin)
+    mj_rows, mj = sweep(lambda h: MujocoWalker(robot, h), MUJOCO_STEPS, robot)
+    print_sweep(f"MuJoCo {mujoco.__version__} (implicitfast, elliptic cones)", mj_rows, mj)
+    print(f"\nat the chosen steps (pinocchio {pin['step']:g} s, MuJoCo {mj['step']:g} s):\n"
+          f"  physics: pinocchio {pin['physics']:.1f} x RT, MuJoCo {mj['physics']:.1f} x RT, "
+          f"ratio {pin['physics'] / mj['physics']:.2f}\n"
+          f"  loop:    pinocchio {pin['loop']:.1f} x RT, MuJoCo {mj['loop']:.1f} x RT, "
+          f"ratio {pin['loop'] / mj['loop']:.2f}")
+
+    if args.torch_batches:
+        try:
+            from benchmarks.torch_throughput import torch_rows
+        except ModuleNotFoundError as err:
+            if err.name != "benchmarks.torch_throughput":
+                raise
+            print("\ntorch backend: benchmarks/torch_throughput.py is not there yet")
+            return
+        print(f"\ntorch backend ({args.torch_device})")
+        for row in torch_rows(robot, batches=args.torch_batches, device=args.torch_device):
+            print("  " + "   ".join(f"{key} {value:.4g}" if isinstance(value, float) else f"{key} {value}"
+                                    for key, value in row.items()))
+
+
+if __name__ == "__main__":
+    main()

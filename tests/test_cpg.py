@@ -1,0 +1,78 @@
+"""The pattern generator of SPEC section 4 against a plain numpy computation."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dynamics import PatternGenerator
+
+
+def expected(robot, gait, t, measured, frequency, rate_limit):
+    phase, amplitude, offset = np.moveaxis(gait, -1, 0)
+    theta = offset + amplitude * np.sin(2 * np.pi * frequency * np.reshape(t, (-1, 1)) + phase)
+    theta = np.clip(theta, measured - rate_limit, measured + rate_limit)
+    return np.clip(theta, robot.lower, robot.upper)
+
+
+def inputs(robot, batch=256, seed=3):
+    """Raw policy-like gait parameters, per-robot times, and measured positions around the
+    range (a leg can be pushed a little past its limits)."""
+    rng = np.random.default_rng(seed)
+    middle, half = robot.middle_configuration(), (robot.upper - robot.lower) / 2
+    gait = np.stack([rng.uniform(-np.pi, np.pi, (batch, robot.n_joints)),
+                     rng.uniform(-1, 1, (batch, robot.n_joints)),
+                     middle + rng.uniform(-1.5, 1.5, (batch, robot.n_joints)) * half], axis=-1)
+    t = rng.uniform(0, 20, batch)
+    measured = middle + rng.uniform(-1.1, 1.1, (batch, robot.n_joints)) * half
+    return gait, t, measured
+
+
+@pytest.mark.parametrize("frequency, rate_limit", [(0.5, math.radians(5)), (1.0, math.radians(5)), (0.7, 0.02)])
+def test_targets_match_numpy(mantis, frequency, rate_limit):
+    gait, t, measured = inputs(mantis)
+    cpg = PatternGenerator(mantis, frequency=frequency, rate_limit=rate_limit)
+    got = cpg(torch.as_tensor(gait), torch.as_tensor(t), torch.as_tensor(measured)).numpy()
+    want = expected(mantis, gait, t, measured, frequency, rate_limit)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    # Every branch is exercised: free targets, rate-clamped ones, and limit-clamped ones.
+    raw = expected(mantis, gait, t, measured, frequency, np.inf)
+    rate_clamped = np.abs(raw - measured) > rate_limit
+    at_limit = (want == mantis.lower) | (want == mantis.upper)
+    assert (~rate_clamped & ~at_limit).any() and (rate_clamped & ~at_limit).any() and at_limit.any()
+
+
+def test_scalar_time_and_frequency(mantis):
+    gait, _, measured = inputs(mantis, batch=8)
+    cpg = PatternGenerator(mantis, frequency=0.5, rate_limit=10.0)
+    now = cpg(torch.as_tensor(gait), 3.25, torch.as_tensor(measured))
+    np.testing.assert_allclose(now.numpy(), expected(mantis, gait, 3.25, measured, 0.5, 10.0), atol=1e-12)
+    # One period (2 s at 0.5 Hz) later the targets repeat; half a period later they do not.
+    later = cpg(torch.as_tensor(gait), 5.25, torch.as_tensor(measured))
+    np.testing.assert_allclose(later.numpy(), now.numpy(), atol=1e-12)
+    assert not torch.allclose(cpg(torch.as_tensor(gait), 4.25, torch.as_tensor(measured)), now)
+
+
+def test_gradient_flows_where_unclamped(mantis):
+    gait, t, measured = inputs(mantis, batch=32)
+    gait = torch.as_tensor(gait).requires_grad_()
+    target = PatternGenerator(mantis)(gait, torch.as_tensor(t), torch.as_tensor(measured))
+    target.sum().backward()
+    raw = expected(mantis, gait.detach().numpy(), t, measured, 0.5, np.inf)
+    free = (np.abs(raw - measured) < math.radians(5)) & (raw > mantis.lower) & (raw < mantis.upper)
+    np.testing.assert_array_equal(gait.grad[..., 2].numpy(), free.astype(float))   # d target / d offset
+
+
+@pytest.mark.parametrize("kwargs", [{"frequency": 0.0}, {"frequency": -1.0}, {"frequency": math.nan},
+                                    {"frequency": math.inf}, {"rate_limit": 0.0}, {"rate_limit": -0.1},
+                                    {"rate_limit": math.nan}])
+def test_bad_parameters_are_refused(mantis, kwargs):
+    with pytest.raises(ValueError, match=next(iter(kwargs)).replace("_", " ")):
+        PatternGenerator(mantis, **kwargs)
+
+
+@pytest.mark.parametrize("shape", [(1, 17, 3), (1, 18, 2), (18,)])
+def test_bad_gait_shape_is_refused(mantis, shape):
+    cpg = PatternGenerator(mantis)
+    with pytest.raises(ValueError, match="gait must have shape"):
+        cpg(torch.zeros(shape, dtype=torch.float64), 0.0, torch.zeros(1, 18, dtype=torch.float64))

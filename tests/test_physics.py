@@ -1,0 +1,154 @@
+"""Whole-robot physics of the pinocchio backend on the Mantis: free fall, standing, friction, walking."""
+import numpy as np
+import pytest
+import torch
+
+from dynamics import FRAME, ContactParams, PatternGenerator, Simulator, tripod_gait
+
+G = 9.81
+
+
+def hold(sim, frames, record=lambda sim: None):
+    """Step with the targets held at mid-range; returns what `record` gives after each frame."""
+    targets = sim.robot.middle_configuration()
+    out = []
+    for _ in range(frames):
+        sim.step(targets)
+        out.append(record(sim))
+    return out
+
+
+def up_z(pose: torch.Tensor) -> torch.Tensor:
+    """z component of the body's up axis from (..., 7) poses with quaternion xyzw."""
+    x, y = pose[..., 3], pose[..., 4]
+    return 1 - 2 * (x * x + y * y)
+
+
+# --- free fall -----------------------------------------------------------------------------------
+
+def fall(robot, substep):
+    """(t, z) of the base over the frames before any foot touches, dropped from 1 m up."""
+    sim = Simulator(robot, substep=substep)
+    sim.reset(height_offset=1.0)
+    z0 = float(sim.base_pose()[0, 2])
+    rows = hold(sim, 25, lambda s: (s.time, float(s.base_pose()[0, 2]),
+                                    (s.foot_positions()[0, :, 2].numpy() - robot.foot_radius).min(),
+                                    float(s.contact_forces().abs().max())))
+    t, z, clearance, force = np.array(rows).T
+    airborne = np.cumprod(clearance > 0).astype(bool)
+    assert not force[airborne].any()
+    return z0, t[airborne], z[airborne]
+
+
+@pytest.mark.parametrize("substep", [0.016, 0.008])
+def test_free_fall_follows_semi_implicit_euler(mantis, substep):
+    z0, t, z = fall(mantis, substep)
+    assert len(t) >= 12                      # 0.45 s to fall 1 m: 14 frames
+    error = (z0 - G * t ** 2 / 2) - z
+    # Semi-implicit Euler under constant gravity lags the exact fall by exactly g h t / 2
+    # (measured to 1e-13 relative): the servos hold the legs, so nothing else moves.
+    np.testing.assert_allclose(error, G * substep * t / 2, rtol=1e-9)
+
+
+def test_free_fall_error_halves_with_the_substep(mantis):
+    z0, t, z = fall(mantis, 0.008)
+    z0_half, t_half, z_half = fall(mantis, 0.004)
+    n = min(len(t), len(t_half))
+    assert z0 == z0_half and np.array_equal(t[:n], t_half[:n])
+    ratio = (z0 - G * t[:n] ** 2 / 2 - z[:n]) / (z0 - G * t[:n] ** 2 / 2 - z_half[:n])
+    np.testing.assert_allclose(ratio, 2.0, rtol=1e-6)
+
+
+# --- standing ------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def standing(mantis):
+    sim = Simulator(mantis)
+    hold(sim, 94)                             # settle for 3 s
+    return sim
+
+
+def test_standing_carries_the_weight(standing, mantis):
+    normal = standing.contact_forces()[0, :, 2].sum().item()
+    # Measured: equal to m g to 1e-14 relative.
+    assert normal == pytest.approx(mantis.mass * G, rel=0.005)
+    depth = mantis.foot_radius - standing.foot_positions()[0, :, 2].numpy()
+    # Measured 1.93 mm per foot (about m g / 6 / stiffness).
+    assert np.all((depth > 0) & (depth < 0.01))
+
+
+def test_standing_stays_put(standing):
+    start = standing.base_pose()[0, :3].clone()
+    path = torch.stack(hold(standing, 313, lambda s: s.base_pose()[0, :3].clone()))   # 10 s
+    # Measured: under 1e-15 m.
+    assert (path - start).abs().max().item() < 1e-3
+
+
+# --- friction ------------------------------------------------------------------------------------
+
+MU = 1.0
+
+
+def push(robot, ratio, seconds=2.5):
+    """Standing robot pushed along x with ratio mu m g from t = 0; (t, x) of the base."""
+    sim = Simulator(robot, contact=ContactParams(friction=MU))
+    hold(sim, 31)                             # settle for 1 s
+    start = sim.time
+    sim.apply_base_force([ratio * MU * robot.mass * G, 0.0, 0.0])
+    x = hold(sim, int(round(seconds / FRAME)), lambda s: (s.time - start, float(s.base_pose()[0, 0])))
+    return np.array(x).T
+
+
+@pytest.mark.parametrize("ratio", [0.5, 0.9])
+def test_friction_holds_below_the_cone(mantis, ratio):
+    t, x = push(mantis, ratio)
+    # Legs and tangential contact springs first yield elastically (measured by 0.5 s: 6.4 mm
+    # at 0.5 mu m g, 15.6 mm at 0.9); after that the feet hold: measured creep over the next
+    # 2 s 0.03 mm (0.5) and 0.04 mm (0.9).
+    settled = x[t >= 0.5]
+    assert len(settled) >= 62 and np.ptp(settled) < 1e-3
+
+
+@pytest.mark.parametrize("ratio", [1.1, 1.5])
+def test_friction_slides_above_the_cone(mantis, ratio):
+    t, x = push(mantis, ratio)
+    later = t >= 0.5
+    acceleration = 2 * np.polyfit(t[later], x[later], 2)[0]
+    # Measured 0.995 vs 0.981 (1.1) and 4.919 vs 4.905 m/s^2 (1.5).
+    assert acceleration == pytest.approx((ratio - 1) * MU * G, rel=0.05)
+
+
+# --- walking -------------------------------------------------------------------------------------
+
+def tripod_walk(robot, substep=0.016, friction=12.0, frames=470):
+    """Hand-set tripod for one evaluation (15.04 s): horizontal distance, lowest up-axis z."""
+    sim = Simulator(robot, substep=substep, contact=ContactParams(friction=friction))
+    cpg, gait = PatternGenerator(robot), torch.as_tensor(tripod_gait(robot))[None]
+    start, lowest = sim.base_pose()[0, :2].clone(), 1.0
+    for _ in range(frames):
+        sim.step(cpg(gait, sim.time, sim.joint_positions()))
+        lowest = min(lowest, up_z(sim.base_pose()[0]).item())
+    return (sim.base_pose()[0, :2] - start).norm().item(), lowest
+
+
+@pytest.fixture(scope="module")
+def walk(mantis):
+    return tripod_walk(mantis)
+
+
+def test_tripod_walks(walk):
+    distance, lowest = walk
+    # Measured 12.10 m, up axis never below 0.9998.
+    assert distance > 1.0 and lowest > 0.9
+
+
+def test_tripod_distance_converges_in_the_substep(mantis, walk):
+    half, lowest = tripod_walk(mantis, substep=0.008)
+    # Measured 12.10 m at 0.016 s, 12.14 m at 0.008 s (0.3 %).
+    assert half == pytest.approx(walk[0], rel=0.05) and lowest > 0.9
+
+
+def test_tripod_needs_friction(mantis, walk):
+    distance, _ = tripod_walk(mantis, friction=0.0)
+    # Measured 0.003 m: the feet slide under the body, which only rocks.
+    assert distance < walk[0] / 10
