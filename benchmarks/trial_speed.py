@@ -1,0 +1,83 @@
+"""Where a trial's time goes: evaluations per second per core, and the share of a control
+frame's wall time in physics, in SCOPE and the policy, and in the pattern generator and
+bookkeeping. `python -m benchmarks.trial_speed [--arms scope-6x9 sum] [--evaluations N]`."""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import torch
+
+from evolution import trial as trial_module
+from evolution.trial import TrialConfig
+
+
+class _Timed:
+    """Wraps a callable and adds its wall time to a bucket."""
+
+    def __init__(self, fn, bucket: str, totals: dict):
+        self.fn, self.bucket, self.totals = fn, bucket, totals
+
+    def __call__(self, *args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return self.fn(*args, **kwargs)
+        finally:
+            self.totals[self.bucket] += time.perf_counter() - start
+
+    def __getattr__(self, name):
+        return getattr(self.fn, name)
+
+
+def measure(arm: str, evaluations: int, preset: str = "reference") -> dict:
+    totals: dict = defaultdict(float)
+    original = trial_module._Batch.__init__
+
+    def instrumented(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        self.sim.step = _Timed(self.sim.step, "physics", totals)
+        self.controller.policy = _Timed(self.controller.policy, "policy", totals)
+        self.controller.cpg = _Timed(self.controller.cpg, "cpg", totals)
+        self._count_stability = _Timed(self._count_stability, "stability", totals)
+
+    population = max(5, evaluations - 2 * ((evaluations - 5) // 2))
+    generations = (evaluations - population) // 2
+    trial_module._Batch.__init__ = instrumented
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            start = time.perf_counter()
+            trial_module.run_trial(TrialConfig(arm=arm, preset=preset, population=population,
+                                               generations=generations, checkpoint_every=10**6), Path(out))
+            wall = time.perf_counter() - start
+    finally:
+        trial_module._Batch.__init__ = original
+    n = population + 2 * generations
+    frames = n * 470
+    shares = {k: v / wall for k, v in totals.items()}
+    shares["bookkeeping"] = 1 - sum(shares.values())
+    return {"arm": arm, "evaluations": n, "wall": wall, "evaluations_per_s": n / wall,
+            "us_per_frame": 1e6 * wall / frames, "shares": shares}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.trial_speed", description=__doc__.splitlines()[0])
+    p.add_argument("--arms", nargs="+", default=["scope-6x9", "sum"])
+    p.add_argument("--evaluations", type=int, default=20)
+    p.add_argument("--preset", default="reference")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)  # one core, as the study's workers run
+    print(f"one core, preset {args.preset}, {args.evaluations} evaluations of 470 frames per arm")
+    print(f"{'arm':<12} {'eval/s':>7} {'us/frame':>9} {'physics':>8} {'policy':>7} {'cpg':>6} {'stability':>9} {'other':>6}")
+    for arm in args.arms:
+        r = measure(arm, args.evaluations, args.preset)
+        s = r["shares"]
+        print(f"{arm:<12} {r['evaluations_per_s']:7.2f} {r['us_per_frame']:9.0f} {s['physics']:8.1%} "
+              f"{s['policy']:7.1%} {s['cpg']:6.1%} {s['stability']:9.1%} {s['bookkeeping']:6.1%}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
