@@ -19,6 +19,12 @@ from .servo import ServoParams, limit_torques, servo_torques, stop_torques
 ACTIVE_SET_PASSES = 4
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+REFINE = 4            # substeps per substep when a frame is redone
+SUSPECT_SPEED = 50.0  # m/s or rad/s: five times the motors' top speed; a frame that ends faster is redone
+
+
+def _sane(q: np.ndarray, v: np.ndarray) -> bool:
+    return bool(np.all(np.isfinite(q)) and np.all(np.abs(v) < SUSPECT_SPEED))
 
 
 class PinocchioBackend:
@@ -49,9 +55,21 @@ class PinocchioBackend:
 
     # --- physics -------------------------------------------------------------------------
     def step_frame(self, targets: np.ndarray, substeps: int) -> None:
+        """One control frame. A robot whose state runs away within it (a rare violent
+        configuration of an evolved gait) redoes the frame from its start with substeps
+        REFINE times finer. Returns which robots were redone. A state that still runs away is
+        left as it is, and the simulator raises."""
+        refined = np.zeros(self.batch, dtype=bool)
         for b in range(self.batch):
+            start = (self.q[b].copy(), self.v[b].copy(), self.anchor[b].copy(), self.touching[b].copy())
             for _ in range(substeps):
-                self.substep(b, targets[b])
+                self.substep(b, targets[b], self.h)
+            if not _sane(self.q[b], self.v[b]):
+                self.q[b], self.v[b], self.anchor[b], self.touching[b] = start
+                for _ in range(substeps * REFINE):
+                    self.substep(b, targets[b], self.h / REFINE)
+                refined[b] = True
+        return refined
 
     def foot_positions_all(self) -> np.ndarray:
         out = []
@@ -60,8 +78,8 @@ class PinocchioBackend:
             out.append([data.oMf[f].translation for f in self.robot.foot_frames])
         return np.array(out)
 
-    def substep(self, b: int, target: np.ndarray) -> None:
-        model, data, robot, h = self.model, self.datas[b], self.robot, self.h
+    def substep(self, b: int, target: np.ndarray, h: float) -> None:
+        model, data, robot = self.model, self.datas[b], self.robot
         q, v = self.q[b], self.v[b]
         pin.computeAllTerms(model, data, q, v)
         pin.updateFramePlacements(model, data)

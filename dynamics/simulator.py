@@ -51,7 +51,7 @@ class Simulator:
         self._backend = _backend(backend)(robot, self.batch, self.contact, self.servo, substep, **kwargs)
         self.dtype = dtype or torch.float64
         self.device = torch.device(device or "cpu")
-        self.time = 0.0
+        self.refined_frames = np.zeros(self.batch, dtype=np.int64)  # frames redone with finer substeps
         self.reset()
 
     # --- setup ---------------------------------------------------------------------------
@@ -77,6 +77,7 @@ class Simulator:
             "anchor": np.zeros((self.batch, nf, 2)), "touching": np.zeros((self.batch, nf), bool),
             "base_force": np.zeros((self.batch, 3)), "last_force": np.zeros((self.batch, nf, 3))})
         self.time = 0.0
+        self.refined_frames[:] = 0
 
     # --- stepping ------------------------------------------------------------------------
     def _batched(self, value, width: int, what: str) -> np.ndarray:
@@ -96,7 +97,9 @@ class Simulator:
             self._backend.step_frame(targets, self.substeps)  # stays on the device, differentiable
         else:
             targets = self._batched(targets, self.robot.n_joints, "targets")
-            self._backend.step_frame(targets, self.substeps)
+            refined = self._backend.step_frame(targets, self.substeps)
+            if refined is not None:
+                self.refined_frames += refined
             self._check()
         self.time += self.frame
 
@@ -140,9 +143,11 @@ class Simulator:
     def state_dict(self) -> dict:
         state = {k: self._out(v) for k, v in self._backend.state().items()}
         state["time"] = torch.tensor(self.time, dtype=torch.float64)
+        state["refined_frames"] = torch.as_tensor(self.refined_frames.copy())
         return state
 
     def load_state_dict(self, state: dict) -> None:
         self.time = float(state["time"])
+        self.refined_frames = np.asarray(state.get("refined_frames", np.zeros(self.batch)), dtype=np.int64).copy()
         self._backend.set_state({k: (v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else v)
-                                 for k, v in state.items() if k != "time"})
+                                 for k, v in state.items() if k not in ("time", "refined_frames")})

@@ -265,6 +265,7 @@ class _Batch:
         result = {"final_best": float(self.best_distance[b]), "best_fitness": float(ga.best_fitness[0]),
                   "evaluations": self.done, "generations": self.cfg.generations,
                   "wall_seconds": self.wall, "seconds_per_evaluation": self.wall / max(self.done, 1) / len(self.gas),
+                  "refined_frames": int(self.sim.refined_frames[b]),
                   "arm": self.cfg.arm, "trial": self.configs[b].trial, "seed": self.configs[b].seed,
                   "config": self.configs[b].to_dict()}
         write_json(d / "result.json", result)

@@ -152,3 +152,21 @@ def test_tripod_needs_friction(mantis, walk):
     distance, _ = tripod_walk(mantis, friction=0.0)
     # Measured 0.003 m: the feet slide under the body, which only rocks.
     assert distance < walk[0] / 10
+
+
+def test_a_runaway_frame_is_redone_with_finer_substeps(mantis, monkeypatch):
+    """A frame that ends faster than SUSPECT_SPEED is recomputed from its start at h / 4: the
+    result is exactly the frame stepped at h / 4 (without a check), and the simulator counts it."""
+    import dynamics.pinocchio_backend as backend
+
+    coarse, fine = Simulator(mantis, substep=0.032), Simulator(mantis, substep=0.032 / backend.REFINE)
+    state = coarse.state_dict()
+    state["v"][0, 6:] = 3 * backend.SUSPECT_SPEED      # every joint flung far past the motors' speed
+    coarse.load_state_dict(state)
+    coarse.step(mantis.middle_configuration())
+    monkeypatch.setattr(backend, "SUSPECT_SPEED", float("inf"))
+    fine.load_state_dict(state)
+    fine.step(mantis.middle_configuration())
+    assert coarse.refined_frames.tolist() == [1] and fine.refined_frames.tolist() == [0]
+    assert torch.equal(coarse.base_pose(), fine.base_pose())
+    assert torch.equal(coarse.joint_positions(), fine.joint_positions())
