@@ -1,0 +1,243 @@
+"""The ablation study: run every arm x setting x trial, then tables, statistics, figures, report.
+
+    python -m benchmarks.ablate                          # the quick preset, into runs/ablate-quick
+    python -m benchmarks.ablate --preset reference --ray auto --out /shared/ref
+    python -m benchmarks.ablate --config study.toml --trials 8 --workers 2
+    python -m benchmarks.ablate --config study.toml --check    # validate only
+
+Rerunning into the same --out skips finished trials and resumes the others from their
+checkpoints. Output: trials/ (per-trial logs), results.csv (one row per trial), stats.csv
+(every arm against every baseline), the figures, report.md, study.toml and manifest.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from benchmarks import stats
+from benchmarks.study import PRESETS, StudyError, Trial, load_study, read_toml
+from scope.arms import parse_arm
+
+__all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "results_row", "stats_rows", "main"]
+
+TIMING_COLUMNS = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")  # vary by run
+RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial", "seed", "preset",
+                  "generations", "population", "sensor_noise", "backend", "final_best",
+                  "best_fitness", "evaluations", *TIMING_COLUMNS, "dir")
+STATS_COLUMNS = ("setting", "arm", "baseline", "n_arm", "n_baseline", "median_arm", "median_baseline",
+                 "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high")
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write via a temporary file and os.replace, so a kill never leaves half a file."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_csv(path: Path, columns, rows) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, columns, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)  # floats as repr: the numbers read back exactly
+    write_atomic(path, buffer.getvalue())
+
+
+def results_row(task: Trial, result: dict, out: Path, cpu=None) -> dict:
+    """The results-table row of a finished trial; cpu: its CPU seconds per evaluation, where
+    this invocation did not run it (from the previous table)."""
+    arm, c = parse_arm(task.config.arm), task.config
+    return {
+        "setting": task.setting, "arm": c.arm, "kind": arm.kind,
+        "keep": f"{arm.keep[0]}x{arm.keep[1]}" if arm.keep else "",
+        "sparsity": arm.sparsity if arm.kind == "scope" else "", "dense": arm.dense,
+        "trial": c.trial, "seed": c.seed, "preset": c.preset, "generations": c.generations,
+        "population": c.population, "sensor_noise": c.sensor_noise, "backend": c.backend,
+        **{k: result[k] for k in ("final_best", "best_fitness", "evaluations", *TIMING_COLUMNS[:2])},
+        "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or cpu or "",
+        "dir": task.out.relative_to(out).as_posix(),
+    }
+
+
+def stats_rows(rows: list, seed: int = 0) -> list:
+    """stats.compare of final_best per setting (arms in table order against its baselines),
+    with Holm's correction across every comparison of the study."""
+    out = []
+    for setting in dict.fromkeys(r["setting"] for r in rows):
+        arms = {}
+        for r in rows:
+            if r["setting"] == setting:
+                arms.setdefault(r["arm"], []).append(float(r["final_best"]))
+        baselines = [a for a in arms if parse_arm(a).kind != "scope"]
+        if baselines and len(baselines) < len(arms):
+            out += [{"setting": setting, **row} for row in stats.compare(arms, baselines, seed=seed)]
+    if out:
+        for row, p in zip(out, stats.holm([row["p"] for row in out])):
+            row["p_holm"] = float(p)
+    return out
+
+
+def _manifest(study, args, argv, wall: dict) -> dict:
+    from evolution.files import versions
+
+    extra = {}
+    for module in ("matplotlib", "tqdm", "ray", "PIL"):
+        try:
+            extra[module] = __import__(module).__version__
+        except ImportError:
+            extra[module] = None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                                cwd=Path(__file__).resolve().parent).stdout.strip() or None
+    except OSError:
+        commit = None
+    return {"study": study.to_dict(), "seed": study.seed, "command": [sys.executable, "-m", "benchmarks.ablate", *argv],
+            "execution": {"ray": args.ray, "workers": args.workers or os.cpu_count()},
+            "versions": versions() | extra, "git_commit": commit, "host": platform.node(),
+            "cpu_count": os.cpu_count(), **wall}
+
+
+def _check_same_study(out: Path, study) -> None:
+    """A rerun into the same --out must not reuse trials run under other settings."""
+    previous = out / "study.toml"
+    if not previous.exists():
+        return
+    old, _ = read_toml(previous)
+    new = study.to_dict()
+    differ = [k for k in ("seed",) if old.get(k) != new[k]]
+    differ += [f"settings.{k}" for k, v in new["settings"].items() if old.get("settings", {}).get(k) != v]
+    if differ:
+        raise StudyError(f"{previous}: {out} holds a study with other {', '.join(differ)}; "
+                         "use another --out (arms and trials may change between reruns, settings not)")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.ablate", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="\n".join(__doc__.splitlines()[1:]))
+    p.add_argument("--preset", choices=list(PRESETS), help="study preset (default: the file's extends, else quick)")
+    p.add_argument("--config", type=Path, help="study file (TOML); see benchmarks/study.py")
+    p.add_argument("--out", type=Path, help="output directory (default runs/ablate-NAME)")
+    p.add_argument("--trials", type=int, help="trials per arm and setting")
+    p.add_argument("--arms", help="comma-separated arms, e.g. scope-6x9,scope-6x9-p50,first54")
+    p.add_argument("--generations", type=int)
+    p.add_argument("--population", type=int)
+    p.add_argument("--seed", type=int, help="study seed")
+    p.add_argument("--sensor-noise", help="std (rad) of noise on joint readings; a comma list is a grid axis")
+    p.add_argument("--trial-preset", choices=("reference", "paper"), help="protocol of SPEC section 8")
+    p.add_argument("--backend", choices=("pinocchio", "torch"))
+    p.add_argument("--robot", type=Path, help="URDF of a legged robot")
+    p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster: its address, or auto")
+    p.add_argument("--check", action="store_true", help="validate the study, print it, run nothing")
+    p.add_argument("--no-report", action="store_true", help="trials, results.csv and stats.csv only")
+    return p
+
+
+def _overrides(args, parser) -> dict:
+    o = {}
+    for key in ("trials", "seed"):
+        if getattr(args, key) is not None:
+            o[key] = (getattr(args, key), f"--{key}")
+    if args.arms is not None:
+        o["arms"] = ([a.strip() for a in args.arms.split(",") if a.strip()], "--arms")
+    for key, flag, value in (("generations", "--generations", args.generations),
+                             ("population", "--population", args.population),
+                             ("preset", "--trial-preset", args.trial_preset),
+                             ("backend", "--backend", args.backend),
+                             ("robot", "--robot", args.robot and str(args.robot.resolve()))):
+        if value is not None:
+            o[f"settings.{key}"] = (value, flag)
+    if args.sensor_noise is not None:
+        try:
+            noise = [float(v) for v in args.sensor_noise.split(",")]
+        except ValueError:
+            parser.error(f"--sensor-noise: expected numbers separated by commas, got {args.sensor_noise!r}")
+        o["settings.sensor_noise"] = (noise if len(noise) > 1 else noise[0], "--sensor-noise")
+    return o
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.workers is not None and args.workers < 1:
+        parser.error(f"--workers must be at least 1, got {args.workers}")
+    started = time.time()
+    try:
+        study = load_study(args.preset, args.config, _overrides(args, parser))
+        out = (args.out or Path("runs") / f"ablate-{study.name}").resolve()
+        _check_same_study(out, study)
+    except StudyError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    tasks = study.tasks(out)
+    print(f"study {study.name}: {len(study.arms)} arm(s) x {len(study.grid())} setting(s) x {study.trials} "
+          f"trial(s) = {len(tasks)} trials, {sum(t.evaluations for t in tasks)} evaluations -> {out}")
+    if args.check:
+        print(study.to_toml(), end="")
+        return 0
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(out / "study.toml", study.to_toml())
+
+    from benchmarks.execute import execute
+
+    rows = [None] * len(tasks)
+    before = {}  # dir -> CPU cost per evaluation, of trials that an earlier invocation ran
+    if (out / "results.csv").exists():
+        with (out / "results.csv").open(newline="") as f:
+            before = {r["dir"]: r.get("cpu_seconds_per_evaluation") for r in csv.DictReader(f)}
+
+    def on_result(i, result):
+        if not isinstance(result, BaseException):
+            rows[i] = results_row(tasks[i], result, out, before.get(tasks[i].out.relative_to(out).as_posix()))
+            write_csv(out / "results.csv", RESULT_COLUMNS, [r for r in rows if r is not None])
+
+    skipped = sum((t.out / "result.json").exists() for t in tasks)
+    ran = time.time()
+    try:
+        results = execute(tasks, args.workers, args.ray, on_result)
+    except KeyboardInterrupt:
+        print(f"interrupted; rerun the same command to resume into {out}", file=sys.stderr)
+        return 130
+    wall = {"started": started, "execution_seconds": time.time() - ran, "skipped": skipped,
+            "load_average": os.getloadavg()}
+    table = [r for r in rows if r is not None]
+    write_csv(out / "results.csv", RESULT_COLUMNS, table)
+    comparisons = stats_rows(table, study.seed) if table else []
+    write_csv(out / "stats.csv", STATS_COLUMNS, comparisons)
+    failed = [t for t, r in zip(tasks, results) if isinstance(r, BaseException)]
+    if table and not args.no_report:
+        from benchmarks.report import write_report
+
+        where = f"Ray ({args.ray})" if args.ray else f"{args.workers or os.cpu_count()} local worker(s)"
+        command = " ".join(["python -m benchmarks.ablate", *argv])
+        write_report(out, study, tasks, table, comparisons, wall | {"command": command, "where": where})
+        print(f"report: {out / 'report.md'}")
+    wall["wall_seconds"] = time.time() - started
+    write_atomic(out / "manifest.json", json.dumps(_manifest(study, args, argv, wall), indent=2) + "\n")
+    if failed:
+        print(f"{len(failed)} trial(s) failed; rerun the same command to retry them:", file=sys.stderr)
+        for t in failed:
+            print(f"  {t.out}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,134 @@
+"""The study's figures (PNG, matplotlib): curves, the keep x sparsity heatmap, DCT heatmaps.
+
+Plotting only: the numbers come from benchmarks.stats and the results table. Every figure has
+a fixed size in inches at DPI (no tight bounding box), so its pixel size is known in advance:
+pixel_size(name, panels).
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; no display needed
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from matplotlib import patheffects  # noqa: E402
+from matplotlib.colors import LogNorm  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
+
+from benchmarks import stats  # noqa: E402
+
+__all__ = ["DPI", "SIZES", "pixel_size", "curves", "heatmap", "dct_heatmaps"]
+
+DPI = 100
+SIZES = {"curves": (13.0, 4.8), "heatmap": (5.5, 4.5), "dct": (13.0, 4.2)}  # inches; heatmap per panel
+WEBOTS_LABEL = "Webots (authors), different simulator"
+
+
+def pixel_size(name: str, panels: int = 1) -> tuple:
+    """(width, height) in pixels of figure `name`; `panels` multiplies the heatmap's width."""
+    w, h = SIZES[name]
+    return round(w * (panels if name == "heatmap" else 1) * DPI), round(h * DPI)
+
+
+def _save(fig, path) -> None:
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
+def curves(curves_by_setting: dict, webots, path) -> None:
+    """Mean best-so-far per generation with 95 % bands (the paper's Figure 3), per arm.
+
+    curves_by_setting: setting label -> arm -> (runs, generations + 1) best-so-far array.
+    Settings share the left panel (one line style each); webots (benchmarks.reference
+    mean_curves, or None) gets the right panel of its own: another simulator, other scale.
+    """
+    fig, (ours, theirs) = plt.subplots(1, 2, figsize=SIZES["curves"], layout="constrained")
+    arms = list(dict.fromkeys(a for by_arm in curves_by_setting.values() for a in by_arm))
+    colours = dict(zip(arms, plt.cm.tab10(np.arange(len(arms)) % 10)))
+    styles = ["-", "--", ":", "-."]
+    for k, (setting, by_arm) in enumerate(curves_by_setting.items()):
+        for arm, runs in by_arm.items():
+            runs = np.asarray(runs, dtype=float)
+            generation = np.arange(runs.shape[1])
+            label = f"{arm} ({setting}, n={len(runs)})" if setting else f"{arm} (n={len(runs)})"
+            if len(runs) >= 2:
+                mean, low, high = stats.mean_curve_band(runs)
+                ours.fill_between(generation, low, high, color=colours[arm], alpha=0.15, linewidth=0)
+            else:
+                mean = runs[0]
+            ours.plot(generation, mean, styles[k % len(styles)], color=colours[arm], label=label)
+    ours.set(title="This simulator: mean best-so-far, 95 % band", xlabel="generation",
+             ylabel="best distance so far (m)")
+    ours.legend(fontsize="small")
+    if webots is not None:
+        for arm, colour in (("scope", "tab:blue"), ("baseline", "tab:red")):
+            theirs.plot(webots["generation"], webots[f"{arm}_mean_best_so_far"], color=colour,
+                        label=f"{arm} (mean of 500 runs)")
+        theirs.legend(fontsize="small")
+    else:
+        theirs.text(0.5, 0.5, "authors' mean curves not found", ha="center", va="center",
+                    transform=theirs.transAxes)
+    theirs.set(title=WEBOTS_LABEL, xlabel="generation", ylabel="best distance so far (m)")
+    _save(fig, path)
+
+
+def heatmap(medians_by_setting: dict, path) -> None:
+    """Median final best over keep (rows) x sparsity (columns), one panel per setting.
+
+    medians_by_setting: setting label -> {(keep label, sparsity): median}. An empty dict
+    draws a panel that says the study has no scope arms.
+    """
+    panels = max(1, len(medians_by_setting))
+    w, h = SIZES["heatmap"]
+    fig, axes = plt.subplots(1, panels, figsize=(w * panels, h), layout="constrained", squeeze=False)
+    for ax, (setting, medians) in zip(axes[0], medians_by_setting.items() or [("", {})]):
+        if not medians:
+            ax.text(0.5, 0.5, "no scope arms in this study", ha="center", va="center", transform=ax.transAxes)
+            ax.set_axis_off()
+            continue
+        keeps = list(dict.fromkeys(k for k, _ in medians))
+        sparsities = sorted({p for _, p in medians})
+        grid = np.full((len(keeps), len(sparsities)), np.nan)
+        for (keep, p), value in medians.items():
+            grid[keeps.index(keep), sparsities.index(p)] = value
+        image = ax.imshow(grid, cmap="viridis", aspect="auto")
+        for (i, j), value in np.ndenumerate(grid):
+            if np.isfinite(value):
+                ax.text(j, i, f"{value:.2f}", ha="center", va="center", color="w",
+                        path_effects=[patheffects.withStroke(linewidth=2, foreground="k")])
+        ax.set_xticks(range(len(sparsities)), [f"p{p:g}" for p in sparsities])
+        ax.set_yticks(range(len(keeps)), keeps)
+        ax.set(xlabel="sparsity percentile", ylabel="keep (k1 x k2)",
+               title=f"median final best (m){' — ' + setting if setting else ''}")
+        fig.colorbar(image, ax=ax, label="m")
+    _save(fig, path)
+
+
+def dct_heatmaps(history, keep: tuple, path, title: str = "") -> None:
+    """|DCT-II| of a pose history at full size and truncated to keep (the paper's Figure 2)."""
+    from scope import dct2
+
+    coefficients = dct2(torch.as_tensor(np.asarray(history), dtype=torch.float64)).abs().numpy()
+    k1, k2 = keep
+    block = coefficients[:k1, :k2]
+    top = coefficients.max()
+    # Log colours: the energy sits in a few low frequencies, the rest spans decades.
+    norm = LogNorm(vmin=max(top * 1e-6, np.finfo(float).tiny), vmax=max(top, np.finfo(float).tiny))
+    fig, (full, kept) = plt.subplots(1, 2, figsize=SIZES["dct"], layout="constrained",
+                                     gridspec_kw={"width_ratios": [3, 1]})
+    m, n = coefficients.shape
+    floor = norm.vmin  # zeros (empty history slots, exact cancellations) at the bottom colour
+    image = full.imshow(np.maximum(coefficients, floor), norm=norm, cmap="magma", aspect="auto",
+                        interpolation="nearest")
+    full.add_patch(plt.Rectangle((-0.5, -0.5), k2, k1, fill=False, edgecolor="cyan", linewidth=1.5))
+    full.set(title=f"|C| = |DCT2(M)|, full {m} x {n}{title}", xlabel="frequency along the history (k2)",
+             ylabel="frequency across legs (k1)")
+    kept.imshow(np.maximum(block, floor), norm=norm, cmap="magma", aspect="auto", interpolation="nearest")
+    kept.set(title=f"kept block {k1} x {k2}", xlabel="k2", ylabel="k1")
+    for axis in (full.xaxis, full.yaxis, kept.xaxis, kept.yaxis):
+        axis.set_major_locator(MaxNLocator(integer=True))  # coefficients sit at whole indices
+    fig.colorbar(image, ax=[full, kept], label="|coefficient|")
+    _save(fig, path)

@@ -1,0 +1,230 @@
+"""report.md of a study: configuration, results, statistics, figures, timing and estimates.
+
+The figures are drawn here from the trials' files: the best-so-far curves from each log.csv,
+the heatmap from the results table, and the DCT heatmaps and the walk from a replay of the
+best individual of the study (evolution.replay), long enough to fill its pose history.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks import plots, reference
+from benchmarks.study import PRESETS
+
+__all__ = ["FIGURES", "shared_dir", "estimates", "write_report"]
+
+FIGURES = {  # file -> caption (the report names each file beside its image)
+    "curves.png": "Mean best-so-far distance per generation over the trials of each arm, with 95 % "
+                  "bands (Student t over trials; the paper's Figure 3). Right: the authors' mean curves "
+                  "over their 500 runs per arm, from Webots, a different simulator: compare shapes, not values.",
+    "heatmap.png": "Median final best distance over keep (k1 x k2) and sparsity percentile, scope arms only.",
+    "dct.png": "|DCT-II| of a real recorded pose history (the best individual's replay) at full size "
+               "and the kept top-left block (the paper's Figure 2); log colour scale.",
+    "walk.gif": "The best individual of the study walking (replayed from a fresh start), a 3-D stick "
+                "figure from the recorded base pose and joint angles.",
+}
+
+
+def shared_dir() -> Path:
+    """The project's shared folder: $SCOPE_SHARED, else ../shared beside the repository."""
+    return Path(os.environ.get("SCOPE_SHARED") or Path(__file__).resolve().parents[2] / "shared")
+
+
+def _webots_curves():
+    path = shared_dir() / "reference" / "webots-mean-curves.csv"
+    return (reference.mean_curves(path), path) if path.exists() else (None, path)
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 2 * 3600:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 3 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
+
+
+def estimates(seconds_per_evaluation: float, preset: str = "reference") -> dict:
+    """Wall-time estimates of a study preset from a measured cost per evaluation (one core).
+
+    Trials are indivisible chains of evaluations (one robot, never reset), so a pool of W
+    cores runs ceil(trials / W) rounds of one trial each; a GPU steps all trials in lockstep,
+    so its wall time is one trial's chain at the cost of one batched step.
+    """
+    p = PRESETS[preset]
+    trials = len(p["arms"]) * p["trials"]
+    chain = p["settings"]["population"] + 2 * p["settings"]["generations"]
+    c = seconds_per_evaluation
+    return {"trials": trials, "evaluations_per_trial": chain, "evaluations": trials * chain,
+            "two_cores": math.ceil(trials / 2) * chain * c, "ray_64": math.ceil(trials / 64) * chain * c,
+            "gpu_batched": chain * c}
+
+
+def _table(header, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _num(x, digits=3) -> str:
+    return f"{float(x):.{digits}g}"
+
+
+# --- figures ---------------------------------------------------------------------------------
+def _curves(out: Path, table: list) -> dict:
+    by_setting = {}
+    for row in table:
+        log = reference.read_log(out / row["dir"] / "log.csv")
+        by_setting.setdefault(row["setting"], {}).setdefault(row["arm"], []).append(reference.best_so_far(log))
+    return by_setting
+
+
+def _medians(table: list) -> dict:
+    by_setting = {}
+    for row in table:
+        cell = by_setting.setdefault(row["setting"], {})
+        if row["kind"] == "scope":
+            keep = row["keep"] + ("-dense" if row["dense"] else "")
+            cell.setdefault((keep, float(row["sparsity"])), []).append(float(row["final_best"]))
+    return {s: {k: float(np.median(v)) for k, v in cells.items()} for s, cells in by_setting.items()}
+
+
+def _replay_best(out: Path, tasks: list, table: list) -> tuple:
+    """The study's best trial replayed: (task, row, recording, robot, keep, evaluation seconds)."""
+    from dynamics import FRAME, load_robot
+    from evolution.controller import HISTORY_LENGTH
+    from evolution.presets import get_preset
+    from evolution.replay import replay
+    from scope.arms import parse_arm
+
+    best = max(table, key=lambda r: float(r["final_best"]))
+    task = next(t for t in tasks if t.out == out / best["dir"])
+    with np.load(task.out / "best.npz", allow_pickle=False) as saved:
+        genome = saved["genome"]
+    preset = get_preset(task.config.preset)
+    fill = HISTORY_LENGTH * (1 if preset.push_every_frame else preset.subepisode_frames)
+    evaluation = preset.evaluation_frames * FRAME
+    recording = replay(task.config, genome, max(preset.evaluation_frames, fill) * FRAME)
+    scope_arms = [parse_arm(r["arm"]) for r in sorted(table, key=lambda r: -float(r["final_best"]))
+                  if r["kind"] == "scope"]
+    m, n = np.shape(recording["history"])
+    keep = scope_arms[0].keep if scope_arms else (min(6, m), min(9, n))
+    return task, best, recording, load_robot(task.config.robot), keep, evaluation
+
+
+# --- the report ------------------------------------------------------------------------------
+def write_report(out: Path, study, tasks: list, table: list, comparisons: list, info: dict) -> None:
+    """Draw the figures into `out` and write out/report.md.
+
+    table: the results rows (finished trials); comparisons: the rows of stats.csv; info: command, started (time.time()),
+    execution_seconds, skipped (trials found finished), where (workers or Ray), load_average.
+    """
+    from benchmarks.animation import walk_gif
+
+    webots, webots_path = _webots_curves()
+    plots.curves(_curves(out, table), webots, out / "curves.png")
+    medians = _medians(table)
+    plots.heatmap(medians, out / "heatmap.png")
+    task, best, recording, robot, keep, evaluation = _replay_best(out, tasks, table)
+    label = f"{best['arm']} trial {best['trial']}"
+    plots.dct_heatmaps(recording["history"], keep, out / "dct.png", f" ({label}, t = {recording['times'][-1]:.0f} s)")
+    walk_gif(robot, recording, out / "walk.gif", seconds=evaluation, title=f"{label}: ")
+    times, base = np.asarray(recording["times"]), np.asarray(recording["base_pose"])
+    end = min(int(np.searchsorted(times, times[0] + evaluation, "right")), len(times)) - 1
+    shown = float(np.linalg.norm(base[end, :2] - base[0, :2]))
+
+    walls = np.array([float(r["seconds_per_evaluation"]) for r in table])
+    cpus = np.array([float(r["cpu_seconds_per_evaluation"]) for r in table if r["cpu_seconds_per_evaluation"]])
+    # CPU time is what a dedicated core would take; wall time also counts others' load.
+    costs, basis = (cpus, "CPU") if cpus.size else (walls, "wall")
+    c = float(np.median(costs))
+    est = estimates(c)
+    s = study.to_dict()["settings"]
+    md = [f"# SCOPE ablation study `{study.name}`", ""]
+    if study.smoke:
+        md += [f"> **Smoke-scale study, too small for conclusions.** {study.trials} trials per arm and "
+               f"{s['generations']} generations (population {s['population']}) check that every part of "
+               f"the pipeline runs; the published scale is {PRESETS['reference']['trials']} trials per arm "
+               f"and {PRESETS['reference']['settings']['generations']:,} generations "
+               "(`--preset reference` or `--preset paper`).", ""]
+    md += ["## Configuration", "",
+           _table(("", "value"), [
+               ("arms", ", ".join(f"`{a}`" for a in study.arms)),
+               ("baselines", ", ".join(f"`{a}`" for a in study.baselines) or "none"),
+               ("trials per arm and setting", study.trials), ("study seed", study.seed),
+               *((f"settings.{k}", f"`{v}`") for k, v in s.items()),
+               ("trials / evaluations", f"{len(tasks)} / {sum(t.evaluations for t in tasks):,}")]),
+           "", f"Command: `{info['command']}`. The resolved study: [study.toml](study.toml) "
+               "(`--config` reads it back); versions, seed and command line: [manifest.json](manifest.json).", ""]
+
+    md += ["## Results", "", f"One row per trial: [results.csv](results.csv) ({len(table)} finished of "
+           f"{len(tasks)}). Final best distance (m), the best DistanceDifference of each trial "
+           "(SPEC section 7):", ""]
+    groups = {}
+    for r in table:
+        groups.setdefault((r["setting"], r["arm"]), []).append(float(r["final_best"]))
+    md += [_table(("setting", "arm", "n", "median", "mean", "min", "max"),
+                  [(k[0] or "-", f"`{k[1]}`", len(v), _num(np.median(v)), _num(np.mean(v)),
+                    _num(min(v)), _num(max(v))) for k, v in groups.items()]), ""]
+
+    md += ["## Statistics", ""]
+    if comparisons:
+        md += ["Every arm against every baseline ([stats.csv](stats.csv)): one-sided Mann-Whitney U "
+               "(arm greater; scipy), Cliff's delta, a bootstrap 95 % interval of the median "
+               "difference, and Holm-corrected p-values across the whole grid.", "",
+               _table(("setting", "arm", "baseline", "U", "p", "p (Holm)", "Cliff's delta",
+                       "median diff (m)", "95 % CI"),
+                      [(r["setting"] or "-", f"`{r['arm']}`", f"`{r['baseline']}`", _num(r["U"], 6),
+                        _num(r["p"]), _num(r["p_holm"]), _num(r["cliffs_delta"]),
+                        _num(r["median_diff"]), f"[{_num(r['ci_low'])}, {_num(r['ci_high'])}]")
+                       for r in comparisons]), ""]
+    else:
+        md += ["No comparison: the study needs at least one scope arm and one baseline "
+               "(`first54`, `sum` or `current`). [stats.csv](stats.csv) holds the header only.", ""]
+
+    md += ["## Figures", ""]
+    where = f"`{webots_path}`" if webots is not None else f"not found at `{webots_path}`"
+    notes = {"curves.png": f" Authors' curves: {where}.",
+             "dct.png": f" History of {label}, replayed for {recording['times'][-1]:.1f} s; "
+                        f"kept block {keep[0]} x {keep[1]}.",
+             "walk.gif": f" {label}, the first {evaluation:.2f} s (one evaluation), in which it "
+                         f"moves {shown:.2f} m (its trial's best evaluation: {float(best['final_best']):.2f} m)."}
+    for k, (name, caption) in enumerate(FIGURES.items(), 1):
+        md += [f"### Figure {k}: {name}", "", f"![{name}]({name})", "",
+               f"*{name}*: {caption}{notes.get(name, '')}", ""]
+
+    elapsed = time.time() - info["started"]
+    load = ", ".join(f"{x:.1f}" for x in info["load_average"])
+    md += ["## Timing", "",
+           f"- This invocation ran {len(tasks) - info['skipped']} trial(s) in {info['execution_seconds']:.1f} s "
+           f"wall on {info['where']}, {elapsed:.1f} s up to this report (figures included); "
+           f"{info['skipped']} trial(s) were found finished in the output directory and read, not rerun. "
+           f"Load average afterwards (1, 5, 15 min): {load} on {os.cpu_count()} cores.",
+           f"- Measured cost of one evaluation ({s['backend']} backend, one trial per core): "
+           f"CPU time median {np.median(cpus) if cpus.size else float('nan'):.3f} s over {cpus.size} "
+           f"trials run here; wall time (as each trial timed itself, others' load included) median "
+           f"{np.median(walls):.3f} s, range {walls.min():.3f} to {walls.max():.3f} s over {walls.size} trials.",
+           "", f"Estimated wall time of the `reference` preset ({est['trials']:,} trials of "
+           f"{est['evaluations_per_trial']:,} evaluations, {est['evaluations']:,} evaluations in all) at "
+           f"the measured {basis} cost of {c:.3f} s per evaluation, on dedicated cores:", "",
+           _table(("where", "wall time", "how"), [
+               ("one 2-core machine (process pool)", _duration(est["two_cores"]),
+                f"ceil({est['trials']} / 2) rounds x {est['evaluations_per_trial']:,} evaluations x {c:.3f} s"),
+               ("64 cores through Ray", _duration(est["ray_64"]),
+                f"ceil({est['trials']} / 64) rounds x {est['evaluations_per_trial']:,} x {c:.3f} s"),
+               ("one GPU, batched backend (`torch`)", _duration(est["gpu_batched"]),
+                f"all trials in one lockstep batch: {est['evaluations_per_trial']:,} x {c:.3f} s"),
+           ]), "",
+           "A trial is one robot that is never reset, so its evaluations run one after another; only "
+           "trials run side by side. The GPU row assumes that one lockstep step of all "
+           f"{est['trials']:,} trials costs what one trial's step costs here on one core; the wall time "
+           "scales with that ratio, which this run did not measure (it ran the "
+           f"{s['backend']} backend, one trial per process).", ""]
+    (out / "report.md").write_text("\n".join(md))

@@ -1,0 +1,374 @@
+"""A study: arms x settings x trials, described by a preset, a TOML file and flags, validated.
+
+A study file (every key optional; a list in [settings] is a grid axis)::
+
+    extends = "quick"                     # the preset it starts from: quick, reference, paper
+    seed = 0                              # study seed: with the trial index it fixes each trial
+    trials = 4                            # per arm and setting
+    arms = ["scope-6x9", "first54"]       # the names `python -m evolution.trial --arm` takes
+    keeps = ["6x9", "3x18", "6x3-dense"]  # adds scope-K1xK2[-pP][-dense] for every keep ...
+    sparsities = [0, 50, 90]              # ... and sparsity percentile
+    [settings]                            # any TrialConfig field but arm, seed and trial
+    preset = "reference"                  # the protocol of SPEC section 8: reference or paper
+    generations = 5
+    population = 10
+    sensor_noise = [0.0, 0.05]            # two settings: without and with noise
+
+Values come from the preset, then the file, then the flags. Every problem (an unknown key, a
+wrong type, an arm that does not exist or does not fit the robot, a bad setting) is a
+StudyError naming where the value came from (`file:line`, `--flag` or `preset NAME`), raised
+by `load_study` before anything runs.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import itertools
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dynamics import load_robot
+from evolution.controller import HISTORY_LENGTH
+from evolution.presets import get_preset
+from evolution.trial import TrialConfig
+from scope.arms import build_policy, parse_arm
+
+__all__ = ["PRESETS", "Study", "StudyError", "Trial", "load_study", "read_toml"]
+
+# The published scale (SPEC section 7) and a smoke run that fits in minutes on 2 cores.
+PRESETS = {
+    "quick": {
+        "seed": 0, "trials": 3,
+        "arms": ["scope-6x9", "scope-6x9-p50", "scope-3x18", "scope-3x18-p50", "first54", "sum"],
+        "settings": {"preset": "reference", "generations": 4, "population": 8},
+    },
+    "reference": {
+        "seed": 0, "trials": 500, "arms": ["scope-6x9", "first54"],
+        "settings": {"preset": "reference", "generations": 5000, "population": 100},
+    },
+    "paper": {
+        "seed": 0, "trials": 500, "arms": ["scope-6x9", "sum"],
+        "settings": {"preset": "paper", "generations": 5000, "population": 100},
+    },
+}
+DEFAULT_PRESET = "quick"
+TOP_KEYS = ("extends", "seed", "trials", "arms", "keeps", "sparsities", "settings")
+_PER_TRIAL = ("arm", "seed", "trial")
+SETTING_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrialConfig) if f.name not in _PER_TRIAL}
+# Below these, rank tests have little power and the GA has barely left its initial population
+# (the authors' mean curves still rise at generation 5,000): the report says so.
+SMOKE_TRIALS, SMOKE_GENERATIONS = 30, 1000
+_KEEP = re.compile(r"(\d+)x(\d+)(-dense)?")
+
+
+class StudyError(ValueError):
+    """A study that cannot run; the message starts with where the bad value came from."""
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One task: a trial's configuration, its output directory, and its place in the grid."""
+
+    config: TrialConfig
+    out: Path
+    setting: str   # label of its setting ("" when the study has one)
+
+    @property
+    def evaluations(self) -> int:
+        return self.config.population + 2 * self.config.generations
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    seed: int
+    trials: int
+    arms: tuple
+    settings: dict                 # key -> value, or a tuple of values (a grid axis)
+    origin: dict = field(default_factory=dict, compare=False, repr=False)  # key -> where from
+
+    @property
+    def baselines(self) -> list:
+        return [arm for arm in self.arms if parse_arm(arm).kind != "scope"]
+
+    def grid(self) -> list:
+        """[(label, {key: value})]: one entry per combination of the list-valued settings."""
+        axes = [k for k, v in self.settings.items() if isinstance(v, tuple)]
+        out = []
+        for values in itertools.product(*(self.settings[k] for k in axes)):
+            setting = dict(self.settings) | dict(zip(axes, values))
+            label = ",".join(f"{k}={_short(k, v)}" for k, v in zip(axes, values))
+            out.append((label, setting))
+        return out
+
+    def tasks(self, out: Path) -> list:
+        """Every trial, setting by setting, arm by arm; directories below out/trials."""
+        tasks = []
+        for label, setting in self.grid():
+            base = Path(out) / "trials" / label if label else Path(out) / "trials"
+            for arm in self.arms:
+                for k in range(self.trials):
+                    config = TrialConfig(arm=arm, seed=self.seed, trial=k, **setting)
+                    tasks.append(Trial(config, base / arm / f"trial-{k}", label))
+        return tasks
+
+    @property
+    def smoke(self) -> bool:
+        generations = self.settings["generations"]
+        fewest = min(generations) if isinstance(generations, tuple) else generations
+        return self.trials < SMOKE_TRIALS or fewest < SMOKE_GENERATIONS
+
+    def to_dict(self) -> dict:
+        settings = {k: list(v) if isinstance(v, tuple) else v for k, v in self.settings.items()}
+        return {"name": self.name, "seed": self.seed, "trials": self.trials,
+                "arms": list(self.arms), "settings": settings}
+
+    def to_toml(self) -> str:
+        """The resolved study as a study file: `--config` reads it back to the same trials."""
+        d = self.to_dict()
+        # JSON strings, numbers, booleans and flat arrays are valid TOML values.
+        lines = [f"# study {self.name}, every value explicit"]
+        lines += [f"{k} = {json.dumps(d[k])}" for k in ("seed", "trials", "arms")]
+        lines += ["", "[settings]"] + [f"{k} = {json.dumps(v)}" for k, v in d["settings"].items()]
+        return "\n".join(lines) + "\n"
+
+
+def _short(key: str, value) -> str:
+    text = Path(value).stem if key == "robot" else str(value)
+    return re.sub(r"[^\w.+-]", "_", text)
+
+
+# --- reading a study file --------------------------------------------------------------------
+def _key_lines(text: str) -> dict:
+    """'key' or 'table.key' -> the line where it is set (tables: their header line)."""
+    lines, table = {}, ""
+    for n, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if m := re.match(r"\[\s*([\w.-]+)\s*\]", s):
+            table = m[1] + "."
+            lines.setdefault(m[1], n)
+        elif m := re.match(r"""([\w.-]+|"[^"]*"|'[^']*')\s*=""", s):
+            lines.setdefault(table + m[1].strip("\"'"), n)
+    return lines
+
+
+def _element_lines(text: str, start: int, values: list) -> list:
+    """Line of each element of a list set on line `start` (the first line, at or after the
+    previous element's, that shows it)."""
+    rows, out, at = text.splitlines(), [], start
+    for value in values:
+        shown = (f'"{value}"', f"'{value}'") if isinstance(value, str) else (str(value),)
+        for n in range(at, len(rows) + 1):
+            if any(s in rows[n - 1] for s in shown):
+                at = n
+                break
+        out.append(at)
+    return out
+
+
+def read_toml(path) -> tuple:
+    """(raw dict, origin) from a study file; unknown keys fail here with a close match."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise StudyError(f"{path}: cannot read the study file ({e.strerror})") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        line = re.search(r"line (\d+)", str(e))
+        line = line[1] if line else max(1, len(text.splitlines()))  # "at end of document"
+        raise StudyError(f"{path}:{line}: not valid TOML ({e})") from None
+    lines = _key_lines(text)
+
+    def at(key):
+        return f"{path}:{lines.get(key, 1)}"
+
+    def unknown(keys, valid, prefix=""):
+        for key in keys:
+            if key not in valid:
+                close = difflib.get_close_matches(key, valid, n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else f"; valid keys: {', '.join(valid)}"
+                raise StudyError(f"{at(prefix + key)}: unknown key {prefix + key!r}{hint}")
+
+    unknown(raw, TOP_KEYS)
+    settings = raw.get("settings", {})
+    if not isinstance(settings, dict):
+        raise StudyError(f"{at('settings')}: settings must be a table ([settings]), got {settings!r}")
+    unknown(settings, list(SETTING_DEFAULTS), "settings.")
+    origin = {key: at(key) for key in raw if key != "settings"}
+    origin |= {f"settings.{key}": at(f"settings.{key}") for key in settings}
+    for key in ("arms", "keeps", "sparsities"):
+        if isinstance(raw.get(key), list):
+            for i, n in enumerate(_element_lines(text, lines.get(key, 1), raw[key])):
+                origin[f"{key}[{i}]"] = f"{path}:{n}"
+
+    def beside(robot):  # a relative robot path is relative to the study file
+        return str((path.parent / robot).resolve()) if isinstance(robot, str) else robot
+
+    if "robot" in settings:
+        robot = settings["robot"]
+        settings["robot"] = [beside(r) for r in robot] if isinstance(robot, list) else beside(robot)
+    return raw, origin
+
+
+# --- building and checking a study -----------------------------------------------------------
+def load_study(preset: str | None = None, config=None, overrides: dict | None = None) -> Study:
+    """The study from a preset, a study file and overrides, checked in full before it runs.
+
+    overrides: key ('trials', 'arms', 'settings.population', ...) -> (value, where), e.g.
+    {'trials': (8, '--trials')}; 'arms' given there replaces the file's arms, keeps and
+    sparsities. preset: the preset to start from; default the file's `extends`, else quick.
+    """
+    raw, origin = read_toml(config) if config is not None else ({}, {})
+    base = preset or raw.get("extends", DEFAULT_PRESET)
+    if base not in PRESETS:
+        where = "--preset" if preset else origin.get("extends", "extends")
+        raise StudyError(f"{where}: unknown preset {base!r}; choose one of {', '.join(PRESETS)}")
+    merged = copy.deepcopy(PRESETS[base])
+    if any(key in raw for key in ("arms", "keeps", "sparsities")):
+        del merged["arms"]  # a file that names arms names all of them
+    where = {key: f"preset {base}" for key in merged if key != "settings"}
+    where |= {f"settings.{key}": f"preset {base}" for key in merged["settings"]}
+    for key, value in raw.items():
+        if key == "settings":
+            merged["settings"].update(value)
+        elif key != "extends":
+            merged[key] = value
+    where |= origin
+    for key, (value, flag) in (overrides or {}).items():
+        if key == "arms":
+            for generated in ("keeps", "sparsities"):
+                merged.pop(generated, None)
+            where |= {f"arms[{i}]": flag for i in range(len(value))}
+        if key.startswith("settings."):
+            merged["settings"][key.split(".", 1)[1]] = value
+        else:
+            merged[key] = value
+        where[key] = flag
+    name = Path(config).stem if config is not None else base
+    study = _resolve(name, merged, where)
+    _check_runnable(study)
+    return study
+
+
+def _integer(value, where: str, key: str, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise StudyError(f"{where}: {key} must be an integer, got {value!r}")
+    if value < low:
+        raise StudyError(f"{where}: {key} must be >= {low}, got {value}")
+    return value
+
+
+def _list(value, where: str, key: str) -> list:
+    if not isinstance(value, list) or not value:
+        raise StudyError(f"{where}: {key} must be a non-empty list, got {value!r}")
+    return value
+
+
+def _resolve(name: str, d: dict, where: dict) -> Study:
+    """Types and ranges of the top-level keys and settings; the arm list with its origins."""
+    seed = _integer(d.get("seed", 0), where.get("seed", "seed"), "seed", 0)
+    trials = _integer(d.get("trials"), where.get("trials", "trials"), "trials", 1)
+    arms, origin = [], {}
+
+    def add(arm, at):
+        if not isinstance(arm, str):
+            raise StudyError(f"{at}: an arm is a name such as 'scope-6x9' or 'first54', got {arm!r}")
+        try:
+            parse_arm(arm)
+        except ValueError as e:
+            raise StudyError(f"{at}: {e}") from None
+        if arm in arms:
+            raise StudyError(f"{at}: arm {arm!r} appears twice")
+        arms.append(arm)
+        origin[arm] = at
+
+    if "arms" in d:
+        for i, arm in enumerate(_list(d["arms"], where.get("arms", "arms"), "arms")):
+            add(arm, where.get(f"arms[{i}]", where.get("arms", "arms")))
+    if "keeps" in d or "sparsities" in d:
+        keeps = _list(d.get("keeps", ["6x9"]), where.get("keeps", "keeps"), "keeps")
+        sparsities = _list(d.get("sparsities", [0]), where.get("sparsities", "sparsities"), "sparsities")
+        for i, keep in enumerate(keeps):
+            at = where.get(f"keeps[{i}]", where.get("keeps", "keeps"))
+            m = _KEEP.fullmatch(keep) if isinstance(keep, str) else None
+            if m is None:
+                raise StudyError(f"{at}: a keep is 'K1xK2' or 'K1xK2-dense' (e.g. '6x9'), got {keep!r}")
+            for j, p in enumerate(sparsities):
+                at_p = where.get(f"sparsities[{j}]", where.get("sparsities", "sparsities"))
+                if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0 <= p < 100:
+                    raise StudyError(f"{at_p}: a sparsity is a percentile in [0, 100), got {p!r}")
+                suffix = f"-p{p:g}" if p else ""
+                add(f"scope-{m[1]}x{m[2]}{suffix}{m[3] or ''}", at)
+    if not arms:
+        raise StudyError(f"{where.get('arms', 'arms')}: the study has no arms")
+
+    settings = {}
+    for key, default in SETTING_DEFAULTS.items():
+        at = where.get(f"settings.{key}", f"settings.{key}")
+        value = d["settings"].get(key, default)
+        values = _list(value, at, f"settings.{key}") if isinstance(value, list) else [value]
+        checked = tuple(_setting(key, v, default, at) for v in values)
+        if len(set(checked)) != len(checked):
+            raise StudyError(f"{at}: settings.{key} lists a value twice: {value!r}")
+        settings[key] = checked if len(checked) > 1 else checked[0]
+        origin[f"settings.{key}"] = at
+    return Study(name, seed, trials, tuple(arms), settings, origin)
+
+
+def _setting(key: str, value, default, at: str):
+    """A setting's value in the type of TrialConfig's default (an int is a fine float)."""
+    kind = type(default)
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        raise StudyError(f"{at}: settings.{key} must be {kind.__name__}, got {value!r}")
+    if kind is float and not math.isfinite(value):
+        raise StudyError(f"{at}: settings.{key} must be finite, got {value!r}")
+    return value
+
+
+def _check_runnable(study: Study) -> None:
+    """Robots load, every arm fits every robot, and TrialConfig accepts every combination."""
+    where = study.origin
+    robots = {}
+    for _, setting in study.grid():
+        path = setting["robot"]
+        if path not in robots:
+            try:
+                robots[path] = load_robot(path)
+            except (OSError, ValueError) as e:
+                raise StudyError(f"{where['settings.robot']}: robot {path}: {e}") from None
+        robot = robots[path]
+        try:
+            order = get_preset(setting["preset"]).vec_order
+        except ValueError as e:
+            raise StudyError(f"{where['settings.preset']}: {e}") from None
+        for arm in study.arms:
+            try:
+                build_policy(arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH, order)
+            except ValueError as e:
+                raise StudyError(f"{where[arm]}: {e} (robot {Path(path).name}: "
+                                 f"{robot.n_legs} legs x {robot.joints_per_leg} joints)") from None
+            try:
+                TrialConfig(arm=arm, seed=study.seed, **setting).validate()
+            except (OSError, ValueError) as e:
+                raise StudyError(f"{_blame(str(e), where)}: {e}") from None
+
+
+def _blame(message: str, where: dict) -> str:
+    """Where the setting that a TrialConfig error names came from."""
+    named = re.search(r"(\w+)=", message)
+    keys = [named[1]] if named else []
+    keys += [k for k in SETTING_DEFAULTS if k in message]
+    for key in keys:
+        if f"settings.{key}" in where:
+            return where[f"settings.{key}"]
+    return "settings"

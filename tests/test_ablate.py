@@ -1,0 +1,202 @@
+"""The study end to end: outputs, statistics, kill and resume, Ray against the process pool."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from benchmarks import ablate, plots, stats
+from benchmarks.animation import GIF_SIZE
+from benchmarks.report import FIGURES
+from benchmarks.study import load_study
+
+ROOT = Path(__file__).resolve().parents[1]
+# 2 arms x 2 trials of 6 + 2 x 3 evaluations; a checkpoint every generation, so a kill
+# mid-trial leaves something to resume from.
+TINY = """\
+trials = 2
+arms = ["scope-6x9", "first54"]
+[settings]
+generations = 3
+population = 6
+checkpoint_every = 1
+"""
+
+
+def ablate_command(*args) -> list:
+    return [sys.executable, "-m", "benchmarks.ablate", *map(str, args)]
+
+
+def environment() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
+    return env
+
+
+def run_ablate(*args, timeout=600) -> subprocess.CompletedProcess:
+    done = subprocess.run(ablate_command(*args), cwd=ROOT, env=environment(), capture_output=True,
+                          text=True, timeout=timeout)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done
+
+
+def read_table(path: Path) -> list:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def without_timing(rows: list) -> list:
+    return [{k: v for k, v in r.items() if k not in ablate.TIMING_COLUMNS} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("tiny")
+    (folder / "tiny.toml").write_text(TINY)
+    return folder / "tiny.toml"
+
+
+@pytest.fixture(scope="module")
+def pool_run(tiny, tmp_path_factory) -> Path:
+    """The tiny study, uninterrupted, on a local pool of 2 workers."""
+    out = tmp_path_factory.mktemp("pool") / "out"
+    run_ablate("--config", tiny, "--out", out, "--workers", 2, "--no-report")
+    return out
+
+
+def test_results_table_has_one_row_per_trial(pool_run, tiny):
+    rows = read_table(pool_run / "results.csv")
+    tasks = load_study(config=tiny).tasks(pool_run)
+    assert [(r["arm"], int(r["trial"])) for r in rows] == [(t.config.arm, t.config.trial) for t in tasks]
+    assert set(rows[0]) == set(ablate.RESULT_COLUMNS)
+    for r, t in zip(rows, tasks):
+        assert int(r["evaluations"]) == t.evaluations == 12
+        result = json.loads((t.out / "result.json").read_text())
+        assert float(r["final_best"]) == result["final_best"] > 0
+        assert r["dir"] == t.out.relative_to(pool_run).as_posix()
+
+
+def test_stats_csv_equals_benchmarks_stats_on_the_results_table(pool_run):
+    rows = read_table(pool_run / "results.csv")
+    arms = {}
+    for r in rows:
+        arms.setdefault(r["arm"], []).append(float(r["final_best"]))
+    expected = stats.compare(arms, ["first54"])
+    written = read_table(pool_run / "stats.csv")
+    assert len(written) == len(expected) == 1
+    for got, want in zip(written, expected):
+        assert (got["arm"], got["baseline"]) == (want["arm"], want["baseline"])
+        for key in ("n_arm", "n_baseline", "median_arm", "median_baseline", "U", "p", "p_holm",
+                    "cliffs_delta", "median_diff", "ci_low", "ci_high"):
+            assert float(got[key]) == want[key], key
+
+
+def test_holm_runs_across_every_setting():
+    rows = [{"setting": s, "arm": a, "final_best": v}
+            for s in ("noise=0", "noise=0.1")
+            for a, values in (("scope-6x9", [3.0, 4.0, 5.0]), ("sum", [1.0, 2.0, 3.5]))
+            for v in values]
+    out = ablate.stats_rows(rows)
+    assert [r["setting"] for r in out] == ["noise=0", "noise=0.1"]
+    np.testing.assert_array_equal([r["p_holm"] for r in out], stats.holm([r["p"] for r in out]))
+    assert out[0]["p_holm"] == min(1.0, 2 * out[0]["p"])
+
+
+def _state(out: Path) -> tuple:
+    trials = [d for d in (out / "trials").glob("*/trial-*")]
+    finished = [d for d in trials if (d / "result.json").exists()]
+    resumable = [d for d in trials if (d / "checkpoint.pt").exists() and not (d / "result.json").exists()]
+    return finished, resumable
+
+
+def test_killed_study_resumes_to_the_same_results(pool_run, tiny, tmp_path):
+    out = tmp_path / "out"
+    args = ("--config", tiny, "--out", out, "--workers", 2, "--no-report")
+    # Its own session, so that the kill takes the pool's workers with it.
+    proc = subprocess.Popen(ablate_command(*args), cwd=ROOT, env=environment(), start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            finished, resumable = _state(out) if (out / "trials").exists() else ([], [])
+            if finished and resumable:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the study ended before it could be killed mid-way"
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finished, resumable = _state(out)
+    assert finished and resumable and len(finished) < 4
+
+    run_ablate(*args)
+    assert without_timing(read_table(out / "results.csv")) == without_timing(read_table(pool_run / "results.csv"))
+    for log in pool_run.glob("trials/*/trial-*/log.csv"):
+        assert (out / log.relative_to(pool_run)).read_text() == log.read_text()
+    assert not list(out.glob("trials/*/trial-*/checkpoint.pt"))
+
+
+def test_ray_gives_the_same_results_as_the_pool(pool_run, tiny, tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        address = ray.get_runtime_context().gcs_address
+        out = tmp_path / "out"
+        run_ablate("--config", tiny, "--out", out, "--ray", address, "--no-report")
+    finally:
+        ray.shutdown()
+    assert without_timing(read_table(out / "results.csv")) == without_timing(read_table(pool_run / "results.csv"))
+
+
+@pytest.mark.slow
+def test_quick_preset_end_to_end(tmp_path):
+    out = tmp_path / "quick"
+    started = time.monotonic()
+    done = run_ablate("--out", out, "--workers", 2)
+    wall = time.monotonic() - started
+    assert wall < 600, f"the quick preset took {wall:.0f} s"
+    study = load_study("quick")
+    tasks = study.tasks(out)
+
+    for name in ("results.csv", "stats.csv", "report.md", "manifest.json", "study.toml", *FIGURES):
+        assert (out / name).is_file(), name
+    for task in tasks:
+        for name in ("log.csv", "best.npz", "manifest.json", "result.json"):
+            assert (task.out / name).is_file(), task.out / name
+    assert len(read_table(out / "results.csv")) == len(tasks)
+    assert len(read_table(out / "stats.csv")) == (len(study.arms) - len(study.baselines)) * len(study.baselines)
+    assert sum("done " in line for line in done.stdout.splitlines()) == len(tasks)
+
+    for name, size in (("curves.png", plots.pixel_size("curves")), ("heatmap.png", plots.pixel_size("heatmap", 1)),
+                       ("dct.png", plots.pixel_size("dct"))):
+        with Image.open(out / name) as image:
+            assert image.format == "PNG" and image.size == size, name
+            assert np.asarray(image.convert("L")).std() > 5, f"{name} is blank"
+    with Image.open(out / "walk.gif") as gif:
+        assert gif.format == "GIF" and gif.size == GIF_SIZE and gif.n_frames > 10
+
+    report = (out / "report.md").read_text()
+    assert "smoke-scale study, too small for conclusions" in report.lower()
+    for name in FIGURES:
+        assert f"![{name}]({name})" in report and f"*{name}*" in report
+    assert "Webots (authors), different simulator" in report or "Webots, a different simulator" in report
+    for arm in study.arms:
+        assert f"`{arm}`" in report
+    assert "64 cores through Ray" in report and "one GPU, batched backend" in report
+
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["seed"] == study.seed and manifest["study"] == study.to_dict()
+    for package in ("python", "numpy", "scipy", "torch", "pin"):
+        assert manifest["versions"][package]
