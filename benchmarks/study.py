@@ -45,8 +45,8 @@ __all__ = ["PRESETS", "Study", "StudyError", "Trial", "load_study", "read_toml"]
 PRESETS = {
     "quick": {
         "seed": 0, "trials": 3,
-        "arms": ["scope-6x9", "scope-6x9-p50", "scope-3x18", "scope-3x18-p50", "first54", "sum"],
-        "settings": {"preset": "reference", "generations": 4, "population": 8},
+        "arms": ["scope-6x9", "scope-6x9-p50", "scope-3x18", "scope-3x18-p50", "first54", "sum", "current"],
+        "settings": {"preset": "reference", "generations": 6, "population": 10},
     },
     "reference": {
         "seed": 0, "trials": 500, "arms": ["scope-6x9", "first54"],
