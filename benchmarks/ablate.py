@@ -20,12 +20,12 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 from benchmarks import stats
 from benchmarks.study import PRESETS, StudyError, Trial, load_study, read_toml
+from evolution.files import write_text
 from scope.arms import parse_arm
 
 __all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "results_row", "stats_rows", "main"]
@@ -38,24 +38,12 @@ STATS_COLUMNS = ("setting", "arm", "baseline", "n_arm", "n_baseline", "median_ar
                  "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high")
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write via a temporary file and os.replace, so a kill never leaves half a file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_csv(path: Path, columns, rows) -> None:
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, columns, lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)  # floats as repr: the numbers read back exactly
-    write_atomic(path, buffer.getvalue())
+    write_text(path, buffer.getvalue())
 
 
 def results_row(task: Trial, result: dict, out: Path, cpu=None) -> dict:
@@ -193,7 +181,7 @@ def main(argv=None) -> int:
         print(study.to_toml(), end="")
         return 0
     out.mkdir(parents=True, exist_ok=True)
-    write_atomic(out / "study.toml", study.to_toml())
+    write_text(out / "study.toml", study.to_toml())
 
     from benchmarks.execute import execute
 
@@ -230,7 +218,7 @@ def main(argv=None) -> int:
         write_report(out, study, tasks, table, comparisons, wall | {"command": command, "where": where})
         print(f"report: {out / 'report.md'}")
     wall["wall_seconds"] = time.time() - started
-    write_atomic(out / "manifest.json", json.dumps(_manifest(study, args, argv, wall), indent=2) + "\n")
+    write_text(out / "manifest.json", json.dumps(_manifest(study, args, argv, wall), indent=2) + "\n")
     if failed:
         print(f"{len(failed)} trial(s) failed; rerun the same command to retry them:", file=sys.stderr)
         for t in failed:

@@ -25,6 +25,10 @@ def _atomic(path: Path, write) -> None:
         raise
 
 
+def write_text(path: Path, text: str) -> None:
+    _atomic(path, lambda h: h.write(text.encode()))
+
+
 def write_json(path: Path, data) -> None:
     _atomic(path, lambda h: h.write((json.dumps(data, indent=2, sort_keys=True) + "\n").encode()))
 

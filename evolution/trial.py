@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from dynamics import MANTIS_URDF, ContactParams, Simulator, load_robot
-from scope.arms import build_policy, parse_arm
+from scope.arms import build_policy
 
 from .controller import HISTORY_LENGTH, GaitController
 from .files import read_torch, versions, write_json, write_npz, write_torch

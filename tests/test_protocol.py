@@ -3,7 +3,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from evolution import trial as trial_module
 from evolution.files import read_npz
