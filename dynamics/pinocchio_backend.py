@@ -95,7 +95,7 @@ class PinocchioBackend:
         rhs0 = -data.nle
         rhs0[:3] += data.oMi[1].rotation.T @ self.base_force[b]   # world force at the base origin
         rhs0[vi] += stop
-        lhs0 = np.triu(data.M)          # crba fills the upper triangle only
+        lhs0 = np.triu(data.M)          # Pinocchio before 4 fills only the upper triangle
         lhs0 += lhs0.T
         lhs0.flat[:: lhs0.shape[0] + 1] *= 0.5
         lhs0[vi, vi] += h * stop_gain

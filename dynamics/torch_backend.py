@@ -1,12 +1,13 @@
 """The torch backend: the physics of pinocchio_backend, batched over B robots in tensors.
 
 Same model (read from the `Robot`'s pinocchio model), contact, servo and integrator, step for
-step: per substep kinematics, M and nle, stacked foot Jacobians, penalty contact and servo
-with implicit damping, the torque-limit active set (all TORQUE_LIMIT_PASSES solves always
-done: once the set repeats each solve equals the last, which is where the reference stops),
-semi-implicit Euler.
-Differentiable end to end; no host synchronisation and fixed shapes inside a frame, so `frame`
-can be compiled or captured in a CUDA graph.
+step: per substep kinematics, M and nle, stacked foot Jacobians, penalty contact, servos and
+joint stops with implicit damping, torque limits and friction cones as active sets (all
+ACTIVE_SET_PASSES solves always done), semi-implicit Euler.
+Differentiable end to end (contact, slip and limit switches are piecewise: gradients are those
+of the branch taken); no host synchronisation and fixed shapes inside a frame, so `frame` can
+be compiled (fullgraph) or captured in a CUDA graph. On a CPU one torch thread per process is
+as fast as two for these small tensors (benchmarks/torch_throughput.py): use processes.
 """
 from __future__ import annotations
 
@@ -18,10 +19,10 @@ import torch
 
 from . import torch_rigid_body as rb
 from .contact import ContactParams
-from .pinocchio_backend import TORQUE_LIMIT_PASSES
+from .pinocchio_backend import ACTIVE_SET_PASSES
 from .robot import Robot
 from .servo import ServoParams
-from .torch_contact import contact_forces, limit_torques, servo_torques
+from .torch_contact import contact_forces, end_forces, limit_friction, limit_torques, servo_torques, stop_torques
 
 
 class PhysicsState(NamedTuple):
@@ -36,6 +37,9 @@ _KEYS = ("q", "v", "anchor", "touching", "base_force", "last_force")
 
 
 class TorchBackend:
+    """B robots' state as tensors on one device and dtype (default float64); `frame` is the
+    pure step function, `step_frame` applies it to the held state."""
+
     def __init__(self, robot: Robot, batch: int, contact: ContactParams, servo: ServoParams,
                  substep: float, device=None, dtype=None):
         self.robot, self.batch, self.contact, self.servo, self.h = robot, batch, contact, servo, substep
@@ -46,7 +50,7 @@ class TorchBackend:
         self.q_index = torch.as_tensor(robot.q_index, device=self.device)
         self.v_index = torch.as_tensor(robot.v_index, device=self.device)
         self.joint_to_dof = tensor(np.eye(robot.model.nv)[robot.v_index])   # (n_joints, nv)
-        self.effort = tensor(robot.effort)
+        self.effort, self.lower, self.upper = tensor(robot.effort), tensor(robot.lower), tensor(robot.upper)
         self.foot_radius = tensor(robot.foot_radius)
         nf, nv = len(robot.foot_frames), robot.model.nv
         self.set_state({"q": np.tile(pin.neutral(robot.model), (batch, 1)),
@@ -65,6 +69,8 @@ class TorchBackend:
 
     # --- physics -------------------------------------------------------------------------
     def step_frame(self, targets, substeps: int) -> None:
+        if not isinstance(targets, torch.Tensor):
+            targets = np.array(targets)     # the facade passes read-only broadcast views
         targets = torch.as_tensor(targets, dtype=self.dtype, device=self.device)
         # a copy, so that later in-place writes to base_force cannot corrupt saved gradients
         state = self.frame(PhysicsState(self.q, self.v, self.anchor, self.touching, self.last_force),
@@ -79,37 +85,45 @@ class TorchBackend:
         return state
 
     def substep(self, state: PhysicsState, target: torch.Tensor, base_force: torch.Tensor) -> PhysicsState:
-        h, tree = self.h, self.tree
+        h, tree, contact = self.h, self.tree, self.contact
         q, v = state.q, state.v
         kin = rb.kinematics(tree, q, v)
         M, nle = rb.mass_matrix_and_bias(tree, kin)
         pos, vel, jac = rb.foot_kinematics(tree, kin)
-        force, gain, anchor, touching = contact_forces(self.contact, h, pos, vel, self.foot_radius,
-                                                       state.anchor, state.touching)
+        force, gain, fn, anchor, touching = contact_forces(contact, h, pos, vel, self.foot_radius,
+                                                           state.anchor, state.touching)
         jac = jac.flatten(1, 2)                                              # (B, 3F, nv)
-        qd = v.index_select(1, self.v_index)
-        tau, servo_gain = servo_torques(self.servo, h, target, q.index_select(1, self.q_index), qd)
-        base_R = kin.rotation[:, 0]
+        jac_t = jac.transpose(1, 2)
+        joints, qd = q.index_select(1, self.q_index), v.index_select(1, self.v_index)
+        tau, servo_gain = servo_torques(self.servo, h, target, joints, qd)
+        stop, stop_gain = stop_torques(self.servo, h, joints, qd, self.lower, self.upper)
+        base_R = kin.placement[:, 0, :3, :3]
         # world force at the base origin, in the base frame, on the base's linear dofs
         pushed = torch.cat([(base_R.transpose(1, 2) @ base_force[..., None])[..., 0],
                             torch.zeros_like(v[:, 3:])], -1)
-        rhs0 = (jac.transpose(1, 2) @ force.flatten(1)[..., None])[..., 0] - nle + pushed
-        lhs0 = M + h * jac.transpose(1, 2) @ (gain.flatten(1)[..., None] * jac)
+        rhs0 = pushed - nle + stop @ self.joint_to_dof
+        lhs0 = M + torch.diag_embed(h * stop_gain @ self.joint_to_dof)
 
-        def solve(limited, sign):
-            lhs = lhs0 + torch.diag_embed(h * torch.where(limited, 0.0, servo_gain) @ self.joint_to_dof)
-            rhs = rhs0 + torch.where(limited, sign * self.effort, tau) @ self.joint_to_dof
-            return rb.cholesky_solve(lhs, rhs)
-
-        # The reference stops once the active set repeats; solving again from a repeated set
-        # gives the same answer, so always doing every pass matches it without a branch.
+        # Torque limits and friction cones as active sets. The reference stops once both sets
+        # repeat; from a repeated set every further pass repeats the same solve, so always
+        # doing all passes gives its answer without a data-dependent branch.
         limited, sign = torch.zeros_like(tau, dtype=torch.bool), torch.zeros_like(tau)
-        for _ in range(TORQUE_LIMIT_PASSES):
-            a = solve(limited, sign)
-            limited, sign = limit_torques(tau, servo_gain, qd, qd + h * a.index_select(1, self.v_index),
+        slipping, direction = torch.zeros_like(fn, dtype=torch.bool), torch.zeros_like(pos[..., :2])
+        f_eff, g_eff = force, gain
+        for _ in range(ACTIVE_SET_PASSES):
+            lhs = lhs0 + h * jac_t @ (g_eff.flatten(1)[..., None] * jac) \
+                + torch.diag_embed(h * torch.where(limited, 0.0, servo_gain) @ self.joint_to_dof)
+            rhs = rhs0 + (jac_t @ f_eff.flatten(1)[..., None])[..., 0] \
+                + torch.where(limited, sign * self.effort, tau) @ self.joint_to_dof
+            a = rb.cholesky_solve(lhs, rhs)
+            v_next = v + h * a
+            vel_next = (jac @ v_next[..., None]).unflatten(1, vel.shape[1:])[..., 0]
+            limited, sign = limit_torques(tau, servo_gain, qd, v_next.index_select(1, self.v_index),
                                           self.effort, limited, sign)
-        v = v + h * a
-        return PhysicsState(rb.integrate(q, h * v), v, anchor, touching, force)
+            slipping, direction, f_eff, g_eff = limit_friction(contact, force, gain, vel, vel_next, fn,
+                                                               slipping, direction)
+        last_force, anchor = end_forces(contact, pos, f_eff, g_eff, vel, vel_next, slipping, anchor)
+        return PhysicsState(rb.integrate(q, h * v_next), v_next, anchor, touching, last_force)
 
     def foot_positions_all(self) -> torch.Tensor:
         return rb.foot_kinematics(self.tree, rb.kinematics(self.tree, self.q, self.v))[0]

@@ -1,6 +1,6 @@
-"""Batched torch versions of contact.contact_forces, servo.servo_torques and
-servo.limit_torques: the same formulas term by term (read those modules for the physics),
-with leading batch dimensions, masks instead of branches, and gradients kept finite.
+"""Batched torch versions of the force laws in contact.py and servo.py: the same formulas
+term by term (read those modules for the physics), with leading batch dimensions, masks
+instead of branches, and gradients kept finite where a norm reaches zero.
 """
 from __future__ import annotations
 
@@ -10,9 +10,10 @@ from .contact import ContactParams
 from .servo import ServoParams
 
 
+# --- contact.py -----------------------------------------------------------------------------
 def contact_forces(p: ContactParams, h: float, pos, vel, radius, anchor, touching):
-    """pos, vel (..., F, 3); radius (F,); anchor (..., F, 2); touching (..., F) bool.
-    Returns force (..., F, 3), gain (..., F, 3), the new anchors and touching flags."""
+    """pos, vel (..., F, 3); radius (F,); anchor (..., F, 2); touching (..., F) bool. Returns
+    the sticking force and gain (..., F, 3), fn (..., F), the anchors and touching flags."""
     depth = radius - pos[..., 2]
     touching_now = depth > 0.0
     vz = vel[..., 2]
@@ -21,27 +22,39 @@ def contact_forces(p: ContactParams, h: float, pos, vel, radius, anchor, touchin
     fn = push * (p.stiffness * depth - p.damping * vz)
     gz = push * (p.damping + h * p.stiffness)
     fz = push * (p.stiffness * depth) - gz * vz
-
     anchor = torch.where((touching_now & ~touching)[..., None], pos[..., :2], anchor)
-    stretch = pos[..., :2] - anchor
-    vt = vel[..., :2]
-    kt, ct = p.tangential_stiffness, p.tangential_damping
-    trial = -kt * stretch - ct * vt
-    # The floor keeps sqrt's gradient finite at zero; it changes the value only below
-    # about 1e-154 N (float64), where stick and slip give the same force anyway.
-    size = torch.sqrt((trial * trial).sum(-1).clamp_min(torch.finfo(pos.dtype).tiny))
-    limit = p.friction * fn
-    stick = pushing & (size <= limit)
-    slip = (pushing & ~stick).to(pos.dtype)
-    gt = stick.to(pos.dtype) * (ct + h * kt)
-    capped = trial * (slip * limit / size)[..., None]
-    ft = -kt * stick.to(pos.dtype)[..., None] * stretch - gt[..., None] * vt + capped
-    anchor = torch.where(slip[..., None] > 0, pos[..., :2] + capped / kt, anchor)
-    force = torch.cat([ft, fz[..., None]], -1)
-    gain = torch.stack([gt, gt, gz], -1)
-    return force, gain, anchor, touching_now
+    kt, gt = p.tangential_stiffness, push * (p.tangential_damping + h * p.tangential_stiffness)
+    ft = (push * -kt)[..., None] * (pos[..., :2] - anchor) - gt[..., None] * vel[..., :2]
+    return torch.cat([ft, fz[..., None]], -1), torch.stack([gt, gt, gz], -1), fn, anchor, touching_now
 
 
+def limit_friction(p: ContactParams, force, gain, vel, vel_next, fn, slipping, direction):
+    """One active-set pass of the friction cone; returns (slipping, direction, force, gain)."""
+    predicted = force[..., :2] - gain[..., :2] * (vel_next[..., :2] - vel[..., :2])
+    squared = (predicted * predicted).sum(-1)
+    new = ~slipping & (torch.sqrt(squared) > p.friction * fn)
+    # The floor keeps the gradients of sqrt and of the division finite where the force is
+    # zero; it changes the direction only below ~1e-154 N (1e-19 N in float32), where the
+    # slip force mu fn carries nothing either.
+    size = torch.sqrt(squared.clamp_min(torch.finfo(squared.dtype).tiny))
+    direction = torch.where(new[..., None], predicted / size[..., None], direction)
+    slipping = slipping | new
+    # the slipping feet's tangential parts replaced by mu fn, with no implicit gain
+    slip = slipping[..., None]
+    force = torch.cat([torch.where(slip, (p.friction * fn)[..., None] * direction, force[..., :2]),
+                       force[..., 2:]], -1)
+    gain = torch.cat([torch.where(slip, torch.zeros_like(gain[..., :2]), gain[..., :2]), gain[..., 2:]], -1)
+    return slipping, direction, force, gain
+
+
+def end_forces(p: ContactParams, pos, force, gain, vel, vel_next, slipping, anchor):
+    """Forces at the end of the substep, and the anchors dragged by slipping feet."""
+    actual = force - gain * (vel_next - vel)
+    anchor = torch.where(slipping[..., None], pos[..., :2] + actual[..., :2] / p.tangential_stiffness, anchor)
+    return actual, anchor
+
+
+# --- servo.py -------------------------------------------------------------------------------
 def servo_torques(p: ServoParams, h: float, target, q, qd):
     """Explicit torque and implicit velocity gain before the torque limit, each (..., n_joints)."""
     command = p.position_gain * (target - q)
@@ -51,6 +64,13 @@ def servo_torques(p: ServoParams, h: float, target, q, qd):
     tau = torch.where(saturated, p.velocity_gain * (command.clamp(-p.max_velocity, p.max_velocity) - qd),
                       p.velocity_gain * p.position_gain * (target - q) - gain * qd)
     return tau, gain
+
+
+def stop_torques(p: ServoParams, h: float, q, qd, lower, upper):
+    """Penalty torques of the joint stops: explicit part and implicit gain."""
+    beyond = (q - lower).clamp_max(0.0) + (q - upper).clamp_min(0.0)
+    gain = (beyond != 0.0).to(q.dtype) * (p.stop_damping + h * p.stop_stiffness)
+    return -p.stop_stiffness * beyond - gain * qd, gain
 
 
 def limit_torques(tau, gain, qd, qd_next, effort, limited, sign):

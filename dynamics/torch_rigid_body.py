@@ -40,19 +40,45 @@ def _revolute_axis(joint) -> np.ndarray:
     raise ValueError(f"the torch backend handles revolute joints only, not {kind}")
 
 
+def _trig_parts(matrix_of) -> np.ndarray:
+    """Stack [F(0), F(c) - F(0), F(s) - F(0)] for a map F(c, s) affine in (cos, sin) of the
+    joint angle, so that F(angle) = F0 + cos * Fc + sin * Fs with constant tensors."""
+    zero = matrix_of(0.0, 0.0)
+    return np.stack([zero, matrix_of(1.0, 0.0) - zero, matrix_of(0.0, 1.0) - zero])
+
+
+def _revolute_transforms(placement: pin.SE3, axis: np.ndarray):
+    """For a revolute joint: the 6x6 motion transform from the parent frame to the joint's
+    (Pinocchio's actInv) and the 4x4 joint placement in the parent frame, each as F0, Fc, Fs."""
+    K = pin.skew(axis)
+    outer = np.outer(axis, axis)
+    Rp, p = placement.rotation, placement.translation
+
+    def rotation(c, s):         # Pinocchio's toRotationMatrix(axis, cos, sin): c I + s K + (1 - c) a a^T
+        return outer + c * (np.eye(3) - outer) + s * K
+
+    def motion_to_child(c, s):  # [[R^T, -R^T skew(p)], [0, R^T]] with R = Rp rotation
+        Rt = rotation(c, s).T @ Rp.T
+        return np.block([[Rt, -Rt @ pin.skew(p)], [np.zeros((3, 3)), Rt]])
+
+    def placement_matrix(c, s):
+        T = np.zeros((4, 4))
+        T[:3, :3], T[:3, 3], T[3, 3] = Rp @ rotation(c, s), p, 1.0
+        return T
+
+    return _trig_parts(motion_to_child), _trig_parts(placement_matrix)
+
+
 @dataclass
 class _Level:
     """Constants of the joints at one depth of the tree."""
     parent: torch.Tensor      # (n,) index of each joint's parent in the level above
     q_index: torch.Tensor     # (n,) position in q
     v_index: torch.Tensor     # (n,) position in v
-    placement_R: torch.Tensor  # (n, 3, 3) joint placement in the parent joint's frame
-    placement_p: torch.Tensor  # (n, 3)
-    placement_p_skew: torch.Tensor  # (n, 3, 3)
-    axis: torch.Tensor        # (n, 3)
-    axis_skew: torch.Tensor   # (n, 3, 3)
-    axis_outer: torch.Tensor  # (n, 3, 3) axis axis^T
-    motion: torch.Tensor      # (n, 6, nv + 1): motion subspace S in the joint's column of J and in v
+    axis: torch.Tensor        # (n, 3) joint axis in the joint frame
+    motion: torch.Tensor      # (n, 6, nv + 1): S = [0; axis] in the joint's column of J and in v
+    to_child: torch.Tensor    # (3, n, 6, 6): parent-to-joint motion transform as F0, Fc, Fs
+    placement: torch.Tensor   # (3, n, 4, 4): joint placement in the parent frame as F0, Fc, Fs
 
 
 class RigidBodyTree:
@@ -82,17 +108,15 @@ class RigidBodyTree:
             for k, i in enumerate(joints):
                 motion[k, 3:, model.joints[i].idx_v] = axis[k]   # its column of J
                 motion[k, 3:, self.nv] = axis[k]                  # times qd, its velocity
-            placement_p = t([model.jointPlacements[i].translation for i in joints])
+            to_child, placement = zip(*(_revolute_transforms(model.jointPlacements[i], a)
+                                        for i, a in zip(joints, axis)))
             self.levels.append(_Level(
                 parent=index([above.index(model.parents[i]) for i in joints]),
                 q_index=index([model.joints[i].idx_q for i in joints]),
                 v_index=index([model.joints[i].idx_v for i in joints]),
-                placement_R=t([model.jointPlacements[i].rotation for i in joints]),
-                placement_p=placement_p, placement_p_skew=skew(placement_p),
-                axis=t(axis), axis_skew=skew(t(axis)), axis_outer=t(axis[:, :, None] * axis[:, None, :]),
-                motion=t(motion)))
-        self.base_R = t(model.jointPlacements[1].rotation)
-        self.base_p = t(model.jointPlacements[1].translation)
+                axis=t(axis), motion=t(motion),
+                to_child=t(np.stack(to_child, 1)), placement=t(np.stack(placement, 1))))
+        self.base_placement = t(model.jointPlacements[1].homogeneous)
         self.base_columns = t(np.eye(6, self.nv))
         self.inertia = t([model.inertias[i].matrix() for i in self.link_order])   # (N, 6, 6)
         self.armature = t(model.armature)
@@ -100,17 +124,16 @@ class RigidBodyTree:
 
         frames = [model.frames[f] for f in foot_frames]
         self.foot_link = index([self.link_order.index(f.parentJoint) for f in frames])
-        self.foot_p = t([f.placement.translation for f in frames])
+        self.foot_p = t(np.reshape([f.placement.translation for f in frames], (-1, 3)))
         self.foot_p_skew = skew(self.foot_p)
 
 
 @dataclass
 class Kinematics:
     """Per link, in stacking order: stack (B, N, 6, nv + 2) = [J | v | a] in the link frame,
-    and the link placement in the world, rotation (B, N, 3, 3) and position (B, N, 3)."""
+    and the link placement in the world (B, N, 4, 4)."""
     stack: torch.Tensor
-    rotation: torch.Tensor
-    position: torch.Tensor
+    placement: torch.Tensor
 
 
 def quaternion_matrix(quat: torch.Tensor) -> torch.Tensor:
@@ -125,52 +148,56 @@ def quaternion_matrix(quat: torch.Tensor) -> torch.Tensor:
                         torch.stack([txz - twy, tyz + twx, 1 - (txx + tyy)], -1)], -2)
 
 
-def _motion_to_child(R: torch.Tensor, p_skew: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-    """Pinocchio's SE3(R, p).actInv on stacks of motions m (..., 6, k): parent frame to child."""
-    Rt = R.transpose(-1, -2)
-    lin, ang = m[..., :3, :], m[..., 3:, :]
-    return torch.cat([Rt @ (lin - p_skew @ ang), Rt @ ang], -2)
+def _affine_in_trig(parts: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    return parts[0] + c * parts[1] + s * parts[2]
 
 
 def kinematics(tree: RigidBodyTree, q: torch.Tensor, v: torch.Tensor) -> Kinematics:
     """Forward pass for q (B, nq), v (B, nv)."""
     nv, batch = tree.nv, len(q)
-    R = tree.base_R @ quaternion_matrix(q[:, 3:7])
-    p = tree.base_p + (tree.base_R @ q[:, :3, None])[..., 0]
-    base_bias = _motion_to_child(R, skew(p), tree.minus_gravity.expand(batch, 6)[..., None])
-    stack = torch.cat([tree.base_columns.expand(batch, 6, nv), v[:, :6, None], base_bias], -1)[:, None]
-    stacks, rotations, positions = [stack], [R[:, None]], [p[:, None]]
-    eye = torch.eye(3, dtype=q.dtype, device=q.device)
+    # free-flyer placement from xyz and the quaternion, after the joint's own placement
+    motion = torch.cat([quaternion_matrix(q[:, 3:7]), q[:, :3, None]], -1)
+    placement = tree.base_placement @ torch.cat([motion, tree.base_placement[3:].expand(batch, 1, 4)], -2)
+    R, p = placement[:, :3, :3], placement[:, :3, 3]
+    # RNEA's base acceleration a_0 = -gravity moved into the base frame (actInv):
+    # linear R^T (a_lin - p x a_ang), angular R^T a_ang, as the two columns of one product
+    a_lin, a_ang = tree.minus_gravity[:3].expand_as(p), tree.minus_gravity[3:].expand_as(p)
+    columns = torch.stack([a_lin - torch.linalg.cross(p, a_ang), a_ang], -1)
+    base_bias = (R.transpose(1, 2) @ columns).transpose(1, 2).flatten(1)
+    stack = torch.cat([tree.base_columns.expand(batch, 6, nv), v[:, :6, None], base_bias[..., None]], -1)[:, None]
+    stacks, placements = [stack], [placement[:, None]]
     for level in tree.levels:
         angle = q.index_select(1, level.q_index)[..., None, None]
-        qd = v.index_select(1, level.v_index)[..., None]
         c, s = torch.cos(angle), torch.sin(angle)
-        # Pinocchio's toRotationMatrix(axis, cos, sin) for a revolute joint
-        local_R = level.placement_R @ (c * eye + s * level.axis_skew + (1 - c) * level.axis_outer)
-        moved = _motion_to_child(local_R, level.placement_p_skew, stack.index_select(1, level.parent))
+        qd = v.index_select(1, level.v_index)[..., None]
+        moved = _affine_in_trig(level.to_child, c, s) @ stack.index_select(1, level.parent)
         vel = moved[..., nv] + level.motion[..., nv] * qd
         # v_i x (S qd) with S = [0; axis] is qd (v_lin x axis, w x axis)
-        bias = moved[..., nv + 1] + qd * torch.linalg.cross(vel.unflatten(-1, (2, 3)), level.axis[:, None].expand(vel.shape[:-1] + (2, 3))).flatten(-2)
+        bias = moved[..., nv + 1] + qd * torch.linalg.cross(
+            vel.unflatten(-1, (2, 3)), level.axis[:, None].expand(vel.shape[:-1] + (2, 3))).flatten(-2)
         stack = torch.cat([moved[..., :nv] + level.motion[..., :nv], vel[..., None], bias[..., None]], -1)
-        parent_R = rotations[-1].index_select(1, level.parent)
-        positions.append(positions[-1].index_select(1, level.parent) + (parent_R @ level.placement_p[..., None])[..., 0])
-        rotations.append(parent_R @ local_R)
         stacks.append(stack)
-    return Kinematics(torch.cat(stacks, 1), torch.cat(rotations, 1), torch.cat(positions, 1))
+        placements.append(placements[-1].index_select(1, level.parent) @ _affine_in_trig(level.placement, c, s))
+    return Kinematics(torch.cat(stacks, 1), torch.cat(placements, 1))
+
+
+def link_forces(velocity, momentum, inertia_times_acceleration):
+    """RNEA's link forces I a + v x* (I v), with the force cross product
+    v x* f = (w x f_lin, w x f_ang + v_lin x f_lin)."""
+    w, v_lin, f_lin, f_ang = velocity[..., 3:], velocity[..., :3], momentum[..., :3], momentum[..., 3:]
+    cross = torch.linalg.cross
+    return inertia_times_acceleration + torch.cat([cross(w, f_lin), cross(w, f_ang) + cross(v_lin, f_lin)], -1)
 
 
 def mass_matrix_and_bias(tree: RigidBodyTree, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
     """M (B, nv, nv) as crba (armature included) and nle (B, nv) as nonLinearEffects."""
     nv, stack = tree.nv, kin.stack
     inertia_stack = tree.inertia @ stack                       # [I J | I v | I a]
-    vel, momentum = stack[..., nv], inertia_stack[..., nv]
-    # force cross product v x* (I v) = (w x f_lin, w x f_ang + v_lin x f_lin)
-    w, v_lin, f_lin, f_ang = vel[..., 3:], vel[..., :3], momentum[..., :3], momentum[..., 3:]
-    cross = torch.linalg.cross
-    force = inertia_stack[..., nv + 1] + torch.cat([cross(w, f_lin), cross(w, f_ang) + cross(v_lin, f_lin)], -1)
+    force = link_forces(stack[..., nv], inertia_stack[..., nv], inertia_stack[..., nv + 1])
     batch = len(stack)
     jacobian = stack[..., :nv].reshape(batch, -1, nv)
-    both = jacobian.transpose(1, 2) @ torch.cat([inertia_stack[..., :nv], force[..., None]], -1).reshape(batch, -1, nv + 1)
+    inertia_jacobian_and_force = torch.cat([inertia_stack[..., :nv], force[..., None]], -1).reshape(batch, -1, nv + 1)
+    both = jacobian.transpose(1, 2) @ inertia_jacobian_and_force
     return both[..., :nv] + torch.diag_embed(tree.armature), both[..., nv]
 
 
@@ -178,11 +205,12 @@ def foot_kinematics(tree: RigidBodyTree, kin: Kinematics):
     """Foot points in the world: positions (B, F, 3), velocities (B, F, 3) and
     LOCAL_WORLD_ALIGNED linear Jacobians (B, F, 3, nv)."""
     nv = tree.nv
-    link = kin.stack[:, tree.foot_link, :, :nv + 1]            # [J | v] of each foot's link
-    R = kin.rotation[:, tree.foot_link]
+    link = kin.stack.index_select(1, tree.foot_link)[..., :nv + 1]    # [J | v] of each foot's link
+    placement = kin.placement.index_select(1, tree.foot_link)
+    R = placement[..., :3, :3]
     # velocity of a point p on the link: v_lin + w x p = v_lin - skew(p) w, then to world axes
     world = R @ (link[..., :3, :] - tree.foot_p_skew @ link[..., 3:, :])
-    position = kin.position[:, tree.foot_link] + (R @ tree.foot_p[..., None])[..., 0]
+    position = placement[..., :3, 3] + (R @ tree.foot_p[..., None])[..., 0]
     return position, world[..., nv], world[..., :nv]
 
 
@@ -193,16 +221,20 @@ def accelerations(tree: RigidBodyTree, q, v, tau) -> torch.Tensor:
 
 
 def cholesky_solve(lhs: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
-    """Solve lhs x = rhs for symmetric positive definite lhs (B, n, n), rhs (B, n). The _ex
-    variant skips the error check, which would synchronise with the device."""
+    """Solve lhs x = rhs for symmetric positive definite lhs (B, n, n), rhs (B, n).
+    cholesky_ex skips the error check that would synchronise with the device, and two
+    triangular solves (batched cuBLAS trsm on a GPU) avoid the MAGMA path that
+    torch.cholesky_solve may take for batches; on this CPU they cost the same."""
     factor, _ = torch.linalg.cholesky_ex(lhs)
-    return torch.cholesky_solve(rhs[..., None], factor)[..., 0]
+    y = torch.linalg.solve_triangular(factor, rhs[..., None], upper=False)
+    return torch.linalg.solve_triangular(factor.mT, y, upper=True)[..., 0]
 
 
 def _quaternion_product(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Hamilton product of xyzw quaternions (Eigen's operator*)."""
     av, aw, bv, bw = a[..., :3], a[..., 3:], b[..., :3], b[..., 3:]
-    return torch.cat([aw * bv + bw * av + torch.linalg.cross(av, bv), aw * bw - (av * bv).sum(-1, keepdim=True)], -1)
+    vector = aw * bv + bw * av + torch.linalg.cross(av, bv)
+    return torch.cat([vector, aw * bw - (av * bv).sum(-1, keepdim=True)], -1)
 
 
 def _quaternion_rotate(quat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -228,10 +260,9 @@ def integrate(q: torch.Tensor, dv: torch.Tensor) -> torch.Tensor:
     alpha_w2 = torch.where(small, 1.0 / 6 - t2 / 120, (t - torch.sin(t)) / t2 / t)
     wxv = torch.linalg.cross(w, lin)
     trans = lin + alpha_wxv * wxv + alpha_w2 * torch.linalg.cross(w, wxv)
-    # rotation of exp6 (exp3): note its Taylor test is on the squared angle
-    angle = torch.sqrt(w2 + eps * eps)
+    # rotation of exp6 (exp3, whose angle is the same t): its Taylor test is on |w|^2
     quarter2 = w2 / 4
-    exact = torch.cat([torch.sin(angle / 2) * w / angle, torch.cos(angle / 2)], -1)
+    exact = torch.cat([torch.sin(t / 2) * w / t, torch.cos(t / 2)], -1)
     series = torch.cat([0.5 * (1 - quarter2 / 6 + quarter2 * quarter2 / 120) * w,
                         1 - quarter2 / 2 + quarter2 * quarter2 / 24], -1)
     step = torch.where(w2 > taylor, exact, series)

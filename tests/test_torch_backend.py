@@ -1,0 +1,284 @@
+"""The torch backend held against the pinocchio backend, state by state, and its gradients
+against finite differences."""
+import numpy as np
+import pinocchio as pin
+import pytest
+import torch
+
+import dynamics
+from benchmarks.torch_throughput import SwitchCounter, jacobian_against_differences, standing_start, walk_positions
+from dynamics import torch_rigid_body as rb
+from dynamics.torch_backend import PhysicsState, TorchBackend
+
+FRAMES_PER_SECOND = 1 / dynamics.FRAME
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """These batches are small: a second intra-op thread only adds synchronisation, and on a
+    busy machine it made the module several times slower."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def random_states(robot, n, seed=0):
+    """n configurations (unit quaternions, joints over twice their range), velocities, torques."""
+    rng = np.random.default_rng(seed)
+    model = robot.model
+    q = np.tile(pin.neutral(model), (n, 1))
+    q[:, :3] = rng.normal(size=(n, 3))
+    quat = rng.normal(size=(n, 4))
+    q[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    middle, half = robot.middle_configuration(), robot.upper - robot.lower
+    q[:, robot.q_index] = middle + rng.uniform(-1, 1, (n, robot.n_joints)) * half
+    v = rng.normal(size=(n, model.nv)) * 2
+    tau = rng.normal(size=(n, model.nv)) * 50
+    return q, v, tau
+
+
+def backend(robot, batch=1, dtype=torch.float64):
+    return TorchBackend(robot, batch, dynamics.ContactParams(), dynamics.ServoParams(), 0.016, dtype=dtype)
+
+
+def relative(a, b):
+    """Normwise relative difference per row."""
+    return np.linalg.norm(a - b, axis=-1) / np.linalg.norm(b, axis=-1)
+
+
+# --- rigid-body algorithms ----------------------------------------------------------------
+
+def test_accelerations_match_pinocchio_aba(legged):
+    q, v, tau = random_states(legged, 100)
+    ours = backend(legged).accelerations(q, v, tau).numpy()
+    data = legged.model.createData()
+    theirs = np.stack([pin.aba(legged.model, data, *state) for state in zip(q, v, tau)])
+    assert relative(ours, theirs).max() < 1e-8
+
+
+def test_mass_matrix_bias_and_feet_match_pinocchio(legged):
+    model, data = legged.model, legged.model.createData()
+    q, v, _ = random_states(legged, 20, seed=1)
+    tree = rb.RigidBodyTree(model, legged.foot_frames)
+    kin = rb.kinematics(tree, torch.as_tensor(q), torch.as_tensor(v))
+    M, nle = (x.numpy() for x in rb.mass_matrix_and_bias(tree, kin))
+    pos, vel, jac = (x.numpy() for x in rb.foot_kinematics(tree, kin))
+    for b in range(len(q)):
+        M_ref = pin.crba(model, data, q[b])
+        np.testing.assert_allclose(M[b], M_ref, rtol=0, atol=1e-12 * np.abs(M_ref).max())
+        nle_ref = pin.nonLinearEffects(model, data, q[b], v[b])
+        np.testing.assert_allclose(nle[b], nle_ref, rtol=0, atol=1e-12 * np.abs(nle_ref).max())
+        pin.computeJointJacobians(model, data, q[b])
+        pin.updateFramePlacements(model, data)
+        for f, frame in enumerate(legged.foot_frames):
+            J = pin.getFrameJacobian(model, data, frame, pin.LOCAL_WORLD_ALIGNED)[:3]
+            np.testing.assert_allclose(jac[b, f], J, atol=1e-12)
+            np.testing.assert_allclose(vel[b, f], J @ v[b], atol=1e-12)
+            np.testing.assert_allclose(pos[b, f], data.oMf[frame].translation, atol=1e-12)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-9, 1e-4, 1e-2, 1.0, 3.0])   # both Taylor branches
+def test_integrate_matches_pinocchio(mantis, scale):
+    q, v, _ = random_states(mantis, 50, seed=2)
+    dv = v * scale
+    ours = rb.integrate(torch.as_tensor(q), torch.as_tensor(dv)).numpy()
+    theirs = np.stack([pin.integrate(mantis.model, *pair) for pair in zip(q, dv)])
+    np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-14 * max(1.0, scale))
+
+
+def test_accelerations_of_a_deeper_tree():
+    """Pinocchio's random humanoid: a free flyer and chains of RX/RY/RZ joints of uneven depth."""
+    model = pin.buildSampleModelHumanoidRandom()
+    data = model.createData()
+    rng = np.random.default_rng(4)
+    q = np.stack([pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq)) for _ in range(20)])
+    v, tau = rng.normal(size=(2, 20, model.nv))
+    ours = rb.accelerations(rb.RigidBodyTree(model, []), *(torch.as_tensor(x) for x in (q, v, tau))).numpy()
+    theirs = np.stack([pin.aba(model, data, *state) for state in zip(q, v, tau)])
+    assert relative(ours, theirs).max() < 1e-8
+
+
+def test_unsupported_joint_is_refused():
+    model = pin.Model()
+    base = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "base")
+    model.addJoint(base, pin.JointModelSpherical(), pin.SE3.Identity(), "ball")
+    with pytest.raises(ValueError, match="revolute joints only"):
+        rb.RigidBodyTree(model, [])
+
+
+# --- whole-robot trajectories against the pinocchio backend ----------------------------------
+
+def tripod_run(robot, seconds, **kwargs):
+    """Base positions (frames, 3) of a tripod walk through the Simulator facade."""
+    sim = dynamics.Simulator(robot, substep=0.016, **kwargs)
+    cpg = dynamics.PatternGenerator(robot)
+    gait = torch.as_tensor(dynamics.tripod_gait(robot))[None]
+    path = []
+    for _ in range(round(seconds * FRAMES_PER_SECOND)):
+        sim.step(cpg(gait, sim.time, sim.joint_positions()))
+        path.append(sim.base_pose()[0, :3].double().numpy())
+    return np.array(path)
+
+
+@pytest.fixture(scope="module")
+def reference_walk(mantis):
+    return tripod_run(mantis, 15.04, backend="pinocchio")
+
+
+def test_tripod_trajectory_float64_matches_pinocchio(mantis, reference_walk):
+    path = tripod_run(mantis, 2.0, backend="torch")
+    assert np.abs(path - reference_walk[:len(path)]).max() < 1e-6
+
+
+def test_tripod_trajectory_float32_matches_pinocchio(mantis, reference_walk):
+    path = tripod_run(mantis, 2.0, backend="torch", dtype=torch.float32)
+    assert np.abs(path - reference_walk[:len(path)]).max() < 1e-3
+
+
+def test_walking_distance_float32_matches_pinocchio(mantis, reference_walk):
+    """15 s (one evaluation, 470 frames) in float32: the distance walked within 1 %."""
+    path = tripod_run(mantis, 15.04, backend="torch", dtype=torch.float32)
+    distance = lambda p: np.linalg.norm(p[-1, :2] - p[0, :2])
+    assert distance(reference_walk) > 5.0                       # it really walks
+    assert abs(distance(path) / distance(reference_walk) - 1) < 0.01
+
+
+def test_base_force_matches_pinocchio(mantis):
+    """A sideways push on the base, written into each backend's base_force directly
+    (Simulator.apply_base_force assigns a numpy array, which a torch tensor refuses)."""
+    paths = []
+    for name in ("pinocchio", "torch"):
+        sim = dynamics.Simulator(mantis, backend=name, substep=0.016)
+        sim._backend.base_force[:, 1] = 800.0
+        path = []
+        for _ in range(16):
+            sim.step(mantis.middle_configuration())
+            path.append(sim.base_pose()[0, :3].double().numpy())
+        paths.append(np.array(path))
+    assert paths[0][-1, 1] - paths[0][0, 1] > 1e-3              # the push moves the robot
+    np.testing.assert_allclose(paths[1], paths[0], rtol=0, atol=1e-9)
+
+
+def test_batch_equals_each_robot_alone(mantis):
+    cpg = dynamics.PatternGenerator(mantis)
+    gaits = torch.as_tensor(dynamics.tripod_gait(mantis))[None] * torch.tensor([1.0, 0.7, 1.3])[:, None, None]
+
+    def run(gait):
+        sim = dynamics.Simulator(mantis, backend="torch", batch=len(gait), substep=0.016)
+        for _ in range(16):
+            sim.step(cpg(gait, sim.time, sim.joint_positions()))
+        return torch.cat([sim._backend.q, sim._backend.v], 1)
+
+    together = run(gaits)
+    assert (together[0] - together[1]).abs().max() > 1e-3       # different targets, different results
+    # Not bitwise: kernels round differently for other batch sizes, and the stiff contact
+    # grows that to about 3e-12 in 0.5 s (measured); any coupling of robots would be O(1).
+    for b in range(len(gaits)):
+        torch.testing.assert_close(together[b], run(gaits[b:b + 1])[0], rtol=0, atol=1e-9)
+
+
+def test_state_round_trip_and_detached_copies(mantis):
+    sim = dynamics.Simulator(mantis, backend="torch", batch=2, substep=0.016)
+    targets = torch.as_tensor(mantis.middle_configuration()).expand(2, -1) + 0.05
+    sim.step(targets)
+    saved = sim.state_dict()                       # the facade loads it back through numpy
+    state = sim._backend.state()
+    assert all(not x.requires_grad for x in state.values()) and state["touching"].dtype == torch.bool
+    state["q"][:] = 0.0                                          # a copy: the backend keeps its own
+    assert sim._backend.q.abs().max() > 0
+
+    def three_frames():
+        for _ in range(3):
+            sim.step(targets)
+        return sim._backend.q.clone()
+
+    first = three_frames()
+    sim.load_state_dict(saved)
+    assert torch.equal(three_frames(), first)
+
+
+# --- gradients -------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def standing(mantis):
+    """The Mantis after 1 s standing at mid-range (all feet down, settled), and a gait that
+    bobs its body without lifting a foot."""
+    start, gait = standing_start(mantis)
+    assert start[0]["touching"].all()
+    return start, gait
+
+
+def test_gradcheck_one_frame(mantis, standing):
+    """One frame (two substeps, all active-set passes) from a standing state nudged into
+    motion; gradients with respect to targets, q and v."""
+    (state, _), _ = standing
+    be = backend(mantis, batch=2)
+    rng = np.random.default_rng(3)
+    q = state["q"].expand(2, -1).clone()
+    q[:, mantis.q_index] += torch.as_tensor(rng.normal(size=(2, mantis.n_joints)) * 0.02)
+    v = torch.as_tensor(rng.normal(size=(2, mantis.model.nv)) * 0.05)
+    targets = torch.as_tensor(mantis.middle_configuration() + rng.normal(size=(2, mantis.n_joints)) * 0.05)
+    rest = [state[k].expand(2, *state[k].shape[1:]) for k in ("anchor", "touching", "last_force")]
+
+    def frame(targets, q, v):
+        out = be.frame(PhysicsState(q, v, *rest), targets, torch.zeros(2, 3, dtype=torch.float64), 2)
+        return out.q, out.v, out.last_force
+
+    inputs = [x.clone().requires_grad_(True) for x in (targets, q, v)]
+    assert torch.autograd.gradcheck(frame, inputs)             # eps 1e-6, atol 1e-5, rtol 1e-3
+
+
+def test_standing_gradient_matches_finite_differences(mantis, standing):
+    """Standing while the femur targets move, no contact switching: d(base position after
+    1 s)/d(gait parameters, i.e. the targets) and d/d(initial state) by autograd agree with
+    central differences to 1e-4 relative (measured: 6e-11 and 1e-7). The stance pulls the
+    body back, so the initial state matters little after 1 s (~1e-5 m per unit): its
+    differences take a larger step, still far from any contact switch."""
+    start, gait = standing
+    touching = []
+    walk_positions(mantis, gait[None], 1.0, start, lambda be: touching.append(bool(be.touching.all())))
+    assert all(touching)                                       # the premise: no switch
+    [row] = jacobian_against_differences(lambda g: walk_positions(mantis, g, 1.0, start), gait, [1e-5])
+    assert row["fd_norm"] > 0.1 and row["relative_error"] < 1e-4
+
+    # initial state: base height, a joint angle (0.1 mm, 0.1 mrad), base forward speed, a joint speed
+    (state, time), pick_q, pick_v = start, [2, int(mantis.q_index[1])], [0, int(mantis.v_index[1])]
+
+    def from_state(x):                                          # x: (P, 4) perturbations
+        q, v = (state[k].expand(len(x), -1).clone() for k in ("q", "v"))
+        q[:, pick_q] = q[:, pick_q] + x[:, :2]
+        v[:, pick_v] = v[:, pick_v] + x[:, 2:]
+        return walk_positions(mantis, gait.expand(len(x), -1, -1), 1.0, (dict(state, q=q, v=v), time))
+
+    [row] = jacobian_against_differences(from_state, torch.zeros(4, dtype=torch.float64), [1e-4])
+    assert row["fd_norm"] > 1e-6 and row["relative_error"] < 1e-4
+
+
+def test_walking_gradient_is_the_derivative_of_the_discrete_map(mantis):
+    """Across contact switches autograd differentiates the map with every switch held at its
+    substep: central differences small enough not to move a switch agree with it (1e-7
+    relative measured over 0.5 s), while larger steps move switches and disagree
+    (`python -m benchmarks.torch_throughput --gradients`: 7 % at eps 1e-3 over 0.5 s,
+    about 100 % at eps 1e-4 over 2 s)."""
+    gait, counter = torch.as_tensor(dynamics.tripod_gait(mantis)), SwitchCounter()
+    walk_positions(mantis, gait[None], 0.5, record=counter)
+    assert counter.switches >= 3                                # feet lift off and touch down
+    [row] = jacobian_against_differences(lambda g: walk_positions(mantis, g, 0.5), gait, [1e-6])
+    assert row["relative_error"] < 1e-4
+
+
+@pytest.mark.slow
+def test_compiled_frame_matches_eager(mantis, standing):
+    """torch.compile of one frame without graph breaks (so no host sync or data-dependent
+    branch inside); one to two minutes of compiling on this CPU."""
+    (state, _), _ = standing
+    be = backend(mantis, batch=4)
+    start = PhysicsState(*(state[k].expand(4, *state[k].shape[1:])
+                           for k in ("q", "v", "anchor", "touching", "last_force")))
+    offsets = torch.linspace(-0.1, 0.1, 4, dtype=torch.float64)[:, None]
+    targets = torch.as_tensor(mantis.middle_configuration()) + offsets
+    force = torch.zeros(4, 3, dtype=torch.float64)
+    compiled = torch.compile(be.frame, fullgraph=True, dynamic=False)
+    for ours, eager in zip(compiled(start, targets, force, 2), be.frame(start, targets, force, 2)):
+        torch.testing.assert_close(ours, eager, rtol=1e-9, atol=1e-9)
