@@ -51,6 +51,10 @@ class Simulator:
         self._backend = _backend(backend)(robot, self.batch, self.contact, self.servo, substep, **kwargs)
         self.dtype = dtype or torch.float64
         self.device = torch.device(device or "cpu")
+        # Index arrays where the state lives, so reading joints copies nothing to a GPU.
+        on_torch = isinstance(self._backend.q, torch.Tensor)
+        self._q_index, self._v_index = ((torch.as_tensor(i, device=self._backend.q.device) if on_torch else i)
+                                        for i in (robot.q_index, robot.v_index))
         self.refined_frames = np.zeros(self.batch, dtype=np.int64)  # frames redone with finer substeps
         self.reset()
 
@@ -94,16 +98,19 @@ class Simulator:
     def step(self, targets) -> None:
         """Advance one control frame with the joint position targets held (B, n_joints)."""
         if self.backend_name == "torch" and isinstance(targets, torch.Tensor):
-            self._backend.step_frame(targets, self.substeps)  # stays on the device, differentiable
+            # Stays on the device and differentiable, with no host sync: call check() now and
+            # then to catch a diverged state.
+            self._backend.step_frame(targets, self.substeps)
         else:
             targets = self._batched(targets, self.robot.n_joints, "targets")
             refined = self._backend.step_frame(targets, self.substeps)
             if refined is not None:
                 self.refined_frames += refined
-            self._check()
+            self.check()
         self.time += self.frame
 
-    def _check(self) -> None:
+    def check(self) -> None:
+        """Raise SimulationDiverged if any robot's state is NaN or runs away."""
         q, v = self._backend.q, self._backend.v
         q, v = (q.detach().cpu().numpy(), v.detach().cpu().numpy()) if isinstance(q, torch.Tensor) else (q, v)
         bad = ~(np.all(np.isfinite(q), axis=1) & np.all(np.abs(v) < RUNAWAY_SPEED, axis=1))
@@ -114,7 +121,8 @@ class Simulator:
 
     def apply_base_force(self, force) -> None:
         """A constant world-frame force (B, 3) on the base origin, held until changed."""
-        self._backend.base_force[...] = self._batched(force, 3, "base force")
+        force, held = self._batched(force, 3, "base force"), self._backend.base_force
+        held[...] = torch.as_tensor(force).to(held) if isinstance(held, torch.Tensor) else force
 
     # --- readings ------------------------------------------------------------------------
     def _out(self, array) -> torch.Tensor:
@@ -123,10 +131,10 @@ class Simulator:
         return torch.as_tensor(np.array(array), dtype=self.dtype, device=self.device)
 
     def joint_positions(self) -> torch.Tensor:
-        return self._out(self._backend.q[:, self.robot.q_index])
+        return self._out(self._backend.q[:, self._q_index])
 
     def joint_velocities(self) -> torch.Tensor:
-        return self._out(self._backend.v[:, self.robot.v_index])
+        return self._out(self._backend.v[:, self._v_index])
 
     def base_pose(self) -> torch.Tensor:
         """(B, 7): position and unit quaternion (x, y, z, w) of the base in the world."""

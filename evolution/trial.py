@@ -205,9 +205,10 @@ class _Batch:
 
     # --- the run -------------------------------------------------------------------------
     def _base_xy(self) -> np.ndarray:
-        return self.sim.base_pose()[:, :2].numpy().copy()
+        return self.sim.base_pose()[:, :2].detach().cpu().double().numpy().copy()
 
     def _finish_evaluation(self, progress):
+        self.sim.check()   # the torch backend steps without host syncs: check once per evaluation
         distance = np.linalg.norm(self._base_xy() - self.window_start, axis=1)
         ratio = self.stable / self.preset.evaluation_frames
         fitness = distance * ratio if self.cfg.fitness == "distance_x_stability" else distance
@@ -227,8 +228,8 @@ class _Batch:
         return int(ga.slot[0]) + 1
 
     def _count_stability(self):
-        forces = self.sim.contact_forces().numpy()
-        feet = self.sim.foot_positions().numpy()
+        forces = self.sim.contact_forces().detach().cpu().double().numpy()
+        feet = self.sim.foot_positions().detach().cpu().double().numpy()
         body = self._base_xy()
         for b in range(len(self.gas)):
             down = forces[b, :, 2] > 0

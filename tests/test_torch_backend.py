@@ -145,12 +145,11 @@ def test_walking_distance_float32_matches_pinocchio(mantis, reference_walk):
 
 
 def test_base_force_matches_pinocchio(mantis):
-    """A sideways push on the base, written into each backend's base_force directly
-    (Simulator.apply_base_force assigns a numpy array, which a torch tensor refuses)."""
+    """A sideways push on the base through Simulator.apply_base_force."""
     paths = []
     for name in ("pinocchio", "torch"):
         sim = dynamics.Simulator(mantis, backend=name, substep=0.016)
-        sim._backend.base_force[:, 1] = 800.0
+        sim.apply_base_force([0.0, 800.0, 0.0])
         path = []
         for _ in range(16):
             sim.step(mantis.middle_configuration())
