@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import lapack
 
 from .contact import ContactParams, contact_forces, end_forces, limit_friction
 from .robot import Robot
@@ -21,6 +22,24 @@ ACTIVE_SET_PASSES = 4
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 REFINE = 4            # substeps per substep when a frame is redone
 SUSPECT_SPEED = 50.0  # m/s or rad/s: five times the motors' top speed; a frame that ends faster is redone
+
+
+# Pinocchio 4 fills the whole mass matrix; earlier releases only its upper triangle.
+_FULL_MASS = int(pin.__version__.split(".")[0]) >= 4
+
+
+def _symmetric(upper: np.ndarray) -> np.ndarray:
+    full = np.triu(upper)
+    full += np.triu(upper, 1).T
+    return full
+
+
+def _solve_spd(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """M + h D is symmetric positive definite: a Cholesky solve (LAPACK dposv, a quarter of
+    numpy.linalg.solve's cost at this size). Only a state already broken (NaN) makes it fail:
+    the NaN answer then reaches the divergence check, which raises."""
+    _, x, info = lapack.dposv(lhs, rhs)
+    return x if info == 0 else np.full_like(rhs, np.nan)
 
 
 def _sane(q: np.ndarray, v: np.ndarray) -> bool:
@@ -95,9 +114,7 @@ class PinocchioBackend:
         rhs0 = -data.nle
         rhs0[:3] += data.oMi[1].rotation.T @ self.base_force[b]   # world force at the base origin
         rhs0[vi] += stop
-        lhs0 = np.triu(data.M)          # Pinocchio before 4 fills only the upper triangle
-        lhs0 += lhs0.T
-        lhs0.flat[:: lhs0.shape[0] + 1] *= 0.5
+        lhs0 = data.M.copy() if _FULL_MASS else _symmetric(data.M)
         lhs0[vi, vi] += h * stop_gain
 
         # Torque limits and friction cones as active sets: solve, then hold the joints and
@@ -111,7 +128,7 @@ class PinocchioBackend:
             rhs = rhs0 + jac.T @ f_eff.ravel()
             lhs[vi, vi] += h * np.where(limited, 0.0, servo_gain)
             rhs[vi] += np.where(limited, sign * robot.effort, tau)
-            a = np.linalg.solve(lhs, rhs)
+            a = _solve_spd(lhs, rhs)
             vel_next = (jac @ (v + h * a)).reshape(-1, 3)
             new_limited, sign = limit_torques(tau, servo_gain, qd, qd + h * a[vi], robot.effort, limited, sign)
             new_slipping, direction, f_eff, g_eff = limit_friction(
