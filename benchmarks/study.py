@@ -35,6 +35,7 @@ from pathlib import Path
 
 from dynamics import load_robot
 from evolution.controller import HISTORY_LENGTH
+from evolution.presets import PRESETS as TRIAL_PRESETS
 from evolution.presets import get_preset
 from evolution.trial import TrialConfig
 from scope.arms import build_policy, parse_arm
@@ -49,11 +50,11 @@ PRESETS = {
         "settings": {"preset": "reference", "generations": 6, "population": 10},
     },
     "reference": {
-        "seed": 0, "trials": 500, "arms": ["scope-6x9", "first54"],
+        "seed": 0, "trials": 500, "arms": ["scope-6x9", TRIAL_PRESETS["reference"].baseline],
         "settings": {"preset": "reference", "generations": 5000, "population": 100},
     },
     "paper": {
-        "seed": 0, "trials": 500, "arms": ["scope-6x9", "sum"],
+        "seed": 0, "trials": 500, "arms": ["scope-6x9", TRIAL_PRESETS["paper"].baseline],
         "settings": {"preset": "paper", "generations": 5000, "population": 100},
     },
 }
