@@ -1,9 +1,10 @@
 """The reference backend: Pinocchio's rigid-body algorithms, one robot per call, in float64.
 
 Each substep: kinematics, mass matrix (crba), bias forces (nonLinearEffects) and stacked foot
-Jacobians in one `computeAllTerms`; contact and servo forces; one solve of
-(M + h D) a = tau + J^T f - b with the spring and damping gains D taken implicitly; then
-semi-implicit Euler, v += h a, q = integrate(q, h v). Free dynamics without any of that is
+Jacobians in one `computeAllTerms`; contact, servo and joint-stop forces; a Cholesky solve of
+(M + h D) a = tau + J^T f - b with the spring and damping gains D taken implicitly, repeated
+while the torque-limit and friction-cone active sets change; then semi-implicit Euler,
+v += h a, q = integrate(q, h v). Free dynamics without any of that is
 `pinocchio.aba` (see `accelerations`).
 """
 from __future__ import annotations
@@ -54,13 +55,8 @@ class PinocchioBackend:
         self.robot, self.batch, self.contact, self.servo, self.h = robot, batch, contact, servo, substep
         self.model = robot.model
         self.datas = [self.model.createData() for _ in range(batch)]
-        nf = len(robot.foot_frames)
-        self.q = np.tile(pin.neutral(self.model), (batch, 1))
-        self.v = np.zeros((batch, self.model.nv))
-        self.anchor = np.zeros((batch, nf, 2))
-        self.touching = np.zeros((batch, nf), dtype=bool)
-        self.base_force = np.zeros((batch, 3))
-        self.last_force = np.zeros((batch, nf, 3))
+        # The state (q, v, anchor, touching, base_force, last_force) comes from set_state:
+        # Simulator.reset is the one place that builds it.
 
     # --- state -------------------------------------------------------------------------
     def state(self) -> dict[str, np.ndarray]:
@@ -70,7 +66,7 @@ class PinocchioBackend:
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
         for key in ("q", "v", "anchor", "touching", "base_force", "last_force"):
-            getattr(self, key)[...] = np.asarray(state[key])
+            setattr(self, key, np.array(state[key], dtype=bool if key == "touching" else float))
 
     # --- physics -------------------------------------------------------------------------
     def step_frame(self, targets: np.ndarray, substeps: int) -> None:

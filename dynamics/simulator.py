@@ -51,12 +51,12 @@ class Simulator:
         self._backend = _backend(backend)(robot, self.batch, self.contact, self.servo, substep, **kwargs)
         self.dtype = dtype or torch.float64
         self.device = torch.device(device or "cpu")
+        self.refined_frames = np.zeros(self.batch, dtype=np.int64)  # frames redone with finer substeps
+        self.reset()
         # Index arrays where the state lives, so reading joints copies nothing to a GPU.
         on_torch = isinstance(self._backend.q, torch.Tensor)
         self._q_index, self._v_index = ((torch.as_tensor(i, device=self._backend.q.device) if on_torch else i)
                                         for i in (robot.q_index, robot.v_index))
-        self.refined_frames = np.zeros(self.batch, dtype=np.int64)  # frames redone with finer substeps
-        self.reset()
 
     # --- setup ---------------------------------------------------------------------------
     def standing_configuration(self, joints=None) -> np.ndarray:

@@ -14,7 +14,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-import pinocchio as pin
 import torch
 
 from . import torch_rigid_body as rb
@@ -52,11 +51,7 @@ class TorchBackend:
         self.joint_to_dof = tensor(np.eye(robot.model.nv)[robot.v_index])   # (n_joints, nv)
         self.effort, self.lower, self.upper = tensor(robot.effort), tensor(robot.lower), tensor(robot.upper)
         self.foot_radius = tensor(robot.foot_radius)
-        nf, nv = len(robot.foot_frames), robot.model.nv
-        self.set_state({"q": np.tile(pin.neutral(robot.model), (batch, 1)),
-                        "v": np.zeros((batch, nv)), "anchor": np.zeros((batch, nf, 2)),
-                        "touching": np.zeros((batch, nf), bool), "base_force": np.zeros((batch, 3)),
-                        "last_force": np.zeros((batch, nf, 3))})
+        # The state comes from set_state: Simulator.reset is the one place that builds it.
 
     # --- state -------------------------------------------------------------------------
     def state(self) -> dict[str, torch.Tensor]:
