@@ -1,15 +1,20 @@
 """The authors' Webots results: raw logs, the per-run summary, the mean curves, the statistic.
 
-SPEC section 7: per run, the best DistanceDifference seen up to the final generation; the 500
-most recent runs per arm; a one-sided Mann-Whitney U (SCOPE greater), scipy defaults.
+The paper's statistic (docs/method.md, "The published result"): per run, the best
+DistanceDifference seen up to the final generation; the 500 most recent runs per arm; a
+one-sided Mann-Whitney U (SCOPE greater), scipy defaults.
 
-    python -m benchmarks.reference PATH   # PATH: a folder of logs, or the summary CSV
+The authors' data ships with the project in `benchmarks/data/webots/` (see its README):
+
+    python -m benchmarks.reference          # the shipped per-run summary
+    python -m benchmarks.reference PATH     # PATH: a folder of logs (.csv or .csv.gz), or a summary CSV
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import gzip
 import math
 import re
 import sys
@@ -21,6 +26,10 @@ import numpy as np
 from benchmarks import stats
 
 __all__ = [
+    "DATA",
+    "SUMMARY",
+    "MEAN_CURVES",
+    "LOGS",
     "PAPER_N",
     "LOG_COLUMNS",
     "read_log",
@@ -36,11 +45,16 @@ __all__ = [
     "main",
 ]
 
+DATA = Path(__file__).resolve().parent / "data" / "webots"
+SUMMARY = DATA / "runs-summary.csv"        # one row per run, all 1,155 of the authors' logs
+MEAN_CURVES = DATA / "mean-curves.csv"     # per generation, over the paper's 500 runs per arm
+LOGS = DATA / "logs"                       # 20 raw logs, {scope,baseline}/*.csv.gz
+
 PAPER_N = 500  # runs per arm in the paper's sample: the most recent log files of each arm
 LOG_COLUMNS = ("Generation", "Individual", "DistanceDifference", "StabilityRatio", "Fitness")
 ARM_OF_PREFIX = {"DCT": "scope", "GA": "baseline"}
 # e.g. DCT-1_SC_DF_250524_110939.csv = 2025-05-24 11:09:39; a copy may end in " 2.csv".
-_LOG_NAME = re.compile(r"^(DCT|GA)-.*_(\d{6}_\d{6})(?: \d+)?\.csv$")
+_LOG_NAME = re.compile(r"^(DCT|GA)-.*_(\d{6}_\d{6})(?: \d+)?\.csv(?:\.gz)?$")
 
 
 def _finite(text: str) -> float:
@@ -68,7 +82,8 @@ def _read_table(path, columns: dict) -> tuple[np.ndarray, np.ndarray]:
     A dtype of None means text, sized to the longest value.
     """
     path = Path(path)
-    with path.open(newline="") as f:
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt", newline="") as f:
         reader = csv.reader(f)
         header = [h.strip() for h in next(reader, [])]
         missing = [name for name in columns if name not in header]
@@ -198,13 +213,13 @@ def scan_logs(folder) -> np.ndarray:
     """
     folder = Path(folder)
     rows = []
-    for path in sorted(folder.rglob("*.csv")):
+    for path in sorted(p for p in folder.rglob("*") if p.name.endswith((".csv", ".csv.gz"))):
         if not path.name.startswith(tuple(f"{prefix}-" for prefix in ARM_OF_PREFIX)):
             continue
         arm, when = parse_log_name(path)
         if path.parent.name in ARM_OF_PREFIX.values() and path.parent.name != arm:
             raise ValueError(f"{path}: a {arm} log (by its name) in the folder {path.parent.name}/")
-        rows.append((arm, path.name, when, final_best(read_log(path)), str(path)))
+        rows.append((arm, path.name.removesuffix(".gz"), when, final_best(read_log(path)), str(path)))
     if not rows:
         raise ValueError(f"{folder}: no log files named DCT-*.csv or GA-*.csv below it")
     width = max(len(r[4]) for r in rows)
@@ -276,7 +291,8 @@ def main(argv=None) -> int:
         prog="python -m benchmarks.reference",
         description="The paper's statistic (SPEC section 7) from the authors' Webots results.",
     )
-    parser.add_argument("path", type=Path, help="a folder of DCT-*/GA-* logs, or the summary CSV")
+    parser.add_argument("path", type=Path, nargs="?", default=SUMMARY,
+                        help="a folder of DCT-*/GA-* logs, or the summary CSV (default: the shipped summary)")
     parser.add_argument("-n", type=int, default=PAPER_N, help="most recent runs per arm (%(default)s)")
     args = parser.parse_args(argv)
     if args.n < 1:
@@ -289,7 +305,7 @@ def main(argv=None) -> int:
         sample = most_recent(runs, args.n)
         scores = {arm: rows["final_best"] for arm, rows in sample.items()}
         u, p = paper_statistic(scores["scope"], scores["baseline"])
-    except (OSError, ValueError) as e:
+    except (OSError, EOFError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     print(f"{args.path}: {kind}, {runs.size} runs; the {args.n} most recent per arm")

@@ -17,7 +17,7 @@ import numpy as np
 from benchmarks import plots, reference
 from benchmarks.study import PRESETS
 
-__all__ = ["FIGURES", "shared_dir", "estimates", "write_report"]
+__all__ = ["FIGURES", "estimates", "write_report"]
 
 FIGURES = {  # file -> caption (the report names each file beside its image)
     "curves.png": "Mean best-so-far distance per generation over the trials of each arm, with 95 % "
@@ -29,16 +29,6 @@ FIGURES = {  # file -> caption (the report names each file beside its image)
     "walk.gif": "The best individual of the study walking (replayed from a fresh start), a 3-D stick "
                 "figure from the recorded base pose and joint angles.",
 }
-
-
-def shared_dir() -> Path:
-    """The project's shared folder: $SCOPE_SHARED, else ../shared beside the repository."""
-    return Path(os.environ.get("SCOPE_SHARED") or Path(__file__).resolve().parents[2] / "shared")
-
-
-def _webots_curves():
-    path = shared_dir() / "reference" / "webots-mean-curves.csv"
-    return (reference.mean_curves(path), path) if path.exists() else (None, path)
 
 
 def _duration(seconds: float) -> str:
@@ -128,7 +118,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     """
     from benchmarks.animation import walk_gif
 
-    webots, webots_path = _webots_curves()
+    webots = reference.mean_curves(reference.MEAN_CURVES)
     plots.curves(_curves(out, table), webots, out / "curves.png")
     medians = _medians(table)
     plots.heatmap(medians, out / "heatmap.png")
@@ -190,8 +180,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
                "(`first54`, `sum` or `current`). [stats.csv](stats.csv) holds the header only.", ""]
 
     md += ["## Figures", ""]
-    where = f"`{webots_path}`" if webots is not None else f"not found at `{webots_path}`"
-    notes = {"curves.png": f" Authors' curves: {where}.",
+    notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{reference.MEAN_CURVES.name}`.",
              "dct.png": f" History of {label}, replayed for {recording['times'][-1]:.1f} s; "
                         f"kept block {keep[0]} x {keep[1]}.",
              "walk.gif": f" {label}, the first {evaluation:.2f} s (one evaluation), in which it "

@@ -1,4 +1,3 @@
-import os
 from pathlib import Path
 
 import numpy as np
@@ -6,19 +5,9 @@ import pytest
 
 from benchmarks import reference as ref
 
-
-def _shared() -> Path:
-    shared = Path(__file__).resolve().parents[2] / "shared"
-    if not shared.is_dir() and os.environ.get("SCOPE_SHARED"):
-        shared = Path(os.environ["SCOPE_SHARED"])
-    if not (shared / "reference").is_dir():
-        pytest.fail(f"no shared/reference at {shared}; set SCOPE_SHARED to the shared folder")
-    return shared
-
-
-REFERENCE = _shared() / "reference"
-SUMMARY = REFERENCE / "webots-runs-summary.csv"
-LOGS = sorted((REFERENCE / "webots-logs").glob("*/*.csv"))
+# The authors' data as the project ships it (benchmarks/data/webots).
+SUMMARY = ref.SUMMARY
+LOGS = sorted(ref.LOGS.glob("*/*.csv.gz"))
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +17,7 @@ def summary():
 
 @pytest.fixture(scope="module")
 def logs():
-    return {path.name: ref.read_log(path) for path in LOGS}
+    return {path.name.removesuffix(".gz"): ref.read_log(path) for path in LOGS}
 
 
 def test_paper_statistic_from_summary(summary):
@@ -115,7 +104,7 @@ def test_raw_log_curves(logs):
 
 
 def test_scan_logs_and_cli(tmp_path, capsys):
-    runs = ref.scan_logs(REFERENCE / "webots-logs")
+    runs = ref.scan_logs(ref.LOGS)
     assert runs.size == 20 and sorted(set(runs["arm"])) == ["baseline", "scope"]
     for run in runs:
         assert run["arm"] == Path(run["path"]).parent.name
@@ -124,11 +113,11 @@ def test_scan_logs_and_cli(tmp_path, capsys):
     scope = runs[runs["arm"] == "scope"]
     assert set(sample["scope"]["file"]) == set(scope["file"][np.argsort(scope["timestamp"])[-3:]])
 
-    assert ref.main([str(REFERENCE / "webots-logs")]) == 0
+    assert ref.main([str(ref.LOGS)]) == 0
     out = capsys.readouterr().out
     assert "scope     n =   10" in out and "baseline  n =   10" in out
 
-    assert ref.main([str(SUMMARY)]) == 0
+    assert ref.main([]) == 0   # the shipped summary by default: no path needed
     out = capsys.readouterr().out
     assert "U = 176524.0, p = 7.998e-30" in out
     assert "mean final best = 15.95" in out and "mean final best = 13.62" in out
@@ -146,7 +135,7 @@ def test_misfiled_log_is_an_error(tmp_path):
 
 
 def test_mean_curves_agree_with_summary(summary):
-    curves = ref.mean_curves(REFERENCE / "webots-mean-curves.csv")
+    curves = ref.mean_curves(ref.MEAN_CURVES)
     assert curves.size == 5001 and curves["generation"][-1] == 5000
     sample = ref.most_recent(summary)
     for arm in ("scope", "baseline"):
