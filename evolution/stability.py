@@ -1,17 +1,50 @@
-"""The stability ratio of SPEC section 5: is the body above the support polygon of the feet?"""
+"""The stability ratio of method section 5: is the body above the support polygon of the feet?
+
+Batched over robots with array operations only, so the trial loop needs no per-robot Python.
+In the plane a point lies in the convex hull of a set of points exactly when it lies in a
+triangle of three of them (Caratheodory), so the test runs over every triple of feet that are
+down: a handful of triangles for a legged robot (20 for six feet). The tests hold it against
+`scipy.spatial.ConvexHull` on random and degenerate foot sets.
+"""
 from __future__ import annotations
 
+from functools import lru_cache
+from itertools import combinations
+
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
+
+# A triple of feet whose triangle has sin(angle at its first corner) below this is a line:
+# like Qhull, we give collinear feet no support area.
+_FLAT = 1e-10
 
 
-def inside_support(point_xy: np.ndarray, feet_xy: np.ndarray, tolerance: float = 1e-9) -> bool:
-    """Whether a horizontal point lies in the convex hull of the given foot positions (F, 2).
-    Fewer than three feet, or feet on a line, support nothing of positive area: False."""
-    if len(feet_xy) < 3:
-        return False
-    try:
-        hull = ConvexHull(feet_xy)
-    except QhullError:
-        return False
-    return bool(np.all(hull.equations[:, :2] @ point_xy + hull.equations[:, 2] <= tolerance))
+@lru_cache(maxsize=None)
+def _triples(n_feet: int) -> np.ndarray:
+    return np.array(list(combinations(range(n_feet), 3)), dtype=np.intp).reshape(-1, 3)
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def inside_support(point_xy: np.ndarray, feet_xy: np.ndarray, down: np.ndarray,
+                   tolerance: float = 1e-9) -> np.ndarray:
+    """(B,) bool: whether each robot's horizontal point (B, 2) lies in the convex hull of its
+    feet that are down. feet_xy (B, F, 2), down (B, F) bool. Points within `tolerance` metres
+    outside an edge count as inside. Fewer than three feet down, or all of them on a line,
+    support nothing of positive area: False."""
+    point_xy, feet_xy, down = np.asarray(point_xy, float), np.asarray(feet_xy, float), np.asarray(down, bool)
+    triples = _triples(feet_xy.shape[1])
+    if triples.size == 0:
+        return np.zeros(len(point_xy), dtype=bool)
+    corners = feet_xy[:, triples]                        # (B, T, 3, 2)
+    edges = np.roll(corners, -1, axis=2) - corners       # a->b, b->c, c->a
+    lengths = np.linalg.norm(edges, axis=-1)             # (B, T, 3)
+    area2 = _cross(edges[:, :, 0], -edges[:, :, 2])      # twice the signed area
+    solid = np.abs(area2) > _FLAT * lengths[:, :, 0] * lengths[:, :, 2]
+    usable = down[:, triples].all(axis=2) & solid
+    # Signed distance of the point from each edge's line, positive on the triangle's side.
+    offsets = point_xy[:, None, None, :] - corners
+    side = np.sign(area2)[:, :, None] * _cross(edges, offsets) / np.where(lengths > 0, lengths, 1.0)
+    within = (side >= -tolerance).all(axis=2)
+    return (usable & within).any(axis=1)

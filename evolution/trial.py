@@ -230,10 +230,7 @@ class _Batch:
     def _count_stability(self):
         forces = self.sim.contact_forces().detach().cpu().double().numpy()
         feet = self.sim.foot_positions().detach().cpu().double().numpy()
-        body = self._base_xy()
-        for b in range(len(self.gas)):
-            down = forces[b, :, 2] > 0
-            self.stable[b] += inside_support(body[b], feet[b, down, :2])
+        self.stable += inside_support(self._base_xy(), feet[:, :, :2], forces[:, :, 2] > 0)
 
     def run(self, progress=None) -> list[dict]:
         self.started = time.perf_counter()
