@@ -77,6 +77,19 @@ def slip_forces(p: ContactParams, force, gain, fn, slipping, direction):
     return force, gain
 
 
+def release_pulling(force, gain, vel, vel_next):
+    """The unilateral normal force as an active set: the feet whose normal force at the end of
+    the substep, f_z - g_z (v_z,next - v_z), would pull (F,) bool. Such a foot is released (no
+    force, no gain) and the system solved again; a released foot whose spring would push after
+    that solve takes part again, as a torque-limited joint is freed."""
+    return force[:, 2] - gain[:, 2] * (vel_next[:, 2] - vel[:, 2]) < 0.0
+
+
+def released_forces(force, gain, released):
+    keep = ~released[:, None]
+    return np.where(keep, force, 0.0), np.where(keep, gain, 0.0)
+
+
 def end_forces(p: ContactParams, pos, force, gain, vel, vel_next, slipping, anchor):
     """Forces at the end of the substep, and the anchors: slipping drags a foot's anchor so
     that its spring alone would carry the slip force."""

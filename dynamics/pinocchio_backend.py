@@ -13,12 +13,15 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from .contact import ContactParams, contact_forces, end_forces, limit_friction
+from .contact import (ContactParams, contact_forces, end_forces, limit_friction, release_pulling,
+                      released_forces)
 from .robot import Robot
 from .servo import ServoParams, limit_torques, servo_torques, stop_torques
 
-# At most this many solves per substep: the first with no bound active, then active-set passes.
-ACTIVE_SET_PASSES = 4
+# At most this many active-set solves per substep (the first with no bound active), then at
+# most one release solve per foot. On the tripod at 16 ms four passes were too few (the bound's
+# release of still-pulling feet cost 16 % of the distance); eight settle it (12.19 m, as at 8 ms).
+ACTIVE_SET_PASSES = 8
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 REFINE = 4            # substeps per substep when a frame is redone
@@ -113,25 +116,45 @@ class PinocchioBackend:
         lhs0 = data.M.copy() if _FULL_MASS else _symmetric(data.M)
         lhs0[vi, vi] += h * stop_gain
 
-        # Torque limits and friction cones as active sets: solve, then hold the joints and
-        # feet that would exceed their bounds at the bound, and solve again.
+        # Torque limits, friction cones and the unilateral normal force as active sets: solve,
+        # hold the joints and feet that would exceed their bounds at the bound, release the
+        # feet that would pull, and solve again until no set changes (ACTIVE_SET_PASSES at most).
         nf = len(pos)
         limited, sign = np.zeros(len(vi), dtype=bool), np.zeros(len(vi))
         slipping, direction = np.zeros(nf, dtype=bool), np.zeros((nf, 2))
-        f_eff, g_eff = force, gain
-        for _ in range(ACTIVE_SET_PASSES):
+        released = np.zeros(nf, dtype=bool)
+
+        def solve(f_eff, g_eff, limited, sign):
             lhs = lhs0 + h * (jac.T * g_eff.ravel()) @ jac
             rhs = rhs0 + jac.T @ f_eff.ravel()
             lhs[vi, vi] += h * np.where(limited, 0.0, servo_gain)
             rhs[vi] += np.where(limited, sign * robot.effort, tau)
             a = _solve_spd(lhs, rhs)
-            vel_next = (jac @ (v + h * a)).reshape(-1, 3)
-            new_limited, sign = limit_torques(tau, servo_gain, qd, qd + h * a[vi], robot.effort, limited, sign)
-            new_slipping, direction, f_eff, g_eff = limit_friction(
+            return a, (jac @ (v + h * a)).reshape(-1, 3)
+
+        f_eff, g_eff = force, gain
+        for _ in range(ACTIVE_SET_PASSES):
+            a, vel_next = solve(f_eff, g_eff, limited, sign)
+            used = f_eff, g_eff, slipping, limited, sign
+            new_limited, new_sign = limit_torques(tau, servo_gain, qd, qd + h * a[vi], robot.effort, limited, sign)
+            new_slipping, direction, f_next, g_next = limit_friction(
                 self.contact, force, gain, vel, vel_next, fn, slipping, direction)
-            if (new_limited == limited).all() and (new_slipping == slipping).all():
+            new_released = release_pulling(force, gain, vel, vel_next)
+            if ((new_limited == limited).all() and (new_slipping == slipping).all()
+                    and (new_released == released).all()):
                 break
-            limited, slipping = new_limited, new_slipping
+            limited, sign, slipping, released = new_limited, new_sign, new_slipping, new_released
+            f_eff, g_eff = released_forces(f_next, g_next, released)
+        f_eff, g_eff, slipping, limited, sign = used
+        # At the pass bound the last solve may still pull on a foot: release such feet and
+        # solve again with the other sets as they were. Here release only grows, so this ends
+        # within F solves, at the latest with every foot released and no ground force.
+        while True:
+            pulling = release_pulling(f_eff, g_eff, vel, vel_next)
+            if not pulling.any():
+                break
+            f_eff, g_eff = released_forces(f_eff, g_eff, pulling)
+            a, vel_next = solve(f_eff, g_eff, limited, sign)
         self.last_force[b], self.anchor[b] = end_forces(self.contact, pos, f_eff, g_eff, vel, vel_next,
                                                         slipping, anchor)
         self.v[b] = v + h * a

@@ -21,7 +21,8 @@ from .contact import ContactParams
 from .pinocchio_backend import ACTIVE_SET_PASSES
 from .robot import Robot
 from .servo import ServoParams
-from .torch_contact import contact_forces, end_forces, limit_friction, limit_torques, servo_torques, stop_torques
+from .torch_contact import (contact_forces, end_forces, limit_friction, limit_torques, release_pulling,
+                            released_forces, servo_torques, stop_torques)
 
 
 class PhysicsState(NamedTuple):
@@ -99,24 +100,38 @@ class TorchBackend:
         rhs0 = pushed - nle + stop @ self.joint_to_dof
         lhs0 = M + torch.diag_embed(h * stop_gain @ self.joint_to_dof)
 
-        # Torque limits and friction cones as active sets. The reference stops once both sets
-        # repeat; from a repeated set every further pass repeats the same solve, so always
-        # doing all passes gives its answer without a data-dependent branch.
+        # Torque limits, friction cones and the unilateral normal force as active sets. The
+        # reference stops once the sets repeat; from a repeated set every further pass repeats
+        # the same solve, so always doing all passes gives its answer without a data-dependent
+        # branch. Then, as there, the feet that the last solve still pulls on are released, one
+        # release pass per foot (a pass with nothing to release repeats the solve).
         limited, sign = torch.zeros_like(tau, dtype=torch.bool), torch.zeros_like(tau)
         slipping, direction = torch.zeros_like(fn, dtype=torch.bool), torch.zeros_like(pos[..., :2])
-        f_eff, g_eff = force, gain
-        for _ in range(ACTIVE_SET_PASSES):
+        released = torch.zeros_like(fn, dtype=torch.bool)
+
+        def solve(f_eff, g_eff, limited, sign):
             lhs = lhs0 + h * jac_t @ (g_eff.flatten(1)[..., None] * jac) \
                 + torch.diag_embed(h * torch.where(limited, 0.0, servo_gain) @ self.joint_to_dof)
             rhs = rhs0 + (jac_t @ f_eff.flatten(1)[..., None])[..., 0] \
                 + torch.where(limited, sign * self.effort, tau) @ self.joint_to_dof
-            a = rb.cholesky_solve(lhs, rhs)
-            v_next = v + h * a
-            vel_next = (jac @ v_next[..., None]).unflatten(1, vel.shape[1:])[..., 0]
+            v_next = v + h * rb.cholesky_solve(lhs, rhs)
+            return v_next, (jac @ v_next[..., None]).unflatten(1, vel.shape[1:])[..., 0]
+
+        f_eff, g_eff = force, gain
+        for _ in range(ACTIVE_SET_PASSES):
+            v_next, vel_next = solve(f_eff, g_eff, limited, sign)
+            used = f_eff, g_eff, slipping, limited, sign
             limited, sign = limit_torques(tau, servo_gain, qd, v_next.index_select(1, self.v_index),
                                           self.effort, limited, sign)
-            slipping, direction, f_eff, g_eff = limit_friction(contact, force, gain, vel, vel_next, fn,
-                                                               slipping, direction)
+            slipping, direction, f_next, g_next = limit_friction(contact, force, gain, vel, vel_next, fn,
+                                                                 slipping, direction)
+            released = release_pulling(force, gain, vel, vel_next)
+            f_eff, g_eff = released_forces(f_next, g_next, released)
+        f_eff, g_eff, slipping, limited, sign = used
+        for _ in range(fn.shape[-1]):
+            pulling = release_pulling(f_eff, g_eff, vel, vel_next)
+            f_eff, g_eff = released_forces(f_eff, g_eff, pulling)
+            v_next, vel_next = solve(f_eff, g_eff, limited, sign)
         last_force, anchor = end_forces(contact, pos, f_eff, g_eff, vel, vel_next, slipping, anchor)
         return PhysicsState(rb.integrate(q, h * v_next), v_next, anchor, touching, last_force)
 

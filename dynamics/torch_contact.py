@@ -47,6 +47,18 @@ def limit_friction(p: ContactParams, force, gain, vel, vel_next, fn, slipping, d
     return slipping, direction, force, gain
 
 
+def release_pulling(force, gain, vel, vel_next):
+    """The unilateral normal force: the feet whose end-of-substep normal force would pull
+    (..., F) bool, as in contact.py."""
+    return force[..., 2] - gain[..., 2] * (vel_next[..., 2] - vel[..., 2]) < 0.0
+
+
+def released_forces(force, gain, released):
+    """Force and gain with the released feet's rows zeroed."""
+    keep = ~released[..., None]
+    return torch.where(keep, force, torch.zeros_like(force)), torch.where(keep, gain, torch.zeros_like(gain))
+
+
 def end_forces(p: ContactParams, pos, force, gain, vel, vel_next, slipping, anchor):
     """Forces at the end of the substep, and the anchors dragged by slipping feet."""
     actual = force - gain * (vel_next - vel)
