@@ -1,8 +1,16 @@
-"""Writing results so that a crash never leaves a half-written file, and reading them safely."""
+"""Writing results so that a crash never leaves a half-written file, and reading them safely.
+
+Also: one writer per output directory (an OS lock that dies with its holder), and workers
+that never outlive the process that started them (an orphan cannot write).
+"""
 from __future__ import annotations
 
+import ctypes
+import errno
+import fcntl
 import json
 import os
+import signal
 import tempfile
 from pathlib import Path
 
@@ -10,7 +18,102 @@ import numpy as np
 import torch
 
 
+class DirectoryBusy(RuntimeError):
+    """Another live process holds the lock on an output directory."""
+
+
+class DirectoryLock:
+    """An exclusive flock on DIR/.lock, held until release() or the holder's death (the kernel
+    drops it then, so a killed run never blocks the next one). The file names the holder's PID."""
+
+    NAME = ".lock"
+
+    def __init__(self, directory: Path):
+        self.path = Path(directory) / self.NAME
+        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            holder = os.pread(self.fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(self.fd)
+            if err.errno in (errno.EWOULDBLOCK, errno.EACCES):
+                raise DirectoryBusy(f"{directory} is in use by another run (PID {holder}); "
+                                    "wait for it to end or choose another output directory") from None
+            raise
+        os.ftruncate(self.fd, 0)
+        os.pwrite(self.fd, f"{os.getpid()}\n".encode(), 0)
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing drops the flock
+            self.fd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def check_output_dir(path: Path) -> None:
+    """ValueError unless path is a directory, or one can be made there, that this process may write."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"output directory {path} is a file")
+    existing = path
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"output directory {path}: {existing} is a file, not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ValueError(f"output directory {path}: {existing} is not writable")
+
+
+def remove_temporaries(directory: Path) -> list:
+    """Delete the temporary files a killed writer left in directory (call it holding the lock)."""
+    stale = sorted(Path(directory).glob(".*.tmp"))
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
+
+
+_parent: int | None = None  # in a worker: the PID of the process that started it
+
+
+def die_with_parent(parent: int) -> None:
+    """In a worker process: be killed when `parent` dies, and never write once it has."""
+    global _parent
+    _parent = parent
+    try:  # Linux: the kernel sends SIGKILL when the parent exits
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass  # elsewhere the check before every write still stops an orphan
+    _check_parent()
+
+
+def _check_parent() -> None:
+    if _parent is not None and os.getppid() != _parent:
+        os._exit(70)  # an orphan: the run it belonged to is gone, so write nothing
+
+
+def append_text(path: Path, text: str) -> None:
+    """Append to a file (the trial log), in a process whose parent is still alive."""
+    _check_parent()
+    with open(path, "a") as handle:
+        handle.write(text)
+
+
+def fsync_file(path: Path) -> None:
+    """Flush a file's data to disk (the log, before the checkpoint that counts its bytes)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def _atomic(path: Path, write) -> None:
+    _check_parent()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")

@@ -7,13 +7,21 @@ trial index), and steps its own robot, so its logs do not depend on B or on the 
 Per trial directory: log.csv (the authors' format, written as the run goes), best.npz,
 manifest.json, checkpoint.pt (every few generations, atomically) and, at the end,
 result.json. A killed trial resumes from its checkpoint and ends with the same logs.
+
+One process at a time writes a trial directory (an OS lock). Resuming checks what it
+resumes: the saved configuration field by field, the checkpoint, and the log's length and
+last row; any mismatch is refused with the reason. A finished trial whose files disagree
+with each other is reported, moved to DIR/corrupt-N/ and run again.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
+import hashlib
 import json
+import os
+import sys
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -21,17 +29,32 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from dynamics import MANTIS_URDF, ContactParams, Simulator, load_robot
+from dynamics import MANTIS_URDF, ContactParams, SimulationDiverged, Simulator, load_robot
 from scope.arms import build_policy
 
+from .cli import Parser
 from .controller import HISTORY_LENGTH, GaitController
-from .files import read_torch, versions, write_json, write_npz, write_torch
+from .files import (DirectoryBusy, DirectoryLock, append_text, check_output_dir, fsync_file, read_npz,
+                    read_torch, remove_temporaries, versions, write_json, write_npz, write_text, write_torch)
 from .presets import PRESETS, get_preset
+from .recording import EvaluationRecorder
 from .ssga import SSGA
 from .stability import inside_support
 
 LOG_HEADER = "Generation,Individual,DistanceDifference,StabilityRatio,Fitness\n"
 FITNESS_MODES = ("distance", "distance_x_stability")
+TRIAL_FILES = ("result.json", "log.csv", "best.npz", "manifest.json", "checkpoint.pt")
+# May differ on resume: where the robot file lies (its hash is compared instead), how often to
+# checkpoint, and how far an unfinished trial runs.
+FREE_ON_RESUME = ("robot", "generations", "checkpoint_every")
+
+
+class TrialError(ValueError):
+    """A trial directory that cannot be used as asked; the message names it and the reason."""
+
+
+class CorruptTrial(TrialError):
+    """A finished trial whose files are unreadable or disagree with each other."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +81,8 @@ class TrialConfig:
         get_preset(self.preset)
         checks = [
             (isinstance(self.generations, int) and self.generations >= 0, "generations", "must be an integer >= 0"),
+            (isinstance(self.tournament, int) and self.tournament >= 2, "tournament",
+             "must be an integer >= 2 (two parents are drawn)"),
             (isinstance(self.population, int) and self.population >= self.tournament, "population",
              f"must be an integer >= the tournament size {self.tournament}"),
             (isinstance(self.seed, int) and self.seed >= 0, "seed", "must be an integer >= 0"),
@@ -69,6 +94,7 @@ class TrialConfig:
             (isinstance(self.checkpoint_every, int) and self.checkpoint_every >= 1, "checkpoint_every",
              "must be an integer >= 1"),
             (0 <= self.mutation_rate <= 1, "mutation_rate", "must lie in [0, 1]"),
+            (np.isfinite(self.substep) and self.substep > 0, "substep", "must be > 0 seconds"),
             (np.isfinite(self.mutation_scale) and self.mutation_scale >= 0, "mutation_scale", "must be >= 0"),
         ]
         for ok, name, reason in checks:
@@ -105,6 +131,160 @@ def _shared(configs: Sequence[TrialConfig]) -> TrialConfig:
     return first
 
 
+def robot_hash(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _differences(saved: dict, config: TrialConfig, saved_hash: str | None, free=FREE_ON_RESUME) -> list:
+    """'field saved != asked' for every setting of a saved run that differs from config."""
+    free = tuple(k for k in free if not (k == "robot" and saved_hash is None))
+    out = [f"{k} {saved.get(k)!r} (saved) != {v!r} (asked)" for k, v in config.to_dict().items()
+           if k not in free and saved.get(k) != v]
+    if saved_hash is not None and saved_hash != robot_hash(config.robot):
+        out.append(f"robot file {config.robot} is not the one the trial ran (its sha256 differs)")
+    return out
+
+
+def _read_json(path: Path, what: str) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CorruptTrial(f"{path}: {what} is unreadable ({err})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
+        raise CorruptTrial(f"{path}: {what} holds no trial configuration")
+    return data
+
+
+def _check_same_trial(d: Path, saved: dict, config: TrialConfig, free=FREE_ON_RESUME) -> None:
+    differ = _differences(saved["config"], config, saved.get("robot_sha256"), free)
+    if differ:
+        raise TrialError(f"{d} holds another trial: {'; '.join(differ)}; use another output directory")
+
+
+def read_log(path: Path) -> list:
+    """Rows of a trial's log.csv as (generation, individual, distance, ratio, fitness)."""
+    try:
+        text = Path(path).read_bytes().decode()
+    except (OSError, UnicodeDecodeError) as err:
+        raise CorruptTrial(f"{path}: unreadable ({err})") from None
+    if not text.startswith(LOG_HEADER) or not text.endswith("\n"):
+        raise CorruptTrial(f"{path}: not a whole trial log (header or last line missing)")
+    rows = []
+    for n, line in enumerate(text[len(LOG_HEADER):].splitlines(), 2):
+        fields = line.split(",")
+        try:
+            rows.append((int(fields[0]), int(fields[1]), *map(float, fields[2:])))
+        except (ValueError, IndexError):
+            raise CorruptTrial(f"{path}:{n}: not a log row: {line[:60]!r}") from None
+        if len(fields) != 5:
+            raise CorruptTrial(f"{path}:{n}: expected 5 fields, got {len(fields)}")
+    return rows
+
+
+def _read_finished(d: Path, config: TrialConfig) -> dict:
+    """result.json once the trial's files agree with it; TrialError for another trial's files."""
+    result = _read_json(d / "result.json", "result.json")
+    missing = [k for k in ("final_best", "best_fitness", "evaluations", "wall_seconds") if k not in result]
+    if missing:
+        raise CorruptTrial(f"{d / 'result.json'}: lacks {missing}")
+    _check_same_trial(d, result, config, free=("robot", "checkpoint_every"))
+    rows = read_log(d / "log.csv")
+    expected = config.population + 2 * config.generations
+    if not (len(rows) == result["evaluations"] == expected):
+        raise CorruptTrial(f"{d / 'log.csv'}: {len(rows)} rows, result.json says {result['evaluations']!r}, "
+                           f"the trial has {expected} evaluations")
+    if max(r[2] for r in rows) != result["final_best"]:
+        raise CorruptTrial(f"{d / 'result.json'}: final_best {result['final_best']!r} is not the log's best distance")
+    try:
+        genome = read_npz(d / "best.npz")["genome"]
+    except (OSError, ValueError, KeyError, EOFError) as err:
+        raise CorruptTrial(f"{d / 'best.npz'}: unreadable ({err})") from None
+    if not np.all(np.isfinite(genome)):
+        raise CorruptTrial(f"{d / 'best.npz'}: the genome has non-finite genes")
+    return result
+
+
+def finished_result(config: TrialConfig, d: Path) -> dict | None:
+    """The result of the finished trial in d (call it holding d's lock), or None to run it.
+
+    A finished trial whose files are damaged is reported on stderr, its files moved to
+    d/corrupt-N/, and None returned; files of another trial raise TrialError.
+    """
+    d = Path(d)
+    if not (d / "result.json").exists():
+        return None
+    try:
+        return _read_finished(d, config)
+    except CorruptTrial as err:
+        n = 1
+        while (d / f"corrupt-{n}").exists():
+            n += 1
+        aside = d / f"corrupt-{n}"
+        aside.mkdir()
+        for name in TRIAL_FILES:
+            if (d / name).exists():
+                os.replace(d / name, aside / name)
+        print(f"warning: damaged finished trial: {err}; moved its files to {aside} and running it again",
+              file=sys.stderr)
+        return None
+
+
+_CHECKPOINT_KEYS = ("frame", "done", "wall", "log_bytes", "active", "window_start", "stable", "best_distance")
+
+
+def read_checkpoint(config: TrialConfig, d: Path) -> dict:
+    """The checkpoint of an unfinished trial, once it and the log are checked to belong together."""
+    d, path = Path(d), Path(d) / "checkpoint.pt"
+    try:
+        state = read_torch(path)
+    except Exception as err:  # torch.load reports a damaged file with many exception types
+        reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise TrialError(f"{path}: unreadable checkpoint ({reason}); delete {d} to run the trial again") from None
+    missing = [k for k in _CHECKPOINT_KEYS if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise TrialError(f"{path}: not a trial checkpoint (lacks {missing}); delete {d} to run the trial again")
+    log, counted = d / "log.csv", int(state["log_bytes"])
+    if not log.is_file():
+        raise TrialError(f"{log}: missing, but {path.name} counts {counted} bytes of it; cannot resume")
+    size = log.stat().st_size
+    if size < counted:
+        raise TrialError(f"{log}: {size} bytes, but {path.name} counts {counted}: the log lost rows; "
+                         f"cannot resume (delete {d} to run the trial again)")
+    if "log_tail" in state:
+        tail = bytes(state["log_tail"].tolist())
+        with open(log, "rb") as f:
+            f.seek(counted - len(tail))
+            if f.read(len(tail)) != tail:
+                raise TrialError(f"{log}: its row at byte {counted} is not the one {path.name} saw; cannot resume")
+    done, total = int(state["done"]), config.population + 2 * config.generations
+    if done > total:
+        ran = max(0, done - config.population) // 2
+        raise TrialError(f"generations={config.generations}: {d} has already run {ran} generations "
+                         f"({done} evaluations); ask for at least {ran}")
+    return state
+
+
+def preflight(config: TrialConfig, d: Path, resume: bool = True) -> None:
+    """Every check of a run into d that needs no simulation (and changes nothing)."""
+    d = Path(d)
+    try:
+        check_output_dir(d)
+    except ValueError as err:
+        raise TrialError(str(err)) from None
+    if not resume or not d.is_dir():
+        return
+    if (d / "result.json").exists():
+        try:
+            _read_finished(d, config)
+        except CorruptTrial:
+            pass  # repaired when it runs
+        return
+    if (d / "manifest.json").exists():
+        _check_same_trial(d, _read_json(d / "manifest.json", "manifest.json"), config)
+    if (d / "checkpoint.pt").exists():
+        read_checkpoint(config, d)
+
+
 def _tensor(value) -> torch.Tensor:
     """Python numbers as 0-d tensors that give the same number back (floats in float64)."""
     if isinstance(value, torch.Tensor):
@@ -124,8 +304,9 @@ def _join(states: list[dict]) -> dict:
 class _Batch:
     """B trials in lockstep, from a fresh start or from their checkpoints."""
 
-    def __init__(self, configs: Sequence[TrialConfig], dirs: Sequence[Path], resume: bool):
+    def __init__(self, configs: Sequence[TrialConfig], dirs: Sequence[Path], resume: bool, record: bool = False):
         self.configs, self.dirs = list(configs), [Path(d) for d in dirs]
+        self.recorder = EvaluationRecorder(self.dirs, self.configs) if record else None
         cfg = _shared(self.configs)
         self.preset = get_preset(cfg.preset)
         self.robot = load_robot(cfg.robot)
@@ -149,7 +330,8 @@ class _Batch:
     # --- state ---------------------------------------------------------------------------
     def _fresh(self):
         B = len(self.configs)
-        self.frame, self.done, self.wall = 0, 0, 0.0
+        self.frame, self.done, self.wall, self.cpu = 0, 0, 0.0, 0.0
+        self.log_tail = [LOG_HEADER.encode()] * B
         self.active = torch.zeros(B, self.controller.policy.genome_size, dtype=torch.float64)
         self.window_start = np.zeros((B, 2))
         self.stable = np.zeros(B)
@@ -157,17 +339,21 @@ class _Batch:
         for c, d in zip(self.configs, self.dirs):
             d.mkdir(parents=True, exist_ok=True)
             (d / "result.json").unlink(missing_ok=True)
-            (d / "log.csv").write_text(LOG_HEADER)
-            write_json(d / "manifest.json", {"config": c.to_dict(), "preset": self.preset.to_dict(),
+            write_text(d / "log.csv", LOG_HEADER)
+            write_json(d / "manifest.json", {"config": c.to_dict(), "robot_sha256": robot_hash(c.robot),
+                                             "preset": self.preset.to_dict(),
                                              "streams": c.streams(), "versions": versions(),
                                              "genome_size": self.controller.policy.genome_size})
 
     def _save(self):
         sim, ctrl = self.sim.state_dict(), self.controller.state_dict()
         for b, d in enumerate(self.dirs):
+            fsync_file(d / "log.csv")  # on disk before the checkpoint that counts its bytes
             state = {"frame": torch.tensor(self.frame), "done": torch.tensor(self.done),
                      "wall": torch.tensor(self.wall + time.perf_counter() - self.started),
+                     "cpu": torch.tensor(self.cpu + time.process_time() - self.cpu_started),
                      "log_bytes": torch.tensor((d / "log.csv").stat().st_size),
+                     "log_tail": torch.tensor(list(self.log_tail[b]), dtype=torch.uint8),
                      "active": self.active[b:b + 1].clone(),
                      "window_start": torch.as_tensor(self.window_start[b:b + 1]),
                      "stable": torch.as_tensor(self.stable[b:b + 1]),
@@ -179,12 +365,21 @@ class _Batch:
             self._write_best(b)
 
     def _load(self):
-        states = [read_torch(d / "checkpoint.pt") for d in self.dirs]
+        states = [read_checkpoint(c, d) for c, d in zip(self.configs, self.dirs)]
         frames = {int(s["frame"]) for s in states}
         if len(frames) != 1:
             raise RuntimeError(f"checkpoints of this batch are at different frames {sorted(frames)}")
         first = states[0]
         self.frame, self.done, self.wall = int(first["frame"]), int(first["done"]), float(first["wall"])
+        self.cpu = float(first.get("cpu", 0.0))
+        self.log_tail = [bytes(s["log_tail"].tolist()) if "log_tail" in s else b"" for s in states]
+        try:
+            self._restore(states)
+        except (KeyError, RuntimeError, ValueError, IndexError) as err:
+            raise TrialError(f"{self.dirs[0] / 'checkpoint.pt'}: does not fit this trial ({err}); "
+                             f"delete the directory to run the trial again") from None
+
+    def _restore(self, states: list):
         joined = _join(states)
         self.active = joined["active"]
         self.window_start, self.stable = joined["window_start"].numpy(), joined["stable"].numpy()
@@ -195,7 +390,7 @@ class _Batch:
             ga.load_state_dict({k[3:]: (v.item() if v.ndim == 0 else v)
                                 for k, v in s.items() if k.startswith("ga.")})
             with open(d / "log.csv", "r+b") as log:   # drop rows written after the checkpoint
-                log.truncate(int(s["log_bytes"]))
+                log.truncate(int(s["log_bytes"]))   # (read_checkpoint checked it only shrinks)
 
     def _write_best(self, b: int):
         ga = self.gas[b]
@@ -212,11 +407,16 @@ class _Batch:
         distance = np.linalg.norm(self._base_xy() - self.window_start, axis=1)
         ratio = self.stable / self.preset.evaluation_frames
         fitness = distance * ratio if self.cfg.fitness == "distance_x_stability" else distance
+        if self.recorder:   # before the tell: generation and slot of the evaluated individual
+            self.recorder.finish(distance > self.best_distance, distance, self.pending.detach().cpu().numpy(),
+                                 {"generation": [ga.generation for ga in self.gas],
+                                  "individual": [self._slot(ga) for ga in self.gas]})
         for b, (ga, d) in enumerate(zip(self.gas, self.dirs)):
             generation, slot = ga.generation, self._slot(ga)
             ga.tell(torch.tensor([fitness[b]], dtype=torch.float64))
-            with open(d / "log.csv", "a") as log:
-                log.write(f"{generation},{slot},{float(distance[b])!r},{float(ratio[b])!r},{float(fitness[b])!r}\n")
+            row = f"{generation},{slot},{float(distance[b])!r},{float(ratio[b])!r},{float(fitness[b])!r}\n"
+            append_text(d / "log.csv", row)
+            self.log_tail[b] = row.encode()
         self.best_distance = np.maximum(self.best_distance, distance)
         self.done += 1
         if progress:
@@ -233,10 +433,10 @@ class _Batch:
         self.stable += inside_support(self._base_xy(), feet[:, :, :2], forces[:, :, 2] > 0)
 
     def run(self, progress=None) -> list[dict]:
-        self.started = time.perf_counter()
+        self.started, self.cpu_started = time.perf_counter(), time.process_time()
         E, S = self.preset.evaluation_frames, self.preset.subepisode_frames
         every = self.cfg.checkpoint_every
-        while True:
+        while self.done < self.total:   # (a resume asking for exactly what is done stops at once)
             if self.frame % E == 0:
                 if self.frame > 0 and not self._just_loaded:  # a checkpoint is taken after the tell
                     self._finish_evaluation(progress)
@@ -249,12 +449,17 @@ class _Batch:
                 self.pending = torch.cat([ga.ask() for ga in self.gas])
                 self.window_start = self._base_xy()
                 self.stable[:] = 0
+                if self.recorder:
+                    self.recorder.start(self.sim)
             if self.frame % S == 0:
                 self.active = self.pending   # the controller takes a new individual at a sub-episode start
             self.sim.step(self.controller.control(self.sim, self.frame, self.active))
             self.frame += 1
             self._count_stability()
+            if self.recorder:
+                self.recorder.add(self.sim)
         self.wall += time.perf_counter() - self.started
+        self.cpu += time.process_time() - self.cpu_started
         return [self._result(b) for b in range(len(self.gas))]
 
     def _result(self, b: int) -> dict:
@@ -263,6 +468,8 @@ class _Batch:
         result = {"final_best": float(self.best_distance[b]), "best_fitness": float(ga.best_fitness[0]),
                   "evaluations": self.done, "generations": self.cfg.generations,
                   "wall_seconds": self.wall, "seconds_per_evaluation": self.wall / max(self.done, 1) / len(self.gas),
+                  "cpu_seconds_per_evaluation": self.cpu / max(self.done, 1) / len(self.gas),
+                  "robot_sha256": robot_hash(self.configs[b].robot),
                   "refined_frames": int(self.sim.refined_frames[b]),
                   "arm": self.cfg.arm, "trial": self.configs[b].trial, "seed": self.configs[b].seed,
                   "config": self.configs[b].to_dict()}
@@ -272,35 +479,45 @@ class _Batch:
 
 
 def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume: bool = True,
-               progress: Callable[[int], None] | None = None) -> list[dict]:
-    """Run compatible trials in lockstep; finished ones (result.json present) are not rerun."""
+               progress: Callable[[int], None] | None = None, record: bool = False) -> list[dict]:
+    """Run compatible trials in lockstep; finished ones (result.json present) are not rerun.
+
+    Each directory is locked for the run (DirectoryBusy if another process holds it) and
+    cleared of temporary files a killed writer left; what a resume would reuse is checked
+    first (TrialError). record: keep each trial's best evaluation frame by frame
+    (evolution.recording).
+    """
     if len(configs) != len(out_dirs) or not configs:
         raise ValueError(f"need one output directory per trial, got {len(configs)} configs, {len(out_dirs)} dirs")
     for c in configs:
         c.validate()
-    results: list[dict | None] = []
-    todo = []
-    for i, d in enumerate(map(Path, out_dirs)):
-        done = d / "result.json"
-        results.append(json.loads(done.read_text()) if resume and done.exists() else None)
-        if results[-1] is None:
-            todo.append(i)
-    if todo:
-        batch = _Batch([configs[i] for i in todo], [Path(out_dirs[i]) for i in todo], resume)
-        for i, r in zip(todo, batch.run(progress)):
-            results[i] = r
+    dirs = [Path(d) for d in out_dirs]
+    with ExitStack() as locks:
+        for d in dirs:
+            check_output_dir(d)
+            d.mkdir(parents=True, exist_ok=True)
+            locks.enter_context(DirectoryLock(d))
+            remove_temporaries(d)
+        results = [finished_result(c, d) if resume else None for c, d in zip(configs, dirs)]
+        todo = [i for i, r in enumerate(results) if r is None]
+        for i in todo:
+            if resume and (dirs[i] / "manifest.json").exists():
+                _check_same_trial(dirs[i], _read_json(dirs[i] / "manifest.json", "manifest.json"), configs[i])
+        if todo:
+            batch = _Batch([configs[i] for i in todo], [dirs[i] for i in todo], resume, record)
+            for i, r in zip(todo, batch.run(progress)):
+                results[i] = r
     return results
 
 
 def run_trial(config: TrialConfig, out_dir: Path, resume: bool = True,
-              progress: Callable[[int], None] | None = None) -> dict:
-    return run_trials([config], [out_dir], resume, progress)[0]
+              progress: Callable[[int], None] | None = None, record: bool = False) -> dict:
+    return run_trials([config], [out_dir], resume, progress, record)[0]
 
 
 def main(argv=None) -> int:
     defaults = TrialConfig()
-    p = argparse.ArgumentParser(prog="python -m evolution.trial", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = Parser(prog="python -m evolution.trial", description=__doc__.splitlines()[0])
     p.add_argument("--robot", default=defaults.robot, help="URDF of a legged robot")
     p.add_argument("--arm", default=defaults.arm, help="scope-K1xK2[-pP][-dense], first54, sum or current")
     p.add_argument("--preset", default=defaults.preset, choices=sorted(PRESETS))
@@ -318,17 +535,26 @@ def main(argv=None) -> int:
     p.add_argument("--mutation-rate", type=float, default=defaults.mutation_rate)
     p.add_argument("--mutation-scale", type=float, default=defaults.mutation_scale)
     p.add_argument("--out", type=Path, required=True, help="output directory of the trial")
-    p.add_argument("--resume", action="store_true", help="continue a killed trial from its checkpoint")
+    p.add_argument("--resume", action="store_true", help="continue a killed trial from its checkpoint "
+                   "(refused if the directory holds another configuration; --generations may grow)")
+    p.add_argument("--check", action="store_true", help="check the configuration and --out, run nothing")
+    p.add_argument("--record", action="store_true", help="keep the best evaluation frame by frame "
+                   "(best_evaluation.npz; evolution.replay DIR --recorded --html OUT.html shows it)")
     args = vars(p.parse_args(argv))
-    out, resume = args.pop("out"), args.pop("resume")
+    record = args.pop("record")
+    out, resume, check = args.pop("out"), args.pop("resume"), args.pop("check")
     config = TrialConfig(**args)
     try:
         config.validate()
-    except (ValueError, FileNotFoundError) as err:
+        if not resume and (out / "log.csv").exists():
+            raise TrialError(f"{out} already holds a trial; pass --resume to continue it or choose another --out")
+        preflight(config, out, resume)
+        if check:
+            print(f"ok: {config.arm} trial {config.trial} into {out}")
+            return 0
+        result = run_trial(config, out, resume=resume, record=record)
+    except (ValueError, DirectoryBusy, OSError, SimulationDiverged) as err:  # bad input, busy or unusable --out
         p.error(str(err))
-    if not resume and (out / "log.csv").exists():
-        p.error(f"{out} already holds a trial; pass --resume to continue it or choose another --out")
-    result = run_trial(config, out, resume=resume)
     print(f"{config.arm} trial {config.trial}: best distance {result['final_best']:.3f} m "
           f"after {result['evaluations']} evaluations ({result['wall_seconds']:.1f} s)")
     return 0
