@@ -1,0 +1,49 @@
+"""What a trial's best evaluation did, frame by frame (`evolution.trial --record`).
+
+During each evaluation window the recorder keeps every frame's base pose, joint angles and foot
+forces for all robots of the batch; when an evaluation beats its trial's best distance so far,
+that window is written, compressed, to DIR/best_evaluation.npz (replacing the previous best),
+with the genome, where in the run it happened and the trial's configuration, so that
+`python -m evolution.replay DIR --recorded --html OUT.html` shows what the robot actually did.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .files import _atomic
+
+FILE = "best_evaluation.npz"
+
+
+class EvaluationRecorder:
+    def __init__(self, dirs, configs):
+        self.dirs, self.configs = [Path(d) for d in dirs], list(configs)
+        self.frames: list[tuple] = []
+
+    def start(self, sim) -> None:
+        """A new evaluation window begins at the simulator's present state."""
+        self.frames = []
+        self.add(sim)
+
+    def add(self, sim) -> None:
+        """Keep the present frame (after a step)."""
+        read = lambda x: x.detach().cpu().double().numpy().copy()  # noqa: E731
+        self.frames.append((sim.time, read(sim.base_pose()), read(sim.joint_positions()),
+                            read(sim.contact_forces())))
+
+    def finish(self, improved, distance, genomes, where: dict) -> None:
+        """Write the window for each trial b whose evaluation improved its best distance."""
+        if not self.frames:
+            return
+        times = np.array([f[0] for f in self.frames])
+        pose, joints, forces = (np.stack([f[k] for f in self.frames], axis=1) for k in (1, 2, 3))
+        for b in np.flatnonzero(improved):
+            arrays = {"times": times, "base_pose": pose[b], "joint_positions": joints[b],
+                      "contact_forces": forces[b], "genome": np.asarray(genomes[b], dtype=np.float64),
+                      "distance": np.float64(distance[b]),
+                      "config": np.array(json.dumps(self.configs[b].to_dict())),
+                      **{k: np.int64(v[b]) for k, v in where.items()}}
+            _atomic(self.dirs[b] / FILE, lambda h: np.savez_compressed(h, **arrays))
