@@ -1,9 +1,15 @@
 """Physics: the robot from URDF (Pinocchio), penalty ground contact, servos, the integrator,
 the simulator backends, and the pattern generator that turns gait parameters into targets."""
+import warnings
+
+# `python -m dynamics.robot` runs a module this package has imported already; that is fine here.
+warnings.filterwarnings("ignore", message="'dynamics.robot' found in sys.modules", category=RuntimeWarning)
+
 from .contact import ContactParams
 from .cpg import PatternGenerator
 from .gaits import tripod_gait
-from .robot import MANTIS_URDF, Robot, URDFError, load_robot
+from .robot import MANTIS_URDF, Robot, load_robot
+from .urdf import URDFError
 from .servo import ServoParams
 from .simulator import FRAME, SimulationDiverged, Simulator
 

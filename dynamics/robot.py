@@ -1,13 +1,18 @@
 """The robot description: any legged URDF read with Pinocchio, on a free-flying base.
 
 A `Robot` never changes after loading (like a `pinocchio.Model`); simulators keep their own
-state. Legs are found from the kinematic tree: a leg is a chain of revolute joints from the
-base to a leaf link, and its foot is the chain's collision sphere or, failing that, the origin
-of the deepest link of the chain.
+state. Legs come from the kinematic tree: a foot is the distal contact geometry of a chain of
+actuated joints from the base, and a leg is the part of that chain that only its foot uses.
+Chains that some longer chain continues (a rotor, an IMU, a collision sphere on a hip) end in
+no foot. Actuated joints outside every leg (arms, a head, a spine) are locked at the stance.
+
+Run ``python -m dynamics.robot URDF`` to see what is read from a description.
 """
 from __future__ import annotations
 
-import re
+import argparse
+import sys
+import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,14 +20,16 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from .stance import computed_stance
+from .urdf import URDFError, body_problems, captured_stderr, check_urdf, read_urdf
+
 MANTIS_URDF = Path(__file__).resolve().parent.parent / "urdf" / "mantis.urdf"
-
-# Any DTD declaration can pull in external files or expand without bound; URDFs never need one.
-_DOCTYPE = re.compile(rb"<!DOCTYPE|<!ENTITY", re.IGNORECASE)
-
-
-class URDFError(ValueError):
-    """A URDF that cannot describe a legged robot; the message names the file and the problem."""
+LEG_JOINTS = ("revolute", "continuous", "prismatic")
+STANCE_NAMES = ("standing",)
+LOWEST = 0.25     # feet lie this fraction of the robot's zero-pose height above the lowest one       # the SRDF group_state read as the home stance
+LIMITS_HELP = ("give limits with joint_limits=R (every unlimited joint gets [-R, R] rad; "
+               "--joint-limits R on the command line) or a TOML file (default = [lo, hi] and/or "
+               "a [joints] table of name = [lo, hi])")
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,6 +51,11 @@ class Robot:
     v_index: np.ndarray        # position of each joint in pinocchio's v
     foot_frames: tuple[int, ...]  # pinocchio frame ids at the foot centres
     foot_radius: np.ndarray    # contact sphere radius per foot (0 for a point foot)
+    feet: tuple[str, ...] = ()          # the link carrying each foot
+    stance: np.ndarray | None = None    # home joint angles; reset() starts from them
+    stance_source: str = "mid-range"
+    given_limits: tuple[tuple[str, str], ...] = ()  # (joint, where its limits came from)
+    locked: tuple[str, ...] = ()        # actuated joints outside the legs, held at the stance
 
     @property
     def n_joints(self) -> int:
@@ -57,136 +69,381 @@ class Robot:
     def joints_per_leg(self) -> int:
         sizes = {len(leg) for leg in self.legs}
         if len(sizes) != 1:
-            raise ValueError(f"{self.path}: legs have different joint counts {sorted(sizes)}")
+            counts = ", ".join(f"{n} {len(leg)}" for n, leg in zip(self.leg_names, self.legs))
+            raise ValueError(f"{self.path}: legs have different joint counts ({counts}); the arms "
+                             "need the same count on every leg: name other feet with --feet")
         return sizes.pop()
 
     def middle_configuration(self) -> np.ndarray:
         return 0.5 * (self.lower + self.upper)
 
-
-def _read_xml(path: Path) -> tuple[bytes, ET.Element]:
-    if not path.is_file():
-        raise FileNotFoundError(f"URDF not found: {path}")
-    raw = path.read_bytes()
-    if _DOCTYPE.search(raw):
-        raise URDFError(f"{path}: declares a DOCTYPE or XML entities, which are not resolved "
-                        "(a URDF needs none); remove the declaration")
-    try:
-        root = ET.fromstring(raw)
-    except ET.ParseError as err:
-        raise URDFError(f"{path}: not well-formed XML ({err})") from None
-    if root.tag != "robot":
-        raise URDFError(f"{path}: root element is <{root.tag}>, expected <robot>")
-    return raw, root
-
-
-def _floats(text: str | None, default: str) -> np.ndarray:
-    return np.array([float(t) for t in (text or default).split()])
+    def summary(self) -> str:
+        lines = [f"robot {self.name} ({self.path})",
+                 f"  mass {self.mass:.3f} kg, {self.n_legs} legs, {self.n_joints} joints",
+                 f"  stance: {self.stance_source}"]
+        for leg, name, foot, radius in zip(self.legs, self.leg_names, self.feet, self.foot_radius):
+            shape = f"sphere r = {radius:g} m" if radius > 0 else "point"
+            lines.append(f"  leg {name}: foot on link {foot} ({shape})")
+            for joint in leg:
+                i = self.joint_names.index(joint)
+                lines.append(f"    {joint:24s} [{self.lower[i]:+.4f}, {self.upper[i]:+.4f}] rad  "
+                             f"effort {self.effort[i]:g}  stance {self.stance[i]:+.4f}")
+        for joint, where in self.given_limits:
+            lines.append(f"  limits of {joint} given by {where}")
+        if self.locked:
+            lines.append(f"  locked at the stance: {', '.join(self.locked)}")
+        return "\n".join(lines)
 
 
-def _collision_sphere(link: ET.Element) -> tuple[np.ndarray, float] | None:
+# --- the kinematic tree ----------------------------------------------------------------------
+
+def _link(joint: ET.Element, end: str) -> str:
+    return joint.find(end).get("link")   # check_urdf has made sure both ends exist
+
+
+def _tree(path: Path, root: ET.Element):
+    """Links in depth-first order (children in document order) with their parent joints;
+    iterative, so any depth is fine."""
+    links = {link.get("name"): link for link in root.findall("link")}
+    children: dict[str, list[ET.Element]] = {}
+    parent: dict[str, ET.Element] = {}
+    for j in root.findall("joint"):
+        child = _link(j, "child")
+        if child in parent:
+            raise URDFError(path, f"link '{child}' is the child of joints '{parent[child].get('name')}' "
+                                  f"and '{j.get('name')}'")
+        parent[child] = j
+        children.setdefault(_link(j, "parent"), []).append(j)
+    roots = [name for name in links if name not in parent]
+    if len(roots) != 1:
+        raise URDFError(path, f"expected one root link, found {roots or 'none (the joints form a loop)'}")
+    order, stack = [], [roots[0]]
+    while stack:
+        name = stack.pop()
+        order.append(name)
+        stack.extend(_link(j, "child") for j in reversed(children.get(name, [])))
+    if len(order) != len(links):
+        loose = sorted(set(links) - set(order))[:5]
+        raise URDFError(path, f"links {loose} are not connected to the root link '{roots[0]}' (a loop)")
+    return links, order, parent, children
+
+
+def _chains(order, parent) -> dict[str, tuple[ET.Element, ...]]:
+    """For each link, the movable joints from the root down to it."""
+    chains = {order[0]: ()}
+    for name in order[1:]:
+        j = parent[name]
+        up = chains[_link(j, "parent")]
+        chains[name] = up + (j,) if j.get("type") != "fixed" else up
+    return chains
+
+
+def _sphere(link: ET.Element):
     for collision in link.findall("collision"):
         sphere = collision.find("geometry/sphere")
         if sphere is not None:
             origin = collision.find("origin")
-            xyz = _floats(origin.get("xyz") if origin is not None else None, "0 0 0")
-            return xyz, float(sphere.get("radius"))
+            xyz = origin.get("xyz") if origin is not None else None
+            return np.array([float(t) for t in (xyz or "0 0 0").split()]), float(sphere.get("radius"))
     return None
 
 
-def _find_legs(path: Path, root: ET.Element):
-    """Chains of revolute joints from the root link to leaves, in document order."""
-    joints = root.findall("joint")
-    children: dict[str, list[ET.Element]] = {}
-    child_links = set()
-    for j in joints:
-        parent, child = j.find("parent").get("link"), j.find("child").get("link")
-        children.setdefault(parent, []).append(j)
-        child_links.add(child)
-    links = {l.get("name"): l for l in root.findall("link")}
-    roots = [name for name in links if name not in child_links]
-    if len(roots) != 1:
-        raise URDFError(f"{path}: expected one root link, found {roots}")
-    legs = []
-
-    def walk(link_name: str, chain: list[ET.Element], fixed_tail: list[ET.Element]):
-        kids = children.get(link_name, [])
-        if not kids:
-            if chain:
-                legs.append((chain, fixed_tail, link_name))
-            return
-        for j in kids:
-            kind = j.get("type")
-            child = j.find("child").get("link")
-            if kind in ("revolute", "continuous"):
-                if kind == "continuous" or j.find("limit") is None or j.find("limit").get("lower") is None:
-                    raise URDFError(f"{path}: joint '{j.get('name')}' has no position limits")
-                walk(child, chain + [j], [])
-            elif kind == "fixed":
-                walk(child, chain, fixed_tail + [j] if chain else [])
-            else:
-                raise URDFError(f"{path}: joint '{j.get('name')}' has unsupported type '{kind}'")
-
-    walk(roots[0], [], [])
-    if not legs:
-        raise URDFError(f"{path}: no legs (no chain of revolute joints from the base to a foot)")
-    return legs, links
+def _contact_rank(link: ET.Element) -> int:
+    return 2 if _sphere(link) is not None else 1 if link.find("collision") is not None else 0
 
 
-def load_robot(path: str | Path = MANTIS_URDF) -> Robot:
-    """Read a legged URDF; meshes are not needed (only inertias, joints and foot spheres)."""
-    path = Path(path)
-    raw, root = _read_xml(path)
-    chains, links = _find_legs(path, root)
+def _distal_groups(order, chains, children):
+    """Maximal chains (no other chain continues them) and the links rigidly after each."""
+    groups: dict[tuple, list[str]] = {}
+    for name in order:
+        if chains[name]:
+            groups.setdefault(tuple(id(j) for j in chains[name]), []).append(name)
+    leaves = [name for name in order if not children.get(name)]
+    maximal = {}
+    for name in leaves:
+        chain = chains[name]
+        if chain and not any(len(chains[o]) > len(chain) and chains[o][:len(chain)] == chain
+                             for o in leaves):
+            maximal.setdefault(tuple(id(j) for j in chain), chain)
+    return [(chain, groups[key]) for key, chain in maximal.items()]
+
+
+def _foot_of(group, links, depth) -> str:
+    """The group's link with the best contact geometry (sphere > any collision > none), deepest."""
+    return max(group, key=lambda n: (_contact_rank(links[n]), depth[n]))
+
+
+def _zero_pose_height(name, links, parent, root_link) -> float:
+    """Height of a link's contact point below the root link with every joint at zero."""
+    path = []
+    while name != root_link:
+        path.append(parent[name])
+        name = _link(parent[name], "parent")
+    point = _sphere(links[_link(path[0], "child")]) if path else None
+    placement = _fixed_placement(reversed(path))
+    return float((placement * pin.SE3(np.eye(3), point[0] if point else np.zeros(3))).translation[2])
+
+
+def _fixed_placement(path_joints) -> pin.SE3:
+    placement = pin.SE3.Identity()
+    for j in path_joints:
+        origin = j.find("origin")
+        xyz = origin.get("xyz") if origin is not None else None
+        rpy = origin.get("rpy") if origin is not None else None
+        xyz = np.array([float(t) for t in (xyz or "0 0 0").split()])
+        rpy = np.array([float(t) for t in (rpy or "0 0 0").split()])
+        placement = placement * pin.SE3(pin.rpy.rpyToMatrix(*rpy), xyz)
+    return placement
+
+
+# --- limits ----------------------------------------------------------------------------------
+
+def _limit_option(joint_limits):
+    """joint_limits -> (default (lo, hi) or None, {joint: (lo, hi)}, description)."""
+    if joint_limits is None:
+        return None, {}, ""
+    if isinstance(joint_limits, (int, float)) and not isinstance(joint_limits, bool):
+        r = float(joint_limits)
+        if not (np.isfinite(r) and r > 0):
+            raise ValueError(f"joint_limits={joint_limits!r}: a default span must be a finite angle > 0 rad")
+        return (-r, r), {}, f"the default span [-{r:g}, {r:g}] rad"
+    file = Path(joint_limits)
     try:
-        model = pin.buildModelFromXML(raw.decode(), pin.JointModelFreeFlyer())
-    except Exception as err:  # pinocchio raises plain RuntimeError/ValueError
-        raise URDFError(f"{path}: Pinocchio cannot build a model ({err})") from None
+        data = tomllib.loads(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"joint limits file not found: {file}") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"{file}: not a readable TOML file of joint limits ({err})") from None
+    unknown = set(data) - {"default", "joints"}
+    if unknown or not isinstance(data.get("joints", {}), dict):
+        raise ValueError(f"{file}: expected only 'default = [lo, hi]' and a [joints] table, got {sorted(data)}")
 
-    names, legs, leg_names, frames, radii = [], [], [], [], []
-    for chain, fixed_tail, leaf in chains:
-        leg = tuple(j.get("name") for j in chain)
-        legs.append(leg)
-        names.extend(leg)
-        leg_names.append(_common_prefix(leg))
-        last_joint = model.getJointId(leg[-1])
-        # Foot: a collision sphere on the last moving link or a fixed link below it.
-        offset, radius = pin.SE3.Identity(), 0.0
-        placement = pin.SE3.Identity()
-        candidates = [(chain[-1].find("child").get("link"), pin.SE3.Identity())]
-        for j in fixed_tail:
-            origin = j.find("origin")
-            xyz = _floats(origin.get("xyz") if origin is not None else None, "0 0 0")
-            rpy = _floats(origin.get("rpy") if origin is not None else None, "0 0 0")
-            placement = placement * pin.SE3(pin.rpy.rpyToMatrix(*rpy), xyz)
-            candidates.append((j.find("child").get("link"), placement))
-        offset = placement  # default: origin of the deepest link
-        for link_name, link_placement in candidates:
-            sphere = _collision_sphere(links[link_name])
-            if sphere is not None:
-                offset = link_placement * pin.SE3(np.eye(3), sphere[0])
-                radius = sphere[1]
-        frames.append(model.addFrame(pin.Frame(f"{leg_names[-1]}_contact", last_joint, offset,
-                                               pin.FrameType.OP_FRAME)))
-        radii.append(radius)
+    def pair(value, where):
+        ok = (isinstance(value, list) and len(value) == 2
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+              and all(np.isfinite(value)) and value[0] < value[1])
+        if not ok:
+            raise ValueError(f"{file}: {where} = {value!r} must be [lower, upper] finite radians, lower < upper")
+        return float(value[0]), float(value[1])
 
+    default = pair(data["default"], "default") if "default" in data else None
+    joints = {name: pair(v, f"joints.{name}") for name, v in data.get("joints", {}).items()}
+    return default, joints, str(file)
+
+
+def _set_limits(path, legs, joint_limits):
+    """Give every leg joint finite limits (in the XML, so Pinocchio reads a limited 1-dof joint)."""
+    default, per_joint, where = _limit_option(joint_limits)
+    leg_names = {j.get("name") for leg in legs for j in leg}
+    missing = sorted(set(per_joint) - leg_names)
+    if missing:
+        raise URDFError(path, f"joint limits given for {missing}, which are not leg joints "
+                              f"(leg joints: {sorted(leg_names)})")
+    given, problems = [], []
+    for j in (j for leg in legs for j in leg):
+        name, limit = j.get("name"), j.find("limit")
+        unlimited = (j.get("type") == "continuous" or limit is None
+                     or limit.get("lower") is None or limit.get("upper") is None)
+        if name in per_joint or (unlimited and default is not None):
+            lo, hi = per_joint.get(name, default)
+            if limit is None:
+                limit = ET.SubElement(j, "limit")
+            limit.set("lower", repr(lo))
+            limit.set("upper", repr(hi))
+            if j.get("type") == "continuous":
+                j.set("type", "revolute")
+            given.append((name, f"{where}" + (" (the URDF has none)" if unlimited else "")))
+        elif unlimited:
+            problems.append(f"joint '{name}' has no position limits ({j.get('type')}); {LIMITS_HELP}")
+            continue
+        lo, hi = float(limit.get("lower")), float(limit.get("upper"))
+        if not lo < hi:
+            problems.append(f"joint '{name}' <limit>: lower={limit.get('lower')} is not below upper={limit.get('upper')}")
+        effort = limit.get("effort")
+        if effort is None or not float(effort) > 0:
+            problems.append(f"joint '{name}' <limit>: effort={effort!r} must be > 0 (an actuated leg joint)")
+        velocity = limit.get("velocity")
+        if velocity is None or not float(velocity) > 0:
+            problems.append(f"joint '{name}' <limit>: velocity={velocity!r} must be > 0 (an actuated leg joint)")
+    if problems:
+        raise URDFError(path, problems)
+    return tuple(given), bool(given)
+
+
+# --- loading ---------------------------------------------------------------------------------
+
+def _beside(path: Path) -> Path | None:
+    """An SRDF next to the URDF, or in the ../srdf folder of a ROS description package (of the
+    same name, or the only one there)."""
+    folder = path.parent.parent / "srdf"
+    for candidate in (path.with_suffix(".srdf"), folder / f"{path.stem}.srdf"):
+        if candidate.is_file():
+            return candidate
+    only = sorted(folder.glob("*.srdf")) if folder.is_dir() else []
+    return only[0] if len(only) == 1 else None
+
+
+def _srdf_stance(path: Path, srdf: Path, model: pin.Model):
+    if not srdf.is_file():
+        raise FileNotFoundError(f"SRDF not found: {srdf}")
+    read_urdf(srdf, root_tag="robot")   # the same safety rules: size, no DTD, well-formed
+    with captured_stderr() as err_text:
+        try:
+            pin.loadReferenceConfigurations(model, str(srdf), False)
+            failure = None
+        except Exception as err:  # Pinocchio raises plain RuntimeError/ValueError
+            failure = err
+    if failure is not None:
+        raise URDFError(srdf, f"Pinocchio cannot read its reference configurations ({failure}"
+                              f"{'; ' + err_text.text if err_text.text else ''})")
+    for name in STANCE_NAMES:
+        if name in model.referenceConfigurations:
+            return np.array(model.referenceConfigurations[name]), name
+    return None, None
+
+
+def _build(path: Path, xml: str) -> pin.Model:
+    with captured_stderr() as err_text:
+        try:
+            model, failure = pin.buildModelFromXML(xml, pin.JointModelFreeFlyer()), None
+        except Exception as err:  # pinocchio raises plain RuntimeError/ValueError
+            model, failure = None, err
+    if failure is not None:
+        said = "; ".join(line for line in err_text.text.splitlines() if line.strip())
+        raise URDFError(path, f"Pinocchio cannot build a model ({failure}{'; ' + said if said else ''})")
+    return model
+
+
+def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=None,
+               joint_limits=None, stance_height: float | None = None) -> Robot:
+    """Read a legged URDF; meshes are not needed (only inertias, joints and foot spheres).
+
+    feet: link names of the feet when the heuristic cannot tell (the error lists candidates).
+    srdf: an SRDF whose 'standing' group_state is the stance (default: one found beside the URDF).
+    stance: joint angles (in joint order, or {joint: angle}) when there is no SRDF stance.
+    joint_limits: for joints without limits: R (every one gets [-R, R] rad) or a TOML file.
+    stance_height: foot depth below the hips for a computed stance (default 0.75 of the reach).
+    """
+    path = Path(path)
+    root = read_urdf(path)
+    check_urdf(path, root)
+    links, order, parent, children = _tree(path, root)
+    chains = _chains(order, parent)
+    depth = {name: i for i, name in enumerate(order)}
+    groups = _distal_groups(order, chains, children)
+    candidates = [_foot_of(group, links, depth) for _, group in groups]
+    if feet is not None:
+        feet = [feet] if isinstance(feet, str) else list(feet)
+        movable = [n for n in order if chains[n]]
+        bad = [f for f in feet if f not in links or not chains[f]]
+        if bad or len(set(feet)) != len(feet):
+            raise URDFError(path, f"feet {bad or feet} are not distinct links below an actuated joint; "
+                                  f"candidates: {candidates or movable[:40]}")
+        chosen = [chains[f] for f in feet]
+    else:
+        # Feet touch something (when any candidate does) and are the lowest points at the zero
+        # pose: this keeps the hands and head of a humanoid out.
+        touching = [c for c in candidates if _contact_rank(links[c]) > 0] or candidates
+        heights = {c: _zero_pose_height(c, links, parent, order[0]) for c in touching}
+        if heights:
+            top, bottom = _zero_pose_height(order[0], links, parent, order[0]), min(heights.values())
+            reach = max(top - bottom, 0.0)
+        feet = [c for c in touching if heights[c] <= bottom + LOWEST * reach]
+        chosen = [chains[f] for f in feet]
+    if not feet:
+        raise URDFError(path, "no legs (no chain of actuated joints from the base to a foot)")
+    # A leg is the part of its chain that no other foot uses: a spine shared by legs is locked.
+    counts: dict[int, int] = {}
+    for chain in chosen:
+        for j in chain:
+            counts[id(j)] = counts.get(id(j), 0) + 1
+    legs = [tuple(j for j in chain if counts[id(j)] == 1) for chain in chosen]
+    for foot, leg in zip(feet, legs):
+        if not leg:
+            raise URDFError(path, f"foot '{foot}' has no actuated joint of its own; candidates: {candidates}")
+        for j in leg:
+            if j.get("type") not in LEG_JOINTS:
+                raise URDFError(path, f"joint '{j.get('name')}' of the leg to '{foot}' has type "
+                                      f"'{j.get('type')}'; a leg joint is revolute, continuous or prismatic")
+    given, changed = _set_limits(path, legs, joint_limits)
+    xml = ET.tostring(root, encoding="unicode") if changed else path.read_text(encoding="utf-8", errors="replace")
+    model = _build(path, xml)
+    names = [j.get("name") for leg in legs for j in leg]
+
+    # Reference joint angles of the full model: the SRDF's standing, else the neutral pose.
+    srdf_path = Path(srdf) if srdf is not None else _beside(path)
+    q_full, stance_name = (_srdf_stance(path, srdf_path, model) if srdf_path is not None else (None, None))
+    source = f"SRDF {srdf_path.name} '{stance_name}'" if stance_name else None
+    reference = q_full if q_full is not None else pin.neutral(model)
+    locked = [j.id for j in model.joints[1:] if model.names[j.id] not in names and j.nv > 0
+              and model.names[j.id] != "root_joint"]
+    locked_names = tuple(model.names[i] for i in locked)
+    full_model = model
+    if locked:
+        model = pin.buildReducedModel(model, locked, reference)
+    child = {j.get("name"): _link(j, "child") for j in root.findall("joint")} | {"root_joint": order[0]}
+    problems = body_problems(model, [child.get(n, n) for n in model.names])
+    if problems:
+        raise URDFError(path, problems)
     ids = [model.getJointId(n) for n in names]
     joints = [model.joints[i] for i in ids]
+    q_index = np.array([j.idx_q for j in joints])
     lower = np.array([model.lowerPositionLimit[j.idx_q] for j in joints])
     upper = np.array([model.upperPositionLimit[j.idx_q] for j in joints])
-    if np.any(lower >= upper):
-        bad = [n for n, lo, hi in zip(names, lower, upper) if lo >= hi]
-        raise URDFError(f"{path}: joints {bad} have lower limit >= upper limit")
-    return Robot(
+
+    frames, radii, leg_names = [], [], []
+    for leg, foot in zip(legs, feet):
+        leg_names.append(_common_prefix(tuple(j.get("name") for j in leg)))
+        # Foot: the contact sphere's centre on the foot link, through the fixed joints below the
+        # leg's last moving link (composed here so the Mantis's frames stay bit for bit).
+        fixed, name = [], foot
+        while name != _link(leg[-1], "child"):
+            j = parent[name]
+            if j.get("type") != "fixed":
+                break
+            fixed.append(j)
+            name = _link(j, "parent")
+        placement = _fixed_placement(reversed(fixed))
+        sphere = _sphere(links[foot])
+        offset, radius = (placement * pin.SE3(np.eye(3), sphere[0]), sphere[1]) if sphere else (placement, 0.0)
+        frames.append(model.addFrame(pin.Frame(f"{leg_names[-1]}_contact", model.getJointId(leg[-1].get("name")),
+                                               offset, pin.FrameType.OP_FRAME)))
+        radii.append(radius)
+
+    robot = Robot(
         path=path, name=root.get("name", path.stem), model=model,
-        joint_names=tuple(names), legs=tuple(legs), leg_names=tuple(leg_names),
-        lower=lower, upper=upper,
+        joint_names=tuple(names), legs=tuple(tuple(j.get("name") for j in leg) for leg in legs),
+        leg_names=tuple(leg_names), lower=lower, upper=upper,
         effort=np.array([model.effortLimit[j.idx_v] for j in joints]),
         velocity=np.array([model.velocityLimit[j.idx_v] for j in joints]),
         mass=float(sum(inertia.mass for inertia in model.inertias)),
-        q_index=np.array([j.idx_q for j in joints]), v_index=np.array([j.idx_v for j in joints]),
-        foot_frames=tuple(frames), foot_radius=np.array(radii),
-    )
+        q_index=q_index, v_index=np.array([j.idx_v for j in joints]),
+        foot_frames=tuple(frames), foot_radius=np.array(radii), feet=tuple(feet),
+        given_limits=given, locked=locked_names)
+    if source is not None:
+        angles = np.clip([q_full[full_model.joints[full_model.getJointId(n)].idx_q] for n in names], lower, upper)
+    elif stance is not None:
+        angles, source = _user_stance(path, names, stance, lower, upper), "given by the user"
+    else:
+        angles, source = computed_stance(robot, stance_height)
+    object.__setattr__(robot, "stance", np.asarray(angles, dtype=float))
+    object.__setattr__(robot, "stance_source", source)
+    return robot
+
+
+def _user_stance(path, names, stance, lower, upper) -> np.ndarray:
+    if isinstance(stance, dict):
+        unknown = sorted(set(stance) - set(names))
+        if unknown or set(stance) != set(names):
+            raise ValueError(f"stance: give an angle for each of {list(names)} (unknown: {unknown})")
+        stance = [stance[n] for n in names]
+    angles = np.asarray(stance, dtype=float)
+    if angles.shape != (len(names),) or not np.all(np.isfinite(angles)):
+        raise ValueError(f"stance: expected {len(names)} finite joint angles, got {np.shape(stance)}")
+    outside = [n for n, a, lo, hi in zip(names, angles, lower, upper) if not lo <= a <= hi]
+    if outside:
+        raise ValueError(f"stance: angles of {outside} lie outside their joint limits")
+    return angles
 
 
 def _common_prefix(names: tuple[str, ...]) -> str:
@@ -195,3 +452,41 @@ def _common_prefix(names: tuple[str, ...]) -> str:
         while not n.startswith(prefix):
             prefix = prefix[:-1]
     return prefix.rstrip("_-") or names[0]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m dynamics.robot",
+                                description="Print what is read from a legged robot's URDF.")
+    p.add_argument("urdf", type=Path, nargs="?", default=MANTIS_URDF)
+    p.add_argument("--srdf", type=Path, help="SRDF with a 'standing' group_state (default: one beside the URDF)")
+    p.add_argument("--feet", help="comma-separated link names of the feet, when the heuristic cannot tell")
+    p.add_argument("--joint-limits", help="R (rad) or a TOML file: limits for joints that have none")
+    args = p.parse_args(argv)
+    try:
+        robot = load_robot(args.urdf, srdf=args.srdf, feet=parse_feet(args.feet),
+                           joint_limits=parse_joint_limits(args.joint_limits))
+    except (URDFError, FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(robot.summary())
+    return 0
+
+
+def parse_feet(text: str | None):
+    """The --feet option: 'a,b,c' -> ['a', 'b', 'c']."""
+    return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
+
+
+def parse_joint_limits(text: str | None):
+    """The --joint-limits option: a number (rad) or a TOML file's path."""
+    if text is None:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        return Path(text)
+
+
+if __name__ == "__main__":
+    from dynamics.robot import main as package_main   # the package's copy, not this __main__ one
+    raise SystemExit(package_main())

@@ -60,11 +60,11 @@ class Simulator:
 
     # --- setup ---------------------------------------------------------------------------
     def standing_configuration(self, joints=None) -> np.ndarray:
-        """q with the base level, the given joint angles (default: mid-range) and the lowest
-        foot sphere just touching the ground."""
+        """q with the base level, the given joint angles (default: the robot's stance, see
+        robot.stance_source) and the lowest foot sphere just touching the ground."""
         robot = self.robot
         q = pin.neutral(robot.model)
-        q[robot.q_index] = robot.middle_configuration() if joints is None else np.asarray(joints)
+        q[robot.q_index] = robot.stance if joints is None else np.asarray(joints)
         data = robot.model.createData()
         pin.framesForwardKinematics(robot.model, data, q)
         bottoms = [data.oMf[f].translation[2] - r for f, r in zip(robot.foot_frames, robot.foot_radius)]
