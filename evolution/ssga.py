@@ -2,7 +2,7 @@
 
 Protocol (evosax-like ask / tell over explicit state)::
 
-    ga = SSGA(genome_size=54, seeds=[s0, s1], batch=2)
+    ga = SSGA(genome_size=54, seeds=[s0, s1], batch=2)     # or SSGA(54, seed=s) for one GA
     while ga.generation <= 5000:
         genes = ga.ask()            # (B, G): the next individual to evaluate
         ga.tell(evaluate(genes))    # (B,): its fitness (higher is better)
@@ -39,8 +39,13 @@ def _view(key, doc):
 class SSGA:
     def __init__(self, genome_size, population=100, tournament=5, mutation_rate=0.003,
                  mutation_scale=0.5, init=(-1.0, 1.0), seeds=None, batch=1, device=None,
-                 dtype=torch.float64):
-        """``seeds``: one integer per trial (default 0..batch-1)."""
+                 dtype=torch.float64, seed=None):
+        """``seeds``: one integer per trial (default 0..batch-1); ``seed=S`` for one GA is the
+        same as ``seeds=[S]``."""
+        if seed is not None:
+            if seeds is not None:
+                raise ValueError("give seed= (one GA) or seeds= (a batch), not both")
+            seeds = [seed]
         genome_size, population, tournament, batch = (
             _whole(genome_size, "genome_size"), _whole(population, "population"),
             _whole(tournament, "tournament"), _whole(batch, "batch"))
@@ -105,10 +110,13 @@ class SSGA:
         return genes.clone()
 
     def tell(self, fitness):
-        """Fitness (B,) of the individual returned by the last ask() (higher is better)."""
+        """Fitness (B,) of the individual returned by the last ask() (higher is better); a
+        plain number when the batch is 1."""
         if not self._awaiting:
             raise RuntimeError("tell() called without a pending ask(): call ask() first")
         f = torch.as_tensor(fitness, dtype=self.dtype).to(self.device)
+        if f.ndim == 0 and self.batch == 1:
+            f = f.reshape(1)
         if f.shape != (self.batch,):
             raise ValueError(f"fitness has shape {tuple(f.shape)}, expected ({self.batch},)")
         s, rows, i = self._s, torch.arange(self.batch, device=self.device), self._individual

@@ -258,3 +258,22 @@ def test_float32_and_device_argument():
     x = ga.ask()
     assert x.dtype == torch.float32 and x.device.type == "cpu"
     ga.tell(sphere(x))
+
+
+def test_single_seed_and_float_tell_match_the_batch_spelling():
+    import evolution
+    one, batch = evolution.SSGA(12, population=8, seed=7), SSGA(12, population=8, seeds=[7])
+    rng = np.random.default_rng(3)
+    for _ in range(8 + 2 * 20):    # generation 0, then 20 generations of two children
+        a, b = one.ask(), batch.ask()
+        assert torch.equal(a, b)
+        fitness = float(rng.normal())
+        one.tell(fitness)
+        batch.tell(torch.tensor([fitness], dtype=torch.float64))
+    assert torch.equal(one.population_genomes, batch.population_genomes)
+    with pytest.raises(ValueError, match="not both"):
+        SSGA(12, seed=1, seeds=[1])
+    with pytest.raises(ValueError, match="shape"):
+        two = SSGA(12, population=8, seeds=[1, 2], batch=2)
+        two.ask()
+        two.tell(0.5)
