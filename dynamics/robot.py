@@ -319,7 +319,8 @@ def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=N
     """Read a legged URDF; meshes are not needed (only inertias, joints and foot spheres).
 
     feet: link names of the feet when the heuristic cannot tell (the error lists candidates).
-    srdf: an SRDF whose 'standing' group_state is the stance (default: one found beside the URDF).
+    srdf: an SRDF whose 'standing' group_state is the stance (default: one found beside the URDF;
+        False: none).
     stance: joint angles (in joint order, or {joint: angle}) when there is no SRDF stance.
     joint_limits: for joints without limits: R (every one gets [-R, R] rad) or a TOML file.
     stance_height: foot depth below the hips for a computed stance (default 0.75 of the reach).
@@ -371,7 +372,7 @@ def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=N
     names = [j.get("name") for leg in legs for j in leg]
 
     # Reference joint angles of the full model: the SRDF's standing, else the neutral pose.
-    srdf_path = Path(srdf) if srdf is not None else _beside(path)
+    srdf_path = None if srdf is False else Path(srdf) if srdf is not None else _beside(path)
     q_full, stance_name = (_srdf_stance(path, srdf_path, model) if srdf_path is not None else (None, None))
     source = f"SRDF {srdf_path.name} '{stance_name}'" if stance_name else None
     reference = q_full if q_full is not None else pin.neutral(model)
@@ -474,12 +475,12 @@ def main(argv=None) -> int:
 
 def parse_feet(text: str | None):
     """The --feet option: 'a,b,c' -> ['a', 'b', 'c']."""
-    return None if text is None else [t.strip() for t in text.split(",") if t.strip()]
+    return [t.strip() for t in text.split(",") if t.strip()] or None if text else None
 
 
 def parse_joint_limits(text: str | None):
     """The --joint-limits option: a number (rad) or a TOML file's path."""
-    if text is None:
+    if not text:
         return None
     try:
         return float(text)

@@ -1,0 +1,147 @@
+"""Leg discovery and home stance on the legged robots of example-robot-data (issue 9)."""
+import importlib.metadata
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dynamics import Simulator, URDFError, load_robot
+
+ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \
+    / "cmeel.prefix/share/example-robot-data/robots"
+# URDF -> (legs, joints per leg), as the robots are built.
+LEGGED = {
+    "a1_description/urdf/a1.urdf": (4, 3),
+    "go1_description/urdf/go1.urdf": (4, 3),
+    "go2_description/urdf/go2.urdf": (4, 3),
+    "b1_description/urdf/b1.urdf": (4, 3),
+    "laikago_description/urdf/laikago.urdf": (4, 3),
+    "anymal_b_simple_description/robots/anymal.urdf": (4, 3),
+    "anymal_c_simple_description/urdf/anymal.urdf": (4, 3),
+    "hyq_description/robots/hyq_no_sensors.urdf": (4, 3),
+    "solo_description/robots/solo12.urdf": (4, 3),
+    "solo_description/robots/solo.urdf": (4, 2),
+    "bolt_description/robots/bolt.urdf": (2, 3),
+    "talos_data/robots/talos_reduced.urdf": (2, 6),
+}
+# Bipeds on point feet have a line of support, not an area: they cannot stand still with the
+# foot-point contact model, so they are not in the standing test.
+BIPEDS = {"bolt_description/robots/bolt.urdf", "talos_data/robots/talos_reduced.urdf"}
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def tree(path):
+    root = ET.parse(path).getroot()
+    parent = {j.find("child").get("link"): j for j in root.findall("joint")}
+    return root, parent
+
+
+@pytest.mark.parametrize("name", sorted(LEGGED))
+def test_legs_end_on_distal_feet_and_use_each_joint_once(name):
+    path = ROBOTS / name
+    robot = load_robot(path)
+    legs, per_leg = LEGGED[name]
+    assert (robot.n_legs, robot.joints_per_leg, robot.n_joints) == (legs, per_leg, legs * per_leg)
+    assert len(set(robot.joint_names)) == robot.n_joints
+    root, parent = tree(path)
+    moving_parents = {j.find("parent").get("link") for j in root.findall("joint") if j.get("type") != "fixed"}
+    for leg, foot in zip(robot.legs, robot.feet):
+        # Distal: no actuated joint below the foot link; the leg is the chain down to it.
+        below = [l for l in moving_parents if foot in _ancestors(l, parent) or l == foot]
+        assert below == [], f"{foot} has actuated joints below it"
+        chain = [j.get("name") for j in _path(foot, parent) if j.get("type") != "fixed"]
+        assert tuple(chain[-len(leg):]) == leg
+    assert np.all((robot.lower <= robot.stance) & (robot.stance <= robot.upper))
+
+
+def _path(link, parent):
+    out = []
+    while link in parent:
+        out.append(parent[link])
+        link = parent[link].find("parent").get("link")
+    return out[::-1]
+
+
+def _ancestors(link, parent):
+    return [j.find("parent").get("link") for j in _path(link, parent)]
+
+
+def _stand(robot, seconds=5.0):
+    sim = Simulator(robot, backend="pinocchio")
+    start = float(sim.base_pose()[0, 2])
+    for _ in range(round(seconds / sim.frame)):
+        sim.step(robot.stance)
+    pose = sim.base_pose()[0].numpy()
+    up = 1 - 2 * (pose[3] ** 2 + pose[4] ** 2)   # z of the base's z axis, from its quaternion
+    return (start - pose[2]) / start, np.degrees(np.arccos(np.clip(up, -1, 1)))
+
+
+@pytest.mark.parametrize("name", sorted(set(LEGGED) - BIPEDS) + ["mantis"])
+def test_stands_five_seconds_from_its_stance(name):
+    robot = load_robot() if name == "mantis" else load_robot(ROBOTS / name)
+    drop, tilt = _stand(robot)
+    assert drop < 0.10 and tilt < 5.0, (robot.stance_source, drop, tilt)
+
+
+def test_stance_sources():
+    assert load_robot().stance_source.startswith("mid-range")
+    assert load_robot(ROBOTS / "go1_description/urdf/go1.urdf").stance_source == "SRDF go1.srdf 'standing'"
+    computed = load_robot(ROBOTS / "go1_description/urdf/go1.urdf", srdf=False)   # mid-range tips over
+    assert computed.stance_source.startswith("computed")
+    drop, tilt = _stand(computed)
+    assert drop < 0.10 and tilt < 5.0
+    given = load_robot(ROBOTS / "go1_description/urdf/go1.urdf", srdf=False, stance=computed.stance)
+    assert given.stance_source == "given by the user" and np.array_equal(given.stance, computed.stance)
+
+
+def test_named_feet_and_the_candidates_in_the_error():
+    go1 = ROBOTS / "go1_description/urdf/go1.urdf"
+    robot = load_robot(go1, feet=["FL_foot", "FR_foot"])
+    assert robot.feet == ("FL_foot", "FR_foot") and robot.n_joints == 6 and len(robot.locked) == 6
+    with pytest.raises(URDFError, match="candidates: .*FR_foot") as err:
+        load_robot(go1, feet=["FL_paw"])
+    assert str(go1) in str(err.value)
+
+
+def continuous_solo(tmp_path):
+    text = (ROBOTS / "solo_description/robots/solo12.urdf").read_text()
+    root = ET.fromstring(text)
+    for j in root.findall("joint"):
+        if j.get("name").endswith("KFE"):
+            j.set("type", "continuous")
+            del j.find("limit").attrib["lower"], j.find("limit").attrib["upper"]
+    path = tmp_path / "solo12_continuous.urdf"
+    path.write_text(ET.tostring(root, encoding="unicode"))
+    return path
+
+
+def test_continuous_joints_need_the_option_and_then_run(tmp_path):
+    path = continuous_solo(tmp_path)
+    with pytest.raises(URDFError, match="FL_KFE' has no position limits.*joint_limits=R") as err:
+        load_robot(path)
+    assert str(path) in str(err.value)
+    robot = load_robot(path, joint_limits=3.0)
+    i = robot.joint_names.index("FL_KFE")
+    assert (robot.lower[i], robot.upper[i]) == (-3.0, 3.0)
+    assert [j for j, _ in robot.given_limits] == ["FL_KFE", "FR_KFE", "HL_KFE", "HR_KFE"]
+    assert "limits of FL_KFE given by" in robot.summary()
+    limits = tmp_path / "limits.toml"
+    limits.write_text('default = [-2.0, 2.0]\n[joints]\nFL_KFE = [-1.5, 0.5]\n')
+    robot = load_robot(path, srdf=False, joint_limits=limits)
+    assert (robot.lower[i], robot.upper[i]) == (-1.5, 0.5)
+    drop, tilt = _stand(robot, seconds=1.0)
+    assert drop < 0.10 and tilt < 5.0
+
+
+def test_summary_command(tmp_path):
+    ok = subprocess.run([sys.executable, "-m", "dynamics.robot", str(ROBOTS / "go1_description/urdf/go1.urdf")],
+                        cwd=ROOT, capture_output=True, text=True)
+    assert ok.returncode == 0 and "stance: SRDF go1.srdf 'standing'" in ok.stdout and ok.stderr == ""
+    assert "leg FR: foot on link FR_foot" in ok.stdout and "mass 13.1" in ok.stdout
+    for argv in ([str(continuous_solo(tmp_path))], [str(tmp_path / "none.urdf")],
+                 [str(ROBOTS / "go1_description/urdf/go1.urdf"), "--feet", "nope"]):
+        bad = subprocess.run([sys.executable, "-m", "dynamics.robot", *argv], cwd=ROOT, capture_output=True, text=True)
+        assert bad.returncode != 0 and len(bad.stderr.splitlines()) == 1 and "Traceback" not in bad.stderr
