@@ -1,8 +1,14 @@
 """Replay a saved genome on a fresh robot and report how far it walks (the authors'
-`test_final_individual`): `python -m evolution.replay GENOME.npz --seconds T`."""
+`test_final_individual`): `python -m evolution.replay GENOME.npz --seconds T`.
+
+The source may also be a trial directory (its best.npz), a study's output directory (its best
+trial, or the best trial of `--arm`), or a recording that `evolution.trial --record` kept
+(best_evaluation.npz, or a trial directory with `--recorded`): that one is shown as it was run,
+not replayed. `--html OUT.html` writes the walk as an interactive 3-D page (evolution.viewer).
+"""
 from __future__ import annotations
 
-import argparse
+import csv
 import json
 from pathlib import Path
 
@@ -11,6 +17,7 @@ import torch
 
 from dynamics import ContactParams, Simulator, load_robot
 
+from .cli import Parser
 from .controller import GaitController
 from .files import read_npz
 from .presets import get_preset
@@ -30,32 +37,84 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0) -> di
         raise ValueError(f"genome has {genome.shape[1]} genes, arm {config.arm!r} needs "
                          f"{controller.policy.genome_size}")
     frames = int(round(seconds / sim.frame))
-    times, poses, joints = [sim.time], [sim.base_pose()[0].numpy().copy()], [sim.joint_positions()[0].numpy().copy()]
-    for n in range(frames):
-        sim.step(controller.control(sim, n, genome))
+    times, poses, joints, forces = [], [], [], []
+
+    def keep():
         times.append(sim.time)
         poses.append(sim.base_pose()[0].numpy().copy())
         joints.append(sim.joint_positions()[0].numpy().copy())
+        forces.append(sim.contact_forces()[0].numpy().copy())
+
+    keep()
+    for n in range(frames):
+        sim.step(controller.control(sim, n, genome))
+        keep()
     poses = np.array(poses)
     return {"distance": float(np.linalg.norm(poses[-1, :2] - poses[0, :2])), "times": np.array(times),
-            "base_pose": poses, "joint_positions": np.array(joints),
+            "base_pose": poses, "joint_positions": np.array(joints), "contact_forces": np.array(forces),
             "history": controller.history.matrix()[0].numpy().copy()}
 
 
+RECORDING = "best_evaluation.npz"   # what evolution.trial --record keeps
+
+
+def best_trial(study: Path, arm: str | None = None) -> Path:
+    """The directory of a study's trial with the largest final best distance (of `arm`, if given)."""
+    with (study / "results.csv").open(newline="") as f:
+        rows = [r for r in csv.DictReader(f) if arm is None or r["arm"] == arm]
+    if not rows:
+        raise ValueError(f"{study}/results.csv has no finished trial" + (f" of arm {arm!r}" if arm else ""))
+    return study / max(rows, key=lambda r: float(r["final_best"]))["dir"]
+
+
+def load_source(source: Path, arm: str | None = None, recorded: bool = False) -> tuple[TrialConfig, dict]:
+    """(config, saved arrays) of a genome file, a recording, a trial directory or a study output.
+
+    ValueError, naming the path, for anything else, or for a source of another arm than `arm`.
+    """
+    if source.is_dir():
+        if (source / "results.csv").is_file():
+            source = best_trial(source, arm)
+        source = source / (RECORDING if recorded else "best.npz")
+    if not source.is_file():
+        raise ValueError(f"no such file: {source}")
+    try:
+        saved = read_npz(source)
+        config = TrialConfig.from_dict(json.loads(str(saved["config"])))
+    except (OSError, ValueError, KeyError, EOFError, TypeError) as err:
+        raise ValueError(f"{source} is not a genome or recording written by evolution.trial ({err})") from None
+    if "genome" not in saved:
+        raise ValueError(f"{source} holds no genome")
+    if arm is not None and config.arm != arm:
+        raise ValueError(f"{source} is a genome of arm {config.arm!r}, not {arm!r}")
+    return config, saved
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m evolution.replay", description=__doc__.splitlines()[0])
-    p.add_argument("genome", type=Path, help="best.npz written by a trial")
+    p = Parser(prog="python -m evolution.replay", description=__doc__.splitlines()[0])
+    p.add_argument("source", type=Path, help="best.npz, a recording, a trial directory or a study's output")
     p.add_argument("--seconds", type=float, default=15.0)
+    p.add_argument("--html", type=Path, help="write the walk as a self-contained 3-D page here")
+    p.add_argument("--arm", help="the arm of the genome (a study: the best trial of this arm)")
+    p.add_argument("--recorded", action="store_true",
+                   help=f"show the trial's recorded best evaluation ({RECORDING}, from --record) as it ran")
     args = p.parse_args(argv)
-    if not args.genome.is_file():
-        p.error(f"no such file: {args.genome}")
-    saved = read_npz(args.genome)
-    missing = {"genome", "config"} - set(saved)
-    if missing:
-        p.error(f"{args.genome} lacks {sorted(missing)}: not a genome written by evolution.trial")
-    config = TrialConfig.from_dict(json.loads(str(saved["config"])))
-    result = replay(config, saved["genome"], args.seconds)
-    print(f"{config.arm}: walked {result['distance']:.3f} m in {args.seconds:g} s")
+    try:
+        config, saved = load_source(args.source, args.arm, args.recorded)
+        if "base_pose" in saved:   # a recording: shown as it was run
+            recording = saved
+            what = f"walked {float(saved['distance']):.3f} m in its recorded evaluation"
+        else:
+            recording = replay(config, saved["genome"], args.seconds)
+            what = f"walked {recording['distance']:.3f} m in {args.seconds:g} s"
+        if args.html is not None:
+            from .viewer import write_html
+            size = write_html(args.html, load_robot(config.robot), recording,
+                              f"{config.arm} trial {config.trial} (seed {config.seed})")
+            what += f"; {args.html} ({size / 1e6:.1f} MB)"
+    except (ValueError, OSError) as err:
+        p.error(str(err))
+    print(f"{config.arm}: {what}")
     return 0
 
 
