@@ -6,7 +6,8 @@
     python -m benchmarks.ablate --config study.toml --check    # validate only
 
 Rerunning into the same --out skips finished trials and resumes the others from their
-checkpoints. Output: trials/ (per-trial logs), results.csv (one row per trial), stats.csv
+checkpoints. One run at a time writes an --out (an OS lock; a second gets the first's PID).
+results.csv is rebuilt from every intact finished trial. Output: trials/ (per-trial logs), results.csv (one row per trial), stats.csv
 (every arm against every baseline), the figures, report.md, study.toml and manifest.json.
 """
 
@@ -25,7 +26,8 @@ from pathlib import Path
 
 from benchmarks import stats
 from benchmarks.study import PRESETS, StudyError, Trial, load_study, read_toml
-from evolution.files import write_text
+from evolution.cli import Parser
+from evolution.files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
 from scope.arms import parse_arm
 
 __all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "results_row", "stats_rows", "main"]
@@ -35,7 +37,7 @@ RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial"
                   "generations", "population", "sensor_noise", "backend", "final_best",
                   "best_fitness", "evaluations", *TIMING_COLUMNS, "dir")
 STATS_COLUMNS = ("setting", "arm", "baseline", "n_arm", "n_baseline", "median_arm", "median_baseline",
-                 "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high")
+                 "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high", "note")
 
 
 def write_csv(path: Path, columns, rows) -> None:
@@ -46,9 +48,8 @@ def write_csv(path: Path, columns, rows) -> None:
     write_text(path, buffer.getvalue())
 
 
-def results_row(task: Trial, result: dict, out: Path, cpu=None) -> dict:
-    """The results-table row of a finished trial; cpu: its CPU seconds per evaluation, where
-    this invocation did not run it (from the previous table)."""
+def results_row(task: Trial, result: dict, out: Path) -> dict:
+    """The results-table row of a finished trial (from its result.json alone)."""
     arm, c = parse_arm(task.config.arm), task.config
     return {
         "setting": task.setting, "arm": c.arm, "kind": arm.kind,
@@ -57,7 +58,7 @@ def results_row(task: Trial, result: dict, out: Path, cpu=None) -> dict:
         "trial": c.trial, "seed": c.seed, "preset": c.preset, "generations": c.generations,
         "population": c.population, "sensor_noise": c.sensor_noise, "backend": c.backend,
         **{k: result[k] for k in ("final_best", "best_fitness", "evaluations", *TIMING_COLUMNS[:2])},
-        "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or cpu or "",
+        "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or "",
         "dir": task.out.relative_to(out).as_posix(),
     }
 
@@ -74,9 +75,7 @@ def stats_rows(rows: list, seed: int = 0) -> list:
         baselines = [a for a in arms if parse_arm(a).kind != "scope"]
         if baselines and len(baselines) < len(arms):
             out += [{"setting": setting, **row} for row in stats.compare(arms, baselines, seed=seed)]
-    if out:
-        for row, p in zip(out, stats.holm([row["p"] for row in out])):
-            row["p_holm"] = float(p)
+    stats.holm_tested(out)
     return out
 
 
@@ -115,7 +114,7 @@ def _check_same_study(out: Path, study) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.ablate", description=__doc__.splitlines()[0],
+    p = Parser(prog="python -m benchmarks.ablate", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="\n".join(__doc__.splitlines()[1:]))
     p.add_argument("--preset", choices=list(PRESETS), help="study preset (default: the file's extends, else quick)")
@@ -160,6 +159,28 @@ def _overrides(args, parser) -> dict:
     return o
 
 
+def _check_trials(tasks: list, ray: str | None) -> None:
+    """Everything a run would refuse that needs no simulation: StudyError with the first problem."""
+    from evolution.trial import preflight
+
+    problems = []
+    for task in tasks:
+        try:
+            preflight(task.config, task.out)
+        except ValueError as e:
+            problems.append(str(e))
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise StudyError(f"{len(problems)} trial(s) cannot resume: {problems[0]}{more}")
+    if ray:
+        from benchmarks.execute import ExecutionError, check_ray
+
+        try:
+            check_ray(ray)
+        except ExecutionError as e:
+            raise StudyError(str(e)) from None
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = _parser()
@@ -170,46 +191,68 @@ def main(argv=None) -> int:
     try:
         study = load_study(args.preset, args.config, _overrides(args, parser))
         out = (args.out or Path("runs") / f"ablate-{study.name}").resolve()
+        try:
+            check_output_dir(out)
+        except ValueError as e:
+            raise StudyError(f"--out: {e}") from None
         _check_same_study(out, study)
+        tasks = study.tasks(out)
+        if args.check:
+            _check_trials(tasks, args.ray)
     except StudyError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    tasks = study.tasks(out)
+        parser.error(str(e))
     print(f"study {study.name}: {len(study.arms)} arm(s) x {len(study.grid())} setting(s) x {study.trials} "
           f"trial(s) = {len(tasks)} trials, {sum(t.evaluations for t in tasks)} evaluations -> {out}")
     if args.check:
         print(study.to_toml(), end="")
         return 0
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        lock = DirectoryLock(out)
+    except (OSError, DirectoryBusy) as e:
+        parser.error(f"--out: {e}")
+    with lock:
+        return _run(study, tasks, out, args, argv, started, parser)
+
+
+def _run(study, tasks, out, args, argv, started, parser) -> int:
+    from benchmarks.execute import ExecutionError, execute
+
+    remove_temporaries(out)
+    _check_same_study(out, study)  # again, now that no other run can write it
     write_text(out / "study.toml", study.to_toml())
-
-    from benchmarks.execute import execute
-
     rows = [None] * len(tasks)
-    before = {}  # dir -> CPU cost per evaluation, of trials that an earlier invocation ran
-    if (out / "results.csv").exists():
-        with (out / "results.csv").open(newline="") as f:
-            before = {r["dir"]: r.get("cpu_seconds_per_evaluation") for r in csv.DictReader(f)}
+    scanned = [False]
+
+    def write_table():
+        write_csv(out / "results.csv", RESULT_COLUMNS, [r for r in rows if r is not None])
 
     def on_result(i, result):
         if not isinstance(result, BaseException):
-            rows[i] = results_row(tasks[i], result, out, before.get(tasks[i].out.relative_to(out).as_posix()))
-            write_csv(out / "results.csv", RESULT_COLUMNS, [r for r in rows if r is not None])
+            rows[i] = results_row(tasks[i], result, out)
+            if scanned[0]:  # not before every finished trial is in: the table never shrinks
+                write_table()
+
+    def on_scanned():
+        scanned[0] = True
+        write_table()
 
     skipped = sum((t.out / "result.json").exists() for t in tasks)
     ran = time.time()
     try:
-        results = execute(tasks, args.workers, args.ray, on_result)
+        results = execute(tasks, args.workers, args.ray, on_result, on_scanned=on_scanned)
     except KeyboardInterrupt:
         print(f"interrupted; rerun the same command to resume into {out}", file=sys.stderr)
         return 130
+    except ExecutionError as e:
+        parser.error(str(e))
     wall = {"started": started, "execution_seconds": time.time() - ran, "skipped": skipped,
             "load_average": os.getloadavg()}
     table = [r for r in rows if r is not None]
-    write_csv(out / "results.csv", RESULT_COLUMNS, table)
+    write_table()
     comparisons = stats_rows(table, study.seed) if table else []
     write_csv(out / "stats.csv", STATS_COLUMNS, comparisons)
-    failed = [t for t, r in zip(tasks, results) if isinstance(r, BaseException)]
+    failed = [(t, r) for t, r in zip(tasks, results) if isinstance(r, BaseException)]
     if table and not args.no_report:
         from benchmarks.report import write_report
 
@@ -219,10 +262,11 @@ def main(argv=None) -> int:
         print(f"report: {out / 'report.md'}")
     wall["wall_seconds"] = time.time() - started
     write_text(out / "manifest.json", json.dumps(_manifest(study, args, argv, wall), indent=2) + "\n")
-    if failed:
-        print(f"{len(failed)} trial(s) failed; rerun the same command to retry them:", file=sys.stderr)
-        for t in failed:
-            print(f"  {t.out}", file=sys.stderr)
+    if failed:  # each is listed above (FAILED ...); one line here
+        task, error = failed[0]
+        more = f" (and {len(failed) - 1} more, listed above)" if len(failed) > 1 else ""
+        print(f"error: {len(failed)} trial(s) failed: {task.out.relative_to(out)}: "
+              f"{' '.join(str(error).split())}{more}; fix or delete their directories and rerun", file=sys.stderr)
         return 1
     return 0
 

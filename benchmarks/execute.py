@@ -1,7 +1,9 @@
 """Run a study's trials: a local process pool, or a Ray cluster; resume, progress, summaries.
 
-One trial per task. A trial whose directory holds result.json is finished and is read, not
-run; an unfinished one resumes from its checkpoint (evolution.trial does both). Each trial's
+One trial per task. A trial whose directory holds result.json is finished and is read (and
+checked: a damaged one is moved aside and run again), not run; an unfinished one resumes from
+its checkpoint (evolution.trial does both). Pool workers die with this process, so a killed
+study leaves no process behind that could still write. Each trial's
 random streams depend on (study seed, trial index) alone, so where it runs does not change
 its result.
 
@@ -11,7 +13,6 @@ On a Ray cluster every node must see the output directory, the robot's URDF and 
 
 from __future__ import annotations
 
-import json
 import multiprocessing
 import os
 import queue
@@ -22,7 +23,11 @@ from typing import Callable
 
 from tqdm import tqdm
 
-__all__ = ["execute"]
+__all__ = ["execute", "check_ray", "ExecutionError"]
+
+
+class ExecutionError(RuntimeError):
+    """The trials cannot be run where asked (e.g. no Ray cluster at the address)."""
 
 _POLL = 0.2  # seconds between progress updates
 _progress_queue = None  # in pool workers: where progress messages go
@@ -31,29 +36,28 @@ _progress_queue = None  # in pool workers: where progress messages go
 def _one_trial(config: dict, out: str, index: int, report: Callable) -> dict:
     """Run (or resume) one trial; report(index, n) after every n evaluations.
 
-    Returns its result with cpu_seconds_per_evaluation added: this process's CPU time over the
-    evaluations it ran, a cost that, unlike wall time, other load on the machine leaves alone.
+    Its result holds cpu_seconds_per_evaluation: the trial process's CPU time per evaluation,
+    a cost that, unlike wall time, other load on the machine leaves alone.
     """
     import torch
 
     from evolution.trial import TrialConfig, run_trial
 
     torch.set_num_threads(1)  # one trial per core: intra-op threads would only contend
-    ran, cpu = [0], time.process_time()
 
     def progress(n):
-        ran[0] += n
         report(index, n)
 
-    result = run_trial(TrialConfig.from_dict(config), Path(out), resume=True, progress=progress)
-    spent = time.process_time() - cpu
-    return result | {"cpu_seconds_per_evaluation": spent / ran[0] if ran[0] else None}
+    return run_trial(TrialConfig.from_dict(config), Path(out), resume=True, progress=progress)
 
 
 # --- process pool ----------------------------------------------------------------------------
-def _pool_init(messages) -> None:
+def _pool_init(messages, parent: int) -> None:
+    from evolution.files import die_with_parent
+
     global _progress_queue
     _progress_queue = messages
+    die_with_parent(parent)
 
 
 def _pool_task(config: dict, out: str, index: int) -> dict:
@@ -64,7 +68,7 @@ def _run_pool(jobs, workers: int, progress, finished) -> None:
     ctx = multiprocessing.get_context("spawn")  # no forked copies of torch or pinocchio state
     messages = ctx.Queue()
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_init,
-                             initargs=(messages,)) as pool:
+                             initargs=(messages, os.getpid())) as pool:
         pending = {pool.submit(_pool_task, config, out, i): i for i, config, out in jobs}
         try:
             while pending:
@@ -114,8 +118,11 @@ def _run_ray(jobs, address: str, progress, finished) -> None:
         # Tasks import the project: from an install, or else from this checkout's path.
         root = str(Path(__file__).resolve().parents[1])
         path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
-        ray.init(address=address, log_to_driver=False,
-                 runtime_env={"env_vars": {"PYTHONPATH": path}})
+        try:
+            ray.init(address=address, log_to_driver=False,
+                     runtime_env={"env_vars": {"PYTHONPATH": path}})
+        except (ConnectionError, ValueError, RuntimeError) as err:
+            raise ExecutionError(f"--ray {address}: cannot connect to a Ray cluster ({err})") from None
     counter = ray.remote(num_cpus=0)(_Counter).remote()
     task = ray.remote(num_cpus=1)(_ray_task)
     pending = {task.remote(config, out, i, counter): i for i, config, out in jobs}
@@ -138,18 +145,44 @@ def _run_ray(jobs, address: str, progress, finished) -> None:
         raise
 
 
+def check_ray(address: str) -> None:
+    """ExecutionError unless a Ray cluster answers at address (connects, then disconnects)."""
+    import ray
+
+    try:
+        ray.init(address=address, log_to_driver=False)
+    except (ConnectionError, ValueError, RuntimeError) as err:
+        raise ExecutionError(f"--ray {address}: cannot connect to a Ray cluster ({err})") from None
+    ray.shutdown()
+
+
+def _finished(task):
+    """The task's result if finished and intact, None to run it, or the TrialError that refuses it."""
+    from evolution.files import DirectoryBusy, DirectoryLock
+    from evolution.trial import TrialError, finished_result
+
+    if not (task.out / "result.json").exists():
+        return None
+    try:
+        with DirectoryLock(task.out):
+            return finished_result(task.config, task.out)
+    except (TrialError, DirectoryBusy) as err:
+        return err
+
+
 # --- the study's trials ----------------------------------------------------------------------
 def execute(tasks: list, workers: int | None = None, ray_address: str | None = None,
-            on_result: Callable | None = None, show: bool = True) -> list:
+            on_result: Callable | None = None, show: bool = True, on_scanned: Callable | None = None) -> list:
     """Run every task (benchmarks.study.Trial); returns a result dict or an exception per task.
 
     on_result(index, result) is called in this process as each trial finishes (also for the
-    ones found finished). A failed trial does not stop the others.
+    ones found finished); on_scanned() once every finished one has been found, before any
+    trial runs. A failed trial does not stop the others.
     """
     results = [None] * len(tasks)
     counted = [0] * len(tasks)
     bar = tqdm(total=sum(t.evaluations for t in tasks), unit="eval", desc="evaluations",
-               disable=not show, dynamic_ncols=True, smoothing=0.05)
+               disable=None if show else True, dynamic_ncols=True, smoothing=0.05)  # None: a terminal only
 
     def progress(i: int, n: int) -> None:
         counted[i] += n
@@ -171,17 +204,22 @@ def execute(tasks: list, workers: int | None = None, ray_address: str | None = N
 
     jobs = []
     for i, task in enumerate(tasks):
-        done = task.out / "result.json"
-        if done.exists():
+        found = _finished(task)
+        if found is None:
+            jobs.append((i, task.config.to_dict(), str(task.out)))
+        elif isinstance(found, BaseException):
+            finished(i, found)
+        else:
             counted[i] = task.evaluations
             bar.update(task.evaluations)
-            results[i] = json.loads(done.read_text())
+            results[i] = found
             if on_result is not None:
-                on_result(i, results[i])
-        else:
-            jobs.append((i, task.config.to_dict(), str(task.out)))
-    if len(jobs) < len(tasks):
-        bar.write(f"skipped {len(tasks) - len(jobs)} finished trial(s) found in their directories")
+                on_result(i, found)
+    found = sum(isinstance(r, dict) for r in results)
+    if found:
+        bar.write(f"skipped {found} finished trial(s) found in their directories")
+    if on_scanned is not None:
+        on_scanned()
     started = time.perf_counter()
     try:
         if jobs and ray_address:

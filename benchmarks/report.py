@@ -174,6 +174,9 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
                       [(r["setting"] or "-", f"`{r['arm']}`", f"`{r['baseline']}`", _num(r["U"], 6),
                         _num(r["p"]), _num(r["p_holm"]), _num(r["cliffs_delta"]),
                         _num(r["median_diff"]), f"[{_num(r['ci_low'])}, {_num(r['ci_high'])}]")
+                       if not r.get("note") else  # n < 2: no test, no interval
+                       (r["setting"] or "-", f"`{r['arm']}`", f"`{r['baseline']}`", r["note"],
+                        "-", "-", "-", _num(r["median_diff"]), "-")
                        for r in comparisons]), ""]
     else:
         md += ["No comparison: the study needs at least one scope arm and one baseline "

@@ -17,9 +17,13 @@ __all__ = [
     "cliffs_delta",
     "bootstrap_median_difference",
     "holm",
+    "holm_tested",
     "mean_curve_band",
     "compare",
+    "NOT_ENOUGH",
 ]
+
+NOT_ENOUGH = "not enough trials"  # a comparison where an arm has fewer than 2 runs
 
 
 def _scores(x, name: str) -> np.ndarray:
@@ -153,8 +157,10 @@ def compare(
 
     Row keys: arm, baseline, n_arm, n_baseline, median_arm, median_baseline, U, p (one-sided,
     arm greater), cliffs_delta, median_diff, ci_low, ci_high (bootstrap CI of the median
-    difference) and p_holm (Holm-adjusted across all rows of the grid). Rows come in the
-    order of `arms`, then of `baselines`.
+    difference), p_holm (Holm-adjusted across all rows of the grid) and note. Rows come in the
+    order of `arms`, then of `baselines`. Where either arm has fewer than 2 runs there is no
+    test and no interval (a bootstrap of one value is meaningless): those are NaN, note says
+    NOT_ENOUGH, and Holm's correction runs over the other rows.
     """
     baselines = list(baselines)
     if not baselines:
@@ -171,16 +177,28 @@ def compare(
     for name in others:
         for base in baselines:
             x, y = scores[name], scores[base]
+            described = dict(arm=name, baseline=base, n_arm=x.size, n_baseline=y.size,
+                             median_arm=float(np.median(x)), median_baseline=float(np.median(y)))
+            if min(x.size, y.size) < 2:
+                nan = float("nan")
+                rows.append(described | dict(U=nan, p=nan, cliffs_delta=nan, median_diff=float(_median_difference(x, y)),
+                                             ci_low=nan, ci_high=nan, note=NOT_ENOUGH))
+                continue
             u, p = mann_whitney_greater(x, y)
             diff, low, high = bootstrap_median_difference(
                 x, y, confidence=confidence, n_resamples=n_resamples, seed=seed
             )
-            rows.append(dict(
-                arm=name, baseline=base, n_arm=x.size, n_baseline=y.size,
-                median_arm=float(np.median(x)), median_baseline=float(np.median(y)),
-                U=u, p=p, cliffs_delta=cliffs_delta(x, y),
-                median_diff=diff, ci_low=low, ci_high=high,
-            ))
-    for row, adjusted in zip(rows, holm([row["p"] for row in rows])):
-        row["p_holm"] = float(adjusted)
+            rows.append(described | dict(U=u, p=p, cliffs_delta=cliffs_delta(x, y),
+                                         median_diff=diff, ci_low=low, ci_high=high, note=""))
+    holm_tested(rows)
     return rows
+
+
+def holm_tested(rows: list) -> None:
+    """Set each row's p_holm: Holm over the rows with a test, NaN for the others."""
+    tested = [row for row in rows if not row.get("note")]
+    for row in rows:
+        row["p_holm"] = float("nan")
+    if tested:
+        for row, adjusted in zip(tested, holm([row["p"] for row in tested])):
+            row["p_holm"] = float(adjusted)
