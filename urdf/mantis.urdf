@@ -2,19 +2,26 @@
 <!-- Mantis hexapod as the SCOPE authors modelled it in Webots (shared/SPEC.md section 1).
      Each leg frame has x pointing outward from the body (coxa 0 = straight out sideways),
      z up; femur and tibia turn about -y so that a positive femur angle lifts the femur and a
-     negative tibia angle folds the tibia down. Only the feet collide with the ground. -->
+     negative tibia angle folds the tibia down. Collision and inertia follow the Webots world's
+     bounding objects (Webots derives a part's centre of mass and inertia from them): the body
+     box 2.4 x 1 x 0.25 m centred 0.065 m above the coxa axes' plane; coxa 0.3 x 0.1 x 0.1;
+     femur 1.5 long, 0.25 tall, 0.15 along its hinge axis; tibia 1.5 long, 0.15 tall, 0.1 along
+     its hinge axis; foot spheres r 0.15. -->
 <robot name="mantis">
   <link name="base_link">
+    <!-- The body solid: a 200 kg box centred 0.065 m above the coxa axes. The robot node's own
+         0.1 kg (no bounding object, so no inertia of its own in the world) is left out. -->
     <inertial>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <origin xyz="0 0 0.065" rpy="0 0 0"/>
       <mass value="200.0"/>
       <inertia ixx="17.70833333" ixy="0" ixz="0" iyy="97.04166667" iyz="0" izz="112.6666667"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <origin xyz="0 0 0.065" rpy="0 0 0"/>
       <geometry><box size="2.4 1.0 0.25"/></geometry>
     </visual>
     <collision>
+      <origin xyz="0 0 0.065" rpy="0 0 0"/>
       <geometry><box size="2.4 1.0 0.25"/></geometry>
     </collision>
   </link>
@@ -35,6 +42,10 @@
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <geometry><box size="0.3 0.1 0.1"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.15 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.3 0.1 0.1"/></geometry>
+    </collision>
   </link>
   <joint name="RPF" type="revolute">
     <parent link="RP_coxa"/>
@@ -47,12 +58,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3854166667"/>
+      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.3854166667" iyz="0" izz="0.37875"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.25 0.15"/></geometry>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
+    </collision>
   </link>
   <joint name="RPT" type="revolute">
     <parent link="RP_femur"/>
@@ -65,12 +80,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.3766666667" iyz="0" izz="0.37875"/>
+      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3766666667"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.15 0.1"/></geometry>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
+    </collision>
   </link>
   <joint name="RP_foot_fixed" type="fixed">
     <parent link="RP_tibia"/>
@@ -109,6 +128,10 @@
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <geometry><box size="0.3 0.1 0.1"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.15 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.3 0.1 0.1"/></geometry>
+    </collision>
   </link>
   <joint name="RMF" type="revolute">
     <parent link="RM_coxa"/>
@@ -121,12 +144,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3854166667"/>
+      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.3854166667" iyz="0" izz="0.37875"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.25 0.15"/></geometry>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
+    </collision>
   </link>
   <joint name="RMT" type="revolute">
     <parent link="RM_femur"/>
@@ -139,12 +166,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.3766666667" iyz="0" izz="0.37875"/>
+      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3766666667"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.15 0.1"/></geometry>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
+    </collision>
   </link>
   <joint name="RM_foot_fixed" type="fixed">
     <parent link="RM_tibia"/>
@@ -183,6 +214,10 @@
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <geometry><box size="0.3 0.1 0.1"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.15 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.3 0.1 0.1"/></geometry>
+    </collision>
   </link>
   <joint name="RAF" type="revolute">
     <parent link="RA_coxa"/>
@@ -195,12 +230,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3854166667"/>
+      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.3854166667" iyz="0" izz="0.37875"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.25 0.15"/></geometry>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
+    </collision>
   </link>
   <joint name="RAT" type="revolute">
     <parent link="RA_femur"/>
@@ -213,12 +252,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.3766666667" iyz="0" izz="0.37875"/>
+      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3766666667"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.15 0.1"/></geometry>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
+    </collision>
   </link>
   <joint name="RA_foot_fixed" type="fixed">
     <parent link="RA_tibia"/>
@@ -257,6 +300,10 @@
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <geometry><box size="0.3 0.1 0.1"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.15 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.3 0.1 0.1"/></geometry>
+    </collision>
   </link>
   <joint name="LPF" type="revolute">
     <parent link="LP_coxa"/>
@@ -269,12 +316,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3854166667"/>
+      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.3854166667" iyz="0" izz="0.37875"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.25 0.15"/></geometry>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
+    </collision>
   </link>
   <joint name="LPT" type="revolute">
     <parent link="LP_femur"/>
@@ -287,12 +338,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.3766666667" iyz="0" izz="0.37875"/>
+      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3766666667"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.15 0.1"/></geometry>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
+    </collision>
   </link>
   <joint name="LP_foot_fixed" type="fixed">
     <parent link="LP_tibia"/>
@@ -331,6 +386,10 @@
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <geometry><box size="0.3 0.1 0.1"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.15 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.3 0.1 0.1"/></geometry>
+    </collision>
   </link>
   <joint name="LMF" type="revolute">
     <parent link="LM_coxa"/>
@@ -343,12 +402,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3854166667"/>
+      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.3854166667" iyz="0" izz="0.37875"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.25 0.15"/></geometry>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
+    </collision>
   </link>
   <joint name="LMT" type="revolute">
     <parent link="LM_femur"/>
@@ -361,12 +424,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.3766666667" iyz="0" izz="0.37875"/>
+      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3766666667"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.15 0.1"/></geometry>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
+    </collision>
   </link>
   <joint name="LM_foot_fixed" type="fixed">
     <parent link="LM_tibia"/>
@@ -405,6 +472,10 @@
       <origin xyz="0.15 0 0" rpy="0 0 0"/>
       <geometry><box size="0.3 0.1 0.1"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.15 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.3 0.1 0.1"/></geometry>
+    </collision>
   </link>
   <joint name="LAF" type="revolute">
     <parent link="LA_coxa"/>
@@ -417,12 +488,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3854166667"/>
+      <inertia ixx="0.01416666667" ixy="0" ixz="0" iyy="0.3854166667" iyz="0" izz="0.37875"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.25 0.15"/></geometry>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.15 0.25"/></geometry>
+    </collision>
   </link>
   <joint name="LAT" type="revolute">
     <parent link="LA_femur"/>
@@ -435,12 +510,16 @@
     <inertial>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
       <mass value="2.0"/>
-      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.3766666667" iyz="0" izz="0.37875"/>
+      <inertia ixx="0.005416666667" ixy="0" ixz="0" iyy="0.37875" iyz="0" izz="0.3766666667"/>
     </inertial>
     <visual>
       <origin xyz="0.75 0 0" rpy="0 0 0"/>
-      <geometry><box size="1.5 0.15 0.1"/></geometry>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
     </visual>
+    <collision>
+      <origin xyz="0.75 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.5 0.1 0.15"/></geometry>
+    </collision>
   </link>
   <joint name="LA_foot_fixed" type="fixed">
     <parent link="LA_tibia"/>
