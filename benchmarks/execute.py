@@ -16,6 +16,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import queue
+import socket
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -111,10 +112,23 @@ def _ray_task(config: dict, out: str, index: int, counter) -> dict:
     return _one_trial(config, out, index, lambda i, n: counter.add.remote(i, n))
 
 
+def _reachable(address: str) -> None:
+    """ExecutionError unless something listens at a HOST:PORT address (ray.init would wait for
+    minutes); 'auto' and other forms are left to ray.init."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "/" in address:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
+    except OSError as err:
+        raise ExecutionError(f"--ray {address}: nothing answers there ({err.strerror or err})") from None
+
+
 def _run_ray(jobs, address: str, progress, finished) -> None:
     import ray
 
     if not ray.is_initialized():
+        _reachable(address)
         # Tasks import the project: from an install, or else from this checkout's path.
         root = str(Path(__file__).resolve().parents[1])
         path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
@@ -149,6 +163,7 @@ def check_ray(address: str) -> None:
     """ExecutionError unless a Ray cluster answers at address (connects, then disconnects)."""
     import ray
 
+    _reachable(address)
     try:
         ray.init(address=address, log_to_driver=False)
     except (ConnectionError, ValueError, RuntimeError) as err:

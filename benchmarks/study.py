@@ -180,6 +180,8 @@ def read_toml(path) -> tuple:
         text = path.read_text()
     except OSError as e:
         raise StudyError(f"{path}: cannot read the study file ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise StudyError(f"{path}: not a text file, so not TOML (byte {e.start} is {e.object[e.start]:#04x})") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -2,7 +2,9 @@
 
 theta_i(t) = mu_i + A_i sin(2 pi f t + phi_i), then clamped to within `rate_limit` of the
 joint's measured position (the authors' controller does this every frame), then to the joint
-limits. Batched torch, differentiable almost everywhere, no host syncs.
+limits. Batched torch, differentiable almost everywhere. Non-finite gait, time or joint
+readings raise ValueError; that check costs a host sync per call, so a caller whose inputs
+are already checked (the trial loop) passes check=False and then has no host sync.
 """
 from __future__ import annotations
 
@@ -24,20 +26,32 @@ class PatternGenerator:
         self.upper = torch.as_tensor(robot.upper)
         self.n_joints = robot.n_joints
 
-    def raw(self, gait: torch.Tensor, time) -> torch.Tensor:
+    def raw(self, gait: torch.Tensor, time, check: bool = True) -> torch.Tensor:
         """Unclamped targets. gait: (B, n_joints, 3) as (phase, amplitude, offset); time: float or (B,)."""
-        if gait.shape[-2:] != (self.n_joints, 3):
-            raise ValueError(f"gait must have shape (B, {self.n_joints}, 3), got {tuple(gait.shape)}")
+        if not isinstance(gait, torch.Tensor) or gait.shape[-2:] != (self.n_joints, 3):
+            raise ValueError(f"gait must have shape (B, {self.n_joints}, 3) (a tensor), got "
+                             f"{tuple(gait.shape) if hasattr(gait, 'shape') else type(gait).__name__}")
         t = torch.as_tensor(time, dtype=gait.dtype, device=gait.device)
+        if check:
+            _refuse_non_finite(gait, "gait")
+            _refuse_non_finite(t, "time")
         t = t.reshape(-1, 1) if t.ndim else t
         phase, amplitude, offset = gait.unbind(-1)
         return offset + amplitude * torch.sin(2.0 * math.pi * self.frequency * t + phase)
 
-    def __call__(self, gait: torch.Tensor, time, measured: torch.Tensor) -> torch.Tensor:
+    def __call__(self, gait: torch.Tensor, time, measured: torch.Tensor, check: bool = True) -> torch.Tensor:
         """Targets (B, n_joints) for the frame at `time` given the measured joint positions."""
-        target = self.raw(gait, time)
-        measured = measured.to(target.dtype)
+        target = self.raw(gait, time, check)
+        measured = torch.as_tensor(measured).to(target.dtype)
+        if check:
+            _refuse_non_finite(measured, "measured joint positions")
         target = torch.minimum(torch.maximum(target, measured - self.rate_limit), measured + self.rate_limit)
         lower = self.lower.to(target.device, target.dtype)
         upper = self.upper.to(target.device, target.dtype)
         return torch.minimum(torch.maximum(target, lower), upper)
+
+
+def _refuse_non_finite(x: torch.Tensor, what: str) -> None:
+    if x.is_floating_point() and not bool(torch.isfinite(x).all()):
+        where = tuple((~torch.isfinite(x)).nonzero()[0].tolist())
+        raise ValueError(f"pattern generator: {what} not finite (at index {where}: {x[where].item()})")

@@ -51,7 +51,9 @@ class GaitController:
             self.gait = self.policy(self.history.matrix(), genomes.to(self.history.dtype))
             if self.preset.hold_first_frame:
                 return self.targets
-        self.targets = self.cpg(self.gait, sim.time, measured)
+        # Unchecked (no host sync per frame): genomes come from the GA and the simulator
+        # checks its state once per evaluation.
+        self.targets = self.cpg(self.gait, sim.time, measured, check=False)
         return self.targets
 
     def state_dict(self) -> dict:

@@ -17,10 +17,16 @@ class SCOPE(torch.nn.Module):
     The percentile uses linear interpolation between order statistics, which is
     numpy.percentile's default (method="linear") and torch.quantile's. p = 0 changes nothing.
 
+    Input: a floating-point torch.Tensor (float16 and bfloat16 too; the percentile is then
+    taken in float32). Non-finite input, or an input so large that the transform overflows its
+    dtype, raises ValueError, unless check=False (set here, or per call): each check costs a
+    host sync, which a caller whose inputs are already checked may skip. An empty batch gives
+    an empty output.
+
     No parameters; the DCT bases are cached per (size, dtype, device) in scope.dct.
     """
 
-    def __init__(self, keep=(6, 9), sparsity: float = 0.0):
+    def __init__(self, keep=(6, 9), sparsity: float = 0.0, check: bool = True):
         super().__init__()
         try:
             k1, k2 = (operator.index(k) for k in keep)
@@ -33,17 +39,37 @@ class SCOPE(torch.nn.Module):
             raise ValueError(f"sparsity={sparsity!r} is not a percentile in [0, 100) (whatever the input shape)")
         self.keep = (k1, k2)
         self.sparsity = p
+        self.check = bool(check)
 
     def extra_repr(self) -> str:
         return f"keep={self.keep}, sparsity={self.sparsity:g}"
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, check: bool | None = None) -> torch.Tensor:
+        if not isinstance(x, torch.Tensor):
+            raise TypeError(f"SCOPE takes a torch.Tensor, got {type(x).__module__}.{type(x).__qualname__}"
+                            " (convert with torch.as_tensor)")
+        check = self.check if check is None else check
+        if check:
+            _refuse_non_finite(x, "input")
         c = dct2_truncated(x, *self.keep)
-        if self.sparsity == 0.0:
+        if check and not bool(torch.isfinite(c).all()):
+            raise ValueError(f"SCOPE overflow: the DCT of an input with values up to {x.abs().max().item():.3g} "
+                             f"exceeds the range of {x.dtype}")
+        if self.sparsity == 0.0 or c.numel() == 0:
             return c
         mag = c.abs()
+        if mag.dtype in (torch.float16, torch.bfloat16):
+            mag = mag.float()  # torch.quantile computes in float32 or float64 only
         threshold = torch.quantile(mag.flatten(-2), self.sparsity / 100.0, dim=-1)
         return torch.where(mag < threshold[..., None, None], 0.0, c)
+
+
+def _refuse_non_finite(x: torch.Tensor, what: str) -> None:
+    if x.is_floating_point() and not bool(torch.isfinite(x).all()):
+        bad = (~torch.isfinite(x)).nonzero()
+        first = tuple(bad[0].tolist())
+        raise ValueError(f"SCOPE {what} holds {len(bad)} non-finite value(s); the first, at index {first}, "
+                         f"is {x[first].item()}")
 
 
 def fitting_keeps(n_features: int, max_rows: int, max_cols: int):
