@@ -109,3 +109,44 @@ def test_fitting_keeps_lists_the_factorizations_that_fit():
     assert scope.fitting_keeps(54, 6, 450) == [(1, 54), (2, 27), (3, 18), (6, 9)]
     assert scope.fitting_keeps(36, 4, 450) == [(1, 36), (2, 18), (3, 12), (4, 9)]
     assert scope.fitting_keeps(54, 6, 20) == [(3, 18), (6, 9)]
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("sparsity", [0, 50])
+def test_non_finite_input_is_refused_with_its_index(bad, sparsity):
+    x = torch.zeros(2, 6, 450, dtype=torch.float64)
+    x[1, 3, 17] = bad
+    with pytest.raises(ValueError, match=r"non-finite.*\(1, 3, 17\)"):
+        scope.SCOPE(keep=(6, 9), sparsity=sparsity)(x)
+    out = scope.SCOPE(keep=(6, 9), sparsity=sparsity, check=False)(x)   # unchecked: what the math gives
+    assert not torch.isfinite(out).all()
+
+
+def test_overflow_of_the_transform_is_refused():
+    # Every entry 1e308 is finite, but the DC coefficient is sqrt(6 * 450) * 1e308 = inf.
+    with pytest.raises(ValueError, match="overflow"):
+        scope.SCOPE(keep=(6, 9))(torch.full((6, 450), 1e308, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("dtype, tol", [(torch.float16, 2e-2), (torch.bfloat16, 5e-2)])
+def test_half_precision_with_sparsity_matches_float64(dtype, tol):
+    x = torch.from_numpy(_history((4, 6, 450), seed=5))
+    half = scope.SCOPE(keep=(6, 9), sparsity=50)(x.to(dtype))
+    full = scope.SCOPE(keep=(6, 9), sparsity=50)(x.to(dtype).double())
+    assert half.dtype == dtype and half.shape == (4, 6, 9)
+    # Same kept set up to coefficients within rounding of the threshold; values within half precision.
+    assert (torch.count_nonzero(half, dim=(-2, -1)) - torch.count_nonzero(full, dim=(-2, -1))).abs().max() <= 1
+    both = (half != 0) & (full != 0)
+    scale = full.abs().max()
+    assert ((half.double() - full)[both].abs() <= tol * scale).all()
+
+
+@pytest.mark.parametrize("sparsity", [0, 50])
+def test_empty_batch_gives_an_empty_output(sparsity):
+    out = scope.SCOPE(keep=(6, 9), sparsity=sparsity)(torch.zeros(0, 6, 450))
+    assert out.shape == (0, 6, 9)
+
+
+def test_numpy_input_is_refused_clearly():
+    with pytest.raises(TypeError, match="torch.Tensor, got numpy.ndarray"):
+        scope.SCOPE(keep=(6, 9))(np.zeros((6, 450)))

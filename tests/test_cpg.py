@@ -76,3 +76,14 @@ def test_bad_gait_shape_is_refused(mantis, shape):
     cpg = PatternGenerator(mantis)
     with pytest.raises(ValueError, match="gait must have shape"):
         cpg(torch.zeros(shape, dtype=torch.float64), 0.0, torch.zeros(1, 18, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("which", ["gait", "time", "measured"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_non_finite_input_is_refused(mantis, which, bad):
+    gait, t, measured = (torch.as_tensor(a) for a in inputs(mantis, batch=4))
+    {"gait": gait, "time": t, "measured": measured}[which].view(-1)[5 if which != "time" else 2] = bad
+    cpg = PatternGenerator(mantis)
+    with pytest.raises(ValueError, match="not finite"):
+        cpg(gait, t, measured)
+    cpg(gait, t, measured, check=False)   # unchecked: no error (and no host sync)
