@@ -17,6 +17,10 @@ import numpy as np
 
 MAX_BYTES = 16 * 2**20      # far above any real robot description (a few hundred kB at most)
 MAX_ELEMENTS = 5000         # links + joints; real legged robots have well under 200
+# Beyond these a number is a typo or an attack, and the dynamics would overflow: a mass or length
+# of 1e9 (kg, m) is already absurd; limits allow a wide "unlimited" velocity or effort.
+LARGEST = 1e9
+LARGEST_LIMIT = 1e30
 JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", "planar")
 INERTIA = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 
@@ -57,8 +61,8 @@ def read_urdf(path: Path, root_tag: str = "robot") -> ET.Element:
 
 
 def numbers(element: ET.Element | None, attribute: str, count: int, where: str, problems: list,
-            default: str | None = None) -> np.ndarray | None:
-    """`count` finite numbers from an attribute, or None with the problem recorded."""
+            default: str | None = None, largest: float = LARGEST) -> np.ndarray | None:
+    """`count` finite numbers (|x| <= largest) from an attribute, or None with the problem recorded."""
     text = None if element is None else element.get(attribute)
     if text is None:
         if default is None:
@@ -75,6 +79,9 @@ def numbers(element: ET.Element | None, attribute: str, count: int, where: str, 
         return None
     if not np.all(np.isfinite(values)):
         problems.append(f"{where}: {attribute}={text!r} is not finite")
+        return None
+    if np.any(np.abs(values) > largest):
+        problems.append(f"{where}: {attribute}={text!r} is out of range (|x| > {largest:g})")
         return None
     return values
 
@@ -100,7 +107,7 @@ def _check_inertial(name: str, inertial: ET.Element, problems: list) -> None:
     # and degenerate links (frames, point masses) are common; the rigid bodies they are merged
     # into are checked by check_bodies.
     if mass[0] < 0:
-        problems.append(f"{where} <mass>: value={mass[0]!r} is negative")
+        problems.append(f"{where} <mass>: value={float(mass[0])!r} is negative")
     if principal[0] < -1e-9 * max(abs(principal).max(), 1e-300):
         problems.append(f"{where} <inertia>: not positive semi-definite (principal moments {principal.tolist()})")
 
@@ -150,14 +157,14 @@ def _check_joint(joint: ET.Element, links: set, problems: list) -> None:
     if limit is not None:
         for attribute in ("lower", "upper", "effort", "velocity"):
             if limit.get(attribute) is not None:
-                numbers(limit, attribute, 1, f"{where} <limit>", problems)
+                numbers(limit, attribute, 1, f"{where} <limit>", problems, largest=LARGEST_LIMIT)
     for tag, attributes in (("dynamics", ("damping", "friction")), ("mimic", ("multiplier", "offset")),
                             ("safety_controller", ("soft_lower_limit", "soft_upper_limit",
                                                    "k_position", "k_velocity"))):
         element = joint.find(tag)
         for attribute in attributes:
             if element is not None and element.get(attribute) is not None:
-                numbers(element, attribute, 1, f"{where} <{tag}>", problems)
+                numbers(element, attribute, 1, f"{where} <{tag}>", problems, largest=LARGEST_LIMIT)
 
 
 def check_urdf(path: Path, root: ET.Element) -> None:
@@ -199,9 +206,12 @@ def body_problems(model, names) -> list[str]:
         if not np.all(np.isfinite(I)) or not np.all(np.isfinite(inertia.lever)):
             problems.append(f"{where}: inertia or centre of mass is not finite")
             continue
-        principal = np.linalg.eigvalsh(0.5 * (I + I.T))
-        if not np.allclose(I, I.T, rtol=1e-9, atol=0) or principal[0] <= 0:
-            problems.append(f"{where}: inertia {principal.tolist()} is not symmetric positive definite")
+        if not np.allclose(I, I.T, rtol=1e-9, atol=0):
+            problems.append(f"{where}: inertia is not symmetric")
+            continue
+        principal = np.linalg.eigvalsh(I)
+        if principal[0] <= 0:
+            problems.append(f"{where}: inertia is not positive definite (principal moments {principal.tolist()})")
         elif principal[2] > (principal[0] + principal[1]) * (1 + TRIANGLE):
             problems.append(f"{where}: principal moments {principal.tolist()} break the triangle inequality")
     return problems

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dynamics import SimulationDiverged, Simulator, URDFError, load_robot
+from dynamics import MANTIS_URDF, SimulationDiverged, Simulator, URDFError, load_robot
 
 MOTORS = "RPC RPF RPT RMC RMF RMT RAC RAF RAT LPC LPF LPT LMC LMF LMT LAC LAF LAT".split()
 
@@ -68,6 +68,62 @@ def test_bad_urdf_names_file_and_problem(tmp_path, text, problem):
     with pytest.raises(URDFError, match=problem) as err:
         load_robot(path)
     assert str(path) in str(err.value)
+
+
+MANTIS_TEXT = MANTIS_URDF.read_text()
+
+
+@pytest.mark.parametrize("old, new, problem", [
+    ('<parent link="RP_femur"/>', "", "joint 'RPT': has no <parent link=...>"),
+    ('<child link="RP_femur"/>', "", "joint 'RPF': has no <child link=...>"),
+    ('<sphere radius="0.15"/></geometry>\n    </collision>', '<sphere/></geometry>\n    </collision>',
+     "<sphere>: attribute 'radius' is missing"),
+    ('iyy="0.37875"', 'iyy="abc"', "link 'RP_\\w+' <inertial> <inertia>: iyy='abc' is not 1 number"),
+    ('<mass value="2.0"/>', '<mass value="-2.0"/>', "link 'RP_femur' <inertial> <mass>: value=-2.0 is negative"),
+    ('<mass value="2.0"/>', '<mass value="0"/>', "body of link 'RP_femur': mass 0.0 must be finite and > 0"),
+    ('iyy="0.37875"', 'iyy="3.0"', "body of link 'RP_\\w+': principal moments .* triangle"),
+    ('effort="3750"', 'effort="0"', "joint 'RPF' <limit>: effort='0' must be > 0"),
+    ('xyz="0.3 0 0"', 'xyz="0.3 nan 0"', "joint 'RPF' <origin>: xyz='0.3 nan 0' is not finite"),
+    ('<sphere radius="0.15"/></geometry>\n    </collision>', '<sphere radius="-0.15"/></geometry>\n    </collision>',
+     "<sphere>: radius='-0.15' must be > 0"),
+    ('lower="0.6981317008" upper="1.3962634016"', 'lower="1.3962634016" upper="0.6981317008"',
+     "joint 'RPF' <limit>: lower=1.3962634016 is not below upper"),
+], ids=["no-parent", "no-child", "no-radius", "not-a-number", "negative-mass", "zero-mass", "triangle",
+        "zero-effort", "nan-origin", "negative-radius", "limits-swapped"])
+def test_unphysical_or_broken_urdf_is_refused_per_problem(tmp_path, old, new, problem):
+    assert old in MANTIS_TEXT
+    path = tmp_path / "mutant.urdf"
+    path.write_text(MANTIS_TEXT.replace(old, new, 1))
+    with pytest.raises(URDFError, match=problem) as err:
+        load_robot(path)
+    assert str(err.value).startswith(str(path))
+
+
+def test_size_limits_and_deep_chains(tmp_path, monkeypatch):
+    chain = "".join(f'<link name="c{k}"/><joint name="j{k}" type="fixed"><parent link="{"c%d" % (k - 1) if k else "base"}"/>'
+                    f'<child link="c{k}"/></joint>' for k in range(2400))
+    path = tmp_path / "deep.urdf"
+    path.write_text(document(BASE + LEG.format(name="leg", limit=LIMIT, geometry="") + chain))
+    assert load_robot(path).joint_names == ("leg",)     # 2,400 levels: no recursion limit
+    monkeypatch.setattr("dynamics.urdf.MAX_ELEMENTS", 1000)
+    with pytest.raises(URDFError, match="above the limit of 1000"):
+        load_robot(path)
+    monkeypatch.setattr("dynamics.urdf.MAX_BYTES", 1000)
+    with pytest.raises(URDFError, match="above the 1000-byte limit"):
+        load_robot(path)
+
+
+def test_pinocchio_refusal_is_captured(tmp_path, capfd):
+    # A prismatic joint without limits passes our checks (it is no leg, so it is locked), but
+    # urdfdom refuses it and explains why on stderr.
+    path = tmp_path / "prismatic.urdf"
+    foot = '<collision><geometry><sphere radius="0.1"/></geometry></collision>'
+    slider = '<joint name="slide" type="prismatic"><parent link="base"/><child link="rail"/></joint><link name="rail"/>'
+    path.write_text(document(BASE + LEG.format(name="leg", limit=LIMIT, geometry=foot) + slider))
+    with pytest.raises(URDFError, match="Pinocchio cannot build a model.*slide.*PRISMATIC without limits") as err:
+        load_robot(path)
+    assert str(path) in str(err.value)
+    assert capfd.readouterr().err == ""
 
 
 def test_missing_meshes_are_not_needed(tmp_path):
