@@ -109,6 +109,28 @@ def _replay_best(out: Path, tasks: list, table: list) -> tuple:
     return task, best, recording, load_robot(task.config.robot), keep, evaluation
 
 
+def _arm_replays(out: Path, tasks: list, table: list) -> list:
+    """One interactive 3-D page per arm (evolution.viewer): its best trial's genome replayed from
+    a fresh start for one evaluation. Returns (arm, file, row, metres walked) per arm."""
+    from dynamics import FRAME, load_robot
+    from evolution.presets import get_preset
+    from evolution.replay import replay
+    from evolution.viewer import write_html
+
+    pages = []
+    for arm in dict.fromkeys(r["arm"] for r in table):
+        row = max((r for r in table if r["arm"] == arm), key=lambda r: float(r["final_best"]))
+        task = next(t for t in tasks if t.out == out / row["dir"])
+        with np.load(task.out / "best.npz", allow_pickle=False) as saved:
+            genome = saved["genome"]
+        recording = replay(task.config, genome, get_preset(task.config.preset).evaluation_frames * FRAME)
+        name = f"replay-{arm}.html"
+        write_html(out / name, load_robot(task.config.robot), recording,
+                   f"{arm} trial {row['trial']}" + (f" ({row['setting']})" if row["setting"] else ""))
+        pages.append((arm, name, row, recording["distance"]))
+    return pages
+
+
 # --- the report ------------------------------------------------------------------------------
 def write_report(out: Path, study, tasks: list, table: list, comparisons: list, info: dict) -> None:
     """Draw the figures into `out` and write out/report.md.
@@ -129,6 +151,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     times, base = np.asarray(recording["times"]), np.asarray(recording["base_pose"])
     end = min(int(np.searchsorted(times, times[0] + evaluation, "right")), len(times)) - 1
     shown = float(np.linalg.norm(base[end, :2] - base[0, :2]))
+    replays = _arm_replays(out, tasks, table)
 
     walls = np.array([float(r["seconds_per_evaluation"]) for r in table])
     cpus = np.array([float(r["cpu_seconds_per_evaluation"]) for r in table if r["cpu_seconds_per_evaluation"]])
@@ -191,6 +214,15 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     for k, (name, caption) in enumerate(FIGURES.items(), 1):
         md += [f"### Figure {k}: {name}", "", f"![{name}]({name})", "",
                f"*{name}*: {caption}{notes.get(name, '')}", ""]
+    md += ["### Replays in 3-D", "",
+           "One self-contained page per arm (opens offline in a browser: drag to turn the camera, "
+           "play, pause and scrub time): the best trial of the arm, its best genome replayed from a "
+           f"fresh start for one evaluation ({evaluation:.2f} s), with the feet's ground forces as "
+           "arrows and the body's path on the ground.", "",
+           _table(("arm", "trial", "replay", "walked in the replay (m)", "trial's best evaluation (m)"),
+                  [(f"`{arm}`", f"{row['trial']}" + (f" ({row['setting']})" if row["setting"] else ""),
+                    f"[{name}]({name})", _num(walked), _num(row["final_best"]))
+                   for arm, name, row, walked in replays]), ""]
 
     elapsed = time.time() - info["started"]
     load = ", ".join(f"{x:.1f}" for x in info["load_average"])

@@ -128,3 +128,25 @@ def test_bad_sources_end_in_one_line(recorded, tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and named in err, err
     assert not (tmp_path / "x.html").exists()
+
+
+def test_study_report_links_one_replay_per_arm(tmp_path, capsys):
+    from benchmarks.ablate import RESULT_COLUMNS, results_row, write_csv
+    from benchmarks.report import _arm_replays
+    from benchmarks.study import load_study
+
+    torch.set_num_threads(1)
+    (tmp_path / "tiny.toml").write_text('trials = 2\narms = ["scope-6x9", "first54"]\n'
+                                        "[settings]\ngenerations = 0\npopulation = 5\n")
+    out = tmp_path / "study"
+    tasks = load_study(config=tmp_path / "tiny.toml").tasks(out)
+    table = [results_row(t, run_trial(t.config, t.out), out) for t in tasks]
+    write_csv(out / "results.csv", RESULT_COLUMNS, table)
+    pages = _arm_replays(out, tasks, table)
+    assert [arm for arm, *_ in pages] == ["scope-6x9", "first54"]
+    for arm, name, row, walked in pages:
+        assert row == max((r for r in table if r["arm"] == arm), key=lambda r: r["final_best"])
+        assert 0 < (out / name).stat().st_size < 10e6
+        # the command line, given the study and the arm, replays the same trial
+        assert replay_main([str(out), "--arm", arm, "--seconds", "15.04"]) == 0
+        assert f"walked {walked:.3f} m" in capsys.readouterr().out
