@@ -12,6 +12,7 @@ import json
 import os
 import signal
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +68,10 @@ def check_output_dir(path: Path) -> None:
         raise ValueError(f"output directory {path}: {existing} is a file, not a directory")
     if not os.access(existing, os.W_OK | os.X_OK):
         raise ValueError(f"output directory {path}: {existing} is not writable")
+    try:  # permission bits do not tell everything (root, read-only or special filesystems)
+        os.rmdir(tempfile.mkdtemp(dir=existing, prefix=".probe-"))
+    except OSError as err:
+        raise ValueError(f"output directory {path}: cannot create directories in {existing} ({err.strerror})") from None
 
 
 def remove_temporaries(directory: Path) -> list:
@@ -149,8 +154,12 @@ def read_torch(path: Path) -> dict:
 
 
 def read_npz(path: Path) -> dict:
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+    """Arrays of an .npz archive; ValueError for a file that is not one (never unpickles)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (zipfile.BadZipFile, EOFError) as err:
+        raise ValueError(f"{path}: not an .npz archive ({err})") from None
 
 
 def versions() -> dict:
