@@ -1,0 +1,355 @@
+"""How closely our robot moves like the authors' Webots Mantis: random genomes on both simulators.
+
+Every trial starts with `population` genomes drawn from U(-1, 1) and evaluates each once, on
+a robot that is never reset (generation 0). The same holds in the authors' logs, so their
+generation-0 rows and ours are samples of one distribution if the physics agree. This runs
+our generation 0 (`evolution.trial.run_trials`, reference preset, `--generations 0`) for each
+physics variant and arm, and writes a markdown comparison with a two-sample
+Kolmogorov-Smirnov test on the distances (scipy.stats.ks_2samp).
+
+    python -m benchmarks.fidelity                        # 3 seeds x 100 genomes, both arms, all variants
+    python -m benchmarks.fidelity --quick                # 1 seed x 20 genomes, scope arm, 'ours' only
+    python -m benchmarks.fidelity --variant ours --contact stiffness=6.25e5 --contact damping=8e4
+
+Variants are named, documented parameter sets (VARIANTS); none is fitted to the logs. Finished
+trials are kept under --runs and reused by a later call with the same settings and robot file.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import shlex
+import subprocess
+import sys
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+from scipy import stats
+
+from benchmarks import reference
+from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged, Simulator
+
+# The authors' world (Webots R2025a, ODE): basic time step 32 ms (WorldInfo default), ERP 0.62
+# and CFM 1e-5 (WorldInfo), one ContactProperties with coulombFriction 12 and softCFM 1e-5;
+# it sets no softERP, so contacts use the ContactProperties default softERP 0.2 (and the
+# defaults bounce 0.5 above bounceVelocity 0.01 m/s).
+WEBOTS_STEP = 0.032
+WEBOTS_ERP = 0.62
+WEBOTS_SOFT_ERP = 0.2
+WEBOTS_SOFT_CFM = 1.0e-5
+WEBOTS_FRICTION = 12.0
+
+
+def ode_spring(erp: float, cfm: float, h: float = WEBOTS_STEP) -> tuple[float, float]:
+    """The spring-damper an ODE constraint with (ERP, CFM) at step h amounts to: (k, c) with
+    k = ERP / (h CFM), c = (1 - ERP) / CFM (ODE manual, "Joint error and the ERP")."""
+    return erp / (h * cfm), (1.0 - erp) / cfm
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    what: str
+    contact: ContactParams = field(default_factory=ContactParams)
+    servo: ServoParams = field(default_factory=ServoParams)
+
+    def changes(self) -> str:
+        """The parameters that differ from the project's defaults, as `name=value` pairs."""
+        out = []
+        for params, default in ((self.contact, ContactParams()), (self.servo, ServoParams())):
+            out += [f"{f.name}={getattr(params, f.name):.4g}" for f in dataclasses.fields(params)
+                    if getattr(params, f.name) != getattr(default, f.name)]
+        return ", ".join(out) or "project defaults"
+
+
+_K_SOFT, _C_SOFT = ode_spring(WEBOTS_SOFT_ERP, WEBOTS_SOFT_CFM)
+_K_WORLD, _C_WORLD = ode_spring(WEBOTS_ERP, WEBOTS_SOFT_CFM)
+VARIANTS = {
+    "ours": Variant("ours", "foot-only contact, the project's contact and servo defaults"),
+    "webots-contact": Variant(
+        "webots-contact", "foot-only contact, normal spring-damper from the contact's softERP 0.2 "
+        "(Webots default) and softCFM 1e-5 at 32 ms",
+        ContactParams(stiffness=_K_SOFT, damping=_C_SOFT)),
+    "webots-erp": Variant(
+        "webots-erp", "foot-only contact, normal spring-damper from the world's ERP 0.62 and "
+        "softCFM 1e-5 at 32 ms (the issue's reading)",
+        ContactParams(stiffness=_K_WORLD, damping=_C_WORLD)),
+}
+ARMS = {"scope": "scope-6x9", "baseline": None}   # baseline: the preset's reading of it
+PRESET = "reference"
+
+
+def authors_farthest() -> float:
+    """The farthest any evaluation of the authors' 1,155 runs went in 15 s, evolved gaits included."""
+    return float(reference.read_summary(reference.SUMMARY)["final_best"].max())
+
+
+def authors_generation0(arm: str) -> list[np.ndarray]:
+    """Per shipped log of `arm`, its generation-0 rows (DistanceDifference, StabilityRatio)."""
+    runs = []
+    for path in sorted((reference.LOGS / arm).glob("*.csv.gz")):
+        log = reference.read_log(path)
+        runs.append(log[log["Generation"] == 0])
+    if not runs:
+        raise FileNotFoundError(f"no logs of arm {arm!r} under {reference.LOGS}")
+    return runs
+
+
+@dataclass
+class Sample:
+    """The generation-0 evaluations of several runs: distances and stability ratios per run."""
+    label: str
+    distances: list = field(default_factory=list)
+    ratios: list = field(default_factory=list)
+    note: str = ""
+    diverged: list = field(default_factory=list)   # one line per diverged trial
+
+    def row(self) -> dict:
+        d = np.concatenate(self.distances)
+        return {"runs": len(self.distances), "n": d.size, "implausible": int(np.sum(d > authors_farthest())),
+                "mean": d.mean(), "median": np.median(d),
+                "p90": np.percentile(d, 90), "best": np.mean([x.max() for x in self.distances]),
+                "stability": np.concatenate(self.ratios).mean()}
+
+
+def sha8(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:8]
+
+
+@contextmanager
+def physics(variant: Variant):
+    """Trials built inside use the variant's contact and servo parameters.
+
+    TrialConfig carries only the friction coefficient, so the simulator the trial builds is
+    swapped for one with the variant's parameters (friction included) for the duration.
+    """
+    from evolution import trial
+
+    def build(robot, *args, contact=None, servo=None, **kwargs):
+        return Simulator(robot, *args, contact=variant.contact, servo=variant.servo, **kwargs)
+
+    with mock.patch.object(trial, "Simulator", build):
+        yield
+
+
+def run_ours(variant: Variant, arm: str, seeds, population: int, robot: Path, runs: Path,
+             backend: str = "pinocchio", substep: float = 0.016) -> Sample:
+    """Our generation 0, one trial per seed. A trial whose simulation diverges keeps the
+    evaluations it finished before (its log), and the reason is noted in the sample."""
+    from evolution.presets import get_preset
+    from evolution.trial import TrialConfig, run_trial
+
+    name = ARMS[arm] or get_preset(PRESET).baseline
+    physics_id = hashlib.sha256(repr((variant.contact, variant.servo)).encode()).hexdigest()[:8]
+    where = runs / f"{variant.name}-{physics_id}-{sha8(robot)}-{backend}-{substep:g}" / name
+    sample = Sample(f"ours, {variant.name}, {name}, {substep * 1e3:g} ms")
+    for s in seeds:
+        config = TrialConfig(robot=str(robot), arm=name, preset=PRESET, generations=0, population=population,
+                             seed=s, backend=backend, substep=substep, friction=variant.contact.friction)
+        d = where / f"population{population}-seed{s}"
+        diverged = d / "diverged.txt"       # a diverged trial is not rerun: it would diverge again
+        if not diverged.exists():
+            try:
+                with physics(variant):
+                    run_trial(config, d)
+            except SimulationDiverged as err:
+                diverged.write_text(str(err))
+        log = reference.read_log(d / "log.csv")
+        if diverged.exists():
+            sample.diverged.append(f"seed {s}: {diverged.read_text().split(';')[0]}, after {log.size} of "
+                                   f"{population} evaluations")
+        if log.size:
+            sample.distances.append(log["DistanceDifference"])
+            sample.ratios.append(log["StabilityRatio"])
+    if not sample.distances:
+        sample.note = "every trial diverged before its first evaluation ended"
+    return sample
+
+
+def authors_sample(arm: str) -> Sample:
+    runs = authors_generation0(arm)
+    return Sample(f"Webots (authors), {arm}", [r["DistanceDifference"] for r in runs],
+                  [r["StabilityRatio"] for r in runs])
+
+
+# --- the report -----------------------------------------------------------------------------
+REMAINING = """\
+- **Whole-body contact** (phase 2). In Webots every part has a bounding object (body box
+  2.4 x 1 x 0.25 m, each coxa, femur and tibia box, the foot spheres), so a gait that drops
+  the body or drags a tibia is held up and pushed by the ground there. Here only the six foot
+  spheres touch the ground; such gaits sink the body through the floor until the feet carry
+  it again. `dynamics/collision.py` reads the URDF's collision primitives; the backends do not
+  use them yet.
+- **Contact model**. ODE solves each contact as a soft constraint: the normal with softERP
+  0.2 and softCFM 1e-5 (a spring-damper of k = {k_soft:.3g} N/m, c = {c_soft:.3g} N s/m at 32 ms),
+  friction as a rigid velocity constraint inside a friction pyramid (mu 12), plus Webots'
+  default restitution 0.5 above 0.01 m/s. Ours: penalty spring-damper k = {k_ours:.3g} N/m,
+  c = {c_ours:.3g} N s/m, tangential spring {kt_ours:.3g} N/m with a sliding anchor, no restitution.
+  The webots-* rows change only the normal spring-damper.
+- **Motors**. Webots' RotationalMotor (maxTorque only: P gain 10, maxVelocity 10 rad/s) is a
+  joint velocity constraint, rigid up to the torque limit. Ours is a finite-gain velocity loop
+  (gain {kv:.3g} N m s/rad) that gives elastically under load.
+- **Integrator and step**. Webots/ODE steps the whole world at 32 ms with a first-order
+  semi-implicit solver; we substep at 16 ms. No variant can reproduce ODE's iterative solver
+  error; it is not a parameter.
+- **Torque limits**. The world gives the rear right coxa (RPC) maxTorque 1850 N m and the
+  other coxae 1950 N m; our URDF gives every coxa 1900 N m.
+- **Foot offset**. The saved world has the foot spheres 1.581 to 1.597 m along the tibia
+  (force TouchSensors, attached by ODE fixed joints that drift); the URDF puts them at 1.6 m.
+- **Sample size**. The authors' numbers pool 10 logs per arm; ours pool the seeds run here. The
+  KS p-value treats evaluations as independent, which they are not within one run (the robot
+  is never reset), so read it as a distance between distributions, not a significance test.
+"""
+
+
+def _fmt(row: dict) -> str:
+    return (f"{row['runs']} | {row['n']} | {row['implausible']} | {row['mean']:.2f} | {row['median']:.2f} | {row['p90']:.2f} | "
+            f"{row['best']:.2f} | {row['stability']:.2f}")
+
+
+def code_state() -> str:
+    """The commit the measurement ran on, and the physics files that differed from it."""
+    def git(*a):
+        return subprocess.run(["git", *a], capture_output=True, text=True, cwd=Path(__file__).parent).stdout.strip()
+    try:
+        commit, dirty = git("rev-parse", "--short", "HEAD"), git("status", "--porcelain", "--", "dynamics", "urdf")
+    except OSError:
+        return "code state unknown (no git)"
+    changed = sorted({line[3:] for line in dirty.splitlines()})
+    return f"commit {commit or 'unknown'}" + (f", with uncommitted changes to {', '.join(changed)}" if changed else "")
+
+
+def report(command: str, authors: dict, ours: list, variants: dict, robots: dict) -> str:
+    lines = ["# Fidelity: our random-genome evaluations against the authors' Webots generation 0", "",
+             f"Generated by `{command}` ({code_state()}); do not edit by hand.", "",
+             "Each trial evaluates its initial population (genomes drawn from U(-1, 1)) once, on a robot "
+             "that is never reset, with the reference protocol (15 s windows). The authors' rows pool the "
+             "generation 0 of their shipped logs (`benchmarks/data/webots/logs`). KS: two-sample "
+             "Kolmogorov-Smirnov test (scipy.stats.ks_2samp) of our distances against the authors' of the "
+             "same arm; ratio: ours / authors.", "",
+             f"Beyond: evaluations that went farther than any of the authors' 1,155 runs ever did "
+             f"({authors_farthest():.1f} m, evolved gaits included), i.e. a simulation that gained energy "
+             "without diverging.", "",
+             "| sample | runs | evaluations | beyond | mean (m) | median (m) | 90th pct (m) | best per run, mean (m) "
+             "| stability ratio | KS D | KS p | median ratio | 90th pct ratio |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for arm, sample in authors.items():
+        lines.append(f"| {sample.label} | {_fmt(sample.row())} | | | | |")
+    for arm, robot, variant, sample in ours:
+        if sample.note:
+            lines.append(f"| {sample.label} ({robots[robot]}) | {sample.note} ||||||||||||")
+            continue
+        ref, row = authors[arm], sample.row()
+        ks = stats.ks_2samp(np.concatenate(sample.distances), np.concatenate(ref.distances))
+        r = ref.row()
+        mark = f" [{len(sample.diverged)} diverged]" if sample.diverged else ""
+        lines.append(f"| {sample.label} ({robots[robot]}){mark} | {_fmt(row)} | {ks.statistic:.3f} | {ks.pvalue:.2g} "
+                     f"| {row['median'] / r['median']:.2f} | {row['p90'] / r['p90']:.2f} |")
+    notes = [f"- {sample.label} ({robots[robot]}), {line}" for _, robot, _, sample in ours for line in sample.diverged]
+    if notes:
+        lines += ["", "Trials whose simulation diverged (their finished evaluations are counted above):", ""] + notes
+    lines += ["", "Physics variants (none fitted to the logs):", ""]
+    lines += [f"- `{v.name}`: {v.what} ({v.changes()})." for v in variants.values()]
+    lines += ["", "Robot files:", ""]
+    lines += [f"- `{label}`: {path}" for path, label in robots.items()]
+    c, s = ContactParams(), ServoParams()
+    lines += ["", "## Webots contact as a spring-damper", "",
+              "ODE turns a constraint's (ERP, CFM) at step h into k = ERP / (h CFM), c = (1 - ERP) / CFM:", "",
+              "| source | ERP | CFM | k (N/m) | c (N s/m) |", "|---|---|---|---|---|"]
+    for what, erp in (("contact softERP (Webots default, used for contacts)", WEBOTS_SOFT_ERP),
+                      ("world ERP (applies to joints, not contacts)", WEBOTS_ERP)):
+        k, cc = ode_spring(erp, WEBOTS_SOFT_CFM)
+        lines.append(f"| {what} | {erp} | {WEBOTS_SOFT_CFM:g} | {k:.3g} | {cc:.3g} |")
+    lines.append(f"| ours (ContactParams defaults) | | | {c.stiffness:.3g} | {c.damping:.3g} |")
+    lines += ["", "## Differences that remain, and why", "",
+              REMAINING.format(k_soft=_K_SOFT, c_soft=_C_SOFT, k_ours=c.stiffness, c_ours=c.damping,
+                               kt_ours=c.tangential_stiffness, kv=s.velocity_gain)]
+    return "\n".join(lines)
+
+
+# --- command line ---------------------------------------------------------------------------
+def _params(pairs, cls, what: str):
+    """`cls` defaults with the `name=value` pairs applied; ValueError naming a bad pair."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    values = {}
+    for pair in pairs:
+        name, sep, text = pair.partition("=")
+        if not sep or name not in names:
+            raise ValueError(f"--{what} {pair!r}: expected NAME=VALUE with NAME one of {sorted(names)}")
+        try:
+            values[name] = float(text)
+        except ValueError:
+            raise ValueError(f"--{what} {pair!r}: {text!r} is not a number") from None
+    return cls(**values)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.fidelity", description=__doc__.splitlines()[0])
+    p.add_argument("--variant", action="append", choices=sorted(VARIANTS),
+                   help="physics variant (repeatable; default: all)")
+    p.add_argument("--contact", action="append", default=[], metavar="NAME=VALUE",
+                   help="a ContactParams field for an extra 'custom' variant (repeatable)")
+    p.add_argument("--servo", action="append", default=[], metavar="NAME=VALUE",
+                   help="a ServoParams field for the 'custom' variant (repeatable)")
+    p.add_argument("--arm", action="append", choices=sorted(ARMS), help="authors' arm (default: both)")
+    p.add_argument("--robot", action="append", type=Path, help="URDF (repeatable; default: the Mantis)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--population", type=int, help="genomes per trial (default: the authors' 100; --quick: 20)")
+    p.add_argument("--backend", default="pinocchio", choices=("pinocchio", "torch"))
+    p.add_argument("--substep", type=float, nargs="+", default=[0.016], help="physics substep(s) (s)")
+    p.add_argument("--quick", action="store_true", help="seed 0, 20 genomes, scope arm, 'ours' (a smoke run)")
+    p.add_argument("--runs", type=Path, default=Path("runs/fidelity"), help="where trials are kept")
+    p.add_argument("--report", type=Path, help="markdown output (default: docs/fidelity.md; "
+                   "with --quick, RUNS/quick.md)")
+    args = p.parse_args(argv)
+    command = "python -m benchmarks.fidelity" + "".join(" " + shlex.quote(a) for a in (argv or sys.argv[1:]))
+    if args.quick:
+        args.seeds, args.population = [0], args.population or 20
+        args.arm, args.variant = args.arm or ["scope"], args.variant or ["ours"]
+    args.population = args.population or 100
+    args.report = args.report or (args.runs / "quick.md" if args.quick else Path("docs/fidelity.md"))
+    try:
+        variants = {n: VARIANTS[n] for n in (args.variant or VARIANTS)}
+        if args.contact or args.servo:
+            custom = Variant("custom", "foot-only contact, parameters given on the command line",
+                             _params(args.contact, ContactParams, "contact"), _params(args.servo, ServoParams, "servo"))
+            variants = {**({} if args.variant is None else variants), "custom": custom}
+        if any(s < 0 for s in args.seeds) or len(set(args.seeds)) != len(args.seeds):
+            raise ValueError(f"--seeds {args.seeds}: need distinct integers >= 0")
+        if args.population < 5:
+            raise ValueError(f"--population {args.population}: need at least 5 (the tournament size)")
+        robots = {}
+        for path in args.robot or [MANTIS_URDF]:
+            if not Path(path).is_file():
+                raise ValueError(f"--robot {path}: no such file")
+            robots[Path(path)] = f"{Path(path).name} {sha8(path)}"
+        arms = args.arm or list(ARMS)
+        authors = {arm: authors_sample(arm) for arm in arms}
+        ours = []
+        if any(not (np.isfinite(h) and h > 0) for h in args.substep):
+            raise ValueError(f"--substep {args.substep}: need positive seconds")
+        for robot in robots:
+            for substep in args.substep:
+                for variant in variants.values():
+                    for arm in arms:
+                        print(f"{variant.name} / {arm} / {robots[robot]} / {substep * 1e3:g} ms: "
+                              f"{len(args.seeds)} x {args.population} evaluations", flush=True)
+                        sample = run_ours(variant, arm, args.seeds, args.population, robot, args.runs,
+                                          args.backend, substep)
+                        ours.append((arm, robot, variant, sample))
+    except (ValueError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    text = report(command, authors, ours, variants, robots)
+    args.report.parent.mkdir(parents=True, exist_ok=True)
+    args.report.write_text(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

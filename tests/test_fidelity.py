@@ -1,0 +1,58 @@
+"""benchmarks.fidelity: the Webots conversions, the authors' generation 0, a small run end to end."""
+import numpy as np
+import pytest
+
+from benchmarks import fidelity
+
+
+def test_ode_spring_of_the_authors_world():
+    # ODE manual: k = ERP / (h CFM), c = (1 - ERP) / CFM. With h = 32 ms and CFM = 1e-5:
+    assert fidelity.ode_spring(0.62, 1e-5, 0.032) == pytest.approx((1.9375e6, 3.8e4))
+    assert fidelity.ode_spring(0.2, 1e-5, 0.032) == pytest.approx((6.25e5, 8.0e4))
+    contact = fidelity.VARIANTS["webots-contact"].contact
+    assert (contact.stiffness, contact.damping) == pytest.approx((6.25e5, 8.0e4))
+    assert contact.friction == 12.0
+
+
+def test_authors_generation0_statistics():
+    # Generation 0 of the 10 shipped logs per arm: 100 random genomes each (issue 12's table).
+    for arm, mean, p90, best in (("scope", 0.771, 1.664, 4.072), ("baseline", 0.807, 1.789, 3.882)):
+        sample = fidelity.authors_sample(arm)
+        row = sample.row()
+        assert row["runs"] == 10 and row["n"] == 1000
+        assert all(d.size == 100 for d in sample.distances)
+        assert row["mean"] == pytest.approx(mean, abs=5e-4)
+        assert row["p90"] == pytest.approx(p90, abs=5e-4)
+        assert row["best"] == pytest.approx(best, abs=5e-4)
+        assert row["median"] == pytest.approx(0.57, abs=0.01)
+
+
+def test_small_run_writes_the_report(tmp_path, capsys):
+    report = tmp_path / "fidelity.md"
+    args = ["--quick", "--population", "5", "--runs", str(tmp_path / "runs"), "--report", str(report),
+            "--contact", "stiffness=3e5"]
+    assert fidelity.main(args) == 0
+    text = report.read_text()
+    assert "python -m benchmarks.fidelity --quick --population 5" in text
+    rows = [line for line in text.splitlines() if line.startswith("| ours, ")]
+    assert len(rows) == 2 and "ours, custom" in rows[1] and "stiffness=3e+05" in text
+    log = next((tmp_path / "runs").glob("custom-*/scope-6x9/population5-seed0/log.csv"))
+    assert log.read_text().count("\n") == 6          # header + 5 evaluations
+    # The custom variant's parameters reached the simulator: another physics, other distances.
+    ours = [float(r.split("|")[5]) for r in rows]   # the mean distance
+    assert np.isfinite(ours).all() and ours[0] != ours[1]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--seeds", "-1"], "--seeds [-1]: need distinct integers >= 0"),
+    (["--population", "3"], "--population 3: need at least 5"),
+    (["--contact", "stiffnes=1"], "--contact 'stiffnes=1': expected NAME=VALUE"),
+    (["--servo", "velocity_gain=x"], "--servo 'velocity_gain=x': 'x' is not a number"),
+    (["--contact", "damping=-1"], "contact damping must be finite and >= 0"),
+    (["--robot", "/nonexistent.urdf"], "--robot /nonexistent.urdf: no such file"),
+    (["--substep", "0"], "--substep [0.0]: need positive seconds"),
+])
+def test_bad_input_is_one_line(args, message, capsys):
+    assert fidelity.main(args) == 1
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
