@@ -27,8 +27,7 @@ import pinocchio as pin
 __all__ = ["Part", "robot_parts", "link_poses", "replay_html", "write_html"]
 
 GRAVITY = 9.81
-FORCE_ARROW = 1.0   # m: the arrow length of a foot force equal to the robot's weight
-GRID_CELL = 0.5     # m
+FORCE_ARROW = 0.4   # arrow length of a foot force equal to the robot's weight, in units of its reach
 ROOT_COLOUR, LINK_COLOUR = 0x3d5a80, 0xc8ccd4
 
 
@@ -48,6 +47,7 @@ def _meshcat():
         import meshcat
         import meshcat.commands
         import meshcat.geometry
+        import umsgpack  # noqa: F401  (meshcat's wire format)
     return meshcat
 
 
@@ -66,10 +66,10 @@ def _meshcat_shape(geometry, name: str):
         return mg.Cylinder(2 * geometry.halfLength, geometry.radius)
     if isinstance(geometry, coal.Capsule):   # drawn as its cylinder: meshcat has no capsule
         return mg.Cylinder(2 * geometry.halfLength + 2 * geometry.radius, geometry.radius)
-    if isinstance(geometry, coal.BVHModelBase):  # a mesh Pinocchio loaded
-        vertices = np.array([geometry.getVertex(i) for i in range(geometry.num_vertices)])
-        faces = np.array([list(geometry.getTriangle(i)) for i in range(geometry.num_tris)], dtype=np.int32)
-        return mg.TriangularMeshGeometry(vertices, faces)
+    if isinstance(geometry, coal.BVHModelBase):  # a mesh Pinocchio loaded (scaled)
+        triangles = [geometry.tri_indices(i) for i in range(geometry.num_tris)]
+        faces = np.array([[t[0], t[1], t[2]] for t in triangles], dtype=np.uint32)
+        return mg.TriangularMeshGeometry(np.asarray(geometry.vertices(), dtype=float), faces)
     raise ValueError(f"geometry {name!r}: shape {type(geometry).__name__} cannot be drawn")
 
 
@@ -78,10 +78,12 @@ def robot_parts(robot) -> list[Part]:
     model, xml = robot.model, Path(robot.path).read_text()
     if re.search(r"<!DOCTYPE|<!ENTITY", xml, re.IGNORECASE):   # never resolve entities
         raise ValueError(f"{robot.path}: declares a DOCTYPE or XML entities; a URDF needs none")
+    # package://NAME/... is looked for in each folder above the URDF
+    packages = [str(d) for d in Path(robot.path).resolve().parents]
     by_link: dict[str, list] = {}
     for kind in (pin.GeometryType.VISUAL, pin.GeometryType.COLLISION):
         found: dict[str, list] = {}
-        for g in pin.buildGeomFromUrdfString(model, xml, kind, package_dirs=[str(Path(robot.path).parent)]).geometryObjects:
+        for g in pin.buildGeomFromUrdfString(model, xml, kind, package_dirs=packages).geometryObjects:
             found.setdefault(model.frames[g.parentFrame].name, []).append(g)
         for link, shapes in found.items():
             by_link.setdefault(link, shapes)
@@ -124,7 +126,8 @@ def _packed(array) -> str:
     return base64.b64encode(np.ascontiguousarray(array, dtype="<f8").tobytes()).decode()
 
 
-def _scene_commands(parts, names, ground) -> list[dict]:
+def _scene_commands(parts, names, ground) -> list[str]:
+    import umsgpack
     mg, SetObject, SetTransform = _meshcat().geometry, _meshcat().commands.SetObject, _meshcat().commands.SetTransform
 
     commands = []
@@ -140,7 +143,8 @@ def _scene_commands(parts, names, ground) -> list[dict]:
         colour = ROOT_COLOUR if link == 0 else LINK_COLOUR
         commands.append(SetObject(part.shape, mg.MeshLambertMaterial(color=colour), path).lower())
         commands.append(SetTransform(part.placement.homogeneous, path).lower())
-    return json.loads(json.dumps(commands, default=float))
+    # meshcat's own wire format (msgpack, arrays as binary), as its viewer reads from its server
+    return [base64.b64encode(umsgpack.packb(c)).decode() for c in commands]
 
 
 def replay_html(robot, recording: dict, title: str = "") -> str:
@@ -166,14 +170,17 @@ def replay_html(robot, recording: dict, title: str = "") -> str:
         raise ValueError(f"recording: contact_forces must have shape {feet.shape}, got {forces.shape}")
     xy = base_pose[:, :2]
     low, high = xy.min(0), xy.max(0)
-    size = 2 * GRID_CELL * np.ceil((np.ptp(xy, 0).max() + 16) / (2 * GRID_CELL))
-    centre = GRID_CELL * np.round((low + high) / 2 / GRID_CELL)
+    # reach: how far the links spread around the base; the scene's sizes follow it
+    reach = float(np.linalg.norm(poses[0, :, :2] - base_pose[0, :2], axis=1).max() + robot.foot_radius.max())
+    reach = max(reach, 0.1)
+    cell = 0.5 * 10.0 ** np.floor(np.log10(reach / 2))   # 0.5 m for the Mantis, 5 cm for a small robot
+    size = 2 * cell * np.ceil((np.ptp(xy, 0).max() + 6 * reach) / (2 * cell))
+    centre = cell * np.round((low + high) / 2 / cell)
     data = {
         "title": title, "frames": T, "times": _packed(times - times[0]), "base": _packed(base_pose[:, :3]),
         "links": names, "poses": _packed(poses), "feet": _packed(feet), "forces": _packed(forces),
-        "reach": float(np.linalg.norm(poses[0, :, :2] - base_pose[0, :2], axis=1).max() + 0.5),
-        "force_length": FORCE_ARROW / (robot.mass * GRAVITY), "grid": {"centre": list(centre), "size": float(size),
-                                                                       "cell": GRID_CELL},
+        "reach": reach, "force_length": FORCE_ARROW * reach / (robot.mass * GRAVITY),
+        "grid": {"centre": list(centre), "size": float(size), "cell": float(cell)},
         "scene": _scene_commands(parts, names, (centre, size)),
     }
     bundle = (Path(_meshcat().viewer_assets_path()) / "dist" / "main.min.js").read_text()
@@ -253,7 +260,9 @@ _PLAYER = r"""
   var dt = T > 1 ? times[T - 1] / (T - 1) : 0.032;
 
   var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
-  data.scene.forEach(function (command) { viewer.handle_command(command); });
+  data.scene.forEach(function (command) {
+    viewer.handle_command_bytearray(Uint8Array.from(atob(command), function (c) { return c.charCodeAt(0); }));
+  });
   var grid = new THREE.GridHelper(data.grid.size, Math.round(data.grid.size / data.grid.cell), 0x444444, 0x888888);
   grid.rotateX(Math.PI / 2);
   grid.position.set(data.grid.centre[0], data.grid.centre[1], 0);
@@ -261,8 +270,8 @@ _PLAYER = r"""
 
   // A force arrow: a shaft and a head along y, from the contact point.
   var red = new THREE.MeshLambertMaterial({color: 0xd62828});
-  var shaftShape = new THREE.CylinderGeometry(0.03, 0.03, 1, 12).translate(0, 0.5, 0);
-  var headShape = new THREE.ConeGeometry(0.08, 1, 16).translate(0, 0.5, 0);
+  var shaftShape = new THREE.CylinderGeometry(0.011 * data.reach, 0.011 * data.reach, 1, 12).translate(0, 0.5, 0);
+  var headShape = new THREE.ConeGeometry(0.03 * data.reach, 1, 16).translate(0, 0.5, 0);
   var arrows = [];
   for (var f = 0; f < F; f++) {
     var arrow = new THREE.Group(), shaft = new THREE.Mesh(shaftShape, red), head = new THREE.Mesh(headShape, red);
@@ -311,9 +320,9 @@ _PLAYER = r"""
       var o3 = 3 * (k * F + f);
       direction.set(forces[o3], forces[o3 + 1], forces[o3 + 2]);
       var size = direction.length() * data.force_length;
-      arrows[f].visible = size > 0.01;
+      arrows[f].visible = size > 0.004 * data.reach;
       if (arrows[f].visible) {
-        var head = Math.min(0.25, 0.5 * size);
+        var head = Math.min(0.09 * data.reach, 0.5 * size);
         arrows[f].position.set(feet[o3], feet[o3 + 1], feet[o3 + 2]);
         arrows[f].quaternion.setFromUnitVectors(up, direction.normalize());
         arrows[f].shaft.scale.set(1, size - head, 1);

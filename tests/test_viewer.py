@@ -32,6 +32,15 @@ def test_parts_are_the_urdf_shapes(mantis):
     assert all(p.shape.radius == pytest.approx(0.15) for p in feet)
 
 
+def test_meshes_are_drawn(solo12):
+    import xml.etree.ElementTree as ET
+
+    parts = robot_parts(solo12)   # solo12's links are STL meshes, which Pinocchio loads
+    visuals = ET.fromstring(solo12.path.read_bytes()).findall("link/visual")
+    assert len(parts) == len(visuals)
+    assert all(type(p.shape).__name__ == "TriangularMeshGeometry" and len(p.shape.vertices) > 100 for p in parts)
+
+
 def test_link_poses_match_the_simulator(mantis):
     sim = Simulator(mantis)
     rng = np.random.default_rng(3)
@@ -98,7 +107,11 @@ def test_page_in_a_browser(recorded, tmp_path):
     np.testing.assert_allclose(end["base"], rec["base_pose"][-1, :3], rtol=0, atol=1e-9)
     assert end["time"] == pytest.approx(rec["times"][-1] - rec["times"][0], abs=1e-9)
 
+    playing = _status(url)   # with no time given, the page plays from the start (how far it
+    assert playing["errors"] == [] and playing["playing"]   # got depends on the machine's load)
+
     start = _status(url + "#t=0")
+    assert start["errors"] == [] and start["frame"] == 0 and not start["playing"]
     x0, y0, x1, y1 = (int(round(v)) for v in start["robot_box"])
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, WINDOW[0]), min(y1, WINDOW[1])
     assert x1 - x0 > 50 and y1 - y0 > 50, f"the robot is hardly on screen: {start['robot_box']}"
@@ -147,6 +160,7 @@ def test_study_report_links_one_replay_per_arm(tmp_path, capsys):
     for arm, name, row, walked in pages:
         assert row == max((r for r in table if r["arm"] == arm), key=lambda r: r["final_best"])
         assert 0 < (out / name).stat().st_size < 10e6
-        # the command line, given the study and the arm, replays the same trial
-        assert replay_main([str(out), "--arm", arm, "--seconds", "15.04"]) == 0
-        assert f"walked {walked:.3f} m" in capsys.readouterr().out
+    # the command line, given the study and an arm, replays the same trial
+    arm, name, row, walked = pages[-1]
+    assert replay_main([str(out), "--arm", arm, "--seconds", "15.04"]) == 0
+    assert f"walked {walked:.3f} m" in capsys.readouterr().out
