@@ -60,11 +60,15 @@ RECORDING = "best_evaluation.npz"   # what evolution.trial --record keeps
 
 def best_trial(study: Path, arm: str | None = None) -> Path:
     """The directory of a study's trial with the largest final best distance (of `arm`, if given)."""
-    with (study / "results.csv").open(newline="") as f:
-        rows = [r for r in csv.DictReader(f) if arm is None or r["arm"] == arm]
-    if not rows:
+    try:
+        with (study / "results.csv").open(newline="") as f:
+            rows = [r for r in csv.DictReader(f) if arm is None or r["arm"] == arm]
+        best = study / max(rows, key=lambda r: float(r["final_best"]))["dir"] if rows else None
+    except (csv.Error, KeyError, TypeError, ValueError, UnicodeDecodeError) as err:
+        raise ValueError(f"{study}/results.csv is not a study's results table ({type(err).__name__}: {err})") from None
+    if best is None:
         raise ValueError(f"{study}/results.csv has no finished trial" + (f" of arm {arm!r}" if arm else ""))
-    return study / max(rows, key=lambda r: float(r["final_best"]))["dir"]
+    return best
 
 
 def load_source(source: Path, arm: str | None = None, recorded: bool = False) -> tuple[TrialConfig, dict]:
