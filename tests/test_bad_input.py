@@ -8,6 +8,7 @@ its figures: `python tests/test_bad_input.py`.
 from __future__ import annotations
 
 import contextlib
+import csv
 import io
 import json
 import os
@@ -216,6 +217,8 @@ def _replay_cases():
         ("--seconds nan", lambda tmp, fx: [genome(tmp, fx), "--seconds", "nan"]),
         ("--seconds inf", lambda tmp, fx: [genome(tmp, fx), "--seconds", "inf"]),
         ("--seconds x", lambda tmp, fx: [genome(tmp, fx), "--seconds", "x"]),
+        ("study with a garbage results.csv", lambda tmp, fx: [str(_write(tmp / "results.csv", b"{bad\n1,2\n").parent)]),
+        ("study with a binary results.csv", lambda tmp, fx: [str(_write(tmp / "results.csv", bytes(range(256))).parent)]),
     ]
     accepted = [("a trial's best.npz, --seconds 0.5", lambda tmp, fx: [genome(tmp, fx), "--seconds", "0.5"])]
     return [("replay", *c) for c in refused], [("replay", *c) for c in accepted]
@@ -280,11 +283,25 @@ def _ablate_cases():
             b'"seed": 0', b'"seed": 5')))),
     ]
     accepted = [
+        ("garbage results.csv: rebuilt from the trials", lambda tmp, fx: _finished_study(tmp, fx, b"{bad\0")),
         ("--check, valid", study()),
         ("--check, resumable trial", rerun(None)),
         ("--check, --trials 1", study("--trials", "1")),
     ]
     return [("ablate", *c) for c in refused], [("ablate", *c) for c in accepted]
+
+
+FINISHED_STUDY = STUDY.replace('arms = ["scope-6x9", "first54"]', 'arms = ["scope-6x9"]').replace(
+    "generations = 3", "generations = 1")
+
+
+def _finished_study(tmp: Path, fx: dict, results: bytes) -> list:
+    """A study whose one trial is the finished fixture, with results.csv replaced by `results`."""
+    out = tmp / "finished-study"
+    (out / "trials" / "scope-6x9").mkdir(parents=True)
+    _copy(fx["finished"], out / "trials" / "scope-6x9" / "trial-0")
+    _write(out / "results.csv", results)
+    return ["--config", str(_write(tmp / "f.toml", FINISHED_STUDY.encode())), "--out", str(out), "--no-report"]
 
 
 def _study_with_toml(tmp: Path, fx: dict, text: bytes | None = None) -> Path:
@@ -369,6 +386,15 @@ def test_damaged_finished_trial_is_moved_aside_and_rerun(fixtures, tmp_path):
     assert (d / "corrupt-1" / "result.json").read_text() == "{bad"
     assert (d / "log.csv").read_bytes() == (fixtures["finished"] / "log.csv").read_bytes()
     assert not list(d.glob(".*.tmp"))
+
+
+def test_garbage_results_csv_is_rebuilt_from_the_trials(fixtures, tmp_path):
+    argv = _finished_study(tmp_path, fixtures, b"{bad\0")
+    assert invoke("ablate", argv)[0] in (0, None)
+    with (tmp_path / "finished-study" / "results.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    result = json.loads((fixtures["finished"] / "result.json").read_text())
+    assert len(rows) == 1 and float(rows[0]["final_best"]) == result["final_best"]
 
 
 @pytest.mark.parametrize("damage", [
