@@ -212,7 +212,10 @@ def main(argv=None) -> int:
     except (OSError, DirectoryBusy) as e:
         parser.error(f"--out: {e}")
     with lock:
-        return _run(study, tasks, out, args, argv, started, parser)
+        try:
+            return _run(study, tasks, out, args, argv, started, parser)
+        except StudyError as e:  # what changed in --out before the lock was taken
+            parser.error(str(e))
 
 
 def _run(study, tasks, out, args, argv, started, parser) -> int:
