@@ -181,6 +181,12 @@ def _check_trials(tasks: list, ray: str | None) -> None:
             raise StudyError(str(e)) from None
 
 
+def _fail(error) -> int:
+    """A study that cannot run: one line on stderr, exit status 2."""
+    print(f"python -m benchmarks.ablate: error: {' '.join(str(error).split())}", file=sys.stderr)
+    return 2
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = _parser()
@@ -200,7 +206,7 @@ def main(argv=None) -> int:
         if args.check:
             _check_trials(tasks, args.ray)
     except StudyError as e:
-        parser.error(str(e))
+        return _fail(e)
     print(f"study {study.name}: {len(study.arms)} arm(s) x {len(study.grid())} setting(s) x {study.trials} "
           f"trial(s) = {len(tasks)} trials, {sum(t.evaluations for t in tasks)} evaluations -> {out}")
     if args.check:
@@ -210,12 +216,12 @@ def main(argv=None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         lock = DirectoryLock(out)
     except (OSError, DirectoryBusy) as e:
-        parser.error(f"--out: {e}")
+        return _fail(f"--out: {e}")
     with lock:
         try:
             return _run(study, tasks, out, args, argv, started, parser)
         except StudyError as e:  # what changed in --out before the lock was taken
-            parser.error(str(e))
+            return _fail(e)
 
 
 def _run(study, tasks, out, args, argv, started, parser) -> int:
@@ -248,7 +254,7 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
         print(f"interrupted; rerun the same command to resume into {out}", file=sys.stderr)
         return 130
     except ExecutionError as e:
-        parser.error(str(e))
+        return _fail(e)
     wall = {"started": started, "execution_seconds": time.time() - ran, "skipped": skipped,
             "load_average": os.getloadavg()}
     table = [r for r in rows if r is not None]
