@@ -128,12 +128,23 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--sensor-noise", help="std (rad) of noise on joint readings; a comma list is a grid axis")
     p.add_argument("--trial-preset", choices=("reference", "paper"), help="protocol of SPEC section 8")
     p.add_argument("--backend", choices=("pinocchio", "torch"))
-    p.add_argument("--robot", type=Path, help="URDF of a legged robot")
+    p.add_argument("--robot", type=Path, help="URDF of a legged robot (the preset's arms adapt to its legs)")
+    p.add_argument("--feet", help="comma-separated foot links of --robot, when they cannot be told apart")
+    p.add_argument("--joint-limits", help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
     p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster: its address, or auto")
     p.add_argument("--check", action="store_true", help="validate the study, print it, run nothing")
     p.add_argument("--no-report", action="store_true", help="trials, results.csv and stats.csv only")
     return p
+
+
+def _limits(text: str) -> str:
+    """--joint-limits: a number stays one; a TOML file's path is made absolute."""
+    try:
+        float(text)
+        return text
+    except ValueError:
+        return str(Path(text).resolve())
 
 
 def _overrides(args, parser) -> dict:
@@ -147,7 +158,9 @@ def _overrides(args, parser) -> dict:
                              ("population", "--population", args.population),
                              ("preset", "--trial-preset", args.trial_preset),
                              ("backend", "--backend", args.backend),
-                             ("robot", "--robot", args.robot and str(args.robot.resolve()))):
+                             ("robot", "--robot", args.robot and str(args.robot.resolve())),
+                             ("feet", "--feet", args.feet),
+                             ("joint_limits", "--joint-limits", args.joint_limits and _limits(args.joint_limits))):
         if value is not None:
             o[f"settings.{key}"] = (value, flag)
     if args.sensor_noise is not None:

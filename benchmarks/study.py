@@ -33,12 +33,11 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dynamics import load_robot
 from evolution.controller import HISTORY_LENGTH
 from evolution.presets import PRESETS as TRIAL_PRESETS
 from evolution.presets import get_preset
 from evolution.trial import TrialConfig
-from scope.arms import build_policy, parse_arm
+from scope.arms import build_policy, default_arm, parse_arm
 
 __all__ = ["PRESETS", "Study", "StudyError", "Trial", "load_study", "read_toml"]
 
@@ -256,9 +255,44 @@ def load_study(preset: str | None = None, config=None, overrides: dict | None = 
             merged[key] = value
         where[key] = flag
     name = Path(config).stem if config is not None else base
+    _adapt_preset_arms(merged, where)
     study = _resolve(name, merged, where)
     _check_runnable(study)
     return study
+
+
+def _robot(setting: dict):
+    return TrialConfig(robot=setting["robot"], feet=setting["feet"], joint_limits=setting["joint_limits"]).load_robot()
+
+
+def _adapt_preset_arms(merged: dict, where: dict) -> None:
+    """A preset's SCOPE arms are written for the Mantis (6 legs, 9 features per leg: 6x9 keeps a
+    row per leg, 3x18 a row per pair of legs). On another robot they become the same keeps of
+    its own legs: 4x9 and 2x18 on a 3-joint quadruped."""
+    if "arms" not in merged or not str(where.get("arms", "")).startswith("preset"):
+        return
+    setting = SETTING_DEFAULTS | merged["settings"]
+    if not all(isinstance(setting[k], str) for k in ("robot", "feet", "joint_limits")):
+        return   # a grid of robots shares its arms: they must fit every robot as written
+    try:
+        robot = _robot(setting)
+        legs, per_leg = robot.n_legs, robot.joints_per_leg
+    except (OSError, ValueError):
+        return   # _check_runnable reports it
+    if (legs, per_leg) == (6, 3):
+        return
+    arms = []
+    for arm in merged["arms"]:
+        spec = parse_arm(arm)
+        if spec.kind != "scope" or spec.dense:
+            arms.append(arm)
+            continue
+        legs_per_row = max(6 // spec.keep[0], 1)
+        if legs % legs_per_row == 0:
+            suffix = arm[len(f"scope-{spec.keep[0]}x{spec.keep[1]}"):]
+            arms.append(default_arm(legs // legs_per_row, per_leg * legs_per_row, suffix))
+    merged["arms"] = list(dict.fromkeys(arms))
+    where["arms"] = f"{where['arms']} (adapted to {Path(setting['robot']).name}: {legs} legs x {per_leg} joints)"
 
 
 def _integer(value, where: str, key: str, low: int) -> int:
@@ -343,13 +377,14 @@ def _check_runnable(study: Study) -> None:
     where = study.origin
     robots = {}
     for _, setting in study.grid():
-        path = setting["robot"]
-        if path not in robots:
+        path, key = setting["robot"], (setting["robot"], setting["feet"], setting["joint_limits"])
+        if key not in robots:
             try:
-                robots[path] = load_robot(path)
+                robots[key] = robot = _robot(setting)
+                robot.joints_per_leg   # the arms need one joint count on every leg
             except (OSError, ValueError) as e:
                 raise StudyError(f"{where['settings.robot']}: robot {path}: {e}") from None
-        robot = robots[path]
+        robot = robots[key]
         try:
             order = get_preset(setting["preset"]).vec_order
         except ValueError as e:

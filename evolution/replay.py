@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dynamics import ContactParams, Simulator, load_robot
+from dynamics import ContactParams, Simulator
 
 from .cli import Parser
 from .controller import GaitController
@@ -28,7 +28,7 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0) -> di
     """Run one genome from a standing start, recording the trajectory frame by frame."""
     if not (np.isfinite(seconds) and seconds > 0):
         raise ValueError(f"seconds must be > 0, got {seconds!r}")
-    robot, preset = load_robot(config.robot), get_preset(config.preset)
+    robot, preset = config.load_robot(), get_preset(config.preset)
     sim = Simulator(robot, backend=config.backend, substep=config.substep,
                     contact=ContactParams(friction=config.friction))
     controller = GaitController(robot, config.arm, preset, 1, config.sensor_noise, [config.streams()[1]])
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
             what = f"walked {recording['distance']:.3f} m in {args.seconds:g} s"
         if args.html is not None:
             from .viewer import write_html
-            size = write_html(args.html, load_robot(config.robot), recording,
+            size = write_html(args.html, config.load_robot(), recording,
                               f"{config.arm} trial {config.trial} (seed {config.seed})")
             what += f"; {args.html} ({size / 1e6:.1f} MB)"
     except (ValueError, OSError) as err:

@@ -30,7 +30,8 @@ import numpy as np
 import torch
 
 from dynamics import MANTIS_URDF, ContactParams, SimulationDiverged, Simulator, load_robot
-from scope.arms import build_policy
+from dynamics.robot import parse_feet, parse_joint_limits
+from scope.arms import build_policy, default_arm
 
 from .cli import Parser
 from .controller import HISTORY_LENGTH, GaitController
@@ -75,6 +76,12 @@ class TrialConfig:
     tournament: int = 5
     mutation_rate: float = 0.003
     mutation_scale: float = 0.5
+    feet: str = ""                # comma-separated foot links, when the robot's cannot be told apart
+    joint_limits: str = ""        # limits for joints without any: R (rad) or a TOML file
+
+    def load_robot(self):
+        """The robot as this configuration reads it (feet and joint limits included)."""
+        return load_robot(self.robot, feet=parse_feet(self.feet), joint_limits=parse_joint_limits(self.joint_limits))
 
     def validate(self) -> None:
         """Refuse a bad configuration before any simulation starts, with the reason."""
@@ -100,7 +107,7 @@ class TrialConfig:
         for ok, name, reason in checks:
             if not ok:
                 raise ValueError(f"trial config: {name}={getattr(self, name)!r} {reason}")
-        robot = load_robot(self.robot)
+        robot = self.load_robot()
         build_policy(self.arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
                      get_preset(self.preset).vec_order)
         Simulator(robot, backend=self.backend, batch=1, substep=self.substep,
@@ -138,8 +145,9 @@ def robot_hash(path) -> str:
 def _differences(saved: dict, config: TrialConfig, saved_hash: str | None, free=FREE_ON_RESUME) -> list:
     """'field saved != asked' for every setting of a saved run that differs from config."""
     free = tuple(k for k in free if not (k == "robot" and saved_hash is None))
-    out = [f"{k} {saved.get(k)!r} (saved) != {v!r} (asked)" for k, v in config.to_dict().items()
-           if k not in free and saved.get(k) != v]
+    default = TrialConfig().to_dict()   # a field added since the run was saved has its default
+    out = [f"{k} {saved.get(k, default[k])!r} (saved) != {v!r} (asked)" for k, v in config.to_dict().items()
+           if k not in free and saved.get(k, default[k]) != v]
     if saved_hash is not None and saved_hash != robot_hash(config.robot):
         out.append(f"robot file {config.robot} is not the one the trial ran (its sha256 differs)")
     return out
@@ -309,7 +317,7 @@ class _Batch:
         self.recorder = EvaluationRecorder(self.dirs, self.configs) if record else None
         cfg = _shared(self.configs)
         self.preset = get_preset(cfg.preset)
-        self.robot = load_robot(cfg.robot)
+        self.robot = cfg.load_robot()
         B = len(self.configs)
         self.sim = Simulator(self.robot, backend=cfg.backend, batch=B, substep=cfg.substep,
                              contact=ContactParams(friction=cfg.friction))
@@ -519,7 +527,8 @@ def main(argv=None) -> int:
     defaults = TrialConfig()
     p = Parser(prog="python -m evolution.trial", description=__doc__.splitlines()[0])
     p.add_argument("--robot", default=defaults.robot, help="URDF of a legged robot")
-    p.add_argument("--arm", default=defaults.arm, help="scope-K1xK2[-pP][-dense], first54, sum or current")
+    p.add_argument("--arm", help="scope-K1xK2[-pP][-dense], first54, sum or current (default: the robot's "
+                   "scope-LEGSx(3 x joints per leg), scope-6x9 on the Mantis)")
     p.add_argument("--preset", default=defaults.preset, choices=sorted(PRESETS))
     p.add_argument("--generations", type=int, default=defaults.generations)
     p.add_argument("--population", type=int, default=defaults.population)
@@ -534,6 +543,10 @@ def main(argv=None) -> int:
     p.add_argument("--tournament", type=int, default=defaults.tournament)
     p.add_argument("--mutation-rate", type=float, default=defaults.mutation_rate)
     p.add_argument("--mutation-scale", type=float, default=defaults.mutation_scale)
+    p.add_argument("--feet", default=defaults.feet, help="comma-separated foot links (python -m dynamics.robot "
+                   "URDF lists what is found)")
+    p.add_argument("--joint-limits", default=defaults.joint_limits,
+                   help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
     p.add_argument("--out", type=Path, required=True, help="output directory of the trial")
     p.add_argument("--resume", action="store_true", help="continue a killed trial from its checkpoint "
                    "(refused if the directory holds another configuration; --generations may grow)")
@@ -543,8 +556,13 @@ def main(argv=None) -> int:
     args = vars(p.parse_args(argv))
     record = args.pop("record")
     out, resume, check = args.pop("out"), args.pop("resume"), args.pop("check")
+    arm = args.pop("arm")
     config = TrialConfig(**args)
     try:
+        if arm is None:
+            robot = config.load_robot()
+            arm = default_arm(robot.n_legs, robot.joints_per_leg)
+        config = dataclasses.replace(config, arm=arm)
         config.validate()
         if not resume and (out / "log.csv").exists():
             raise TrialError(f"{out} already holds a trial; pass --resume to continue it or choose another --out")

@@ -9,7 +9,7 @@ from .compress import SCOPE, fitting_keeps
 from .dct import check_keep
 from .heads import Current, Dense, Elementwise, FirstOutputs, SumOverFrames, check_order
 
-__all__ = ["Arm", "Policy", "parse_arm", "build_policy", "ARM_FORMS"]
+__all__ = ["Arm", "Policy", "parse_arm", "build_policy", "default_arm", "ARM_FORMS"]
 
 ARM_FORMS = (
     "scope-K1xK2 (e.g. scope-6x9), scope-K1xK2-pP (sparsity percentile P in [0, 100), e.g. scope-6x9-p50), "
@@ -47,6 +47,12 @@ def parse_arm(name: str) -> Arm:
     except ValueError as error:
         raise ValueError(f"arm {name!r}: {error}; valid forms: {ARM_FORMS}") from None
     return Arm(name, "scope", keep, sparsity, bool(match[4]))
+
+
+def default_arm(legs: int, joints_per_leg: int, suffix: str = "") -> str:
+    """The default SCOPE arm of a robot: one row per leg, all of the leg's 3 * joints_per_leg
+    features (scope-6x9 on the Mantis, scope-4x9 on a 3-joint quadruped)."""
+    return f"scope-{legs}x{3 * joints_per_leg}{suffix}"
 
 
 class Policy:

@@ -1,5 +1,6 @@
 """Leg discovery and home stance on the legged robots of example-robot-data (issue 9)."""
 import importlib.metadata
+import json
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -8,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dynamics import Simulator, URDFError, load_robot
+from dynamics import SimulationDiverged, Simulator, URDFError, load_robot
+from scope.arms import default_arm
 
 ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \
     / "cmeel.prefix/share/example-robot-data/robots"
@@ -145,3 +147,42 @@ def test_summary_command(tmp_path):
                  [str(ROBOTS / "go1_description/urdf/go1.urdf"), "--feet", "nope"]):
         bad = subprocess.run([sys.executable, "-m", "dynamics.robot", *argv], cwd=ROOT, capture_output=True, text=True)
         assert bad.returncode != 0 and len(bad.stderr.splitlines()) == 1 and "Traceback" not in bad.stderr
+
+
+GO1 = ROBOTS / "go1_description/urdf/go1.urdf"
+
+
+def test_preset_arms_adapt_to_the_robot():
+    from benchmarks.study import load_study
+    study = load_study(overrides={"settings.robot": (str(GO1), "--robot")})
+    assert study.arms == ("scope-4x9", "scope-4x9-p50", "scope-2x18", "scope-2x18-p50", "first54", "sum", "current")
+    assert load_study().arms[:4] == ("scope-6x9", "scope-6x9-p50", "scope-3x18", "scope-3x18-p50")
+
+
+def test_default_arm_follows_the_robot(capsys, tmp_path):
+    from evolution.trial import main
+    assert main(["--robot", str(GO1), "--out", str(tmp_path / "t"), "--check"]) == 0
+    assert capsys.readouterr().out.startswith("ok: scope-4x9 trial 0")
+
+
+# The contact and servo parameters are tuned for the 236 kg Mantis: on go1 (13 kg, legs of a
+# few hundred grams) a trial's gaits make the state diverge within seconds, at 16 ms and even
+# at 2 ms substeps, while standing is fine (test above). strict: passing flags the fix.
+@pytest.mark.xfail(raises=SimulationDiverged, strict=True,
+                   reason="default ContactParams/ServoParams diverge on light quadrupeds")
+def test_short_trial_with_the_default_arm_on_a_quadruped(tmp_path):
+    from evolution.trial import TrialConfig, run_trial
+    config = TrialConfig(robot=str(GO1), arm=default_arm(4, 3), population=6, generations=2, checkpoint_every=1)
+    result = run_trial(config, tmp_path)
+    assert result["evaluations"] == 6 + 2 * 2 and json.loads((tmp_path / "manifest.json").read_text())["genome_size"] == 36
+    distances = [float(r.split(",")[2]) for r in (tmp_path / "log.csv").read_text().splitlines()[1:]]
+    assert all(0 <= d < 5 for d in distances)   # a 0.4 m robot covers well under 5 m in 15 s
+
+
+def test_unequal_legs_are_refused_clearly():
+    from benchmarks.study import StudyError, load_study
+    robot = load_robot(GO1, feet=["FL_foot", "FR_thigh_rotor"])   # a 3-joint and a 1-joint "leg"
+    with pytest.raises(ValueError, match=r"different joint counts \(FL 3, FR_hip_joint 1\).*--feet"):
+        robot.joints_per_leg
+    with pytest.raises(StudyError, match="different joint counts"):
+        load_study(overrides={"settings.robot": (str(GO1), "--robot"), "settings.feet": ("FL_foot,FR_thigh_rotor", "--feet")})
