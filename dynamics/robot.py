@@ -352,7 +352,9 @@ def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=N
         feet = [c for c in touching if heights[c] <= bottom + LOWEST * reach]
         chosen = [chains[f] for f in feet]
     if not feet:
-        raise URDFError(path, "no legs (no chain of actuated joints from the base to a foot)")
+        below = [n for n in order if chains[n]][:40]
+        raise URDFError(path, "no legs (no chain of actuated joints from the base to a foot)"
+                              + (f"; name the feet among {below}" if below else ""))
     # A leg is the part of its chain that no other foot uses: a spine shared by legs is locked.
     counts: dict[int, int] = {}
     for chain in chosen:
@@ -469,7 +471,10 @@ def main(argv=None) -> int:
     except (URDFError, FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(robot.summary())
+    try:
+        print(robot.summary())
+    except BrokenPipeError:   # piped into head: fine
+        sys.stderr.close()
     return 0
 
 
