@@ -41,6 +41,7 @@ WEBOTS_STEP = 0.032
 WEBOTS_ERP = 0.62
 WEBOTS_SOFT_ERP = 0.2
 WEBOTS_SOFT_CFM = 1.0e-5
+WEBOTS_CFM = 1.0e-5          # WorldInfo CFM (its default), which ODE joints and motors take
 WEBOTS_FRICTION = 12.0
 
 
@@ -158,7 +159,8 @@ def run_ours(variant: Variant, arm: str, seeds, population: int, robot: Path, ru
                     run_trial(config, d)
             except SimulationDiverged as err:
                 diverged.write_text(str(err))
-        log = reference.read_log(d / "log.csv")
+        rows = (d / "log.csv").read_text().count("\n") - 1
+        log = reference.read_log(d / "log.csv") if rows > 0 else np.zeros(0, dtype=[("DistanceDifference", float)])
         if diverged.exists():
             sample.diverged.append(f"seed {s}: {diverged.read_text().split(';')[0]}, after {log.size} of "
                                    f"{population} evaluations")
@@ -190,13 +192,16 @@ REMAINING = """\
   default restitution 0.5 above 0.01 m/s. Ours: penalty spring-damper k = {k_ours:.3g} N/m,
   c = {c_ours:.3g} N s/m, tangential spring {kt_ours:.3g} N/m with a sliding anchor, no restitution.
   The webots-* rows change only the normal spring-damper.
-- **Motors**. Webots' RotationalMotor (maxTorque only: P gain 10, maxVelocity 10 rad/s) is a
-  joint velocity constraint, rigid up to the torque limit. Ours is a finite-gain velocity loop
-  (gain {kv:.3g} N m s/rad) that gives elastically under load.
+- **Motors**. Webots' RotationalMotor (maxTorque only: P gain 10, maxVelocity 10 rad/s) sets
+  an ODE joint motor: a velocity row capped at maxTorque. Its softness is the joint's CFM, by
+  ODE's default the world CFM 1e-5, i.e. a damper of 1 / CFM = {kv_webots:.3g} N m s/rad on the
+  velocity error. Ours is a velocity loop of gain {kv:.3g} N m s/rad, ten times softer, so a leg
+  under load gives more.
 - **Integrator and step**. Webots/ODE steps the whole world at 32 ms with a first-order
-  semi-implicit solver; we substep at 16 ms. No variant can reproduce ODE's iterative solver
-  error; it is not a parameter.
-- **Torque limits**. The world gives the rear right coxa (RPC) maxTorque 1850 N m and the
+  semi-implicit solver; we substep. At 16 ms (the trial default) our backend gains energy on
+  some random genomes: trials diverge, or the robot is thrown farther than any of the
+  authors' evaluations ever went (the "beyond" column). Compare the 8 ms rows.
+- **Torque limits**. The world gives the RPC coxa (at x = -1.2 m) maxTorque 1850 N m and the
   other coxae 1950 N m; our URDF gives every coxa 1900 N m.
 - **Foot offset**. The saved world has the foot spheres 1.581 to 1.597 m along the tibia
   (force TouchSensors, attached by ODE fixed joints that drift); the URDF puts them at 1.6 m.
@@ -267,7 +272,8 @@ def report(command: str, authors: dict, ours: list, variants: dict, robots: dict
     lines.append(f"| ours (ContactParams defaults) | | | {c.stiffness:.3g} | {c.damping:.3g} |")
     lines += ["", "## Differences that remain, and why", "",
               REMAINING.format(k_soft=_K_SOFT, c_soft=_C_SOFT, k_ours=c.stiffness, c_ours=c.damping,
-                               kt_ours=c.tangential_stiffness, kv=s.velocity_gain)]
+                               kt_ours=c.tangential_stiffness, kv=s.velocity_gain,
+                               kv_webots=1.0 / WEBOTS_CFM)]
     return "\n".join(lines)
 
 

@@ -12,7 +12,10 @@ from benchmarks.reference import read_log
 from evolution.trial import TrialConfig, run_trial, run_trials
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = dict(population=6, generations=3, checkpoint_every=1)
+# 8 ms substeps: at 16 ms the pinocchio backend gains energy on some random genomes and can
+# diverge (trials 2 and 3 with the Webots mass properties; see docs/fidelity.md), which is not
+# what these tests are about.
+TINY = dict(population=6, generations=3, checkpoint_every=1, substep=0.008)
 
 
 def _log(d: Path) -> bytes:
@@ -53,7 +56,7 @@ def test_progress_and_finished_trials_are_not_rerun(alone):
 
 def test_killed_trial_resumes_to_identical_logs(alone, tmp_path):
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "evolution.trial", "--population", "6", "--generations", "3",
+    cmd = [sys.executable, "-m", "evolution.trial", "--population", "6", "--generations", "3", "--substep", "0.008",
            "--checkpoint-every", "1", "--out", str(out)]
     proc = subprocess.Popen(cmd, cwd=ROOT)
     deadline = time.time() + 60
