@@ -25,7 +25,8 @@ from .urdf import URDFError, body_problems, captured_stderr, check_urdf, read_ur
 
 MANTIS_URDF = Path(__file__).resolve().parent.parent / "urdf" / "mantis.urdf"
 LEG_JOINTS = ("revolute", "continuous", "prismatic")
-STANCE_NAMES = ("standing",)
+# The SRDF group_state read as the home stance: these, else the first named standing_...
+STANCE_NAMES = ("standing", "half_sitting")
 LOWEST = 0.25     # feet lie this fraction of the robot's zero-pose height above the lowest one       # the SRDF group_state read as the home stance
 LIMITS_HELP = ("give limits with joint_limits=R (every unlimited joint gets [-R, R] rad; "
                "--joint-limits R on the command line) or a TOML file (default = [lo, hi] and/or "
@@ -286,7 +287,7 @@ def _beside(path: Path) -> Path | None:
 def _srdf_stance(path: Path, srdf: Path, model: pin.Model):
     if not srdf.is_file():
         raise FileNotFoundError(f"SRDF not found: {srdf}")
-    read_urdf(srdf, root_tag="robot")   # the same safety rules: size, no DTD, well-formed
+    states = [g.get("name") for g in read_urdf(srdf, root_tag="robot").iter("group_state")]  # same safety rules
     with captured_stderr() as err_text:
         try:
             pin.loadReferenceConfigurations(model, str(srdf), False)
@@ -296,7 +297,8 @@ def _srdf_stance(path: Path, srdf: Path, model: pin.Model):
     if failure is not None:
         raise URDFError(srdf, f"Pinocchio cannot read its reference configurations ({failure}"
                               f"{'; ' + err_text.text if err_text.text else ''})")
-    for name in STANCE_NAMES:
+    wanted = [n for n in STANCE_NAMES if n in states] + [n for n in states if n and n.startswith("standing")]
+    for name in wanted:
         if name in model.referenceConfigurations:
             return np.array(model.referenceConfigurations[name]), name
     return None, None

@@ -108,7 +108,7 @@ def _check_inertial(name: str, inertial: ET.Element, problems: list) -> None:
     # into are checked by check_bodies.
     if mass[0] < 0:
         problems.append(f"{where} <mass>: value={float(mass[0])!r} is negative")
-    if principal[0] < -1e-9 * max(abs(principal).max(), 1e-300):
+    if principal[0] < -1e-9 * abs(principal).max() - 1e-12:   # rounding in the file is fine
         problems.append(f"{where} <inertia>: not positive semi-definite (principal moments {principal.tolist()})")
 
 

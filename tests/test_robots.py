@@ -28,6 +28,8 @@ LEGGED = {
     "solo_description/robots/solo.urdf": (4, 2),
     "bolt_description/robots/bolt.urdf": (2, 3),
     "talos_data/robots/talos_reduced.urdf": (2, 6),
+    "b1_description/urdf/b1-z1.urdf": (4, 3),                    # with a Z1 arm on its back
+    "anymal_b_simple_description/robots/anymal-kinova.urdf": (4, 3),   # with a Kinova arm
 }
 # Bipeds on point feet have a line of support, not an area: they cannot stand still with the
 # foot-point contact model, so they are not in the standing test.
@@ -97,6 +99,14 @@ def test_stance_sources():
     assert drop < 0.10 and tilt < 5.0
     given = load_robot(ROBOTS / "go1_description/urdf/go1.urdf", srdf=False, stance=computed.stance)
     assert given.stance_source == "given by the user" and np.array_equal(given.stance, computed.stance)
+
+
+def test_arms_and_upper_bodies_are_locked_at_the_srdf_stance():
+    b1 = load_robot(ROBOTS / "b1_description/urdf/b1-z1.urdf")
+    assert b1.locked == tuple(f"joint{k}" for k in range(1, 7)) + ("jointGripper",) and b1.stance_source == "SRDF b1-z1.srdf 'standing_with_arm_up'"
+    talos = load_robot(ROBOTS / "talos_data/robots/talos_reduced.urdf")
+    assert {"arm_left_1_joint", "torso_1_joint", "head_1_joint"} <= set(talos.locked)
+    assert talos.stance_source == "SRDF talos.srdf 'half_sitting'"
 
 
 def test_named_feet_and_the_candidates_in_the_error():
