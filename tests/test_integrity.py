@@ -148,7 +148,7 @@ def test_damaged_trials_are_rerun_and_no_row_is_lost(first, tmp_path):
     before = (out / "results.csv").read_bytes()
     for flag, value, named in (("--seed", "9", "seed"), ("--population", "6", "settings.population")):
         err = io.StringIO()   # refused before anything runs: in this process
-        with contextlib.redirect_stderr(err), pytest.raises(SystemExit) as exit:
-            ablate.main(["--config", str(root / "study.toml"), "--out", str(out), flag, value])
-        assert exit.value.code != 0 and named in err.getvalue() and len(err.getvalue().strip().splitlines()) == 1
+        with contextlib.redirect_stderr(err):
+            code = ablate.main(["--config", str(root / "study.toml"), "--out", str(out), flag, value])
+        assert code == 2 and named in err.getvalue() and len(err.getvalue().strip().splitlines()) == 1
     assert (out / "results.csv").read_bytes() == before
