@@ -303,6 +303,8 @@ def main(argv=None) -> int:
                    help="a ServoParams field for the 'custom' variant (repeatable)")
     p.add_argument("--arm", action="append", choices=sorted(ARMS), help="authors' arm (default: both)")
     p.add_argument("--robot", action="append", type=Path, help="URDF (repeatable; default: the Mantis)")
+    p.add_argument("--before-robot", type=Path, help="a URDF before a change (e.g. git show HEAD~:urdf/mantis.urdf), "
+                   "run with the first variant at the first substep only, for before/after rows")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--population", type=int, help="genomes per trial (default: the authors' 100; --quick: 20)")
     p.add_argument("--backend", default="pinocchio", choices=("pinocchio", "torch"))
@@ -329,7 +331,7 @@ def main(argv=None) -> int:
         if args.population < 5:
             raise ValueError(f"--population {args.population}: need at least 5 (the tournament size)")
         robots = {}
-        for path in args.robot or [MANTIS_URDF]:
+        for path in [*(args.robot or [MANTIS_URDF]), *([args.before_robot] if args.before_robot else [])]:
             if not Path(path).is_file():
                 raise ValueError(f"--robot {path}: no such file")
             robots[Path(path)] = f"{Path(path).name} {sha8(path)}"
@@ -338,15 +340,21 @@ def main(argv=None) -> int:
         ours = []
         if any(not (np.isfinite(h) and h > 0) for h in args.substep):
             raise ValueError(f"--substep {args.substep}: need positive seconds")
-        for robot in robots:
-            for substep in args.substep:
-                for variant in variants.values():
-                    for arm in arms:
-                        print(f"{variant.name} / {arm} / {robots[robot]} / {substep * 1e3:g} ms: "
-                              f"{len(args.seeds)} x {args.population} evaluations", flush=True)
-                        sample = run_ours(variant, arm, args.seeds, args.population, robot, args.runs,
-                                          args.backend, substep)
-                        ours.append((arm, robot, variant, sample))
+        # The cross product of robots, substeps, variants and arms; a --before-robot only with the
+        # first variant at the first substep.
+        combos = [(robot, substep, variant) for robot in robots if robot != args.before_robot
+                  for substep in args.substep for variant in variants.values()]
+        if args.before_robot:
+            combos.insert(0, (args.before_robot, args.substep[0], next(iter(variants.values()))))
+        for robot, substep, variant in combos:
+            for arm in arms:
+                print(f"{variant.name} / {arm} / {robots[robot]} / {substep * 1e3:g} ms: "
+                      f"{len(args.seeds)} x {args.population} evaluations", flush=True)
+                sample = run_ours(variant, arm, args.seeds, args.population, robot, args.runs,
+                                  args.backend, substep)
+                if robot == args.before_robot:
+                    sample.label = "before: " + sample.label
+                ours.append((arm, robot, variant, sample))
     except (ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1

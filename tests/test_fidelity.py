@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from benchmarks import fidelity
+from dynamics import MANTIS_URDF
 
 
 def test_ode_spring_of_the_authors_world():
@@ -29,13 +30,17 @@ def test_authors_generation0_statistics():
 
 def test_small_run_writes_the_report(tmp_path, capsys):
     report = tmp_path / "fidelity.md"
+    before = tmp_path / "before.urdf"     # the same robot in another file: its finished trial is reused
+    before.write_bytes(MANTIS_URDF.read_bytes())
     args = ["--quick", "--population", "5", "--runs", str(tmp_path / "runs"), "--report", str(report),
-            "--contact", "stiffness=3e5"]
+            "--contact", "stiffness=3e5", "--before-robot", str(before)]
     assert fidelity.main(args) == 0
     text = report.read_text()
     assert "python -m benchmarks.fidelity --quick --population 5" in text
     rows = [line for line in text.splitlines() if line.startswith("| ours, ")]
     assert len(rows) == 2 and "ours, custom" in rows[1] and "stiffness=3e+05" in text
+    first = next(line for line in text.splitlines() if line.startswith("| before: ours, ours,"))
+    assert first.split("|")[2:] == rows[0].split("|")[2:]   # before (same robot): the same numbers
     log = next((tmp_path / "runs").glob("custom-*/scope-6x9/population5-seed0/log.csv"))
     assert log.read_text().count("\n") == 6          # header + 5 evaluations
     # The custom variant's parameters reached the simulator: another physics, other distances.
