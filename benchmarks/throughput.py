@@ -1,12 +1,14 @@
 """Simulator speed against MuJoCo: `python -m benchmarks.throughput [--torch-batches 1,16,256,4096]`.
 
-Real-time factor (simulated seconds per CPU second) of the pinocchio backend on the Mantis on
+Real-time factor (simulated seconds per CPU second) of the native backend on the Mantis on
 one core, and of MuJoCo on the same URDF walking the same tripod. Like is compared with like:
 each engine runs at the largest step whose 15 s tripod distance stays within 5 % of its own
 smallest-step distance. "physics" replays a recorded target sequence (the same motion, no
 pattern generator); "loop" is the closed loop with the pattern generator reading the joints.
 Times are this process's CPU time, single-threaded: other load on the machine does not count,
-and any extra thread would.
+and any extra thread would. Then the native backend's cost per robot of a substep and of a
+frame, and its throughput at batch 1, 16 and 256 on one and on two threads (wall clock, as
+threads share the CPU time; on a loaded machine the two-thread figure is a lower bound).
 """
 from __future__ import annotations
 
@@ -23,7 +25,8 @@ from dynamics import (FRAME, ContactParams, PatternGenerator, ServoParams, Simul
                       load_robot, tripod_gait)
 
 FRAMES = 470                                    # one evaluation, 15.04 s (SPEC section 5)
-PINOCCHIO_STEPS = (0.002, 0.004, 0.008, 0.016, 0.032)
+NATIVE_STEPS = (0.002, 0.004, 0.008, 0.016, 0.032)
+BATCHES = (1, 16, 256)
 MUJOCO_STEPS = (0.001, 0.002, 0.004, 0.008, 0.016)
 TOLERANCE = 0.05                                # distance off the smallest step's, relative
 
@@ -173,10 +176,26 @@ def measure(engine, robot, repeats: int = 3) -> dict:
     return {"distance": distance, "physics": seconds / physics_cpu, "loop": seconds / loop_cpu}
 
 
-def pinocchio_realtime_factor(substep: float, repeats: int = 3) -> float:
-    """Physics-only real-time factor of the pinocchio backend, Mantis tripod, one torch thread."""
+def native_realtime_factor(substep: float, repeats: int = 3) -> float:
+    """Physics-only real-time factor of the native backend, Mantis tripod, one core."""
     robot = load_robot()
     return measure(Simulator(robot, substep=substep), robot, repeats)["physics"]
+
+
+def batch_throughput(robot, substep: float, targets: np.ndarray, batch: int, threads: int,
+                     seconds: float = 2.0) -> dict:
+    """Robot-frames per wall second and per CPU second of the native backend replaying the
+    walk's targets on `batch` robots through the public step (one call per frame)."""
+    sim = Simulator(robot, substep=substep, batch=batch, threads=threads)
+    frames, wall0, cpu0 = 0, time.perf_counter(), time.process_time()
+    while time.perf_counter() - wall0 < seconds or frames < 5:
+        if frames % len(targets) == 0:
+            sim.reset()
+        sim.step(np.broadcast_to(targets[frames % len(targets)], (batch, targets.shape[1])))
+        frames += 1
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    return {"batch": batch, "threads": threads, "per_wall_s": batch * frames / wall,
+            "per_cpu_s": batch * frames / cpu}
 
 
 def sweep(make, steps, robot) -> tuple[list[dict], dict]:
@@ -221,15 +240,28 @@ def main(argv=None) -> None:
     print(f"Mantis ({robot.path.name}), tripod for {FRAMES} frames ({FRAMES * FRAME:.2f} s), one core; "
           f"x RT = simulated seconds per CPU second")
 
-    pin_rows, pin = sweep(lambda h: Simulator(robot, substep=h), PINOCCHIO_STEPS, robot)
-    print_sweep("pinocchio backend (semi-implicit Euler, implicit damping)", pin_rows, pin)
+    nat_rows, nat = sweep(lambda h: Simulator(robot, substep=h), NATIVE_STEPS, robot)
+    print_sweep("native backend (C++ on Pinocchio; semi-implicit Euler, implicit damping)", nat_rows, nat)
     mj_rows, mj = sweep(lambda h: MujocoWalker(robot, h), MUJOCO_STEPS, robot)
     print_sweep(f"MuJoCo {mujoco.__version__} (implicitfast, elliptic cones)", mj_rows, mj)
-    print(f"\nat the chosen steps (pinocchio {pin['step']:g} s, MuJoCo {mj['step']:g} s):\n"
-          f"  physics: pinocchio {pin['physics']:.1f} x RT, MuJoCo {mj['physics']:.1f} x RT, "
-          f"ratio {pin['physics'] / mj['physics']:.2f}\n"
-          f"  loop:    pinocchio {pin['loop']:.1f} x RT, MuJoCo {mj['loop']:.1f} x RT, "
-          f"ratio {pin['loop'] / mj['loop']:.2f}")
+    print(f"\nat the chosen steps (native {nat['step']:g} s, MuJoCo {mj['step']:g} s):\n"
+          f"  physics: native {nat['physics']:.1f} x RT, MuJoCo {mj['physics']:.1f} x RT, "
+          f"ratio {nat['physics'] / mj['physics']:.2f} (target >= 2)\n"
+          f"  loop:    native {nat['loop']:.1f} x RT, MuJoCo {mj['loop']:.1f} x RT, "
+          f"ratio {nat['loop'] / mj['loop']:.2f}")
+    frame_us = FRAME / nat["physics"] * 1e6
+    print(f"  native per robot, one core: {frame_us:.1f} us a frame, "
+          f"{frame_us * nat['step'] / FRAME:.1f} us a substep of {nat['step']:g} s")
+
+    _, targets, _ = walk(Simulator(robot, substep=nat["step"]), robot)
+    print(f"\nnative backend at {nat['step']:g} s, batches through one step call per frame "
+          "(robot-frames per second; a frame is 32 ms)")
+    print("  batch  threads   per wall s   per CPU s   us per robot-frame (wall)")
+    for batch in BATCHES:
+        for threads in (1, 2):
+            row = batch_throughput(robot, nat["step"], targets, batch, threads)
+            print(f"  {batch:5d}  {threads:7d}   {row['per_wall_s']:10.0f}   {row['per_cpu_s']:9.0f}"
+                  f"   {1e6 / row['per_wall_s']:8.1f}")
 
     if args.torch_batches:
         try:

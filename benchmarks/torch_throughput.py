@@ -1,4 +1,4 @@
-"""Throughput of the torch backend beside the pinocchio backend, and how its gradients agree
+"""Throughput of the torch backend beside the native backend, and how its gradients agree
 with finite differences.
 
     python -m benchmarks.torch_throughput [--device cpu|cuda] [--dtype float32|float64]
@@ -6,8 +6,8 @@ with finite differences.
 
 Every robot walks the tripod (pattern generator in the loop, Mantis, 16 ms substeps). Rows
 give robot-frames (32 ms each) per wall-clock second and per CPU second of this process, and
-the aggregate real-time factor (simulated robot-seconds per wall second). The pinocchio
-backend steps one robot per call on one core; its row is on the same footing.
+the aggregate real-time factor (simulated robot-seconds per wall second). The native
+backend steps its batch on one core; its row is on the same footing.
 --graph (cuda only) replays each frame as a captured CUDA graph; --compile times
 torch.compile of one frame and checks it against eager mode; --gradients compares autograd
 with central differences of several step sizes, standing (no contact switch) and walking;
@@ -25,6 +25,7 @@ import torch
 
 from dynamics import FRAME, PatternGenerator, Simulator, load_robot, tripod_gait
 from dynamics import torch_rigid_body as rb
+from dynamics.state import KEYS
 from dynamics.torch_backend import PhysicsState
 
 
@@ -43,9 +44,9 @@ def _walker(robot, batch, backend="torch", **kwargs):
 
 def _graphed_step(sim):
     """One frame as a CUDA graph over static tensors: replay, then carry the state over."""
-    backend = sim._backend
-    state = [t.clone() for t in (backend.q, backend.v, backend.anchor, backend.touching, backend.last_force)]
-    targets, force = backend.q.index_select(1, backend.q_index).clone(), backend.base_force.clone()
+    backend, held = sim.physics, sim.state
+    state = [t.clone() for t in (held.q, held.v, held.anchor, held.touching, held.last_force)]
+    targets, force = held.q.index_select(1, backend.q_index).clone(), held.base_force.clone()
     run = lambda: backend.frame(PhysicsState(*state), targets, force, sim.substeps)
     side = torch.cuda.Stream()
     side.wait_stream(torch.cuda.current_stream())
@@ -62,8 +63,9 @@ def _graphed_step(sim):
         graph.replay()
         for static, new in zip(state, out):
             static.copy_(new)
-        backend.q, backend.v, backend.anchor, backend.touching, backend.last_force = (t.clone() for t in state)
-        sim.time += FRAME
+        q, v, anchor, touching, last_force = (t.clone() for t in state)
+        sim.state = sim.state.replace(q=q, v=v, anchor=anchor, touching=touching, last_force=last_force,
+                                      time=sim.time + FRAME)
     return step
 
 
@@ -101,9 +103,9 @@ def torch_rows(robot, batches=(1, 16, 256, 4096), device="cpu", dtype=torch.floa
     return rows
 
 
-def pinocchio_row(robot, batch=4, seconds=3.0):
-    """The reference backend on the same walk: one robot per call, one core."""
-    sim, targets = _walker(robot, batch, backend="pinocchio")
+def native_row(robot, batch=4, seconds=3.0):
+    """The native backend on the same walk, one core."""
+    sim, targets = _walker(robot, batch, backend="native")
     return _row(batch, *_time_frames(sim, targets, seconds, "cpu"))
 
 
@@ -111,11 +113,12 @@ def compile_check(robot, batch=256, device="cpu", dtype=torch.float32, seconds=3
     """Compile one frame (fullgraph: a graph break would mean a host sync or a data-dependent
     branch), time the compile, compare with eager and time both."""
     sim, targets = _walker(robot, batch, device=device, dtype=dtype)
-    backend = sim._backend
+    backend = sim.physics
     for _ in range(10):
         sim.step(targets())
-    state = PhysicsState(backend.q, backend.v, backend.anchor, backend.touching, backend.last_force)
-    frame_targets, force = targets(), backend.base_force
+    held = sim.state
+    state = PhysicsState(held.q, held.v, held.anchor, held.touching, held.last_force)
+    frame_targets, force = targets(), held.base_force
     compiled = torch.compile(backend.frame, fullgraph=True, dynamic=False)
     began = time.perf_counter()
     with torch.no_grad():
@@ -225,17 +228,18 @@ def solver_rows(robot, batches=(16, 256, 4096), seconds=1.0):
 
 def walk_positions(robot, gait, seconds, start=None, record=None):
     """Base positions (P, 3) after `seconds` of the pattern generator driving gaits
-    (P, n_joints, 3), from start = (backend state, time) or from rest; record(backend) is
-    called after each frame."""
+    (P, n_joints, 3), from start = (state arrays, time) or from rest; record(state) is
+    called after each frame with the simulator's State."""
     sim = Simulator(robot, backend="torch", batch=len(gait), substep=0.016)
     if start is not None:
-        state, sim.time = start
-        sim._backend.set_state({k: x.expand(len(gait), *x.shape[1:]) for k, x in state.items()})
+        state, time = start
+        sim.state = sim.physics.initial_state({k: x.expand(len(gait), *x.shape[1:]) for k, x in state.items()},
+                                              time=time)
     cpg = PatternGenerator(robot)
     for _ in range(math.ceil(seconds / FRAME)):
         sim.step(cpg(gait, sim.time, sim.joint_positions()))
         if record is not None:
-            record(sim._backend)
+            record(sim.state)
     return sim.base_pose()[:, :3]
 
 
@@ -263,10 +267,10 @@ class SwitchCounter:
     def __init__(self):
         self.switches, self.touching = 0, None
 
-    def __call__(self, backend):
+    def __call__(self, state):
         if self.touching is not None:
-            self.switches += int((backend.touching[0] != self.touching).sum())
-        self.touching = backend.touching[0].clone()
+            self.switches += int((state.touching[0] != self.touching).sum())
+        self.touching = state.touching[0].clone()
 
 
 def standing_start(robot):
@@ -277,7 +281,7 @@ def standing_start(robot):
     gait = torch.zeros(robot.n_joints, 3, dtype=torch.float64)
     gait[:, 2] = torch.as_tensor(robot.middle_configuration())
     gait[1::3, 1] = 0.03
-    return (sim._backend.state(), sim.time), gait
+    return ({k: getattr(sim.state, k).detach().clone() for k in KEYS}, sim.time), gait
 
 
 def gradient_rows(robot, steps=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7)):
@@ -323,13 +327,13 @@ def main(argv=None) -> None:
     robot, dtype = load_robot(), getattr(torch, args.dtype)
     print(f"Mantis tripod, substep 16 ms; torch {torch.__version__}, {torch.get_num_threads()} threads, "
           f"device {args.device}, {args.dtype}")
-    reference = pinocchio_row(robot, seconds=args.seconds)
-    _print_rows("pinocchio backend (one core, float64)", [reference])
+    reference = native_row(robot, seconds=args.seconds)
+    _print_rows("native backend (one core, float64)", [reference])
     rows = torch_rows(robot, args.batches, args.device, dtype, args.seconds, args.graph)
     _print_rows(f"torch backend{' (CUDA graphs)' if args.graph else ''}", rows)
     for r in rows:
         print(f"  batch {r['batch']}: {r['robot_frames_per_s'] / reference['robot_frames_per_cpu_s']:.2f}x "
-              "the pinocchio backend's one-core figure (per CPU second)")
+              "the native backend's one-core figure (per CPU second)")
     if args.compile:
         result = compile_check(robot, 256, args.device, dtype, args.seconds)
         print("torch.compile of one frame, batch 256: " + ", ".join(f"{k} {v:.3g}" for k, v in result.items()))

@@ -1,5 +1,7 @@
 """`Simulator`: one interface over the physics backends, in 32 ms control frames.
 
+A backend is an immutable model (robot, contact, servo, substep) with
+`step(state, targets, substeps) -> State` (dynamics/state.py); the Simulator owns the State.
 Readings come out as torch tensors; targets and forces go in as tensors or arrays. Bad input
 (wrong shape, NaN) is refused with an error, and a diverging state is raised, never passed on.
 """
@@ -12,30 +14,34 @@ import torch
 from .contact import ContactParams
 from .robot import Robot
 from .servo import ServoParams
+from .state import KEYS, State
 
 FRAME = 0.032          # Webots basic time step of the authors' world (SPEC section 2)
 RUNAWAY_SPEED = 1.0e3  # m/s or rad/s: no walking robot gets near this unless the state diverged
 
 
 class SimulationDiverged(RuntimeError):
-    """The state became NaN or ran away; the message names the robots concerned."""
+    """The state became non-finite or ran away; the message names the robots and the cause."""
+
+
+BACKENDS = ("native", "torch")
 
 
 def _backend(name: str):
-    if name == "pinocchio":
-        from .pinocchio_backend import PinocchioBackend
-        return PinocchioBackend
+    if name in ("native", "pinocchio"):    # "pinocchio": the native backend's former name
+        from .native_backend import NativeBackend
+        return NativeBackend
     if name == "torch":
         from .torch_backend import TorchBackend
         return TorchBackend
-    raise ValueError(f"unknown backend {name!r}; choose 'pinocchio' or 'torch'")
+    raise ValueError(f"unknown backend {name!r}; choose one of {', '.join(BACKENDS)}")
 
 
 class Simulator:
-    def __init__(self, robot: Robot, backend: str = "pinocchio", batch: int = 1,
+    def __init__(self, robot: Robot, backend: str = "native", batch: int = 1,
                  substep: float = 0.016, frame: float = FRAME,
                  contact: ContactParams | None = None, servo: ServoParams | None = None,
-                 device=None, dtype=None):
+                 device=None, dtype=None, threads: int = 1):
         if not isinstance(batch, (int, np.integer)) or batch < 1:
             raise ValueError(f"batch must be a positive integer, got {batch!r}")
         if not (np.isfinite(substep) and substep > 0):
@@ -47,16 +53,25 @@ class Simulator:
         self.backend_name = backend
         self.contact = contact or ContactParams()
         self.servo = servo or ServoParams()
-        kwargs = {} if backend == "pinocchio" else {"device": device, "dtype": dtype}
-        self._backend = _backend(backend)(robot, self.batch, self.contact, self.servo, substep, **kwargs)
+        self.physics = _backend(backend)(robot, self.batch, self.contact, self.servo, substep,
+                                         device=device, dtype=dtype, threads=threads)
         self.dtype = dtype or torch.float64
         self.device = torch.device(device or "cpu")
-        self.refined_frames = np.zeros(self.batch, dtype=np.int64)  # frames redone with finer substeps
         self.reset()
         # Index arrays where the state lives, so reading joints copies nothing to a GPU.
-        on_torch = isinstance(self._backend.q, torch.Tensor)
-        self._q_index, self._v_index = ((torch.as_tensor(i, device=self._backend.q.device) if on_torch else i)
+        q = self.state.q
+        on_torch = isinstance(q, torch.Tensor)
+        self._q_index, self._v_index = ((torch.as_tensor(i, device=q.device) if on_torch else i)
                                         for i in (robot.q_index, robot.v_index))
+
+    @property
+    def time(self) -> float:
+        return self.state.time
+
+    @property
+    def refined_frames(self) -> np.ndarray:
+        """(B,) frames redone with finer substeps by the runaway guard (state.py)."""
+        return self.state.refined
 
     # --- setup ---------------------------------------------------------------------------
     def standing_configuration(self, joints=None) -> np.ndarray:
@@ -76,12 +91,10 @@ class Simulator:
         q[2] += height_offset
         nv = self.robot.model.nv
         nf = len(self.robot.foot_frames)
-        self._backend.set_state({
+        self.state: State = self.physics.initial_state({
             "q": np.tile(q, (self.batch, 1)), "v": np.zeros((self.batch, nv)),
             "anchor": np.zeros((self.batch, nf, 2)), "touching": np.zeros((self.batch, nf), bool),
             "base_force": np.zeros((self.batch, 3)), "last_force": np.zeros((self.batch, nf, 3))})
-        self.time = 0.0
-        self.refined_frames[:] = 0
 
     # --- stepping ------------------------------------------------------------------------
     def _batched(self, value, width: int, what: str) -> np.ndarray:
@@ -97,32 +110,42 @@ class Simulator:
 
     def step(self, targets) -> None:
         """Advance one control frame with the joint position targets held (B, n_joints)."""
-        if self.backend_name == "torch" and isinstance(targets, torch.Tensor):
-            # Stays on the device and differentiable, with no host sync: call check() now and
-            # then to catch a diverged state.
-            self._backend.step_frame(targets, self.substeps)
+        if self.physics.takes_tensors and isinstance(targets, torch.Tensor):
+            # Stays on the device and differentiable, with no check: call check() now and then
+            # to catch a diverged state.
+            self.state = self.physics.step(self.state, targets, self.substeps)
         else:
             targets = self._batched(targets, self.robot.n_joints, "targets")
-            refined = self._backend.step_frame(targets, self.substeps)
-            if refined is not None:
-                self.refined_frames += refined
+            self.state = self.physics.step(self.state, targets, self.substeps)
             self.check()
-        self.time += self.frame
 
     def check(self) -> None:
-        """Raise SimulationDiverged if any robot's state is NaN or runs away."""
-        q, v = self._backend.q, self._backend.v
-        q, v = (q.detach().cpu().numpy(), v.detach().cpu().numpy()) if isinstance(q, torch.Tensor) else (q, v)
-        bad = ~(np.all(np.isfinite(q), axis=1) & np.all(np.abs(v) < RUNAWAY_SPEED, axis=1))
-        if bad.any():
-            raise SimulationDiverged(
-                f"simulation diverged at t = {self.time:.3f} s for robots {np.flatnonzero(bad).tolist()} "
-                f"(NaN or speed above {RUNAWAY_SPEED:g}); try a smaller substep than {self.substep} s")
+        """Raise SimulationDiverged if any robot's state is non-finite or runs away, naming the
+        cause seen: a non-finite state, the base's speed, the joints running away, and whether
+        an external base force was held on the robot."""
+        q, v, force = (np.asarray(x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x)
+                       for x in (self.state.q, self.state.v, self.state.base_force))
+        finite = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(v), axis=1)
+        base_fast = np.any(np.abs(v[:, :6]) >= RUNAWAY_SPEED, axis=1)
+        joints_fast = np.any(np.abs(v[:, 6:]) >= RUNAWAY_SPEED, axis=1)
+        bad = ~finite | base_fast | joints_fast
+        if not bad.any():
+            return
+        causes = []
+        for b in np.flatnonzero(bad):
+            cause = ("non-finite state" if not finite[b] else
+                     "joints running away" if joints_fast[b] and not base_fast[b] else
+                     "base speed" + (" and joints running away" if joints_fast[b] else ""))
+            if np.any(force[b] != 0):
+                cause += f" under an external base force of {np.linalg.norm(force[b]):.4g} N"
+            causes.append(f"robot {b}: {cause}")
+        raise SimulationDiverged(
+            f"simulation diverged at t = {self.time:.3f} s ({'; '.join(causes)}; speed limit "
+            f"{RUNAWAY_SPEED:g} m/s or rad/s); try a smaller substep than {self.substep} s")
 
     def apply_base_force(self, force) -> None:
         """A constant world-frame force (B, 3) on the base origin, held until changed."""
-        force, held = self._batched(force, 3, "base force"), self._backend.base_force
-        held[...] = torch.as_tensor(force).to(held) if isinstance(held, torch.Tensor) else force
+        self.state = self.physics.with_base_force(self.state, self._batched(force, 3, "base force"))
 
     # --- readings ------------------------------------------------------------------------
     def _out(self, array) -> torch.Tensor:
@@ -131,31 +154,31 @@ class Simulator:
         return torch.as_tensor(np.array(array), dtype=self.dtype, device=self.device)
 
     def joint_positions(self) -> torch.Tensor:
-        return self._out(self._backend.q[:, self._q_index])
+        return self._out(self.state.q[:, self._q_index])
 
     def joint_velocities(self) -> torch.Tensor:
-        return self._out(self._backend.v[:, self._v_index])
+        return self._out(self.state.v[:, self._v_index])
 
     def base_pose(self) -> torch.Tensor:
         """(B, 7): position and unit quaternion (x, y, z, w) of the base in the world."""
-        return self._out(self._backend.q[:, :7])
+        return self._out(self.state.q[:, :7])
 
     def contact_forces(self) -> torch.Tensor:
         """(B, n_feet, 3): ground force on each foot, world frame, at the last substep."""
-        return self._out(self._backend.last_force)
+        return self._out(self.state.last_force)
 
     def foot_positions(self) -> torch.Tensor:
         """(B, n_feet, 3): foot sphere centres in the world frame."""
-        return self._out(self._backend.foot_positions_all())
+        return self._out(self.physics.foot_positions(self.state))
 
     def state_dict(self) -> dict:
-        state = {k: self._out(v) for k, v in self._backend.state().items()}
+        state = {k: self._out(getattr(self.state, k)).detach().clone() for k in KEYS}
+        state["touching"] = state["touching"].bool()
         state["time"] = torch.tensor(self.time, dtype=torch.float64)
-        state["refined_frames"] = torch.as_tensor(self.refined_frames.copy())
+        state["refined_frames"] = torch.as_tensor(np.array(self.refined_frames))
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        self.time = float(state["time"])
-        self.refined_frames = np.asarray(state.get("refined_frames", np.zeros(self.batch)), dtype=np.int64).copy()
-        self._backend.set_state({k: (v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else v)
-                                 for k, v in state.items() if k not in ("time", "refined_frames")})
+        arrays = {k: (v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else v) for k, v in state.items()}
+        self.state = self.physics.initial_state(arrays, time=float(arrays["time"]),
+                                                refined=arrays.get("refined_frames"))

@@ -1,5 +1,5 @@
-"""Batched torch versions of the force laws in contact.py and servo.py: the same formulas
-term by term (read those modules for the physics), with leading batch dimensions, masks
+"""The force laws described in contact.py and servo.py, in torch: the formulas of the native
+backend (dynamics/native/physics.cpp) term by term, with leading batch dimensions, masks
 instead of branches, and gradients kept finite where a norm reaches zero.
 """
 from __future__ import annotations
@@ -10,7 +10,7 @@ from .contact import ContactParams
 from .servo import ServoParams
 
 
-# --- contact.py -----------------------------------------------------------------------------
+# --- contact -----------------------------------------------------------------------------
 def contact_forces(p: ContactParams, h: float, pos, vel, radius, anchor, touching):
     """pos, vel (..., F, 3); radius (F,); anchor (..., F, 2); touching (..., F) bool. Returns
     the sticking force and gain (..., F, 3), fn (..., F), the anchors and touching flags."""
@@ -66,7 +66,7 @@ def end_forces(p: ContactParams, pos, force, gain, vel, vel_next, slipping, anch
     return actual, anchor
 
 
-# --- servo.py -------------------------------------------------------------------------------
+# --- servo -------------------------------------------------------------------------------
 def servo_torques(p: ServoParams, h: float, target, q, qd):
     """Explicit torque and implicit velocity gain before the torque limit, each (..., n_joints)."""
     command = p.position_gain * (target - q)

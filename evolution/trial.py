@@ -68,7 +68,7 @@ class TrialConfig:
     seed: int = 0                 # study seed
     trial: int = 0                # trial index
     sensor_noise: float = 0.0     # std (rad) of Gaussian noise on the joint readings
-    backend: str = "pinocchio"
+    backend: str = "native"
     substep: float = 0.016
     friction: float = 12.0
     fitness: str = "distance"
@@ -95,7 +95,8 @@ class TrialConfig:
             (isinstance(self.seed, int) and self.seed >= 0, "seed", "must be an integer >= 0"),
             (isinstance(self.trial, int) and self.trial >= 0, "trial", "must be an integer >= 0"),
             (np.isfinite(self.sensor_noise) and self.sensor_noise >= 0, "sensor_noise", "must be >= 0"),
-            (self.backend in ("pinocchio", "torch"), "backend", "must be 'pinocchio' or 'torch'"),
+            (self.backend in ("native", "pinocchio", "torch"), "backend",
+             "must be 'native' (formerly 'pinocchio') or 'torch'"),
             (np.isfinite(self.friction) and self.friction >= 0, "friction", "must be >= 0"),
             (self.fitness in FITNESS_MODES, "fitness", f"must be one of {FITNESS_MODES}"),
             (isinstance(self.checkpoint_every, int) and self.checkpoint_every >= 1, "checkpoint_every",
@@ -535,7 +536,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=defaults.seed, help="study seed")
     p.add_argument("--trial", type=int, default=defaults.trial, help="trial index (with --seed fixes the streams)")
     p.add_argument("--sensor-noise", type=float, default=defaults.sensor_noise, help="std (rad) on joint readings")
-    p.add_argument("--backend", default=defaults.backend, choices=("pinocchio", "torch"))
+    p.add_argument("--backend", default=defaults.backend, choices=("native", "pinocchio", "torch"))
     p.add_argument("--substep", type=float, default=defaults.substep, help="physics substep (s)")
     p.add_argument("--friction", type=float, default=defaults.friction)
     p.add_argument("--fitness", default=defaults.fitness, choices=FITNESS_MODES)

@@ -1,4 +1,4 @@
-"""Whole-robot physics of the pinocchio backend on the Mantis: free fall, standing, friction, walking."""
+"""Whole-robot physics of the native backend (the default) on the Mantis: free fall, standing, friction, walking."""
 import numpy as np
 import pytest
 import torch
@@ -157,14 +157,15 @@ def test_tripod_needs_friction(mantis, walk):
 def test_a_runaway_frame_is_redone_with_finer_substeps(mantis, monkeypatch):
     """A frame that ends faster than SUSPECT_SPEED is recomputed from its start at h / 4: the
     result is exactly the frame stepped at h / 4 (without a check), and the simulator counts it."""
-    import dynamics.pinocchio_backend as backend
+    from dynamics import state as backend
 
-    coarse, fine = Simulator(mantis, substep=0.032), Simulator(mantis, substep=0.032 / backend.REFINE)
+    coarse = Simulator(mantis, substep=0.032)
     state = coarse.state_dict()
     state["v"][0, 6:] = 3 * backend.SUSPECT_SPEED      # every joint flung far past the motors' speed
     coarse.load_state_dict(state)
     coarse.step(mantis.middle_configuration())
-    monkeypatch.setattr(backend, "SUSPECT_SPEED", float("inf"))
+    monkeypatch.setattr(backend, "SUSPECT_SPEED", float("inf"))   # read when a backend is built
+    fine = Simulator(mantis, substep=0.032 / backend.REFINE)
     fine.load_state_dict(state)
     fine.step(mantis.middle_configuration())
     assert coarse.refined_frames.tolist() == [1] and fine.refined_frames.tolist() == [0]

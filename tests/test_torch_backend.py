@@ -1,4 +1,4 @@
-"""The torch backend held against the pinocchio backend, state by state, and its gradients
+"""The torch backend held against Pinocchio and the native backend, state by state, and its gradients
 against finite differences."""
 import numpy as np
 import pinocchio as pin
@@ -107,7 +107,7 @@ def test_unsupported_joint_is_refused():
         rb.RigidBodyTree(model, [])
 
 
-# --- whole-robot trajectories against the pinocchio backend ----------------------------------
+# --- whole-robot trajectories against the native backend ----------------------------------
 
 def tripod_run(robot, seconds, **kwargs):
     """Base positions (frames, 3) of a tripod walk through the Simulator facade."""
@@ -123,20 +123,20 @@ def tripod_run(robot, seconds, **kwargs):
 
 @pytest.fixture(scope="module")
 def reference_walk(mantis):
-    return tripod_run(mantis, 15.04, backend="pinocchio")
+    return tripod_run(mantis, 15.04, backend="native")
 
 
-def test_tripod_trajectory_float64_matches_pinocchio(mantis, reference_walk):
+def test_tripod_trajectory_float64_matches_native(mantis, reference_walk):
     path = tripod_run(mantis, 2.0, backend="torch")
     assert np.abs(path - reference_walk[:len(path)]).max() < 1e-6
 
 
-def test_tripod_trajectory_float32_matches_pinocchio(mantis, reference_walk):
+def test_tripod_trajectory_float32_matches_native(mantis, reference_walk):
     path = tripod_run(mantis, 2.0, backend="torch", dtype=torch.float32)
     assert np.abs(path - reference_walk[:len(path)]).max() < 1e-3
 
 
-def test_walking_distance_float32_matches_pinocchio(mantis, reference_walk):
+def test_walking_distance_float32_matches_native(mantis, reference_walk):
     """15 s (one evaluation, 470 frames) in float32: the distance walked within 1 %."""
     path = tripod_run(mantis, 15.04, backend="torch", dtype=torch.float32)
     distance = lambda p: np.linalg.norm(p[-1, :2] - p[0, :2])
@@ -144,10 +144,10 @@ def test_walking_distance_float32_matches_pinocchio(mantis, reference_walk):
     assert abs(distance(path) / distance(reference_walk) - 1) < 0.01
 
 
-def test_base_force_matches_pinocchio(mantis):
+def test_base_force_matches_native(mantis):
     """A sideways push on the base through Simulator.apply_base_force."""
     paths = []
-    for name in ("pinocchio", "torch"):
+    for name in ("native", "torch"):
         sim = dynamics.Simulator(mantis, backend=name, substep=0.016)
         sim.apply_base_force([0.0, 800.0, 0.0])
         path = []
@@ -167,7 +167,7 @@ def test_batch_equals_each_robot_alone(mantis):
         sim = dynamics.Simulator(mantis, backend="torch", batch=len(gait), substep=0.016)
         for _ in range(16):
             sim.step(cpg(gait, sim.time, sim.joint_positions()))
-        return torch.cat([sim._backend.q, sim._backend.v], 1)
+        return torch.cat([sim.state.q, sim.state.v], 1)
 
     together = run(gaits)
     assert (together[0] - together[1]).abs().max() > 1e-3       # different targets, different results
@@ -182,15 +182,16 @@ def test_state_round_trip_and_detached_copies(mantis):
     targets = torch.as_tensor(mantis.middle_configuration()).expand(2, -1) + 0.05
     sim.step(targets)
     saved = sim.state_dict()                       # the facade loads it back through numpy
-    state = sim._backend.state()
-    assert all(not x.requires_grad for x in state.values()) and state["touching"].dtype == torch.bool
-    state["q"][:] = 0.0                                          # a copy: the backend keeps its own
-    assert sim._backend.q.abs().max() > 0
+    assert all(not x.requires_grad for x in saved.values()) and saved["touching"].dtype == torch.bool
+    kept = saved["q"].clone()
+    saved["q"][:] = 0.0                                          # a copy: the simulator keeps its own
+    assert sim.state.q.abs().max() > 0
+    saved["q"] = kept
 
     def three_frames():
         for _ in range(3):
             sim.step(targets)
-        return sim._backend.q.clone()
+        return sim.state.q.clone()
 
     first = three_frames()
     sim.load_state_dict(saved)
@@ -236,7 +237,7 @@ def test_standing_gradient_matches_finite_differences(mantis, standing):
     differences take a larger step, still far from any contact switch."""
     start, gait = standing
     touching = []
-    walk_positions(mantis, gait[None], 1.0, start, lambda be: touching.append(bool(be.touching.all())))
+    walk_positions(mantis, gait[None], 1.0, start, lambda state: touching.append(bool(state.touching.all())))
     assert all(touching)                                       # the premise: no switch
     [row] = jacobian_against_differences(lambda g: walk_positions(mantis, g, 1.0, start), gait, [1e-5])
     assert row["fd_norm"] > 0.1 and row["relative_error"] < 1e-4

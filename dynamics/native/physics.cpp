@@ -1,0 +1,465 @@
+// The native backend: whole control frames of B robots on Pinocchio's C++ API.
+//
+// The same physics as dynamics/torch_backend.py, law by law (contact.py and servo.py describe
+// the laws): per substep Pinocchio's kinematics, mass matrix (crba), bias (nonLinearEffects)
+// and foot Jacobians; penalty contact, servos and joint stops with their springs and damping
+// taken implicitly; torque limits, friction cones and the unilateral normal force as active
+// sets, each solve by Pinocchio's tree-sparse Cholesky of M + h J^T G J + h D; semi-implicit
+// Euler. One call steps every robot through a frame; robots are split over threads.
+#include <pinocchio/algorithm/aba.hpp>
+#include <pinocchio/algorithm/cholesky.hpp>
+#include <pinocchio/algorithm/crba.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/joint-configuration.hpp>
+#include <pinocchio/algorithm/rnea.hpp>
+#include <pinocchio/multibody/data.hpp>
+#include <pinocchio/multibody/model.hpp>
+#include <pinocchio/serialization/model.hpp>
+
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/vector.h>
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <memory>
+#include <mutex>
+#include <stdexcept>
+#include <string>
+#include <thread>
+#include <vector>
+
+namespace nb = nanobind;
+namespace pin = pinocchio;
+using Eigen::Index;
+using Vec = Eigen::VectorXd;
+using Mat = Eigen::MatrixXd;
+using Vec3 = Eigen::Vector3d;
+
+template <typename T> using Array = nb::ndarray<T, nb::numpy, nb::c_contig, nb::device::cpu>;
+
+struct Contact {
+  double stiffness, damping, tangential_stiffness, tangential_damping, friction;
+};
+struct Servo {
+  double position_gain, velocity_gain, max_velocity, stop_stiffness, stop_damping;
+};
+
+// Per-robot state of one call, as views into the caller's arrays.
+struct RobotState {
+  double *q, *v, *anchor, *base_force, *last_force;
+  bool *touching;
+  const double *target;
+};
+
+// Scratch space of one thread.
+struct Workspace {
+  pin::Data data;
+  Vec rhs0, rhs, a, v_next, tau, servo_gain, qd;
+  Mat lhs0, lhs, jac;  // jac: (3F, nv) stacked linear foot Jacobians
+  Mat frame_jac;       // (6, nv)
+  std::vector<Mat> foot_jac, tangential, normal;  // per foot, on its own dofs only (cols_)
+  explicit Workspace(const pin::Model &model) : data(model) {}
+};
+
+class NativeModel {
+ public:
+  NativeModel(const std::string &serialized, std::vector<Index> foot_frames, std::vector<double> foot_radius,
+              std::vector<Index> q_index, std::vector<Index> v_index, std::vector<double> lower,
+              std::vector<double> upper, std::vector<double> effort, std::vector<double> contact,
+              std::vector<double> servo, int passes, int reengage, int refine, double suspect_speed)
+      : feet_(std::move(foot_frames)), radius_(std::move(foot_radius)), q_index_(std::move(q_index)),
+        v_index_(std::move(v_index)), lower_(std::move(lower)), upper_(std::move(upper)),
+        effort_(std::move(effort)), passes_(passes), reengage_(reengage), refine_(refine),
+        suspect_speed_(suspect_speed) {
+    model_.loadFromString(serialized);
+    const Index nj = static_cast<Index>(q_index_.size());
+    if (contact.size() != 5 || servo.size() != 5) throw std::invalid_argument("contact and servo take 5 numbers each");
+    if (radius_.size() != feet_.size()) throw std::invalid_argument("one radius per foot frame");
+    if (static_cast<Index>(v_index_.size()) != nj || static_cast<Index>(lower_.size()) != nj ||
+        static_cast<Index>(upper_.size()) != nj || static_cast<Index>(effort_.size()) != nj)
+      throw std::invalid_argument("joint arrays differ in length");
+    if (passes_ < 1 || refine_ < 1) throw std::invalid_argument("passes and refine must be >= 1");
+    for (Index f : feet_) {
+      if (f < 0 || f >= static_cast<Index>(model_.nframes)) throw std::invalid_argument("foot frame out of range");
+      // A foot's Jacobian is non-zero only on the dofs of the joints that support it (the base
+      // and its leg): J^T G J is added on those alone, which keeps M's tree sparsity.
+      std::vector<Index> cols;
+      for (auto joint : model_.supports[model_.frames[f].parentJoint])
+        if (joint > 0)  // joint 0 is the universe, with no dofs of the robot
+          for (int k = 0; k < model_.joints[joint].nv(); ++k) cols.push_back(model_.joints[joint].idx_v() + k);
+      cols_.push_back(cols);
+    }
+    for (Index i = 0; i < nj; ++i)
+      if (q_index_[i] < 7 || q_index_[i] >= model_.nq || v_index_[i] < 6 || v_index_[i] >= model_.nv)
+        throw std::invalid_argument("joint index out of range");
+    contact_ = {contact[0], contact[1], contact[2], contact[3], contact[4]};
+    servo_ = {servo[0], servo[1], servo[2], servo[3], servo[4]};
+  }
+
+  int nq() const { return model_.nq; }
+  int nv() const { return model_.nv; }
+  int n_feet() const { return static_cast<int>(feet_.size()); }
+  int n_joints() const { return static_cast<int>(q_index_.size()); }
+
+  // One control frame for every robot, in place. min_normal (B,) gets each robot's smallest
+  // end-of-substep normal force over the frame's substeps; refined (B,) whether it was redone.
+  void step(Array<double> q, Array<double> v, Array<double> anchor, Array<bool> touching,
+            Array<double> base_force, Array<double> last_force, Array<double> targets, int substeps,
+            double h, int threads, Array<double> min_normal, Array<bool> refined) {
+    const size_t B = q.shape(0), F = feet_.size(), nj = q_index_.size();
+    check(q, {B, size_t(model_.nq)}, "q");
+    check(v, {B, size_t(model_.nv)}, "v");
+    check(anchor, {B, F, 2}, "anchor");
+    check(touching, {B, F}, "touching");
+    check(base_force, {B, 3}, "base_force");
+    check(last_force, {B, F, 3}, "last_force");
+    check(targets, {B, nj}, "targets");
+    check(min_normal, {B}, "min_normal");
+    check(refined, {B}, "refined");
+    if (substeps < 1 || !(h > 0) || !std::isfinite(h)) throw std::invalid_argument("substeps >= 1 and h > 0 needed");
+    for (size_t i = 0; i < B * nj; ++i)
+      if (!std::isfinite(targets.data()[i])) throw std::invalid_argument("targets contain NaN or infinite values");
+    const int T = std::max(1, std::min<int>(threads, static_cast<int>(B)));
+    auto run = [&](size_t begin, size_t end) {
+      auto ws = acquire();
+      for (size_t b = begin; b < end; ++b) {
+        RobotState s{q.data() + b * model_.nq, v.data() + b * model_.nv, anchor.data() + b * F * 2,
+                     base_force.data() + b * 3, last_force.data() + b * F * 3, touching.data() + b * F,
+                     targets.data() + b * nj};
+        frame(*ws, s, substeps, h, min_normal.data()[b], refined.data()[b]);
+      }
+      release(std::move(ws));
+    };
+    nb::gil_scoped_release unlocked;
+    if (T == 1) {
+      run(0, B);
+      return;
+    }
+    std::vector<std::thread> pool;
+    for (int t = 0; t < T; ++t) pool.emplace_back(run, B * t / T, B * (t + 1) / T);
+    for (auto &thread : pool) thread.join();
+  }
+
+  // Foot sphere centres (B, F, 3) for q (B, nq).
+  void foot_positions(Array<double> q, Array<double> out) {
+    const size_t B = q.shape(0), F = feet_.size();
+    check(q, {B, size_t(model_.nq)}, "q");
+    check(out, {B, F, 3}, "out");
+    auto ws = acquire();
+    for (size_t b = 0; b < B; ++b) {
+      pin::framesForwardKinematics(model_, ws->data, Eigen::Map<const Vec>(q.data() + b * model_.nq, model_.nq));
+      for (size_t i = 0; i < F; ++i)
+        Eigen::Map<Vec3>(out.data() + (b * F + i) * 3) = ws->data.oMf[feet_[i]].translation();
+    }
+    release(std::move(ws));
+  }
+
+  // Free dynamics by Pinocchio's ABA, tau over all dofs: out (B, nv).
+  void accelerations(Array<double> q, Array<double> v, Array<double> tau, Array<double> out) {
+    const size_t B = q.shape(0), nq = model_.nq, nv = model_.nv;
+    check(q, {B, nq}, "q");
+    check(v, {B, nv}, "v");
+    check(tau, {B, nv}, "tau");
+    check(out, {B, nv}, "out");
+    auto ws = acquire();
+    for (size_t b = 0; b < B; ++b)
+      Eigen::Map<Vec>(out.data() + b * nv, nv) =
+          pin::aba(model_, ws->data, Eigen::Map<const Vec>(q.data() + b * nq, nq),
+                   Eigen::Map<const Vec>(v.data() + b * nv, nv), Eigen::Map<const Vec>(tau.data() + b * nv, nv));
+    release(std::move(ws));
+  }
+
+ private:
+  template <typename T>
+  static void check(const Array<T> &a, std::vector<size_t> shape, const char *name) {
+    bool ok = a.ndim() == shape.size();
+    for (size_t i = 0; ok && i < shape.size(); ++i) ok = a.shape(i) == shape[i];
+    if (!ok) throw std::invalid_argument(std::string(name) + " has the wrong shape");
+  }
+
+  std::unique_ptr<Workspace> acquire() {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      if (!spare_.empty()) {
+        auto ws = std::move(spare_.back());
+        spare_.pop_back();
+        return ws;
+      }
+    }
+    auto ws = std::make_unique<Workspace>(model_);
+    const Index nv = model_.nv, F = static_cast<Index>(feet_.size());
+    ws->jac.setZero(3 * F, nv);
+    ws->frame_jac.setZero(6, nv);
+    for (Index i = 0; i < F; ++i) {
+      const Index n = static_cast<Index>(cols_[i].size());
+      ws->foot_jac.emplace_back(3, n);
+      ws->tangential.emplace_back(n, n);
+      ws->normal.emplace_back(n, n);
+    }
+    return ws;
+  }
+  void release(std::unique_ptr<Workspace> ws) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    spare_.push_back(std::move(ws));
+  }
+
+  bool sane(const RobotState &s) const {
+    for (Index i = 0; i < model_.nq; ++i)
+      if (!std::isfinite(s.q[i])) return false;
+    for (Index i = 0; i < model_.nv; ++i)
+      if (!(std::abs(s.v[i]) < suspect_speed_)) return false;
+    return true;
+  }
+
+  // A frame; a robot whose state runs away within it (faster than suspect_speed) redoes it
+  // from its start with substeps refine times finer. A state that still runs away is left
+  // as it is for the Python side to raise.
+  void frame(Workspace &ws, RobotState &s, int substeps, double h, double &min_normal, bool &refined) const {
+    const size_t F = feet_.size();
+    std::vector<double> start(s.q, s.q + model_.nq), start_v(s.v, s.v + model_.nv),
+        start_anchor(s.anchor, s.anchor + 2 * F);
+    std::vector<char> start_touching(s.touching, s.touching + F);
+    min_normal = std::numeric_limits<double>::infinity();
+    for (int k = 0; k < substeps; ++k) substep(ws, s, h, min_normal);
+    refined = false;
+    if (sane(s)) return;
+    std::copy(start.begin(), start.end(), s.q);
+    std::copy(start_v.begin(), start_v.end(), s.v);
+    std::copy(start_anchor.begin(), start_anchor.end(), s.anchor);
+    for (size_t i = 0; i < F; ++i) s.touching[i] = start_touching[i];
+    refined = true;
+    min_normal = std::numeric_limits<double>::infinity();
+    for (int k = 0; k < substeps * refine_; ++k) substep(ws, s, h / refine_, min_normal);
+  }
+
+  // The implicit solve for given contact force/gain and torque-limit set: v_next and the
+  // feet's velocities at the end of the substep.
+  void solve(Workspace &ws, const std::vector<Vec3> &f, const std::vector<Vec3> &g, const std::vector<char> &limited,
+             const std::vector<double> &sign, double h, const Eigen::Map<const Vec> &v,
+             std::vector<Vec3> &vel_next) const {
+    const size_t F = feet_.size();
+    ws.lhs = ws.lhs0;
+    ws.rhs = ws.rhs0;
+    for (size_t i = 0; i < F; ++i) {
+      // g is the full gain (sticking), (0, 0, g_z) (slipping) or zero (released or not pushing)
+      const auto &cols = cols_[i];
+      const Index n = static_cast<Index>(cols.size());
+      const bool stick = g[i].x() != 0.0, push = g[i].z() != 0.0;
+      const Eigen::VectorXd jf = ws.foot_jac[i].transpose() * f[i];
+      for (Index a = 0; a < n; ++a) {
+        ws.rhs[cols[a]] += jf[a];
+        if (!stick && !push) continue;
+        for (Index b = 0; b < n; ++b)
+          ws.lhs(cols[a], cols[b]) += (stick ? ws.tangential[i](a, b) : 0.0) + (push ? ws.normal[i](a, b) : 0.0);
+      }
+    }
+    for (size_t j = 0; j < q_index_.size(); ++j) {
+      const Index d = v_index_[j];
+      if (limited[j]) {
+        ws.rhs[d] += sign[j] * effort_[j];
+      } else {
+        ws.lhs(d, d) += h * ws.servo_gain[j];
+        ws.rhs[d] += ws.tau[j];
+      }
+    }
+    // Pinocchio's tree-sparse LDL^T of the matrix placed in data.M (its upper triangle):
+    // the added terms touch only the base and each foot's own leg, so M's sparsity holds.
+    ws.data.M = ws.lhs;
+    pin::cholesky::decompose(model_, ws.data);
+    ws.a = ws.rhs;
+    pin::cholesky::solve(model_, ws.data, ws.a);
+    ws.v_next = v + h * ws.a;
+    for (size_t i = 0; i < F; ++i) vel_next[i] = ws.jac.middleRows<3>(3 * i) * ws.v_next;
+  }
+
+  void substep(Workspace &ws, RobotState &s, double h, double &min_normal) const {
+    const Index nq = model_.nq, nv = model_.nv;
+    const size_t F = feet_.size(), nj = q_index_.size();
+    const Contact &c = contact_;
+    const Servo &p = servo_;
+    pin::Data &data = ws.data;
+    Eigen::Map<Vec> q(s.q, nq), v(s.v, nv);
+    Eigen::Map<const Vec> vc(s.v, nv);
+
+    pin::nonLinearEffects(model_, data, q, v);
+    pin::crba(model_, data, q);
+    pin::computeJointJacobians(model_, data, q);  // and the joint placements data.oMi
+    data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
+    std::vector<Vec3> pos(F), vel(F), force(F), gain(F), f_eff(F), g_eff(F), vel_next(F), f_next(F), g_next(F);
+    std::vector<double> fn(F);
+    for (size_t i = 0; i < F; ++i) {
+      pin::updateFramePlacement(model_, data, feet_[i]);
+      ws.frame_jac.setZero();
+      pin::getFrameJacobian(model_, data, feet_[i], pin::LOCAL_WORLD_ALIGNED, ws.frame_jac);
+      ws.jac.middleRows<3>(3 * i) = ws.frame_jac.topRows<3>();
+      pos[i] = data.oMf[feet_[i]].translation();
+      vel[i] = ws.jac.middleRows<3>(3 * i) * v;
+      for (size_t k = 0; k < cols_[i].size(); ++k) ws.foot_jac[i].col(k) = ws.jac.block<3, 1>(3 * i, cols_[i][k]);
+    }
+
+    // contact.contact_forces: every pushing foot assumed to stick
+    for (size_t i = 0; i < F; ++i) {
+      const double depth = radius_[i] - pos[i].z(), vz = vel[i].z();
+      const bool touching_now = depth > 0.0;
+      const bool pushing = touching_now && (c.stiffness * depth > c.damping * vz);
+      fn[i] = pushing ? c.stiffness * depth - c.damping * vz : 0.0;
+      const double gz = pushing ? c.damping + h * c.stiffness : 0.0;
+      const double gt = pushing ? c.tangential_damping + h * c.tangential_stiffness : 0.0;
+      if (touching_now && !s.touching[i]) {
+        s.anchor[2 * i] = pos[i].x();
+        s.anchor[2 * i + 1] = pos[i].y();
+      }
+      const double kt = pushing ? -c.tangential_stiffness : 0.0;
+      force[i] = Vec3(kt * (pos[i].x() - s.anchor[2 * i]) - gt * vel[i].x(),
+                      kt * (pos[i].y() - s.anchor[2 * i + 1]) - gt * vel[i].y(),
+                      (pushing ? c.stiffness * depth : 0.0) - gz * vz);
+      gain[i] = Vec3(gt, gt, gz);
+      s.touching[i] = touching_now;
+      if (pushing) {
+        const auto &J = ws.foot_jac[i];
+        ws.tangential[i].noalias() = (h * gt) * J.topRows<2>().transpose() * J.topRows<2>();
+        ws.normal[i].noalias() = (h * gz) * J.row(2).transpose() * J.row(2);
+      }
+    }
+
+    // servo.servo_torques and servo.stop_torques
+    ws.tau.resize(nj);
+    ws.servo_gain.resize(nj);
+    ws.qd.resize(nj);
+    ws.rhs0 = -data.nle;
+    ws.rhs0.head<3>() += data.oMi[1].rotation().transpose() * Eigen::Map<const Vec3>(s.base_force);
+    ws.lhs0 = data.M;
+    for (size_t j = 0; j < nj; ++j) {
+      const double x = q[q_index_[j]], qd = v[v_index_[j]], target = s.target[j];
+      ws.qd[j] = qd;
+      const double command = p.position_gain * (target - x);
+      const bool saturated = std::abs(command) > p.max_velocity;
+      ws.servo_gain[j] = saturated ? p.velocity_gain : p.velocity_gain * (1.0 + h * p.position_gain);
+      ws.tau[j] = saturated ? p.velocity_gain * (std::clamp(command, -p.max_velocity, p.max_velocity) - qd)
+                            : p.velocity_gain * p.position_gain * (target - x) - ws.servo_gain[j] * qd;
+      const double beyond = std::min(x - lower_[j], 0.0) + std::max(x - upper_[j], 0.0);
+      const double stop_gain = beyond != 0.0 ? p.stop_damping + h * p.stop_stiffness : 0.0;
+      ws.rhs0[v_index_[j]] += -p.stop_stiffness * beyond - stop_gain * qd;
+      ws.lhs0(v_index_[j], v_index_[j]) += h * stop_gain;
+    }
+
+    // Active sets: torque limits (servo.limit_torques), friction cones (contact.limit_friction)
+    // and the unilateral normal force (contact.release_pulling), at most passes_ solves.
+    std::vector<char> limited(nj, 0), slipping(F, 0), released(F, 0), new_limited(nj), new_slipping(F),
+        new_released(F);
+    std::vector<double> sign(nj, 0.0), new_sign(nj);
+    std::vector<Eigen::Vector2d> direction(F, Eigen::Vector2d::Zero());
+    f_eff = force;
+    g_eff = gain;
+    for (int pass = 0; pass < passes_; ++pass) {
+      solve(ws, f_eff, g_eff, limited, sign, h, vc, vel_next);
+      bool same = true;
+      for (size_t j = 0; j < nj; ++j) {
+        const double predicted = ws.tau[j] - ws.servo_gain[j] * (ws.v_next[v_index_[j]] - ws.qd[j]);
+        const bool keep = limited[j] && sign[j] * predicted > effort_[j];
+        const bool fresh = !limited[j] && std::abs(predicted) > effort_[j];
+        new_limited[j] = keep || fresh;
+        new_sign[j] = fresh ? (predicted > 0 ? 1.0 : (predicted < 0 ? -1.0 : 0.0)) : (keep ? sign[j] : 0.0);
+        same &= new_limited[j] == limited[j];
+      }
+      for (size_t i = 0; i < F; ++i) {
+        const Eigen::Vector2d predicted =
+            force[i].head<2>() - gain[i].head<2>().cwiseProduct(vel_next[i].head<2>() - vel[i].head<2>());
+        const double size = std::sqrt(predicted.x() * predicted.x() + predicted.y() * predicted.y());
+        const bool fresh = !slipping[i] && size > c.friction * fn[i];
+        if (fresh) direction[i] = predicted / std::max(size, 1e-300);
+        new_slipping[i] = slipping[i] || fresh;
+        // after reengage_ passes a released foot stays released, so the set settles
+        new_released[i] = force[i].z() - gain[i].z() * (vel_next[i].z() - vel[i].z()) < 0.0 ||
+                          (pass >= reengage_ && released[i]);
+        same &= new_slipping[i] == slipping[i] && new_released[i] == released[i];
+      }
+      // Settled, or at the bound: keep the sets and forces of this last solve.
+      if (same || pass == passes_ - 1) break;
+      // Contact first: while the released set moves, the torque limits wait (updating both at
+      // once can cycle between a held joint on a released foot and a free one on a pushing foot).
+      if (new_released == released) {
+        limited = new_limited;
+        sign = new_sign;
+      }
+      slipping = new_slipping;
+      released = new_released;
+      for (size_t i = 0; i < F; ++i) {
+        f_eff[i] = force[i];
+        g_eff[i] = gain[i];
+        if (slipping[i]) {
+          f_eff[i].head<2>() = (c.friction * fn[i]) * direction[i];
+          g_eff[i].head<2>().setZero();
+        }
+        if (released[i]) f_eff[i].setZero(), g_eff[i].setZero();
+      }
+    }
+    // At the bound the last solve may still pull on a foot: release such feet and solve again
+    // with the other sets as they were. Release only grows here, so this ends within F solves.
+    for (;;) {
+      bool pulling = false;
+      for (size_t i = 0; i < F; ++i)
+        if (f_eff[i].z() - g_eff[i].z() * (vel_next[i].z() - vel[i].z()) < 0.0) {
+          f_eff[i].setZero();
+          g_eff[i].setZero();
+          pulling = true;
+        }
+      if (!pulling) break;
+      solve(ws, f_eff, g_eff, limited, sign, h, vc, vel_next);
+    }
+
+    // contact.end_forces, then semi-implicit Euler
+    for (size_t i = 0; i < F; ++i) {
+      const Vec3 actual = f_eff[i] - g_eff[i].cwiseProduct(vel_next[i] - vel[i]);
+      Eigen::Map<Vec3>(s.last_force + 3 * i) = actual;
+      min_normal = std::min(min_normal, actual.z());
+      if (slipping[i]) {
+        s.anchor[2 * i] = pos[i].x() + actual.x() / c.tangential_stiffness;
+        s.anchor[2 * i + 1] = pos[i].y() + actual.y() / c.tangential_stiffness;
+      }
+    }
+    v = ws.v_next;
+    const Vec step = h * ws.v_next;
+    pin::integrate(model_, Vec(q), step, q);
+  }
+
+  pin::Model model_;
+  std::vector<Index> feet_;
+  std::vector<double> radius_;
+  std::vector<Index> q_index_, v_index_;
+  std::vector<std::vector<Index>> cols_;  // per foot: the dofs its Jacobian touches
+  std::vector<double> lower_, upper_, effort_;
+  Contact contact_{};
+  Servo servo_{};
+  int passes_, reengage_, refine_;
+  double suspect_speed_;
+  mutable std::mutex mutex_;
+  std::vector<std::unique_ptr<Workspace>> spare_;
+};
+
+NB_MODULE(_native, m) {
+  m.doc() = "Whole control frames of B legged robots on Pinocchio's C++ API (dynamics.native_backend).";
+  m.attr("pinocchio_version") = PINOCCHIO_VERSION;
+  nb::class_<NativeModel>(m, "NativeModel")
+      .def(nb::init<const std::string &, std::vector<Index>, std::vector<double>, std::vector<Index>,
+                    std::vector<Index>, std::vector<double>, std::vector<double>, std::vector<double>,
+                    std::vector<double>, std::vector<double>, int, int, int, double>(),
+           nb::arg("serialized"), nb::arg("foot_frames"), nb::arg("foot_radius"), nb::arg("q_index"),
+           nb::arg("v_index"), nb::arg("lower"), nb::arg("upper"), nb::arg("effort"), nb::arg("contact"),
+           nb::arg("servo"), nb::arg("passes"), nb::arg("reengage"), nb::arg("refine"),
+           nb::arg("suspect_speed"))
+      .def_prop_ro("nq", &NativeModel::nq)
+      .def_prop_ro("nv", &NativeModel::nv)
+      .def_prop_ro("n_feet", &NativeModel::n_feet)
+      .def_prop_ro("n_joints", &NativeModel::n_joints)
+      .def("step", &NativeModel::step, nb::arg("q"), nb::arg("v"), nb::arg("anchor"), nb::arg("touching"),
+           nb::arg("base_force"), nb::arg("last_force"), nb::arg("targets"), nb::arg("substeps"), nb::arg("h"),
+           nb::arg("threads"), nb::arg("min_normal"), nb::arg("refined"))
+      .def("foot_positions", &NativeModel::foot_positions, nb::arg("q"), nb::arg("out"))
+      .def("accelerations", &NativeModel::accelerations, nb::arg("q"), nb::arg("v"), nb::arg("tau"),
+           nb::arg("out"));
+}

@@ -1,0 +1,77 @@
+"""The native backend: whole control frames of B robots in C++ on Pinocchio (dynamics/native/
+physics.cpp, built by pip through scikit-build-core), one call per frame, robots split over
+`threads` threads with the GIL released. The physics is that of the torch twin, law by law."""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from . import state as contract
+from .contact import ContactParams
+from .robot import Robot
+from .servo import ServoParams
+from .state import State
+
+try:
+    from . import _native
+except ImportError as err:  # pragma: no cover - an install without the compiled extension
+    raise ImportError("the native backend is not built: reinstall the package with "
+                      "`pip install -e .` (it needs a C++ compiler and CMake), or use "
+                      f"backend='torch' ({err})") from None
+if _native.pinocchio_version != pin.__version__:
+    raise ImportError(f"dynamics._native was compiled against Pinocchio {_native.pinocchio_version} but "
+                      f"Pinocchio {pin.__version__} is installed: reinstall the package (`pip install -e .`)")
+
+
+class NativeBackend:
+    """Immutable: the compiled model of the robot and the laws' parameters."""
+
+    takes_tensors = False      # targets go in as float64 arrays (the Simulator checks them)
+
+    def __init__(self, robot: Robot, batch: int, contact: ContactParams, servo: ServoParams,
+                 substep: float, device=None, dtype=None, threads: int = 1):
+        if not isinstance(threads, (int, np.integer)) or threads < 1:
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        self.robot, self.batch, self.h, self.threads = robot, batch, substep, int(threads)
+        self._model = _native.NativeModel(
+            robot.model.saveToString(), [int(f) for f in robot.foot_frames],
+            [float(r) for r in robot.foot_radius], [int(i) for i in robot.q_index],
+            [int(i) for i in robot.v_index], [float(x) for x in robot.lower], [float(x) for x in robot.upper],
+            [float(x) for x in robot.effort],
+            [contact.stiffness, contact.damping, contact.tangential_stiffness, contact.tangential_damping,
+             contact.friction],
+            [servo.position_gain, servo.velocity_gain, servo.max_velocity, servo.stop_stiffness,
+             servo.stop_damping],
+            contract.ACTIVE_SET_PASSES, contract.REENGAGE_PASSES, contract.REFINE, contract.SUSPECT_SPEED)
+
+    def initial_state(self, arrays: dict, time: float = 0.0, refined=None) -> State:
+        """A State of this backend's arrays (copies) from arrays of any kind."""
+        out = {k: np.array(np.asarray(arrays[k]), dtype=bool if k == "touching" else np.float64, order="C")
+               for k in contract.KEYS}
+        refined = np.zeros(self.batch, np.int64) if refined is None else np.array(refined, np.int64)
+        return State(**out, time=float(time), refined=refined, min_normal=np.full(self.batch, np.nan))
+
+    def with_base_force(self, state: State, force: np.ndarray) -> State:
+        return state.replace(base_force=np.array(force, dtype=np.float64, order="C"))
+
+    def step(self, state: State, targets, substeps: int) -> State:
+        """One control frame: `substeps` substeps with the targets (B, n_joints) held."""
+        copy = {k: np.array(getattr(state, k), order="C") for k in contract.KEYS}
+        min_normal, refined = np.empty(self.batch), np.zeros(self.batch, dtype=bool)
+        self._model.step(copy["q"], copy["v"], copy["anchor"], copy["touching"], copy["base_force"],
+                         copy["last_force"], np.array(targets, dtype=np.float64, order="C"), int(substeps),
+                         self.h, self.threads, min_normal, refined)
+        return State(**copy, time=state.time + substeps * self.h, refined=state.refined + refined,
+                     min_normal=min_normal)
+
+    def foot_positions(self, state: State) -> np.ndarray:
+        out = np.empty((self.batch, len(self.robot.foot_frames), 3))
+        self._model.foot_positions(np.ascontiguousarray(state.q, dtype=np.float64), out)
+        return out
+
+    def accelerations(self, q, v, tau) -> np.ndarray:
+        """Free dynamics (no contact, no servo): Pinocchio's ABA for each robot; tau over all dofs."""
+        q, v, tau = (np.array(x, dtype=np.float64, order="C", ndmin=2) for x in (q, v, tau))
+        out = np.empty_like(v)
+        self._model.accelerations(q, v, tau, out)
+        return out

@@ -1,0 +1,44 @@
+"""The backend contract, the Pinocchio way: a backend is an immutable model of B robots (robot,
+contact, servo, substep) with `step(state, targets, substeps) -> State`; the `Simulator` owns
+the `State` and replaces it after each frame. Arrays are numpy for the native backend and
+tensors for the torch backend; nothing outside a backend writes into them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+# The last-resort guard against a runaway frame, alike in every backend: a robot whose frame
+# ends with a speed above SUSPECT_SPEED (five times the motors' top speed) or a non-finite state
+# redoes that frame from its start with substeps REFINE times finer; the frames redone are
+# counted in State.refined and logged by the trial loop.
+REFINE = 4
+SUSPECT_SPEED = 50.0   # m/s or rad/s
+
+# Active-set solves per substep (the first with no bound active); then at most one release
+# solve per foot, so at most ACTIVE_SET_PASSES + F solves. On the tripod at 16 ms four passes
+# were too few (releasing still-pulling feet at the bound cost 16 % of the distance); eight
+# settle it. Re-engaging released feet only in the first two passes stopped the release set
+# from cycling: over 100 random-genome evaluations of the Mantis no frame was redone (with four
+# re-engaging passes 18 evaluations had one, with eight 27).
+ACTIVE_SET_PASSES = 8
+REENGAGE_PASSES = 2    # passes in which a released foot may take part again; then release only grows
+
+KEYS = ("q", "v", "anchor", "touching", "base_force", "last_force")
+
+
+@dataclass(frozen=True)
+class State:
+    q: object            # (B, nq) positions [xyz, quaternion xyzw, joints]
+    v: object            # (B, nv) velocities [linear, angular (base frame), joints]
+    anchor: object       # (B, F, 2) tangential contact anchors on the ground
+    touching: object     # (B, F) bool: the foot sphere was below the ground last substep
+    base_force: object   # (B, 3) world-frame force held on the base origin
+    last_force: object   # (B, F, 3) ground force on each foot at the end of the last substep
+    time: float = 0.0
+    refined: np.ndarray | None = None     # (B,) frames redone with finer substeps so far
+    min_normal: object = None             # (B,) smallest foot normal force over the last frame's substeps
+
+    def replace(self, **changes) -> "State":
+        return replace(self, **changes)

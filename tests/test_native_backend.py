@@ -1,0 +1,159 @@
+"""The native backend (C++ on Pinocchio) held against the torch twin in float64, and the
+unilateral contact: the ground never pulls, at any substep, on the trial loop's own gaits."""
+import numpy as np
+import pytest
+import torch
+
+import dynamics
+from dynamics.native_backend import NativeBackend
+from dynamics.state import KEYS
+from dynamics.torch_backend import TorchBackend
+from evolution.controller import GaitController
+from evolution.presets import get_preset
+from evolution.ssga import SSGA
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def backends(robot, batch, substep=0.016):
+    args = (robot, batch, dynamics.ContactParams(), dynamics.ServoParams(), substep)
+    return NativeBackend(*args), TorchBackend(*args)
+
+
+def mixed_states(robot, n, seed=0):
+    """n states from the standing pose with feet pressed in, sliding and lifting, joints past
+    their stops and targets that saturate the servos (and some that do not)."""
+    rng = np.random.default_rng(seed)
+    q0 = dynamics.Simulator(robot).standing_configuration()
+    nv, nf = robot.model.nv, len(robot.foot_frames)
+    q = np.tile(q0, (n, 1))
+    q[:, 2] += rng.uniform(-0.004, 0.002, n)                 # some feet in, some just above
+    q[:, robot.q_index] += rng.normal(size=(n, robot.n_joints)) * 0.05
+    at_stop = rng.random((n, robot.n_joints)) < 0.15            # pressed 10 mrad past a stop
+    q[:, robot.q_index] = np.where(at_stop, np.where(rng.random(at_stop.shape) < 0.5, robot.lower - 0.01,
+                                                     robot.upper + 0.01), q[:, robot.q_index])
+    v = rng.normal(size=(n, nv)) * 0.3                          # feet slide, press and lift
+    v[:, 2] += rng.uniform(-0.3, 0.3, n)
+    targets = q[:, robot.q_index] + rng.normal(size=(n, robot.n_joints)) * np.where(
+        rng.random((n, robot.n_joints)) < 0.5, 2.0, 0.3)        # |Kp e| > max velocity for about half
+    anchor = np.zeros((n, nf, 2))
+    touching = rng.random((n, nf)) < 0.5                        # half the feet were down last substep
+    arrays = {"q": q, "v": v, "anchor": anchor, "touching": touching,
+              "base_force": rng.normal(size=(n, 3)) * 200, "last_force": np.zeros((n, nf, 3))}
+    return arrays, targets
+
+
+def relative(a, b):
+    a, b = np.asarray(a, float).reshape(len(a), -1), np.asarray(b, float).reshape(len(b), -1)
+    return np.linalg.norm(a - b, axis=1) / np.maximum(np.linalg.norm(b, axis=1), 1e-300)
+
+
+def test_one_substep_matches_torch(mantis):
+    """One substep from 200 mixed states: every state array within 1e-12 relative."""
+    arrays, targets = mixed_states(mantis, 200)
+    native, twin = backends(mantis, 200)
+    ours = native.step(native.initial_state(arrays), targets, 1)
+    theirs = twin.step(twin.initial_state(arrays), torch.as_tensor(targets), 1)
+    forces = np.asarray(ours.last_force)
+    # the premise: the states cover pushing, slipping, lifting and released feet
+    assert (forces[..., 2] > 0).any() and (forces[..., 2] == 0).any()
+    assert (np.linalg.norm(forces[..., :2], axis=-1) > 0).any()
+    for key in ("q", "v", "anchor", "last_force"):
+        assert relative(getattr(ours, key), getattr(theirs, key).numpy()).max() < 1e-12, key
+    assert np.array_equal(ours.touching, theirs.touching.numpy())
+    assert np.allclose(ours.min_normal, theirs.min_normal.numpy(), rtol=1e-12, atol=1e-9)
+
+
+def random_gaits(robot, n, seed=1):
+    """Pattern-generator parameters (n, n_joints, 3) around the tripod: phases moved by
+    N(0, 0.3) rad, amplitudes scaled by U(0.7, 1.3), offsets kept. (Moving the offsets too makes
+    these 3,750 N m motors throw the robot into the air, where it tumbles: chaotic, and a
+    float64 rounding difference then grows to metres, as it would between any two builds.)"""
+    rng = np.random.default_rng(seed)
+    gaits = np.repeat(dynamics.tripod_gait(robot)[None], n, 0)
+    gaits[..., 0] += rng.normal(0.0, 0.3, gaits.shape[:2])
+    gaits[..., 1] *= rng.uniform(0.7, 1.3, gaits.shape[:2])
+    return torch.as_tensor(gaits)
+
+
+def test_random_gait_trajectories_match_torch(mantis):
+    """15 s (470 frames) of four random gaits: base positions within 1e-9 m all along."""
+    gaits = random_gaits(mantis, 4)
+    sims = [dynamics.Simulator(mantis, backend=name, batch=len(gaits)) for name in ("native", "torch")]
+    cpg = dynamics.PatternGenerator(mantis)
+    worst = 0.0
+    for _ in range(470):
+        targets = cpg(gaits, sims[0].time, sims[0].joint_positions())
+        for sim in sims:
+            sim.step(targets)
+        worst = max(worst, float((sims[0].base_pose()[:, :3] - sims[1].base_pose()[:, :3]).abs().max()))
+    moved = (sims[0].base_pose()[:, :2] - torch.as_tensor(sims[0].standing_configuration()[:2])).norm(dim=1)
+    assert moved.max() > 1.0                                   # the gaits walk
+    assert sims[0].refined_frames.tolist() == sims[1].refined_frames.tolist() == [0] * len(gaits)
+    assert worst < 1e-9
+
+
+def test_ground_never_pulls_over_100_random_genome_evaluations(mantis):
+    """The trial loop's controller with 100 random genomes (100 GAs' first individuals), one
+    15 s evaluation each: the normal force at the end of every substep is >= 0 (the native
+    backend records each frame's minimum over its substeps) and no frame is redone."""
+    preset = get_preset("reference")
+    controller = GaitController(mantis, "scope-6x9", preset, 100)
+    genomes = SSGA(controller.policy.genome_size, 100, seeds=range(100), batch=100).ask()   # first individuals
+    sim = dynamics.Simulator(mantis, batch=100)
+    lowest = np.inf
+    for frame in range(preset.evaluation_frames):
+        sim.step(controller.control(sim, frame, genomes))
+        lowest = min(lowest, float(sim.state.min_normal.min()))
+    assert np.isfinite(lowest) and lowest >= 0.0
+    assert sim.refined_frames.tolist() == [0] * 100
+
+
+def test_runaway_guard_is_the_frame_at_finer_substeps(mantis, monkeypatch):
+    """Alike in both backends: a frame ending faster than SUSPECT_SPEED is redone from its start
+    at h / REFINE, and that equals stepping the frame at h / REFINE directly."""
+    from dynamics import state as contract
+    arrays, targets = mixed_states(mantis, 2)
+    arrays["q"][0, 2] += 1.0                                    # robot 0 in the air, flung; robot 1 not
+    arrays["v"][0, :3] = 3 * contract.SUSPECT_SPEED
+    coarse = backends(mantis, 2, 0.032)
+    monkeypatch.setattr(contract, "SUSPECT_SPEED", float("inf"))
+    fine = backends(mantis, 2, 0.032 / contract.REFINE)
+    for guarded, direct in zip(coarse, fine):
+        convert = (lambda x: x) if isinstance(guarded, NativeBackend) else torch.as_tensor
+        out = guarded.step(guarded.initial_state(arrays), convert(targets), 1)
+        alone = direct.step(direct.initial_state(arrays), convert(targets), contract.REFINE)
+        assert out.refined.tolist() == [1, 0]
+        assert np.array_equal(np.asarray(out.q[0]), np.asarray(alone.q[0]))
+
+
+def test_bad_input_is_a_python_error(mantis):
+    native = NativeBackend(mantis, 2, dynamics.ContactParams(), dynamics.ServoParams(), 0.016)
+    arrays, targets = mixed_states(mantis, 2)
+    state = native.initial_state(arrays)
+    bad = targets.copy()
+    bad[1, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        native.step(state, bad, 2)
+    with pytest.raises(ValueError, match="targets"):
+        native.step(state, targets[:, :5], 2)
+    with pytest.raises(ValueError, match="q"):
+        native.step(state.replace(q=np.zeros((2, 3))), targets, 2)
+    sim = dynamics.Simulator(mantis, batch=2)
+    with pytest.raises(ValueError, match=r"targets contain NaN or infinite values \(robots \[1\]\)"):
+        sim.step(bad)
+
+
+def test_threads_give_the_same_frames(mantis):
+    arrays, targets = mixed_states(mantis, 7)
+    args = (mantis, 7, dynamics.ContactParams(), dynamics.ServoParams(), 0.016)
+    one, two = NativeBackend(*args, threads=1), NativeBackend(*args, threads=2)
+    a, b = one.step(one.initial_state(arrays), targets, 2), two.step(two.initial_state(arrays), targets, 2)
+    for key in KEYS:
+        assert np.array_equal(getattr(a, key), getattr(b, key)), key
