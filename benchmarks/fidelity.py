@@ -32,6 +32,7 @@ from scipy import stats
 
 from benchmarks import reference
 from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged, Simulator
+from evolution.files import DirectoryBusy
 
 # The authors' world (Webots R2025a, ODE): basic time step 32 ms (WorldInfo default), ERP 0.62
 # and CFM 1e-5 (WorldInfo), one ContactProperties with coulombFriction 12 and softCFM 1e-5;
@@ -355,7 +356,7 @@ def main(argv=None) -> int:
                 if robot == args.before_robot:
                     sample.label = "before: " + sample.label
                 ours.append((arm, robot, variant, sample))
-    except (ValueError, OSError) as err:
+    except (ValueError, OSError, DirectoryBusy) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
     text = report(command, authors, ours, variants, robots)
