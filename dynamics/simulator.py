@@ -108,8 +108,14 @@ class Simulator:
             raise ValueError(f"{what} contain NaN or infinite values (robots {rows})")
         return np.ascontiguousarray(array, dtype=float)
 
-    def step(self, targets) -> None:
-        """Advance one control frame with the joint position targets held (B, n_joints)."""
+    def step(self, targets, check: bool = True) -> None:
+        """Advance one control frame with the joint position targets held (B, n_joints).
+
+        check=False: a trusted caller (the trial loop) hands finite float64 targets of the
+        right shape and calls check() itself once per evaluation; nothing is checked here."""
+        if not check and not self.physics.takes_tensors:
+            self.state = self.physics.step(self.state, targets, self.substeps)
+            return
         if self.physics.takes_tensors and isinstance(targets, torch.Tensor):
             # Stays on the device and differentiable, with no check: call check() now and then
             # to catch a diverged state.

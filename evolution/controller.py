@@ -5,6 +5,9 @@ whole sub-episode; every frame the pattern generator turns it into joint targets
 """
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import torch
 
 from dynamics import PatternGenerator, Robot
@@ -18,54 +21,83 @@ HISTORY_LENGTH = 50  # SPEC section 2
 
 class GaitController:
     def __init__(self, robot: Robot, arm: str, preset: Preset, batch: int,
-                 sensor_noise: float = 0.0, noise_seeds=None):
+                 sensor_noise: float = 0.0, noise_seeds=None, device=None):
         self.robot, self.preset, self.batch = robot, preset, batch
         self.policy = build_policy(arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
                                    preset.vec_order)
         self.cpg = PatternGenerator(robot, preset.frequency)
-        self.history = PoseHistory(batch, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH)
+        self.history = PoseHistory(batch, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH, device=device)
         self.sensor_noise = float(sensor_noise)
         seeds = noise_seeds if noise_seeds is not None else range(batch)
         self.noise_rngs = [torch.Generator().manual_seed(int(s)) for s in seeds]
-        self.gait = torch.zeros(batch, robot.n_joints, 3, dtype=torch.float64)
+        self.gait = torch.zeros(batch, robot.n_joints, 3, dtype=torch.float64, device=device)
         self.targets = None
+        self._split = None   # the gait as numpy (phase, amplitude, offset), for _cpg_numpy
+        self._omega = 2.0 * math.pi * self.cpg.frequency
+        self._lower, self._upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
 
-    def read(self, sim) -> torch.Tensor:
-        """Joint readings, with the sensor noise of the study (one stream per trial)."""
-        positions = sim.joint_positions()
+    def read(self, sim):
+        """Joint readings, with the sensor noise of the study (one stream per trial): a float64
+        numpy array on a backend with numpy state (native), else a tensor on the sim's device."""
+        state_q = sim.state.q
+        on_numpy = isinstance(state_q, np.ndarray)
+        positions = state_q[:, self.robot.q_index] if on_numpy else sim.joint_positions()
         if self.sensor_noise > 0:
             noise = torch.stack([torch.randn(self.robot.n_joints, generator=g, dtype=torch.float64)
                                  for g in self.noise_rngs])
-            positions = positions + self.sensor_noise * noise.to(positions)
+            positions = (positions + self.sensor_noise * noise.numpy() if on_numpy else
+                         positions + self.sensor_noise * noise.to(positions))
         return positions
 
-    def control(self, sim, frame: int, genomes: torch.Tensor) -> torch.Tensor:
-        """Targets (B, n_joints) for control frame number `frame` (counted since the start)."""
+    def control(self, sim, frame: int, genomes: torch.Tensor):
+        """Targets (B, n_joints) for control frame number `frame` (counted since the start):
+        numpy float64 on a numpy-state backend, else a tensor on the sim's device."""
         measured = self.read(sim)
+        on_numpy = isinstance(measured, np.ndarray)
+        if on_numpy and isinstance(self.targets, torch.Tensor):   # as restored from a checkpoint
+            self.targets = self.targets.numpy().copy()
         if self.targets is None:
-            self.targets = measured.clone()  # before any command the motors hold their pose
+            self.targets = measured.copy() if on_numpy else measured.clone()  # motors hold their pose
         start = frame % self.preset.subepisode_frames == 0
         if start or self.preset.push_every_frame:
-            self.history.push(measured, sim.time)
+            self.history.push(torch.from_numpy(measured) if on_numpy else measured, sim.time)
         if start:
             self.gait = self.policy(self.history.matrix(), genomes.to(self.history.dtype))
+            self._split = None
             if self.preset.hold_first_frame:
                 return self.targets
-        # Unchecked (no host sync per frame): genomes come from the GA and the simulator
-        # checks its state once per evaluation.
-        self.targets = self.cpg(self.gait, sim.time, measured, check=False)
+        if on_numpy:
+            self.targets = self._cpg_numpy(sim.time, measured)
+        else:   # unchecked (no host sync per frame): genomes come from the GA, the sim checks per evaluation
+            self.targets = self.cpg(self.gait, sim.time, measured, check=False)
         return self.targets
+
+    def _cpg_numpy(self, time: float, measured: np.ndarray) -> np.ndarray:
+        """The pattern generator (dynamics.cpg, the same formula) in a few numpy ops: at batch 1
+        torch's per-op overhead would cost more than the arithmetic."""
+        if self._split is None:   # per gait (once per sub-episode): phase, amplitude, offset
+            gait = self.gait.detach().cpu().double().numpy()
+            self._split = tuple(np.ascontiguousarray(gait[..., k]) for k in range(3))
+        phase, amplitude, offset = self._split
+        target = np.sin(self._omega * time + phase)
+        target *= amplitude
+        target += offset
+        rate = self.cpg.rate_limit
+        np.clip(target, measured - rate, measured + rate, out=target)
+        return np.clip(target, self._lower, self._upper, out=target)
 
     def state_dict(self) -> dict:
         state = {f"history.{k}": v for k, v in self.history.state_dict().items()}
         state["gait"] = self.gait.clone()
-        state["targets"] = self.targets.clone() if self.targets is not None else torch.empty(0)
+        state["targets"] = (torch.as_tensor(self.targets).clone() if self.targets is not None
+                            else torch.empty(0, dtype=torch.float64))
         state["noise_rng"] = torch.stack([g.get_state() for g in self.noise_rngs])
         return state
 
     def load_state_dict(self, state: dict) -> None:
         self.history.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("history.")})
         self.gait = state["gait"].clone()
-        self.targets = state["targets"].clone() if state["targets"].numel() else None
+        self.targets = state["targets"].to(self.history.device).clone() if state["targets"].numel() else None
+        self._split = None
         for g, s in zip(self.noise_rngs, state["noise_rng"]):
             g.set_state(s.clone())

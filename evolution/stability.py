@@ -48,3 +48,22 @@ def inside_support(point_xy: np.ndarray, feet_xy: np.ndarray, down: np.ndarray,
     side = np.sign(area2)[:, :, None] * _cross(edges, offsets) / np.where(lengths > 0, lengths, 1.0)
     within = (side >= -tolerance).all(axis=2)
     return (usable & within).any(axis=1)
+
+
+def inside_support_torch(point_xy, feet_xy, down, tolerance: float = 1e-9):
+    """inside_support on torch tensors, on their device (no host sync): the same test, op by op."""
+    import torch
+
+    triples = torch.as_tensor(_triples(feet_xy.shape[-2]), device=feet_xy.device)
+    if triples.numel() == 0:
+        return torch.zeros(point_xy.shape[0], dtype=torch.bool, device=point_xy.device)
+    corners = feet_xy[:, triples]
+    edges = torch.roll(corners, -1, dims=2) - corners
+    lengths = torch.linalg.vector_norm(edges, dim=-1)
+    area2 = _cross(edges[:, :, 0], -edges[:, :, 2])
+    solid = area2.abs() > _FLAT * lengths[:, :, 0] * lengths[:, :, 2]
+    usable = down[:, triples].all(dim=2) & solid
+    offsets = point_xy[:, None, None, :] - corners
+    side = torch.sign(area2)[:, :, None] * _cross(edges, offsets) / torch.where(lengths > 0, lengths, 1.0)
+    within = (side >= -tolerance).all(dim=2)
+    return (usable & within).any(dim=1)

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from dynamics import MANTIS_URDF, ContactParams, SimulationDiverged, Simulator, load_robot
+from dynamics.simulator import RUNAWAY_SPEED
 from dynamics.robot import parse_feet, parse_joint_limits
 from scope.arms import build_policy, default_arm
 
@@ -40,7 +41,7 @@ from .files import (DirectoryBusy, DirectoryLock, append_text, check_output_dir,
 from .presets import PRESETS, get_preset
 from .recording import EvaluationRecorder
 from .ssga import SSGA
-from .stability import inside_support
+from .stability import inside_support, inside_support_torch
 
 LOG_HEADER = "Generation,Individual,DistanceDifference,StabilityRatio,Fitness\n"
 FITNESS_MODES = ("distance", "distance_x_stability")
@@ -311,23 +312,47 @@ def _join(states: list[dict]) -> dict:
 
 
 class _Batch:
-    """B trials in lockstep, from a fresh start or from their checkpoints."""
+    """B trials in lockstep, from a fresh start or from their checkpoints.
 
-    def __init__(self, configs: Sequence[TrialConfig], dirs: Sequence[Path], resume: bool, record: bool = False):
+    The frame loop does no per-robot Python: the controller, one batched SSGA and the
+    support-polygon inputs (recorded per frame, tested once per evaluation over all its
+    frames) work on the whole batch. On the native backend the loop's arrays are numpy; on
+    the torch backend they are tensors on its device, and each evaluation ends with one host
+    synchronisation (its distances, ratios and divergence flags together).
+    """
+
+    def __init__(self, configs: Sequence[TrialConfig], dirs: Sequence[Path], resume: bool, record: bool = False,
+                 device=None):
         self.configs, self.dirs = list(configs), [Path(d) for d in dirs]
         self.recorder = EvaluationRecorder(self.dirs, self.configs) if record else None
         cfg = _shared(self.configs)
         self.preset = get_preset(cfg.preset)
         self.robot = cfg.load_robot()
         B = len(self.configs)
+        torch_device = device if cfg.backend == "torch" else None
         self.sim = Simulator(self.robot, backend=cfg.backend, batch=B, substep=cfg.substep,
-                             contact=ContactParams(friction=cfg.friction))
+                             contact=ContactParams(friction=cfg.friction), device=torch_device)
+        self.on_numpy = isinstance(self.sim.state.q, np.ndarray)
+        self.device = torch.device("cpu") if self.on_numpy else self.sim.device
         seeds = [c.streams() for c in self.configs]
         self.controller = GaitController(self.robot, cfg.arm, self.preset, B, cfg.sensor_noise,
-                                         [s[1] for s in seeds])
+                                         [s[1] for s in seeds], device=self.device)
         size = self.controller.policy.genome_size
-        self.gas = [SSGA(size, cfg.population, cfg.tournament, cfg.mutation_rate, cfg.mutation_scale,
-                         seeds=[s[0]]) for s in seeds]
+        self.ga = SSGA(size, cfg.population, cfg.tournament, cfg.mutation_rate, cfg.mutation_scale,
+                       seeds=[s[0] for s in seeds], batch=B, device=self.device)
+        # The support test's inputs, frame by frame over the evaluation window; the stability
+        # ratio uses the feet only (the first n_feet contact points).
+        E, F = self.preset.evaluation_frames, len(self.robot.foot_frames)
+        self.n_feet = F
+        if self.on_numpy:
+            self._base = np.zeros((E, B, 2))
+            self._feet = np.zeros((E, B, F, 2))
+            self._down = np.zeros((E, B, F), dtype=bool)
+        else:
+            z = dict(device=self.device, dtype=self.sim.dtype)
+            self._base, self._feet = torch.zeros(E, B, 2, **z), torch.zeros(E, B, F, 2, **z)
+            self._down = torch.zeros(E, B, F, dtype=torch.bool, device=self.device)
+        self._k = 0   # frames recorded in the current window
         self.total = cfg.population + 2 * cfg.generations
         self.cfg = cfg
         self._just_loaded = resume and all((d / "checkpoint.pt").exists() for d in self.dirs)
@@ -341,9 +366,7 @@ class _Batch:
         B = len(self.configs)
         self.frame, self.done, self.wall, self.cpu = 0, 0, 0.0, 0.0
         self.log_tail = [LOG_HEADER.encode()] * B
-        self.active = torch.zeros(B, self.controller.policy.genome_size, dtype=torch.float64)
-        self.window_start = np.zeros((B, 2))
-        self.stable = np.zeros(B)
+        self.active = torch.zeros(B, self.controller.policy.genome_size, dtype=torch.float64, device=self.device)
         self.best_distance = np.full(B, -np.inf)
         for c, d in zip(self.configs, self.dirs):
             d.mkdir(parents=True, exist_ok=True)
@@ -355,7 +378,10 @@ class _Batch:
                                              "genome_size": self.controller.policy.genome_size})
 
     def _save(self):
-        sim, ctrl = self.sim.state_dict(), self.controller.state_dict()
+        """One checkpoint per trial, in the format of a trial run alone (batch 1)."""
+        sim, ctrl, ga = self.sim.state_dict(), self.controller.state_dict(), self.ga.state_dict()
+        best_genome, best_fitness = self.ga.best_genome.cpu(), self.ga.best_fitness.cpu()
+        ga["batch"] = 1
         for b, d in enumerate(self.dirs):
             fsync_file(d / "log.csv")  # on disk before the checkpoint that counts its bytes
             state = {"frame": torch.tensor(self.frame), "done": torch.tensor(self.done),
@@ -363,15 +389,16 @@ class _Batch:
                      "cpu": torch.tensor(self.cpu + time.process_time() - self.cpu_started),
                      "log_bytes": torch.tensor((d / "log.csv").stat().st_size),
                      "log_tail": torch.tensor(list(self.log_tail[b]), dtype=torch.uint8),
-                     "active": self.active[b:b + 1].clone(),
-                     "window_start": torch.as_tensor(self.window_start[b:b + 1]),
-                     "stable": torch.as_tensor(self.stable[b:b + 1]),
+                     "active": self.active[b:b + 1].cpu().clone(),
+                     "window_start": torch.zeros(1, 2, dtype=torch.float64),   # a window starts here
+                     "stable": torch.zeros(1, dtype=torch.float64),
                      "best_distance": torch.as_tensor(self.best_distance[b:b + 1])}
             state.update({f"sim.{k}": v for k, v in _slice(sim, b).items()})
             state.update({f"controller.{k}": v for k, v in _slice(ctrl, b).items()})
-            state.update({f"ga.{k}": _tensor(v) for k, v in self.gas[b].state_dict().items()})
+            state.update({f"ga.{k}": _tensor(v[b:b + 1].clone() if isinstance(v, torch.Tensor) else v)
+                          for k, v in ga.items()})
             write_torch(d / "checkpoint.pt", state)
-            self._write_best(b)
+            self._write_best(b, best_genome, best_fitness)
 
     def _load(self):
         states = [read_checkpoint(c, d) for c, d in zip(self.configs, self.dirs)]
@@ -390,56 +417,85 @@ class _Batch:
 
     def _restore(self, states: list):
         joined = _join(states)
-        self.active = joined["active"]
-        self.window_start, self.stable = joined["window_start"].numpy(), joined["stable"].numpy()
+        self.active = joined["active"].to(self.device)
         self.best_distance = joined["best_distance"].numpy()
         self.sim.load_state_dict({k[4:]: v for k, v in joined.items() if k.startswith("sim.")})
         self.controller.load_state_dict({k[11:]: v for k, v in joined.items() if k.startswith("controller.")})
-        for ga, s, d in zip(self.gas, states, self.dirs):
-            ga.load_state_dict({k[3:]: (v.item() if v.ndim == 0 else v)
-                                for k, v in s.items() if k.startswith("ga.")})
+        ga = {k[3:]: (v.item() if v.ndim == 0 else v) for k, v in joined.items() if k.startswith("ga.")}
+        ga["batch"] = len(states)
+        for key in ("generation", "individual", "awaiting"):
+            if len({int(s[f"ga.{key}"]) for s in states}) != 1:
+                raise ValueError(f"the trials' GAs are at different {key}s")
+        self.ga.load_state_dict(ga)
+        for s, d in zip(states, self.dirs):
             with open(d / "log.csv", "r+b") as log:   # drop rows written after the checkpoint
                 log.truncate(int(s["log_bytes"]))   # (read_checkpoint checked it only shrinks)
 
-    def _write_best(self, b: int):
-        ga = self.gas[b]
-        write_npz(self.dirs[b] / "best.npz", genome=ga.best_genome[0].numpy(),
-                  fitness=np.float64(ga.best_fitness[0]), best_distance=self.best_distance[b],
-                  generation=np.int64(ga.generation), config=np.array(json.dumps(self.configs[b].to_dict())))
+    def _write_best(self, b: int, best_genome: torch.Tensor, best_fitness: torch.Tensor):
+        write_npz(self.dirs[b] / "best.npz", genome=best_genome[b].numpy(),
+                  fitness=np.float64(best_fitness[b]), best_distance=self.best_distance[b],
+                  generation=np.int64(self.ga.generation), config=np.array(json.dumps(self.configs[b].to_dict())))
 
     # --- the run -------------------------------------------------------------------------
-    def _base_xy(self) -> np.ndarray:
-        return self.sim.base_pose()[:, :2].detach().cpu().double().numpy().copy()
+    def _base_xy(self):
+        """(B, 2) base position: a numpy copy, or a tensor on the device."""
+        q = self.sim.state.q
+        return q[:, :2].copy() if self.on_numpy else q[:, :2].clone()
+
+    def _record_support(self):
+        """The support test's inputs of this frame, read from the physics state."""
+        state, k = self.sim.state, self._k
+        self._base[k] = state.q[:, :2]
+        self._feet[k] = self.sim.physics.foot_positions(state)[:, :self.n_feet, :2]
+        self._down[k] = state.last_force[:, :self.n_feet, 2] > 0
+        self._k = k + 1
+
+    def _stable_frames(self):
+        """(B,) frames of this window with the base above the support polygon: one vectorised
+        test over all its frames and robots."""
+        k, B, F = self._k, len(self.configs), self.n_feet
+        if self.on_numpy:
+            inside = inside_support(self._base[:k].reshape(-1, 2), self._feet[:k].reshape(-1, F, 2),
+                                    self._down[:k].reshape(-1, F))
+            return inside.reshape(k, B).sum(axis=0).astype(np.float64)
+        inside = inside_support_torch(self._base[:k].reshape(-1, 2).double(), self._feet[:k].reshape(-1, F, 2).double(),
+                                      self._down[:k].reshape(-1, F))
+        return inside.reshape(k, B).sum(dim=0).double()
+
+    def _evaluation_figures(self):
+        """(distance, ratio, fitness) as float64 numpy (B,): one host sync on the torch backend."""
+        stable = self._stable_frames()
+        ratio = stable / self.preset.evaluation_frames
+        if self.on_numpy:
+            self.sim.check()
+            distance = np.linalg.norm(self._base_xy() - self.window_start, axis=1)
+        else:   # the divergence test on the device, fetched with the figures
+            q, v = self.sim.state.q, self.sim.state.v
+            bad = ~torch.isfinite(q).all(dim=1) | ~torch.isfinite(v).all(dim=1) | (v.abs() >= RUNAWAY_SPEED).any(dim=1)
+            distance = torch.linalg.vector_norm((self._base_xy() - self.window_start).double(), dim=1)
+            packed = torch.stack([distance, ratio, bad.double()]).cpu().numpy()
+            if packed[2].any():
+                self.sim.check()   # raises, naming the robots and the cause
+            distance, ratio = packed[0], packed[1]
+        fitness = distance * ratio if self.cfg.fitness == "distance_x_stability" else distance
+        return distance, ratio, fitness
 
     def _finish_evaluation(self, progress):
-        self.sim.check()   # the torch backend steps without host syncs: check once per evaluation
-        distance = np.linalg.norm(self._base_xy() - self.window_start, axis=1)
-        ratio = self.stable / self.preset.evaluation_frames
-        fitness = distance * ratio if self.cfg.fitness == "distance_x_stability" else distance
+        distance, ratio, fitness = self._evaluation_figures()
+        generation, slots = self.ga.generation, (self.ga.slot + 1).tolist()   # the authors' 1-based slot
         if self.recorder:   # before the tell: generation and slot of the evaluated individual
             self.recorder.finish(distance > self.best_distance, distance, self.pending.detach().cpu().numpy(),
-                                 {"generation": [ga.generation for ga in self.gas],
-                                  "individual": [self._slot(ga) for ga in self.gas]})
-        for b, (ga, d) in enumerate(zip(self.gas, self.dirs)):
-            generation, slot = ga.generation, self._slot(ga)
-            ga.tell(torch.tensor([fitness[b]], dtype=torch.float64))
-            row = f"{generation},{slot},{float(distance[b])!r},{float(ratio[b])!r},{float(fitness[b])!r}\n"
+                                 {"generation": [generation] * len(slots), "individual": slots})
+        self.ga.tell(torch.from_numpy(fitness))
+        for b, (d, slot, dist, rat, fit) in enumerate(zip(self.dirs, slots, distance.tolist(), ratio.tolist(),
+                                                          fitness.tolist())):
+            row = f"{generation},{slot},{dist!r},{rat!r},{fit!r}\n"
             append_text(d / "log.csv", row)
             self.log_tail[b] = row.encode()
         self.best_distance = np.maximum(self.best_distance, distance)
         self.done += 1
         if progress:
-            progress(len(self.gas))
-
-    @staticmethod
-    def _slot(ga: SSGA) -> int:
-        """The authors' Individual column: the 1-based population slot evaluated."""
-        return int(ga.slot[0]) + 1
-
-    def _count_stability(self):
-        forces = self.sim.contact_forces().detach().cpu().double().numpy()
-        feet = self.sim.foot_positions().detach().cpu().double().numpy()
-        self.stable += inside_support(self._base_xy(), feet[:, :, :2], forces[:, :, 2] > 0)
+            progress(len(self.dirs))
 
     def run(self, progress=None) -> list[dict]:
         self.started, self.cpu_started = time.perf_counter(), time.process_time()
@@ -455,29 +511,31 @@ class _Batch:
                     if gen_done >= 0 and gen_done % (2 * every) == 0:
                         self._save()
                 self._just_loaded = False
-                self.pending = torch.cat([ga.ask() for ga in self.gas])
+                self.pending = self.ga.ask()
                 self.window_start = self._base_xy()
-                self.stable[:] = 0
+                self._k = 0
                 if self.recorder:
                     self.recorder.start(self.sim)
             if self.frame % S == 0:
                 self.active = self.pending   # the controller takes a new individual at a sub-episode start
-            self.sim.step(self.controller.control(self.sim, self.frame, self.active))
+            self.sim.step(self.controller.control(self.sim, self.frame, self.active), check=False)
             self.frame += 1
-            self._count_stability()
+            self._record_support()
             if self.recorder:
                 self.recorder.add(self.sim)
         self.wall += time.perf_counter() - self.started
         self.cpu += time.process_time() - self.cpu_started
-        return [self._result(b) for b in range(len(self.gas))]
+        best_genome, best_fitness = self.ga.best_genome.cpu(), self.ga.best_fitness.cpu()
+        return [self._result(b, best_genome, best_fitness) for b in range(len(self.dirs))]
 
-    def _result(self, b: int) -> dict:
-        self._write_best(b)
-        ga, d = self.gas[b], self.dirs[b]
-        result = {"final_best": float(self.best_distance[b]), "best_fitness": float(ga.best_fitness[0]),
+    def _result(self, b: int, best_genome: torch.Tensor, best_fitness: torch.Tensor) -> dict:
+        self._write_best(b, best_genome, best_fitness)
+        d = self.dirs[b]
+        result = {"final_best": float(self.best_distance[b]), "best_fitness": float(best_fitness[b]),
                   "evaluations": self.done, "generations": self.cfg.generations,
-                  "wall_seconds": self.wall, "seconds_per_evaluation": self.wall / max(self.done, 1) / len(self.gas),
-                  "cpu_seconds_per_evaluation": self.cpu / max(self.done, 1) / len(self.gas),
+                  "wall_seconds": self.wall, "seconds_per_evaluation": self.wall / max(self.done, 1) / len(self.dirs),
+                  "cpu_seconds_per_evaluation": self.cpu / max(self.done, 1) / len(self.dirs),
+                  "batch": len(self.dirs),
                   "robot_sha256": robot_hash(self.configs[b].robot),
                   "refined_frames": int(self.sim.refined_frames[b]),
                   "arm": self.cfg.arm, "trial": self.configs[b].trial, "seed": self.configs[b].seed,
@@ -488,13 +546,14 @@ class _Batch:
 
 
 def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume: bool = True,
-               progress: Callable[[int], None] | None = None, record: bool = False) -> list[dict]:
+               progress: Callable[[int], None] | None = None, record: bool = False, device=None) -> list[dict]:
     """Run compatible trials in lockstep; finished ones (result.json present) are not rerun.
 
     Each directory is locked for the run (DirectoryBusy if another process holds it) and
     cleared of temporary files a killed writer left; what a resume would reuse is checked
     first (TrialError). record: keep each trial's best evaluation frame by frame
-    (evolution.recording).
+    (evolution.recording). device: the torch backend's device (e.g. "cuda"); the native
+    backend runs on the CPU.
     """
     if len(configs) != len(out_dirs) or not configs:
         raise ValueError(f"need one output directory per trial, got {len(configs)} configs, {len(out_dirs)} dirs")
@@ -512,11 +571,23 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
         for i in todo:
             if resume and (dirs[i] / "manifest.json").exists():
                 _check_same_trial(dirs[i], _read_json(dirs[i] / "manifest.json", "manifest.json"), configs[i])
-        if todo:
-            batch = _Batch([configs[i] for i in todo], [dirs[i] for i in todo], resume, record)
-            for i, r in zip(todo, batch.run(progress)):
+        # Trials that resume together must be at the same frame: a batch killed while it wrote
+        # its checkpoints can leave some a checkpoint behind. Each group runs as one batch.
+        groups = {}
+        for i in todo:
+            groups.setdefault(_resume_frame(configs[i], dirs[i]) if resume else 0, []).append(i)
+        for group in groups.values():
+            batch = _Batch([configs[i] for i in group], [dirs[i] for i in group], resume, record, device)
+            for i, r in zip(group, batch.run(progress)):
                 results[i] = r
     return results
+
+
+def _resume_frame(config: TrialConfig, d: Path) -> int:
+    """The frame an unfinished trial resumes from: its checkpoint's, else 0."""
+    if not (d / "checkpoint.pt").exists():
+        return 0
+    return int(read_checkpoint(config, d)["frame"])
 
 
 def run_trial(config: TrialConfig, out_dir: Path, resume: bool = True,

@@ -12,10 +12,8 @@ from benchmarks.reference import read_log
 from evolution.trial import TrialConfig, run_trial, run_trials
 
 ROOT = Path(__file__).resolve().parents[1]
-# 8 ms substeps: at 16 ms the pinocchio backend gains energy on some random genomes and can
-# diverge (trials 2 and 3 with the Webots mass properties; see docs/fidelity.md), which is not
-# what these tests are about.
-TINY = dict(population=6, generations=3, checkpoint_every=1, substep=0.008)
+# The default 16 ms substeps (the native backend is stable there; the retired numpy one was not).
+TINY = dict(population=6, generations=3, checkpoint_every=1)
 
 
 def _log(d: Path) -> bytes:
@@ -42,9 +40,34 @@ def test_log_format_and_seeds(alone, tmp_path):
     assert _log(alone[1]) != _log(alone[0])       # another trial index: another stream
 
 
-def test_batch_of_four_matches_alone(alone, tmp_path):
-    dirs = [tmp_path / f"b{k}" for k in range(4)]
-    run_trials([TrialConfig(trial=k, **TINY) for k in range(4)], dirs)
+def test_batch_of_eight_matches_alone(alone, tmp_path):
+    dirs = [tmp_path / f"b{k}" for k in range(8)]
+    results = run_trials([TrialConfig(trial=k, **TINY) for k in range(8)], dirs)
+    assert _log(dirs[0]) == _log(alone[0]) and _log(dirs[1]) == _log(alone[1])
+    assert (dirs[0] / "best.npz").read_bytes() == (alone[0] / "best.npz").read_bytes()
+    assert len({_log(d) for d in dirs}) == 8 and {r["batch"] for r in results} == {8}
+
+
+def test_batch_resumes_trials_checkpointed_at_different_frames(alone, tmp_path):
+    # A batch killed while writing its checkpoints leaves trials a checkpoint apart: they
+    # resume in groups by frame and end as if run alone.
+    class Stop(Exception):
+        pass
+
+    def stop_at(n):
+        calls = []
+
+        def progress(_):
+            calls.append(1)
+            if len(calls) == n:
+                raise Stop
+        return progress
+
+    dirs = [tmp_path / f"b{k}" for k in range(2)]
+    for k, stop in ((0, 9), (1, 11)):   # checkpoints after 8 and after 10 evaluations
+        with pytest.raises(Stop):
+            run_trial(TrialConfig(trial=k, **TINY), dirs[k], progress=stop_at(stop))
+    run_trials([TrialConfig(trial=k, **TINY) for k in range(2)], dirs)
     assert _log(dirs[0]) == _log(alone[0]) and _log(dirs[1]) == _log(alone[1])
 
 
@@ -54,9 +77,11 @@ def test_progress_and_finished_trials_are_not_rerun(alone):
     assert calls == [] and result["evaluations"] == 6 + 2 * 3   # finished: read back, not rerun
 
 
-def test_killed_trial_resumes_to_identical_logs(alone, tmp_path):
+def test_killed_trial_resumes_to_identical_logs(tmp_path):
+    whole = tmp_path / "whole"
+    run_trial(TrialConfig(**{**TINY, "generations": 40}), whole)
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "evolution.trial", "--population", "6", "--generations", "3", "--substep", "0.008",
+    cmd = [sys.executable, "-m", "evolution.trial", "--population", "6", "--generations", "40",
            "--checkpoint-every", "1", "--out", str(out)]
     proc = subprocess.Popen(cmd, cwd=ROOT)
     deadline = time.time() + 60
@@ -67,7 +92,7 @@ def test_killed_trial_resumes_to_identical_logs(alone, tmp_path):
     proc.wait()
     assert not (out / "result.json").exists(), "the trial finished before it could be killed"
     subprocess.run(cmd + ["--resume"], cwd=ROOT, check=True, capture_output=True)
-    assert _log(out) == _log(alone[0])
+    assert _log(out) == _log(whole)
 
 
 def test_evolution_improves_on_the_initial_population(tmp_path):
