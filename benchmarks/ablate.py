@@ -127,7 +127,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="study seed")
     p.add_argument("--sensor-noise", help="std (rad) of noise on joint readings; a comma list is a grid axis")
     p.add_argument("--trial-preset", choices=("reference", "paper"), help="protocol of SPEC section 8")
-    p.add_argument("--backend", choices=("pinocchio", "torch"))
+    p.add_argument("--backend", choices=("native", "pinocchio", "torch"),
+                   help="physics backend (default native; pinocchio is its former name)")
+    p.add_argument("--device", help="the torch backend's device: cpu or cuda (default cpu)")
+    p.add_argument("--batch", type=int, help="trials per lockstep batch in each worker (default: the "
+                   "least modelled wall time, benchmarks.execute.default_batch)")
     p.add_argument("--robot", type=Path, help="URDF of a legged robot (the preset's arms adapt to its legs)")
     p.add_argument("--feet", help="comma-separated foot links of --robot, when they cannot be told apart")
     p.add_argument("--joint-limits", help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
@@ -194,6 +198,24 @@ def _check_trials(tasks: list, ray: str | None) -> None:
             raise StudyError(str(e)) from None
 
 
+def _check_device(device: str | None, tasks: list) -> None:
+    """--device: only for the torch backend, and a device torch can use (StudyError otherwise)."""
+    if device is None:
+        return
+    if any(t.config.backend != "torch" for t in tasks):
+        raise StudyError(f"--device {device}: only the torch backend takes a device (add --backend torch)")
+    import torch
+
+    try:
+        kind = torch.device(device).type
+    except (RuntimeError, ValueError):
+        raise StudyError(f"--device {device!r}: not a torch device (cpu, cuda, cuda:N)") from None
+    if kind == "cuda" and not torch.cuda.is_available():
+        raise StudyError(f"--device {device}: no CUDA device is available here")
+    if kind not in ("cpu", "cuda"):
+        raise StudyError(f"--device {device!r}: use cpu or cuda")
+
+
 def _fail(error) -> int:
     """A study that cannot run: one line on stderr, exit status 2."""
     print(f"python -m benchmarks.ablate: error: {' '.join(str(error).split())}", file=sys.stderr)
@@ -206,6 +228,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.workers is not None and args.workers < 1:
         parser.error(f"--workers must be at least 1, got {args.workers}")
+    if args.batch is not None and args.batch < 1:
+        parser.error(f"--batch must be at least 1, got {args.batch}")
     started = time.time()
     try:
         study = load_study(args.preset, args.config, _overrides(args, parser))
@@ -216,6 +240,7 @@ def main(argv=None) -> int:
             raise StudyError(f"--out: {e}") from None
         _check_same_study(out, study)
         tasks = study.tasks(out)
+        _check_device(args.device, tasks)
         if args.check:
             _check_trials(tasks, args.ray)
     except StudyError as e:
@@ -238,7 +263,7 @@ def main(argv=None) -> int:
 
 
 def _run(study, tasks, out, args, argv, started, parser) -> int:
-    from benchmarks.execute import ExecutionError, execute
+    from benchmarks.execute import ExecutionError, execute, study_batch
 
     remove_temporaries(out)
     _check_same_study(out, study)  # again, now that no other run can write it
@@ -260,16 +285,20 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
         write_table()
 
     skipped = sum((t.out / "result.json").exists() for t in tasks)
+    batch = args.batch or study_batch(tasks, args.workers or os.cpu_count() or 1)
+    batch_how = "--batch" if args.batch else "the least modelled wall time (benchmarks.execute.default_batch)"
     ran = time.time()
     try:
-        results = execute(tasks, args.workers, args.ray, on_result, on_scanned=on_scanned)
+        results = execute(tasks, args.workers, args.ray, on_result, on_scanned=on_scanned,
+                          batch=batch, device=args.device)
     except KeyboardInterrupt:
         print(f"interrupted; rerun the same command to resume into {out}", file=sys.stderr)
         return 130
     except ExecutionError as e:
         return _fail(e)
     wall = {"started": started, "execution_seconds": time.time() - ran, "skipped": skipped,
-            "load_average": os.getloadavg()}
+            "load_average": os.getloadavg(), "batch": batch, "batch_how": batch_how,
+            "device": args.device or "cpu"}
     table = [r for r in rows if r is not None]
     write_table()
     comparisons = stats_rows(table, study.seed) if table else []
@@ -279,6 +308,8 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
         from benchmarks.report import write_report
 
         where = f"Ray ({args.ray})" if args.ray else f"{args.workers or os.cpu_count()} local worker(s)"
+        where += (f", {tasks[0].config.backend} backend on {args.device or 'cpu'}, lockstep batches of up to "
+                  f"{batch} trials (batch size from {batch_how})")
         command = " ".join(["python -m benchmarks.ablate", *argv])
         write_report(out, study, tasks, table, comparisons, wall | {"command": command, "where": where})
         print(f"report: {out / 'report.md'}")

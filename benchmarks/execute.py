@@ -1,6 +1,7 @@
 """Run a study's trials: a local process pool, or a Ray cluster; resume, progress, summaries.
 
-One trial per task. A trial whose directory holds result.json is finished and is read (and
+Compatible trials (every setting alike but seed and trial index) run B at a time in lockstep
+as one task (evolution.trial.run_trials); a trial's logs do not depend on B. A trial whose directory holds result.json is finished and is read (and
 checked: a damaged one is moved aside and run again), not run; an unfinished one resumes from
 its checkpoint (evolution.trial does both). Pool workers die with this process, so a killed
 study leaves no process behind that could still write. Each trial's
@@ -13,6 +14,7 @@ On a Ray cluster every node must see the output directory, the robot's URDF and 
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import os
 import queue
@@ -24,7 +26,7 @@ from typing import Callable
 
 from tqdm import tqdm
 
-__all__ = ["execute", "check_ray", "ExecutionError"]
+__all__ = ["execute", "check_ray", "ExecutionError", "default_batch", "batches", "study_batch"]
 
 
 class ExecutionError(RuntimeError):
@@ -34,22 +36,38 @@ _POLL = 0.2  # seconds between progress updates
 _progress_queue = None  # in pool workers: where progress messages go
 
 
-def _one_trial(config: dict, out: str, index: int, report: Callable) -> dict:
-    """Run (or resume) one trial; report(index, n) after every n evaluations.
+def _one_batch(configs: list, outs: list, index: int, report: Callable, device=None) -> list:
+    """Run (or resume) a batch of compatible trials in lockstep; report(index, n) after every n
+    evaluations. Returns a result or an exception per trial: a batch that fails (one robot
+    diverging stops its batch) is run again trial by trial from its checkpoints, so that a
+    failed trial does not take its neighbours with it.
 
-    Its result holds cpu_seconds_per_evaluation: the trial process's CPU time per evaluation,
-    a cost that, unlike wall time, other load on the machine leaves alone.
+    Each result holds cpu_seconds_per_evaluation: the process's CPU time per evaluation, a
+    cost that, unlike wall time, other load on the machine leaves alone.
     """
     import torch
 
-    from evolution.trial import TrialConfig, run_trial
+    from evolution.trial import TrialConfig, run_trials
 
-    torch.set_num_threads(1)  # one trial per core: intra-op threads would only contend
+    torch.set_num_threads(1)  # one worker per core: intra-op threads would only contend
 
     def progress(n):
         report(index, n)
 
-    return run_trial(TrialConfig.from_dict(config), Path(out), resume=True, progress=progress)
+    configs = [TrialConfig.from_dict(c) for c in configs]
+    outs = [Path(o) for o in outs]
+    try:
+        return run_trials(configs, outs, resume=True, progress=progress, device=device)
+    except Exception as error:  # noqa: BLE001 - reported per trial, like a failed task
+        if len(configs) == 1:
+            return [error]
+    results = []
+    for config, out in zip(configs, outs):
+        try:
+            results.extend(run_trials([config], [out], resume=True, progress=progress, device=device))
+        except Exception as error:  # noqa: BLE001
+            results.append(error)
+    return results
 
 
 # --- process pool ----------------------------------------------------------------------------
@@ -61,16 +79,16 @@ def _pool_init(messages, parent: int) -> None:
     die_with_parent(parent)
 
 
-def _pool_task(config: dict, out: str, index: int) -> dict:
-    return _one_trial(config, out, index, lambda i, n: _progress_queue.put((i, n)))
+def _pool_task(configs: list, outs: list, index: int, device) -> list:
+    return _one_batch(configs, outs, index, lambda i, n: _progress_queue.put((i, n)), device)
 
 
-def _run_pool(jobs, workers: int, progress, finished) -> None:
+def _run_pool(jobs, workers: int, progress, finished, device=None) -> None:
     ctx = multiprocessing.get_context("spawn")  # no forked copies of torch or pinocchio state
     messages = ctx.Queue()
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_init,
                              initargs=(messages, os.getpid())) as pool:
-        pending = {pool.submit(_pool_task, config, out, i): i for i, config, out in jobs}
+        pending = {pool.submit(_pool_task, configs, outs, i, device): i for i, configs, outs in jobs}
         try:
             while pending:
                 done, _ = wait(pending, timeout=_POLL, return_when=FIRST_COMPLETED)
@@ -108,8 +126,8 @@ class _Counter:
         return out
 
 
-def _ray_task(config: dict, out: str, index: int, counter) -> dict:
-    return _one_trial(config, out, index, lambda i, n: counter.add.remote(i, n))
+def _ray_task(configs: list, outs: list, index: int, counter, device) -> list:
+    return _one_batch(configs, outs, index, lambda i, n: counter.add.remote(i, n), device)
 
 
 def _reachable(address: str) -> None:
@@ -124,7 +142,7 @@ def _reachable(address: str) -> None:
         raise ExecutionError(f"--ray {address}: nothing answers there ({err.strerror or err})") from None
 
 
-def _run_ray(jobs, address: str, progress, finished) -> None:
+def _run_ray(jobs, address: str, progress, finished, device=None) -> None:
     import ray
 
     if not ray.is_initialized():
@@ -139,7 +157,7 @@ def _run_ray(jobs, address: str, progress, finished) -> None:
             raise ExecutionError(f"--ray {address}: cannot connect to a Ray cluster ({err})") from None
     counter = ray.remote(num_cpus=0)(_Counter).remote()
     task = ray.remote(num_cpus=1)(_ray_task)
-    pending = {task.remote(config, out, i, counter): i for i, config, out in jobs}
+    pending = {task.remote(configs, outs, i, counter, device): i for i, configs, outs in jobs}
     try:
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1, timeout=_POLL)
@@ -186,27 +204,72 @@ def _finished(task):
 
 
 # --- the study's trials ----------------------------------------------------------------------
+# Measured seconds per evaluation on one core against the batch size (native backend, the
+# reference preset's scope-6x9 arm; `python -m benchmarks.trial_speed`): the cost model of the
+# default batch size. Between the points the cost is interpolated in log B.
+BATCH_COST = {1: 1 / 28.0, 8: 1 / 45.0, 32: 1 / 49.0}
+
+
+def batch_cost(batch: int) -> float:
+    """Modelled seconds per evaluation per core at a batch size (BATCH_COST)."""
+    import numpy as np
+
+    sizes = sorted(BATCH_COST)
+    return float(np.interp(math.log(batch), [math.log(b) for b in sizes], [BATCH_COST[b] for b in sizes]))
+
+
+def default_batch(groups: list, workers: int, largest: int = 32) -> int:
+    """The batch size with the least modelled wall time for groups of compatible trials,
+    (trials, evaluations per trial) each, on `workers` cores: bigger batches cost less per
+    evaluation, but fewer batches than cores leave cores idle. Ties go to the smaller batch."""
+    def wall(b):
+        jobs = [(min(b, n - k), chain) for n, chain in groups for k in range(0, n, b)]
+        # Longest first onto the least loaded core: a batch of s trials costs s * chain * c(s).
+        load = [0.0] * max(1, workers)
+        for cost in sorted((s * chain * batch_cost(s) for s, chain in jobs), reverse=True):
+            load[load.index(min(load))] += cost
+        return max(load)
+
+    return min(range(1, largest + 1), key=lambda b: (round(wall(b), 12), b))
+
+
+def _compatible(config) -> tuple:
+    """What trials of one batch share: every setting but the seed and the trial index."""
+    return tuple(sorted((k, repr(v)) for k, v in config.to_dict().items() if k not in ("seed", "trial")))
+
+
+def batches(tasks: list, indices: list, batch: int) -> list:
+    """The indices of the tasks, grouped into batches of up to `batch` compatible trials, in
+    the study's order within each group."""
+    groups: dict = {}
+    for i in indices:
+        groups.setdefault(_compatible(tasks[i].config), []).append(i)
+    return [g[k:k + batch] for g in groups.values() for k in range(0, len(g), batch)]
+
+
+def study_batch(tasks: list, workers: int) -> int:
+    """default_batch() for a whole study (finished trials counted too, so that a rerun batches
+    as the first run did)."""
+    groups = [(len(g), tasks[g[0]].evaluations) for g in batches(tasks, list(range(len(tasks))), len(tasks) or 1)]
+    return default_batch(groups, workers) if groups else 1
+
+
 def execute(tasks: list, workers: int | None = None, ray_address: str | None = None,
-            on_result: Callable | None = None, show: bool = True, on_scanned: Callable | None = None) -> list:
+            on_result: Callable | None = None, show: bool = True, on_scanned: Callable | None = None,
+            batch: int | None = None, device: str | None = None) -> list:
     """Run every task (benchmarks.study.Trial); returns a result dict or an exception per task.
 
-    on_result(index, result) is called in this process as each trial finishes (also for the
-    ones found finished); on_scanned() once every finished one has been found, before any
-    trial runs. A failed trial does not stop the others.
+    batch: trials per lockstep batch (default: default_batch() for these trials and cores);
+    device: the torch backend's device. on_result(index, result) is called in this process as
+    each trial finishes (also for the ones found finished); on_scanned() once every finished
+    one has been found, before any trial runs. A failed trial does not stop the others.
     """
     results = [None] * len(tasks)
-    counted = [0] * len(tasks)
     bar = tqdm(total=sum(t.evaluations for t in tasks), unit="eval", desc="evaluations",
                disable=None if show else True, dynamic_ncols=True, smoothing=0.05)  # None: a terminal only
 
-    def progress(i: int, n: int) -> None:
-        counted[i] += n
-        bar.update(n)
-
     def finished(i: int, result) -> None:
         task = tasks[i]
-        bar.update(max(0, task.evaluations - counted[i]))  # evaluations done before a resume
-        counted[i] = task.evaluations
         results[i] = result
         name = f"{task.setting + ' ' if task.setting else ''}{task.config.arm} trial {task.config.trial}"
         if isinstance(result, BaseException):
@@ -217,15 +280,15 @@ def execute(tasks: list, workers: int | None = None, ray_address: str | None = N
         if on_result is not None:
             on_result(i, result)
 
-    jobs = []
+    todo = []
     for i, task in enumerate(tasks):
         found = _finished(task)
         if found is None:
-            jobs.append((i, task.config.to_dict(), str(task.out)))
+            todo.append(i)
         elif isinstance(found, BaseException):
+            bar.update(task.evaluations)
             finished(i, found)
         else:
-            counted[i] = task.evaluations
             bar.update(task.evaluations)
             results[i] = found
             if on_result is not None:
@@ -235,14 +298,34 @@ def execute(tasks: list, workers: int | None = None, ray_address: str | None = N
         bar.write(f"skipped {found} finished trial(s) found in their directories")
     if on_scanned is not None:
         on_scanned()
+    cores = workers or os.cpu_count() or 1
+    batch = batch or study_batch(tasks, cores)
+    groups = batches(tasks, todo, batch)
+    counted = [0] * len(groups)
+
+    def progress(j: int, n: int) -> None:
+        counted[j] += n
+        bar.update(n)
+
+    def batch_finished(j: int, outcome) -> None:
+        members = groups[j]
+        bar.update(max(0, sum(tasks[i].evaluations for i in members) - counted[j]))  # done before a resume
+        counted[j] = sum(tasks[i].evaluations for i in members)
+        outcomes = outcome if isinstance(outcome, list) else [outcome] * len(members)
+        for i, result in zip(members, outcomes):
+            finished(i, result)
+
+    jobs = [(j, [tasks[i].config.to_dict() for i in g], [str(tasks[i].out) for i in g])
+            for j, g in enumerate(groups)]
     started = time.perf_counter()
     try:
         if jobs and ray_address:
-            _run_ray(jobs, ray_address, progress, finished)
+            _run_ray(jobs, ray_address, progress, batch_finished, device)
         elif jobs:
-            _run_pool(jobs, min(workers or os.cpu_count() or 1, len(jobs)), progress, finished)
+            _run_pool(jobs, min(cores, len(jobs)), progress, batch_finished, device)
     finally:
         bar.close()
     if jobs and show:
-        print(f"{len(jobs)} trial(s) ran in {time.perf_counter() - started:.1f} s")
+        print(f"{len(todo)} trial(s) ran in {len(jobs)} batch(es) of up to {batch} in "
+              f"{time.perf_counter() - started:.1f} s")
     return results

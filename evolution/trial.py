@@ -322,7 +322,7 @@ class _Batch:
     """
 
     def __init__(self, configs: Sequence[TrialConfig], dirs: Sequence[Path], resume: bool, record: bool = False,
-                 device=None):
+                 device=None, dtype=None):
         self.configs, self.dirs = list(configs), [Path(d) for d in dirs]
         self.recorder = EvaluationRecorder(self.dirs, self.configs) if record else None
         cfg = _shared(self.configs)
@@ -331,7 +331,8 @@ class _Batch:
         B = len(self.configs)
         torch_device = device if cfg.backend == "torch" else None
         self.sim = Simulator(self.robot, backend=cfg.backend, batch=B, substep=cfg.substep,
-                             contact=ContactParams(friction=cfg.friction), device=torch_device)
+                             contact=ContactParams(friction=cfg.friction), device=torch_device,
+                             dtype=dtype if cfg.backend == "torch" else None)
         self.on_numpy = isinstance(self.sim.state.q, np.ndarray)
         self.device = torch.device("cpu") if self.on_numpy else self.sim.device
         seeds = [c.streams() for c in self.configs]
@@ -546,14 +547,15 @@ class _Batch:
 
 
 def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume: bool = True,
-               progress: Callable[[int], None] | None = None, record: bool = False, device=None) -> list[dict]:
+               progress: Callable[[int], None] | None = None, record: bool = False, device=None,
+               dtype=None) -> list[dict]:
     """Run compatible trials in lockstep; finished ones (result.json present) are not rerun.
 
     Each directory is locked for the run (DirectoryBusy if another process holds it) and
     cleared of temporary files a killed writer left; what a resume would reuse is checked
     first (TrialError). record: keep each trial's best evaluation frame by frame
-    (evolution.recording). device: the torch backend's device (e.g. "cuda"); the native
-    backend runs on the CPU.
+    (evolution.recording). device, dtype: the torch backend's device (e.g. "cuda") and
+    physics dtype (default float64); the native backend runs on the CPU in float64.
     """
     if len(configs) != len(out_dirs) or not configs:
         raise ValueError(f"need one output directory per trial, got {len(configs)} configs, {len(out_dirs)} dirs")
@@ -577,7 +579,7 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
         for i in todo:
             groups.setdefault(_resume_frame(configs[i], dirs[i]) if resume else 0, []).append(i)
         for group in groups.values():
-            batch = _Batch([configs[i] for i in group], [dirs[i] for i in group], resume, record, device)
+            batch = _Batch([configs[i] for i in group], [dirs[i] for i in group], resume, record, device, dtype)
             for i, r in zip(group, batch.run(progress)):
                 results[i] = r
     return results
