@@ -58,9 +58,17 @@ class NativeBackend:
         """One control frame: `substeps` substeps with the targets (B, n_joints) held."""
         copy = {k: np.array(getattr(state, k), order="C") for k in contract.KEYS}
         min_normal, refined = np.empty(self.batch), np.zeros(self.batch, dtype=bool)
+        targets = np.array(targets, dtype=np.float64, order="C")
+        # The Simulator refuses non-finite targets; an unchecked caller (the trial loop, whose
+        # targets come from the state) gets a non-finite state for those robots, which its
+        # check() then reports as diverged.
+        undefined = ~np.isfinite(targets).all(axis=-1) if targets.ndim == 2 else None
+        if undefined is not None and undefined.any():
+            targets[undefined] = 0.0
         self._model.step(copy["q"], copy["v"], copy["anchor"], copy["touching"], copy["base_force"],
-                         copy["last_force"], np.array(targets, dtype=np.float64, order="C"), int(substeps),
-                         self.h, self.threads, min_normal, refined)
+                         copy["last_force"], targets, int(substeps), self.h, self.threads, min_normal, refined)
+        if undefined is not None and undefined.any():
+            copy["q"][undefined] = np.nan
         return State(**copy, time=state.time + substeps * self.h, refined=state.refined + refined,
                      min_normal=min_normal)
 

@@ -139,8 +139,8 @@ def test_bad_input_is_a_python_error(mantis):
     state = native.initial_state(arrays)
     bad = targets.copy()
     bad[1, 3] = np.nan
-    with pytest.raises(ValueError, match="NaN"):
-        native.step(state, bad, 2)
+    out = native.step(state, bad, 2)          # unchecked: that robot's frame is undefined
+    assert np.isnan(out.q[1]).all() and np.isfinite(out.q[0]).all()
     with pytest.raises(ValueError, match="targets"):
         native.step(state, targets[:, :5], 2)
     with pytest.raises(ValueError, match="q"):
@@ -148,6 +148,9 @@ def test_bad_input_is_a_python_error(mantis):
     sim = dynamics.Simulator(mantis, batch=2)
     with pytest.raises(ValueError, match=r"targets contain NaN or infinite values \(robots \[1\]\)"):
         sim.step(bad)
+    sim.step(bad, check=False)
+    with pytest.raises(dynamics.SimulationDiverged, match=r"robot 1: non-finite state"):
+        sim.check()
 
 
 def test_threads_give_the_same_frames(mantis):
