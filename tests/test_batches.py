@@ -1,0 +1,116 @@
+"""Trials in lockstep batches: the torch backend's batch equals its batch-1 runs, a study killed
+in the middle of a batch ends identical, the default batch size, the GPU check at toy sizes."""
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from benchmarks import ablate, gpu_check
+from benchmarks.execute import default_batch
+from dynamics import ContactParams, Simulator
+from evolution.controller import GaitController
+from evolution.presets import get_preset
+from evolution.trial import TrialConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _torch_frames(genomes: torch.Tensor, frames: int) -> torch.Tensor:
+    """q after `frames` frames of the trial loop's controller and the torch backend (float64)."""
+    config = TrialConfig(backend="torch")
+    robot = config.load_robot()
+    sim = Simulator(robot, backend="torch", batch=len(genomes), substep=config.substep,
+                    contact=ContactParams(friction=config.friction))
+    ctrl = GaitController(robot, config.arm, get_preset(config.preset), len(genomes))
+    for k in range(frames):
+        sim.step(ctrl.control(sim, k, genomes), check=False)
+    return sim.state.q
+
+
+def test_torch_batch_of_eight_equals_its_batch_one_runs():
+    torch.set_num_threads(1)
+    genomes = torch.rand(8, 108, dtype=torch.float64, generator=torch.Generator().manual_seed(3)) * 2 - 1
+    frames = 30   # a sub-episode start, its held frame and CPG frames
+    batched = _torch_frames(genomes, frames)
+    for k in (0, 3, 7):
+        alone = _torch_frames(genomes[k:k + 1], frames)
+        # Batched reductions round in another order, and contact events grow that rounding
+        # (float32 against float64: 2e-7 after one frame, 5e-5 after ten, 0.3 rad after 50), so
+        # whole 470-frame evaluations part (measured: up to 12 % after two evaluations) and
+        # the comparison stops after 30 frames, where float64 rounding has grown to ~1e-12.
+        # A robot mixed up with its neighbours would be off by whole radians.
+        torch.testing.assert_close(batched[k:k + 1], alone, rtol=0, atol=1e-9)
+
+
+STUDY = """\
+trials = 3
+arms = ["scope-6x9", "sum"]
+[settings]
+generations = 30
+population = 6
+checkpoint_every = 1
+"""
+
+
+def _study(study: Path, out: Path) -> subprocess.Popen:
+    env = dict(os.environ, OMP_NUM_THREADS="1",
+               PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
+    return subprocess.Popen([sys.executable, "-m", "benchmarks.ablate", "--config", str(study), "--out", str(out),
+                             "--workers", "2", "--batch", "3", "--no-report"], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def _outputs(out: Path) -> dict:
+    with (out / "results.csv").open(newline="") as f:
+        rows = [{k: v for k, v in r.items() if k not in ablate.TIMING_COLUMNS} for r in csv.DictReader(f)]
+    files = {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.glob("trials/*/trial-*/log.csv"))}
+    files |= {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.glob("trials/*/trial-*/best.npz"))}
+    return {"results": rows, "stats": (out / "stats.csv").read_bytes(), "files": files}
+
+
+def test_study_killed_in_the_middle_of_a_batch_reruns_identical(tmp_path):
+    (tmp_path / "study.toml").write_text(STUDY)
+    whole = tmp_path / "whole"
+    proc = _study(tmp_path / "study.toml", whole)
+    assert proc.wait(timeout=300) == 0, proc.stderr.read()[-2000:]
+    killed = tmp_path / "killed"
+    proc = _study(tmp_path / "study.toml", killed)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(killed.glob("trials/*/trial-*/checkpoint.pt"))) < 3:
+        time.sleep(0.05)
+    time.sleep(np.random.default_rng().uniform(0.0, 1.0))   # some moment inside the batches
+    proc.send_signal(signal.SIGKILL)   # the main process alone
+    proc.wait()
+    trials = list(killed.glob("trials/*/trial-*"))
+    assert not all((d / "result.json").exists() for d in trials), "the study finished before it could be killed"
+    time.sleep(1.0)   # the workers die with their parent (evolution.files.die_with_parent)
+    proc = _study(tmp_path / "study.toml", killed)
+    assert proc.wait(timeout=300) == 0, proc.stderr.read()[-2000:]
+    assert _outputs(killed) == _outputs(whole)
+    assert not list(killed.glob("trials/*/trial-*/checkpoint.pt"))
+
+
+def test_default_batch_follows_the_cost_model():
+    # Seven groups of three on two cores: whole groups keep both cores busy at the cheapest cost.
+    assert default_batch([(3, 22)] * 7, 2) == 3
+    # As many cores as trials: one trial per core beats any batch (a batch's wall is its chain x B).
+    assert default_batch([(8, 10)], 8) == 1
+    # Thousands of trials on two cores: the largest batch measured.
+    assert default_batch([(500, 10100)] * 2, 2) == 32
+
+
+def test_gpu_check_runs_on_the_cpu_at_toy_sizes():
+    torch.set_num_threads(1)
+    native = gpu_check._trajectory("native", None, None)
+    assert np.abs(gpu_check._trajectory("torch", "cpu", torch.float64) - native).max() <= gpu_check.FLOAT64_ATOL
+    assert np.abs(gpu_check._trajectory("torch", "cpu", torch.float32) - native).max() <= gpu_check.FLOAT32_ATOL
+    r = gpu_check.throughput("cpu", 2, 2)
+    assert r["batch"] == 2 and r["robot_frames_per_s"] > 0
