@@ -186,6 +186,6 @@ def test_nan_state_is_detected(sim, mantis):
     state = sim.state_dict()
     state["v"][0, 7] = math.nan
     sim.load_state_dict(state)
-    with pytest.raises(SimulationDiverged, match="NaN"):
+    with pytest.raises(SimulationDiverged, match="non-finite state"):
         sim.step(mantis.middle_configuration())
 
