@@ -78,8 +78,12 @@ class Simulator:
         """q with the base level, the given joint angles (default: the robot's stance, see
         robot.stance_source) and the lowest foot sphere just touching the ground."""
         robot = self.robot
+        if joints is not None:
+            joints = np.asarray(joints, dtype=float)
+            if joints.shape != (robot.n_joints,) or not np.all(np.isfinite(joints)):
+                raise ValueError(f"reset joints must be {robot.n_joints} finite angles, got {joints.tolist()!r}")
         q = pin.neutral(robot.model)
-        q[robot.q_index] = robot.stance if joints is None else np.asarray(joints)
+        q[robot.q_index] = robot.stance if joints is None else joints
         data = robot.model.createData()
         pin.framesForwardKinematics(robot.model, data, q)
         bottoms = [data.oMf[f].translation[2] - r for f, r in zip(robot.foot_frames, robot.foot_radius)]
@@ -87,6 +91,8 @@ class Simulator:
         return q
 
     def reset(self, joints=None, height_offset: float = 0.0) -> None:
+        if not np.isfinite(height_offset):
+            raise ValueError(f"reset height_offset must be finite, got {height_offset!r}")
         q = self.standing_configuration(joints)
         q[2] += height_offset
         nv = self.robot.model.nv

@@ -189,3 +189,12 @@ def test_nan_state_is_detected(sim, mantis):
     with pytest.raises(SimulationDiverged, match="non-finite state"):
         sim.step(mantis.middle_configuration())
 
+
+
+def test_reset_refuses_non_finite_or_misshapen_joints(sim, mantis):
+    with pytest.raises(ValueError, match="18 finite angles"):
+        sim.reset(joints=np.full(mantis.n_joints, np.nan))
+    with pytest.raises(ValueError, match="18 finite angles"):
+        sim.reset(joints=np.zeros(3))
+    with pytest.raises(ValueError, match="height_offset"):
+        sim.reset(height_offset=float("inf"))
