@@ -41,20 +41,29 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 86400:.1f} days"
 
 
-def estimates(seconds_per_evaluation: float, preset: str = "reference") -> dict:
-    """Wall-time estimates of a study preset from a measured cost per evaluation (one core).
+# Measured elsewhere than in the study at hand (the report marks where): evaluations per second
+# per core of the native backend's trial loop at a batch size, from `python -m benchmarks.trial_speed`
+# (reference preset, scope-6x9 arm) on the 2-core development machine. No GPU figure has been
+# measured yet: `python -m benchmarks.gpu_check` on a GPU gives one.
+TRIAL_SPEED = {"where": "benchmarks.trial_speed, native backend, one core of the 2-core development machine",
+               "batch": 8, "seconds_per_evaluation": 1 / 54.0}
+GPU_MEASURED = None   # {"where": ..., "evaluations_per_s": ...} once gpu_check has run on a GPU
 
-    Trials are indivisible chains of evaluations (one robot, never reset), so a pool of W
-    cores runs ceil(trials / W) rounds of one trial each; a GPU steps all trials in lockstep,
-    so its wall time is one trial's chain at the cost of one batched step.
+
+def estimates(seconds_per_evaluation: float, preset: str = "reference", batch: int = 1) -> dict:
+    """Wall-time estimates of a study preset from a cost per evaluation per core at a batch size.
+
+    Trials are indivisible chains of evaluations (one robot, never reset); a worker steps B of
+    them in lockstep, so a pool of W cores runs ceil(ceil(trials / B) / W) rounds of one batch
+    each, a round costing chain x B x the cost per evaluation.
     """
     p = PRESETS[preset]
     trials = len(p["arms"]) * p["trials"]
     chain = p["settings"]["population"] + 2 * p["settings"]["generations"]
-    c = seconds_per_evaluation
-    return {"trials": trials, "evaluations_per_trial": chain, "evaluations": trials * chain,
-            "two_cores": math.ceil(trials / 2) * chain * c, "ray_64": math.ceil(trials / 64) * chain * c,
-            "gpu_batched": chain * c}
+    c, batches = seconds_per_evaluation, math.ceil(trials / batch)
+    return {"trials": trials, "evaluations_per_trial": chain, "evaluations": trials * chain, "batch": batch,
+            "two_cores": math.ceil(batches / 2) * chain * batch * c,
+            "ray_64": math.ceil(batches / 64) * chain * batch * c}
 
 
 def _table(header, rows) -> str:
@@ -158,7 +167,26 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     # CPU time is what a dedicated core would take; wall time also counts others' load.
     costs, basis = (cpus, "CPU") if cpus.size else (walls, "wall")
     c = float(np.median(costs))
-    est = estimates(c)
+    batch = int(info.get("batch") or 1)
+    est = estimates(c, batch=batch)
+    model = estimates(TRIAL_SPEED["seconds_per_evaluation"], batch=TRIAL_SPEED["batch"])
+    here = f"measured here: this study's median {basis} time, batches of up to {batch}"
+    elsewhere = f"measured by {TRIAL_SPEED['where']}, batch {TRIAL_SPEED['batch']}"
+    rounds = lambda e, w: f"ceil(ceil({e['trials']} / {e['batch']}) / {w}) rounds x {e['evaluations_per_trial']:,} x {e['batch']}"
+    rows = [("one 2-core machine (process pool)", _duration(est["two_cores"]), f"{c:.4f} s ({here})",
+             rounds(est, 2)),
+            ("one 2-core machine (process pool)", _duration(model["two_cores"]),
+             f"{TRIAL_SPEED['seconds_per_evaluation']:.4f} s ({elsewhere})", rounds(model, 2)),
+            ("64 cores through Ray", _duration(est["ray_64"]), f"{c:.4f} s ({here}; estimate: no cluster measured)",
+             rounds(est, 64))]
+    if GPU_MEASURED:
+        gpu = est["evaluations"] / GPU_MEASURED["evaluations_per_s"]
+        rows.append(("one GPU, batched backend (`torch`)", _duration(gpu),
+                     f"{1 / GPU_MEASURED['evaluations_per_s']:.2e} s (measured by {GPU_MEASURED['where']})",
+                     "all trials in lockstep batches on the device"))
+    else:
+        rows.append(("one GPU, batched backend (`torch`)", "not measured",
+                     "not measured: no GPU was lent (`python -m benchmarks.gpu_check` measures it)", "-"))
     s = study.to_dict()["settings"]
     md = [f"# SCOPE ablation study `{study.name}`", ""]
     if study.smoke:
@@ -231,24 +259,16 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
            f"wall on {info['where']}, {elapsed:.1f} s up to this report (figures included); "
            f"{info['skipped']} trial(s) were found finished in the output directory and read, not rerun. "
            f"Load average afterwards (1, 5, 15 min): {load} on {os.cpu_count()} cores.",
-           f"- Measured cost of one evaluation ({s['backend']} backend, one trial per core): "
+           f"- Measured cost of one evaluation ({s['backend']} backend, lockstep batches of up to {batch} "
+           "trials per core): "
            f"CPU time median {np.median(cpus) if cpus.size else float('nan'):.3f} s over {cpus.size} "
            f"trials run here; wall time (as each trial timed itself, others' load included) median "
            f"{np.median(walls):.3f} s, range {walls.min():.3f} to {walls.max():.3f} s over {walls.size} trials.",
            "", f"Estimated wall time of the `reference` preset ({est['trials']:,} trials of "
-           f"{est['evaluations_per_trial']:,} evaluations, {est['evaluations']:,} evaluations in all) at "
-           f"the measured {basis} cost of {c:.3f} s per evaluation, on dedicated cores:", "",
-           _table(("where", "wall time", "how"), [
-               ("one 2-core machine (process pool)", _duration(est["two_cores"]),
-                f"ceil({est['trials']} / 2) rounds x {est['evaluations_per_trial']:,} evaluations x {c:.3f} s"),
-               ("64 cores through Ray", _duration(est["ray_64"]),
-                f"ceil({est['trials']} / 64) rounds x {est['evaluations_per_trial']:,} x {c:.3f} s"),
-               ("one GPU, batched backend (`torch`)", _duration(est["gpu_batched"]),
-                f"all trials in one lockstep batch: {est['evaluations_per_trial']:,} x {c:.3f} s"),
-           ]), "",
+           f"{est['evaluations_per_trial']:,} evaluations, {est['evaluations']:,} evaluations in all) on "
+           "dedicated cores; each row says where its cost per evaluation was measured:", "",
+           _table(("where", "wall time", "cost per evaluation per core", "how"), rows), "",
            "A trial is one robot that is never reset, so its evaluations run one after another; only "
-           "trials run side by side. The GPU row assumes that one lockstep step of all "
-           f"{est['trials']:,} trials costs what one trial's step costs here on one core; the wall time "
-           "scales with that ratio, which this run did not measure (it ran the "
-           f"{s['backend']} backend, one trial per process).", ""]
+           "trials run side by side, B per worker in lockstep. The Ray row assumes the measured "
+           "per-core cost holds on every node (not measured on a cluster).", ""]
     (out / "report.md").write_text("\n".join(md))

@@ -35,7 +35,8 @@ class _Timed:
 
 def measure(arm: str, evaluations: int, preset: str = "reference", batch: int = 1,
             backend: str = "native") -> dict:
-    """One batch of `batch` trials of `evaluations` evaluations each, on one core."""
+    """One batch of `batch` trials of `evaluations` evaluations each, on one core: the frame
+    loop's speed (its setup, a second or so per batch, left out: a study's trials are hours)."""
     totals: dict = defaultdict(float)
     original = trial_module._Batch.__init__
 
@@ -50,22 +51,40 @@ def measure(arm: str, evaluations: int, preset: str = "reference", batch: int = 
 
     population = max(5, evaluations - 2 * ((evaluations - 5) // 2))
     generations = (evaluations - population) // 2
+    configs = [TrialConfig(arm=arm, preset=preset, population=population, generations=generations,
+                           checkpoint_every=10**6, trial=k, backend=backend) for k in range(batch)]
+
+    loop = trial_module._Batch.run
+    clock = {}
+
+    def timed_loop(self, *args, **kwargs):   # the frame loop only, not the batch's setup
+        start, cpu = time.perf_counter(), time.process_time()
+        try:
+            return loop(self, *args, **kwargs)
+        finally:
+            clock["wall"], clock["cpu"] = time.perf_counter() - start, time.process_time() - cpu
+
+    def run():
+        trial_module._Batch.run = timed_loop
+        try:
+            with tempfile.TemporaryDirectory() as out:
+                trial_module.run_trials(configs, [Path(out) / f"t{k}" for k in range(batch)])
+        finally:
+            trial_module._Batch.run = loop
+        return clock["wall"], clock["cpu"]
+
+    wall, cpu = run()   # the speed, without the timers' own overhead
     trial_module._Batch.__init__ = instrumented
     try:
-        with tempfile.TemporaryDirectory() as out:
-            configs = [TrialConfig(arm=arm, preset=preset, population=population, generations=generations,
-                                   checkpoint_every=10**6, trial=k, backend=backend) for k in range(batch)]
-            start = time.perf_counter()
-            trial_module.run_trials(configs, [Path(out) / f"t{k}" for k in range(batch)])
-            wall = time.perf_counter() - start
+        timed_wall, _ = run()   # the shares of a frame
     finally:
         trial_module._Batch.__init__ = original
     n = (population + 2 * generations) * batch
     frames = (population + 2 * generations) * get_preset(preset).evaluation_frames
-    shares = {k: v / wall for k, v in totals.items()}
+    shares = {k: v / timed_wall for k, v in totals.items()}
     shares["bookkeeping"] = 1 - sum(shares.values())
     return {"arm": arm, "batch": batch, "evaluations": n, "wall": wall, "evaluations_per_s": n / wall,
-            "us_per_frame": 1e6 * wall / frames, "shares": shares}
+            "evaluations_per_cpu_s": n / cpu, "us_per_frame": 1e6 * wall / frames, "shares": shares}
 
 
 def main(argv=None) -> int:
@@ -79,13 +98,16 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)  # one core, as the study's workers run
     print(f"one core, {args.backend} backend, preset {args.preset}, {args.evaluations} evaluations of "
           f"{get_preset(args.preset).evaluation_frames} frames per trial; us/frame is per batch frame")
-    print(f"{'arm':<12} {'batch':>5} {'eval/s':>7} {'us/frame':>9} {'physics':>8} {'policy':>7} {'cpg':>6} "
-          f"{'stability':>9} {'other':>6}")
+    print("eval/s: evaluations per second of wall time (per CPU second in brackets); shares of a frame's "
+          "wall time from a second, timed run")
+    print(f"{'arm':<12} {'batch':>5} {'eval/s':>7} {'(cpu)':>7} {'us/frame':>9} {'physics':>8} {'policy':>7} "
+          f"{'cpg':>6} {'stability':>9} {'other':>6}")
     for arm in args.arms:
         for batch in args.batches:
             r = measure(arm, args.evaluations, args.preset, batch, args.backend)
             s = r["shares"]
-            print(f"{arm:<12} {batch:5d} {r['evaluations_per_s']:7.2f} {r['us_per_frame']:9.0f} "
+            print(f"{arm:<12} {batch:5d} {r['evaluations_per_s']:7.2f} {r['evaluations_per_cpu_s']:7.2f} "
+                  f"{r['us_per_frame']:9.0f} "
                   f"{s['physics']:8.1%} {s['policy']:7.1%} {s['cpg']:6.1%} {s['stability']:9.1%} "
                   f"{s['bookkeeping']:6.1%}", flush=True)
     return 0

@@ -82,9 +82,9 @@ class GaitController:
         target = np.sin(self._omega * time + phase)
         target *= amplitude
         target += offset
-        rate = self.cpg.rate_limit
-        np.clip(target, measured - rate, measured + rate, out=target)
-        return np.clip(target, self._lower, self._upper, out=target)
+        rate = self.cpg.rate_limit   # clamps in the order of dynamics.cpg (np.clip costs more per call)
+        np.minimum(np.maximum(target, measured - rate, out=target), measured + rate, out=target)
+        return np.minimum(np.maximum(target, self._lower, out=target), self._upper, out=target)
 
     def state_dict(self) -> dict:
         state = {f"history.{k}": v for k, v in self.history.state_dict().items()}

@@ -37,16 +37,24 @@ def inside_support(point_xy: np.ndarray, feet_xy: np.ndarray, down: np.ndarray,
     triples = _triples(feet_xy.shape[1])
     if triples.size == 0:
         return np.zeros(len(point_xy), dtype=bool)
-    corners = feet_xy[:, triples]                        # (B, T, 3, 2)
-    edges = np.roll(corners, -1, axis=2) - corners       # a->b, b->c, c->a
-    lengths = np.linalg.norm(edges, axis=-1)             # (B, T, 3)
-    area2 = _cross(edges[:, :, 0], -edges[:, :, 2])      # twice the signed area
-    solid = np.abs(area2) > _FLAT * lengths[:, :, 0] * lengths[:, :, 2]
-    usable = down[:, triples].all(axis=2) & solid
-    # Signed distance of the point from each edge's line, positive on the triangle's side.
-    offsets = point_xy[:, None, None, :] - corners
-    side = np.sign(area2)[:, :, None] * _cross(edges, offsets) / np.where(lengths > 0, lengths, 1.0)
-    within = (side >= -tolerance).all(axis=2)
+    F = feet_xy.shape[1]
+    a, b, c = triples.T
+    ab, bc, ca = a * F + b, b * F + c, c * F + a         # pairs of each triangle's edges, flat
+    # Terms of every pair of feet once (F^2), then gathered per triangle: far fewer operations
+    # than building each triangle's corners (the trial loop tests every frame of an evaluation).
+    d = feet_xy - point_xy[:, None, :]                   # feet seen from the point
+    sides = _cross(d[:, :, None], d[:, None, :]).reshape(len(d), F * F)   # cross(f_i - p, f_j - p)
+    span = (feet_xy[:, None] - feet_xy[:, :, None]).reshape(len(d), F * F, 2)   # f_j - f_i
+    length = np.sqrt(span[..., 0] ** 2 + span[..., 1] ** 2)
+    area2 = _cross(span[:, ab], span[:, a * F + c])       # twice the signed area of (a, b, c)
+    solid = np.abs(area2) > _FLAT * length[:, ab] * length[:, ca]
+    usable = down[:, a] & down[:, b] & down[:, c] & solid
+    # Signed distance of the point from each edge's line, positive on the triangle's side,
+    # against the tolerance (zero-length edges: against the tolerance itself).
+    slack = -tolerance * np.where(length > 0, length, 1.0)
+    sign = np.sign(area2)
+    within = ((sign * sides[:, ab] >= slack[:, ab]) & (sign * sides[:, bc] >= slack[:, bc])
+              & (sign * sides[:, ca] >= slack[:, ca]))
     return (usable & within).any(axis=1)
 
 

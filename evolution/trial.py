@@ -448,7 +448,10 @@ class _Batch:
         state, k = self.sim.state, self._k
         self._base[k] = state.q[:, :2]
         self._feet[k] = self.sim.physics.foot_positions(state)[:, :self.n_feet, :2]
-        self._down[k] = state.last_force[:, :self.n_feet, 2] > 0
+        if self.on_numpy:
+            np.greater(state.last_force[:, :self.n_feet, 2], 0.0, out=self._down[k])
+        else:
+            self._down[k] = state.last_force[:, :self.n_feet, 2] > 0
         self._k = k + 1
 
     def _stable_frames(self):

@@ -103,8 +103,9 @@ def test_default_batch_follows_the_cost_model():
     assert default_batch([(3, 22)] * 7, 2) == 3
     # As many cores as trials: one trial per core beats any batch (a batch's wall is its chain x B).
     assert default_batch([(8, 10)], 8) == 1
-    # Thousands of trials on two cores: the largest batch measured.
-    assert default_batch([(500, 10100)] * 2, 2) == 32
+    # A thousand trials on two cores: batches of at least the measured point of cheapest cost
+    # below it (batch 1 costs about twice as much per evaluation).
+    assert default_batch([(500, 10100)] * 2, 2) >= 8
 
 
 def test_gpu_check_runs_on_the_cpu_at_toy_sizes():
