@@ -9,7 +9,9 @@ Each collision shape becomes contact primitives a ground contact can test: spher
   their convex hull, so its lowest point is the lowest of theirs);
 - cylinder (axis along z): `rim_points` points on each of its two rim circles; the lowest
   point lies on a rim, and the points miss it by at most radius (1 - cos(pi / rim_points));
-- mesh: ignored, and listed in `ignored`.
+- mesh (STL, OBJ, ... as trimesh reads them; `scale` applied): the 8 corners of its oriented
+  bounding box, an outer bound of the mesh like the box; a mesh file that cannot be found or
+  read is ignored and listed in `ignored`.
 
 `CollisionGeometry.world_centres` / `lowest_points` give, for a Pinocchio model's data after
 forwardKinematics, where every primitive is and its lowest point, for contact and for checks
@@ -60,8 +62,40 @@ def _origin(element, where: str) -> pin.SE3:
     return pin.SE3(pin.rpy.rpyToMatrix(*rpy), xyz)
 
 
-def _shape_primitives(shape, where: str, rim_points: int) -> tuple[str, np.ndarray, np.ndarray] | None:
-    """(kind, centres (n, 3), radii (n,)) in the shape's own frame; None for a mesh."""
+def _mesh_file(filename: str, urdf: Path) -> Path | None:
+    """A mesh's file: package://NAME/rest under the nearest ancestor folder NAME of the URDF,
+    file:// paths, or paths relative to the URDF's folder."""
+    if filename.startswith("package://"):
+        package, _, rest = filename[len("package://"):].partition("/")
+        for folder in urdf.resolve().parents:
+            if folder.name == package and (folder / rest).is_file():
+                return folder / rest
+        return None
+    path = Path(filename[len("file://"):] if filename.startswith("file://") else filename)
+    path = path if path.is_absolute() else urdf.parent / path
+    return path if path.is_file() else None
+
+
+def _mesh_corners(shape, urdf: Path, where: str) -> tuple[np.ndarray | None, str]:
+    """The 8 corners of a mesh's oriented bounding box, or None and why not."""
+    found = _mesh_file(shape.get("filename", ""), urdf)
+    if found is None:
+        return None, ""
+    scale = _numbers(shape, "scale", 3, where, "1 1 1")
+    try:
+        import trimesh
+        mesh = trimesh.load(found, force="mesh")
+        corners = np.asarray(mesh.bounding_box_oriented.vertices, dtype=float) * scale
+    except Exception as err:    # any reader failure: the mesh is left out, with the reason
+        return None, f" ({type(err).__name__}: {err})"
+    if corners.shape != (8, 3) or not np.all(np.isfinite(corners)):
+        return None, " (no bounding box)"
+    return corners, ""
+
+
+def _shape_primitives(shape, where: str, rim_points: int, urdf: Path | None = None):
+    """(kind, centres (n, 3), radii (n,)) in the shape's own frame; (None, why) for a mesh
+    that cannot be read."""
     if shape.tag == "sphere":
         return "sphere", np.zeros((1, 3)), _positive(shape, "radius", 1, where)
     if shape.tag == "box":
@@ -78,7 +112,8 @@ def _shape_primitives(shape, where: str, rim_points: int) -> tuple[str, np.ndarr
         centres = np.concatenate([ring + (0.0, 0.0, -half), ring + (0.0, 0.0, half)])
         return "cylinder rim", centres, np.zeros(2 * rim_points)
     if shape.tag == "mesh":
-        return None
+        corners, why = _mesh_corners(shape, urdf, where) if urdf is not None else (None, "")
+        return ("mesh box corner", corners, np.zeros(8)) if corners is not None else (None, why)
     raise CollisionError(f"{where}: geometry <{shape.tag}> is not a sphere, box, cylinder, capsule or mesh")
 
 
@@ -116,9 +151,9 @@ def read_collision(path, rim_points: int = RIM_POINTS) -> tuple[dict[str, LinkPr
             if geometry is None or len(geometry) == 0:
                 raise CollisionError(f"{where}: has no <geometry>")
             shape = geometry[0]
-            found = _shape_primitives(shape, f"{where} <{shape.tag}>", rim_points)
-            if found is None:
-                ignored.append(f"link '{name}' <collision> {i}: mesh {shape.get('filename')!r} ignored")
+            found = _shape_primitives(shape, f"{where} <{shape.tag}>", rim_points, path)
+            if found[0] is None:
+                ignored.append(f"link '{name}' <collision> {i}: mesh {shape.get('filename')!r} ignored{found[1]}")
                 continue
             kind, c, r = found
             placement = _origin(collision, where)
@@ -170,3 +205,37 @@ class CollisionGeometry:
         z = self.lowest_points(data)[:, 2]
         i = int(np.argmin(z))
         return float(z[i]), self.link_of[i]
+
+
+@dataclass(frozen=True)
+class ContactPoints:
+    """The spheres the ground acts on, each on a joint of the model: the robot's feet first
+    (n_feet of them, in foot order), then, for whole-body contact, every other collision
+    primitive of the URDF (a foot's own sphere is not repeated)."""
+    joint: np.ndarray       # (P,) Pinocchio joint id carrying each sphere
+    offset: np.ndarray      # (P, 3) its centre in that joint's frame
+    radius: np.ndarray      # (P,)
+    link: tuple[str, ...]   # (P,) the link each came from
+    n_feet: int
+
+    def __len__(self) -> int:
+        return len(self.radius)
+
+
+def contact_points(robot, whole_body: bool = True) -> ContactPoints:
+    """The feet of `robot` (a dynamics.Robot), then with whole_body its URDF collision primitives."""
+    model = robot.model
+    frames = [model.frames[f] for f in robot.foot_frames]
+    joint = [f.parentJoint for f in frames]
+    offset = [np.array(f.placement.translation) for f in frames]
+    radius = list(np.asarray(robot.foot_radius, float))
+    link = list(robot.feet) if robot.feet else [f.name for f in frames]
+    if whole_body:
+        geometry = CollisionGeometry(robot.path, model)
+        for j, c, r, name in zip(geometry.joint, geometry.centres_in_joint, geometry.radii, geometry.link_of):
+            if any(j == jf and abs(r - rf) < 1e-12 and np.allclose(c, of, atol=1e-9)
+                   for jf, of, rf in zip(joint[:len(frames)], offset, radius)):
+                continue    # the foot's own sphere
+            joint.append(int(j)), offset.append(c), radius.append(float(r)), link.append(name)
+    return ContactPoints(np.array(joint, dtype=np.int64), np.reshape(offset, (-1, 3)), np.array(radius),
+                         tuple(link), len(frames))

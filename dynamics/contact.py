@@ -1,4 +1,5 @@
-"""Penalty ground contact at the feet (ground plane z = 0): the law and its parameters. The law
+"""Penalty ground contact (ground plane z = 0) of the feet and, with whole_body, of every
+collision primitive of the URDF (collision.contact_points): the law and its parameters. The law
 is written twice, in C++ (dynamics/native/physics.cpp) and in torch (torch_contact.py), and the
 two are held equal by tests/test_native_backend.py.
 
@@ -37,6 +38,9 @@ class ContactParams:
     tangential_stiffness: float = 2.0e5   # N/m: a held foot creeps well under 1 mm
     tangential_damping: float = 4.0e3
     friction: float = 12.0            # Coulomb coefficient (Webots world of the authors: 12)
+    # Whole-body contact: every collision primitive of the URDF (collision.contact_points)
+    # touches the ground, not only the feet; the same law and active sets apply to each.
+    whole_body: bool = True
 
     def __post_init__(self):
         for name in ("stiffness", "damping", "tangential_stiffness", "tangential_damping", "friction"):

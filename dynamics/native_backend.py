@@ -7,6 +7,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import state as contract
+from .collision import contact_points
 from .contact import ContactParams
 from .robot import Robot
 from .servo import ServoParams
@@ -33,9 +34,11 @@ class NativeBackend:
         if not isinstance(threads, (int, np.integer)) or threads < 1:
             raise ValueError(f"threads must be a positive integer, got {threads!r}")
         self.robot, self.batch, self.h, self.threads = robot, batch, substep, int(threads)
+        self.points = contact_points(robot, contact.whole_body)
         self._model = _native.NativeModel(
-            robot.model.saveToString(), [int(f) for f in robot.foot_frames],
-            [float(r) for r in robot.foot_radius], [int(i) for i in robot.q_index],
+            robot.model.saveToString(), [int(j) for j in self.points.joint],
+            [float(x) for x in self.points.offset.ravel()], [float(r) for r in self.points.radius],
+            [int(f) for f in robot.foot_frames], [int(i) for i in robot.q_index],
             [int(i) for i in robot.v_index], [float(x) for x in robot.lower], [float(x) for x in robot.upper],
             [float(x) for x in robot.effort],
             [contact.stiffness, contact.damping, contact.tangential_stiffness, contact.tangential_damping,
@@ -73,8 +76,12 @@ class NativeBackend:
                      min_normal=min_normal)
 
     def foot_positions(self, state: State) -> np.ndarray:
-        out = np.empty((self.batch, len(self.robot.foot_frames), 3))
-        self._model.foot_positions(np.ascontiguousarray(state.q, dtype=np.float64), out)
+        return self.point_positions(state, self.points.n_feet)
+
+    def point_positions(self, state: State, n: int | None = None) -> np.ndarray:
+        """(B, n, 3) centres of the first n contact spheres (default all; the feet come first)."""
+        out = np.empty((self.batch, len(self.points) if n is None else n, 3))
+        self._model.point_positions(np.ascontiguousarray(state.q, dtype=np.float64), out)
         return out
 
     def accelerations(self, q, v, tau) -> np.ndarray:

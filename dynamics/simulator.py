@@ -96,7 +96,7 @@ class Simulator:
         q = self.standing_configuration(joints)
         q[2] += height_offset
         nv = self.robot.model.nv
-        nf = len(self.robot.foot_frames)
+        nf = len(self.physics.points)      # contact spheres: the feet first, then the body's
         self.state: State = self.physics.initial_state({
             "q": np.tile(q, (self.batch, 1)), "v": np.zeros((self.batch, nv)),
             "anchor": np.zeros((self.batch, nf, 2)), "touching": np.zeros((self.batch, nf), bool),
@@ -177,7 +177,16 @@ class Simulator:
 
     def contact_forces(self) -> torch.Tensor:
         """(B, n_feet, 3): ground force on each foot, world frame, at the last substep."""
+        return self._out(self.state.last_force[:, :self.physics.points.n_feet])
+
+    def all_contact_forces(self) -> torch.Tensor:
+        """(B, P, 3): ground force on every contact sphere (the feet first, then the body's
+        collision primitives, in the order of `contact_points()`), world frame, last substep."""
         return self._out(self.state.last_force)
+
+    def contact_points(self):
+        """The contact spheres (dynamics.collision.ContactPoints): joints, offsets, radii, links."""
+        return self.physics.points
 
     def foot_positions(self) -> torch.Tensor:
         """(B, n_feet, 3): foot sphere centres in the world frame."""

@@ -19,6 +19,7 @@ import torch
 
 from . import torch_rigid_body as rb
 from . import state as contract
+from .collision import contact_points
 from .contact import ContactParams
 from .robot import Robot
 from .servo import ServoParams
@@ -47,13 +48,14 @@ class TorchBackend:
         self.robot, self.batch, self.contact, self.servo, self.h = robot, batch, contact, servo, substep
         self.dtype = dtype or torch.float64
         self.device = torch.device(device or "cpu")
-        self.tree = rb.RigidBodyTree(robot.model, robot.foot_frames, self.device, self.dtype)
+        self.points = contact_points(robot, contact.whole_body)
+        self.tree = rb.RigidBodyTree(robot.model, robot.foot_frames, self.device, self.dtype, self.points)
         tensor = lambda x: torch.as_tensor(np.asarray(x), dtype=self.dtype, device=self.device)
         self.q_index = torch.as_tensor(robot.q_index, device=self.device)
         self.v_index = torch.as_tensor(robot.v_index, device=self.device)
         self.joint_to_dof = tensor(np.eye(robot.model.nv)[robot.v_index])   # (n_joints, nv)
         self.effort, self.lower, self.upper = tensor(robot.effort), tensor(robot.lower), tensor(robot.upper)
-        self.foot_radius = tensor(robot.foot_radius)
+        self.point_radius = tensor(self.points.radius)
         self.refine, self.suspect_speed = contract.REFINE, contract.SUSPECT_SPEED   # the guard, as built
 
     # --- state -------------------------------------------------------------------------
@@ -105,8 +107,8 @@ class TorchBackend:
         q, v = state.q, state.v
         kin = rb.kinematics(tree, q, v)
         M, nle = rb.mass_matrix_and_bias(tree, kin)
-        pos, vel, jac = rb.foot_kinematics(tree, kin)
-        force, gain, fn, anchor, touching = contact_forces(contact, h, pos, vel, self.foot_radius,
+        pos, vel, jac = rb.point_kinematics(tree, kin)
+        force, gain, fn, anchor, touching = contact_forces(contact, h, pos, vel, self.point_radius,
                                                            state.anchor, state.touching)
         jac = jac.flatten(1, 2)                                              # (B, 3F, nv)
         jac_t = jac.transpose(1, 2)
@@ -156,8 +158,13 @@ class TorchBackend:
             released = new_released
             f_eff, g_eff = released_forces(f_next, g_next, released)
         f_eff, g_eff, slipping, limited, sign = used
-        for _ in range(fn.shape[-1]):
+        for done in range(fn.shape[-1]):
             pulling = release_pulling(f_eff, g_eff, vel, vel_next)
+            # one pass per foot always (no host sync); beyond them, with whole-body contact,
+            # only while a point is still pulled (one sync per extra pass); compiled, all of
+            # them (a pass with nothing to release repeats the solve)
+            if done >= self.points.n_feet and not torch.compiler.is_compiling() and not bool(pulling.any()):
+                break
             f_eff, g_eff = released_forces(f_eff, g_eff, pulling)
             v_next, vel_next = solve(f_eff, g_eff, limited, sign)
         last_force, anchor = end_forces(contact, pos, f_eff, g_eff, vel, vel_next, slipping, anchor)

@@ -85,7 +85,7 @@ class RigidBodyTree:
     """Constant tensors of a free-flyer `pinocchio.Model` (any revolute joints below the base)
     plus the foot points, on one device and dtype."""
 
-    def __init__(self, model: pin.Model, foot_frames, device=None, dtype=torch.float64):
+    def __init__(self, model: pin.Model, foot_frames, device=None, dtype=torch.float64, points=None):
         if model.njoints < 2 or model.joints[1].shortname() != "JointModelFreeFlyer":
             raise ValueError("the torch backend needs a free-flyer root joint (joint 1)")
         if any(model.parents[i] == 0 for i in range(2, model.njoints)):
@@ -126,6 +126,12 @@ class RigidBodyTree:
         self.foot_link = index([self.link_order.index(f.parentJoint) for f in frames])
         self.foot_p = t(np.reshape([f.placement.translation for f in frames], (-1, 3)))
         self.foot_p_skew = skew(self.foot_p)
+        # contact spheres (collision.ContactPoints): on a joint, at an offset in its frame
+        joints = [f.parentJoint for f in frames] if points is None else points.joint
+        offsets = self.foot_p.cpu().numpy() if points is None else points.offset
+        self.point_link = index([self.link_order.index(int(j)) for j in joints])
+        self.point_p = t(np.reshape(offsets, (-1, 3)))
+        self.point_p_skew = skew(self.point_p)
 
 
 @dataclass
@@ -204,13 +210,22 @@ def mass_matrix_and_bias(tree: RigidBodyTree, kin: Kinematics) -> tuple[torch.Te
 def foot_kinematics(tree: RigidBodyTree, kin: Kinematics):
     """Foot points in the world: positions (B, F, 3), velocities (B, F, 3) and
     LOCAL_WORLD_ALIGNED linear Jacobians (B, F, 3, nv)."""
+    return _point_kinematics(tree, kin, tree.foot_link, tree.foot_p, tree.foot_p_skew)
+
+
+def point_kinematics(tree: RigidBodyTree, kin: Kinematics):
+    """As foot_kinematics, for every contact sphere centre (B, P, ...)."""
+    return _point_kinematics(tree, kin, tree.point_link, tree.point_p, tree.point_p_skew)
+
+
+def _point_kinematics(tree, kin, link_index, p, p_skew):
     nv = tree.nv
-    link = kin.stack.index_select(1, tree.foot_link)[..., :nv + 1]    # [J | v] of each foot's link
-    placement = kin.placement.index_select(1, tree.foot_link)
+    link = kin.stack.index_select(1, link_index)[..., :nv + 1]    # [J | v] of each point's link
+    placement = kin.placement.index_select(1, link_index)
     R = placement[..., :3, :3]
     # velocity of a point p on the link: v_lin + w x p = v_lin - skew(p) w, then to world axes
-    world = R @ (link[..., :3, :] - tree.foot_p_skew @ link[..., 3:, :])
-    position = placement[..., :3, 3] + (R @ tree.foot_p[..., None])[..., 0]
+    world = R @ (link[..., :3, :] - p_skew @ link[..., 3:, :])
+    position = placement[..., :3, 3] + (R @ p[..., None])[..., 0]
     return position, world[..., nv], world[..., :nv]
 
 

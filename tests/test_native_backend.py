@@ -1,10 +1,12 @@
 """The native backend (C++ on Pinocchio) held against the torch twin in float64, and the
 unilateral contact: the ground never pulls, at any substep, on the trial loop's own gaits."""
 import numpy as np
+import pinocchio as pin
 import pytest
 import torch
 
 import dynamics
+from dynamics.collision import CollisionGeometry, contact_points
 from dynamics.native_backend import NativeBackend
 from dynamics.state import KEYS
 from dynamics.torch_backend import TorchBackend
@@ -26,14 +28,38 @@ def backends(robot, batch, substep=0.016):
     return NativeBackend(*args), TorchBackend(*args)
 
 
-def mixed_states(robot, n, seed=0):
+def folded(robot):
+    """Joint angles with every leg lifted and folded up (femur at its upper stop, tibia at its
+    least folded): the Mantis then rests on its body box, feet in the air."""
+    lift = np.array([name.endswith("F") for name in robot.joint_names])
+    fold = np.array([name.endswith("T") for name in robot.joint_names])
+    return np.where(lift, robot.upper, np.where(fold, robot.upper, robot.stance))
+
+
+def body_height(robot, joints):
+    """The base height at which the lowest collision primitive just touches the ground."""
+    sim = dynamics.Simulator(robot)
+    q = sim.standing_configuration(joints)
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, q)
+    return q[2] - CollisionGeometry(robot.path, robot.model).lowest(data)[0]
+
+
+def mixed_states(robot, n, seed=0, body=False):
     """n states from the standing pose with feet pressed in, sliding and lifting, joints past
-    their stops and targets that saturate the servos (and some that do not)."""
+    their stops and targets that saturate the servos (and some that do not). body: from the
+    folded pose with the body box's corners (and some coxae) pressed in and lifting instead."""
     rng = np.random.default_rng(seed)
-    q0 = dynamics.Simulator(robot).standing_configuration()
-    nv, nf = robot.model.nv, len(robot.foot_frames)
+    joints = folded(robot) if body else None
+    q0 = dynamics.Simulator(robot).standing_configuration(joints)
+    if body:
+        q0[2] = body_height(robot, joints)
+    nv, nf = robot.model.nv, len(contact_points(robot))
     q = np.tile(q0, (n, 1))
     q[:, 2] += rng.uniform(-0.004, 0.002, n)                 # some feet in, some just above
+    if body:
+        q[:, 3:5] = rng.normal(size=(n, 2)) * 0.003          # tilted: some corners in, some out
+        q[:, 3:7] /= np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
     q[:, robot.q_index] += rng.normal(size=(n, robot.n_joints)) * 0.05
     at_stop = rng.random((n, robot.n_joints)) < 0.15            # pressed 10 mrad past a stop
     q[:, robot.q_index] = np.where(at_stop, np.where(rng.random(at_stop.shape) < 0.5, robot.lower - 0.01,
@@ -54,13 +80,16 @@ def relative(a, b):
     return np.linalg.norm(a - b, axis=1) / np.maximum(np.linalg.norm(b, axis=1), 1e-300)
 
 
-def test_one_substep_matches_torch(mantis):
-    """One substep from 200 mixed states: every state array within 1e-12 relative."""
-    arrays, targets = mixed_states(mantis, 200)
+@pytest.mark.parametrize("body", [False, True], ids=["feet", "body"])
+def test_one_substep_matches_torch(mantis, body):
+    """One substep from 200 mixed states, on the feet or on the body box: every state array
+    within 1e-12 relative."""
+    arrays, targets = mixed_states(mantis, 200, body=body)
     native, twin = backends(mantis, 200)
     ours = native.step(native.initial_state(arrays), targets, 1)
     theirs = twin.step(twin.initial_state(arrays), torch.as_tensor(targets), 1)
-    forces = np.asarray(ours.last_force)
+    n_feet = native.points.n_feet
+    forces = np.asarray(ours.last_force)[:, n_feet:] if body else np.asarray(ours.last_force)[:, :n_feet]
     # the premise: the states cover pushing, slipping, lifting and released feet
     assert (forces[..., 2] > 0).any() and (forces[..., 2] == 0).any()
     assert (np.linalg.norm(forces[..., :2], axis=-1) > 0).any()

@@ -205,7 +205,7 @@ def standing(mantis):
     """The Mantis after 1 s standing at mid-range (all feet down, settled), and a gait that
     bobs its body without lifting a foot."""
     start, gait = standing_start(mantis)
-    assert start[0]["touching"].all()
+    assert start[0]["touching"][:, :len(mantis.foot_frames)].all()     # the feet (body points follow)
     return start, gait
 
 
@@ -237,7 +237,7 @@ def test_standing_gradient_matches_finite_differences(mantis, standing):
     differences take a larger step, still far from any contact switch."""
     start, gait = standing
     touching = []
-    walk_positions(mantis, gait[None], 1.0, start, lambda state: touching.append(bool(state.touching.all())))
+    walk_positions(mantis, gait[None], 1.0, start, lambda state: touching.append(bool(state.touching[:, :len(mantis.foot_frames)].all())))
     assert all(touching)                                       # the premise: no switch
     [row] = jacobian_against_differences(lambda g: walk_positions(mantis, g, 1.0, start), gait, [1e-5])
     assert row["fd_norm"] > 0.1 and row["relative_error"] < 1e-4

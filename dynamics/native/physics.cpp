@@ -2,10 +2,14 @@
 //
 // The same physics as dynamics/torch_backend.py, law by law (contact.py and servo.py describe
 // the laws): per substep Pinocchio's kinematics, mass matrix (crba), bias (nonLinearEffects)
-// and foot Jacobians; penalty contact, servos and joint stops with their springs and damping
+// and the Jacobians of the contact spheres that reach the ground; penalty contact, servos and joint stops with their springs and damping
 // taken implicitly; torque limits, friction cones and the unilateral normal force as active
 // sets, each solve by Pinocchio's tree-sparse Cholesky of M + h J^T G J + h D; semi-implicit
 // Euler. One call steps every robot through a frame; robots are split over threads.
+// Contact spheres (points: the feet first, then, for whole-body contact, the corners and
+// spheres of every link's collision shapes) sit on joints. Broadphase: a sphere that does not
+// reach below the ground at the start of the substep has no force and no gain in this law, so
+// only those that do get a Jacobian and enter the solve; the others are exactly absent.
 #include <pinocchio/algorithm/aba.hpp>
 #include <pinocchio/algorithm/cholesky.hpp>
 #include <pinocchio/algorithm/crba.hpp>
@@ -59,36 +63,45 @@ struct RobotState {
 struct Workspace {
   pin::Data data;
   Vec rhs0, rhs, a, v_next, tau, servo_gain, qd;
-  Mat lhs0, lhs, jac;  // jac: (3F, nv) stacked linear foot Jacobians
-  Mat frame_jac;       // (6, nv)
-  std::vector<Mat> foot_jac, tangential, normal;  // per foot, on its own dofs only (cols_)
+  Mat lhs0, lhs;
+  Mat joint_jac, frame_jac;  // (6, nv)
+  Mat foot_rows;             // (3 n_feet, nv): the feet's linear Jacobians, full width
+  std::vector<Mat> point_jac, tangential, normal;  // per point, on its own dofs only (cols_)
+  std::vector<size_t> active;                      // the points reaching the ground this substep
+  std::vector<Vec3> pos;                           // per point
   explicit Workspace(const pin::Model &model) : data(model) {}
 };
 
 class NativeModel {
  public:
-  NativeModel(const std::string &serialized, std::vector<Index> foot_frames, std::vector<double> foot_radius,
-              std::vector<Index> q_index, std::vector<Index> v_index, std::vector<double> lower,
+  NativeModel(const std::string &serialized, std::vector<Index> point_joint, std::vector<double> point_offset,
+              std::vector<double> point_radius, std::vector<Index> foot_frames, std::vector<Index> q_index, std::vector<Index> v_index, std::vector<double> lower,
               std::vector<double> upper, std::vector<double> effort, std::vector<double> contact,
               std::vector<double> servo, int passes, int reengage, int refine, double suspect_speed)
-      : feet_(std::move(foot_frames)), radius_(std::move(foot_radius)), q_index_(std::move(q_index)),
+      : joint_(std::move(point_joint)), radius_(std::move(point_radius)), feet_(std::move(foot_frames)), n_feet_(static_cast<int>(feet_.size())), q_index_(std::move(q_index)),
         v_index_(std::move(v_index)), lower_(std::move(lower)), upper_(std::move(upper)),
         effort_(std::move(effort)), passes_(passes), reengage_(reengage), refine_(refine),
         suspect_speed_(suspect_speed) {
     model_.loadFromString(serialized);
     const Index nj = static_cast<Index>(q_index_.size());
     if (contact.size() != 5 || servo.size() != 5) throw std::invalid_argument("contact and servo take 5 numbers each");
-    if (radius_.size() != feet_.size()) throw std::invalid_argument("one radius per foot frame");
+    const size_t P = joint_.size();
+    if (radius_.size() != P || point_offset.size() != 3 * P) throw std::invalid_argument("one offset and radius per point");
+    if (feet_.size() > P) throw std::invalid_argument("more foot frames than points");
+    for (size_t i = 0; i < feet_.size(); ++i)
+      if (feet_[i] < 0 || feet_[i] >= static_cast<Index>(model_.nframes) || model_.frames[feet_[i]].parentJoint != joint_[i])
+        throw std::invalid_argument("foot frame out of range or not on its point's joint");
+    for (size_t i = 0; i < P; ++i) offset_.emplace_back(point_offset[3 * i], point_offset[3 * i + 1], point_offset[3 * i + 2]);
     if (static_cast<Index>(v_index_.size()) != nj || static_cast<Index>(lower_.size()) != nj ||
         static_cast<Index>(upper_.size()) != nj || static_cast<Index>(effort_.size()) != nj)
       throw std::invalid_argument("joint arrays differ in length");
     if (passes_ < 1 || refine_ < 1) throw std::invalid_argument("passes and refine must be >= 1");
-    for (Index f : feet_) {
-      if (f < 0 || f >= static_cast<Index>(model_.nframes)) throw std::invalid_argument("foot frame out of range");
-      // A foot's Jacobian is non-zero only on the dofs of the joints that support it (the base
+    for (Index j : joint_) {
+      if (j < 1 || j >= static_cast<Index>(model_.njoints)) throw std::invalid_argument("point joint out of range");
+      // A point's Jacobian is non-zero only on the dofs of the joints that support it (the base
       // and its leg): J^T G J is added on those alone, which keeps M's tree sparsity.
       std::vector<Index> cols;
-      for (auto joint : model_.supports[model_.frames[f].parentJoint])
+      for (auto joint : model_.supports[j])
         if (joint > 0)  // joint 0 is the universe, with no dofs of the robot
           for (int k = 0; k < model_.joints[joint].nv(); ++k) cols.push_back(model_.joints[joint].idx_v() + k);
       cols_.push_back(cols);
@@ -102,7 +115,8 @@ class NativeModel {
 
   int nq() const { return model_.nq; }
   int nv() const { return model_.nv; }
-  int n_feet() const { return static_cast<int>(feet_.size()); }
+  int n_feet() const { return n_feet_; }
+  int n_points() const { return static_cast<int>(joint_.size()); }
   int n_joints() const { return static_cast<int>(q_index_.size()); }
 
   // One control frame for every robot, in place. min_normal (B,) gets each robot's smallest
@@ -110,7 +124,7 @@ class NativeModel {
   void step(Array<double> q, Array<double> v, Array<double> anchor, Array<bool> touching,
             Array<double> base_force, Array<double> last_force, Array<double> targets, int substeps,
             double h, int threads, Array<double> min_normal, Array<bool> refined) {
-    const size_t B = q.shape(0), F = feet_.size(), nj = q_index_.size();
+    const size_t B = q.shape(0), F = joint_.size(), nj = q_index_.size();
     check(q, {B, size_t(model_.nq)}, "q");
     check(v, {B, size_t(model_.nv)}, "v");
     check(anchor, {B, F, 2}, "anchor");
@@ -144,16 +158,18 @@ class NativeModel {
     for (auto &thread : pool) thread.join();
   }
 
-  // Foot sphere centres (B, F, 3) for q (B, nq).
-  void foot_positions(Array<double> q, Array<double> out) {
-    const size_t B = q.shape(0), F = feet_.size();
+  // Sphere centres (B, n, 3) of the first n points (n = n_feet: the feet) for q (B, nq).
+  void point_positions(Array<double> q, Array<double> out) {
+    const size_t B = q.shape(0), F = out.ndim() == 3 ? out.shape(1) : 0;
     check(q, {B, size_t(model_.nq)}, "q");
     check(out, {B, F, 3}, "out");
+    if (F > joint_.size()) throw std::invalid_argument("out has more points than the model");
     auto ws = acquire();
     for (size_t b = 0; b < B; ++b) {
       pin::framesForwardKinematics(model_, ws->data, Eigen::Map<const Vec>(q.data() + b * model_.nq, model_.nq));
       for (size_t i = 0; i < F; ++i)
-        Eigen::Map<Vec3>(out.data() + (b * F + i) * 3) = ws->data.oMf[feet_[i]].translation();
+        Eigen::Map<Vec3>(out.data() + (b * F + i) * 3) = static_cast<int>(i) < n_feet_
+            ? ws->data.oMf[feet_[i]].translation() : ws->data.oMi[joint_[i]].act(offset_[i]);
     }
     release(std::move(ws));
   }
@@ -191,12 +207,15 @@ class NativeModel {
       }
     }
     auto ws = std::make_unique<Workspace>(model_);
-    const Index nv = model_.nv, F = static_cast<Index>(feet_.size());
-    ws->jac.setZero(3 * F, nv);
+    const Index nv = model_.nv, F = static_cast<Index>(joint_.size());
+    ws->joint_jac.setZero(6, nv);
     ws->frame_jac.setZero(6, nv);
+    ws->foot_rows.setZero(3 * n_feet_, nv);
+    ws->pos.resize(F);
+    ws->active.reserve(F);
     for (Index i = 0; i < F; ++i) {
       const Index n = static_cast<Index>(cols_[i].size());
-      ws->foot_jac.emplace_back(3, n);
+      ws->point_jac.emplace_back(3, n);
       ws->tangential.emplace_back(n, n);
       ws->normal.emplace_back(n, n);
     }
@@ -219,7 +238,7 @@ class NativeModel {
   // from its start with substeps refine times finer. A state that still runs away is left
   // as it is for the Python side to raise.
   void frame(Workspace &ws, RobotState &s, int substeps, double h, double &min_normal, bool &refined) const {
-    const size_t F = feet_.size();
+    const size_t F = joint_.size();
     std::vector<double> start(s.q, s.q + model_.nq), start_v(s.v, s.v + model_.nv),
         start_anchor(s.anchor, s.anchor + 2 * F);
     std::vector<char> start_touching(s.touching, s.touching + F);
@@ -236,20 +255,28 @@ class NativeModel {
     for (int k = 0; k < substeps * refine_; ++k) substep(ws, s, h / refine_, min_normal);
   }
 
-  // The implicit solve for given contact force/gain and torque-limit set: v_next and the
-  // feet's velocities at the end of the substep.
+  // The velocity of the point's sphere centre: sum over its dofs of its Jacobian's columns.
+  Vec3 point_velocity(const Workspace &ws, size_t i, const Vec &v) const {
+    if (static_cast<int>(i) < n_feet_) return ws.foot_rows.middleRows<3>(3 * i) * v;
+    Vec3 out = Vec3::Zero();
+    for (size_t k = 0; k < cols_[i].size(); ++k) out += ws.point_jac[i].col(k) * v[cols_[i][k]];
+    return out;
+  }
+
+  // The implicit solve for given contact force/gain (per active point) and torque-limit set:
+  // v_next and the active points' velocities at the end of the substep.
   void solve(Workspace &ws, const std::vector<Vec3> &f, const std::vector<Vec3> &g, const std::vector<char> &limited,
              const std::vector<double> &sign, double h, const Eigen::Map<const Vec> &v,
              std::vector<Vec3> &vel_next) const {
-    const size_t F = feet_.size();
     ws.lhs = ws.lhs0;
     ws.rhs = ws.rhs0;
-    for (size_t i = 0; i < F; ++i) {
+    for (size_t c = 0; c < ws.active.size(); ++c) {
       // g is the full gain (sticking), (0, 0, g_z) (slipping) or zero (released or not pushing)
+      const size_t i = ws.active[c];
       const auto &cols = cols_[i];
       const Index n = static_cast<Index>(cols.size());
-      const bool stick = g[i].x() != 0.0, push = g[i].z() != 0.0;
-      const Eigen::VectorXd jf = ws.foot_jac[i].transpose() * f[i];
+      const bool stick = g[c].x() != 0.0, push = g[c].z() != 0.0;
+      const Eigen::VectorXd jf = ws.point_jac[i].transpose() * f[c];
       for (Index a = 0; a < n; ++a) {
         ws.rhs[cols[a]] += jf[a];
         if (!stick && !push) continue;
@@ -267,18 +294,18 @@ class NativeModel {
       }
     }
     // Pinocchio's tree-sparse LDL^T of the matrix placed in data.M (its upper triangle):
-    // the added terms touch only the base and each foot's own leg, so M's sparsity holds.
+    // the added terms touch only the base and each point's own chain, so M's sparsity holds.
     ws.data.M = ws.lhs;
     pin::cholesky::decompose(model_, ws.data);
     ws.a = ws.rhs;
     pin::cholesky::solve(model_, ws.data, ws.a);
     ws.v_next = v + h * ws.a;
-    for (size_t i = 0; i < F; ++i) vel_next[i] = ws.jac.middleRows<3>(3 * i) * ws.v_next;
+    for (size_t c = 0; c < ws.active.size(); ++c) vel_next[c] = point_velocity(ws, ws.active[c], ws.v_next);
   }
 
   void substep(Workspace &ws, RobotState &s, double h, double &min_normal) const {
     const Index nq = model_.nq, nv = model_.nv;
-    const size_t F = feet_.size(), nj = q_index_.size();
+    const size_t P = joint_.size(), nj = q_index_.size();
     const Contact &c = contact_;
     const Servo &p = servo_;
     pin::Data &data = ws.data;
@@ -289,38 +316,74 @@ class NativeModel {
     pin::crba(model_, data, q);
     pin::computeJointJacobians(model_, data, q);  // and the joint placements data.oMi
     data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
-    std::vector<Vec3> pos(F), vel(F), force(F), gain(F), f_eff(F), g_eff(F), vel_next(F), f_next(F), g_next(F);
+
+    // Broadphase: the points whose sphere reaches below the ground; the others touch nothing.
+    auto &active = ws.active;
+    active.clear();
+    for (size_t i = 0; i < P; ++i) {
+      if (static_cast<int>(i) < n_feet_) {  // the feet by their frames (as foot_positions reads them)
+        pin::updateFramePlacement(model_, data, feet_[i]);
+        ws.pos[i] = data.oMf[feet_[i]].translation();
+      } else {
+        ws.pos[i] = data.oMi[joint_[i]].act(offset_[i]);
+      }
+      if (radius_[i] - ws.pos[i].z() > 0.0) {
+        active.push_back(i);
+      } else {
+        s.touching[i] = false;
+        Eigen::Map<Vec3>(s.last_force + 3 * i).setZero();
+      }
+    }
+    if (active.size() < P) min_normal = std::min(min_normal, 0.0);
+    const size_t F = active.size();
+    std::vector<Vec3> vel(F), force(F), gain(F), f_eff(F), g_eff(F), vel_next(F);
     std::vector<double> fn(F);
-    for (size_t i = 0; i < F; ++i) {
-      pin::updateFramePlacement(model_, data, feet_[i]);
-      ws.frame_jac.setZero();
-      pin::getFrameJacobian(model_, data, feet_[i], pin::LOCAL_WORLD_ALIGNED, ws.frame_jac);
-      ws.jac.middleRows<3>(3 * i) = ws.frame_jac.topRows<3>();
-      pos[i] = data.oMf[feet_[i]].translation();
-      vel[i] = ws.jac.middleRows<3>(3 * i) * v;
-      for (size_t k = 0; k < cols_[i].size(); ++k) ws.foot_jac[i].col(k) = ws.jac.block<3, 1>(3 * i, cols_[i][k]);
+    Index last_joint = -1;
+    for (size_t k = 0; k < F; ++k) {
+      const size_t i = active[k];
+      if (static_cast<int>(i) < n_feet_) {
+        ws.frame_jac.setZero();
+        pin::getFrameJacobian(model_, data, feet_[i], pin::LOCAL_WORLD_ALIGNED, ws.frame_jac);
+        ws.foot_rows.middleRows<3>(3 * i) = ws.frame_jac.topRows<3>();
+        for (size_t a = 0; a < cols_[i].size(); ++a) ws.point_jac[i].col(a) = ws.foot_rows.block<3, 1>(3 * i, cols_[i][a]);
+        vel[k] = point_velocity(ws, i, v);
+        continue;
+      }
+      if (joint_[i] != last_joint) {  // points of one link come in a row: one joint Jacobian
+        ws.joint_jac.setZero();
+        pin::getJointJacobian(model_, data, joint_[i], pin::LOCAL_WORLD_ALIGNED, ws.joint_jac);
+        last_joint = joint_[i];
+      }
+      // linear velocity of the point: v_origin + w x r, r from the joint origin (world axes)
+      const Vec3 r = ws.pos[i] - data.oMi[joint_[i]].translation();
+      for (size_t a = 0; a < cols_[i].size(); ++a) {
+        const Index d = cols_[i][a];
+        ws.point_jac[i].col(a) = ws.joint_jac.block<3, 1>(0, d) + ws.joint_jac.block<3, 1>(3, d).cross(r);
+      }
+      vel[k] = point_velocity(ws, i, v);
     }
 
-    // contact.contact_forces: every pushing foot assumed to stick
-    for (size_t i = 0; i < F; ++i) {
-      const double depth = radius_[i] - pos[i].z(), vz = vel[i].z();
-      const bool touching_now = depth > 0.0;
-      const bool pushing = touching_now && (c.stiffness * depth > c.damping * vz);
-      fn[i] = pushing ? c.stiffness * depth - c.damping * vz : 0.0;
+    // contact.contact_forces: every pushing point assumed to stick
+    for (size_t k = 0; k < F; ++k) {
+      const size_t i = active[k];
+      const Vec3 &pos = ws.pos[i];
+      const double depth = radius_[i] - pos.z(), vz = vel[k].z();
+      const bool pushing = c.stiffness * depth > c.damping * vz;
+      fn[k] = pushing ? c.stiffness * depth - c.damping * vz : 0.0;
       const double gz = pushing ? c.damping + h * c.stiffness : 0.0;
       const double gt = pushing ? c.tangential_damping + h * c.tangential_stiffness : 0.0;
-      if (touching_now && !s.touching[i]) {
-        s.anchor[2 * i] = pos[i].x();
-        s.anchor[2 * i + 1] = pos[i].y();
+      if (!s.touching[i]) {
+        s.anchor[2 * i] = pos.x();
+        s.anchor[2 * i + 1] = pos.y();
       }
       const double kt = pushing ? -c.tangential_stiffness : 0.0;
-      force[i] = Vec3(kt * (pos[i].x() - s.anchor[2 * i]) - gt * vel[i].x(),
-                      kt * (pos[i].y() - s.anchor[2 * i + 1]) - gt * vel[i].y(),
+      force[k] = Vec3(kt * (pos.x() - s.anchor[2 * i]) - gt * vel[k].x(),
+                      kt * (pos.y() - s.anchor[2 * i + 1]) - gt * vel[k].y(),
                       (pushing ? c.stiffness * depth : 0.0) - gz * vz);
-      gain[i] = Vec3(gt, gt, gz);
-      s.touching[i] = touching_now;
+      gain[k] = Vec3(gt, gt, gz);
+      s.touching[i] = true;
       if (pushing) {
-        const auto &J = ws.foot_jac[i];
+        const auto &J = ws.point_jac[i];
         ws.tangential[i].noalias() = (h * gt) * J.topRows<2>().transpose() * J.topRows<2>();
         ws.normal[i].noalias() = (h * gz) * J.row(2).transpose() * J.row(2);
       }
@@ -373,7 +436,7 @@ class NativeModel {
         const bool fresh = !slipping[i] && size > c.friction * fn[i];
         if (fresh) direction[i] = predicted / std::max(size, 1e-300);
         new_slipping[i] = slipping[i] || fresh;
-        // after reengage_ passes a released foot stays released, so the set settles
+        // after reengage_ passes a released point stays released, so the set settles
         new_released[i] = force[i].z() - gain[i].z() * (vel_next[i].z() - vel[i].z()) < 0.0 ||
                           (pass >= reengage_ && released[i]);
         same &= new_slipping[i] == slipping[i] && new_released[i] == released[i];
@@ -398,8 +461,9 @@ class NativeModel {
         if (released[i]) f_eff[i].setZero(), g_eff[i].setZero();
       }
     }
-    // At the bound the last solve may still pull on a foot: release such feet and solve again
-    // with the other sets as they were. Release only grows here, so this ends within F solves.
+    // At the bound the last solve may still pull on a point: release such points and solve
+    // again with the other sets as they were. Release only grows here, so this ends within one
+    // solve per active point.
     for (;;) {
       bool pulling = false;
       for (size_t i = 0; i < F; ++i)
@@ -413,13 +477,14 @@ class NativeModel {
     }
 
     // contact.end_forces, then semi-implicit Euler
-    for (size_t i = 0; i < F; ++i) {
-      const Vec3 actual = f_eff[i] - g_eff[i].cwiseProduct(vel_next[i] - vel[i]);
+    for (size_t k = 0; k < F; ++k) {
+      const size_t i = active[k];
+      const Vec3 actual = f_eff[k] - g_eff[k].cwiseProduct(vel_next[k] - vel[k]);
       Eigen::Map<Vec3>(s.last_force + 3 * i) = actual;
       min_normal = std::min(min_normal, actual.z());
-      if (slipping[i]) {
-        s.anchor[2 * i] = pos[i].x() + actual.x() / c.tangential_stiffness;
-        s.anchor[2 * i + 1] = pos[i].y() + actual.y() / c.tangential_stiffness;
+      if (slipping[k]) {
+        s.anchor[2 * i] = ws.pos[i].x() + actual.x() / c.tangential_stiffness;
+        s.anchor[2 * i + 1] = ws.pos[i].y() + actual.y() / c.tangential_stiffness;
       }
     }
     v = ws.v_next;
@@ -428,10 +493,13 @@ class NativeModel {
   }
 
   pin::Model model_;
-  std::vector<Index> feet_;
+  std::vector<Index> joint_;  // per point: the joint carrying its sphere
+  std::vector<Vec3> offset_;  // its centre in that joint's frame
   std::vector<double> radius_;
+  std::vector<Index> feet_;  // the first n_feet_ points are these frames
+  int n_feet_;
   std::vector<Index> q_index_, v_index_;
-  std::vector<std::vector<Index>> cols_;  // per foot: the dofs its Jacobian touches
+  std::vector<std::vector<Index>> cols_;  // per point: the dofs its Jacobian touches
   std::vector<double> lower_, upper_, effort_;
   Contact contact_{};
   Servo servo_{};
@@ -445,21 +513,23 @@ NB_MODULE(_native, m) {
   m.doc() = "Whole control frames of B legged robots on Pinocchio's C++ API (dynamics.native_backend).";
   m.attr("pinocchio_version") = PINOCCHIO_VERSION;
   nb::class_<NativeModel>(m, "NativeModel")
-      .def(nb::init<const std::string &, std::vector<Index>, std::vector<double>, std::vector<Index>,
-                    std::vector<Index>, std::vector<double>, std::vector<double>, std::vector<double>,
-                    std::vector<double>, std::vector<double>, int, int, int, double>(),
-           nb::arg("serialized"), nb::arg("foot_frames"), nb::arg("foot_radius"), nb::arg("q_index"),
+      .def(nb::init<const std::string &, std::vector<Index>, std::vector<double>, std::vector<double>, std::vector<Index>,
+                    std::vector<Index>, std::vector<Index>, std::vector<double>, std::vector<double>,
+                    std::vector<double>, std::vector<double>, std::vector<double>, int, int, int, double>(),
+           nb::arg("serialized"), nb::arg("point_joint"), nb::arg("point_offset"), nb::arg("point_radius"),
+           nb::arg("foot_frames"), nb::arg("q_index"),
            nb::arg("v_index"), nb::arg("lower"), nb::arg("upper"), nb::arg("effort"), nb::arg("contact"),
            nb::arg("servo"), nb::arg("passes"), nb::arg("reengage"), nb::arg("refine"),
            nb::arg("suspect_speed"))
       .def_prop_ro("nq", &NativeModel::nq)
       .def_prop_ro("nv", &NativeModel::nv)
       .def_prop_ro("n_feet", &NativeModel::n_feet)
+      .def_prop_ro("n_points", &NativeModel::n_points)
       .def_prop_ro("n_joints", &NativeModel::n_joints)
       .def("step", &NativeModel::step, nb::arg("q"), nb::arg("v"), nb::arg("anchor"), nb::arg("touching"),
            nb::arg("base_force"), nb::arg("last_force"), nb::arg("targets"), nb::arg("substeps"), nb::arg("h"),
            nb::arg("threads"), nb::arg("min_normal"), nb::arg("refined"))
-      .def("foot_positions", &NativeModel::foot_positions, nb::arg("q"), nb::arg("out"))
+      .def("point_positions", &NativeModel::point_positions, nb::arg("q"), nb::arg("out"))
       .def("accelerations", &NativeModel::accelerations, nb::arg("q"), nb::arg("v"), nb::arg("tau"),
            nb::arg("out"));
 }
