@@ -12,6 +12,7 @@ import argparse
 import time
 
 import numpy as np
+import torch
 
 from dynamics import ContactParams, PatternGenerator, Simulator, load_robot, tripod_gait
 from evolution.controller import GaitController
@@ -22,7 +23,8 @@ FRAMES = 470
 
 
 def tripod_targets(robot) -> np.ndarray:
-    sim, cpg, gait = Simulator(robot), PatternGenerator(robot), tripod_gait(robot)[None]
+    sim, cpg = Simulator(robot), PatternGenerator(robot)
+    gait = torch.as_tensor(tripod_gait(robot)[None])
     out = []
     for _ in range(FRAMES):
         out.append(np.asarray(cpg(gait, sim.time, sim.joint_positions())))
