@@ -32,6 +32,7 @@ from scipy import stats
 
 from benchmarks import reference
 from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged, Simulator
+from evolution import logs
 from evolution.files import DirectoryBusy
 
 # The authors' world (Webots R2025a, ODE): basic time step 32 ms (WorldInfo default), ERP 0.62
@@ -161,7 +162,7 @@ def run_ours(variant: Variant, arm: str, seeds, population: int, robot: Path, ru
             except SimulationDiverged as err:
                 diverged.write_text(str(err))
         rows = (d / "log.csv").read_text().count("\n") - 1
-        log = reference.read_log(d / "log.csv") if rows > 0 else np.zeros(0, dtype=[("DistanceDifference", float)])
+        log = logs.read_log(d / "log.csv") if rows > 0 else np.zeros(0, dtype=[("DistanceDifference", float)])
         if diverged.exists():
             sample.diverged.append(f"seed {s}: {diverged.read_text().split(';')[0]}, after {log.size} of "
                                    f"{population} evaluations")

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.reference import read_log
+from evolution.logs import read_log
 from dynamics import ContactParams, Simulator
 from evolution.controller import GaitController
 from evolution.presets import get_preset

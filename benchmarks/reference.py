@@ -1,5 +1,8 @@
 """The authors' Webots results: raw logs, the per-run summary, the mean curves, the statistic.
 
+The raw logs are in the format our trials write too; evolution.logs owns it (read_log,
+best_so_far, ...), and this module re-exports those names for the Webots data.
+
 The paper's statistic (docs/method.md, "The published result"): per run, the best
 DistanceDifference seen up to the final generation; the 500 most recent runs per arm; a
 one-sided Mann-Whitney U (SCOPE greater), scipy defaults.
@@ -13,9 +16,6 @@ The authors' data ships with the project in `benchmarks/data/webots/` (see its R
 from __future__ import annotations
 
 import argparse
-import csv
-import gzip
-import math
 import re
 import sys
 from datetime import datetime
@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import stats
+from evolution.logs import COLUMNS as LOG_COLUMNS
+from evolution.logs import best_so_far, final_best, finite, offspring_mean, read_log, read_table
 
 __all__ = [
     "DATA",
@@ -51,17 +53,9 @@ MEAN_CURVES = DATA / "mean-curves.csv"     # per generation, over the paper's 50
 LOGS = DATA / "logs"                       # 20 raw logs, {scope,baseline}/*.csv.gz
 
 PAPER_N = 500  # runs per arm in the paper's sample: the most recent log files of each arm
-LOG_COLUMNS = ("Generation", "Individual", "DistanceDifference", "StabilityRatio", "Fitness")
 ARM_OF_PREFIX = {"DCT": "scope", "GA": "baseline"}
 # e.g. DCT-1_SC_DF_250524_110939.csv = 2025-05-24 11:09:39; a copy may end in " 2.csv".
 _LOG_NAME = re.compile(r"^(DCT|GA)-.*_(\d{6}_\d{6})(?: \d+)?\.csv(?:\.gz)?$")
-
-
-def _finite(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):
-        raise ValueError(f"{text!r} is not a finite number")
-    return value
 
 
 def _bool(text: str) -> bool:
@@ -72,95 +66,6 @@ def _bool(text: str) -> bool:
 
 def _timestamp(text: str) -> np.datetime64:
     return np.datetime64(datetime.fromisoformat(text), "s")
-
-
-def _read_table(path, columns: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Read CSV `path` into a structured array of `columns` (name -> (parser, dtype)).
-
-    The header must name every column (others are ignored); each row must have as many
-    fields as the header. Errors name the file and line. Returns (table, line numbers).
-    A dtype of None means text, sized to the longest value.
-    """
-    path = Path(path)
-    opener = gzip.open if path.suffix == ".gz" else open
-    with opener(path, "rt", newline="") as f:
-        reader = csv.reader(f)
-        header = [h.strip() for h in next(reader, [])]
-        missing = [name for name in columns if name not in header]
-        if missing:
-            raise ValueError(f"{path}:1: header {header} lacks column(s) {missing}")
-        fields = [(name, header.index(name), parse) for name, (parse, _) in columns.items()]
-        rows, lines = [], []
-        for row in reader:
-            if len(row) != len(header):
-                raise ValueError(
-                    f"{path}:{reader.line_num}: expected {len(header)} fields, got {len(row)}"
-                )
-            values = []
-            for name, i, parse in fields:
-                try:
-                    values.append(parse(row[i].strip()))
-                except ValueError as e:
-                    raise ValueError(f"{path}:{reader.line_num}: column {name}: {e}") from None
-            rows.append(tuple(values))
-            lines.append(reader.line_num)
-    if not rows:
-        raise ValueError(f"{path}: no data rows")
-    dtype = [
-        (name, dt or f"U{max(len(r[k]) for r in rows)}")
-        for k, (name, (_, dt)) in enumerate(columns.items())
-    ]
-    return np.array(rows, dtype=dtype), np.array(lines)
-
-
-def _check_generations(path, generation: np.ndarray, lines: np.ndarray) -> None:
-    """Generations must run 0, 1, 2, ... in order, none missing, so that arrays index them."""
-    steps = np.diff(generation, prepend=-1)
-    bad = np.flatnonzero((steps != 0) & (steps != 1))
-    if bad.size or generation[0] != 0:
-        i = bad[0] if bad.size else 0
-        prev = generation[i - 1] if i else "the header"
-        raise ValueError(
-            f"{path}:{lines[i]}: generation {generation[i]} follows {prev}; "
-            "expected generations 0, 1, 2, ... in order"
-        )
-
-
-def read_log(path) -> np.ndarray:
-    """One raw log, `Generation,Individual,DistanceDifference,StabilityRatio,Fitness`.
-
-    Returns a structured array with those fields (Generation and Individual int, the rest
-    float). Generation 0 holds the initial evaluations (100 in the authors' runs), each later
-    generation the children (2). Raises ValueError naming file and line on malformed input.
-    """
-    columns = {name: (int, np.int64) for name in LOG_COLUMNS[:2]}
-    columns.update({name: (_finite, np.float64) for name in LOG_COLUMNS[2:]})
-    log, lines = _read_table(path, columns)
-    _check_generations(path, log["Generation"], lines)
-    return log
-
-
-def _generation_starts(log: np.ndarray) -> np.ndarray:
-    """Index of each generation's first row (read_log guarantees 0, 1, 2, ... in order)."""
-    return np.flatnonzero(np.diff(log["Generation"], prepend=-1))
-
-
-def best_so_far(log: np.ndarray) -> np.ndarray:
-    """Per generation 0..G, the best DistanceDifference seen so far (the SPEC's statistic)."""
-    starts = _generation_starts(log)
-    return np.maximum.accumulate(np.maximum.reduceat(log["DistanceDifference"], starts))
-
-
-def final_best(log: np.ndarray) -> float:
-    """The best DistanceDifference of the whole run: best_so_far at the last generation."""
-    return float(best_so_far(log)[-1])
-
-
-def offspring_mean(log: np.ndarray) -> np.ndarray:
-    """Per generation 0..G, the mean DistanceDifference of that generation's evaluations."""
-    starts = _generation_starts(log)
-    counts = np.diff(starts, append=log.size)
-    return np.add.reduceat(log["DistanceDifference"], starts) / counts
 
 
 def parse_log_name(name) -> tuple[str, np.datetime64]:
@@ -188,16 +93,16 @@ SUMMARY_COLUMNS = {
     "recency_rank": (int, np.int64),
     "in_paper_sample": (_bool, bool),
     "generations": (int, np.int64),
-    "final_best": (_finite, np.float64),
-    "mean_best_over_generations": (_finite, np.float64),
-    "mean_offspring_distance": (_finite, np.float64),
-    "mean_stability_ratio": (_finite, np.float64),
+    "final_best": (finite, np.float64),
+    "mean_best_over_generations": (finite, np.float64),
+    "mean_offspring_distance": (finite, np.float64),
+    "mean_stability_ratio": (finite, np.float64),
 }
 
 
 def read_summary(path) -> np.ndarray:
     """The per-run summary CSV (one row per run) as a structured array of SUMMARY_COLUMNS."""
-    summary, lines = _read_table(path, SUMMARY_COLUMNS)
+    summary, lines = read_table(path, SUMMARY_COLUMNS)
     bad = np.flatnonzero(~np.isin(summary["arm"], list(ARM_OF_PREFIX.values())))
     if bad.size:
         i = bad[0]
@@ -266,7 +171,7 @@ def paper_statistic(scope_scores, baseline_scores) -> tuple[float, float]:
 
 
 MEAN_CURVE_COLUMNS = {"generation": (int, np.int64)} | {
-    f"{arm}_{what}": (_finite, np.float64)
+    f"{arm}_{what}": (finite, np.float64)
     for arm in ("scope", "baseline")
     for what in ("mean_best_so_far", "mean_generation_average")
 }
@@ -277,7 +182,7 @@ def mean_curves(path) -> np.ndarray:
 
     Fields: generation, {scope,baseline}_mean_best_so_far, {scope,baseline}_mean_generation_average.
     """
-    curves, lines = _read_table(path, MEAN_CURVE_COLUMNS)
+    curves, lines = read_table(path, MEAN_CURVE_COLUMNS)
     g = curves["generation"]
     bad = np.flatnonzero(g != np.arange(g.size))
     if bad.size:

@@ -16,6 +16,7 @@ import numpy as np
 
 from benchmarks import plots, reference
 from benchmarks.study import PRESETS
+from evolution import logs
 
 __all__ = ["FIGURES", "estimates", "write_report"]
 
@@ -80,8 +81,8 @@ def _num(x, digits=3) -> str:
 def _curves(out: Path, table: list) -> dict:
     by_setting = {}
     for row in table:
-        log = reference.read_log(out / row["dir"] / "log.csv")
-        by_setting.setdefault(row["setting"], {}).setdefault(row["arm"], []).append(reference.best_so_far(log))
+        log = logs.read_log(out / row["dir"] / "log.csv")
+        by_setting.setdefault(row["setting"], {}).setdefault(row["arm"], []).append(logs.best_so_far(log))
     return by_setting
 
 

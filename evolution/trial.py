@@ -35,6 +35,7 @@ from dynamics.robot import parse_feet, parse_joint_limits
 from scope.arms import build_policy, default_arm
 
 from .cli import Parser
+from . import logs
 from .controller import HISTORY_LENGTH, GaitController
 from .files import (DirectoryBusy, DirectoryLock, append_text, check_output_dir, fsync_file, read_npz,
                     read_torch, remove_temporaries, versions, write_json, write_npz, write_text, write_torch)
@@ -43,7 +44,6 @@ from .recording import EvaluationRecorder
 from .ssga import SSGA
 from .stability import inside_support, inside_support_torch
 
-LOG_HEADER = "Generation,Individual,DistanceDifference,StabilityRatio,Fitness\n"
 FITNESS_MODES = ("distance", "distance_x_stability")
 TRIAL_FILES = ("result.json", "log.csv", "best.npz", "manifest.json", "checkpoint.pt")
 # May differ on resume: where the robot file lies (its hash is compared instead), how often to
@@ -171,24 +171,11 @@ def _check_same_trial(d: Path, saved: dict, config: TrialConfig, free=FREE_ON_RE
         raise TrialError(f"{d} holds another trial: {'; '.join(differ)}; use another output directory")
 
 
-def read_log(path: Path) -> list:
-    """Rows of a trial's log.csv as (generation, individual, distance, ratio, fitness)."""
+def _read_log(path: Path) -> np.ndarray:
     try:
-        text = Path(path).read_bytes().decode()
-    except (OSError, UnicodeDecodeError) as err:
-        raise CorruptTrial(f"{path}: unreadable ({err})") from None
-    if not text.startswith(LOG_HEADER) or not text.endswith("\n"):
-        raise CorruptTrial(f"{path}: not a whole trial log (header or last line missing)")
-    rows = []
-    for n, line in enumerate(text[len(LOG_HEADER):].splitlines(), 2):
-        fields = line.split(",")
-        try:
-            rows.append((int(fields[0]), int(fields[1]), *map(float, fields[2:])))
-        except (ValueError, IndexError):
-            raise CorruptTrial(f"{path}:{n}: not a log row: {line[:60]!r}") from None
-        if len(fields) != 5:
-            raise CorruptTrial(f"{path}:{n}: expected 5 fields, got {len(fields)}")
-    return rows
+        return logs.read_log(path)
+    except (OSError, EOFError, UnicodeDecodeError, ValueError) as err:
+        raise CorruptTrial(f"not a whole trial log: {err}") from None
 
 
 def _read_finished(d: Path, config: TrialConfig) -> dict:
@@ -198,12 +185,12 @@ def _read_finished(d: Path, config: TrialConfig) -> dict:
     if missing:
         raise CorruptTrial(f"{d / 'result.json'}: lacks {missing}")
     _check_same_trial(d, result, config, free=("robot", "checkpoint_every"))
-    rows = read_log(d / "log.csv")
+    log = _read_log(d / "log.csv")
     expected = config.population + 2 * config.generations
-    if not (len(rows) == result["evaluations"] == expected):
-        raise CorruptTrial(f"{d / 'log.csv'}: {len(rows)} rows, result.json says {result['evaluations']!r}, "
+    if not (len(log) == result["evaluations"] == expected):
+        raise CorruptTrial(f"{d / 'log.csv'}: {len(log)} rows, result.json says {result['evaluations']!r}, "
                            f"the trial has {expected} evaluations")
-    if max(r[2] for r in rows) != result["final_best"]:
+    if logs.final_best(log) != result["final_best"]:
         raise CorruptTrial(f"{d / 'result.json'}: final_best {result['final_best']!r} is not the log's best distance")
     try:
         genome = read_npz(d / "best.npz")["genome"]
@@ -366,13 +353,13 @@ class _Batch:
     def _fresh(self):
         B = len(self.configs)
         self.frame, self.done, self.wall, self.cpu = 0, 0, 0.0, 0.0
-        self.log_tail = [LOG_HEADER.encode()] * B
+        self.log_tail = [logs.HEADER.encode()] * B
         self.active = torch.zeros(B, self.controller.policy.genome_size, dtype=torch.float64, device=self.device)
         self.best_distance = np.full(B, -np.inf)
         for c, d in zip(self.configs, self.dirs):
             d.mkdir(parents=True, exist_ok=True)
             (d / "result.json").unlink(missing_ok=True)
-            write_text(d / "log.csv", LOG_HEADER)
+            write_text(d / "log.csv", logs.HEADER)
             write_json(d / "manifest.json", {"config": c.to_dict(), "robot_sha256": robot_hash(c.robot),
                                              "preset": self.preset.to_dict(),
                                              "streams": c.streams(), "versions": versions(),
@@ -493,7 +480,7 @@ class _Batch:
         self.ga.tell(torch.from_numpy(fitness))
         for b, (d, slot, dist, rat, fit) in enumerate(zip(self.dirs, slots, distance.tolist(), ratio.tolist(),
                                                           fitness.tolist())):
-            row = f"{generation},{slot},{dist!r},{rat!r},{fit!r}\n"
+            row = logs.format_row(generation, slot, dist, rat, fit)
             append_text(d / "log.csv", row)
             self.log_tail[b] = row.encode()
         self.best_distance = np.maximum(self.best_distance, distance)

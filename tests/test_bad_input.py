@@ -23,7 +23,7 @@ import torch
 
 from benchmarks import ablate
 from dynamics import MANTIS_URDF
-from evolution import replay, trial
+from evolution import logs, replay, trial
 from evolution.files import DirectoryLock
 from evolution.trial import TrialConfig, run_trial
 
@@ -54,7 +54,7 @@ def make_fixtures(root: Path) -> dict:
     run_trial(FINISHED, finished)
 
     def stop(_):
-        if len(trial.read_log(unfinished / "log.csv")) == 7:
+        if len(logs.read_log(unfinished / "log.csv")) == 7:
             raise _Stop
 
     with contextlib.suppress(_Stop):
@@ -371,8 +371,8 @@ def test_resume_names_every_differing_field(fixtures, tmp_path):
 def test_stop_at_once_gives_the_result_of_the_generations_done(fixtures, tmp_path):
     d = _copy(fixtures["unfinished"], tmp_path / "d")
     assert invoke("trial", ["--generations", "1", *ARGS, "--out", str(d), "--resume"])[0] in (0, None)
-    result, log = json.loads((d / "result.json").read_text()), trial.read_log(d / "log.csv")
-    assert result["evaluations"] == len(log) == 6 and result["final_best"] == max(r[2] for r in log)
+    result, log = json.loads((d / "result.json").read_text()), logs.read_log(d / "log.csv")
+    assert result["evaluations"] == len(log) == 6 and result["final_best"] == log["DistanceDifference"].max()
     # The first 6 rows are those of the uninterrupted trial of 1 generation.
     assert (d / "log.csv").read_bytes() == (fixtures["finished"] / "log.csv").read_bytes()
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.reference import read_log
+from evolution.logs import read_log
 from evolution.trial import TrialConfig, run_trial, run_trials
 
 ROOT = Path(__file__).resolve().parents[1]

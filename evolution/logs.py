@@ -1,0 +1,120 @@
+"""The trial log, in the authors' format, and the figures read from it.
+
+One owner for the format: its columns, the text of a row, the reader, and best-so-far. Our
+trials write it (evolution.trial); the authors' Webots logs (benchmarks.reference) are read with
+it. Distances are written with repr(), so a row reads back as exactly the number written.
+"""
+from __future__ import annotations
+
+import csv
+import gzip
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["COLUMNS", "HEADER", "format_row", "read_table", "read_log", "best_so_far", "final_best",
+           "offspring_mean"]
+
+COLUMNS = ("Generation", "Individual", "DistanceDifference", "StabilityRatio", "Fitness")
+HEADER = ",".join(COLUMNS) + "\n"
+
+
+def format_row(generation: int, individual: int, distance: float, ratio: float, fitness: float) -> str:
+    """One evaluation: generation, 1-based population slot, distance (m), stability ratio, fitness."""
+    return f"{int(generation)},{int(individual)},{float(distance)!r},{float(ratio)!r},{float(fitness)!r}\n"
+
+
+def finite(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text!r} is not a finite number")
+    return value
+
+
+def read_table(path, columns: dict, whole: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Read CSV `path` (or `path.gz`) into a structured array of `columns` (name -> (parser, dtype)).
+
+    The header must name every column (others are ignored); each row must have as many
+    fields as the header. Errors name the file and line. Returns (table, line numbers).
+    A dtype of None means text, sized to the longest value. With `whole`, a file whose last
+    line lacks its newline (a write cut short) is an error.
+    """
+    path = Path(path)
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt", newline="") as f:
+        text = f.read()
+    if whole and text and not text.endswith("\n"):
+        raise ValueError(f"{path}: the last line is incomplete (no newline): a write was cut short")
+    reader = csv.reader(text.splitlines())
+    header = [h.strip() for h in next(reader, [])]
+    missing = [name for name in columns if name not in header]
+    if missing:
+        raise ValueError(f"{path}:1: header {header} lacks column(s) {missing}")
+    fields = [(name, header.index(name), parse) for name, (parse, _) in columns.items()]
+    rows, lines = [], []
+    for row in reader:
+        if len(row) != len(header):
+            raise ValueError(f"{path}:{reader.line_num}: expected {len(header)} fields, got {len(row)}")
+        values = []
+        for name, i, parse in fields:
+            try:
+                values.append(parse(row[i].strip()))
+            except ValueError as e:
+                raise ValueError(f"{path}:{reader.line_num}: column {name}: {e}") from None
+        rows.append(tuple(values))
+        lines.append(reader.line_num)
+    if not rows:
+        raise ValueError(f"{path}: no data rows")
+    dtype = [(name, dt or f"U{max(len(r[k]) for r in rows)}") for k, (name, (_, dt)) in enumerate(columns.items())]
+    return np.array(rows, dtype=dtype), np.array(lines)
+
+
+def _check_generations(path, generation: np.ndarray, lines: np.ndarray) -> None:
+    """Generations must run 0, 1, 2, ... in order, none missing, so that arrays index them."""
+    steps = np.diff(generation, prepend=-1)
+    bad = np.flatnonzero((steps != 0) & (steps != 1))
+    if bad.size or generation[0] != 0:
+        i = bad[0] if bad.size else 0
+        prev = generation[i - 1] if i else "the header"
+        raise ValueError(
+            f"{path}:{lines[i]}: generation {generation[i]} follows {prev}; "
+            "expected generations 0, 1, 2, ... in order"
+        )
+
+
+def read_log(path) -> np.ndarray:
+    """One raw log, `Generation,Individual,DistanceDifference,StabilityRatio,Fitness`.
+
+    Returns a structured array with those fields (Generation and Individual int, the rest
+    float). Generation 0 holds the initial evaluations (100 in the authors' runs), each later
+    generation the children (2). Raises ValueError naming file and line on malformed input.
+    """
+    columns = {name: (int, np.int64) for name in COLUMNS[:2]}
+    columns.update({name: (finite, np.float64) for name in COLUMNS[2:]})
+    log, lines = read_table(path, columns, whole=True)
+    _check_generations(path, log["Generation"], lines)
+    return log
+
+
+def _generation_starts(log: np.ndarray) -> np.ndarray:
+    """Index of each generation's first row (read_log guarantees 0, 1, 2, ... in order)."""
+    return np.flatnonzero(np.diff(log["Generation"], prepend=-1))
+
+
+def best_so_far(log: np.ndarray) -> np.ndarray:
+    """Per generation 0..G, the best DistanceDifference seen so far (the SPEC's statistic)."""
+    starts = _generation_starts(log)
+    return np.maximum.accumulate(np.maximum.reduceat(log["DistanceDifference"], starts))
+
+
+def final_best(log: np.ndarray) -> float:
+    """The best DistanceDifference of the whole run: best_so_far at the last generation."""
+    return float(best_so_far(log)[-1])
+
+
+def offspring_mean(log: np.ndarray) -> np.ndarray:
+    """Per generation 0..G, the mean DistanceDifference of that generation's evaluations."""
+    starts = _generation_starts(log)
+    counts = np.diff(starts, append=log.size)
+    return np.add.reduceat(log["DistanceDifference"], starts) / counts
