@@ -1,7 +1,7 @@
 """The ablation study: run every arm x setting x trial, then tables, statistics, figures, report.
 
     python -m benchmarks.ablate                          # the quick preset, into runs/ablate-quick
-    python -m benchmarks.ablate --preset reference --ray auto --out /shared/ref
+    python -m benchmarks.ablate --preset reference --ray auto --out /mnt/cluster/ref
     python -m benchmarks.ablate --config study.toml --trials 8 --workers 2
     python -m benchmarks.ablate --config study.toml --check    # validate only
 
@@ -126,7 +126,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--population", type=int)
     p.add_argument("--seed", type=int, help="study seed")
     p.add_argument("--sensor-noise", help="std (rad) of noise on joint readings; a comma list is a grid axis")
-    p.add_argument("--trial-preset", choices=("reference", "paper"), help="protocol of SPEC section 8")
+    p.add_argument("--trial-preset", choices=("reference", "paper"), help="protocol of method section 8")
     p.add_argument("--backend", choices=("native", "pinocchio", "torch"),
                    help="physics backend (default native; pinocchio is its former name)")
     p.add_argument("--device", help="the torch backend's device: cpu or cuda (default cpu)")

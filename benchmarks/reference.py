@@ -194,7 +194,7 @@ def mean_curves(path) -> np.ndarray:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m benchmarks.reference",
-        description="The paper's statistic (SPEC section 7) from the authors' Webots results.",
+        description="The paper's statistic (method section 7) from the authors' Webots results.",
     )
     parser.add_argument("path", type=Path, nargs="?", default=SUMMARY,
                         help="a folder of DCT-*/GA-* logs, or the summary CSV (default: the shipped summary)")

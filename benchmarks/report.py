@@ -208,7 +208,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
 
     md += ["## Results", "", f"One row per trial: [results.csv](results.csv) ({len(table)} finished of "
            f"{len(tasks)}). Final best distance (m), the best DistanceDifference of each trial "
-           "(SPEC section 7):", ""]
+           "(docs/method.md, section 7):", ""]
     groups = {}
     for r in table:
         groups.setdefault((r["setting"], r["arm"]), []).append(float(r["final_best"]))

@@ -9,7 +9,7 @@ A study file (every key optional; a list in [settings] is a grid axis)::
     keeps = ["6x9", "3x18", "6x3-dense"]  # adds scope-K1xK2[-pP][-dense] for every keep ...
     sparsities = [0, 50, 90]              # ... and sparsity percentile
     [settings]                            # any TrialConfig field but arm, seed and trial
-    preset = "reference"                  # the protocol of SPEC section 8: reference or paper
+    preset = "reference"                  # the protocol of method section 8: reference or paper
     generations = 5
     population = 10
     sensor_noise = [0.0, 0.05]            # two settings: without and with noise
@@ -41,7 +41,7 @@ from scope.arms import build_policy, default_arm, parse_arm
 
 __all__ = ["PRESETS", "Study", "StudyError", "Trial", "load_study", "read_toml"]
 
-# The published scale (SPEC section 7) and a smoke run that fits in minutes on 2 cores.
+# The published scale (method section 7) and a smoke run that fits in minutes on 2 cores.
 PRESETS = {
     "quick": {
         "seed": 0, "trials": 3,

@@ -24,7 +24,7 @@ import torch
 from dynamics import (FRAME, ContactParams, PatternGenerator, ServoParams, SimulationDiverged, Simulator,
                       load_robot, tripod_gait)
 
-FRAMES = 470                                    # one evaluation, 15.04 s (SPEC section 5)
+FRAMES = 470                                    # one evaluation, 15.04 s (method section 5)
 NATIVE_STEPS = (0.002, 0.004, 0.008, 0.016, 0.032)
 BATCHES = (1, 16, 256)
 MUJOCO_STEPS = (0.001, 0.002, 0.004, 0.008, 0.016)

@@ -1,4 +1,4 @@
-"""The central pattern generator of SPEC section 4: gait parameters to joint targets.
+"""The central pattern generator of method section 4: gait parameters to joint targets.
 
 theta_i(t) = mu_i + A_i sin(2 pi f t + phi_i), then clamped to within `rate_limit` of the
 joint's measured position (the authors' controller does this every frame), then to the joint

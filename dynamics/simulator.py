@@ -16,7 +16,7 @@ from .robot import Robot
 from .servo import ServoParams
 from .state import KEYS, State
 
-FRAME = 0.032          # Webots basic time step of the authors' world (SPEC section 2)
+FRAME = 0.032          # Webots basic time step of the authors' world (method section 2)
 RUNAWAY_SPEED = 1.0e3  # m/s or rad/s: no walking robot gets near this unless the state diverged
 
 

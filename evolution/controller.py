@@ -16,7 +16,7 @@ from scope.arms import build_policy
 
 from .presets import Preset
 
-HISTORY_LENGTH = 50  # SPEC section 2
+HISTORY_LENGTH = 50  # method section 2
 
 
 class GaitController:

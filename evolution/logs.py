@@ -103,7 +103,7 @@ def _generation_starts(log: np.ndarray) -> np.ndarray:
 
 
 def best_so_far(log: np.ndarray) -> np.ndarray:
-    """Per generation 0..G, the best DistanceDifference seen so far (the SPEC's statistic)."""
+    """Per generation 0..G, the best DistanceDifference seen so far (the paper's statistic)."""
     starts = _generation_starts(log)
     return np.maximum.accumulate(np.maximum.reduceat(log["DistanceDifference"], starts))
 

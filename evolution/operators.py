@@ -1,4 +1,4 @@
-"""Genetic operators of the steady-state GA (SPEC section 6) as small functions.
+"""Genetic operators of the steady-state GA (method section 6) as small functions.
 
 The draw_* functions consume one GA's CPU ``torch.Generator`` in a fixed order and
 nothing else, so a GA's stream never depends on who else shares the batch. The other

@@ -1,4 +1,4 @@
-"""The two protocols of SPEC section 8: what the authors' code does, and what the paper says."""
+"""The two protocols of method section 8: what the authors' code does, and what the paper says."""
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass

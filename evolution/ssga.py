@@ -1,4 +1,4 @@
-"""Steady-state genetic algorithm of SPEC section 6, batched over B independent trials.
+"""Steady-state genetic algorithm of method section 6, batched over B independent trials.
 
 Protocol (evosax-like ask / tell over explicit state)::
 

@@ -1,4 +1,4 @@
-"""SCOPE compression: 2-D DCT, truncation to the top-left block, optional sparsification (SPEC 3)."""
+"""SCOPE compression: 2-D DCT, truncation to the top-left block, optional sparsification (method section 3)."""
 
 import operator
 

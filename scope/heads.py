@@ -1,4 +1,4 @@
-"""Policy heads: features and a flat genome per trial in, gait parameters out (SPEC 3, 8).
+"""Policy heads: features and a flat genome per trial in, gait parameters out (method sections 3, 8).
 
 Every head maps to o of length 3 * n_joints and returns it as gait (..., n_joints, 3), with
 gait[..., j // 3, j % 3] = o[j]: per joint in joint order, (phase, amplitude, offset).

@@ -1,4 +1,4 @@
-"""The pose history of SPEC section 2: the last N pose frames, newest first, batched."""
+"""The pose history of method section 2: the last N pose frames, newest first, batched."""
 
 import torch
 

@@ -1,4 +1,4 @@
-"""scope.SCOPE: truncated DCT and percentile sparsification (SPEC section 3)."""
+"""scope.SCOPE: truncated DCT and percentile sparsification (method section 3)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The pattern generator of SPEC section 4 against a plain numpy computation."""
+"""The pattern generator of method section 4 against a plain numpy computation."""
 import math
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""Policy heads against their SPEC formulas, computed in numpy (SPEC sections 3 and 8)."""
+"""Policy heads against their formulas (docs/method.md), computed in numpy (method sections 3 and 8)."""
 
 import numpy as np
 import pytest
@@ -58,7 +58,7 @@ def test_first_outputs_reads_the_first_3n_of_the_row_major_affine():
 
 
 def test_first_outputs_sees_only_the_first_leg_six_newest_frames():
-    # SPEC: with 6 legs and 50 frames, leg 0's six newest frames drive all 18 motors.
+    # method section 3: with 6 legs and 50 frames, leg 0's six newest frames drive all 18 motors.
     m = RNG.normal(size=(B, LEGS, F * LENGTH))
     genome = RNG.normal(size=(B, 5400))
     head = scope.FirstOutputs(LEGS, JPL, LENGTH)

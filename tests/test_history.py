@@ -1,4 +1,4 @@
-"""scope.PoseHistory against a hand-computed sequence of readings (SPEC section 2)."""
+"""scope.PoseHistory against a hand-computed sequence of readings (method section 2)."""
 
 import io
 

@@ -1,4 +1,4 @@
-"""The two protocols of SPEC section 8, frame by frame, and the replay of a saved genome."""
+"""The two protocols of method section 8, frame by frame, and the replay of a saved genome."""
 import json
 
 import numpy as np

@@ -21,7 +21,7 @@ def logs():
 
 
 def test_paper_statistic_from_summary(summary):
-    # SPEC section 7: U = 176,524.0, p = 7.998e-30, mean final best 15.95 vs 13.62.
+    # method section 7: U = 176,524.0, p = 7.998e-30, mean final best 15.95 vs 13.62.
     sample = ref.most_recent(summary)
     scope, baseline = sample["scope"]["final_best"], sample["baseline"]["final_best"]
     assert scope.size == baseline.size == 500

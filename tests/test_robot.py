@@ -1,4 +1,4 @@
-"""The robot description read from URDF: SPEC section 1 for the Mantis, and the loader's refusals."""
+"""The robot description read from URDF: method section 1 for the Mantis, and the loader's refusals."""
 import math
 import sys
 

@@ -1,5 +1,5 @@
 <?xml version="1.0"?>
-<!-- Mantis hexapod as the SCOPE authors modelled it in Webots (shared/SPEC.md section 1).
+<!-- Mantis hexapod as the SCOPE authors modelled it in Webots (docs/method.md, section 1).
      Each leg frame has x pointing outward from the body (coxa 0 = straight out sideways),
      z up; femur and tibia turn about -y so that a positive femur angle lifts the femur and a
      negative tibia angle folds the tibia down. Collision and inertia follow the Webots world's
