@@ -49,3 +49,22 @@ class ContactParams:
                 raise ValueError(f"contact {name} must be finite and >= 0, got {value!r}")
         if self.stiffness == 0 or self.tangential_stiffness == 0:
             raise ValueError("contact stiffnesses must be > 0")
+
+    @classmethod
+    def webots(cls, **changes) -> "ContactParams":
+        """The authors' Webots world as a spring-damper. ODE solves a contact row with the
+        contact's softERP and softCFM (Webots' ContactProperties; the world's ERP 0.62 applies
+        to joints, not contacts): softERP 0.2 (default), softCFM 1e-5, at the 32 ms basic step,
+        k = ERP / (h CFM) = 6.25e5 N/m, c = (1 - ERP) / CFM = 8e4 N s/m; coulombFriction 12.
+        ODE's friction is a rigid velocity row inside the pyramid: here the tangential spring
+        keeps the project's value (no Webots number maps onto it). Whole-body contact, as every
+        Webots solid has a bounding object. With ServoParams.webots() stable at 2 ms substeps,
+        not at 4 to 16 ms (tests/test_webots_params.py)."""
+        erp, cfm, h = WEBOTS_SOFT_ERP, WEBOTS_SOFT_CFM, WEBOTS_STEP
+        values = dict(stiffness=erp / (h * cfm), damping=(1.0 - erp) / cfm, friction=12.0, whole_body=True)
+        return cls(**{**values, **changes})
+
+
+WEBOTS_STEP = 0.032        # s, the world's basicTimeStep
+WEBOTS_SOFT_ERP = 0.2      # ContactProperties softERP (Webots default)
+WEBOTS_SOFT_CFM = 1.0e-5   # ContactProperties softCFM of the authors' world
