@@ -72,15 +72,21 @@ class Variant:
 _K_SOFT, _C_SOFT = ode_spring(WEBOTS_SOFT_ERP, WEBOTS_SOFT_CFM)
 _K_WORLD, _C_WORLD = ode_spring(WEBOTS_ERP, WEBOTS_SOFT_CFM)
 VARIANTS = {
-    "ours": Variant("ours", "foot-only contact, the project's contact and servo defaults"),
+    "ours": Variant("ours", "whole-body contact, the project's contact and servo defaults"),
+    "ours-feet": Variant("ours-feet", "foot-only contact (the physics before whole-body contact), "
+                         "the project's defaults otherwise", ContactParams(whole_body=False)),
     "webots-contact": Variant(
-        "webots-contact", "foot-only contact, normal spring-damper from the contact's softERP 0.2 "
+        "webots-contact", "whole-body contact, normal spring-damper from the contact's softERP 0.2 "
         "(Webots default) and softCFM 1e-5 at 32 ms",
         ContactParams(stiffness=_K_SOFT, damping=_C_SOFT)),
     "webots-erp": Variant(
-        "webots-erp", "foot-only contact, normal spring-damper from the world's ERP 0.62 and "
+        "webots-erp", "whole-body contact, normal spring-damper from the world's ERP 0.62 and "
         "softCFM 1e-5 at 32 ms (the issue's reading)",
         ContactParams(stiffness=_K_WORLD, damping=_C_WORLD)),
+    "webots": Variant(
+        "webots", "ContactParams.webots() and ServoParams.webots(): whole-body contact, softERP 0.2 "
+        "and softCFM 1e-5 at 32 ms, and the motor's velocity row as a loop of gain 1 / CFM",
+        ContactParams.webots(), ServoParams.webots()),
 }
 ARMS = {"scope": "scope-6x9", "baseline": None}   # baseline: the preset's reading of it
 PRESET = "reference"
@@ -182,23 +188,26 @@ def authors_sample(arm: str) -> Sample:
 
 # --- the report -----------------------------------------------------------------------------
 REMAINING = """\
-- **Whole-body contact** (phase 2). In Webots every part has a bounding object (body box
-  2.4 x 1 x 0.25 m, each coxa, femur and tibia box, the foot spheres), so a gait that drops
-  the body or drags a tibia is held up and pushed by the ground there. Here only the six foot
-  spheres touch the ground; such gaits sink the body through the floor until the feet carry
-  it again. `dynamics/collision.py` reads the URDF's collision primitives; the backends do not
-  use them yet.
+- **Whole-body contact** (now the default). In Webots every part has a bounding object (body
+  box 2.4 x 1 x 0.25 m, each coxa, femur and tibia box, the foot spheres); here every URDF
+  collision primitive is a contact sphere (box corners) with the feet's law, so a gait that
+  drops the body or drags a tibia is held up there (the ours-feet rows: feet only). Box
+  corners, not faces: a box edge or face on the ground is held at its corners only.
 - **Contact model**. ODE solves each contact as a soft constraint: the normal with softERP
   0.2 and softCFM 1e-5 (a spring-damper of k = {k_soft:.3g} N/m, c = {c_soft:.3g} N s/m at 32 ms),
   friction as a rigid velocity constraint inside a friction pyramid (mu 12), plus Webots'
   default restitution 0.5 above 0.01 m/s. Ours: penalty spring-damper k = {k_ours:.3g} N/m,
   c = {c_ours:.3g} N s/m, tangential spring {kt_ours:.3g} N/m with a sliding anchor, no restitution.
-  The webots-* rows change only the normal spring-damper.
+  The webots-contact and webots-erp rows change only the normal spring-damper; the webots
+  rows the motor too. The penalty contact is not rigid: at 16 ms hard touch-downs of random
+  gaits sink a foot up to 0.17 m (tests/test_whole_body.py, a strict xfail).
 - **Motors**. Webots' RotationalMotor (maxTorque only: P gain 10, maxVelocity 10 rad/s) sets
   an ODE joint motor: a velocity row capped at maxTorque. Its softness is the joint's CFM, by
   ODE's default the world CFM 1e-5, i.e. a damper of 1 / CFM = {kv_webots:.3g} N m s/rad on the
   velocity error. Ours is a velocity loop of gain {kv:.3g} N m s/rad, ten times softer, so a leg
-  under load gives more.
+  under load gives more (6 mm at the feet standing, against 0.8 mm with ServoParams.webots()).
+  The Webots contact and motor together are stable only at small substeps (2 ms on 50 random
+  genomes; from 4 ms up frames run away), so the webots rows run at 2 ms.
 - **Integrator and step**. Webots/ODE steps the whole world at 32 ms with a first-order
   semi-implicit solver; we substep. At 16 ms (the trial default) our backend gains energy on
   some random genomes: trials diverge, or the robot is thrown farther than any of the
