@@ -98,7 +98,7 @@ def test_ties_go_to_earlier_drawn_and_nan_is_worst():
     ga.ask()
     t = ga.last_tournament[0].tolist()
     c = int(ga.last_cut[0])
-    assert torch.equal(ga._s["children"][0, 0], torch.cat([pop[t[0], :c], pop[t[1], c:]]))
+    assert torch.equal(ga.state.children[0, 0], torch.cat([pop[t[0], :c], pop[t[1], c:]]))
     ga.tell(torch.tensor([1.0]))
     assert ga.population_fitness[0, t[-1]] == 1.0              # last drawn counts as worst
     assert torch.equal(ops.rank(torch.tensor([float("nan"), 1.0, 1.0, -5.0])),
