@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import time
-import xml.etree.ElementTree as ET
 from contextlib import contextmanager
 
 import mujoco
@@ -23,6 +22,7 @@ import torch
 
 from dynamics import (FRAME, ContactParams, PatternGenerator, ServoParams, SimulationDiverged, Simulator,
                       load_robot, tripod_gait)
+from dynamics.validation import mujoco_address, mujoco_spec, mujoco_state
 
 FRAMES = 470                                    # one evaluation, 15.04 s (method section 5)
 NATIVE_STEPS = (0.002, 0.004, 0.008, 0.016, 0.032)
@@ -32,40 +32,6 @@ TOLERANCE = 0.05                                # distance off the smallest step
 
 
 # --- MuJoCo on the same URDF ---------------------------------------------------------------------
-
-def mujoco_spec(path) -> mujoco.MjSpec:
-    """MjSpec of a URDF on a free base, with no armature, damping or joint friction. Visuals and
-    mesh collisions are dropped: the dynamics come from the <inertial> elements alone."""
-    root = ET.parse(path).getroot()
-    for link in root.iter("link"):
-        for element in link.findall("visual") + [c for c in link.findall("collision")
-                                                 if c.find("geometry/mesh") is not None]:
-            link.remove(element)
-    spec = mujoco.MjSpec.from_string(ET.tostring(root, encoding="unicode"))
-    spec.worldbody.first_body().add_freejoint()
-    for joint in spec.joints:
-        joint.armature, joint.frictionloss = 0.0, 0.0
-        joint.damping[:], joint.stiffness[:] = 0.0, 0.0     # arrays (polynomial) in MuJoCo 4
-    return spec
-
-
-def mujoco_address(robot, model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
-    """Where the robot's joints (in joint_names order) sit in MuJoCo's qpos and qvel."""
-    joints = [model.joint(name) for name in robot.joint_names]
-    return np.array([j.qposadr[0] for j in joints]), np.array([j.dofadr[0] for j in joints])
-
-
-def mujoco_state(robot, model, q, v) -> tuple[np.ndarray, np.ndarray]:
-    """Pinocchio (q, v) as MuJoCo (qpos, qvel). Pinocchio: quaternion xyzw and base linear
-    velocity in the base frame; MuJoCo: quaternion wxyz and linear velocity in the world."""
-    qadr, vadr = mujoco_address(robot, model)
-    qpos, qvel = np.zeros(model.nq), np.zeros(model.nv)
-    rotation = np.empty(9)
-    mujoco.mju_quat2Mat(rotation, q[[6, 3, 4, 5]])
-    qpos[:3], qpos[3:7], qpos[qadr] = q[:3], q[[6, 3, 4, 5]], q[robot.q_index]
-    qvel[:3], qvel[3:6], qvel[vadr] = rotation.reshape(3, 3) @ v[:3], v[3:6], v[robot.v_index]
-    return qpos, qvel
-
 
 class MujocoWalker:
     """The Mantis in MuJoCo, stepped like `dynamics.Simulator` (32 ms frames of held targets).

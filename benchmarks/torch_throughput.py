@@ -16,7 +16,6 @@ with central differences of several step sizes, standing (no contact switch) and
 from __future__ import annotations
 
 import argparse
-import math
 import time
 
 import numpy as np
@@ -25,8 +24,8 @@ import torch
 
 from dynamics import FRAME, PatternGenerator, Simulator, load_robot, tripod_gait
 from dynamics import torch_rigid_body as rb
-from dynamics.state import KEYS
 from dynamics.torch_backend import PhysicsState
+from dynamics.validation import SwitchCounter, jacobian_against_differences, standing_start, walk_positions
 
 
 def _sync(device) -> None:
@@ -225,64 +224,6 @@ def solver_rows(robot, batches=(16, 256, 4096), seconds=1.0):
 
 
 # --- gradients against finite differences ---------------------------------------------------
-
-def walk_positions(robot, gait, seconds, start=None, record=None):
-    """Base positions (P, 3) after `seconds` of the pattern generator driving gaits
-    (P, n_joints, 3), from start = (state arrays, time) or from rest; record(state) is
-    called after each frame with the simulator's State."""
-    sim = Simulator(robot, backend="torch", batch=len(gait), substep=0.016)
-    if start is not None:
-        state, time = start
-        sim.state = sim.physics.initial_state({k: x.expand(len(gait), *x.shape[1:]) for k, x in state.items()},
-                                              time=time)
-    cpg = PatternGenerator(robot)
-    for _ in range(math.ceil(seconds / FRAME)):
-        sim.step(cpg(gait, sim.time, sim.joint_positions()))
-        if record is not None:
-            record(sim.state)
-    return sim.base_pose()[:, :3]
-
-
-def jacobian_against_differences(run, x0, steps):
-    """Autograd's Jacobian of run: (P, *x0.shape) -> (P, k) at x0 against central
-    differences of each step size, every perturbation in one batched call (float64)."""
-    x = x0.clone().requires_grad_(True)
-    y = run(x[None])[0]
-    jac = torch.stack([torch.autograd.grad(y[i], x, retain_graph=True)[0].flatten() for i in range(len(y))])
-    n, rows = x0.numel(), []
-    for eps in steps:
-        step = torch.eye(n, dtype=x0.dtype).reshape(n, *x0.shape) * eps
-        with torch.no_grad():
-            y = run(torch.cat([x0 + step, x0 - step]))
-        fd = ((y[:n] - y[n:]) / (2 * eps)).T
-        rows.append({"eps": eps, "relative_error": float((jac - fd).norm() / fd.norm()),
-                     "cosine": float((jac * fd).sum() / (jac.norm() * fd.norm())),
-                     "jacobian_norm": float(jac.norm()), "fd_norm": float(fd.norm())})
-    return rows
-
-
-class SwitchCounter:
-    """A `record` for walk_positions: foot touch-downs and lift-offs of the first robot."""
-
-    def __init__(self):
-        self.switches, self.touching = 0, None
-
-    def __call__(self, state):
-        if self.touching is not None:
-            self.switches += int((state.touching[0] != self.touching).sum())
-        self.touching = state.touching[0].clone()
-
-
-def standing_start(robot):
-    """1 s standing at mid-range, and a gait that bobs the body without lifting a foot."""
-    sim = Simulator(robot, backend="torch", substep=0.016)
-    for _ in range(math.ceil(1.0 / FRAME)):
-        sim.step(torch.as_tensor(robot.middle_configuration())[None])
-    gait = torch.zeros(robot.n_joints, 3, dtype=torch.float64)
-    gait[:, 2] = torch.as_tensor(robot.middle_configuration())
-    gait[1::3, 1] = 0.03
-    return ({k: getattr(sim.state, k).detach().clone() for k in KEYS}, sim.time), gait
-
 
 def gradient_rows(robot, steps=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7)):
     """d(base position after T)/d(gait parameters): standing, and walking over several T."""

@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from benchmarks.throughput import mujoco_address, mujoco_spec, mujoco_state
+from dynamics.validation import mujoco_address, mujoco_spec, mujoco_state
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import dynamics
-from benchmarks.torch_throughput import SwitchCounter, jacobian_against_differences, standing_start, walk_positions
+from dynamics.validation import SwitchCounter, jacobian_against_differences, standing_start, walk_positions
 from dynamics import torch_rigid_body as rb
 from dynamics.torch_backend import PhysicsState, TorchBackend
 
