@@ -51,6 +51,18 @@ class ContactParams:
             raise ValueError("contact stiffnesses must be > 0")
 
     @classmethod
+    def for_robot(cls, robot, **changes) -> "ContactParams":
+        """The defaults, tuned on the 236 kg Mantis, scaled for `robot`: every stiffness and
+        damping times robot.mass / 236 kg, so the static sink under the robot's own weight and
+        the contact's time constants stay those of the Mantis (exactly the defaults there).
+        Unscaled, a 13 kg quadruped stands on springs 18 times too stiff for its mass."""
+        scale, d = robot.mass / MANTIS_MASS, cls()
+        values = dict(stiffness=d.stiffness * scale, damping=d.damping * scale,
+                      tangential_stiffness=d.tangential_stiffness * scale,
+                      tangential_damping=d.tangential_damping * scale)
+        return cls(**{**values, **changes})
+
+    @classmethod
     def webots(cls, **changes) -> "ContactParams":
         """The authors' Webots world as a spring-damper. ODE solves a contact row with the
         contact's softERP and softCFM (Webots' ContactProperties; the world's ERP 0.62 applies
@@ -65,6 +77,7 @@ class ContactParams:
         return cls(**{**values, **changes})
 
 
+MANTIS_MASS = 236.0        # kg, the robot the defaults were tuned on
 WEBOTS_STEP = 0.032        # s, the world's basicTimeStep
 WEBOTS_SOFT_ERP = 0.2      # ContactProperties softERP (Webots default)
 WEBOTS_SOFT_CFM = 1.0e-5   # ContactProperties softCFM of the authors' world

@@ -31,6 +31,14 @@ class ServoParams:
                 raise ValueError(f"servo {name} must be finite and > 0, got {value!r}")
 
     @classmethod
+    def for_robot(cls, robot, **changes) -> "ServoParams":
+        """The defaults, tuned on the Mantis, scaled for `robot`: the velocity-loop gain times
+        the robot's largest motor torque over the Mantis's (3750 N m), so the same velocity
+        error saturates its strongest motor. Unscaled, a 24 N m motor of a light quadruped is
+        at its torque limit (held at it, with no gain) for a velocity error of 2 mrad/s."""
+        return cls(**{**dict(velocity_gain=cls().velocity_gain * float(max(robot.effort)) / MANTIS_EFFORT), **changes})
+
+    @classmethod
     def webots(cls, **changes) -> "ServoParams":
         """Webots' RotationalMotor with maxTorque only: P gain 10, maxVelocity 10 rad/s, and the
         velocity held by an ODE joint-motor row up to the torque limit, whose only softness is
@@ -41,4 +49,5 @@ class ServoParams:
         return cls(**{**dict(position_gain=10.0, velocity_gain=1.0 / WEBOTS_CFM, max_velocity=10.0), **changes})
 
 
+MANTIS_EFFORT = 3750.0     # N m, the Mantis's largest motor torque (femur)
 WEBOTS_CFM = 1.0e-5        # WorldInfo CFM, which ODE joints and motors take

@@ -51,8 +51,9 @@ class Simulator:
             raise ValueError(f"substep {substep!r} s must divide the control frame {frame} s")
         self.robot, self.batch, self.frame, self.substep = robot, int(batch), frame, substep
         self.backend_name = backend
-        self.contact = contact or ContactParams()
-        self.servo = servo or ServoParams()
+        # defaults scaled to the robot's mass and motors (exactly the defaults on the Mantis)
+        self.contact = contact or ContactParams.for_robot(robot)
+        self.servo = servo or ServoParams.for_robot(robot)
         self.physics = _backend(backend)(robot, self.batch, self.contact, self.servo, substep,
                                          device=device, dtype=dtype, threads=threads)
         self.dtype = dtype or torch.float64

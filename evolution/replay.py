@@ -30,7 +30,7 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0) -> di
         raise ValueError(f"seconds must be > 0, got {seconds!r}")
     robot, preset = config.load_robot(), get_preset(config.preset)
     sim = Simulator(robot, backend=config.backend, substep=config.substep,
-                    contact=ContactParams(friction=config.friction))
+                    contact=ContactParams.for_robot(robot, friction=config.friction))
     controller = GaitController(robot, config.arm, preset, 1, config.sensor_noise, [config.streams()[1]])
     genome = torch.as_tensor(np.asarray(genome, dtype=np.float64)).reshape(1, -1)
     if genome.shape[1] != controller.policy.genome_size:

@@ -113,7 +113,7 @@ class TrialConfig:
         build_policy(self.arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
                      get_preset(self.preset).vec_order)
         Simulator(robot, backend=self.backend, batch=1, substep=self.substep,
-                  contact=ContactParams(friction=self.friction))
+                  contact=ContactParams.for_robot(robot, friction=self.friction))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -318,7 +318,7 @@ class _Batch:
         B = len(self.configs)
         torch_device = device if cfg.backend == "torch" else None
         self.sim = Simulator(self.robot, backend=cfg.backend, batch=B, substep=cfg.substep,
-                             contact=ContactParams(friction=cfg.friction), device=torch_device,
+                             contact=ContactParams.for_robot(self.robot, friction=cfg.friction), device=torch_device,
                              dtype=dtype if cfg.backend == "torch" else None)
         self.on_numpy = isinstance(self.sim.state.q, np.ndarray)
         self.device = torch.device("cpu") if self.on_numpy else self.sim.device

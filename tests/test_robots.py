@@ -141,9 +141,11 @@ def test_continuous_joints_need_the_option_and_then_run(tmp_path):
     assert [j for j, _ in robot.given_limits] == ["FL_KFE", "FR_KFE", "HL_KFE", "HR_KFE"]
     assert "limits of FL_KFE given by" in robot.summary()
     limits = tmp_path / "limits.toml"
-    limits.write_text('default = [-2.0, 2.0]\n[joints]\nFL_KFE = [-1.5, 0.5]\n')
+    # symmetric, so the computed stance keeps four feet down (with FL_KFE in [-1.5, 0.5] the FL
+    # foot is lifted and solo, on a diagonal pair, tips over once the contact is scaled to its mass)
+    limits.write_text('default = [-2.0, 2.0]\n[joints]\nFL_KFE = [-1.5, 1.5]\n')
     robot = load_robot(path, srdf=False, joint_limits=limits)
-    assert (robot.lower[i], robot.upper[i]) == (-1.5, 0.5)
+    assert (robot.lower[i], robot.upper[i]) == (-1.5, 1.5)
     drop, tilt = _stand(robot, seconds=1.0)
     assert drop < 0.10 and tilt < 5.0
 
@@ -177,16 +179,26 @@ def test_default_arm_follows_the_robot(capsys, tmp_path):
 
 # The contact and servo parameters are tuned for the 236 kg Mantis: on go1 (13 kg, legs of a
 # few hundred grams) a trial's gaits make the state diverge within seconds, at 16 ms and even
-# at 2 ms substeps, while standing is fine (test above). strict: passing flags the fix.
-@pytest.mark.xfail(raises=SimulationDiverged, strict=True,
-                   reason="default ContactParams/ServoParams diverge on light quadrupeds")
+# The contact and servo defaults scaled to the robot (ContactParams.for_robot,
+# ServoParams.for_robot); with the Mantis's values unscaled this diverged within 1.1 s at 16 ms.
 def test_short_trial_with_the_default_arm_on_a_quadruped(tmp_path):
     from evolution.trial import TrialConfig, run_trial
     config = TrialConfig(robot=str(GO1), arm=default_arm(4, 3), population=6, generations=2, checkpoint_every=1)
     result = run_trial(config, tmp_path)
-    assert result["evaluations"] == 6 + 2 * 2 and json.loads((tmp_path / "manifest.json").read_text())["genome_size"] == 36
+    assert result["evaluations"] == 6 + 2 * 2 and json.loads((tmp_path / "manifest.json").read_text())["genome_size"] == 2 * 4 * 9   # as scope-6x9's 108
     distances = [float(r.split(",")[2]) for r in (tmp_path / "log.csv").read_text().splitlines()[1:]]
     assert all(0 <= d < 5 for d in distances)   # a 0.4 m robot covers well under 5 m in 15 s
+
+
+def test_contact_and_servo_defaults_scale_with_the_robot():
+    from dynamics import ContactParams, ServoParams
+    mantis, go1 = load_robot(), load_robot(GO1)
+    assert ContactParams.for_robot(mantis) == ContactParams() and ServoParams.for_robot(mantis) == ServoParams()
+    contact, servo = ContactParams.for_robot(go1, friction=1.0), ServoParams.for_robot(go1)
+    assert contact.stiffness == pytest.approx(2e5 * go1.mass / 236) and contact.friction == 1.0
+    assert contact.damping / contact.stiffness == pytest.approx(ContactParams().damping / ContactParams().stiffness)
+    assert servo.velocity_gain == pytest.approx(1e4 * go1.effort.max() / 3750)
+    assert Simulator(go1).contact == ContactParams.for_robot(go1)
 
 
 def test_unequal_legs_are_refused_clearly():

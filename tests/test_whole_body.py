@@ -60,7 +60,9 @@ def test_no_part_of_the_mantis_sinks_over_15_s_of_random_gaits(mantis):
 
 def test_the_biped_falls_onto_the_ground_not_through_it():
     """bolt (example-robot-data) on its point feet cannot stand: it topples. Its body and legs
-    (mesh collision shapes, as their bounding boxes) land on the ground and stay above -2 cm."""
+    (mesh collision shapes, as their bounding boxes) land on the ground and stay above -3 cm
+    (foot-only, its base ended 0.415 m below the ground; with the contact scaled to its 1.25 kg,
+    ContactParams.for_robot, the landing sinks a corner 2.4 cm; under 2 cm with the Mantis's stiffer values)."""
     robot = load_robot(ROBOTS / "bolt_description/robots/bolt.urdf")
     sim = Simulator(robot, substep=0.002)
     base, deepest = [], 0.0
@@ -68,7 +70,7 @@ def test_the_biped_falls_onto_the_ground_not_through_it():
         sim.step(robot.stance)
         base.append(float(sim.base_pose()[0, 2]))
         deepest = max(deepest, float(lowest_below_ground(robot, sim.state.q)[0]))
-    assert deepest < 0.02 and min(base) > 0.0
+    assert deepest < 0.03 and min(base) > 0.0
     body = sim.all_contact_forces()[0, sim.contact_points().n_feet:, 2].numpy()
     assert body.sum() > 0.0          # it lies on parts other than its feet
 
