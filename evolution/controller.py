@@ -59,6 +59,8 @@ class GaitController:
         if self.targets is None:
             self.targets = measured.copy() if on_numpy else measured.clone()  # motors hold their pose
         start = frame % self.preset.subepisode_frames == 0
+        if start:   # a diverged robot is reported as such before its readings reach the policy
+            sim.check()
         if start or self.preset.push_every_frame:
             self.history.push(torch.from_numpy(measured) if on_numpy else measured, sim.time)
         if start:
