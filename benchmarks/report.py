@@ -98,7 +98,7 @@ def _medians(table: list) -> dict:
 
 def _replay_best(out: Path, tasks: list, table: list) -> tuple:
     """The study's best trial replayed: (task, row, recording, robot, keep, evaluation seconds)."""
-    from dynamics import FRAME, load_robot
+    from dynamics import FRAME
     from evolution.controller import HISTORY_LENGTH
     from evolution.presets import get_preset
     from evolution.replay import replay
@@ -116,13 +116,13 @@ def _replay_best(out: Path, tasks: list, table: list) -> tuple:
                   if r["kind"] == "scope"]
     m, n = np.shape(recording["history"])
     keep = scope_arms[0].keep if scope_arms else (min(6, m), min(9, n))
-    return task, best, recording, load_robot(task.config.robot), keep, evaluation
+    return task, best, recording, task.config.load_robot(), keep, evaluation
 
 
 def _arm_replays(out: Path, tasks: list, table: list) -> list:
     """One interactive 3-D page per arm (evolution.viewer): its best trial's genome replayed from
     a fresh start for one evaluation. Returns (arm, file, row, metres walked) per arm."""
-    from dynamics import FRAME, load_robot
+    from dynamics import FRAME
     from evolution.presets import get_preset
     from evolution.replay import replay
     from evolution.viewer import write_html
@@ -135,7 +135,7 @@ def _arm_replays(out: Path, tasks: list, table: list) -> list:
             genome = saved["genome"]
         recording = replay(task.config, genome, get_preset(task.config.preset).evaluation_frames * FRAME)
         name = f"replay-{arm}.html"
-        write_html(out / name, load_robot(task.config.robot), recording,
+        write_html(out / name, task.config.load_robot(), recording,
                    f"{arm} trial {row['trial']}" + (f" ({row['setting']})" if row["setting"] else ""))
         pages.append((arm, name, row, recording["distance"]))
     return pages
@@ -198,6 +198,8 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
                "(`--preset reference` or `--preset paper`).", ""]
     md += ["## Configuration", "",
            _table(("", "value"), [
+               ("robot", f"{robot.name}: {robot.n_legs} legs x {robot.joints_per_leg} joints, {robot.mass:.1f} kg; "
+                         f"feet {', '.join(f'`{f}`' for f in robot.feet)}; stance: {robot.stance_source}"),
                ("arms", ", ".join(f"`{a}`" for a in study.arms)),
                ("baselines", ", ".join(f"`{a}`" for a in study.baselines) or "none"),
                ("trials per arm and setting", study.trials), ("study seed", study.seed),

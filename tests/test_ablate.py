@@ -189,6 +189,8 @@ def test_quick_preset_end_to_end(tmp_path):
 
     report = (out / "report.md").read_text()
     assert "smoke-scale study, too small for conclusions" in report.lower()
+    # The robot as the study read it: legs, feet and where its stance came from.
+    assert "mantis: 6 legs x 3 joints, 236.0 kg; feet `RP_foot`" in report and "stance: mid-range" in report
     for name in FIGURES:
         assert f"![{name}]({name})" in report and f"*{name}*" in report
     assert "Webots (authors), different simulator" in report or "Webots, a different simulator" in report
