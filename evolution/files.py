@@ -117,12 +117,19 @@ def fsync_file(path: Path) -> None:
         os.close(fd)
 
 
+# The mode an ordinary open() would give a new file under this process's umask.
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+_FILE_MODE = 0o666 & ~_UMASK
+
+
 def _atomic(path: Path, write) -> None:
     _check_parent()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, _FILE_MODE)   # mkstemp makes 0600; results are for others to read too
         with os.fdopen(fd, "wb") as handle:
             write(handle)
             handle.flush()

@@ -433,3 +433,10 @@ if __name__ == "__main__":   # the table's figures
         print(f"tried {len(REFUSED) + len(ACCEPTED)} ({len(REFUSED)} bad, {len(ACCEPTED)} valid): "
               + ", ".join(f"{k} {v}" for k, v in counts.items()))
         sys.exit(counts["crashes"] + counts["other"] > 0)
+
+
+def test_atomic_writes_get_the_mode_of_an_ordinary_new_file(tmp_path):
+    from evolution.files import write_text
+    (tmp_path / "plain").write_text("x")
+    write_text(tmp_path / "atomic", "x")
+    assert (tmp_path / "atomic").stat().st_mode & 0o777 == (tmp_path / "plain").stat().st_mode & 0o777
