@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.metadata
-import os
-import sys
 import tempfile
 import time
 import xml.etree.ElementTree as ET

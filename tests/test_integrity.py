@@ -96,7 +96,7 @@ def first(tmp_path_factory):
 def test_second_writer_is_refused_and_the_first_finishes_intact(first):
     root, out, (code, _, err), (code_b, _, err_b) = first
     assert code == 0, err[-2000:]
-    assert code_b != 0 and len(err_b.strip().splitlines()) == 1 and f"PID" in err_b and "Traceback" not in err_b
+    assert code_b != 0 and len(err_b.strip().splitlines()) == 1 and "PID" in err_b and "Traceback" not in err_b
     rows = table(out)
     assert [(r["arm"], r["trial"], r["evaluations"]) for r in rows] == [("scope-6x9", "0", "6"), ("first54", "0", "6")]
     for log in logs(out).values():

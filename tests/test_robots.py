@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dynamics import SimulationDiverged, Simulator, URDFError, load_robot
+from dynamics import Simulator, URDFError, load_robot
 from scope.arms import default_arm
 
 ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from dynamics import Simulator, load_robot
+from dynamics import Simulator
 from evolution.recording import FILE as RECORDING
 from evolution.replay import main as replay_main
 from evolution.trial import TrialConfig, run_trial
