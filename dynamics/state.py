@@ -10,11 +10,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 # The last-resort guard against a runaway frame, alike in every backend: a robot whose frame
-# ends with a speed above SUSPECT_SPEED (five times the motors' top speed) or a non-finite state
+# ends with a speed above SUSPECT_SPEED (twice the motors' top speed) or a non-finite state
 # redoes that frame from its start with substeps REFINE times finer; the frames redone are
-# counted in State.refined and logged by the trial loop.
+# counted in State.refined and logged by the trial loop. At 50 m/s a runaway could build up over
+# frames that each stayed below it: a `sum` trial of the pilot study was flung 80 m high and
+# diverged (tests/data/runaway_frames.npz); at 20 about 1 frame in 1,000 of random gaits is redone.
 REFINE = 4
-SUSPECT_SPEED = 50.0   # m/s or rad/s
+SUSPECT_SPEED = 20.0   # m/s or rad/s
 
 # Active-set solves per substep (the first with no bound active); then at most one release
 # solve per foot, so at most ACTIVE_SET_PASSES + F solves. On the tripod at 16 ms four passes

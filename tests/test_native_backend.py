@@ -131,7 +131,7 @@ def test_random_gait_trajectories_match_torch(mantis):
 def test_ground_never_pulls_over_100_random_genome_evaluations(mantis):
     """The trial loop's controller with 100 random genomes (100 GAs' first individuals), one
     15 s evaluation each: the normal force at the end of every substep is >= 0 (the native
-    backend records each frame's minimum over its substeps) and no frame is redone."""
+    backend records each frame's minimum over its substeps) and fewer than 1 frame in 470 is redone."""
     preset = get_preset("reference")
     controller = GaitController(mantis, "scope-6x9", preset, 100)
     genomes = SSGA(controller.policy.genome_size, 100, seeds=range(100), batch=100).ask()   # first individuals
@@ -141,7 +141,9 @@ def test_ground_never_pulls_over_100_random_genome_evaluations(mantis):
         sim.step(controller.control(sim, frame, genomes))
         lowest = min(lowest, float(sim.state.min_normal.min()))
     assert np.isfinite(lowest) and lowest >= 0.0
-    assert sim.refined_frames.tolist() == [0] * 100
+    # the runaway guard redoes a frame now and then (46 of these 47,000 at 20 m/s): a cost
+    # bound, each redone frame costing four
+    assert sim.refined_frames.sum() < 100
 
 
 def test_runaway_guard_is_the_frame_at_finer_substeps(mantis, monkeypatch):

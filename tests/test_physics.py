@@ -1,4 +1,6 @@
 """Whole-robot physics of the native backend (the default) on the Mantis: free fall, standing, friction, walking."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -152,6 +154,33 @@ def test_tripod_needs_friction(mantis, walk):
     distance, _ = tripod_walk(mantis, friction=0.0)
     # Measured 0.003 m: the feet slide under the body, which only rocks.
     assert distance < walk[0] / 10
+
+
+@pytest.mark.parametrize("suspect_speed", [None, 50.0])
+def test_the_guard_stops_a_runaway_that_builds_over_frames(mantis, monkeypatch, suspect_speed):
+    """95 frames of a pilot study's `sum` trial (its state at t = 6319 s and the targets its
+    controller gave, at 16 ms), where a hop grew frame by frame into a flight 80 m high and a
+    non-finite state. At 4 ms the base rises at most to 1.47 m. With the guard as built the
+    robot stays below 2.5 m and every frame ends slower than the guard's speed; with the former
+    50 m/s guard (the second case) it flew, which this test must show."""
+    from dynamics import state as backend
+
+    if suspect_speed is not None:
+        monkeypatch.setattr(backend, "SUSPECT_SPEED", suspect_speed)   # read when a backend is built
+    with np.load(Path(__file__).parent / "data" / "runaway_frames.npz") as saved:
+        data = {k: saved[k] for k in saved.files}
+    targets = data.pop("targets")[:95]
+    sim = Simulator(mantis, contact=ContactParams.for_robot(mantis, friction=12.0))
+    sim.load_state_dict({k: torch.as_tensor(v) for k, v in data.items()})
+    highest = fastest = 0.0
+    for frame_targets in targets:
+        sim.step(frame_targets, check=False)
+        highest = max(highest, float(sim.state.q[0, 2]))
+        fastest = max(fastest, float(np.abs(sim.state.v[0]).max()))
+    if suspect_speed is None:
+        assert highest < 2.5 and fastest < backend.SUSPECT_SPEED
+    else:
+        assert highest > 10.0 or not np.isfinite(highest)
 
 
 def test_a_runaway_frame_is_redone_with_finer_substeps(mantis, monkeypatch):
