@@ -8,7 +8,8 @@
 Rerunning into the same --out skips finished trials and resumes the others from their
 checkpoints. One run at a time writes an --out (an OS lock; a second gets the first's PID).
 results.csv is rebuilt from every intact finished trial. Output: trials/ (per-trial logs), results.csv (one row per trial), stats.csv
-(every arm against every baseline), the figures, report.md, study.toml and manifest.json.
+(every SCOPE arm against every baseline and against the first SCOPE arm), the figures, report.md, study.toml
+and manifest.json.
 """
 
 from __future__ import annotations
@@ -30,13 +31,16 @@ from evolution.cli import Parser
 from evolution.files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
 from scope.arms import parse_arm
 
-__all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "results_row", "stats_rows", "main"]
+__all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "PUBLISHED", "results_row", "stats_rows", "check_published", "main"]
+
+# Studies whose outputs are published with the project (report, tables, figures, study.toml).
+PUBLISHED = Path(__file__).resolve().parent.parent / "docs" / "results"
 
 TIMING_COLUMNS = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")  # vary by run
 RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial", "seed", "preset",
                   "generations", "population", "sensor_noise", "backend", "final_best",
                   "best_fitness", "evaluations", *TIMING_COLUMNS, "dir")
-STATS_COLUMNS = ("setting", "arm", "baseline", "n_arm", "n_baseline", "median_arm", "median_baseline",
+STATS_COLUMNS = ("setting", "arm", "baseline", "alternative", "n_arm", "n_baseline", "median_arm", "median_baseline",
                  "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high", "note")
 
 
@@ -64,8 +68,10 @@ def results_row(task: Trial, result: dict, out: Path) -> dict:
 
 
 def stats_rows(rows: list, seed: int = 0) -> list:
-    """stats.compare of final_best per setting (arms in table order against its baselines),
-    with Holm's correction across every comparison of the study."""
+    """Per setting: every SCOPE arm against every baseline (stats.compare, one-sided: SCOPE
+    greater, the paper's claim), then every other SCOPE arm against the study's first one (its
+    reference keep, two-sided: does the keep or the sparsity matter, either way); Holm's
+    correction across every comparison of the study."""
     out = []
     for setting in dict.fromkeys(r["setting"] for r in rows):
         arms = {}
@@ -73,10 +79,60 @@ def stats_rows(rows: list, seed: int = 0) -> list:
             if r["setting"] == setting:
                 arms.setdefault(r["arm"], []).append(float(r["final_best"]))
         baselines = [a for a in arms if parse_arm(a).kind != "scope"]
-        if baselines and len(baselines) < len(arms):
+        scope = [a for a in arms if a not in baselines]
+        if baselines and scope:
             out += [{"setting": setting, **row} for row in stats.compare(arms, baselines, seed=seed)]
+        if len(scope) > 1:
+            within = {a: arms[a] for a in scope}
+            out += [{"setting": setting, **row}
+                    for row in stats.compare(within, scope[:1], seed=seed, alternative="two-sided")]
     stats.holm_tested(out)
     return out
+
+
+def _robot_sha256(robot):
+    """sha256 of the robot's URDF (a list of them where the robot is a grid axis)."""
+    from evolution.trial import robot_hash
+
+    return [robot_hash(r) for r in robot] if isinstance(robot, (list, tuple)) else robot_hash(robot)
+
+
+def check_published(study, folder: Path) -> None:
+    """StudyError unless folder/study.toml is the study as resolved now. The robot is compared
+    by content (manifest.json's robot_sha256), not by where this checkout keeps it."""
+    published, _ = read_toml(folder / "study.toml")
+    now = study.to_dict()
+    differ = [k for k in ("seed", "trials", "arms") if published.get(k) != now[k]]
+    settings = published.get("settings", {})
+    differ += [f"settings.{k}" for k, v in now["settings"].items() if k != "robot" and settings.get(k) != v]
+    try:
+        recorded = json.loads((folder / "manifest.json").read_text()).get("robot_sha256")
+    except (OSError, ValueError) as e:
+        raise StudyError(f"{folder / 'manifest.json'}: cannot read it ({e})") from None
+    if recorded != _robot_sha256(now["settings"]["robot"]):
+        differ.append("settings.robot (its URDF's sha256 is not the one manifest.json records)")
+    if differ:
+        raise StudyError(f"{folder / 'study.toml'}: the published study differs from preset {study.name!r} "
+                         f"in {', '.join(differ)}")
+
+
+def _invocations(out: Path, n_tasks: int) -> list:
+    """The earlier invocations into `out` that manifest.json records: what each ran and how long
+    it took, so that a study resumed over several runs still states its wall time."""
+    try:
+        old = json.loads((out / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return []
+    if not isinstance(old, dict):
+        return []
+    if isinstance(old.get("invocations"), list):
+        return old["invocations"]
+    if "execution_seconds" in old:   # written before manifests listed invocations
+        workers = (old.get("execution") or {}).get("workers")
+        return [{"started": old.get("started"), "execution_seconds": old["execution_seconds"],
+                 "ran": n_tasks - int(old.get("skipped", 0)), "skipped": old.get("skipped", 0),
+                 "where": f"{workers} local worker(s), {old.get('cpu_count')} cores"}]
+    return []
 
 
 def _manifest(study, args, argv, wall: dict) -> dict:
@@ -93,7 +149,7 @@ def _manifest(study, args, argv, wall: dict) -> dict:
                                 cwd=Path(__file__).resolve().parent).stdout.strip() or None
     except OSError:
         commit = None
-    return {"study": study.to_dict(), "seed": study.seed, "command": [sys.executable, "-m", "benchmarks.ablate", *argv],
+    return {"study": study.to_dict(), "seed": study.seed, "robot_sha256": _robot_sha256(study.settings["robot"]), "command": [sys.executable, "-m", "benchmarks.ablate", *argv],
             "execution": {"ray": args.ray, "workers": args.workers or os.cpu_count()},
             "versions": versions() | extra, "git_commit": commit, "host": platform.node(),
             "cpu_count": os.cpu_count(), **wall}
@@ -249,6 +305,13 @@ def main(argv=None) -> int:
           f"trial(s) = {len(tasks)} trials, {sum(t.evaluations for t in tasks)} evaluations -> {out}")
     if args.check:
         print(study.to_toml(), end="")
+        published = PUBLISHED / study.name
+        if args.preset and not args.config and (published / "study.toml").exists():
+            try:
+                check_published(study, published)
+            except StudyError as e:
+                return _fail(e)
+            print(f"# the published study {published / 'study.toml'} is this study")
         return 0
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -299,6 +362,10 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
     wall = {"started": started, "execution_seconds": time.time() - ran, "skipped": skipped,
             "load_average": os.getloadavg(), "batch": batch, "batch_how": batch_how,
             "device": args.device or "cpu"}
+    where = f"Ray ({args.ray})" if args.ray else f"{args.workers or os.cpu_count()} local worker(s)"
+    wall["invocations"] = _invocations(out, len(tasks)) + [
+        {"started": started, "execution_seconds": wall["execution_seconds"], "ran": len(tasks) - skipped,
+         "skipped": skipped, "where": f"{where}, {os.cpu_count()} cores"}]
     table = [r for r in rows if r is not None]
     write_table()
     comparisons = stats_rows(table, study.seed) if table else []
@@ -307,7 +374,6 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
     if table and not args.no_report:
         from benchmarks.report import write_report
 
-        where = f"Ray ({args.ray})" if args.ray else f"{args.workers or os.cpu_count()} local worker(s)"
         where += (f", {tasks[0].config.backend} backend on {args.device or 'cpu'}, lockstep batches of up to "
                   f"{batch} trials (batch size from {batch_how})")
         command = " ".join(["python -m benchmarks.ablate", *argv])

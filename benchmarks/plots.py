@@ -20,17 +20,19 @@ from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from benchmarks import stats  # noqa: E402
 
-__all__ = ["DPI", "SIZES", "pixel_size", "curves", "heatmap", "dct_heatmaps"]
+__all__ = ["DPI", "SIZES", "pixel_size", "curves", "ratios", "heatmap", "dct_heatmaps"]
 
 DPI = 100
-SIZES = {"curves": (13.0, 4.8), "heatmap": (5.5, 4.5), "dct": (13.0, 4.2)}  # inches; heatmap per panel
+# inches; curves and heatmap per panel
+SIZES = {"curves": (6.5, 4.8), "ratios": (7.5, 4.8), "heatmap": (5.5, 4.5), "dct": (13.0, 4.2)}
 WEBOTS_LABEL = "Webots (authors), different simulator"
 
 
 def pixel_size(name: str, panels: int = 1) -> tuple:
-    """(width, height) in pixels of figure `name`; `panels` multiplies the heatmap's width."""
+    """(width, height) in pixels of figure `name`; `panels` multiplies the width of the
+    heatmap and of the curves (one panel per setting, and one for the authors' curves)."""
     w, h = SIZES[name]
-    return round(w * (panels if name == "heatmap" else 1) * DPI), round(h * DPI)
+    return round(w * (panels if name in ("heatmap", "curves") else 1) * DPI), round(h * DPI)
 
 
 def _save(fig, path) -> None:
@@ -41,28 +43,35 @@ def _save(fig, path) -> None:
 def curves(curves_by_setting: dict, webots, path) -> None:
     """Mean best-so-far per generation with 95 % bands (the paper's Figure 3), per arm.
 
-    curves_by_setting: setting label -> arm -> (runs, generations + 1) best-so-far array.
-    Settings share the left panel (one line style each); webots (benchmarks.reference
-    mean_curves, or None) gets the right panel of its own: another simulator, other scale.
+    curves_by_setting: setting label -> arm -> (runs, generations + 1) best-so-far array. One
+    panel per setting, on a shared scale; webots (benchmarks.reference mean_curves, or None)
+    gets the last panel: another simulator, another scale.
     """
-    fig, (ours, theirs) = plt.subplots(1, 2, figsize=SIZES["curves"], layout="constrained")
+    panels = len(curves_by_setting) + 1
+    w, h = SIZES["curves"]
+    fig, axes = plt.subplots(1, panels, figsize=(w * panels, h), layout="constrained", squeeze=False)
+    *ours, theirs = axes[0]
     arms = list(dict.fromkeys(a for by_arm in curves_by_setting.values() for a in by_arm))
     colours = dict(zip(arms, plt.cm.tab10(np.arange(len(arms)) % 10)))
-    styles = ["-", "--", ":", "-."]
-    for k, (setting, by_arm) in enumerate(curves_by_setting.items()):
-        for arm, runs in by_arm.items():
+    for ax, (setting, by_arm) in zip(ours, curves_by_setting.items()):
+        for k, (arm, runs) in enumerate(by_arm.items()):
             runs = np.asarray(runs, dtype=float)
             generation = np.arange(runs.shape[1])
-            label = f"{arm} ({setting}, n={len(runs)})" if setting else f"{arm} (n={len(runs)})"
             if len(runs) >= 2:
                 mean, low, high = stats.mean_curve_band(runs)
-                ours.fill_between(generation, low, high, color=colours[arm], alpha=0.15, linewidth=0)
+                ax.fill_between(generation, low, high, color=colours[arm], alpha=0.12, linewidth=0)
             else:
                 mean = runs[0]
-            ours.plot(generation, mean, styles[k % len(styles)], color=colours[arm], label=label)
-    ours.set(title="This simulator: mean best-so-far, 95 % band", xlabel="generation",
-             ylabel="best distance so far (m)")
-    ours.legend(fontsize="small")
+            # baselines dashed, so that ten colours tell fifteen arms apart
+            ax.plot(generation, mean, "-" if arm.startswith("scope") else "--", color=colours[arm],
+                    label=f"{arm} (n={len(runs)})")
+        ax.set(title=f"This simulator{': ' + setting if setting else ''}", xlabel="generation",
+               ylabel="mean best distance so far (m), 95 % band")
+        ax.legend(fontsize="x-small")
+    if len(ours) > 1:
+        top = max(ax.get_ylim()[1] for ax in ours)
+        for ax in ours:
+            ax.set_ylim(0, top)
     if webots is not None:
         for arm, colour in (("scope", "tab:blue"), ("baseline", "tab:red")):
             theirs.plot(webots["generation"], webots[f"{arm}_mean_best_so_far"], color=colour,
@@ -72,6 +81,23 @@ def curves(curves_by_setting: dict, webots, path) -> None:
         theirs.text(0.5, 0.5, "authors' mean curves not found", ha="center", va="center",
                     transform=theirs.transAxes)
     theirs.set(title=WEBOTS_LABEL, xlabel="generation", ylabel="best distance so far (m)")
+    _save(fig, path)
+
+
+def ratios(ours: dict, webots: dict, path) -> None:
+    """Best-so-far ratios (generation g over generation 0) of ours and the authors' curves on
+    one axis, over our generations: the shapes compared where the distances cannot be.
+
+    ours, webots: label -> ratio per generation (webots' cut to our length by the caller)."""
+    fig, ax = plt.subplots(figsize=SIZES["ratios"], layout="constrained")
+    colours = plt.cm.tab10(np.arange(len(ours)) % 10)
+    for colour, (label, ratio) in zip(colours, ours.items()):
+        ax.plot(np.arange(len(ratio)), ratio, color=colour, label=label)
+    for style, (label, ratio) in zip(("k-", "k--"), webots.items()):
+        ax.plot(np.arange(len(ratio)), ratio, style, linewidth=2, label=label)
+    ax.set(title="Shape of the curves: mean best so far over its generation-0 value",
+           xlabel="generation", ylabel="best so far, ratio to generation 0")
+    ax.legend(fontsize="x-small")
     _save(fig, path)
 
 

@@ -9,21 +9,24 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import time
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks import plots, reference
+from benchmarks import findings, plots, reference
 from benchmarks.study import PRESETS
 from evolution import logs
 
-__all__ = ["FIGURES", "estimates", "write_report"]
+__all__ = ["FIGURES", "estimates", "write_report", "without_replays"]
 
 FIGURES = {  # file -> caption (the report names each file beside its image)
     "curves.png": "Mean best-so-far distance per generation over the trials of each arm, with 95 % "
                   "bands (Student t over trials; the paper's Figure 3). Right: the authors' mean curves "
                   "over their 500 runs per arm, from Webots, a different simulator: compare shapes, not values.",
+    "ratios.png": "The shape of the curves: each arm's mean best-so-far over its generation-0 value, ours "
+                  "(first setting) and the authors' Webots curves (black) over the same generations.",
     "heatmap.png": "Median final best distance over keep (k1 x k2) and sparsity percentile, scope arms only.",
     "dct.png": "|DCT-II| of a real recorded pose history (the best individual's replay) at full size "
                "and the kept top-left block (the paper's Figure 2); log colour scale.",
@@ -86,6 +89,48 @@ def _curves(out: Path, table: list) -> dict:
     return by_setting
 
 
+RATIO_GENERATIONS = (10, 25, 50, 100, 150, 200, 500, 1000, 2000, 5000)  # the shape table's columns
+
+
+def _ratio(runs) -> np.ndarray:
+    """Mean best-so-far per generation over its generation-0 value (the authors' curves are means)."""
+    mean = np.asarray(runs, dtype=float).mean(axis=0)
+    return mean / mean[0]
+
+
+def _shape(curves: dict, webots, generations: int) -> tuple:
+    """(ours, theirs): label -> ratio per generation 0..generations; ours for the first setting."""
+    setting, by_arm = next(iter(curves.items()))
+    ours = {f"{arm}{' (' + setting + ')' if setting else ''}": _ratio(runs) for arm, runs in by_arm.items()}
+    theirs = {}
+    if webots is not None and len(webots["generation"]) > generations:
+        theirs = {f"Webots {arm} (authors)": np.asarray(webots[f"{arm}_mean_best_so_far"][:generations + 1], float)
+                  / float(webots[f"{arm}_mean_best_so_far"][0]) for arm in ("scope", "baseline")}
+    return ours, theirs
+
+
+def _shape_section(ours: dict, theirs: dict, generations: int) -> list:
+    columns = [g for g in RATIO_GENERATIONS if g <= generations]
+    if generations not in columns:
+        columns.append(generations)
+    rows = [(f"`{label}`" if not label.startswith("Webots") else f"**{label}**", *(f"{r[g]:.2f}" for g in columns))
+            for label, r in {**theirs, **ours}.items()]
+    md = ["## Shape of the curves against the authors' Webots runs", "",
+          "Distances differ between the two simulators, so the curves are compared by shape: the mean "
+          "best-so-far distance at generation g over its value at generation 0 (the best of the initial "
+          "population), for the authors' 500 runs per arm and for our arms (first setting):", "",
+          _table(("curve", *(f"g = {g}" for g in columns)), rows), ""]
+    if theirs and ours:
+        end = {label: r[generations] for label, r in ours.items()}
+        steepest = max(end, key=end.get)
+        flattest = min(end, key=end.get)
+        w = {label: r[generations] for label, r in theirs.items()}
+        md += [f"By generation {generations} the authors' curves have risen by a factor of "
+               + " and ".join(f"{v:.2f} ({label.split()[1]})" for label, v in w.items())
+               + f"; ours by {end[flattest]:.2f} (`{flattest}`) to {end[steepest]:.2f} (`{steepest}`).", ""]
+    return md
+
+
 def _medians(table: list) -> dict:
     by_setting = {}
     for row in table:
@@ -141,6 +186,17 @@ def _arm_replays(out: Path, tasks: list, table: list) -> list:
     return pages
 
 
+def without_replays(md: str) -> str:
+    """The report for a copy without its replay pages (2 MB each): their links become names."""
+    md = re.sub(r"\[(replay-[\w.+-]+\.html)\]\(\1\)", r"`\1`", md)
+    return md.replace(REPLAYS_INTRO, REPLAYS_INTRO + " " + REPLAYS_UNPUBLISHED)
+
+
+REPLAYS_INTRO = "One self-contained page per arm"
+REPLAYS_UNPUBLISHED = ("(This copy of the report is published without them: the study's output "
+                       "directory holds them; `python -m evolution.replay TRIAL_DIR --html OUT.html` writes one.)")
+
+
 # --- the report ------------------------------------------------------------------------------
 def write_report(out: Path, study, tasks: list, table: list, comparisons: list, info: dict) -> None:
     """Draw the figures into `out` and write out/report.md.
@@ -151,7 +207,12 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     from benchmarks.animation import walk_gif
 
     webots = reference.mean_curves(reference.MEAN_CURVES)
-    plots.curves(_curves(out, table), webots, out / "curves.png")
+    curves = _curves(out, table)
+    plots.curves(curves, webots, out / "curves.png")
+    generations = study.to_dict()["settings"]["generations"]
+    generations = int(min(generations) if isinstance(generations, list) else generations)
+    ours, theirs = _shape(curves, webots, generations)
+    plots.ratios(ours, theirs, out / "ratios.png")
     medians = _medians(table)
     plots.heatmap(medians, out / "heatmap.png")
     task, best, recording, robot, keep, evaluation = _replay_best(out, tasks, table)
@@ -196,6 +257,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
                f"the pipeline runs; the published scale is {PRESETS['reference']['trials']} trials per arm "
                f"and {PRESETS['reference']['settings']['generations']:,} generations "
                "(`--preset reference` or `--preset paper`).", ""]
+    md += ["## Findings", "", *findings.findings(comparisons, generations)]
     md += ["## Configuration", "",
            _table(("", "value"), [
                ("robot", f"{robot.name}: {robot.n_legs} legs x {robot.joints_per_leg} joints, {robot.mass:.1f} kg; "
@@ -236,6 +298,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
         md += ["No comparison: the study needs at least one scope arm and one baseline "
                "(`first54`, `sum` or `current`). [stats.csv](stats.csv) holds the header only.", ""]
 
+    md += _shape_section(ours, theirs, generations)
     md += ["## Figures", ""]
     notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{reference.MEAN_CURVES.name}`.",
              "dct.png": f" History of {label}, replayed for {recording['times'][-1]:.1f} s; "
@@ -246,7 +309,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
         md += [f"### Figure {k}: {name}", "", f"![{name}]({name})", "",
                f"*{name}*: {caption}{notes.get(name, '')}", ""]
     md += ["### Replays in 3-D", "",
-           "One self-contained page per arm (opens offline in a browser: drag to turn the camera, "
+           f"{REPLAYS_INTRO} (opens offline in a browser: drag to turn the camera, "
            "play, pause and scrub time): the best trial of the arm, its best genome replayed from a "
            f"fresh start for one evaluation ({evaluation:.2f} s), with the feet's ground forces as "
            "arrows and the body's path on the ground.", "",
@@ -257,7 +320,14 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
 
     elapsed = time.time() - info["started"]
     load = ", ".join(f"{x:.1f}" for x in info["load_average"])
-    md += ["## Timing", "",
+    runs = [r for r in info.get("invocations", []) if r["ran"]]
+    md += ["## Timing", ""]
+    if runs:
+        md += [f"- The study's {len(tasks)} trials ({sum(t.evaluations for t in tasks):,} evaluations) took "
+               f"{sum(r['execution_seconds'] for r in runs):.0f} s wall ({_duration(sum(r['execution_seconds'] for r in runs))}) "
+               f"over {len(runs)} invocation(s) that ran trials, from manifest.json's invocations: "
+               + "; ".join(f"{r['ran']} trial(s) in {r['execution_seconds']:.0f} s on {r['where']}" for r in runs) + "."]
+    md += [
            f"- This invocation ran {len(tasks) - info['skipped']} trial(s) in {info['execution_seconds']:.1f} s "
            f"wall on {info['where']}, {elapsed:.1f} s up to this report (figures included); "
            f"{info['skipped']} trial(s) were found finished in the output directory and read, not rerun. "

@@ -14,6 +14,7 @@ from scipy import stats
 
 __all__ = [
     "mann_whitney_greater",
+    "mann_whitney",
     "cliffs_delta",
     "bootstrap_median_difference",
     "holm",
@@ -49,16 +50,22 @@ def _confidence(confidence: float) -> float:
     return confidence
 
 
-def mann_whitney_greater(a, b) -> tuple[float, float]:
-    """One-sided Mann-Whitney U test, alternative: `a` tends to be greater than `b`.
-
-    scipy defaults otherwise (method 'auto': exact for small samples without ties, else the
-    normal approximation with tie and continuity correction). Returns (U, p); U is the
-    statistic for `a`, i.e. #(a > b) + #(a == b) / 2 over all pairs.
+def mann_whitney(a, b, alternative: str = "two-sided") -> tuple[float, float]:
+    """Mann-Whitney U test of `a` against `b` (alternative: 'greater': `a` tends to be greater;
+    'two-sided'; 'less'). scipy defaults otherwise (method 'auto': exact for small samples
+    without ties, else the normal approximation with tie and continuity correction). Returns
+    (U, p); U is the statistic for `a`, i.e. #(a > b) + #(a == b) / 2 over all pairs.
     """
     a, b = _scores(a, "a"), _scores(b, "b")
-    res = stats.mannwhitneyu(a, b, alternative="greater")
+    if alternative not in ("greater", "two-sided", "less"):
+        raise ValueError(f"alternative must be 'greater', 'two-sided' or 'less', got {alternative!r}")
+    res = stats.mannwhitneyu(a, b, alternative=alternative)
     return float(res.statistic), float(res.pvalue)
+
+
+def mann_whitney_greater(a, b) -> tuple[float, float]:
+    """One-sided Mann-Whitney U test, alternative: `a` tends to be greater than `b`."""
+    return mann_whitney(a, b, "greater")
 
 
 def cliffs_delta(a, b) -> float:
@@ -151,12 +158,13 @@ def mean_curve_band(curves, confidence: float = 0.95) -> tuple[np.ndarray, np.nd
 
 
 def compare(
-    arms: dict, baselines: list, confidence: float = 0.95, n_resamples: int = 9999, seed: int = 0
+    arms: dict, baselines: list, confidence: float = 0.95, n_resamples: int = 9999, seed: int = 0,
+    alternative: str = "greater",
 ) -> list[dict]:
     """Every non-baseline arm against every baseline arm, one row (a dict) per pair.
 
-    Row keys: arm, baseline, n_arm, n_baseline, median_arm, median_baseline, U, p (one-sided,
-    arm greater), cliffs_delta, median_diff, ci_low, ci_high (bootstrap CI of the median
+    Row keys: arm, baseline, alternative, n_arm, n_baseline, median_arm, median_baseline, U, p
+    (of the Mann-Whitney test with that alternative; 'greater': the arm tends to be greater), cliffs_delta, median_diff, ci_low, ci_high (bootstrap CI of the median
     difference), p_holm (Holm-adjusted across all rows of the grid) and note. Rows come in the
     order of `arms`, then of `baselines`. Where either arm has fewer than 2 runs there is no
     test and no interval (a bootstrap of one value is meaningless): those are NaN, note says
@@ -177,14 +185,14 @@ def compare(
     for name in others:
         for base in baselines:
             x, y = scores[name], scores[base]
-            described = dict(arm=name, baseline=base, n_arm=x.size, n_baseline=y.size,
+            described = dict(arm=name, baseline=base, alternative=alternative, n_arm=x.size, n_baseline=y.size,
                              median_arm=float(np.median(x)), median_baseline=float(np.median(y)))
             if min(x.size, y.size) < 2:
                 nan = float("nan")
                 rows.append(described | dict(U=nan, p=nan, cliffs_delta=nan, median_diff=float(_median_difference(x, y)),
                                              ci_low=nan, ci_high=nan, note=NOT_ENOUGH))
                 continue
-            u, p = mann_whitney_greater(x, y)
+            u, p = mann_whitney(x, y, alternative)
             diff, low, high = bootstrap_median_difference(
                 x, y, confidence=confidence, n_resamples=n_resamples, seed=seed
             )

@@ -140,16 +140,21 @@ def _atomic(path: Path, write) -> None:
         raise
 
 
+def write_bytes(path: Path, data: bytes) -> None:
+    _atomic(path, lambda h: h.write(data))
+
+
 def write_text(path: Path, text: str) -> None:
-    _atomic(path, lambda h: h.write(text.encode()))
+    write_bytes(path, text.encode())
 
 
 def write_json(path: Path, data) -> None:
     _atomic(path, lambda h: h.write((json.dumps(data, indent=2, sort_keys=True) + "\n").encode()))
 
 
-def write_npz(path: Path, **arrays) -> None:
-    _atomic(path, lambda h: np.savez(h, **arrays))
+def write_npz(path: Path, *, compress: bool = False, **arrays) -> None:
+    save = np.savez_compressed if compress else np.savez
+    _atomic(path, lambda h: save(h, **arrays))
 
 
 def write_torch(path: Path, state: dict) -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import _atomic
+from .files import write_npz
 
 FILE = "best_evaluation.npz"
 
@@ -46,4 +46,4 @@ class EvaluationRecorder:
                       "distance": np.float64(distance[b]),
                       "config": np.array(json.dumps(self.configs[b].to_dict())),
                       **{k: np.int64(v[b]) for k, v in where.items()}}
-            _atomic(self.dirs[b] / FILE, lambda h: np.savez_compressed(h, **arrays))
+            write_npz(self.dirs[b] / FILE, compress=True, **arrays)

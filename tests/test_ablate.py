@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from benchmarks import ablate, plots, stats
+from benchmarks import ablate, findings, plots, stats
 from benchmarks.animation import GIF_SIZE
+from benchmarks.publish import publish
 from benchmarks.report import FIGURES
 from benchmarks.study import load_study
 
@@ -176,10 +177,11 @@ def test_quick_preset_end_to_end(tmp_path):
         for name in ("log.csv", "best.npz", "manifest.json", "result.json"):
             assert (task.out / name).is_file(), task.out / name
     assert len(read_table(out / "results.csv")) == len(tasks)
-    assert len(read_table(out / "stats.csv")) == (len(study.arms) - len(study.baselines)) * len(study.baselines)
+    scope = len(study.arms) - len(study.baselines)   # each against every baseline, and against the first
+    assert len(read_table(out / "stats.csv")) == scope * len(study.baselines) + scope - 1
     assert sum("done " in line for line in done.stdout.splitlines()) == len(tasks)
 
-    for name, size in (("curves.png", plots.pixel_size("curves")), ("heatmap.png", plots.pixel_size("heatmap", 1)),
+    for name, size in (("curves.png", plots.pixel_size("curves", 2)), ("ratios.png", plots.pixel_size("ratios")), ("heatmap.png", plots.pixel_size("heatmap", 1)),
                        ("dct.png", plots.pixel_size("dct"))):
         with Image.open(out / name) as image:
             assert image.format == "PNG" and image.size == size, name
@@ -198,7 +200,17 @@ def test_quick_preset_end_to_end(tmp_path):
         assert f"`{arm}`" in report
     assert "64 cores through Ray" in report and "one GPU, batched backend" in report
 
+    assert "## Findings" in report and " ".join(findings.headline(read_table(out / "stats.csv"), 6)) in report
+
+    published = publish(out, tmp_path / "published")   # without trials or replay pages, portable
+    assert sorted(p.name for p in published.iterdir()) == sorted(
+        ["report.md", "results.csv", "stats.csv", "manifest.json", "study.toml", *FIGURES])
+    assert "](replay-" not in (published / "report.md").read_text()
+    assert run_ablate("--config", published / "study.toml", "--check").returncode == 0
+    assert (published / "stats.csv").read_bytes() == (out / "stats.csv").read_bytes()
+
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["seed"] == study.seed and manifest["study"] == study.to_dict()
+    assert [i["ran"] for i in manifest["invocations"]] == [len(tasks)]
     for package in ("python", "numpy", "scipy", "torch", "pin"):
         assert manifest["versions"][package]

@@ -1,0 +1,155 @@
+"""What a study found, in sentences generated from its stats.csv rows (never written by hand).
+
+The rows are those of benchmarks.ablate.stats_rows: per setting, every SCOPE arm against every
+baseline (one-sided, SCOPE greater) and every other SCOPE arm against the study's first one
+(two-sided), with Holm's correction across all of them. A difference is called significant
+when its Holm-adjusted p is below ALPHA.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["ALPHA", "best_arms", "significant", "headline", "findings"]
+
+ALPHA = 0.05
+
+
+def _float(x) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _tested(row) -> bool:
+    return not row.get("note") and math.isfinite(_float(row["p_holm"]))
+
+
+def _settings(rows) -> list:
+    return list(dict.fromkeys(r["setting"] for r in rows))
+
+
+def _label(setting: str) -> str:
+    return setting.replace("sensor_noise=", "sensor noise ").replace("=", " ") or "all trials"
+
+
+def _with(setting: str) -> str:
+    """The start of a sentence about a setting: 'With sensor noise 0.0, a' or 'A'."""
+    return f"With {_label(setting)}, a" if setting else "A"
+
+
+def _diff(row) -> str:
+    """'+0.84 m (95 % CI [0.1, 1.5]; Cliff's delta 0.31; Holm p = 0.02)'."""
+    d, low, high = (_float(row[k]) for k in ("median_diff", "ci_low", "ci_high"))
+    if not _tested(row):
+        return f"{d:+.2f} m ({row.get('note') or 'untested'})"
+    return (f"{d:+.2f} m (95 % CI [{low:+.2f}, {high:+.2f}]; Cliff's delta {_float(row['cliffs_delta']):+.2f}; "
+            f"Holm p = {_float(row['p_holm']):.2g})")
+
+
+def _medians(rows, setting: str) -> dict:
+    """arm -> (median final best, n) of a setting, from the rows' own medians."""
+    out = {}
+    for r in rows:
+        if r["setting"] == setting:
+            out[r["arm"]] = (_float(r["median_arm"]), int(_float(r["n_arm"])))
+            out[r["baseline"]] = (_float(r["median_baseline"]), int(_float(r["n_baseline"])))
+    return out
+
+
+def best_arms(rows) -> dict:
+    """setting -> (arm with the highest median final best, its median)."""
+    out = {}
+    for setting in _settings(rows):
+        medians = _medians(rows, setting)
+        arm = max(medians, key=lambda a: medians[a][0])
+        out[setting] = (arm, medians[arm][0])
+    return out
+
+
+def significant(rows) -> list:
+    """The rows whose Holm-adjusted p is below ALPHA, in table order."""
+    return [r for r in rows if _tested(r) and _float(r["p_holm"]) < ALPHA]
+
+
+def _split(rows, setting: str):
+    """(rows against baselines, rows against the reference SCOPE arm, that arm) of a setting."""
+    mine = [r for r in rows if r["setting"] == setting]
+    versus_baselines = [r for r in mine if r["alternative"] == "greater"]
+    within = [r for r in mine if r["alternative"] == "two-sided"]
+    reference = within[0]["baseline"] if within else (versus_baselines[0]["arm"] if versus_baselines else None)
+    return versus_baselines, within, reference
+
+
+def _verdict(arm: str, against: list) -> str:
+    won = [r["baseline"] for r in against if _tested(r) and _float(r["p_holm"]) < ALPHA]
+    lost = [r["baseline"] for r in against if r["baseline"] not in won]
+    if not against:
+        return f"`{arm}` was compared with no baseline"
+    if not lost:
+        return f"`{arm}` beats all {len(against)} baselines"
+    if not won:
+        return f"`{arm}` beats none of the baselines"
+    return (f"`{arm}` beats {', '.join(f'`{b}`' for b in won)} but not {', '.join(f'`{b}`' for b in lost)}, "
+            "so the answer depends on the baseline's reading of the history")
+
+
+def headline(rows, generations: int) -> list:
+    """Up to three sentences: SCOPE against the baselines, the keeps and sparsities, and noise."""
+    settings = _settings(rows)
+    if not settings:
+        return ["This study has no comparison: it needs at least one SCOPE arm and one baseline."]
+    clean, sentences = settings[0], []
+    versus, within, reference = _split(rows, clean)
+    if reference and versus:
+        mine = [r for r in versus if r["arm"] == reference]
+        median = _medians(rows, clean)[reference][0]
+        sentences.append(
+            f"{_with(clean)}fter {generations} generations `{reference}` reaches a median best distance "
+            f"of {median:.2f} m; its median difference is " + ", ".join(f"{_diff(r)} from `{r['baseline']}`"
+                                                                        for r in mine)
+            + f": {_verdict(reference, mine)}.")
+    if within:
+        best = max(within, key=lambda r: _float(r["median_diff"]))
+        differ = [r for r in within if _tested(r) and _float(r["p_holm"]) < ALPHA]
+        tail = ("no keep or sparsity differs significantly from it after Holm" if not differ else
+                "significant after Holm: " + ", ".join(f"`{r['arm']}` ({_float(r['median_diff']):+.2f} m)"
+                                                      for r in differ))
+        sentences.append(f"Among the SCOPE variants the best against `{reference}` is `{best['arm']}`, "
+                         f"{_diff(best)}; {tail}.")
+    if len(settings) > 1:
+        noisy = settings[-1]
+        n_versus, n_within, _ = _split(rows, noisy)
+        sparse = [r for r in n_within if "-p" in r["arm"]]
+        clean_sparse = {r["arm"]: r for r in within if "-p" in r["arm"]}
+        parts = [f"`{r['arm']}` {_diff(r)}" + (f" (without noise {_float(clean_sparse[r['arm']]['median_diff']):+.2f} m)"
+                                               if r["arm"] in clean_sparse else "") for r in sparse]
+        helps = [r for r in sparse if _tested(r) and _float(r["p_holm"]) < ALPHA and _float(r["median_diff"]) > 0]
+        mine = [r for r in n_versus if r["arm"] == reference]
+        sentence = f"With {_label(noisy)}, "  # a second setting always has a label
+        if parts:
+            sentence += (f"sparsifying against `{reference}` gives " + ", ".join(parts) + "; "
+                         + ("sparsification helps significantly" if helps else
+                            "sparsification gives no significant help") + ", and ")
+        sentences.append(sentence + _verdict(reference, mine) + " (median differences "
+                         + ", ".join(f"{_float(r['median_diff']):+.2f} m from `{r['baseline']}`" for r in mine) + ").")
+    return sentences
+
+
+def findings(rows, generations: int) -> list:
+    """Markdown lines for the report: the headline, the best arm per setting, the significant
+    differences after Holm."""
+    md = [" ".join(headline(rows, generations)), ""]
+    if not rows:
+        return md
+    md += ["Best median final best distance per setting: "
+           + "; ".join(f"{_label(s)}: `{arm}` ({median:.2f} m)" for s, (arm, median) in best_arms(rows).items())
+           + ".", ""]
+    hits = significant(rows)
+    tested = sum(_tested(r) for r in rows)
+    md.append(f"Significant after Holm's correction (p < {ALPHA}) across all {tested} tested comparisons: "
+              + ("; ".join(f"`{r['arm']}` vs `{r['baseline']}` ({_label(r['setting'])}, {r['alternative']}): "
+                           f"{_float(r['median_diff']):+.2f} m, Holm p = {_float(r['p_holm']):.2g}" for r in hits)
+                 if hits else "none") + ".")
+    return md + [""]

@@ -1,0 +1,86 @@
+"""The published medium study (docs/results/medium): its file is the preset, its statistics
+follow from its results, and the README's headline is what benchmarks.findings says of them."""
+
+import csv
+import io
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from benchmarks import ablate, findings
+from benchmarks.ablate import PUBLISHED, STATS_COLUMNS, check_published, stats_rows
+from benchmarks.study import StudyError, load_study
+
+MEDIUM = PUBLISHED / "medium"
+README = Path(__file__).resolve().parent.parent / "README.md"
+
+
+def _rows(path: Path) -> list:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_medium_check_validates_the_published_study(capsys):
+    assert ablate.main(["--preset", "medium", "--check"]) == 0
+    assert "the published study" in capsys.readouterr().out
+
+
+def test_a_published_study_that_differs_is_refused(tmp_path):
+    copy = tmp_path / "medium"
+    shutil.copytree(MEDIUM, copy)
+    text = (copy / "study.toml").read_text()
+    (copy / "study.toml").write_text(re.sub(r"(?m)^trials = \d+", "trials = 7", text))
+    with pytest.raises(StudyError, match="differs from preset 'medium' in trials"):
+        check_published(load_study("medium"), copy)
+
+
+def test_stats_csv_is_regenerated_from_results_csv():
+    rows = _rows(MEDIUM / "results.csv")
+    study = load_study("medium")
+    assert len(rows) == len(study.tasks(Path("x")))           # every trial finished and is in the table
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, STATS_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(stats_rows(rows, study.seed))
+    assert buffer.getvalue() == (MEDIUM / "stats.csv").read_text()
+
+
+def test_the_readme_headline_is_generated_from_stats_csv():
+    block = re.search(r"<!-- headline: start -->\n(.*?)\n<!-- headline: end -->", README.read_text(), re.S)
+    assert block, "README.md has no headline block"
+    stats = _rows(MEDIUM / "stats.csv")
+    generations = load_study("medium").settings["generations"]
+    assert " ".join(block[1].split()) == " ".join(" ".join(findings.headline(stats, generations)).split())
+    report = (MEDIUM / "report.md").read_text()
+    assert " ".join(findings.headline(stats, generations)) in report
+
+
+def _row(setting, arm, baseline, diff, p_holm, alternative="greater"):
+    return {"setting": setting, "arm": arm, "baseline": baseline, "alternative": alternative,
+            "n_arm": 30, "n_baseline": 30, "median_arm": 10 + diff, "median_baseline": 10.0,
+            "median_diff": diff, "ci_low": diff - 1, "ci_high": diff + 1, "cliffs_delta": 0.3,
+            "p": p_holm / 3, "p_holm": p_holm, "note": ""}
+
+
+@pytest.mark.parametrize("holm, verdict", [
+    ((0.001, 0.01, 0.02), "beats all 3 baselines"),
+    ((0.001, 0.3, 0.02), "beats `first54`, `current` but not `sum`, so the answer depends on the baseline"),
+    ((0.2, 0.3, 0.5), "beats none of the baselines"),
+])
+def test_the_headline_says_which_baselines_scope_beats(holm, verdict):
+    rows = [_row("", "scope-6x9", b, 1.0, p) for b, p in zip(("first54", "sum", "current"), holm)]
+    text = " ".join(findings.headline(rows, 200))
+    assert verdict in text and "fter 200 generations `scope-6x9` reaches a median best distance of 11.00 m" in text
+
+
+def test_the_noise_sentence_compares_sparse_with_dense_arms():
+    rows = []
+    for setting, diff, p in (("sensor_noise=0.0", -0.5, 0.9), ("sensor_noise=0.035", 2.0, 0.01)):
+        rows += [_row(setting, "scope-6x9", "first54", 1.0, 0.04),
+                 _row(setting, "scope-6x9-p90", "scope-6x9", diff, p, "two-sided")]
+    text = " ".join(findings.headline(rows, 200))
+    assert "With sensor noise 0.035, sparsifying against `scope-6x9` gives `scope-6x9-p90` +2.00 m" in text
+    assert "(without noise -0.50 m)" in text and "sparsification helps significantly" in text
+    assert [r["arm"] for r in findings.significant(rows)] == ["scope-6x9", "scope-6x9", "scope-6x9-p90"]
