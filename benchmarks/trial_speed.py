@@ -11,13 +11,12 @@ from pathlib import Path
 
 import torch
 
-from evolution import trial as trial_module
 from evolution.presets import get_preset
-from evolution.trial import TrialConfig
+from evolution.trial import LoopObserver, TrialConfig, run_trials
 
 
 class _Timed:
-    """Wraps a callable and adds its wall time to a bucket."""
+    """A callable that adds its wall time to a bucket; other attributes are the callable's."""
 
     def __init__(self, fn, bucket: str, totals: dict):
         self.fn, self.bucket, self.totals = fn, bucket, totals
@@ -33,58 +32,45 @@ class _Timed:
         return getattr(self.fn, name)
 
 
+class StageTimer(LoopObserver):
+    """Adds each stage's wall time to a bucket, and keeps the frame loop's own wall and CPU time."""
+
+    def __init__(self, time_stages: bool):
+        self.time_stages = time_stages
+        self.totals: dict = defaultdict(float)
+        self.wall = self.cpu = 0.0
+
+    def timed(self, stage: str, fn):
+        return _Timed(fn, stage, self.totals) if self.time_stages else fn
+
+    def loop_done(self, wall: float, cpu: float) -> None:
+        self.wall += wall
+        self.cpu += cpu
+
+
 def measure(arm: str, evaluations: int, preset: str = "reference", batch: int = 1,
             backend: str = "native") -> dict:
     """One batch of `batch` trials of `evaluations` evaluations each, on one core: the frame
     loop's speed (its setup, a second or so per batch, left out: a study's trials are hours)."""
-    totals: dict = defaultdict(float)
-    original = trial_module._Batch.__init__
-
-    def instrumented(self, *args, **kwargs):
-        original(self, *args, **kwargs)
-        self.sim.step = _Timed(self.sim.step, "physics", totals)
-        self.controller.policy = _Timed(self.controller.policy, "policy", totals)
-        self.controller.cpg = _Timed(self.controller.cpg, "cpg", totals)
-        self.controller._cpg_numpy = _Timed(self.controller._cpg_numpy, "cpg", totals)
-        self._record_support = _Timed(self._record_support, "stability", totals)
-        self._stable_frames = _Timed(self._stable_frames, "stability", totals)
-
     population = max(5, evaluations - 2 * ((evaluations - 5) // 2))
     generations = (evaluations - population) // 2
     configs = [TrialConfig(arm=arm, preset=preset, population=population, generations=generations,
                            checkpoint_every=10**6, trial=k, backend=backend) for k in range(batch)]
 
-    loop = trial_module._Batch.run
-    clock = {}
+    def run(time_stages: bool) -> StageTimer:
+        observer = StageTimer(time_stages)
+        with tempfile.TemporaryDirectory() as out:
+            run_trials(configs, [Path(out) / f"t{k}" for k in range(batch)], observer=observer)
+        return observer
 
-    def timed_loop(self, *args, **kwargs):   # the frame loop only, not the batch's setup
-        start, cpu = time.perf_counter(), time.process_time()
-        try:
-            return loop(self, *args, **kwargs)
-        finally:
-            clock["wall"], clock["cpu"] = time.perf_counter() - start, time.process_time() - cpu
-
-    def run():
-        trial_module._Batch.run = timed_loop
-        try:
-            with tempfile.TemporaryDirectory() as out:
-                trial_module.run_trials(configs, [Path(out) / f"t{k}" for k in range(batch)])
-        finally:
-            trial_module._Batch.run = loop
-        return clock["wall"], clock["cpu"]
-
-    wall, cpu = run()   # the speed, without the timers' own overhead
-    trial_module._Batch.__init__ = instrumented
-    try:
-        timed_wall, _ = run()   # the shares of a frame
-    finally:
-        trial_module._Batch.__init__ = original
+    plain = run(False)    # the speed, without the timers' own overhead
+    timed = run(True)     # the shares of a frame
     n = (population + 2 * generations) * batch
     frames = (population + 2 * generations) * get_preset(preset).evaluation_frames
-    shares = {k: v / timed_wall for k, v in totals.items()}
+    shares = {k: v / timed.wall for k, v in timed.totals.items()}
     shares["bookkeeping"] = 1 - sum(shares.values())
-    return {"arm": arm, "batch": batch, "evaluations": n, "wall": wall, "evaluations_per_s": n / wall,
-            "evaluations_per_cpu_s": n / cpu, "us_per_frame": 1e6 * wall / frames, "shares": shares}
+    return {"arm": arm, "batch": batch, "evaluations": n, "wall": plain.wall, "evaluations_per_s": n / plain.wall,
+            "evaluations_per_cpu_s": n / plain.cpu, "us_per_frame": 1e6 * plain.wall / frames, "shares": shares}
 
 
 def main(argv=None) -> int:

@@ -298,6 +298,21 @@ def _join(states: list[dict]) -> dict:
     return {k: (torch.cat([s[k] for s in states]) if v.ndim else v) for k, v in states[0].items()}
 
 
+class LoopObserver:
+    """Hooks for a caller that measures the trial loop (benchmarks.trial_speed); the loop runs
+    the same without one. `timed(stage, fn)` returns the callable the loop then uses for that
+    stage (physics, policy, cpg or stability); `loop_done(wall, cpu)` gets the frame loop's own
+    wall and CPU seconds (the batch's setup left out) when a run ends."""
+
+    STAGES = ("physics", "policy", "cpg", "stability")
+
+    def timed(self, stage: str, fn: Callable) -> Callable:
+        return fn
+
+    def loop_done(self, wall: float, cpu: float) -> None:
+        pass
+
+
 class _Batch:
     """B trials in lockstep, from a fresh start or from their checkpoints.
 
@@ -309,7 +324,7 @@ class _Batch:
     """
 
     def __init__(self, configs: Sequence[TrialConfig], dirs: Sequence[Path], resume: bool, record: bool = False,
-                 device=None, dtype=None):
+                 device=None, dtype=None, observer: LoopObserver | None = None):
         self.configs, self.dirs = list(configs), [Path(d) for d in dirs]
         self.recorder = EvaluationRecorder(self.dirs, self.configs) if record else None
         cfg = _shared(self.configs)
@@ -348,6 +363,19 @@ class _Batch:
             self._load()
         else:
             self._fresh()
+        self.observer = observer
+        if observer is not None:
+            self._observe(observer)
+
+    def _observe(self, observer: LoopObserver):
+        """Route each stage of a frame through the observer's timed callables."""
+        ctrl = self.controller
+        self.sim.step = observer.timed("physics", self.sim.step)
+        ctrl.policy = observer.timed("policy", ctrl.policy)
+        ctrl.cpg = observer.timed("cpg", ctrl.cpg)
+        ctrl._cpg_numpy = observer.timed("cpg", ctrl._cpg_numpy)
+        self._record_support = observer.timed("stability", self._record_support)
+        self._stable_frames = observer.timed("stability", self._stable_frames)
 
     # --- state ---------------------------------------------------------------------------
     def _fresh(self):
@@ -514,8 +542,11 @@ class _Batch:
             self._record_support()
             if self.recorder:
                 self.recorder.add(self.sim)
-        self.wall += time.perf_counter() - self.started
-        self.cpu += time.process_time() - self.cpu_started
+        wall, cpu = time.perf_counter() - self.started, time.process_time() - self.cpu_started
+        self.wall += wall
+        self.cpu += cpu
+        if self.observer is not None:
+            self.observer.loop_done(wall, cpu)
         best_genome, best_fitness = self.ga.best_genome.cpu(), self.ga.best_fitness.cpu()
         return [self._result(b, best_genome, best_fitness) for b in range(len(self.dirs))]
 
@@ -538,7 +569,7 @@ class _Batch:
 
 def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume: bool = True,
                progress: Callable[[int], None] | None = None, record: bool = False, device=None,
-               dtype=None) -> list[dict]:
+               dtype=None, observer: LoopObserver | None = None) -> list[dict]:
     """Run compatible trials in lockstep; finished ones (result.json present) are not rerun.
 
     Each directory is locked for the run (DirectoryBusy if another process holds it) and
@@ -546,6 +577,7 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
     first (TrialError). record: keep each trial's best evaluation frame by frame
     (evolution.recording). device, dtype: the torch backend's device (e.g. "cuda") and
     physics dtype (default float64); the native backend runs on the CPU in float64.
+    observer: a LoopObserver that times the loop's stages (each batch reports to it).
     """
     if len(configs) != len(out_dirs) or not configs:
         raise ValueError(f"need one output directory per trial, got {len(configs)} configs, {len(out_dirs)} dirs")
@@ -569,7 +601,8 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
         for i in todo:
             groups.setdefault(_resume_frame(configs[i], dirs[i]) if resume else 0, []).append(i)
         for group in groups.values():
-            batch = _Batch([configs[i] for i in group], [dirs[i] for i in group], resume, record, device, dtype)
+            batch = _Batch([configs[i] for i in group], [dirs[i] for i in group], resume, record, device, dtype,
+                           observer)
             for i, r in zip(group, batch.run(progress)):
                 results[i] = r
     return results

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from evolution.logs import read_log
-from evolution.trial import TrialConfig, run_trial, run_trials
+from evolution.trial import LoopObserver, TrialConfig, run_trial, run_trials
 
 ROOT = Path(__file__).resolve().parents[1]
 # The default 16 ms substeps (the native backend is stable there; the retired numpy one was not).
@@ -38,6 +38,31 @@ def test_log_format_and_seeds(alone, tmp_path):
     run_trial(TrialConfig(trial=0, **TINY), again)
     assert _log(again) == _log(alone[0])          # same seed: byte-identical
     assert _log(alone[1]) != _log(alone[0])       # another trial index: another stream
+
+
+class _Counter(LoopObserver):
+    def __init__(self):
+        self.calls, self.loops = {}, []
+
+    def timed(self, stage, fn):
+        def counted(*args, **kwargs):
+            self.calls[stage] = self.calls.get(stage, 0) + 1
+            return fn(*args, **kwargs)
+        return counted if stage != "cpg" else fn   # the controller reads the cpg's attributes
+
+    def loop_done(self, wall, cpu):
+        self.loops.append((wall, cpu))
+
+
+def test_an_observer_sees_every_stage_and_changes_nothing(alone, tmp_path):
+    observer = _Counter()
+    run_trials([TrialConfig(trial=0, **TINY)], [tmp_path / "observed"], observer=observer)
+    frames = (6 + 2 * 3) * 470                        # reference protocol: 470 frames per evaluation
+    assert observer.calls["physics"] == frames
+    assert observer.calls["policy"] == -(-frames // 98)   # once per 98-frame sub-episode
+    assert observer.calls["stability"] == frames + 6 + 2 * 3   # each frame's inputs, each evaluation's test
+    assert len(observer.loops) == 1 and observer.loops[0][0] > 0
+    assert _log(tmp_path / "observed") == _log(alone[0])
 
 
 def test_batch_of_eight_matches_alone(alone, tmp_path):
