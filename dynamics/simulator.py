@@ -77,7 +77,7 @@ class Simulator:
     # --- setup ---------------------------------------------------------------------------
     def standing_configuration(self, joints=None) -> np.ndarray:
         """q with the base level, the given joint angles (default: the robot's stance, see
-        robot.stance_source) and the lowest foot sphere just touching the ground."""
+        robot.stance_source) and the lowest contact sphere just touching the ground."""
         robot = self.robot
         if joints is not None:
             joints = np.asarray(joints, dtype=float)
@@ -88,6 +88,11 @@ class Simulator:
         data = robot.model.createData()
         pin.framesForwardKinematics(robot.model, data, q)
         bottoms = [data.oMf[f].translation[2] - r for f, r in zip(robot.foot_frames, robot.foot_radius)]
+        # The body's own spheres too: a sole (talos) or a foot mesh (bolt, solo12) can reach
+        # below the foot's frame, and a robot placed by its feet alone would start in the ground.
+        points = self.physics.points
+        for j, offset, r in list(zip(points.joint, points.offset, points.radius))[points.n_feet:]:
+            bottoms.append(data.oMi[int(j)].act(offset)[2] - r)
         q[2] = -min(bottoms)
         return q
 

@@ -31,9 +31,10 @@ LEGGED = {
     "b1_description/urdf/b1-z1.urdf": (4, 3),                    # with a Z1 arm on its back
     "anymal_b_simple_description/robots/anymal-kinova.urdf": (4, 3),   # with a Kinova arm
 }
-# Bipeds on point feet have a line of support, not an area: they cannot stand still with the
-# foot-point contact model, so they are not in the standing test.
-BIPEDS = {"bolt_description/robots/bolt.urdf", "talos_data/robots/talos_reduced.urdf"}
+# Bolt stands on two point feet: a line of support, not an area, so no stance of a robot that
+# only holds its joints stands still (the real one balances actively); it is not in the standing
+# test. Talos stands on its soles (whole-body contact on their collision boxes).
+POINT_FOOT_BIPEDS = {"bolt_description/robots/bolt.urdf"}
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -83,7 +84,17 @@ def _stand(robot, seconds=5.0):
     return (start - pose[2]) / start, np.degrees(np.arccos(np.clip(up, -1, 1)))
 
 
-@pytest.mark.parametrize("name", sorted(set(LEGGED) - BIPEDS) + ["mantis"])
+@pytest.mark.parametrize("name", sorted(LEGGED) + ["mantis"])
+def test_the_reset_pose_touches_the_ground_with_no_sphere_below_it(name):
+    """talos's soles reach 0.108 m below its ankle frames, bolt's and solo12's foot meshes 2 cm
+    below their foot frames: placed by the feet alone they started in the ground and popped up."""
+    robot = load_robot() if name == "mantis" else load_robot(ROBOTS / name)
+    sim = Simulator(robot)
+    bottoms = sim.physics.point_positions(sim.state)[0, :, 2] - sim.physics.points.radius
+    assert abs(bottoms.min()) < 1e-9
+
+
+@pytest.mark.parametrize("name", sorted(set(LEGGED) - POINT_FOOT_BIPEDS) + ["mantis"])
 def test_stands_five_seconds_from_its_stance(name):
     robot = load_robot() if name == "mantis" else load_robot(ROBOTS / name)
     drop, tilt = _stand(robot)
