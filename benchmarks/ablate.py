@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from benchmarks import stats
-from benchmarks.study import PRESETS, StudyError, Trial, load_study, read_toml
+from benchmarks.study import PRESETS, SETTING_DEFAULTS, StudyError, Trial, load_study, read_toml
 from evolution.cli import Parser
 from evolution.files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
 from scope.arms import parse_arm
@@ -104,7 +104,8 @@ def check_published(study, folder: Path) -> None:
     now = study.to_dict()
     differ = [k for k in ("seed", "trials", "arms") if published.get(k) != now[k]]
     settings = published.get("settings", {})
-    differ += [f"settings.{k}" for k, v in now["settings"].items() if k != "robot" and settings.get(k) != v]
+    differ += [f"settings.{k}" for k, v in now["settings"].items()
+               if k != "robot" and settings.get(k, SETTING_DEFAULTS.get(k)) != v]
     try:
         recorded = json.loads((folder / "manifest.json").read_text()).get("robot_sha256")
     except (OSError, ValueError) as e:
@@ -163,7 +164,9 @@ def _check_same_study(out: Path, study) -> None:
     old, _ = read_toml(previous)
     new = study.to_dict()
     differ = [k for k in ("seed",) if old.get(k) != new[k]]
-    differ += [f"settings.{k}" for k, v in new["settings"].items() if old.get("settings", {}).get(k) != v]
+    # a setting added since the study was written has its default
+    differ += [f"settings.{k}" for k, v in new["settings"].items()
+               if old.get("settings", {}).get(k, SETTING_DEFAULTS.get(k)) != v]
     if differ:
         raise StudyError(f"{previous}: {out} holds a study with other {', '.join(differ)}; "
                          "use another --out (arms and trials may change between reruns, settings not)")
@@ -191,6 +194,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", type=Path, help="URDF of a legged robot (the preset's arms adapt to its legs)")
     p.add_argument("--feet", help="comma-separated foot links of --robot, when they cannot be told apart")
     p.add_argument("--joint-limits", help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
+    p.add_argument("--contact", help="contact parameters: webots, or NAME=VALUE,... changes (dynamics.parameters)")
+    p.add_argument("--servo", help="servo parameters: webots, or NAME=VALUE,... changes")
     p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster: its address, or auto")
     p.add_argument("--check", action="store_true", help="validate the study, print it, run nothing")
@@ -220,7 +225,8 @@ def _overrides(args, parser) -> dict:
                              ("backend", "--backend", args.backend),
                              ("robot", "--robot", args.robot and str(args.robot.resolve())),
                              ("feet", "--feet", args.feet),
-                             ("joint_limits", "--joint-limits", args.joint_limits and _limits(args.joint_limits))):
+                             ("joint_limits", "--joint-limits", args.joint_limits and _limits(args.joint_limits)),
+                             ("contact", "--contact", args.contact), ("servo", "--servo", args.servo)):
         if value is not None:
             o[f"settings.{key}"] = (value, flag)
     if args.sensor_noise is not None:

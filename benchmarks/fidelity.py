@@ -22,16 +22,14 @@ import hashlib
 import shlex
 import subprocess
 import sys
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from unittest import mock
 
 import numpy as np
 from scipy import stats
 
 from benchmarks import reference
-from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged, Simulator
+from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged
 from evolution import logs
 from evolution.files import DirectoryBusy
 
@@ -59,6 +57,16 @@ class Variant:
     what: str
     contact: ContactParams = field(default_factory=ContactParams)
     servo: ServoParams = field(default_factory=ServoParams)
+
+    def texts(self) -> tuple[str, str]:
+        """(contact, servo) as a trial configuration names them (dynamics.parameters): the fields
+        that differ from the defaults, exactly; friction is the trial's own setting."""
+        out = []
+        for params, default in ((self.contact, ContactParams()), (self.servo, ServoParams())):
+            out.append(",".join(f"{f.name}={str(v).lower() if isinstance(v, bool) else repr(v)}"
+                                for f in dataclasses.fields(params) if f.name != "friction"
+                                and (v := getattr(params, f.name)) != getattr(default, f.name)))
+        return out[0], out[1]
 
     def changes(self) -> str:
         """The parameters that differ from the project's defaults, as `name=value` pairs."""
@@ -129,22 +137,6 @@ def sha8(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:8]
 
 
-@contextmanager
-def physics(variant: Variant):
-    """Trials built inside use the variant's contact and servo parameters.
-
-    TrialConfig carries only the friction coefficient, so the simulator the trial builds is
-    swapped for one with the variant's parameters (friction included) for the duration.
-    """
-    from evolution import trial
-
-    def build(robot, *args, contact=None, servo=None, **kwargs):
-        return Simulator(robot, *args, contact=variant.contact, servo=variant.servo, **kwargs)
-
-    with mock.patch.object(trial, "Simulator", build):
-        yield
-
-
 def run_ours(variant: Variant, arm: str, seeds, population: int, robot: Path, runs: Path,
              backend: str = "pinocchio", substep: float = 0.016) -> Sample:
     """Our generation 0, one trial per seed. A trial whose simulation diverges keeps the
@@ -153,18 +145,19 @@ def run_ours(variant: Variant, arm: str, seeds, population: int, robot: Path, ru
     from evolution.trial import TrialConfig, run_trial
 
     name = ARMS[arm] or get_preset(PRESET).baseline
-    physics_id = hashlib.sha256(repr((variant.contact, variant.servo)).encode()).hexdigest()[:8]
+    contact, servo = variant.texts()
+    physics_id = hashlib.sha256(repr((contact, servo, variant.contact.friction)).encode()).hexdigest()[:8]
     where = runs / f"{variant.name}-{physics_id}-{sha8(robot)}-{backend}-{substep:g}" / name
     sample = Sample(f"ours, {variant.name}, {name}, {substep * 1e3:g} ms")
     for s in seeds:
         config = TrialConfig(robot=str(robot), arm=name, preset=PRESET, generations=0, population=population,
-                             seed=s, backend=backend, substep=substep, friction=variant.contact.friction)
+                             seed=s, backend=backend, substep=substep, friction=variant.contact.friction,
+                             contact=contact, servo=servo)
         d = where / f"population{population}-seed{s}"
         diverged = d / "diverged.txt"       # a diverged trial is not rerun: it would diverge again
         if not diverged.exists():
             try:
-                with physics(variant):
-                    run_trial(config, d)
+                run_trial(config, d)
             except SimulationDiverged as err:
                 diverged.write_text(str(err))
         rows = (d / "log.csv").read_text().count("\n") - 1

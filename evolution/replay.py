@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dynamics import ContactParams, Simulator
+from dynamics import Simulator
 
 from .cli import Parser
 from .controller import GaitController
@@ -29,8 +29,7 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0) -> di
     if not (np.isfinite(seconds) and seconds > 0):
         raise ValueError(f"seconds must be > 0, got {seconds!r}")
     robot, preset = config.load_robot(), get_preset(config.preset)
-    sim = Simulator(robot, backend=config.backend, substep=config.substep,
-                    contact=ContactParams.for_robot(robot, friction=config.friction))
+    sim = Simulator(robot, backend=config.backend, substep=config.substep, **config.physics(robot))
     controller = GaitController(robot, config.arm, preset, 1, config.sensor_noise, [config.streams()[1]])
     genome = torch.as_tensor(np.asarray(genome, dtype=np.float64)).reshape(1, -1)
     if genome.shape[1] != controller.policy.genome_size:

@@ -29,7 +29,8 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from dynamics import MANTIS_URDF, ContactParams, SimulationDiverged, Simulator, load_robot
+from dynamics import MANTIS_URDF, SimulationDiverged, Simulator, load_robot
+from dynamics.parameters import contact_params, servo_params
 from dynamics.simulator import RUNAWAY_SPEED
 from dynamics.robot import parse_feet, parse_joint_limits
 from scope.arms import build_policy, default_arm
@@ -79,10 +80,17 @@ class TrialConfig:
     mutation_scale: float = 0.5
     feet: str = ""                # comma-separated foot links, when the robot's cannot be told apart
     joint_limits: str = ""        # limits for joints without any: R (rad) or a TOML file
+    contact: str = ""             # contact parameters: "" (the robot's defaults), "webots", NAME=VALUE,...
+    servo: str = ""               # servo parameters, likewise (dynamics.parameters)
 
     def load_robot(self):
         """The robot as this configuration reads it (feet and joint limits included)."""
         return load_robot(self.robot, feet=parse_feet(self.feet), joint_limits=parse_joint_limits(self.joint_limits))
+
+    def physics(self, robot) -> dict:
+        """The Simulator's contact and servo parameters for `robot` (ValueError for bad text)."""
+        return {"contact": contact_params(robot, self.contact, self.friction),
+                "servo": servo_params(robot, self.servo)}
 
     def validate(self) -> None:
         """Refuse a bad configuration before any simulation starts, with the reason."""
@@ -112,8 +120,11 @@ class TrialConfig:
         robot = self.load_robot()
         build_policy(self.arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
                      get_preset(self.preset).vec_order)
-        Simulator(robot, backend=self.backend, batch=1, substep=self.substep,
-                  contact=ContactParams.for_robot(robot, friction=self.friction))
+        try:
+            physics = self.physics(robot)
+        except ValueError as err:
+            raise ValueError(f"trial config: {err}") from None
+        Simulator(robot, backend=self.backend, batch=1, substep=self.substep, **physics)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -333,7 +344,7 @@ class _Batch:
         B = len(self.configs)
         torch_device = device if cfg.backend == "torch" else None
         self.sim = Simulator(self.robot, backend=cfg.backend, batch=B, substep=cfg.substep,
-                             contact=ContactParams.for_robot(self.robot, friction=cfg.friction), device=torch_device,
+                             **cfg.physics(self.robot), device=torch_device,
                              dtype=dtype if cfg.backend == "torch" else None)
         self.on_numpy = isinstance(self.sim.state.q, np.ndarray)
         self.device = torch.device("cpu") if self.on_numpy else self.sim.device
@@ -644,6 +655,9 @@ def main(argv=None) -> int:
                    "URDF lists what is found)")
     p.add_argument("--joint-limits", default=defaults.joint_limits,
                    help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
+    p.add_argument("--contact", default=defaults.contact, help="contact parameters: webots, or NAME=VALUE,... "
+                   "changes of the robot's defaults (dynamics.parameters)")
+    p.add_argument("--servo", default=defaults.servo, help="servo parameters, likewise")
     p.add_argument("--out", type=Path, required=True, help="output directory of the trial")
     p.add_argument("--resume", action="store_true", help="continue a killed trial from its checkpoint "
                    "(refused if the directory holds another configuration; --generations may grow)")
