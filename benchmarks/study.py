@@ -36,7 +36,7 @@ from pathlib import Path
 from evolution.controller import HISTORY_LENGTH
 from evolution.presets import PRESETS as TRIAL_PRESETS
 from evolution.presets import get_preset
-from evolution.trial import TrialConfig
+from evolution.trial import ConfigError, TrialConfig
 from scope.arms import build_policy, default_arm, parse_arm
 
 __all__ = ["PRESETS", "Study", "StudyError", "Trial", "load_study", "read_toml"]
@@ -409,16 +409,7 @@ def _check_runnable(study: Study) -> None:
                                  f"{robot.n_legs} legs x {robot.joints_per_leg} joints)") from None
             try:
                 TrialConfig(arm=arm, seed=study.seed, **setting).validate()
+            except ConfigError as e:   # the field at fault: report where it was set
+                raise StudyError(f"{where.get(f'settings.{e.field}', where.get(e.field, 'settings'))}: {e}") from None
             except (OSError, ValueError) as e:
-                raise StudyError(f"{_blame(str(e), where)}: {e}") from None
-
-
-def _blame(message: str, where: dict) -> str:
-    """Where the setting that a TrialConfig error names came from."""
-    named = re.search(r"(\w+)=", message)
-    keys = [named[1]] if named else []
-    keys += [k for k in SETTING_DEFAULTS if k in message]
-    for key in keys:
-        if f"settings.{key}" in where:
-            return where[f"settings.{key}"]
-    return "settings"
+                raise StudyError(f"settings: {e}") from None

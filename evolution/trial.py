@@ -52,6 +52,15 @@ TRIAL_FILES = ("result.json", "log.csv", "best.npz", "manifest.json", "checkpoin
 FREE_ON_RESUME = ("robot", "generations", "checkpoint_every")
 
 
+class ConfigError(ValueError):
+    """A bad trial configuration: `field` names the setting at fault (a study reports where it
+    was set), the message says why."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
+
+
 class TrialError(ValueError):
     """A trial directory that cannot be used as asked; the message names it and the reason."""
 
@@ -93,8 +102,11 @@ class TrialConfig:
                 "servo": servo_params(robot, self.servo)}
 
     def validate(self) -> None:
-        """Refuse a bad configuration before any simulation starts, with the reason."""
-        get_preset(self.preset)
+        """Refuse a bad configuration before any simulation starts: ConfigError naming the field."""
+        try:
+            get_preset(self.preset)
+        except ValueError as err:
+            raise ConfigError("preset", f"trial config: {err}") from None
         checks = [
             (isinstance(self.generations, int) and self.generations >= 0, "generations", "must be an integer >= 0"),
             (isinstance(self.tournament, int) and self.tournament >= 2, "tournament",
@@ -116,15 +128,23 @@ class TrialConfig:
         ]
         for ok, name, reason in checks:
             if not ok:
-                raise ValueError(f"trial config: {name}={getattr(self, name)!r} {reason}")
-        robot = self.load_robot()
-        build_policy(self.arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
-                     get_preset(self.preset).vec_order)
+                raise ConfigError(name, f"trial config: {name}={getattr(self, name)!r} {reason}")
+        stage = "robot"
         try:
-            physics = self.physics(robot)
+            robot = self.load_robot()
+            stage = "arm"
+            build_policy(self.arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
+                         get_preset(self.preset).vec_order)
+            stage = "contact"
+            contact = contact_params(robot, self.contact, self.friction)
+            stage = "servo"
+            servo = servo_params(robot, self.servo)
+            stage = "substep"
+            Simulator(robot, backend=self.backend, batch=1, substep=self.substep, contact=contact, servo=servo)
+        except ConfigError:
+            raise
         except ValueError as err:
-            raise ValueError(f"trial config: {err}") from None
-        Simulator(robot, backend=self.backend, batch=1, substep=self.substep, **physics)
+            raise ConfigError(stage, str(err) if stage in ("robot", "arm", "substep") else f"trial config: {err}") from None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
