@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import findings, plots, reference
-from benchmarks.study import PRESETS
+from benchmarks.study import DESIGNS, PRESETS
 from evolution import logs
 
 __all__ = ["FIGURES", "estimates", "write_report", "without_replays"]
@@ -258,6 +258,8 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
                f"and {PRESETS['reference']['settings']['generations']:,} generations "
                "(`--preset reference` or `--preset paper`).", ""]
     md += ["## Findings", "", *findings.findings(comparisons, generations)]
+    if study.name in DESIGNS:
+        md += [f"**Design of the `{study.name}` preset.** {DESIGNS[study.name]}", ""]
     md += ["## Configuration", "",
            _table(("", "value"), [
                ("robot", f"{robot.name}: {robot.n_legs} legs x {robot.joints_per_leg} joints, {robot.mass:.1f} kg; "

@@ -39,7 +39,7 @@ from evolution.presets import get_preset
 from evolution.trial import ConfigError, TrialConfig
 from scope.arms import build_policy, default_arm, parse_arm
 
-__all__ = ["PRESETS", "Study", "StudyError", "Trial", "load_study", "read_toml"]
+__all__ = ["PRESETS", "DESIGNS", "Study", "StudyError", "Trial", "load_study", "read_toml"]
 
 # The published scale (method section 7) and a smoke run that fits in minutes on 2 cores.
 PRESETS = {
@@ -70,6 +70,21 @@ PRESETS = {
     },
 }
 DEFAULT_PRESET = "quick"
+# Why a preset is as large as it is: the report prints it.
+DESIGNS = {
+    "medium": (
+        "Nine arms: the keeps 6x9, 3x18, 2x27 and 6x18-dense at sparsity 0, and 6x9 at sparsities 50 "
+        "and 90 (one factor at a time around the paper's arm: crossing all twelve would leave 16 trials "
+        "per arm in the hour), against the three baselines; sensor noise 0 and 0.035 rad, half the median "
+        "standard deviation (0.069 rad) of an evolved gait's joint readings over an evaluation, a "
+        "signal-to-noise ratio of 2 on each raw reading. 200 generations of population 100 (the authors' "
+        "population; their mean curves part after about 150 generations). n = 30 trials per arm and "
+        "setting: in a pilot (8 trials each of scope-6x9, first54, sum and current) the best distance at "
+        "generation 200 had a log standard deviation of 0.30 (pooled; 0.16 to 0.40 by arm), so a rank "
+        "test at alpha 0.05 with 80 % power resolves a ratio of exp(0.30 sqrt(2 (1.96 + 0.84)^2 / "
+        "(0.955 n))) = 1.25, a 25 % difference. Resolving 15 % would take n = 76, 2.5 times this study "
+        "(about 2.5 hours on 2 cores): the hour does not buy it at this simulator's speed."),
+}
 TOP_KEYS = ("extends", "seed", "trials", "arms", "keeps", "sparsities", "settings")
 _PER_TRIAL = ("arm", "seed", "trial")
 SETTING_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrialConfig) if f.name not in _PER_TRIAL}
