@@ -32,3 +32,5 @@ target_link_libraries(_native PRIVATE pinocchio::pinocchio_default)
 set_target_properties(_native PROPERTIES INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib"
                                          BUILD_RPATH "${PIN_LIB}")
 install(TARGETS _native LIBRARY DESTINATION dynamics)
+# The Mantis, for installs that do not keep the repository's urdf/ (dynamics/robot.py looks here).
+install(FILES urdf/mantis.urdf DESTINATION dynamics/urdf)

@@ -8,9 +8,13 @@ when its Holm-adjusted p is below ALPHA.
 
 from __future__ import annotations
 
+import argparse
+import csv
 import math
+import sys
+from pathlib import Path
 
-__all__ = ["ALPHA", "best_arms", "significant", "headline", "findings"]
+__all__ = ["ALPHA", "best_arms", "significant", "headline", "findings", "main"]
 
 ALPHA = 0.05
 
@@ -153,3 +157,23 @@ def findings(rows, generations: int) -> list:
                            f"{_float(r['median_diff']):+.2f} m, Holm p = {_float(r['p_holm']):.2g}" for r in hits)
                  if hits else "none") + ".")
     return md + [""]
+
+
+def main(argv=None) -> int:
+    """python -m benchmarks.findings STATS.csv --generations G: the headline, as the README shows it."""
+    p = argparse.ArgumentParser(prog="python -m benchmarks.findings", description=main.__doc__)
+    p.add_argument("stats", type=Path, help="a study's stats.csv")
+    p.add_argument("--generations", type=int, required=True, help="the study's generations")
+    args = p.parse_args(argv)
+    try:
+        with open(args.stats, newline="") as f:
+            rows = list(csv.DictReader(f))
+        print(" ".join(headline(rows, args.generations)))
+    except (OSError, KeyError, ValueError) as e:
+        print(f"python -m benchmarks.findings: error: {args.stats}: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

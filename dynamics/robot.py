@@ -23,7 +23,10 @@ import pinocchio as pin
 from .stance import computed_stance
 from .urdf import URDFError, body_problems, captured_stderr, check_urdf, read_urdf
 
-MANTIS_URDF = Path(__file__).resolve().parent.parent / "urdf" / "mantis.urdf"
+# The Mantis lives in the repository's urdf/; a wheel carries it beside this package
+# (CMakeLists.txt installs it there), so that a non-editable install finds it too.
+_IN_REPOSITORY = Path(__file__).resolve().parent.parent / "urdf" / "mantis.urdf"
+MANTIS_URDF = _IN_REPOSITORY if _IN_REPOSITORY.exists() else Path(__file__).resolve().parent / "urdf" / "mantis.urdf"
 LEG_JOINTS = ("revolute", "continuous", "prismatic")
 # The SRDF group_state read as the home stance: these, else the first named standing_...
 STANCE_NAMES = ("standing", "half_sitting")
