@@ -101,7 +101,9 @@ class Dense(_VecHead):
         n_w = 3 * self.n_joints * self.n_features
         w = genome[..., :n_w].unflatten(-1, (3 * self.n_joints, self.n_features)).to(dtype)
         b = genome[..., n_w:].to(dtype)
-        return self._gait((w @ x.to(dtype).unsqueeze(-1)).squeeze(-1) + b)
+        # a product and a sum over the features, not a batched matmul: BLAS picks kernels by
+        # batch size, so W @ x of one robot would change in the last bit with its batch's size
+        return self._gait((w * x.to(dtype).unsqueeze(-2)).sum(-1) + b)
 
 
 class _HistoryHead(_Head):

@@ -136,3 +136,21 @@ def test_shape_mismatches_raise(head, features, genes):
 def test_bad_order_raises():
     with pytest.raises(ValueError, match="'diagonal'"):
         scope.Elementwise(54, 18, order="diagonal")
+
+
+@pytest.mark.parametrize("arm", ["scope-6x9", "scope-3x18-p50", "scope-6x18-dense", "scope-2x27-p90-dense",
+                                 "first54", "sum", "current"])
+@pytest.mark.parametrize("batch", [3, 10, 32])
+def test_a_robots_gait_does_not_depend_on_its_batch(arm, batch):
+    """Bit for bit: a trial's log must not depend on how many trials share its batch (a dense
+    head written as a batched matmul differed in the last bit between batch 1 and 10, and the
+    chaotic trial then went elsewhere)."""
+    from scope.arms import build_policy
+
+    policy = build_policy(arm, 6, 3, 50, "row")
+    generator = torch.Generator().manual_seed(batch)
+    genomes = torch.rand(batch, policy.genome_size, generator=generator, dtype=torch.float64) * 2 - 1
+    history = torch.randn(batch, 6, 450, generator=generator, dtype=torch.float64)
+    together = policy(history, genomes)
+    alone = torch.cat([policy(history[i:i + 1], genomes[i:i + 1]) for i in range(batch)])
+    assert torch.equal(together, alone)
