@@ -131,6 +131,16 @@ def _shape_section(ours: dict, theirs: dict, generations: int) -> list:
     return md
 
 
+def _implausible(out: Path, table: list) -> tuple:
+    """(evaluations farther than the authors' farthest, that distance, evaluations in all)."""
+    farthest = float(reference.read_summary(reference.SUMMARY)["final_best"].max())
+    far = total = 0
+    for row in table:
+        distance = logs.read_log(out / row["dir"] / "log.csv")["DistanceDifference"]
+        far, total = far + int((distance > farthest).sum()), total + distance.size
+    return far, farthest, total
+
+
 def _medians(table: list) -> dict:
     by_setting = {}
     for row in table:
@@ -282,6 +292,9 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
                   [(k[0] or "-", f"`{k[1]}`", len(v), _num(np.median(v)), _num(np.mean(v)),
                     _num(min(v)), _num(max(v))) for k, v in groups.items()]), ""]
 
+    far, farthest, evaluations = _implausible(out, table)
+    md += [f"Plausibility: {far} of the {evaluations:,} evaluations of these trials went farther in 15 s than "
+           f"the farthest of all the authors' 1,155 Webots runs ({farthest:.2f} m, evolved gaits included).", ""]
     md += ["## Statistics", ""]
     if comparisons:
         md += ["Every arm against every baseline ([stats.csv](stats.csv)): one-sided Mann-Whitney U "
@@ -328,7 +341,8 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
         md += [f"- The study's {len(tasks)} trials ({sum(t.evaluations for t in tasks):,} evaluations) took "
                f"{sum(r['execution_seconds'] for r in runs):.0f} s wall ({_duration(sum(r['execution_seconds'] for r in runs))}) "
                f"over {len(runs)} invocation(s) that ran trials, from manifest.json's invocations: "
-               + "; ".join(f"{r['ran']} trial(s) in {r['execution_seconds']:.0f} s on {r['where']}" for r in runs) + "."]
+               + "; ".join(f"{r['ran']} trial(s) in {r['execution_seconds']:.0f} s on {r['where']}"
+                           + (f" ({r['note']})" if r.get("note") else "") for r in runs) + "."]
     md += [
            f"- This invocation ran {len(tasks) - info['skipped']} trial(s) in {info['execution_seconds']:.1f} s "
            f"wall on {info['where']}, {elapsed:.1f} s up to this report (figures included); "

@@ -24,6 +24,69 @@ if _native.pinocchio_version != pin.__version__:
                       f"Pinocchio {pin.__version__} is installed: reinstall the package (`pip install -e .`)")
 
 
+def _contact_numbers(p: ContactParams) -> list:
+    return [p.stiffness, p.damping, p.tangential_stiffness, p.tangential_damping, p.friction]
+
+
+def _servo_numbers(p: ServoParams) -> list:
+    return [p.position_gain, p.velocity_gain, p.max_velocity, p.stop_stiffness, p.stop_damping]
+
+
+def _rows(*arrays, dtype=np.float64):
+    return [np.array(a, dtype=dtype, order="C") for a in arrays]
+
+
+# --- the C++ laws one by one (the functions the substep calls), for tests against the torch
+# twin's (dynamics.torch_contact); every argument has one row per point or joint.
+def contact_law(p: ContactParams, h: float, pos, vel, radius, anchor, touching) -> tuple:
+    """(force, gain, fn, anchor, touching) of contact.contact_forces, as a substep computes them."""
+    pos, vel, radius, anchor = _rows(pos, vel, radius, anchor)
+    (touching,) = _rows(touching, dtype=bool)
+    force, gain, fn = np.empty_like(pos), np.empty_like(pos), np.empty_like(radius)
+    _native.contact_law(_contact_numbers(p), float(h), pos, vel, radius, anchor, touching, force, gain, fn)
+    return force, gain, fn, anchor, touching
+
+
+def servo_law(p: ServoParams, h: float, target, q, qd) -> tuple:
+    """(torque, implicit gain) of servo.servo_torques."""
+    target, q, qd = _rows(target, q, qd)
+    tau, gain = np.empty_like(q), np.empty_like(q)
+    _native.servo_law(_servo_numbers(p), float(h), target, q, qd, tau, gain)
+    return tau, gain
+
+
+def stop_law(p: ServoParams, h: float, q, qd, lower, upper) -> tuple:
+    """(torque, implicit gain) of servo.stop_torques."""
+    q, qd, lower, upper = _rows(q, qd, lower, upper)
+    tau, gain = np.empty_like(q), np.empty_like(q)
+    _native.stop_law(_servo_numbers(p), float(h), q, qd, lower, upper, tau, gain)
+    return tau, gain
+
+
+def limit_torques(tau, gain, qd, qd_next, effort, limited, sign) -> tuple:
+    """(limited, sign) after one active-set pass of servo.limit_torques."""
+    tau, gain, qd, qd_next, effort, sign = _rows(tau, gain, qd, qd_next, effort, sign)
+    (limited,) = _rows(limited, dtype=bool)
+    _native.limit_torques(tau, gain, qd, qd_next, effort, limited, sign)
+    return limited, sign
+
+
+def limit_friction(p: ContactParams, force, gain, vel, vel_next, fn, slipping, direction) -> tuple:
+    """(slipping, direction, force, gain) after one pass of contact.limit_friction."""
+    force, gain, vel, vel_next, fn, direction = _rows(force, gain, vel, vel_next, fn, direction)
+    (slipping,) = _rows(slipping, dtype=bool)
+    _native.limit_friction(_contact_numbers(p), force, gain, vel, vel_next, fn, slipping, direction)
+    return slipping, direction, force, gain
+
+
+def release_pulling(force, gain, vel, vel_next) -> np.ndarray:
+    """Which points' end-of-substep normal force would pull (contact.release_pulling)."""
+    force, gain, vel, vel_next = _rows(force, gain, vel, vel_next)
+    out = np.empty(len(force), dtype=bool)
+    _native.release_pulling(force, gain, vel, vel_next, out)
+    return out
+
+
 class NativeBackend:
     """Immutable: the compiled model of the robot and the laws' parameters."""
 
@@ -41,10 +104,7 @@ class NativeBackend:
             [int(f) for f in robot.foot_frames], [int(i) for i in robot.q_index],
             [int(i) for i in robot.v_index], [float(x) for x in robot.lower], [float(x) for x in robot.upper],
             [float(x) for x in robot.effort],
-            [contact.stiffness, contact.damping, contact.tangential_stiffness, contact.tangential_damping,
-             contact.friction],
-            [servo.position_gain, servo.velocity_gain, servo.max_velocity, servo.stop_stiffness,
-             servo.stop_damping],
+            _contact_numbers(contact), _servo_numbers(servo),
             contract.ACTIVE_SET_PASSES, contract.REENGAGE_PASSES, contract.REFINE, contract.SUSPECT_SPEED)
 
     def initial_state(self, arrays: dict, time: float = 0.0, refined=None) -> State:

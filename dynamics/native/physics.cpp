@@ -34,6 +34,7 @@
 #include <stdexcept>
 #include <string>
 #include <thread>
+#include <utility>
 #include <vector>
 
 namespace nb = nanobind;
@@ -51,6 +52,77 @@ struct Contact {
 struct Servo {
   double position_gain, velocity_gain, max_velocity, stop_stiffness, stop_damping;
 };
+
+// The laws of contact.py and servo.py, one point or joint at a time: the substep below calls
+// them, and the module exposes them (batched) so that tests hold them against the torch twin.
+namespace laws {
+// contact.contact_forces for a sphere that reaches the ground (depth > 0), assumed to stick.
+struct ContactForce {
+  Vec3 force, gain;
+  double fn;
+};
+inline ContactForce contact(const Contact &c, double h, const Vec3 &pos, const Vec3 &vel, double depth,
+                            double anchor_x, double anchor_y) {
+  const double vz = vel.z();
+  const bool pushing = c.stiffness * depth > c.damping * vz;
+  const double gz = pushing ? c.damping + h * c.stiffness : 0.0;
+  const double gt = pushing ? c.tangential_damping + h * c.tangential_stiffness : 0.0;
+  const double kt = pushing ? -c.tangential_stiffness : 0.0;
+  return {Vec3(kt * (pos.x() - anchor_x) - gt * vel.x(), kt * (pos.y() - anchor_y) - gt * vel.y(),
+               (pushing ? c.stiffness * depth : 0.0) - gz * vz),
+          Vec3(gt, gt, gz), pushing ? c.stiffness * depth - c.damping * vz : 0.0};
+}
+
+// servo.servo_torques: the explicit torque and the implicit velocity gain of one joint.
+inline void servo(const Servo &p, double h, double target, double x, double qd, double &tau, double &gain) {
+  const double command = p.position_gain * (target - x);
+  const bool saturated = std::abs(command) > p.max_velocity;
+  gain = saturated ? p.velocity_gain : p.velocity_gain * (1.0 + h * p.position_gain);
+  tau = saturated ? p.velocity_gain * (std::clamp(command, -p.max_velocity, p.max_velocity) - qd)
+                  : p.velocity_gain * p.position_gain * (target - x) - gain * qd;
+}
+
+// servo.stop_torques: the penalty torque of a joint's stops and its implicit gain.
+inline void stop(const Servo &p, double h, double x, double qd, double lower, double upper, double &tau,
+                 double &gain) {
+  const double beyond = std::min(x - lower, 0.0) + std::max(x - upper, 0.0);
+  gain = beyond != 0.0 ? p.stop_damping + h * p.stop_stiffness : 0.0;
+  tau = -p.stop_stiffness * beyond - gain * qd;
+}
+
+// servo.limit_torques, one active-set pass of one joint: held at the limit (and its sign) or free.
+inline void limit_torque(double tau, double gain, double qd, double qd_next, double effort, bool &limited,
+                         double &sign) {
+  const double predicted = tau - gain * (qd_next - qd);
+  const bool keep = limited && sign * predicted > effort;
+  const bool fresh = !limited && std::abs(predicted) > effort;
+  sign = fresh ? (predicted > 0 ? 1.0 : (predicted < 0 ? -1.0 : 0.0)) : (keep ? sign : 0.0);
+  limited = keep || fresh;
+}
+
+// contact.limit_friction, one pass of one point: slipping from now on (with its direction) or not.
+inline bool slips(const Contact &c, const Vec3 &force, const Vec3 &gain, const Vec3 &vel, const Vec3 &vel_next,
+                  double fn, bool slipping, Eigen::Vector2d &direction) {
+  const Eigen::Vector2d predicted =
+      force.head<2>() - gain.head<2>().cwiseProduct(vel_next.head<2>() - vel.head<2>());
+  const double size = std::sqrt(predicted.x() * predicted.x() + predicted.y() * predicted.y());
+  const bool fresh = !slipping && size > c.friction * fn;
+  if (fresh) direction = predicted / std::max(size, 1e-300);
+  return slipping || fresh;
+}
+
+// contact.release_pulling: whether a point's normal force at the end of the substep would pull.
+inline bool pulls(const Vec3 &force, const Vec3 &gain, const Vec3 &vel, const Vec3 &vel_next) {
+  return force.z() - gain.z() * (vel_next.z() - vel.z()) < 0.0;
+}
+}  // namespace laws
+
+template <typename T>
+static void check(const Array<T> &a, std::vector<size_t> shape, const char *name) {
+  bool ok = a.ndim() == shape.size();
+  for (size_t i = 0; ok && i < shape.size(); ++i) ok = a.shape(i) == shape[i];
+  if (!ok) throw std::invalid_argument(std::string(name) + " has the wrong shape");
+}
 
 // Per-robot state of one call, as views into the caller's arrays.
 struct RobotState {
@@ -190,13 +262,6 @@ class NativeModel {
   }
 
  private:
-  template <typename T>
-  static void check(const Array<T> &a, std::vector<size_t> shape, const char *name) {
-    bool ok = a.ndim() == shape.size();
-    for (size_t i = 0; ok && i < shape.size(); ++i) ok = a.shape(i) == shape[i];
-    if (!ok) throw std::invalid_argument(std::string(name) + " has the wrong shape");
-  }
-
   std::unique_ptr<Workspace> acquire() {
     {
       std::lock_guard<std::mutex> lock(mutex_);
@@ -367,25 +432,20 @@ class NativeModel {
     for (size_t k = 0; k < F; ++k) {
       const size_t i = active[k];
       const Vec3 &pos = ws.pos[i];
-      const double depth = radius_[i] - pos.z(), vz = vel[k].z();
-      const bool pushing = c.stiffness * depth > c.damping * vz;
-      fn[k] = pushing ? c.stiffness * depth - c.damping * vz : 0.0;
-      const double gz = pushing ? c.damping + h * c.stiffness : 0.0;
-      const double gt = pushing ? c.tangential_damping + h * c.tangential_stiffness : 0.0;
       if (!s.touching[i]) {
         s.anchor[2 * i] = pos.x();
         s.anchor[2 * i + 1] = pos.y();
       }
-      const double kt = pushing ? -c.tangential_stiffness : 0.0;
-      force[k] = Vec3(kt * (pos.x() - s.anchor[2 * i]) - gt * vel[k].x(),
-                      kt * (pos.y() - s.anchor[2 * i + 1]) - gt * vel[k].y(),
-                      (pushing ? c.stiffness * depth : 0.0) - gz * vz);
-      gain[k] = Vec3(gt, gt, gz);
+      const laws::ContactForce law = laws::contact(c, h, pos, vel[k], radius_[i] - pos.z(), s.anchor[2 * i],
+                                                   s.anchor[2 * i + 1]);
+      force[k] = law.force;
+      gain[k] = law.gain;
+      fn[k] = law.fn;
       s.touching[i] = true;
-      if (pushing) {
+      if (law.gain.z() != 0.0) {  // pushing
         const auto &J = ws.point_jac[i];
-        ws.tangential[i].noalias() = (h * gt) * J.topRows<2>().transpose() * J.topRows<2>();
-        ws.normal[i].noalias() = (h * gz) * J.row(2).transpose() * J.row(2);
+        ws.tangential[i].noalias() = (h * law.gain.x()) * J.topRows<2>().transpose() * J.topRows<2>();
+        ws.normal[i].noalias() = (h * law.gain.z()) * J.row(2).transpose() * J.row(2);
       }
     }
 
@@ -397,16 +457,12 @@ class NativeModel {
     ws.rhs0.head<3>() += data.oMi[1].rotation().transpose() * Eigen::Map<const Vec3>(s.base_force);
     ws.lhs0 = data.M;
     for (size_t j = 0; j < nj; ++j) {
-      const double x = q[q_index_[j]], qd = v[v_index_[j]], target = s.target[j];
+      const double x = q[q_index_[j]], qd = v[v_index_[j]];
       ws.qd[j] = qd;
-      const double command = p.position_gain * (target - x);
-      const bool saturated = std::abs(command) > p.max_velocity;
-      ws.servo_gain[j] = saturated ? p.velocity_gain : p.velocity_gain * (1.0 + h * p.position_gain);
-      ws.tau[j] = saturated ? p.velocity_gain * (std::clamp(command, -p.max_velocity, p.max_velocity) - qd)
-                            : p.velocity_gain * p.position_gain * (target - x) - ws.servo_gain[j] * qd;
-      const double beyond = std::min(x - lower_[j], 0.0) + std::max(x - upper_[j], 0.0);
-      const double stop_gain = beyond != 0.0 ? p.stop_damping + h * p.stop_stiffness : 0.0;
-      ws.rhs0[v_index_[j]] += -p.stop_stiffness * beyond - stop_gain * qd;
+      laws::servo(p, h, s.target[j], x, qd, ws.tau[j], ws.servo_gain[j]);
+      double stop_tau, stop_gain;
+      laws::stop(p, h, x, qd, lower_[j], upper_[j], stop_tau, stop_gain);
+      ws.rhs0[v_index_[j]] += stop_tau;
       ws.lhs0(v_index_[j], v_index_[j]) += h * stop_gain;
     }
 
@@ -422,23 +478,17 @@ class NativeModel {
       solve(ws, f_eff, g_eff, limited, sign, h, vc, vel_next);
       bool same = true;
       for (size_t j = 0; j < nj; ++j) {
-        const double predicted = ws.tau[j] - ws.servo_gain[j] * (ws.v_next[v_index_[j]] - ws.qd[j]);
-        const bool keep = limited[j] && sign[j] * predicted > effort_[j];
-        const bool fresh = !limited[j] && std::abs(predicted) > effort_[j];
-        new_limited[j] = keep || fresh;
-        new_sign[j] = fresh ? (predicted > 0 ? 1.0 : (predicted < 0 ? -1.0 : 0.0)) : (keep ? sign[j] : 0.0);
+        bool held = limited[j];
+        new_sign[j] = sign[j];
+        laws::limit_torque(ws.tau[j], ws.servo_gain[j], ws.qd[j], ws.v_next[v_index_[j]], effort_[j], held,
+                           new_sign[j]);
+        new_limited[j] = held;
         same &= new_limited[j] == limited[j];
       }
       for (size_t i = 0; i < F; ++i) {
-        const Eigen::Vector2d predicted =
-            force[i].head<2>() - gain[i].head<2>().cwiseProduct(vel_next[i].head<2>() - vel[i].head<2>());
-        const double size = std::sqrt(predicted.x() * predicted.x() + predicted.y() * predicted.y());
-        const bool fresh = !slipping[i] && size > c.friction * fn[i];
-        if (fresh) direction[i] = predicted / std::max(size, 1e-300);
-        new_slipping[i] = slipping[i] || fresh;
+        new_slipping[i] = laws::slips(c, force[i], gain[i], vel[i], vel_next[i], fn[i], slipping[i], direction[i]);
         // after reengage_ passes a released point stays released, so the set settles
-        new_released[i] = force[i].z() - gain[i].z() * (vel_next[i].z() - vel[i].z()) < 0.0 ||
-                          (pass >= reengage_ && released[i]);
+        new_released[i] = laws::pulls(force[i], gain[i], vel[i], vel_next[i]) || (pass >= reengage_ && released[i]);
         same &= new_slipping[i] == slipping[i] && new_released[i] == released[i];
       }
       // Settled, or at the bound: keep the sets and forces of this last solve.
@@ -467,7 +517,7 @@ class NativeModel {
     for (;;) {
       bool pulling = false;
       for (size_t i = 0; i < F; ++i)
-        if (f_eff[i].z() - g_eff[i].z() * (vel_next[i].z() - vel[i].z()) < 0.0) {
+        if (laws::pulls(f_eff[i], g_eff[i], vel[i], vel_next[i])) {
           f_eff[i].setZero();
           g_eff[i].setZero();
           pulling = true;
@@ -509,6 +559,112 @@ class NativeModel {
   std::vector<std::unique_ptr<Workspace>> spare_;
 };
 
+// The laws batched over rows (points or joints), for the parity tests: outputs are written in
+// place, as by NativeModel::step.
+static Contact contact_params(const std::vector<double> &c) {
+  if (c.size() != 5) throw std::invalid_argument("contact takes 5 numbers");
+  return {c[0], c[1], c[2], c[3], c[4]};
+}
+static Servo servo_params(const std::vector<double> &p) {
+  if (p.size() != 5) throw std::invalid_argument("servo takes 5 numbers");
+  return {p[0], p[1], p[2], p[3], p[4]};
+}
+static Vec3 row3(const Array<double> &a, size_t i) { return Eigen::Map<const Vec3>(a.data() + 3 * i); }
+
+// As in a substep: a sphere not reaching the ground has no force and is not touching; one that
+// reaches it anchors where it first touched.
+void contact_law(std::vector<double> params, double h, Array<double> pos, Array<double> vel, Array<double> radius,
+                 Array<double> anchor, Array<bool> touching, Array<double> force, Array<double> gain,
+                 Array<double> fn) {
+  const Contact c = contact_params(params);
+  const size_t N = pos.shape(0);
+  for (auto [a, name] : {std::pair{&pos, "pos"}, {&vel, "vel"}, {&force, "force"}, {&gain, "gain"}}) check(*a, {N, 3}, name);
+  check(anchor, {N, 2}, "anchor");
+  check(radius, {N}, "radius");
+  check(fn, {N}, "fn");
+  check(touching, {N}, "touching");
+  for (size_t i = 0; i < N; ++i) {
+    const Vec3 p = row3(pos, i);
+    const double depth = radius.data()[i] - p.z();
+    double *anc = anchor.data() + 2 * i;
+    if (!(depth > 0.0)) {
+      touching.data()[i] = false;
+      Eigen::Map<Vec3>(force.data() + 3 * i).setZero();
+      Eigen::Map<Vec3>(gain.data() + 3 * i).setZero();
+      fn.data()[i] = 0.0;
+      continue;
+    }
+    if (!touching.data()[i]) anc[0] = p.x(), anc[1] = p.y();
+    const laws::ContactForce law = laws::contact(c, h, p, row3(vel, i), depth, anc[0], anc[1]);
+    Eigen::Map<Vec3>(force.data() + 3 * i) = law.force;
+    Eigen::Map<Vec3>(gain.data() + 3 * i) = law.gain;
+    fn.data()[i] = law.fn;
+    touching.data()[i] = true;
+  }
+}
+
+void servo_law(std::vector<double> params, double h, Array<double> target, Array<double> q, Array<double> qd,
+               Array<double> tau, Array<double> gain) {
+  const Servo p = servo_params(params);
+  const size_t N = q.shape(0);
+  for (auto [a, name] : {std::pair{&target, "target"}, {&qd, "qd"}, {&tau, "tau"}, {&gain, "gain"}}) check(*a, {N}, name);
+  for (size_t j = 0; j < N; ++j) laws::servo(p, h, target.data()[j], q.data()[j], qd.data()[j], tau.data()[j], gain.data()[j]);
+}
+
+void stop_law(std::vector<double> params, double h, Array<double> q, Array<double> qd, Array<double> lower,
+              Array<double> upper, Array<double> tau, Array<double> gain) {
+  const Servo p = servo_params(params);
+  const size_t N = q.shape(0);
+  for (auto [a, name] : {std::pair{&qd, "qd"}, {&lower, "lower"}, {&upper, "upper"}, {&tau, "tau"}, {&gain, "gain"}})
+    check(*a, {N}, name);
+  for (size_t j = 0; j < N; ++j)
+    laws::stop(p, h, q.data()[j], qd.data()[j], lower.data()[j], upper.data()[j], tau.data()[j], gain.data()[j]);
+}
+
+void limit_torques(Array<double> tau, Array<double> gain, Array<double> qd, Array<double> qd_next,
+                   Array<double> effort, Array<bool> limited, Array<double> sign) {
+  const size_t N = tau.shape(0);
+  for (auto [a, name] : {std::pair{&gain, "gain"}, {&qd, "qd"}, {&qd_next, "qd_next"}, {&effort, "effort"},
+                         {&sign, "sign"}})
+    check(*a, {N}, name);
+  check(limited, {N}, "limited");
+  for (size_t j = 0; j < N; ++j)
+    laws::limit_torque(tau.data()[j], gain.data()[j], qd.data()[j], qd_next.data()[j], effort.data()[j],
+                       limited.data()[j], sign.data()[j]);
+}
+
+// One friction pass; force and gain become the effective ones (a slipping point's tangential
+// force mu fn along its direction, with no tangential gain), as the substep's next solve takes them.
+void limit_friction(std::vector<double> params, Array<double> force, Array<double> gain, Array<double> vel,
+                    Array<double> vel_next, Array<double> fn, Array<bool> slipping, Array<double> direction) {
+  const Contact c = contact_params(params);
+  const size_t N = force.shape(0);
+  for (auto [a, name] : {std::pair{&gain, "gain"}, {&vel, "vel"}, {&vel_next, "vel_next"}}) check(*a, {N, 3}, name);
+  check(fn, {N}, "fn");
+  check(slipping, {N}, "slipping");
+  check(direction, {N, 2}, "direction");
+  for (size_t i = 0; i < N; ++i) {
+    Eigen::Map<Eigen::Vector2d> dir(direction.data() + 2 * i);
+    Eigen::Vector2d d = dir;
+    slipping.data()[i] = laws::slips(c, row3(force, i), row3(gain, i), row3(vel, i), row3(vel_next, i), fn.data()[i],
+                                     slipping.data()[i], d);
+    dir = d;
+    if (slipping.data()[i]) {
+      Eigen::Map<Eigen::Vector2d>(force.data() + 3 * i) = (c.friction * fn.data()[i]) * d;
+      Eigen::Map<Eigen::Vector2d>(gain.data() + 3 * i).setZero();
+    }
+  }
+}
+
+void release_pulling(Array<double> force, Array<double> gain, Array<double> vel, Array<double> vel_next,
+                     Array<bool> out) {
+  const size_t N = force.shape(0);
+  for (auto [a, name] : {std::pair{&gain, "gain"}, {&vel, "vel"}, {&vel_next, "vel_next"}}) check(*a, {N, 3}, name);
+  check(out, {N}, "out");
+  for (size_t i = 0; i < N; ++i)
+    out.data()[i] = laws::pulls(row3(force, i), row3(gain, i), row3(vel, i), row3(vel_next, i));
+}
+
 NB_MODULE(_native, m) {
   m.doc() = "Whole control frames of B legged robots on Pinocchio's C++ API (dynamics.native_backend).";
   m.attr("pinocchio_version") = PINOCCHIO_VERSION;
@@ -532,4 +688,16 @@ NB_MODULE(_native, m) {
       .def("point_positions", &NativeModel::point_positions, nb::arg("q"), nb::arg("out"))
       .def("accelerations", &NativeModel::accelerations, nb::arg("q"), nb::arg("v"), nb::arg("tau"),
            nb::arg("out"));
+  m.def("contact_law", &contact_law, nb::arg("contact"), nb::arg("h"), nb::arg("pos"), nb::arg("vel"),
+        nb::arg("radius"), nb::arg("anchor"), nb::arg("touching"), nb::arg("force"), nb::arg("gain"), nb::arg("fn"));
+  m.def("servo_law", &servo_law, nb::arg("servo"), nb::arg("h"), nb::arg("target"), nb::arg("q"), nb::arg("qd"),
+        nb::arg("tau"), nb::arg("gain"));
+  m.def("stop_law", &stop_law, nb::arg("servo"), nb::arg("h"), nb::arg("q"), nb::arg("qd"), nb::arg("lower"),
+        nb::arg("upper"), nb::arg("tau"), nb::arg("gain"));
+  m.def("limit_torques", &limit_torques, nb::arg("tau"), nb::arg("gain"), nb::arg("qd"), nb::arg("qd_next"),
+        nb::arg("effort"), nb::arg("limited"), nb::arg("sign"));
+  m.def("limit_friction", &limit_friction, nb::arg("contact"), nb::arg("force"), nb::arg("gain"), nb::arg("vel"),
+        nb::arg("vel_next"), nb::arg("fn"), nb::arg("slipping"), nb::arg("direction"));
+  m.def("release_pulling", &release_pulling, nb::arg("force"), nb::arg("gain"), nb::arg("vel"), nb::arg("vel_next"),
+        nb::arg("out"));
 }

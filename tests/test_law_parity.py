@@ -1,0 +1,122 @@
+"""The native laws (the C++ functions each substep calls) against the torch twin's, law by law,
+on random inputs that visit every branch: spheres above and in the ground, pushing and not,
+new and old contacts; servos saturated and not; joints inside and past both stops; torque
+limits held, freed and newly reached; points sticking, starting to slip and slipping; normal
+forces pushing and pulling. Then one whole substep from random states. float64 throughout;
+the laws are the same arithmetic, so they agree to rounding (1e-12 relative)."""
+import numpy as np
+import pytest
+import torch
+
+from dynamics import ContactParams, Simulator
+from dynamics import native_backend as native
+from dynamics import torch_contact as twin
+from dynamics.servo import ServoParams
+
+N, H = 400, 0.016
+CONTACT, SERVO = ContactParams(), ServoParams()
+
+
+def close(a, b, rtol=1e-12):
+    a, b = np.asarray(a, float), np.asarray(torch.as_tensor(b).numpy(), float)
+    scale = max(np.abs(b).max(), 1.0)
+    np.testing.assert_allclose(a, b, rtol=0, atol=rtol * scale)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(7)
+
+
+def T(x):
+    return torch.as_tensor(np.asarray(x))
+
+
+def test_contact_law(rng):
+    pos = rng.uniform(-0.05, 0.05, (N, 3))
+    pos[:, 2] = rng.uniform(-0.02, 0.03, N)                 # some spheres above the ground
+    vel = rng.normal(0, 0.5, (N, 3))
+    vel[::7, 2] = 5.0                                       # leaving fast: in the ground but not pushing
+    radius = np.full(N, 0.01)
+    anchor = pos[:, :2] + rng.normal(0, 0.003, (N, 2))
+    touching = rng.random(N) < 0.5
+    force, gain, fn, new_anchor, now = native.contact_law(CONTACT, H, pos, vel, radius, anchor, touching)
+    t_force, t_gain, t_fn, t_anchor, t_now = twin.contact_forces(CONTACT, H, T(pos), T(vel), T(radius), T(anchor),
+                                                                 T(touching))
+    assert np.array_equal(now, t_now.numpy()) and 0 < now.sum() < N
+    assert 0 < (fn > 0).sum() < now.sum()                   # some in the ground do not push
+    for a, b in ((force, t_force), (gain, t_gain), (fn, t_fn), (new_anchor, t_anchor)):
+        close(a, b)
+
+
+def test_servo_and_stop_laws(rng):
+    lower, upper = np.full(N, -0.4), np.full(N, 0.4)
+    q = rng.uniform(-0.45, 0.45, N)                         # some past each stop
+    qd = rng.normal(0, 3, N)
+    target = rng.uniform(-1.5, 1.5, N)                      # far targets saturate the velocity command
+    tau, gain = native.servo_law(SERVO, H, target, q, qd)
+    t_tau, t_gain = twin.servo_torques(SERVO, H, T(target), T(q), T(qd))
+    saturated = np.abs(SERVO.position_gain * (target - q)) > SERVO.max_velocity
+    assert 0 < saturated.sum() < N
+    close(tau, t_tau), close(gain, t_gain)
+    s_tau, s_gain = native.stop_law(SERVO, H, q, qd, lower, upper)
+    t_stau, t_sgain = twin.stop_torques(SERVO, H, T(q), T(qd), T(lower), T(upper))
+    assert 0 < (s_gain > 0).sum() < N
+    close(s_tau, t_stau), close(s_gain, t_sgain)
+
+
+def test_torque_limit_pass(rng):
+    tau, gain = rng.normal(0, 3000, N), np.full(N, 1e4)
+    qd, qd_next = rng.normal(0, 1, N), rng.normal(0, 1, N)
+    effort = np.full(N, 2000.0)
+    limited = rng.random(N) < 0.4
+    sign = np.where(limited, rng.choice([-1.0, 1.0], N), 0.0)
+    got = native.limit_torques(tau, gain, qd, qd_next, effort, limited, sign)
+    want = twin.limit_torques(T(tau), T(gain), T(qd), T(qd_next), T(effort), T(limited), T(sign))
+    assert np.array_equal(got[0], want[0].numpy()) and np.array_equal(got[1], want[1].numpy())
+    freed, reached = limited & ~got[0], ~limited & got[0]
+    assert freed.any() and reached.any()
+
+
+def test_friction_pass_and_release(rng):
+    force = rng.normal(0, 500, (N, 3))
+    force[:, 2] = rng.uniform(-200, 2000, N)
+    gain = np.abs(rng.normal(0, 1e4, (N, 3)))
+    vel, vel_next = rng.normal(0, 0.1, (N, 3)), rng.normal(0, 0.1, (N, 3))
+    fn = np.abs(force[:, 2])
+    slipping = rng.random(N) < 0.2
+    direction = np.where(slipping[:, None], [[1.0, 0.0]], 0.0)
+    p = ContactParams(friction=0.5)
+    got = native.limit_friction(p, force, gain, vel, vel_next, fn, slipping, direction)
+    want = twin.limit_friction(p, T(force), T(gain), T(vel), T(vel_next), T(fn), T(slipping), T(direction))
+    assert np.array_equal(got[0], want[0].numpy()) and (got[0] & ~slipping).any() and (~got[0]).any()
+    for a, b in zip(got[1:], want[1:]):
+        close(a, b)
+    pulls = native.release_pulling(force, gain, vel, vel_next)
+    assert np.array_equal(pulls, twin.release_pulling(T(force), T(gain), T(vel), T(vel_next)).numpy())
+    assert 0 < pulls.sum() < N
+
+
+def test_one_substep_from_random_states(mantis, rng):
+    """Feet in the ground or lifted, moving, joints near and past their stops, far targets:
+    one 16 ms substep (the frame is one substep) in both backends."""
+    B = 16
+    sims = [Simulator(mantis, backend=name, batch=B, frame=H, substep=H) for name in ("native", "torch")]
+    state = sims[0].state_dict()
+    q = state["q"].numpy().copy()
+    q[:, 2] -= rng.uniform(-0.01, 0.02, B)                  # feet lifted or pressed in
+    joints = q[:, mantis.q_index] + rng.normal(0, 0.05, (B, mantis.n_joints))
+    q[:, mantis.q_index] = np.clip(joints, mantis.lower - 0.02, mantis.upper + 0.02)
+    v = rng.normal(0, 0.3, state["v"].shape)
+    v[:, 6:] = rng.normal(0, 3, (B, mantis.n_joints))
+    state["q"], state["v"] = torch.as_tensor(q), torch.as_tensor(v)
+    targets = rng.uniform(mantis.lower, mantis.upper, (B, mantis.n_joints))
+    for sim in sims:
+        sim.load_state_dict(state)
+        sim.step(torch.as_tensor(targets) if sim.physics.takes_tensors else targets)
+    a, b = (sim.state_dict() for sim in sims)
+    assert sims[0].refined_frames.tolist() == [0] * B
+    assert (a["last_force"][..., 2] > 0).any(-1).sum() >= B // 2   # most robots touch the ground
+    for key in ("q", "v", "last_force", "anchor"):
+        close(a[key], b[key], rtol=1e-12)
+    assert torch.equal(a["touching"], b["touching"])
