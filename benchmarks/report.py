@@ -17,6 +17,7 @@ import numpy as np
 
 from benchmarks import findings, plots, reference
 from benchmarks.study import DESIGNS, PRESETS
+from evolution.presets import get_preset
 from evolution import logs
 
 __all__ = ["FIGURES", "estimates", "write_report", "without_replays"]
@@ -109,7 +110,8 @@ def _shape(curves: dict, webots, generations: int) -> tuple:
     return ours, theirs
 
 
-def _shape_section(ours: dict, theirs: dict, generations: int) -> list:
+def _shape_section(ours: dict, theirs: dict, generations: int, matched: tuple = ()) -> list:
+    """matched: (our SCOPE arm, our baseline) that the authors' two arms correspond to."""
     columns = [g for g in RATIO_GENERATIONS if g <= generations]
     if generations not in columns:
         columns.append(generations)
@@ -127,17 +129,26 @@ def _shape_section(ours: dict, theirs: dict, generations: int) -> list:
         w = {label: r[generations] for label, r in theirs.items()}
         md += [f"By generation {generations} the authors' curves have risen by a factor of "
                + " and ".join(f"{v:.2f} ({label.split()[1]})" for label, v in w.items())
-               + f"; ours by {end[flattest]:.2f} (`{flattest}`) to {end[steepest]:.2f} (`{steepest}`).", ""]
+               + f"; ours by {end[flattest]:.2f} (`{flattest}`) to {end[steepest]:.2f} (`{steepest}`)."]
+        pairs = [(mine, label) for mine, label in zip(matched, theirs)
+                 if any(k.split(" (")[0] == mine for k in end)]
+        if pairs:
+            md[-1] += " Arm for arm: " + "; ".join(
+                f"`{mine}` {next(v for k, v in end.items() if k.split(' (')[0] == mine):.2f} against "
+                f"{w[label]:.2f} for the authors' {label.split()[1]}" for mine, label in pairs) + "."
+        md.append("")
     return md
 
 
 def _implausible(out: Path, table: list) -> tuple:
-    """(evaluations farther than the authors' farthest, that distance, evaluations in all)."""
+    """([(row, evaluation number, distance)] farther than the authors' farthest, that distance,
+    evaluations in all)."""
     farthest = float(reference.read_summary(reference.SUMMARY)["final_best"].max())
-    far = total = 0
+    far, total = [], 0
     for row in table:
         distance = logs.read_log(out / row["dir"] / "log.csv")["DistanceDifference"]
-        far, total = far + int((distance > farthest).sum()), total + distance.size
+        far += [(row, int(i) + 1, float(distance[i])) for i in np.flatnonzero(distance > farthest)]
+        total += distance.size
     return far, farthest, total
 
 
@@ -225,14 +236,17 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     plots.ratios(ours, theirs, out / "ratios.png")
     medians = _medians(table)
     plots.heatmap(medians, out / "heatmap.png")
-    task, best, recording, robot, keep, evaluation = _replay_best(out, tasks, table)
+    far, farthest, evaluations = _implausible(out, table)
+    # the figures show gaits: a trial whose best is a simulator failure is left out of them
+    shown_rows = [r for r in table if float(r["final_best"]) <= farthest] or table
+    task, best, recording, robot, keep, evaluation = _replay_best(out, tasks, shown_rows)
     label = f"{best['arm']} trial {best['trial']}"
     plots.dct_heatmaps(recording["history"], keep, out / "dct.png", f" ({label}, t = {recording['times'][-1]:.0f} s)")
     walk_gif(robot, recording, out / "walk.gif", seconds=evaluation, title=f"{label}: ")
     times, base = np.asarray(recording["times"]), np.asarray(recording["base_pose"])
     end = min(int(np.searchsorted(times, times[0] + evaluation, "right")), len(times)) - 1
     shown = float(np.linalg.norm(base[end, :2] - base[0, :2]))
-    replays = _arm_replays(out, tasks, table)
+    replays = _arm_replays(out, tasks, shown_rows)
 
     walls = np.array([float(r["seconds_per_evaluation"]) for r in table])
     cpus = np.array([float(r["cpu_seconds_per_evaluation"]) for r in table if r["cpu_seconds_per_evaluation"]])
@@ -292,9 +306,15 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
                   [(k[0] or "-", f"`{k[1]}`", len(v), _num(np.median(v)), _num(np.mean(v)),
                     _num(min(v)), _num(max(v))) for k, v in groups.items()]), ""]
 
-    far, farthest, evaluations = _implausible(out, table)
-    md += [f"Plausibility: {far} of the {evaluations:,} evaluations of these trials went farther in 15 s than "
-           f"the farthest of all the authors' 1,155 Webots runs ({farthest:.2f} m, evolved gaits included).", ""]
+    md += [f"Plausibility: {len(far)} of the {evaluations:,} evaluations of these trials went farther in 15 s "
+           f"than the farthest of all the authors' 1,155 Webots runs ({farthest:.2f} m, evolved gaits included)"
+           + (": " + "; ".join(f"`{r['dir']}` evaluation {k}, {d:.1f} m"
+                               + (" (its trial's final best)" if d == float(r["final_best"]) else "")
+                               for r, k, d in far[:5])
+              + ". Such a distance is the simulator's failure, not a gait: in the cases examined the robot was"
+                " thrown into the air and gained speed in flight (the integrator treats the free-flyer's"
+                " gyroscopic term explicitly)"
+              + "; the figures and replays below leave such trials out" if far else "") + ".", ""]
     md += ["## Statistics", ""]
     if comparisons:
         md += ["Every arm against every baseline ([stats.csv](stats.csv)): one-sided Mann-Whitney U "
@@ -313,7 +333,10 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
         md += ["No comparison: the study needs at least one scope arm and one baseline "
                "(`first54`, `sum` or `current`). [stats.csv](stats.csv) holds the header only.", ""]
 
-    md += _shape_section(ours, theirs, generations)
+    scope_arms = [a for a in study.arms if a not in study.baselines]
+    protocol_baseline = get_preset(s["preset"]).baseline if isinstance(s["preset"], str) else None
+    md += _shape_section(ours, theirs, generations,
+                         (scope_arms[0] if scope_arms else None, protocol_baseline))
     md += ["## Figures", ""]
     notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{reference.MEAN_CURVES.name}`.",
              "dct.png": f" History of {label}, replayed for {recording['times'][-1]:.1f} s; "
