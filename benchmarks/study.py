@@ -74,7 +74,7 @@ DEFAULT_PRESET = "quick"
 DESIGNS = {
     "medium": (
         "Nine arms: the keeps 6x9, 3x18, 2x27 and 6x18-dense at sparsity 0, and 6x9 at sparsities 50 "
-        "and 90 (one factor at a time around the paper's arm: crossing all twelve would leave 16 trials "
+        "and 90 (one factor at a time around the paper's arm: crossing all twelve would leave 18 trials "
         "per arm in the hour), against the three baselines; sensor noise 0 and 0.035 rad, half the median "
         "standard deviation (0.069 rad) of an evolved gait's joint readings over an evaluation, a "
         "signal-to-noise ratio of 2 on each raw reading. 200 generations of population 100 (the authors' "
