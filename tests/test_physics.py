@@ -200,3 +200,40 @@ def test_a_runaway_frame_is_redone_with_finer_substeps(mantis, monkeypatch):
     assert coarse.refined_frames.tolist() == [1] and fine.refined_frames.tolist() == [0]
     assert torch.equal(coarse.base_pose(), fine.base_pose())
     assert torch.equal(coarse.joint_positions(), fine.joint_positions())
+
+
+def _com_velocity_error_in_flight(robot, substep: float) -> float:
+    """A spinning, drifting robot high in the air with its joints held, 1 s (31 frames): how far
+    its centre of mass's velocity ends from v0 + g t (m/s). With no contact only gravity can
+    change the robot's momentum."""
+    import pinocchio as pin
+
+    sim = Simulator(robot, substep=substep)
+    state = sim.state_dict()
+    state["q"][0, 2] = 100.0
+    state["v"][0, 0] = 2.0
+    state["v"][0, 3:6] = torch.tensor([3.0, 5.0, 12.0])          # rad/s, base frame
+    sim.load_state_dict(state)
+    data = robot.model.createData()
+
+    def com_velocity():
+        pin.centerOfMass(robot.model, data, sim.state.q[0], sim.state.v[0])
+        return data.vcom[0].copy()
+
+    start, t0 = com_velocity(), sim.time
+    targets = np.asarray(robot.stance, float)[None, :]
+    for _ in range(31):
+        sim.step(targets, check=False)
+    return float(np.linalg.norm(com_velocity() - (start + np.array([0.0, 0.0, -9.81]) * (sim.time - t0))))
+
+
+def test_momentum_in_flight_converges_with_the_substep(mantis):
+    """Measured: 12 m/s off at 16 ms, 1.3 at 4 ms, 0.27 at 1 ms: first order in h."""
+    coarse, fine = (_com_velocity_error_in_flight(mantis, h) for h in (0.004, 0.001))
+    assert fine < 0.5 and coarse / fine > 3
+
+
+@pytest.mark.xfail(strict=True, reason="the base's gyroscopic term is explicit: at 16 ms a robot spinning at "
+                   "12 rad/s gains 12 m/s of momentum in 1 s of flight (docs/method.md, known limit)")
+def test_momentum_in_flight_changes_by_gravity_alone_at_16_ms(mantis):
+    assert _com_velocity_error_in_flight(mantis, 0.016) < 0.1
