@@ -185,7 +185,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--population", type=int)
     p.add_argument("--seed", type=int, help="study seed")
     p.add_argument("--sensor-noise", help="std (rad) of noise on joint readings; a comma list is a grid axis")
-    p.add_argument("--trial-preset", choices=("reference", "paper"), help="protocol of method section 8")
+    p.add_argument("--protocol", "--trial-preset", dest="protocol", choices=("reference", "paper"),
+                   help="the trials' protocol of method section 8 (--trial-preset: its former name)")
     p.add_argument("--backend", choices=("native", "pinocchio", "torch"),
                    help="physics backend (default native; pinocchio is its former name)")
     p.add_argument("--device", help="the torch backend's device: cpu or cuda (default cpu)")
@@ -221,7 +222,7 @@ def _overrides(args, parser) -> dict:
         o["arms"] = ([a.strip() for a in args.arms.split(",") if a.strip()], "--arms")
     for key, flag, value in (("generations", "--generations", args.generations),
                              ("population", "--population", args.population),
-                             ("preset", "--trial-preset", args.trial_preset),
+                             ("preset", "--protocol", args.protocol),
                              ("backend", "--backend", args.backend),
                              ("robot", "--robot", args.robot and str(args.robot.resolve())),
                              ("feet", "--feet", args.feet),

@@ -16,7 +16,7 @@ import torch
 
 from dynamics import ContactParams, PatternGenerator, Simulator, load_robot, tripod_gait
 from evolution.controller import GaitController
-from evolution.presets import get_preset
+from evolution.protocols import get_protocol
 from evolution.ssga import SSGA
 
 FRAMES = 470
@@ -42,7 +42,7 @@ def replay(robot, whole_body: bool, targets: np.ndarray) -> float:
 
 
 def genome_targets(robot, n: int = 16) -> np.ndarray:
-    preset = get_preset("reference")
+    preset = get_protocol("reference")
     controller = GaitController(robot, "scope-6x9", preset, n)
     genomes = SSGA(controller.policy.genome_size, n, seeds=range(n), batch=n).ask()
     sim = Simulator(robot, batch=n)

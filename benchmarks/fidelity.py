@@ -141,10 +141,10 @@ def run_ours(variant: Variant, arm: str, seeds, population: int, robot: Path, ru
              backend: str = "pinocchio", substep: float = 0.016) -> Sample:
     """Our generation 0, one trial per seed. A trial whose simulation diverges keeps the
     evaluations it finished before (its log), and the reason is noted in the sample."""
-    from evolution.presets import get_preset
+    from evolution.protocols import get_protocol
     from evolution.trial import TrialConfig, run_trial
 
-    name = ARMS[arm] or get_preset(PRESET).baseline
+    name = ARMS[arm] or get_protocol(PRESET).baseline
     contact, servo = variant.texts()
     physics_id = hashlib.sha256(repr((contact, servo, variant.contact.friction)).encode()).hexdigest()[:8]
     where = runs / f"{variant.name}-{physics_id}-{sha8(robot)}-{backend}-{substep:g}" / name

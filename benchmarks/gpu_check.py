@@ -23,7 +23,7 @@ import torch
 from evolution.logs import read_log
 from dynamics import ContactParams, Simulator
 from evolution.controller import GaitController
-from evolution.presets import get_preset
+from evolution.protocols import get_protocol
 from evolution.trial import TrialConfig, run_trials
 
 # Trials of three evaluations (population 3, no generation); tournament 2 fits.
@@ -42,7 +42,7 @@ def _sync(device: torch.device) -> None:
 
 
 def _trajectory(backend: str, device, dtype, batch: int = 4, frames: int = FRAMES) -> np.ndarray:
-    preset, config = get_preset("reference"), TrialConfig()
+    preset, config = get_protocol("reference"), TrialConfig()
     robot = config.load_robot()
     sim = Simulator(robot, backend=backend, batch=batch, substep=config.substep,
                     contact=ContactParams(friction=config.friction), device=device, dtype=dtype)
@@ -83,7 +83,7 @@ def check_equal(device: str, trials: int = 2) -> bool:
 
 def throughput(device: str, batch: int, frames: int, arm: str = "scope-6x9", dtype=torch.float32) -> dict:
     """The frame loop of evolution.trial at one batch size: robot-frames/s after a warm-up."""
-    preset = get_preset("reference")
+    preset = get_protocol("reference")
     config = TrialConfig(arm=arm, backend="torch")
     robot = config.load_robot()
     sim = Simulator(robot, backend="torch", batch=batch, substep=config.substep,

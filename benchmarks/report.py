@@ -17,7 +17,7 @@ import numpy as np
 
 from benchmarks import findings, plots, reference
 from benchmarks.study import DESIGNS, PRESETS
-from evolution.presets import get_preset
+from evolution.protocols import get_protocol
 from evolution import logs
 
 __all__ = ["FIGURES", "estimates", "write_report", "without_replays"]
@@ -166,7 +166,7 @@ def _replay_best(out: Path, tasks: list, table: list) -> tuple:
     """The study's best trial replayed: (task, row, recording, robot, keep, evaluation seconds)."""
     from dynamics import FRAME
     from evolution.controller import HISTORY_LENGTH
-    from evolution.presets import get_preset
+    from evolution.protocols import get_protocol
     from evolution.replay import replay
     from scope.arms import parse_arm
 
@@ -174,7 +174,7 @@ def _replay_best(out: Path, tasks: list, table: list) -> tuple:
     task = next(t for t in tasks if t.out == out / best["dir"])
     with np.load(task.out / "best.npz", allow_pickle=False) as saved:
         genome = saved["genome"]
-    preset = get_preset(task.config.preset)
+    preset = get_protocol(task.config.preset)
     fill = HISTORY_LENGTH * (1 if preset.push_every_frame else preset.subepisode_frames)
     evaluation = preset.evaluation_frames * FRAME
     recording = replay(task.config, genome, max(preset.evaluation_frames, fill) * FRAME)
@@ -189,7 +189,7 @@ def _arm_replays(out: Path, tasks: list, table: list) -> list:
     """One interactive 3-D page per arm (evolution.viewer): its best trial's genome replayed from
     a fresh start for one evaluation. Returns (arm, file, row, metres walked) per arm."""
     from dynamics import FRAME
-    from evolution.presets import get_preset
+    from evolution.protocols import get_protocol
     from evolution.replay import replay
     from evolution.viewer import write_html
 
@@ -199,7 +199,7 @@ def _arm_replays(out: Path, tasks: list, table: list) -> list:
         task = next(t for t in tasks if t.out == out / row["dir"])
         with np.load(task.out / "best.npz", allow_pickle=False) as saved:
             genome = saved["genome"]
-        recording = replay(task.config, genome, get_preset(task.config.preset).evaluation_frames * FRAME)
+        recording = replay(task.config, genome, get_protocol(task.config.preset).evaluation_frames * FRAME)
         name = f"replay-{arm}.html"
         write_html(out / name, task.config.load_robot(), recording,
                    f"{arm} trial {row['trial']}" + (f" ({row['setting']})" if row["setting"] else ""))
@@ -334,7 +334,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
                "(`first54`, `sum` or `current`). [stats.csv](stats.csv) holds the header only.", ""]
 
     scope_arms = [a for a in study.arms if a not in study.baselines]
-    protocol_baseline = get_preset(s["preset"]).baseline if isinstance(s["preset"], str) else None
+    protocol_baseline = get_protocol(s["preset"]).baseline if isinstance(s["preset"], str) else None
     md += _shape_section(ours, theirs, generations,
                          (scope_arms[0] if scope_arms else None, protocol_baseline))
     md += ["## Figures", ""]

@@ -34,8 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from evolution.controller import HISTORY_LENGTH
-from evolution.presets import PRESETS as TRIAL_PRESETS
-from evolution.presets import get_preset
+from evolution.protocols import PROTOCOLS
+from evolution.protocols import get_protocol
 from evolution.trial import ConfigError, TrialConfig
 from scope.arms import build_policy, default_arm, parse_arm
 
@@ -61,11 +61,11 @@ PRESETS = {
         "settings": {"preset": "reference", "generations": 200, "population": 100, "sensor_noise": [0.0, 0.035]},
     },
     "reference": {
-        "seed": 0, "trials": 500, "arms": ["scope-6x9", TRIAL_PRESETS["reference"].baseline],
+        "seed": 0, "trials": 500, "arms": ["scope-6x9", PROTOCOLS["reference"].baseline],
         "settings": {"preset": "reference", "generations": 5000, "population": 100},
     },
     "paper": {
-        "seed": 0, "trials": 500, "arms": ["scope-6x9", TRIAL_PRESETS["paper"].baseline],
+        "seed": 0, "trials": 500, "arms": ["scope-6x9", PROTOCOLS["paper"].baseline],
         "settings": {"preset": "paper", "generations": 5000, "population": 100},
     },
 }
@@ -413,7 +413,7 @@ def _check_runnable(study: Study) -> None:
                 raise StudyError(f"{where['settings.robot']}: robot {path}: {e}") from None
         robot = robots[key]
         try:
-            order = get_preset(setting["preset"]).vec_order
+            order = get_protocol(setting["preset"]).vec_order
         except ValueError as e:
             raise StudyError(f"{where['settings.preset']}: {e}") from None
         for arm in study.arms:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import torch
 
-from evolution.presets import get_preset
+from evolution.protocols import get_protocol
 from evolution.trial import LoopObserver, TrialConfig, run_trials
 
 
@@ -66,7 +66,7 @@ def measure(arm: str, evaluations: int, preset: str = "reference", batch: int = 
     plain = run(False)    # the speed, without the timers' own overhead
     timed = run(True)     # the shares of a frame
     n = (population + 2 * generations) * batch
-    frames = (population + 2 * generations) * get_preset(preset).evaluation_frames
+    frames = (population + 2 * generations) * get_protocol(preset).evaluation_frames
     shares = {k: v / timed.wall for k, v in timed.totals.items()}
     shares["bookkeeping"] = 1 - sum(shares.values())
     return {"arm": arm, "batch": batch, "evaluations": n, "wall": plain.wall, "evaluations_per_s": n / plain.wall,
@@ -83,7 +83,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     torch.set_num_threads(1)  # one core, as the study's workers run
     print(f"one core, {args.backend} backend, preset {args.preset}, {args.evaluations} evaluations of "
-          f"{get_preset(args.preset).evaluation_frames} frames per trial; us/frame is per batch frame")
+          f"{get_protocol(args.preset).evaluation_frames} frames per trial; us/frame is per batch frame")
     print("eval/s: evaluations per second of wall time (per CPU second in brackets); shares of a frame's "
           "wall time from a second, timed run")
     print(f"{'arm':<12} {'batch':>5} {'eval/s':>7} {'(cpu)':>7} {'us/frame':>9} {'physics':>8} {'policy':>7} "

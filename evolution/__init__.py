@@ -1,8 +1,8 @@
 """Online evolution: the steady-state GA and the never-reset trial loop, with logs and resume."""
-from .presets import PRESETS, Preset, get_preset
+from .protocols import PROTOCOLS, Protocol, get_protocol
 from .ssga import SSGA
 
-__all__ = ["PRESETS", "Preset", "SSGA", "TrialConfig", "get_preset", "run_trial", "run_trials"]
+__all__ = ["PROTOCOLS", "Protocol", "SSGA", "TrialConfig", "get_protocol", "run_trial", "run_trials"]
 
 
 def __getattr__(name):

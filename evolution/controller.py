@@ -14,13 +14,13 @@ from dynamics import PatternGenerator, Robot
 from scope import PoseHistory
 from scope.arms import build_policy
 
-from .presets import Preset
+from .protocols import Protocol
 
 HISTORY_LENGTH = 50  # method section 2
 
 
 class GaitController:
-    def __init__(self, robot: Robot, arm: str, preset: Preset, batch: int,
+    def __init__(self, robot: Robot, arm: str, preset: Protocol, batch: int,
                  sensor_noise: float = 0.0, noise_seeds=None, device=None):
         self.robot, self.preset, self.batch = robot, preset, batch
         self.policy = build_policy(arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,

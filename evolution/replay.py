@@ -20,7 +20,7 @@ from dynamics import Simulator
 from .cli import Parser
 from .controller import GaitController
 from .files import read_npz
-from .presets import get_preset
+from .protocols import get_protocol
 from .trial import TrialConfig
 
 
@@ -28,7 +28,7 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0) -> di
     """Run one genome from a standing start, recording the trajectory frame by frame."""
     if not (np.isfinite(seconds) and seconds > 0):
         raise ValueError(f"seconds must be > 0, got {seconds!r}")
-    robot, preset = config.load_robot(), get_preset(config.preset)
+    robot, preset = config.load_robot(), get_protocol(config.preset)
     sim = Simulator(robot, backend=config.backend, substep=config.substep, **config.physics(robot))
     controller = GaitController(robot, config.arm, preset, 1, config.sensor_noise, [config.streams()[1]])
     genome = torch.as_tensor(np.asarray(genome, dtype=np.float64)).reshape(1, -1)

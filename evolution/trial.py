@@ -40,7 +40,7 @@ from . import logs
 from .controller import HISTORY_LENGTH, GaitController
 from .files import (DirectoryBusy, DirectoryLock, append_text, check_output_dir, fsync_file, read_npz,
                     read_torch, remove_temporaries, versions, write_json, write_npz, write_text, write_torch)
-from .presets import PRESETS, get_preset
+from .protocols import PROTOCOLS, get_protocol
 from .recording import EvaluationRecorder
 from .ssga import SSGA
 from .stability import inside_support, inside_support_torch
@@ -104,9 +104,9 @@ class TrialConfig:
     def validate(self) -> None:
         """Refuse a bad configuration before any simulation starts: ConfigError naming the field."""
         try:
-            get_preset(self.preset)
+            get_protocol(self.preset)
         except ValueError as err:
-            raise ConfigError("preset", f"trial config: {err}") from None
+            raise ConfigError("preset", f"trial config: preset={self.preset!r}: {err}") from None
         checks = [
             (isinstance(self.generations, int) and self.generations >= 0, "generations", "must be an integer >= 0"),
             (isinstance(self.tournament, int) and self.tournament >= 2, "tournament",
@@ -134,7 +134,7 @@ class TrialConfig:
             robot = self.load_robot()
             stage = "arm"
             build_policy(self.arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
-                         get_preset(self.preset).vec_order)
+                         get_protocol(self.preset).vec_order)
             stage = "contact"
             contact = contact_params(robot, self.contact, self.friction)
             stage = "servo"
@@ -359,7 +359,7 @@ class _Batch:
         self.configs, self.dirs = list(configs), [Path(d) for d in dirs]
         self.recorder = EvaluationRecorder(self.dirs, self.configs) if record else None
         cfg = _shared(self.configs)
-        self.preset = get_preset(cfg.preset)
+        self.preset = get_protocol(cfg.preset)
         self.robot = cfg.load_robot()
         B = len(self.configs)
         torch_device = device if cfg.backend == "torch" else None
@@ -657,7 +657,8 @@ def main(argv=None) -> int:
     p.add_argument("--robot", default=defaults.robot, help="URDF of a legged robot")
     p.add_argument("--arm", help="scope-K1xK2[-pP][-dense], first54, sum or current (default: the robot's "
                    "scope-LEGSx(3 x joints per leg), scope-6x9 on the Mantis)")
-    p.add_argument("--preset", default=defaults.preset, choices=sorted(PRESETS))
+    p.add_argument("--protocol", "--preset", dest="preset", default=defaults.preset, choices=sorted(PROTOCOLS),
+                   help="protocol of method section 8 (--preset: its former name)")
     p.add_argument("--generations", type=int, default=defaults.generations)
     p.add_argument("--population", type=int, default=defaults.population)
     p.add_argument("--seed", type=int, default=defaults.seed, help="study seed")

@@ -17,7 +17,7 @@ from benchmarks import ablate, gpu_check
 from benchmarks.execute import default_batch
 from dynamics import ContactParams, Simulator
 from evolution.controller import GaitController
-from evolution.presets import get_preset
+from evolution.protocols import get_protocol
 from evolution.trial import TrialConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,7 +29,7 @@ def _torch_frames(genomes: torch.Tensor, frames: int) -> torch.Tensor:
     robot = config.load_robot()
     sim = Simulator(robot, backend="torch", batch=len(genomes), substep=config.substep,
                     contact=ContactParams(friction=config.friction))
-    ctrl = GaitController(robot, config.arm, get_preset(config.preset), len(genomes))
+    ctrl = GaitController(robot, config.arm, get_protocol(config.preset), len(genomes))
     for k in range(frames):
         sim.step(ctrl.control(sim, k, genomes), check=False)
     return sim.state.q

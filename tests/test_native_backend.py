@@ -11,7 +11,7 @@ from dynamics.native_backend import NativeBackend
 from dynamics.state import KEYS
 from dynamics.torch_backend import TorchBackend
 from evolution.controller import GaitController
-from evolution.presets import get_preset
+from evolution.protocols import get_protocol
 from evolution.ssga import SSGA
 
 
@@ -132,7 +132,7 @@ def test_ground_never_pulls_over_100_random_genome_evaluations(mantis):
     """The trial loop's controller with 100 random genomes (100 GAs' first individuals), one
     15 s evaluation each: the normal force at the end of every substep is >= 0 (the native
     backend records each frame's minimum over its substeps) and fewer than 1 frame in 470 is redone."""
-    preset = get_preset("reference")
+    preset = get_protocol("reference")
     controller = GaitController(mantis, "scope-6x9", preset, 100)
     genomes = SSGA(controller.policy.genome_size, 100, seeds=range(100), batch=100).ask()   # first individuals
     sim = dynamics.Simulator(mantis, batch=100)

@@ -98,7 +98,7 @@ BAD = {
     "typo at the top": ("trails = 3\n", 1, "unknown key 'trails'; did you mean 'trials'?"),
     "wrong type": ('[settings]\ngenerations = "many"\n', 2, "settings.generations must be int"),
     "population below tournament": ("[settings]\n\npopulation = 3\n", 3, "population=3"),
-    "unknown protocol": ('[settings]\npreset = "webots"\n', 2, "unknown preset 'webots'"),
+    "unknown protocol": ('[settings]\npreset = "webots"\n', 2, "unknown protocol 'webots'"),
     "missing robot": ('[settings]\nrobot = "nowhere.urdf"\n', 2, "URDF not found"),
     "bad sparsity": ('keeps = ["6x9"]\nsparsities = [0,\n 100]\n', 3, "percentile in [0, 100)"),
     "not TOML": ('trials = 2\narms = ["scope-6x9"\n', 2, "not valid TOML"),

@@ -6,7 +6,7 @@ import pytest
 
 from dynamics import ContactParams, ServoParams, Simulator
 from evolution.controller import GaitController
-from evolution.presets import get_preset
+from evolution.protocols import get_protocol
 from evolution.ssga import SSGA
 
 
@@ -39,7 +39,7 @@ def test_webots_motor_holds_within_a_millimetre(mantis):
 
 
 def random_genome_refinements(robot, substep, n=50):
-    preset = get_preset("reference")
+    preset = get_protocol("reference")
     controller = GaitController(robot, "scope-6x9", preset, n)
     genomes = SSGA(controller.policy.genome_size, n, seeds=range(n), batch=n).ask()
     sim = Simulator(robot, batch=n, substep=substep, servo=ServoParams.webots(), contact=ContactParams.webots())

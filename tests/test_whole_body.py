@@ -11,7 +11,7 @@ import dynamics
 from dynamics import ContactParams, Simulator, load_robot
 from dynamics.collision import CollisionGeometry
 from evolution.controller import GaitController
-from evolution.presets import get_preset
+from evolution.protocols import get_protocol
 from evolution.ssga import SSGA
 from tests.test_native_backend import body_height, folded
 
@@ -47,7 +47,7 @@ def test_contact_points_are_the_feet_then_every_collision_primitive(mantis):
 def test_no_part_of_the_mantis_sinks_over_15_s_of_random_gaits(mantis):
     """16 random genomes of the trial loop, 15 s: no collision primitive ever ends a frame more
     than 2 cm below the ground (checked on every frame by Pinocchio's kinematics)."""
-    preset = get_preset("reference")
+    preset = get_protocol("reference")
     controller = GaitController(mantis, "scope-6x9", preset, 16)
     genomes = SSGA(controller.policy.genome_size, 16, seeds=range(16), batch=16).ask()
     sim = Simulator(mantis, batch=16)
