@@ -53,12 +53,11 @@ def _diff(row) -> str:
 
 
 def _medians(rows, setting: str) -> dict:
-    """arm -> (median final best, n) of a setting, from the rows' own medians."""
+    """arm -> median final best of a setting, from the rows' own medians."""
     out = {}
     for r in rows:
         if r["setting"] == setting:
-            out[r["arm"]] = (_float(r["median_arm"]), int(_float(r["n_arm"])))
-            out[r["baseline"]] = (_float(r["median_baseline"]), int(_float(r["n_baseline"])))
+            out[r["arm"]], out[r["baseline"]] = _float(r["median_arm"]), _float(r["median_baseline"])
     return out
 
 
@@ -67,8 +66,8 @@ def best_arms(rows) -> dict:
     out = {}
     for setting in _settings(rows):
         medians = _medians(rows, setting)
-        arm = max(medians, key=lambda a: medians[a][0])
-        out[setting] = (arm, medians[arm][0])
+        arm = max(medians, key=medians.get)
+        out[setting] = (arm, medians[arm])
     return out
 
 
@@ -108,7 +107,7 @@ def headline(rows, generations: int) -> list:
     versus, within, reference = _split(rows, clean)
     if reference and versus:
         mine = [r for r in versus if r["arm"] == reference]
-        median = _medians(rows, clean)[reference][0]
+        median = _medians(rows, clean)[reference]
         sentences.append(
             f"{_with(clean)}fter {generations} generations `{reference}` reaches a median best distance "
             f"of {median:.2f} m; its median difference is " + ", ".join(f"{_diff(r)} from `{r['baseline']}`"

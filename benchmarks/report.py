@@ -82,11 +82,11 @@ def _num(x, digits=3) -> str:
 
 
 # --- figures ---------------------------------------------------------------------------------
-def _curves(out: Path, table: list) -> dict:
+def _curves(table: list, trial_logs: dict) -> dict:
     by_setting = {}
     for row in table:
-        log = logs.read_log(out / row["dir"] / "log.csv")
-        by_setting.setdefault(row["setting"], {}).setdefault(row["arm"], []).append(logs.best_so_far(log))
+        by_setting.setdefault(row["setting"], {}).setdefault(row["arm"], []).append(
+            logs.best_so_far(trial_logs[row["dir"]]))
     return by_setting
 
 
@@ -100,53 +100,59 @@ def _ratio(runs) -> np.ndarray:
 
 
 def _shape(curves: dict, webots, generations: int) -> tuple:
-    """(ours, theirs): label -> ratio per generation 0..generations; ours for the first setting."""
+    """(setting, ours, theirs): our arm -> ratio per generation 0..generations for the first
+    setting, and the authors' ("scope" and "baseline") over the same generations."""
     setting, by_arm = next(iter(curves.items()))
-    ours = {f"{arm}{' (' + setting + ')' if setting else ''}": _ratio(runs) for arm, runs in by_arm.items()}
+    ours = {arm: _ratio(runs) for arm, runs in by_arm.items()}
     theirs = {}
     if webots is not None and len(webots["generation"]) > generations:
-        theirs = {f"Webots {arm} (authors)": np.asarray(webots[f"{arm}_mean_best_so_far"][:generations + 1], float)
-                  / float(webots[f"{arm}_mean_best_so_far"][0]) for arm in ("scope", "baseline")}
-    return ours, theirs
+        theirs = {arm: _ratio(np.asarray(webots[f"{arm}_mean_best_so_far"][None, :generations + 1], float))
+                  for arm in ("scope", "baseline")}
+    return setting, ours, theirs
 
 
-def _shape_section(ours: dict, theirs: dict, generations: int, matched: tuple = ()) -> list:
+def _shape_labels(setting: str, ours: dict, theirs: dict) -> tuple:
+    """The curves' names as the figure and the table show them."""
+    return ({f"{arm}{' (' + setting + ')' if setting else ''}": r for arm, r in ours.items()},
+            {f"Webots {arm} (authors)": r for arm, r in theirs.items()})
+
+
+def _shape_section(setting: str, ours: dict, theirs: dict, generations: int, matched: tuple = ()) -> list:
     """matched: (our SCOPE arm, our baseline) that the authors' two arms correspond to."""
     columns = [g for g in RATIO_GENERATIONS if g <= generations]
     if generations not in columns:
         columns.append(generations)
-    rows = [(f"`{label}`" if not label.startswith("Webots") else f"**{label}**", *(f"{r[g]:.2f}" for g in columns))
-            for label, r in {**theirs, **ours}.items()]
+    named_ours, named_theirs = _shape_labels(setting, ours, theirs)
+    rows = [(f"**{label}**", *(f"{r[g]:.2f}" for g in columns)) for label, r in named_theirs.items()]
+    rows += [(f"`{label}`", *(f"{r[g]:.2f}" for g in columns)) for label, r in named_ours.items()]
     md = ["## Shape of the curves against the authors' Webots runs", "",
           "Distances differ between the two simulators, so the curves are compared by shape: the mean "
           "best-so-far distance at generation g over its value at generation 0 (the best of the initial "
           "population), for the authors' 500 runs per arm and for our arms (first setting):", "",
           _table(("curve", *(f"g = {g}" for g in columns)), rows), ""]
     if theirs and ours:
-        end = {label: r[generations] for label, r in ours.items()}
-        steepest = max(end, key=end.get)
-        flattest = min(end, key=end.get)
-        w = {label: r[generations] for label, r in theirs.items()}
+        end = {arm: r[generations] for arm, r in ours.items()}
+        w = {arm: r[generations] for arm, r in theirs.items()}
+        label = dict(zip(ours, named_ours))
+        steepest, flattest = max(end, key=end.get), min(end, key=end.get)
         md += [f"By generation {generations} the authors' curves have risen by a factor of "
-               + " and ".join(f"{v:.2f} ({label.split()[1]})" for label, v in w.items())
-               + f"; ours by {end[flattest]:.2f} (`{flattest}`) to {end[steepest]:.2f} (`{steepest}`)."]
-        pairs = [(mine, label) for mine, label in zip(matched, theirs)
-                 if any(k.split(" (")[0] == mine for k in end)]
+               + " and ".join(f"{v:.2f} ({arm})" for arm, v in w.items())
+               + f"; ours by {end[flattest]:.2f} (`{label[flattest]}`) to {end[steepest]:.2f} (`{label[steepest]}`)."]
+        pairs = [(mine, arm) for mine, arm in zip(matched, theirs) if mine in end]
         if pairs:
             md[-1] += " Arm for arm: " + "; ".join(
-                f"`{mine}` {next(v for k, v in end.items() if k.split(' (')[0] == mine):.2f} against "
-                f"{w[label]:.2f} for the authors' {label.split()[1]}" for mine, label in pairs) + "."
+                f"`{mine}` {end[mine]:.2f} against {w[arm]:.2f} for the authors' {arm}" for mine, arm in pairs) + "."
         md.append("")
     return md
 
 
-def _implausible(out: Path, table: list) -> tuple:
+def _implausible(table: list, trial_logs: dict) -> tuple:
     """([(row, evaluation number, distance)] farther than the authors' farthest, that distance,
     evaluations in all)."""
     farthest = float(reference.read_summary(reference.SUMMARY)["final_best"].max())
     far, total = [], 0
     for row in table:
-        distance = logs.read_log(out / row["dir"] / "log.csv")["DistanceDifference"]
+        distance = trial_logs[row["dir"]]["DistanceDifference"]
         far += [(row, int(i) + 1, float(distance[i])) for i in np.flatnonzero(distance > farthest)]
         total += distance.size
     return far, farthest, total
@@ -166,7 +172,6 @@ def _replay_best(out: Path, tasks: list, table: list) -> tuple:
     """The study's best trial replayed: (task, row, recording, robot, keep, evaluation seconds)."""
     from dynamics import FRAME
     from evolution.controller import HISTORY_LENGTH
-    from evolution.protocols import get_protocol
     from evolution.replay import replay
     from scope.arms import parse_arm
 
@@ -189,7 +194,6 @@ def _arm_replays(out: Path, tasks: list, table: list) -> list:
     """One interactive 3-D page per arm (evolution.viewer): its best trial's genome replayed from
     a fresh start for one evaluation. Returns (arm, file, row, metres walked) per arm."""
     from dynamics import FRAME
-    from evolution.protocols import get_protocol
     from evolution.replay import replay
     from evolution.viewer import write_html
 
@@ -228,15 +232,16 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     from benchmarks.animation import walk_gif
 
     webots = reference.mean_curves(reference.MEAN_CURVES)
-    curves = _curves(out, table)
+    trial_logs = {row["dir"]: logs.read_log(out / row["dir"] / "log.csv") for row in table}
+    curves = _curves(table, trial_logs)
     plots.curves(curves, webots, out / "curves.png")
     generations = study.to_dict()["settings"]["generations"]
     generations = int(min(generations) if isinstance(generations, list) else generations)
-    ours, theirs = _shape(curves, webots, generations)
-    plots.ratios(ours, theirs, out / "ratios.png")
+    first_setting, ours, theirs = _shape(curves, webots, generations)
+    plots.ratios(*_shape_labels(first_setting, ours, theirs), out / "ratios.png")
     medians = _medians(table)
     plots.heatmap(medians, out / "heatmap.png")
-    far, farthest, evaluations = _implausible(out, table)
+    far, farthest, evaluations = _implausible(table, trial_logs)
     # the figures show gaits: a trial whose best is a simulator failure is left out of them
     shown_rows = [r for r in table if float(r["final_best"]) <= farthest] or table
     task, best, recording, robot, keep, evaluation = _replay_best(out, tasks, shown_rows)
@@ -335,7 +340,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
 
     scope_arms = [a for a in study.arms if a not in study.baselines]
     protocol_baseline = get_protocol(s["preset"]).baseline if isinstance(s["preset"], str) else None
-    md += _shape_section(ours, theirs, generations,
+    md += _shape_section(first_setting, ours, theirs, generations,
                          (scope_arms[0] if scope_arms else None, protocol_baseline))
     md += ["## Figures", ""]
     notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{reference.MEAN_CURVES.name}`.",

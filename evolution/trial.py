@@ -97,9 +97,15 @@ class TrialConfig:
         return load_robot(self.robot, feet=parse_feet(self.feet), joint_limits=parse_joint_limits(self.joint_limits))
 
     def physics(self, robot) -> dict:
-        """The Simulator's contact and servo parameters for `robot` (ValueError for bad text)."""
-        return {"contact": contact_params(robot, self.contact, self.friction),
-                "servo": servo_params(robot, self.servo)}
+        """The Simulator's contact and servo parameters for `robot` (ConfigError for bad text)."""
+        out = {}
+        for field, build in (("contact", lambda: contact_params(robot, self.contact, self.friction)),
+                             ("servo", lambda: servo_params(robot, self.servo))):
+            try:
+                out[field] = build()
+            except ValueError as err:
+                raise ConfigError(field, f"trial config: {err}") from None
+        return out
 
     def validate(self) -> None:
         """Refuse a bad configuration before any simulation starts: ConfigError naming the field."""
@@ -135,16 +141,13 @@ class TrialConfig:
             stage = "arm"
             build_policy(self.arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
                          get_protocol(self.preset).vec_order)
-            stage = "contact"
-            contact = contact_params(robot, self.contact, self.friction)
-            stage = "servo"
-            servo = servo_params(robot, self.servo)
+            physics = self.physics(robot)
             stage = "substep"
-            Simulator(robot, backend=self.backend, batch=1, substep=self.substep, contact=contact, servo=servo)
+            Simulator(robot, backend=self.backend, batch=1, substep=self.substep, **physics)
         except ConfigError:
             raise
         except ValueError as err:
-            raise ConfigError(stage, str(err) if stage in ("robot", "arm", "substep") else f"trial config: {err}") from None
+            raise ConfigError(stage, str(err)) from None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -334,8 +337,6 @@ class LoopObserver:
     the same without one. `timed(stage, fn)` returns the callable the loop then uses for that
     stage (physics, policy, cpg or stability); `loop_done(wall, cpu)` gets the frame loop's own
     wall and CPU seconds (the batch's setup left out) when a run ends."""
-
-    STAGES = ("physics", "policy", "cpg", "stability")
 
     def timed(self, stage: str, fn: Callable) -> Callable:
         return fn
