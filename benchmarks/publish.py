@@ -2,10 +2,11 @@
 
     python -m benchmarks.publish runs/ablate-medium              # into docs/results/medium
 
-Copies what a reader needs (report.md, its figures, results.csv, stats.csv, study.toml,
-manifest.json), never the per-trial directories, checkpoints or the replay pages (2 MB each;
-the report's links to them become their names), and refuses to publish more than LIMIT_BYTES. The published study.toml names the robot relative to
-itself, so `--config docs/results/NAME/study.toml` works in any checkout.
+Copies what a reader needs (report.md, its still figures, results.csv, stats.csv, study.toml,
+manifest.json), never the per-trial directories, checkpoints, the replay pages or the walk
+animation (2 MB each: the report's links to them become their names), and refuses to publish
+more than LIMIT_BYTES. The published study.toml names the robot relative to itself, so
+`--config docs/results/NAME/study.toml` works in any checkout.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import sys
 from pathlib import Path
 
 from benchmarks.ablate import PUBLISHED
-from benchmarks.report import FIGURES, without_replays
+from benchmarks.report import FIGURES, for_publication
 from benchmarks.study import StudyError, read_toml
 from evolution.files import write_bytes, write_text
 
@@ -25,10 +26,11 @@ __all__ = ["LIMIT_BYTES", "publish", "main"]
 
 LIMIT_BYTES = 5_000_000
 TABLES = ("report.md", "results.csv", "stats.csv", "manifest.json")
+LEFT_OUT = ("walk.gif",)   # 2 MB of animation: it stays in the study's output directory
 
 
 def _files(run: Path) -> list:
-    names = [*TABLES, *FIGURES]
+    names = [*TABLES, *(f for f in FIGURES if f not in LEFT_OUT)]
     missing = [n for n in names if not (run / n).is_file()]
     if missing:
         raise StudyError(f"{run}: not a finished study with a report (missing {', '.join(missing)})")
@@ -62,7 +64,7 @@ def publish(run: Path, target: Path | None = None) -> Path:
     for n in names:
         write_bytes(target / n, (run / n).read_bytes())
     write_text(target / "study.toml", _portable_study(run, target))
-    write_text(target / "report.md", without_replays((run / "report.md").read_text()))
+    write_text(target / "report.md", for_publication((run / "report.md").read_text(), LEFT_OUT))
     return target
 
 

@@ -20,7 +20,7 @@ from benchmarks.study import DESIGNS, PRESETS
 from evolution.protocols import get_protocol
 from evolution import logs
 
-__all__ = ["FIGURES", "estimates", "write_report", "without_replays"]
+__all__ = ["FIGURES", "estimates", "write_report", "for_publication"]
 
 FIGURES = {  # file -> caption (the report names each file beside its image)
     "curves.png": "Mean best-so-far distance per generation over the trials of each arm, with 95 % "
@@ -211,9 +211,13 @@ def _arm_replays(out: Path, tasks: list, table: list) -> list:
     return pages
 
 
-def without_replays(md: str) -> str:
-    """The report for a copy without its replay pages (2 MB each): their links become names."""
+def for_publication(md: str, left_out: tuple = ()) -> str:
+    """The report for a copy without its replay pages (2 MB each) and the figures `left_out`:
+    their links become names."""
     md = re.sub(r"\[(replay-[\w.+-]+\.html)\]\(\1\)", r"`\1`", md)
+    for name in left_out:
+        md = md.replace(f"![{name}]({name})", f"(`{name}` is not in this copy of the report: the study's "
+                                              "output directory holds it.)")
     return md.replace(REPLAYS_INTRO, REPLAYS_INTRO + " " + REPLAYS_UNPUBLISHED)
 
 

@@ -204,8 +204,9 @@ def test_quick_preset_end_to_end(tmp_path):
 
     published = publish(out, tmp_path / "published")   # without trials or replay pages, portable
     assert sorted(p.name for p in published.iterdir()) == sorted(
-        ["report.md", "results.csv", "stats.csv", "manifest.json", "study.toml", *FIGURES])
+        ["report.md", "results.csv", "stats.csv", "manifest.json", "study.toml", *(set(FIGURES) - {"walk.gif"})])
     assert "](replay-" not in (published / "report.md").read_text()
+    assert "](walk.gif)" not in (published / "report.md").read_text()
     assert run_ablate("--config", published / "study.toml", "--check").returncode == 0
     assert (published / "stats.csv").read_bytes() == (out / "stats.csv").read_bytes()
 
