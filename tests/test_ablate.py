@@ -122,7 +122,9 @@ def _state(out: Path) -> tuple:
 
 def test_killed_study_resumes_to_the_same_results(pool_run, tiny, tmp_path):
     out = tmp_path / "out"
-    args = ("--config", tiny, "--out", out, "--workers", 2, "--no-report")
+    # One trial per task: four tasks on two workers, so that some finish while others still run
+    # (with one batch per arm the two arms finished together and the moment could be missed).
+    args = ("--config", tiny, "--out", out, "--workers", 2, "--batch", 1, "--no-report")
     # Its own session, so that the kill takes the pool's workers with it.
     proc = subprocess.Popen(ablate_command(*args), cwd=ROOT, env=environment(), start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
