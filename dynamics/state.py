@@ -12,9 +12,11 @@ import numpy as np
 # The last-resort guard against a runaway frame, alike in every backend: a robot whose frame
 # ends with a speed above SUSPECT_SPEED (twice the motors' top speed) or a non-finite state
 # redoes that frame from its start with substeps REFINE times finer; the frames redone are
-# counted in State.refined and logged by the trial loop. At 50 m/s a runaway could build up over
-# frames that each stayed below it: a `sum` trial of the pilot study was flung 80 m high and
-# diverged (tests/data/runaway_frames.npz); at 20 about 1 frame in 1,000 of random gaits is redone.
+# counted in State.refined and logged by the trial loop. (At 50 m/s, while the base's linear
+# velocity still turned with its frame, a `sum` trial of the pilot study was flung 80 m high
+# over frames that each stayed below it: tests/data/runaway_frames.npz.) At 20 about 1 frame
+# in 1,000 of random gaits is redone: a torque-saturated joint back-driven within one 16 ms
+# substep, which finer substeps do not show (docs/method.md, known limits).
 REFINE = 4
 SUSPECT_SPEED = 20.0   # m/s or rad/s
 

@@ -171,7 +171,8 @@ class TorchBackend:
         min_normal = last_force[..., 2].amin(-1)
         if state.min_normal is not None:
             min_normal = torch.minimum(state.min_normal, min_normal)
-        return PhysicsState(rb.integrate(q, h * v_next), v_next, anchor, touching, last_force, min_normal)
+        q_next, v_next = rb.advance(q, v, v_next, h)
+        return PhysicsState(q_next, v_next, anchor, touching, last_force, min_normal)
 
     def foot_positions(self, state: State) -> torch.Tensor:
         return rb.foot_kinematics(self.tree, rb.kinematics(self.tree, state.q, state.v))[0]

@@ -285,3 +285,20 @@ def integrate(q: torch.Tensor, dv: torch.Tensor) -> torch.Tensor:
     new_quat = torch.where((new_quat * quat).sum(-1, keepdim=True) < 0, -new_quat, new_quat)
     new_quat = new_quat * (3 - (new_quat * new_quat).sum(-1, keepdim=True)) / 2
     return torch.cat([_quaternion_rotate(quat, trans) + q[:, :3], new_quat, q[:, 7:] + dv[:, 6:]], -1)
+
+
+def advance(q: torch.Tensor, v: torch.Tensor, v_next: torch.Tensor, h: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Semi-implicit Euler from (q, v) with the solved velocity v_next, the base's linear
+    velocity carried in world axes (method section 3): the world velocity of the base origin
+    gains h times its classical acceleration (the solved local acceleration plus w x v, at the
+    start of the substep), the base moves by h times it, and turns by exp3(h w_next); the
+    result is expressed in the new base frame again. Moving the local linear velocity with the
+    body instead (pinocchio.integrate of h v_next) rotates it by an explicit Euler step, which
+    adds |h w|^2 / 2 of its speed per substep: a spinning robot in flight gains momentum."""
+    R = quaternion_matrix(q[:, 3:7])
+    world = (R @ (v_next[:, :3] + h * torch.linalg.cross(v[:, 3:6], v[:, :3]))[..., None])[..., 0]
+    turn = torch.cat([torch.zeros_like(v_next[:, :3]), h * v_next[:, 3:]], -1)
+    q_next = integrate(q, turn)
+    q_next = torch.cat([q[:, :3] + h * world, q_next[:, 3:]], -1)
+    local = (quaternion_matrix(q_next[:, 3:7]).transpose(1, 2) @ world[..., None])[..., 0]
+    return q_next, torch.cat([local, v_next[:, 3:]], -1)

@@ -141,7 +141,7 @@ def test_ground_never_pulls_over_100_random_genome_evaluations(mantis):
         sim.step(controller.control(sim, frame, genomes))
         lowest = min(lowest, float(sim.state.min_normal.min()))
     assert np.isfinite(lowest) and lowest >= 0.0
-    # the runaway guard redoes a frame now and then (46 of these 47,000 at 20 m/s): a cost
+    # the runaway guard redoes a frame now and then (45 of these 47,000 at 20 m/s): a cost
     # bound, each redone frame costing four
     assert sim.refined_frames.sum() < 100
 

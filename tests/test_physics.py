@@ -156,13 +156,14 @@ def test_tripod_needs_friction(mantis, walk):
     assert distance < walk[0] / 10
 
 
-@pytest.mark.parametrize("suspect_speed", [None, 50.0])
+@pytest.mark.parametrize("suspect_speed", [None, float("inf")])
 def test_the_guard_stops_a_runaway_that_builds_over_frames(mantis, monkeypatch, suspect_speed):
     """95 frames of a pilot study's `sum` trial (its state at t = 6319 s and the targets its
     controller gave, at 16 ms), where a hop grew frame by frame into a flight 80 m high and a
-    non-finite state. At 4 ms the base rises at most to 1.47 m. With the guard as built the
-    robot stays below 2.5 m and every frame ends slower than the guard's speed; with the former
-    50 m/s guard (the second case) it flew, which this test must show."""
+    non-finite state while the base's linear velocity turned with its frame. At 4 ms the base
+    rises at most to 1.47 m. With the guard as built the robot stays below 2.5 m and every frame
+    ends slower than the guard's speed; with no guard at all (the second case) it now hops to
+    3.0 m (measured) and no higher: the integrator itself no longer runs away."""
     from dynamics import state as backend
 
     if suspect_speed is not None:
@@ -180,7 +181,7 @@ def test_the_guard_stops_a_runaway_that_builds_over_frames(mantis, monkeypatch, 
     if suspect_speed is None:
         assert highest < 2.5 and fastest < backend.SUSPECT_SPEED
     else:
-        assert highest > 10.0 or not np.isfinite(highest)
+        assert np.isfinite(highest) and highest < 5.0
 
 
 def test_a_runaway_frame_is_redone_with_finer_substeps(mantis, monkeypatch):
@@ -202,19 +203,24 @@ def test_a_runaway_frame_is_redone_with_finer_substeps(mantis, monkeypatch):
     assert torch.equal(coarse.joint_positions(), fine.joint_positions())
 
 
-def _com_velocity_error_in_flight(robot, substep: float) -> float:
-    """A spinning, drifting robot high in the air with its joints held, 1 s (31 frames): how far
-    its centre of mass's velocity ends from v0 + g t (m/s). With no contact only gravity can
-    change the robot's momentum."""
-    import pinocchio as pin
-
+def _spinning_high(robot, substep: float) -> Simulator:
+    """The robot 100 m up, drifting at 2 m/s and tumbling at 13 rad/s about no principal axis."""
     sim = Simulator(robot, substep=substep)
     state = sim.state_dict()
     state["q"][0, 2] = 100.0
     state["v"][0, 0] = 2.0
     state["v"][0, 3:6] = torch.tensor([3.0, 5.0, 12.0])          # rad/s, base frame
     sim.load_state_dict(state)
-    data = robot.model.createData()
+    return sim
+
+
+def _com_velocity_error_in_flight(robot, substep: float) -> float:
+    """A spinning, drifting robot high in the air with its joints held, 1 s (31 frames): how far
+    its centre of mass's velocity ends from v0 + g t (m/s). With no contact only gravity can
+    change the robot's momentum."""
+    import pinocchio as pin
+
+    sim, data = _spinning_high(robot, substep), robot.model.createData()
 
     def com_velocity():
         pin.centerOfMass(robot.model, data, sim.state.q[0], sim.state.v[0])
@@ -228,12 +234,35 @@ def _com_velocity_error_in_flight(robot, substep: float) -> float:
 
 
 def test_momentum_in_flight_converges_with_the_substep(mantis):
-    """Measured: 12 m/s off at 16 ms, 1.3 at 4 ms, 0.27 at 1 ms: first order in h."""
+    """Measured: 0.26 m/s off at 16 ms, 0.052 at 4 ms, 0.012 at 1 ms: first order in h."""
     coarse, fine = (_com_velocity_error_in_flight(mantis, h) for h in (0.004, 0.001))
     assert fine < 0.5 and coarse / fine > 3
 
 
-@pytest.mark.xfail(strict=True, reason="the base's gyroscopic term is explicit: at 16 ms a robot spinning at "
-                   "12 rad/s gains 12 m/s of momentum in 1 s of flight (docs/method.md, known limit)")
-def test_momentum_in_flight_changes_by_gravity_alone_at_16_ms(mantis):
-    assert _com_velocity_error_in_flight(mantis, 0.016) < 0.1
+def test_momentum_in_flight_at_16_ms(mantis):
+    """The base's linear velocity carried in world axes (docs/method.md): 0.26 m/s off after 1 s
+    of tumbling at 13 rad/s (12 m/s when it turned with the base frame); what is left comes from
+    the explicit rotational terms, through the centre of mass's offset from the base origin."""
+    assert _com_velocity_error_in_flight(mantis, 0.016) < 0.5
+
+
+def _angular_momentum_change_in_flight(robot, substep):
+    """Relative change of the angular momentum about the centre of mass over the same flight."""
+    import pinocchio as pin
+
+    sim, data = _spinning_high(robot, substep), robot.model.createData()
+
+    def momentum():
+        pin.computeCentroidalMomentum(robot.model, data, sim.state.q[0], sim.state.v[0])
+        return data.hg.angular.copy()
+
+    start = momentum()
+    for _ in range(31):
+        sim.step(np.asarray(robot.stance, float)[None, :], check=False)
+    return float(np.linalg.norm(momentum() - start) / np.linalg.norm(start))
+
+
+@pytest.mark.xfail(strict=True, reason="the rotational gyroscopic term is explicit: 14 % in 1 s at 16 ms "
+                   "(2.2 % at 4 ms, 0.5 % at 1 ms; docs/method.md, known limits)")
+def test_angular_momentum_in_flight_is_kept_at_16_ms(mantis):
+    assert _angular_momentum_change_in_flight(mantis, 0.016) < 0.01

@@ -537,9 +537,18 @@ class NativeModel {
         s.anchor[2 * i + 1] = ws.pos[i].y() + actual.y() / c.tangential_stiffness;
       }
     }
-    v = ws.v_next;
-    const Vec step = h * ws.v_next;
+    // Semi-implicit Euler with the base's linear velocity carried in world axes (as
+    // torch_rigid_body.advance, which says why): the base turns by exp3(h w_next) and the
+    // joints move (pinocchio::integrate of a step without translation), the base origin moves
+    // by h times its world velocity, which is then expressed in the new base frame.
+    const Vec3 world = data.oMi[1].rotation() * (ws.v_next.head<3>() + h * vc.segment<3>(3).cross(vc.head<3>()));
+    Vec step = h * ws.v_next;
+    step.head<3>().setZero();
     pin::integrate(model_, Vec(q), step, q);
+    q.head<3>() += h * world;
+    const Eigen::Quaterniond turned(q[6], q[3], q[4], q[5]);
+    v = ws.v_next;
+    v.head<3>() = turned.toRotationMatrix().transpose() * world;
   }
 
   pin::Model model_;
