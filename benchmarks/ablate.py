@@ -8,7 +8,8 @@
 Rerunning into the same --out skips finished trials and resumes the others from their
 checkpoints. One run at a time writes an --out (an OS lock; a second gets the first's PID).
 results.csv is rebuilt from every intact finished trial. Output: trials/ (per-trial logs), results.csv (one row per trial), stats.csv
-(every SCOPE arm against every baseline and against the first SCOPE arm), the figures, report.md, study.toml
+(every SCOPE arm against every baseline and against the first SCOPE arm), data/ (what the figures show:
+benchmarks.figure_data), the figures, report.md, study.toml
 and manifest.json.
 """
 
@@ -379,7 +380,10 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
     write_csv(out / "stats.csv", STATS_COLUMNS, comparisons)
     failed = [(t, r) for t, r in zip(tasks, results) if isinstance(r, BaseException)]
     if table and not args.no_report:
+        from benchmarks import figure_data
         from benchmarks.report import write_report
+
+        figure_data.compute(out, tasks, table)    # what the figures show; the report only reads
 
         where += (f", {tasks[0].config.backend} backend on {args.device or 'cpu'}, lockstep batches of up to "
                   f"{batch} trials (batch size from {batch_how})")

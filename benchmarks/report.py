@@ -1,8 +1,9 @@
 """report.md of a study: configuration, results, statistics, figures, timing and estimates.
 
-The figures are drawn here from the trials' files: the best-so-far curves from each log.csv,
-the heatmap from the results table, and the DCT heatmaps and the walk from a replay of the
-best individual of the study (evolution.replay), long enough to fill its pose history.
+The report only reads: the results table, the statistics and the data files that
+benchmarks.figure_data computed from the trials (best-so-far curves, the plausibility count and
+the best individuals' replays); it draws the figures from them and writes the text, a section
+function per part of report.md.
 """
 
 from __future__ import annotations
@@ -15,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import findings, plots, reference
+from benchmarks import figure_data, findings, plots, reference
 from benchmarks.study import DESIGNS, PRESETS
+from evolution.files import write_text
 from evolution.protocols import get_protocol
-from evolution import logs
 
 __all__ = ["FIGURES", "estimates", "write_report", "for_publication"]
 
@@ -82,14 +83,6 @@ def _num(x, digits=3) -> str:
 
 
 # --- figures ---------------------------------------------------------------------------------
-def _curves(table: list, trial_logs: dict) -> dict:
-    by_setting = {}
-    for row in table:
-        by_setting.setdefault(row["setting"], {}).setdefault(row["arm"], []).append(
-            logs.best_so_far(trial_logs[row["dir"]]))
-    return by_setting
-
-
 RATIO_GENERATIONS = (10, 25, 50, 100, 150, 200, 500, 1000, 2000, 5000)  # the shape table's columns
 
 
@@ -146,18 +139,6 @@ def _shape_section(setting: str, ours: dict, theirs: dict, generations: int, mat
     return md
 
 
-def _implausible(table: list, trial_logs: dict) -> tuple:
-    """([(row, evaluation number, distance)] farther than the authors' farthest, that distance,
-    evaluations in all)."""
-    farthest = float(reference.read_summary(reference.SUMMARY)["final_best"].max())
-    far, total = [], 0
-    for row in table:
-        distance = trial_logs[row["dir"]]["DistanceDifference"]
-        far += [(row, int(i) + 1, float(distance[i])) for i in np.flatnonzero(distance > farthest)]
-        total += distance.size
-    return far, farthest, total
-
-
 def _medians(table: list) -> dict:
     by_setting = {}
     for row in table:
@@ -166,49 +147,6 @@ def _medians(table: list) -> dict:
             keep = row["keep"] + ("-dense" if row["dense"] else "")
             cell.setdefault((keep, float(row["sparsity"])), []).append(float(row["final_best"]))
     return {s: {k: float(np.median(v)) for k, v in cells.items()} for s, cells in by_setting.items()}
-
-
-def _replay_best(out: Path, tasks: list, table: list) -> tuple:
-    """The study's best trial replayed: (task, row, recording, robot, keep, evaluation seconds)."""
-    from dynamics import FRAME
-    from evolution.controller import HISTORY_LENGTH
-    from evolution.replay import replay
-    from scope.arms import parse_arm
-
-    best = max(table, key=lambda r: float(r["final_best"]))
-    task = next(t for t in tasks if t.out == out / best["dir"])
-    with np.load(task.out / "best.npz", allow_pickle=False) as saved:
-        genome = saved["genome"]
-    preset = get_protocol(task.config.preset)
-    fill = HISTORY_LENGTH * (1 if preset.push_every_frame else preset.subepisode_frames)
-    evaluation = preset.evaluation_frames * FRAME
-    recording = replay(task.config, genome, max(preset.evaluation_frames, fill) * FRAME)
-    scope_arms = [parse_arm(r["arm"]) for r in sorted(table, key=lambda r: -float(r["final_best"]))
-                  if r["kind"] == "scope"]
-    m, n = np.shape(recording["history"])
-    keep = scope_arms[0].keep if scope_arms else (min(6, m), min(9, n))
-    return task, best, recording, task.config.load_robot(), keep, evaluation
-
-
-def _arm_replays(out: Path, tasks: list, table: list) -> list:
-    """One interactive 3-D page per arm (evolution.viewer): its best trial's genome replayed from
-    a fresh start for one evaluation. Returns (arm, file, row, metres walked) per arm."""
-    from dynamics import FRAME
-    from evolution.replay import replay
-    from evolution.viewer import write_html
-
-    pages = []
-    for arm in dict.fromkeys(r["arm"] for r in table):
-        row = max((r for r in table if r["arm"] == arm), key=lambda r: float(r["final_best"]))
-        task = next(t for t in tasks if t.out == out / row["dir"])
-        with np.load(task.out / "best.npz", allow_pickle=False) as saved:
-            genome = saved["genome"]
-        recording = replay(task.config, genome, get_protocol(task.config.preset).evaluation_frames * FRAME)
-        name = f"replay-{arm}.html"
-        write_html(out / name, task.config.load_robot(), recording,
-                   f"{arm} trial {row['trial']}" + (f" ({row['setting']})" if row["setting"] else ""))
-        pages.append((arm, name, row, recording["distance"]))
-    return pages
 
 
 def for_publication(md: str, left_out: tuple = ()) -> str:
@@ -227,42 +165,136 @@ REPLAYS_UNPUBLISHED = ("(This copy of the report is published without them: the 
 
 
 # --- the report ------------------------------------------------------------------------------
-def write_report(out: Path, study, tasks: list, table: list, comparisons: list, info: dict) -> None:
-    """Draw the figures into `out` and write out/report.md.
-
-    table: the results rows (finished trials); comparisons: the rows of stats.csv; info: command, started (time.time()),
-    execution_seconds, skipped (trials found finished), where (workers or Ray), load_average.
-    """
+def _draw(out: Path, data, webots, table: list, generations: int, robot_of) -> tuple:
+    """The figures, from the data files: (first setting, our shape ratios, the authors')."""
     from benchmarks.animation import walk_gif
+    from evolution.viewer import write_html
 
-    webots = reference.mean_curves(reference.MEAN_CURVES)
-    trial_logs = {row["dir"]: logs.read_log(out / row["dir"] / "log.csv") for row in table}
-    curves = _curves(table, trial_logs)
-    plots.curves(curves, webots, out / "curves.png")
-    generations = study.to_dict()["settings"]["generations"]
-    generations = int(min(generations) if isinstance(generations, list) else generations)
-    first_setting, ours, theirs = _shape(curves, webots, generations)
+    plots.curves(data.curves, webots, out / "curves.png")
+    first_setting, ours, theirs = _shape(data.curves, webots, generations)
     plots.ratios(*_shape_labels(first_setting, ours, theirs), out / "ratios.png")
-    medians = _medians(table)
-    plots.heatmap(medians, out / "heatmap.png")
-    far, farthest, evaluations = _implausible(table, trial_logs)
-    # the figures show gaits: a trial whose best is a simulator failure is left out of them
-    shown_rows = [r for r in table if float(r["final_best"]) <= farthest] or table
-    task, best, recording, robot, keep, evaluation = _replay_best(out, tasks, shown_rows)
-    label = f"{best['arm']} trial {best['trial']}"
-    plots.dct_heatmaps(recording["history"], keep, out / "dct.png", f" ({label}, t = {recording['times'][-1]:.0f} s)")
-    walk_gif(robot, recording, out / "walk.gif", seconds=evaluation, title=f"{label}: ")
-    times, base = np.asarray(recording["times"]), np.asarray(recording["base_pose"])
+    plots.heatmap(_medians(table), out / "heatmap.png")
+    best, meta = data.best, data.best["meta"]
+    label = f"{meta['arm']} trial {meta['trial']}"
+    plots.dct_heatmaps(best["history"], tuple(meta["keep"]), out / "dct.png", f" ({label}, t = {best['times'][-1]:.0f} s)")
+    walk_gif(robot_of(meta["dir"]), best, out / "walk.gif", seconds=meta["evaluation_seconds"], title=f"{label}: ")
+    for replay in data.replays:
+        m = replay["meta"]
+        write_html(out / f"replay-{m['arm']}.html", robot_of(m["dir"]), replay,
+                   f"{m['arm']} trial {m['trial']}" + (f" ({m['setting']})" if m["setting"] else ""))
+    return first_setting, ours, theirs
+
+
+def _header(study, s: dict) -> list:
+    md = [f"# SCOPE ablation study `{study.name}`", ""]
+    if study.smoke:
+        md += [f"> **Smoke-scale study, too small for conclusions.** {study.trials} trials per arm and "
+               f"{s['generations']} generations (population {s['population']}) check that every part of "
+               f"the pipeline runs; the published scale is {PRESETS['reference']['trials']} trials per arm "
+               f"and {PRESETS['reference']['settings']['generations']:,} generations "
+               "(`--preset reference` or `--preset paper`).", ""]
+    return md
+
+
+def _findings_section(study, comparisons: list, generations: int) -> list:
+    md = ["## Findings", "", *findings.findings(comparisons, generations)]
+    if study.name in DESIGNS:
+        md += [f"**Design of the `{study.name}` preset.** {DESIGNS[study.name]}", ""]
+    return md
+
+
+def _configuration_section(study, s: dict, tasks: list, robot, command: str) -> list:
+    return ["## Configuration", "",
+            _table(("", "value"), [
+                ("robot", f"{robot.name}: {robot.n_legs} legs x {robot.joints_per_leg} joints, {robot.mass:.1f} kg; "
+                          f"feet {', '.join(f'`{f}`' for f in robot.feet)}; stance: {robot.stance_source}"),
+                ("arms", ", ".join(f"`{a}`" for a in study.arms)),
+                ("baselines", ", ".join(f"`{a}`" for a in study.baselines) or "none"),
+                ("trials per arm and setting", study.trials), ("study seed", study.seed),
+                *((f"settings.{k}", f"`{v}`") for k, v in s.items()),
+                ("trials / evaluations", f"{len(tasks)} / {sum(t.evaluations for t in tasks):,}")]),
+            "", f"Command: `{command}`. The resolved study: [study.toml](study.toml) "
+                "(`--config` reads it back); versions, seed and command line: [manifest.json](manifest.json).", ""]
+
+
+def _results_section(table: list, tasks: list, data) -> list:
+    md = ["## Results", "", f"One row per trial: [results.csv](results.csv) ({len(table)} finished of "
+          f"{len(tasks)}). Final best distance (m), the best DistanceDifference of each trial "
+          "(docs/method.md, section 7):", ""]
+    groups = {}
+    for r in table:
+        groups.setdefault((r["setting"], r["arm"]), []).append(float(r["final_best"]))
+    md += [_table(("setting", "arm", "n", "median", "mean", "min", "max"),
+                  [(k[0] or "-", f"`{k[1]}`", len(v), _num(np.median(v)), _num(np.mean(v)),
+                    _num(min(v)), _num(max(v))) for k, v in groups.items()]), ""]
+    far = data.far
+    md += [f"Plausibility: {len(far)} of the {data.evaluations:,} evaluations of these trials went farther in 15 s "
+           f"than the farthest of all the authors' 1,155 Webots runs ({data.farthest:.2f} m, evolved gaits included)"
+           + (": " + "; ".join(f"`{e['dir']}` evaluation {e['evaluation']}, {e['distance']:.1f} m"
+                               + (" (its trial's final best)" if e["distance"] == e["final_best"] else "")
+                               for e in far[:5])
+              + ". Such a distance is the simulator's failure, not a gait (docs/method.md lists the"
+                " integrator's known limits)"
+              + "; the figures and replays below leave such trials out" if far else "") + ".", ""]
+    return md
+
+
+def _statistics_section(comparisons: list) -> list:
+    md = ["## Statistics", ""]
+    if not comparisons:
+        return md + ["No comparison: the study needs at least one scope arm and one baseline "
+                     "(`first54`, `sum` or `current`). [stats.csv](stats.csv) holds the header only.", ""]
+    return md + ["Every arm against every baseline ([stats.csv](stats.csv)): one-sided Mann-Whitney U "
+                 "(arm greater; scipy), Cliff's delta, a bootstrap 95 % interval of the median "
+                 "difference, and Holm-corrected p-values across the whole grid.", "",
+                 _table(("setting", "arm", "baseline", "U", "p", "p (Holm)", "Cliff's delta",
+                         "median diff (m)", "95 % CI"),
+                        [(r["setting"] or "-", f"`{r['arm']}`", f"`{r['baseline']}`", _num(r["U"], 6),
+                          _num(r["p"]), _num(r["p_holm"]), _num(r["cliffs_delta"]),
+                          _num(r["median_diff"]), f"[{_num(r['ci_low'])}, {_num(r['ci_high'])}]")
+                         if not r.get("note") else  # n < 2: no test, no interval
+                         (r["setting"] or "-", f"`{r['arm']}`", f"`{r['baseline']}`", r["note"],
+                          "-", "-", "-", _num(r["median_diff"]), "-")
+                         for r in comparisons]), ""]
+
+
+def _figures_section(data) -> list:
+    best, meta = data.best, data.best["meta"]
+    label, evaluation = f"{meta['arm']} trial {meta['trial']}", meta["evaluation_seconds"]
+    times, base = np.asarray(best["times"]), np.asarray(best["base_pose"])
     end = min(int(np.searchsorted(times, times[0] + evaluation, "right")), len(times)) - 1
     shown = float(np.linalg.norm(base[end, :2] - base[0, :2]))
-    replays = _arm_replays(out, tasks, shown_rows)
+    keep = meta["keep"]
+    notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{reference.MEAN_CURVES.name}`.",
+             "dct.png": f" History of {label}, replayed for {times[-1]:.1f} s; "
+                        f"kept block {keep[0]} x {keep[1]}.",
+             "walk.gif": f" {label}, the first {evaluation:.2f} s (one evaluation), in which it "
+                         f"moves {shown:.2f} m (its trial's best evaluation: {meta['final_best']:.2f} m)."}
+    md = ["## Figures", ""]
+    for k, (name, caption) in enumerate(FIGURES.items(), 1):
+        md += [f"### Figure {k}: {name}", "", f"![{name}]({name})", "",
+               f"*{name}*: {caption}{notes.get(name, '')}", ""]
+    return md
 
-    walls = np.array([float(r["seconds_per_evaluation"]) for r in table])
-    cpus = np.array([float(r["cpu_seconds_per_evaluation"]) for r in table if r["cpu_seconds_per_evaluation"]])
-    # CPU time is what a dedicated core would take; wall time also counts others' load.
-    costs, basis = (cpus, "CPU") if cpus.size else (walls, "wall")
-    c = float(np.median(costs))
-    batch = int(info.get("batch") or 1)
+
+def _replays_section(data) -> list:
+    evaluation = data.best["meta"]["evaluation_seconds"]
+    rows = []
+    for replay in data.replays:
+        m = replay["meta"]
+        name = f"replay-{m['arm']}.html"
+        rows.append((f"`{m['arm']}`", f"{m['trial']}" + (f" ({m['setting']})" if m["setting"] else ""),
+                     f"[{name}]({name})", _num(m["distance"]), _num(m["final_best"])))
+    return ["### Replays in 3-D", "",
+            f"{REPLAYS_INTRO} (opens offline in a browser: drag to turn the camera, "
+            "play, pause and scrub time): the best trial of the arm, its best genome replayed from a "
+            f"fresh start for one evaluation ({evaluation:.2f} s), with the feet's ground forces as "
+            "arrows and the body's path on the ground.", "",
+            _table(("arm", "trial", "replay", "walked in the replay (m)", "trial's best evaluation (m)"), rows), ""]
+
+
+def _cost_rows(c: float, basis: str, batch: int) -> tuple:
+    """(estimates at the measured cost, the cost table's rows)."""
     est = estimates(c, batch=batch)
     model = estimates(TRIAL_SPEED["seconds_per_evaluation"], batch=TRIAL_SPEED["batch"])
     here = f"measured here: this study's median {basis} time, batches of up to {batch}"
@@ -282,114 +314,65 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     else:
         rows.append(("one GPU, batched backend (`torch`)", "not measured",
                      "not measured: no GPU was lent (`python -m benchmarks.gpu_check` measures it)", "-"))
-    s = study.to_dict()["settings"]
-    md = [f"# SCOPE ablation study `{study.name}`", ""]
-    if study.smoke:
-        md += [f"> **Smoke-scale study, too small for conclusions.** {study.trials} trials per arm and "
-               f"{s['generations']} generations (population {s['population']}) check that every part of "
-               f"the pipeline runs; the published scale is {PRESETS['reference']['trials']} trials per arm "
-               f"and {PRESETS['reference']['settings']['generations']:,} generations "
-               "(`--preset reference` or `--preset paper`).", ""]
-    md += ["## Findings", "", *findings.findings(comparisons, generations)]
-    if study.name in DESIGNS:
-        md += [f"**Design of the `{study.name}` preset.** {DESIGNS[study.name]}", ""]
-    md += ["## Configuration", "",
-           _table(("", "value"), [
-               ("robot", f"{robot.name}: {robot.n_legs} legs x {robot.joints_per_leg} joints, {robot.mass:.1f} kg; "
-                         f"feet {', '.join(f'`{f}`' for f in robot.feet)}; stance: {robot.stance_source}"),
-               ("arms", ", ".join(f"`{a}`" for a in study.arms)),
-               ("baselines", ", ".join(f"`{a}`" for a in study.baselines) or "none"),
-               ("trials per arm and setting", study.trials), ("study seed", study.seed),
-               *((f"settings.{k}", f"`{v}`") for k, v in s.items()),
-               ("trials / evaluations", f"{len(tasks)} / {sum(t.evaluations for t in tasks):,}")]),
-           "", f"Command: `{info['command']}`. The resolved study: [study.toml](study.toml) "
-               "(`--config` reads it back); versions, seed and command line: [manifest.json](manifest.json).", ""]
+    return est, rows
 
-    md += ["## Results", "", f"One row per trial: [results.csv](results.csv) ({len(table)} finished of "
-           f"{len(tasks)}). Final best distance (m), the best DistanceDifference of each trial "
-           "(docs/method.md, section 7):", ""]
-    groups = {}
-    for r in table:
-        groups.setdefault((r["setting"], r["arm"]), []).append(float(r["final_best"]))
-    md += [_table(("setting", "arm", "n", "median", "mean", "min", "max"),
-                  [(k[0] or "-", f"`{k[1]}`", len(v), _num(np.median(v)), _num(np.mean(v)),
-                    _num(min(v)), _num(max(v))) for k, v in groups.items()]), ""]
 
-    md += [f"Plausibility: {len(far)} of the {evaluations:,} evaluations of these trials went farther in 15 s "
-           f"than the farthest of all the authors' 1,155 Webots runs ({farthest:.2f} m, evolved gaits included)"
-           + (": " + "; ".join(f"`{r['dir']}` evaluation {k}, {d:.1f} m"
-                               + (" (its trial's final best)" if d == float(r["final_best"]) else "")
-                               for r, k, d in far[:5])
-              + ". Such a distance is the simulator's failure, not a gait: in the cases examined the robot was"
-                " thrown into the air and gained speed in flight (the integrator treats the free-flyer's"
-                " gyroscopic term explicitly)"
-              + "; the figures and replays below leave such trials out" if far else "") + ".", ""]
-    md += ["## Statistics", ""]
-    if comparisons:
-        md += ["Every arm against every baseline ([stats.csv](stats.csv)): one-sided Mann-Whitney U "
-               "(arm greater; scipy), Cliff's delta, a bootstrap 95 % interval of the median "
-               "difference, and Holm-corrected p-values across the whole grid.", "",
-               _table(("setting", "arm", "baseline", "U", "p", "p (Holm)", "Cliff's delta",
-                       "median diff (m)", "95 % CI"),
-                      [(r["setting"] or "-", f"`{r['arm']}`", f"`{r['baseline']}`", _num(r["U"], 6),
-                        _num(r["p"]), _num(r["p_holm"]), _num(r["cliffs_delta"]),
-                        _num(r["median_diff"]), f"[{_num(r['ci_low'])}, {_num(r['ci_high'])}]")
-                       if not r.get("note") else  # n < 2: no test, no interval
-                       (r["setting"] or "-", f"`{r['arm']}`", f"`{r['baseline']}`", r["note"],
-                        "-", "-", "-", _num(r["median_diff"]), "-")
-                       for r in comparisons]), ""]
-    else:
-        md += ["No comparison: the study needs at least one scope arm and one baseline "
-               "(`first54`, `sum` or `current`). [stats.csv](stats.csv) holds the header only.", ""]
-
-    scope_arms = [a for a in study.arms if a not in study.baselines]
-    protocol_baseline = get_protocol(s["preset"]).baseline if isinstance(s["preset"], str) else None
-    md += _shape_section(first_setting, ours, theirs, generations,
-                         (scope_arms[0] if scope_arms else None, protocol_baseline))
-    md += ["## Figures", ""]
-    notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{reference.MEAN_CURVES.name}`.",
-             "dct.png": f" History of {label}, replayed for {recording['times'][-1]:.1f} s; "
-                        f"kept block {keep[0]} x {keep[1]}.",
-             "walk.gif": f" {label}, the first {evaluation:.2f} s (one evaluation), in which it "
-                         f"moves {shown:.2f} m (its trial's best evaluation: {float(best['final_best']):.2f} m)."}
-    for k, (name, caption) in enumerate(FIGURES.items(), 1):
-        md += [f"### Figure {k}: {name}", "", f"![{name}]({name})", "",
-               f"*{name}*: {caption}{notes.get(name, '')}", ""]
-    md += ["### Replays in 3-D", "",
-           f"{REPLAYS_INTRO} (opens offline in a browser: drag to turn the camera, "
-           "play, pause and scrub time): the best trial of the arm, its best genome replayed from a "
-           f"fresh start for one evaluation ({evaluation:.2f} s), with the feet's ground forces as "
-           "arrows and the body's path on the ground.", "",
-           _table(("arm", "trial", "replay", "walked in the replay (m)", "trial's best evaluation (m)"),
-                  [(f"`{arm}`", f"{row['trial']}" + (f" ({row['setting']})" if row["setting"] else ""),
-                    f"[{name}]({name})", _num(walked), _num(row["final_best"]))
-                   for arm, name, row, walked in replays]), ""]
-
+def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
+    walls = np.array([float(r["seconds_per_evaluation"]) for r in table])
+    cpus = np.array([float(r["cpu_seconds_per_evaluation"]) for r in table if r["cpu_seconds_per_evaluation"]])
+    # CPU time is what a dedicated core would take; wall time also counts others' load.
+    costs, basis = (cpus, "CPU") if cpus.size else (walls, "wall")
+    batch = int(info.get("batch") or 1)
+    est, rows = _cost_rows(float(np.median(costs)), basis, batch)
     elapsed = time.time() - info["started"]
     load = ", ".join(f"{x:.1f}" for x in info["load_average"])
     runs = [r for r in info.get("invocations", []) if r["ran"]]
-    md += ["## Timing", ""]
+    md = ["## Timing", ""]
     if runs:
         md += [f"- The study's {len(tasks)} trials ({sum(t.evaluations for t in tasks):,} evaluations) took "
                f"{sum(r['execution_seconds'] for r in runs):.0f} s wall ({_duration(sum(r['execution_seconds'] for r in runs))}) "
                f"over {len(runs)} invocation(s) that ran trials, from manifest.json's invocations: "
                + "; ".join(f"{r['ran']} trial(s) in {r['execution_seconds']:.0f} s on {r['where']}"
                            + (f" ({r['note']})" if r.get("note") else "") for r in runs) + "."]
-    md += [
-           f"- This invocation ran {len(tasks) - info['skipped']} trial(s) in {info['execution_seconds']:.1f} s "
-           f"wall on {info['where']}, {elapsed:.1f} s up to this report (figures included); "
-           f"{info['skipped']} trial(s) were found finished in the output directory and read, not rerun. "
-           f"Load average afterwards (1, 5, 15 min): {load} on {os.cpu_count()} cores.",
-           f"- Measured cost of one evaluation ({s['backend']} backend, lockstep batches of up to {batch} "
-           "trials per core): "
-           f"CPU time median {np.median(cpus) if cpus.size else float('nan'):.3f} s over {cpus.size} "
-           f"trials run here; wall time (as each trial timed itself, others' load included) median "
-           f"{np.median(walls):.3f} s, range {walls.min():.3f} to {walls.max():.3f} s over {walls.size} trials.",
-           "", f"Estimated wall time of the `reference` preset ({est['trials']:,} trials of "
-           f"{est['evaluations_per_trial']:,} evaluations, {est['evaluations']:,} evaluations in all) on "
-           "dedicated cores; each row says where its cost per evaluation was measured:", "",
-           _table(("where", "wall time", "cost per evaluation per core", "how"), rows), "",
-           "A trial is one robot that is never reset, so its evaluations run one after another; only "
-           "trials run side by side, B per worker in lockstep. The Ray row assumes the measured "
-           "per-core cost holds on every node (not measured on a cluster).", ""]
-    (out / "report.md").write_text("\n".join(md))
+    return md + [
+        f"- This invocation ran {len(tasks) - info['skipped']} trial(s) in {info['execution_seconds']:.1f} s "
+        f"wall on {info['where']}, {elapsed:.1f} s up to this report (figures included); "
+        f"{info['skipped']} trial(s) were found finished in the output directory and read, not rerun. "
+        f"Load average afterwards (1, 5, 15 min): {load} on {os.cpu_count()} cores.",
+        f"- Measured cost of one evaluation ({s['backend']} backend, lockstep batches of up to {batch} "
+        "trials per core): "
+        f"CPU time median {np.median(cpus) if cpus.size else float('nan'):.3f} s over {cpus.size} "
+        f"trials run here; wall time (as each trial timed itself, others' load included) median "
+        f"{np.median(walls):.3f} s, range {walls.min():.3f} to {walls.max():.3f} s over {walls.size} trials.",
+        "", f"Estimated wall time of the `reference` preset ({est['trials']:,} trials of "
+        f"{est['evaluations_per_trial']:,} evaluations, {est['evaluations']:,} evaluations in all) on "
+        "dedicated cores; each row says where its cost per evaluation was measured:", "",
+        _table(("where", "wall time", "cost per evaluation per core", "how"), rows), "",
+        "A trial is one robot that is never reset, so its evaluations run one after another; only "
+        "trials run side by side, B per worker in lockstep. The Ray row assumes the measured "
+        "per-core cost holds on every node (not measured on a cluster).", ""]
+
+
+def write_report(out: Path, study, tasks: list, table: list, comparisons: list, info: dict) -> None:
+    """Draw the figures into `out` and write out/report.md, from the files alone: the results
+    rows (`table`, finished trials), the rows of stats.csv (`comparisons`) and OUT/data/
+    (benchmarks.figure_data). info: command, started (time.time()), execution_seconds, skipped
+    (trials found finished), where (workers or Ray), load_average, batch, invocations.
+    """
+    data = figure_data.read(out)
+    webots = reference.mean_curves(reference.MEAN_CURVES)
+    s = study.to_dict()["settings"]
+    generations = int(min(s["generations"]) if isinstance(s["generations"], list) else s["generations"])
+    config_of = {t.out: t.config for t in tasks}
+    robot_of = lambda trial_dir: config_of[out / trial_dir].load_robot()
+    robot = robot_of(data.best["meta"]["dir"])
+    first_setting, ours, theirs = _draw(out, data, webots, table, generations, robot_of)
+    scope_arms = [a for a in study.arms if a not in study.baselines]
+    protocol_baseline = get_protocol(s["preset"]).baseline if isinstance(s["preset"], str) else None
+    md = [*_header(study, s), *_findings_section(study, comparisons, generations),
+          *_configuration_section(study, s, tasks, robot, info["command"]),
+          *_results_section(table, tasks, data), *_statistics_section(comparisons),
+          *_shape_section(first_setting, ours, theirs, generations,
+                          (scope_arms[0] if scope_arms else None, protocol_baseline)),
+          *_figures_section(data), *_replays_section(data), *_timing_section(table, tasks, s, info)]
+    write_text(out / "report.md", "\n".join(md))

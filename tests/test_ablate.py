@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -217,3 +218,29 @@ def test_quick_preset_end_to_end(tmp_path):
     assert [i["ran"] for i in manifest["invocations"]] == [len(tasks)]
     for package in ("python", "numpy", "scipy", "torch", "pin"):
         assert manifest["versions"][package]
+
+
+def test_the_report_only_reads_files(pool_run, tiny, tmp_path, monkeypatch):
+    """Drawn again from the same output directory, with replaying a genome made to fail and
+    the data step skipped, the report comes out the same: it reads benchmarks.figure_data's
+    files and replays nothing. Without those files it says so in one line."""
+    from benchmarks import figure_data
+
+    out = tmp_path / "out"
+    shutil.copytree(pool_run, out)
+    run_ablate("--config", tiny, "--out", out, "--workers", 1)
+    invocation = lambda md: [line for line in md.splitlines() if not line.startswith("- This invocation")]
+    first = invocation((out / "report.md").read_text())
+    for name in ("report.md", *FIGURES):
+        (out / name).unlink()
+
+    def replay(*args, **kwargs):
+        raise AssertionError("the report replayed a genome")
+
+    monkeypatch.setattr("evolution.replay.replay", replay)
+    monkeypatch.setattr(figure_data, "compute", lambda *args: None)
+    assert ablate.main(["--config", str(tiny), "--out", str(out), "--workers", "1"]) == 0
+    assert invocation((out / "report.md").read_text()) == first
+    assert all((out / name).is_file() for name in FIGURES)
+    with pytest.raises(ValueError, match=r"data: the report's data files are missing"):
+        figure_data.read(tmp_path)

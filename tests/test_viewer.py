@@ -143,10 +143,11 @@ def test_bad_sources_end_in_one_line(recorded, tmp_path, capsys):
     assert not (tmp_path / "x.html").exists()
 
 
-def test_study_report_links_one_replay_per_arm(tmp_path, capsys):
+def test_study_data_holds_one_replay_per_arm(tmp_path, capsys):
+    from benchmarks import figure_data
     from benchmarks.ablate import RESULT_COLUMNS, results_row, write_csv
-    from benchmarks.report import _arm_replays
     from benchmarks.study import load_study
+    from evolution.viewer import write_html
 
     torch.set_num_threads(1)
     (tmp_path / "tiny.toml").write_text('trials = 2\narms = ["scope-6x9", "first54"]\n'
@@ -155,12 +156,15 @@ def test_study_report_links_one_replay_per_arm(tmp_path, capsys):
     tasks = load_study(config=tmp_path / "tiny.toml").tasks(out)
     table = [results_row(t, run_trial(t.config, t.out), out) for t in tasks]
     write_csv(out / "results.csv", RESULT_COLUMNS, table)
-    pages = _arm_replays(out, tasks, table)
-    assert [arm for arm, *_ in pages] == ["scope-6x9", "first54"]
-    for arm, name, row, walked in pages:
-        assert row == max((r for r in table if r["arm"] == arm), key=lambda r: r["final_best"])
-        assert 0 < (out / name).stat().st_size < 10e6
+    figure_data.compute(out, tasks, table)
+    replays = figure_data.read(out).replays
+    assert [r["meta"]["arm"] for r in replays] == ["scope-6x9", "first54"]
+    for replay in replays:
+        meta = replay["meta"]
+        row = max((r for r in table if r["arm"] == meta["arm"]), key=lambda r: r["final_best"])
+        assert meta["dir"] == row["dir"] and meta["final_best"] == float(row["final_best"])
+        assert 0 < write_html(tmp_path / "page.html", tasks[0].config.load_robot(), replay) < 10e6
     # the command line, given the study and an arm, replays the same trial
-    arm, name, row, walked = pages[-1]
-    assert replay_main([str(out), "--arm", arm, "--seconds", "15.04"]) == 0
-    assert f"walked {walked:.3f} m" in capsys.readouterr().out
+    meta = replays[-1]["meta"]
+    assert replay_main([str(out), "--arm", meta["arm"], "--seconds", "15.04"]) == 0
+    assert f"walked {meta['distance']:.3f} m" in capsys.readouterr().out

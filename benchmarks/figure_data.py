@@ -1,0 +1,128 @@
+"""What a study's report shows, computed from its trials and kept as data files in OUT/data/,
+so that the report (benchmarks.report) only reads and draws:
+
+- curves.npz: each finished trial's best-so-far distance per generation, with an index (JSON)
+  of its setting, arm and directory;
+- plausibility.json: the evaluations that went farther than the authors' farthest Webots run;
+- best.npz: the study's best plausible trial, its best genome replayed from a fresh start for
+  long enough to fill the pose history (base pose, joints, ground forces and the history
+  matrix, as evolution.replay records them), and what it is (JSON);
+- replay-ARM.npz: each arm's best plausible trial replayed alike for one evaluation.
+
+`compute` writes them (atomically, each file whole or absent); `read` gives them back.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks import reference
+from evolution import logs
+from evolution.files import read_npz, write_json, write_npz
+from evolution.protocols import get_protocol
+
+__all__ = ["FigureData", "compute", "read"]
+
+FOLDER = "data"
+RECORDED = ("times", "base_pose", "joint_positions", "contact_forces", "history")
+
+
+@dataclass(frozen=True)
+class FigureData:
+    curves: dict            # setting -> arm -> [best-so-far per generation, one per trial]
+    far: list               # [{"dir", "evaluation", "distance", "final_best"}] past the authors' farthest
+    farthest: float         # the authors' farthest final best (m)
+    evaluations: int        # evaluations in all the trials
+    best: dict              # the best plausible trial's replay: RECORDED arrays + "meta"
+    replays: list           # per arm, alike
+
+
+def _replayed(task, row: dict, seconds: float) -> dict:
+    from evolution.replay import replay
+
+    with np.load(task.out / "best.npz", allow_pickle=False) as saved:
+        genome = saved["genome"]
+    recording = replay(task.config, genome, seconds)
+    meta = {key: row[key] for key in ("dir", "arm", "trial", "setting")} | {
+        "final_best": float(row["final_best"]), "distance": recording["distance"]}
+    return {key: recording[key] for key in RECORDED} | {"meta": meta}
+
+
+def _write_recording(path: Path, recording: dict, **meta) -> None:
+    write_npz(path, compress=True, meta=np.array(json.dumps(recording["meta"] | meta)),
+              **{key: recording[key] for key in RECORDED})
+
+
+def compute(out: Path, tasks: list, table: list) -> None:
+    """Write OUT/data/ from the finished trials (`table`: results rows; `tasks`: the study's)."""
+    from dynamics import FRAME
+    from evolution.controller import HISTORY_LENGTH
+    from scope.arms import parse_arm
+
+    folder = out / FOLDER
+    folder.mkdir(exist_ok=True)
+    trial_logs = {row["dir"]: logs.read_log(out / row["dir"] / "log.csv") for row in table}
+    index = [{key: row[key] for key in ("setting", "arm", "dir")} for row in table]
+    write_npz(folder / "curves.npz", compress=True, index=np.array(json.dumps(index)),
+              **{f"curve_{i}": logs.best_so_far(trial_logs[row["dir"]]) for i, row in enumerate(table)})
+
+    farthest = float(reference.read_summary(reference.SUMMARY)["final_best"].max())
+    far, evaluations = [], 0
+    for row in table:
+        distance = trial_logs[row["dir"]]["DistanceDifference"]
+        far += [{"dir": row["dir"], "evaluation": int(i) + 1, "distance": float(distance[i]),
+                 "final_best": float(row["final_best"])} for i in np.flatnonzero(distance > farthest)]
+        evaluations += int(distance.size)
+    write_json(folder / "plausibility.json", {"farthest": farthest, "evaluations": evaluations, "far": far})
+
+    # the figures show gaits: a trial whose best is a simulator failure is left out of them
+    shown = [r for r in table if float(r["final_best"]) <= farthest] or table
+    task_of = {t.out: t for t in tasks}
+    best = max(shown, key=lambda r: float(r["final_best"]))
+    task = task_of[out / best["dir"]]
+    preset = get_protocol(task.config.preset)
+    fill = HISTORY_LENGTH * (1 if preset.push_every_frame else preset.subepisode_frames)
+    evaluation = preset.evaluation_frames * FRAME
+    recording = _replayed(task, best, max(preset.evaluation_frames, fill) * FRAME)
+    scope_arms = [parse_arm(r["arm"]) for r in sorted(shown, key=lambda r: -float(r["final_best"]))
+                  if r["kind"] == "scope"]
+    m, n = np.shape(recording["history"])
+    keep = list(scope_arms[0].keep) if scope_arms else [min(6, m), min(9, n)]
+    _write_recording(folder / "best.npz", recording, keep=keep, evaluation_seconds=evaluation)
+
+    for old in folder.glob("replay-*.npz"):
+        old.unlink()
+    for arm in dict.fromkeys(r["arm"] for r in shown):
+        row = max((r for r in shown if r["arm"] == arm), key=lambda r: float(r["final_best"]))
+        task = task_of[out / row["dir"]]
+        seconds = get_protocol(task.config.preset).evaluation_frames * FRAME
+        _write_recording(folder / f"replay-{arm}.npz", _replayed(task, row, seconds), evaluation_seconds=seconds)
+
+
+def _recording(path: Path) -> dict:
+    saved = read_npz(path)
+    return {key: saved[key] for key in RECORDED} | {"meta": json.loads(str(saved["meta"]))}
+
+
+def read(out: Path) -> FigureData:
+    """The data files `compute` wrote in OUT/data/ (ValueError naming a missing or bad one)."""
+    folder = out / FOLDER
+    try:
+        saved = read_npz(folder / "curves.npz")
+        curves = {}
+        for i, entry in enumerate(json.loads(str(saved["index"]))):
+            curves.setdefault(entry["setting"], {}).setdefault(entry["arm"], []).append(saved[f"curve_{i}"])
+        plausibility = json.loads((folder / "plausibility.json").read_text())
+        best = _recording(folder / "best.npz")
+        replays = [_recording(folder / f"replay-{arm}.npz")
+                   for arm in dict.fromkeys(entry["arm"] for entry in json.loads(str(saved["index"])))
+                   if (folder / f"replay-{arm}.npz").is_file()]
+    except (OSError, KeyError, ValueError) as err:
+        raise ValueError(f"{folder}: the report's data files are missing or damaged ({err}); "
+                         "rerun the study's command to compute them") from None
+    return FigureData(curves, plausibility["far"], plausibility["farthest"], plausibility["evaluations"],
+                      best, replays)
