@@ -14,7 +14,10 @@ includes h k, which is the spring evaluated at the end of the substep.
 
 Three active sets make the implicit force obey its bounds: a sticking foot whose tangential force
 at the end of the substep would exceed mu fn slips, with mu fn along that predicted force and no
-tangential gain (its anchor dragged so that its spring alone carries the slip force); and a foot
+tangential gain (its anchor dragged so that its spring alone carries the slip force), while a
+slipping foot whose velocity at the end of the substep runs along that force has been stopped by
+it within the substep and sticks again, for the rest of the substep (a constant mu fn over the
+whole substep would throw a light foot back at tens of m/s); and a foot
 whose normal force at the end of the substep, f_z - g_z (v_z,next - v_z), would pull is released
 (no force, no gain), while a released foot whose spring would push after the next solve takes
 part again (in the first state.REENGAGE_PASSES passes; then release only grows, so the set

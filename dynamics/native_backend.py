@@ -71,12 +71,12 @@ def limit_torques(tau, gain, qd, qd_next, effort, limited, sign) -> tuple:
     return limited, sign
 
 
-def limit_friction(p: ContactParams, force, gain, vel, vel_next, fn, slipping, direction) -> tuple:
-    """(slipping, direction, force, gain) after one pass of contact.limit_friction."""
+def limit_friction(p: ContactParams, force, gain, vel, vel_next, fn, slipping, direction, stopped) -> tuple:
+    """(slipping, direction, force, gain, stopped) after one pass of contact.limit_friction."""
     force, gain, vel, vel_next, fn, direction = _rows(force, gain, vel, vel_next, fn, direction)
-    (slipping,) = _rows(slipping, dtype=bool)
-    _native.limit_friction(_contact_numbers(p), force, gain, vel, vel_next, fn, slipping, direction)
-    return slipping, direction, force, gain
+    slipping, stopped = _rows(slipping, stopped, dtype=bool)
+    _native.limit_friction(_contact_numbers(p), force, gain, vel, vel_next, fn, slipping, direction, stopped)
+    return slipping, direction, force, gain, stopped
 
 
 def release_pulling(force, gain, vel, vel_next) -> np.ndarray:

@@ -14,9 +14,9 @@ import numpy as np
 # redoes that frame from its start with substeps REFINE times finer; the frames redone are
 # counted in State.refined and logged by the trial loop. (At 50 m/s, while the base's linear
 # velocity still turned with its frame, a `sum` trial of the pilot study was flung 80 m high
-# over frames that each stayed below it: tests/data/runaway_frames.npz.) At 20 about 1 frame
-# in 1,000 of random gaits is redone: a torque-saturated joint back-driven within one 16 ms
-# substep, which finer substeps do not show (docs/method.md, known limits).
+# over frames that each stayed below it: tests/data/runaway_frames.npz.) No frame of 100
+# random-genome evaluations of the Mantis is redone now (45 of 47,000 were, while a slipping
+# foot's constant friction force could throw it back at tens of m/s within one substep).
 REFINE = 4
 SUSPECT_SPEED = 20.0   # m/s or rad/s
 

@@ -129,7 +129,7 @@ class TorchBackend:
         # release pass per foot (a pass with nothing to release repeats the solve).
         limited, sign = torch.zeros_like(tau, dtype=torch.bool), torch.zeros_like(tau)
         slipping, direction = torch.zeros_like(fn, dtype=torch.bool), torch.zeros_like(pos[..., :2])
-        released = torch.zeros_like(fn, dtype=torch.bool)
+        released, stopped = torch.zeros_like(fn, dtype=torch.bool), torch.zeros_like(fn, dtype=torch.bool)
 
         def solve(f_eff, g_eff, limited, sign):
             lhs = lhs0 + h * jac_t @ (g_eff.flatten(1)[..., None] * jac) \
@@ -145,8 +145,8 @@ class TorchBackend:
             used = f_eff, g_eff, slipping, limited, sign
             new_limited, new_sign = limit_torques(tau, servo_gain, qd, v_next.index_select(1, self.v_index),
                                                   self.effort, limited, sign)
-            slipping, direction, f_next, g_next = limit_friction(contact, force, gain, vel, vel_next, fn,
-                                                                 slipping, direction)
+            slipping, direction, f_next, g_next, stopped = limit_friction(contact, force, gain, vel, vel_next, fn,
+                                                                          slipping, direction, stopped)
             new_released = release_pulling(force, gain, vel, vel_next)
             if done >= REENGAGE_PASSES:     # then release only grows, so the set settles
                 new_released = new_released | released

@@ -28,23 +28,31 @@ def contact_forces(p: ContactParams, h: float, pos, vel, radius, anchor, touchin
     return torch.cat([ft, fz[..., None]], -1), torch.stack([gt, gt, gz], -1), fn, anchor, touching_now
 
 
-def limit_friction(p: ContactParams, force, gain, vel, vel_next, fn, slipping, direction):
-    """One active-set pass of the friction cone; returns (slipping, direction, force, gain)."""
+def limit_friction(p: ContactParams, force, gain, vel, vel_next, fn, slipping, direction, stopped):
+    """One active-set pass of the friction cone; returns (slipping, direction, force, gain, stopped).
+
+    A sticking point whose predicted force leaves the cone slips, with the force mu fn along
+    that prediction. A slipping point whose velocity at the end of the substep runs along its
+    friction force has been stopped by it within the substep (the force would otherwise drive
+    it, as a constant mu fn over the whole substep throws a light foot back at tens of m/s): it
+    sticks again, and for the rest of the substep (`stopped`), so the set cannot cycle."""
     predicted = force[..., :2] - gain[..., :2] * (vel_next[..., :2] - vel[..., :2])
     squared = (predicted * predicted).sum(-1)
-    new = ~slipping & (torch.sqrt(squared) > p.friction * fn)
+    overtaken = slipping & ((direction * vel_next[..., :2]).sum(-1) > 0.0)
+    stopped = stopped | overtaken
+    new = ~slipping & ~stopped & (torch.sqrt(squared) > p.friction * fn)
     # The floor keeps the gradients of sqrt and of the division finite where the force is
     # zero; it changes the direction only below ~1e-154 N (1e-19 N in float32), where the
     # slip force mu fn carries nothing either.
     size = torch.sqrt(squared.clamp_min(torch.finfo(squared.dtype).tiny))
     direction = torch.where(new[..., None], predicted / size[..., None], direction)
-    slipping = slipping | new
+    slipping = (slipping & ~overtaken) | new
     # the slipping feet's tangential parts replaced by mu fn, with no implicit gain
     slip = slipping[..., None]
     force = torch.cat([torch.where(slip, (p.friction * fn)[..., None] * direction, force[..., :2]),
                        force[..., 2:]], -1)
     gain = torch.cat([torch.where(slip, torch.zeros_like(gain[..., :2]), gain[..., :2]), gain[..., 2:]], -1)
-    return slipping, direction, force, gain
+    return slipping, direction, force, gain, stopped
 
 
 def release_pulling(force, gain, vel, vel_next):

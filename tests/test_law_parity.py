@@ -84,14 +84,24 @@ def test_friction_pass_and_release(rng):
     gain = np.abs(rng.normal(0, 1e4, (N, 3)))
     vel, vel_next = rng.normal(0, 0.1, (N, 3)), rng.normal(0, 0.1, (N, 3))
     fn = np.abs(force[:, 2])
-    slipping = rng.random(N) < 0.2
-    direction = np.where(slipping[:, None], [[1.0, 0.0]], 0.0)
+    slipping = rng.random(N) < 0.3
+    angle = rng.uniform(0, 2 * np.pi, N)
+    direction = np.where(slipping[:, None], np.stack([np.cos(angle), np.sin(angle)], 1), 0.0)
+    stopped = ~slipping & (rng.random(N) < 0.2)
     p = ContactParams(friction=0.5)
-    got = native.limit_friction(p, force, gain, vel, vel_next, fn, slipping, direction)
-    want = twin.limit_friction(p, T(force), T(gain), T(vel), T(vel_next), T(fn), T(slipping), T(direction))
-    assert np.array_equal(got[0], want[0].numpy()) and (got[0] & ~slipping).any() and (~got[0]).any()
-    for a, b in zip(got[1:], want[1:]):
+    got = native.limit_friction(p, force, gain, vel, vel_next, fn, slipping, direction, stopped)
+    want = twin.limit_friction(p, T(force), T(gain), T(vel), T(vel_next), T(fn), T(slipping), T(direction),
+                               T(stopped))
+    assert np.array_equal(got[0], want[0].numpy()) and np.array_equal(got[4], want[4].numpy())
+    for a, b in zip(got[1:4], want[1:4]):
         close(a, b)
+    # every branch: newly slipping, slipping on, stopped by its friction (then sticking), and a
+    # point stopped before that does not slip again however far its force leaves the cone
+    overtaken = slipping & ((direction * vel_next[:, :2]).sum(1) > 0)
+    assert (got[0] & ~slipping).any() and (got[0] & slipping).any() and overtaken.any()
+    assert np.array_equal(got[4], stopped | overtaken) and not (got[0] & got[4]).any()
+    outside = np.hypot(*(force[:, :2] - gain[:, :2] * (vel_next[:, :2] - vel[:, :2])).T) > 0.5 * fn
+    assert (stopped & outside).any()
     pulls = native.release_pulling(force, gain, vel, vel_next)
     assert np.array_equal(pulls, twin.release_pulling(T(force), T(gain), T(vel), T(vel_next)).numpy())
     assert 0 < pulls.sum() < N

@@ -82,8 +82,8 @@ def relative(a, b):
 
 @pytest.mark.parametrize("body", [False, True], ids=["feet", "body"])
 def test_one_substep_matches_torch(mantis, body):
-    """One substep from 200 mixed states, on the feet or on the body box: every state array
-    within 1e-12 relative."""
+    """One substep from 200 mixed states, on the feet or on the body box: q, v and the anchors
+    within 1e-12 relative, the forces derived from them within 1e-11."""
     arrays, targets = mixed_states(mantis, 200, body=body)
     native, twin = backends(mantis, 200)
     ours = native.step(native.initial_state(arrays), targets, 1)
@@ -93,8 +93,11 @@ def test_one_substep_matches_torch(mantis, body):
     # the premise: the states cover pushing, slipping, lifting and released feet
     assert (forces[..., 2] > 0).any() and (forces[..., 2] == 0).any()
     assert (np.linalg.norm(forces[..., :2], axis=-1) > 0).any()
-    for key in ("q", "v", "anchor", "last_force"):
+    for key in ("q", "v", "anchor"):
         assert relative(getattr(ours, key), getattr(theirs, key).numpy()).max() < 1e-12, key
+    # The end forces f_e - g (v_next - v) carry v's rounding times g |v| / |f| (g = 7,200 N s/m on
+    # the Mantis): measured 1.4e-12 on one state of 200, 2e-14 typically.
+    assert relative(ours.last_force, theirs.last_force.numpy()).max() < 1e-11
     assert np.array_equal(ours.touching, theirs.touching.numpy())
     assert np.allclose(ours.min_normal, theirs.min_normal.numpy(), rtol=1e-12, atol=1e-9)
 
@@ -131,7 +134,7 @@ def test_random_gait_trajectories_match_torch(mantis):
 def test_ground_never_pulls_over_100_random_genome_evaluations(mantis):
     """The trial loop's controller with 100 random genomes (100 GAs' first individuals), one
     15 s evaluation each: the normal force at the end of every substep is >= 0 (the native
-    backend records each frame's minimum over its substeps) and fewer than 1 frame in 470 is redone."""
+    backend records each frame's minimum over its substeps) and no frame is redone."""
     preset = get_protocol("reference")
     controller = GaitController(mantis, "scope-6x9", preset, 100)
     genomes = SSGA(controller.policy.genome_size, 100, seeds=range(100), batch=100).ask()   # first individuals
@@ -141,9 +144,9 @@ def test_ground_never_pulls_over_100_random_genome_evaluations(mantis):
         sim.step(controller.control(sim, frame, genomes))
         lowest = min(lowest, float(sim.state.min_normal.min()))
     assert np.isfinite(lowest) and lowest >= 0.0
-    # the runaway guard redoes a frame now and then (45 of these 47,000 at 20 m/s): a cost
-    # bound, each redone frame costing four
-    assert sim.refined_frames.sum() < 100
+    # and the runaway guard stays silent: no frame of these 47,000 is redone (45 were, at 20
+    # m/s, while a slipping foot's friction could throw it back within a substep)
+    assert sim.refined_frames.sum() == 0
 
 
 def test_runaway_guard_is_the_frame_at_finer_substeps(mantis, monkeypatch):

@@ -101,14 +101,18 @@ inline void limit_torque(double tau, double gain, double qd, double qd_next, dou
 }
 
 // contact.limit_friction, one pass of one point: slipping from now on (with its direction) or not.
+// A slipping point whose end velocity runs along its friction force was stopped by it within
+// the substep: it sticks again, and stays `stopped` for the rest of the substep.
 inline bool slips(const Contact &c, const Vec3 &force, const Vec3 &gain, const Vec3 &vel, const Vec3 &vel_next,
-                  double fn, bool slipping, Eigen::Vector2d &direction) {
+                  double fn, bool slipping, Eigen::Vector2d &direction, bool &stopped) {
   const Eigen::Vector2d predicted =
       force.head<2>() - gain.head<2>().cwiseProduct(vel_next.head<2>() - vel.head<2>());
   const double size = std::sqrt(predicted.x() * predicted.x() + predicted.y() * predicted.y());
-  const bool fresh = !slipping && size > c.friction * fn;
+  const bool overtaken = slipping && direction.x() * vel_next.x() + direction.y() * vel_next.y() > 0.0;
+  stopped = stopped || overtaken;
+  const bool fresh = !slipping && !stopped && size > c.friction * fn;
   if (fresh) direction = predicted / std::max(size, 1e-300);
-  return slipping || fresh;
+  return (slipping && !overtaken) || fresh;
 }
 
 // contact.release_pulling: whether a point's normal force at the end of the substep would pull.
@@ -469,7 +473,7 @@ class NativeModel {
     // Active sets: torque limits (servo.limit_torques), friction cones (contact.limit_friction)
     // and the unilateral normal force (contact.release_pulling), at most passes_ solves.
     std::vector<char> limited(nj, 0), slipping(F, 0), released(F, 0), new_limited(nj), new_slipping(F),
-        new_released(F);
+        new_released(F), stopped(F, 0);
     std::vector<double> sign(nj, 0.0), new_sign(nj);
     std::vector<Eigen::Vector2d> direction(F, Eigen::Vector2d::Zero());
     f_eff = force;
@@ -486,7 +490,9 @@ class NativeModel {
         same &= new_limited[j] == limited[j];
       }
       for (size_t i = 0; i < F; ++i) {
-        new_slipping[i] = laws::slips(c, force[i], gain[i], vel[i], vel_next[i], fn[i], slipping[i], direction[i]);
+        bool stop = stopped[i];
+        new_slipping[i] = laws::slips(c, force[i], gain[i], vel[i], vel_next[i], fn[i], slipping[i], direction[i], stop);
+        stopped[i] = stop;
         // after reengage_ passes a released point stays released, so the set settles
         new_released[i] = laws::pulls(force[i], gain[i], vel[i], vel_next[i]) || (pass >= reengage_ && released[i]);
         same &= new_slipping[i] == slipping[i] && new_released[i] == released[i];
@@ -645,18 +651,22 @@ void limit_torques(Array<double> tau, Array<double> gain, Array<double> qd, Arra
 // One friction pass; force and gain become the effective ones (a slipping point's tangential
 // force mu fn along its direction, with no tangential gain), as the substep's next solve takes them.
 void limit_friction(std::vector<double> params, Array<double> force, Array<double> gain, Array<double> vel,
-                    Array<double> vel_next, Array<double> fn, Array<bool> slipping, Array<double> direction) {
+                    Array<double> vel_next, Array<double> fn, Array<bool> slipping, Array<double> direction,
+                    Array<bool> stopped) {
   const Contact c = contact_params(params);
   const size_t N = force.shape(0);
   for (auto [a, name] : {std::pair{&gain, "gain"}, {&vel, "vel"}, {&vel_next, "vel_next"}}) check(*a, {N, 3}, name);
   check(fn, {N}, "fn");
   check(slipping, {N}, "slipping");
   check(direction, {N, 2}, "direction");
+  check(stopped, {N}, "stopped");
   for (size_t i = 0; i < N; ++i) {
     Eigen::Map<Eigen::Vector2d> dir(direction.data() + 2 * i);
     Eigen::Vector2d d = dir;
+    bool stop = stopped.data()[i];
     slipping.data()[i] = laws::slips(c, row3(force, i), row3(gain, i), row3(vel, i), row3(vel_next, i), fn.data()[i],
-                                     slipping.data()[i], d);
+                                     slipping.data()[i], d, stop);
+    stopped.data()[i] = stop;
     dir = d;
     if (slipping.data()[i]) {
       Eigen::Map<Eigen::Vector2d>(force.data() + 3 * i) = (c.friction * fn.data()[i]) * d;
@@ -706,7 +716,7 @@ NB_MODULE(_native, m) {
   m.def("limit_torques", &limit_torques, nb::arg("tau"), nb::arg("gain"), nb::arg("qd"), nb::arg("qd_next"),
         nb::arg("effort"), nb::arg("limited"), nb::arg("sign"));
   m.def("limit_friction", &limit_friction, nb::arg("contact"), nb::arg("force"), nb::arg("gain"), nb::arg("vel"),
-        nb::arg("vel_next"), nb::arg("fn"), nb::arg("slipping"), nb::arg("direction"));
+        nb::arg("vel_next"), nb::arg("fn"), nb::arg("slipping"), nb::arg("direction"), nb::arg("stopped"));
   m.def("release_pulling", &release_pulling, nb::arg("force"), nb::arg("gain"), nb::arg("vel"), nb::arg("vel_next"),
         nb::arg("out"));
 }
