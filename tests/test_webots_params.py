@@ -50,9 +50,8 @@ def random_genome_refinements(robot, substep, n=50):
 
 def test_webots_parameters_are_stable_at_2_ms(mantis):
     """50 random genomes of the trial loop, 15 s at 2 ms substeps: no frame redone. (Measured:
-    at 4 ms 1 of the 50 has a frame redone, at 8 ms 17, at 16 ms one diverges; the Webots
-    contact with the project's servo and the Webots servo with the project's contact each have
-    none at 8 ms.)"""
+    4, 3 and 3 of the 50 have a frame redone at 4, 8 and 16 ms; before the stopped-slip rule of
+    the friction cone, 1, 17 and a divergence.)"""
     assert random_genome_refinements(mantis, 0.002) == 0
 
 
