@@ -37,7 +37,7 @@ def _rows(*arrays, dtype=np.float64):
 
 
 # --- the C++ laws one by one (the functions the substep calls), for tests against the torch
-# twin's (dynamics.torch_contact); every argument has one row per point or joint.
+# twin's (dynamics.torch_contact and torch_servo); every argument has one row per point or joint.
 def contact_law(p: ContactParams, h: float, pos, vel, radius, anchor, touching) -> tuple:
     """(force, gain, fn, anchor, touching) of contact.contact_forces, as a substep computes them."""
     pos, vel, radius, anchor = _rows(pos, vel, radius, anchor)

@@ -7,7 +7,7 @@ evaluates the position error at the end of the substep. The torque limit is a bo
 end-of-substep torque, as an active set: a free joint past the limit is held at it (constant
 torque, no gain), a held joint whose free torque no longer pushes past it is freed. Joint stops
 are penalty springs with damping outside the motor (not torque limited). Written in C++
-(dynamics/native/physics.cpp) and torch (torch_contact.py).
+(dynamics/native/physics.cpp) and torch (torch_servo.py).
 """
 from __future__ import annotations
 

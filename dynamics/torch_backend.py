@@ -24,8 +24,8 @@ from .contact import ContactParams
 from .robot import Robot
 from .servo import ServoParams
 from .state import ACTIVE_SET_PASSES, KEYS, REENGAGE_PASSES, State
-from .torch_contact import (contact_forces, end_forces, limit_friction, limit_torques, release_pulling,
-                            released_forces, servo_torques, stop_torques)
+from .torch_contact import contact_forces, end_forces, limit_friction, release_pulling, released_forces
+from .torch_servo import limit_torques, servo_torques, stop_torques
 
 
 class PhysicsState(NamedTuple):

@@ -1,16 +1,14 @@
-"""The force laws described in contact.py and servo.py, in torch: the formulas of the native
-backend (dynamics/native/physics.cpp) term by term, with leading batch dimensions, masks
-instead of branches, and gradients kept finite where a norm reaches zero.
+"""The contact laws described in contact.py, in torch: the formulas of the native backend
+(dynamics/native/physics.cpp) term by term, with leading batch dimensions, masks instead of
+branches, and gradients kept finite where a norm reaches zero. (The servo laws: torch_servo.py.)
 """
 from __future__ import annotations
 
 import torch
 
 from .contact import ContactParams
-from .servo import ServoParams
 
 
-# --- contact -----------------------------------------------------------------------------
 def contact_forces(p: ContactParams, h: float, pos, vel, radius, anchor, touching):
     """pos, vel (..., F, 3); radius (F,); anchor (..., F, 2); touching (..., F) bool. Returns
     the sticking force and gain (..., F, 3), fn (..., F), the anchors and touching flags."""
@@ -72,32 +70,3 @@ def end_forces(p: ContactParams, pos, force, gain, vel, vel_next, slipping, anch
     actual = force - gain * (vel_next - vel)
     anchor = torch.where(slipping[..., None], pos[..., :2] + actual[..., :2] / p.tangential_stiffness, anchor)
     return actual, anchor
-
-
-# --- servo -------------------------------------------------------------------------------
-def servo_torques(p: ServoParams, h: float, target, q, qd):
-    """Explicit torque and implicit velocity gain before the torque limit, each (..., n_joints)."""
-    command = p.position_gain * (target - q)
-    saturated = command.abs() > p.max_velocity
-    gain = torch.where(saturated, torch.full_like(q, p.velocity_gain),
-                       torch.full_like(q, p.velocity_gain * (1.0 + h * p.position_gain)))
-    tau = torch.where(saturated, p.velocity_gain * (command.clamp(-p.max_velocity, p.max_velocity) - qd),
-                      p.velocity_gain * p.position_gain * (target - q) - gain * qd)
-    return tau, gain
-
-
-def stop_torques(p: ServoParams, h: float, q, qd, lower, upper):
-    """Penalty torques of the joint stops: explicit part and implicit gain."""
-    beyond = (q - lower).clamp_max(0.0) + (q - upper).clamp_min(0.0)
-    gain = (beyond != 0.0).to(q.dtype) * (p.stop_damping + h * p.stop_stiffness)
-    return -p.stop_stiffness * beyond - gain * qd, gain
-
-
-def limit_torques(tau, gain, qd, qd_next, effort, limited, sign):
-    """One active-set pass of the torque limit: free joints past the limit are held at it,
-    held joints whose free torque no longer pushes past it are freed. Returns (limited, sign)."""
-    predicted = tau - gain * (qd_next - qd)
-    over = predicted.abs() > effort
-    keep = limited & (sign * predicted > effort)
-    new = ~limited & over
-    return keep | new, torch.where(new, torch.sign(predicted), torch.where(keep, sign, torch.zeros_like(sign)))

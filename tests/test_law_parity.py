@@ -1,7 +1,8 @@
 """The native laws (the C++ functions each substep calls) against the torch twin's, law by law,
 on random inputs that visit every branch: spheres above and in the ground, pushing and not,
 new and old contacts; servos saturated and not; joints inside and past both stops; torque
-limits held, freed and newly reached; points sticking, starting to slip and slipping; normal
+limits held, freed and newly reached; points sticking, starting to slip, slipping and stopped by
+their friction; normal
 forces pushing and pulling. Then one whole substep from random states. float64 throughout;
 the laws are the same arithmetic, so they agree to rounding (1e-12 relative)."""
 import numpy as np
@@ -11,6 +12,7 @@ import torch
 from dynamics import ContactParams, Simulator
 from dynamics import native_backend as native
 from dynamics import torch_contact as twin
+from dynamics import torch_servo as twin_servo
 from dynamics.servo import ServoParams
 
 N, H = 400, 0.016
@@ -55,12 +57,12 @@ def test_servo_and_stop_laws(rng):
     qd = rng.normal(0, 3, N)
     target = rng.uniform(-1.5, 1.5, N)                      # far targets saturate the velocity command
     tau, gain = native.servo_law(SERVO, H, target, q, qd)
-    t_tau, t_gain = twin.servo_torques(SERVO, H, T(target), T(q), T(qd))
+    t_tau, t_gain = twin_servo.servo_torques(SERVO, H, T(target), T(q), T(qd))
     saturated = np.abs(SERVO.position_gain * (target - q)) > SERVO.max_velocity
     assert 0 < saturated.sum() < N
     close(tau, t_tau), close(gain, t_gain)
     s_tau, s_gain = native.stop_law(SERVO, H, q, qd, lower, upper)
-    t_stau, t_sgain = twin.stop_torques(SERVO, H, T(q), T(qd), T(lower), T(upper))
+    t_stau, t_sgain = twin_servo.stop_torques(SERVO, H, T(q), T(qd), T(lower), T(upper))
     assert 0 < (s_gain > 0).sum() < N
     close(s_tau, t_stau), close(s_gain, t_sgain)
 
@@ -72,7 +74,7 @@ def test_torque_limit_pass(rng):
     limited = rng.random(N) < 0.4
     sign = np.where(limited, rng.choice([-1.0, 1.0], N), 0.0)
     got = native.limit_torques(tau, gain, qd, qd_next, effort, limited, sign)
-    want = twin.limit_torques(T(tau), T(gain), T(qd), T(qd_next), T(effort), T(limited), T(sign))
+    want = twin_servo.limit_torques(T(tau), T(gain), T(qd), T(qd_next), T(effort), T(limited), T(sign))
     assert np.array_equal(got[0], want[0].numpy()) and np.array_equal(got[1], want[1].numpy())
     freed, reached = limited & ~got[0], ~limited & got[0]
     assert freed.any() and reached.any()
