@@ -33,11 +33,9 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from evolution.controller import HISTORY_LENGTH
 from evolution.protocols import PROTOCOLS
-from evolution.protocols import get_protocol
 from evolution.trial import ConfigError, TrialConfig
-from scope.arms import build_policy, default_arm, parse_arm
+from scope.arms import default_arm, parse_arm
 
 __all__ = ["PRESETS", "DESIGNS", "Study", "StudyError", "Trial", "load_study", "read_toml"]
 
@@ -400,31 +398,13 @@ def _setting(key: str, value, default, at: str):
 
 
 def _check_runnable(study: Study) -> None:
-    """Robots load, every arm fits every robot, and TrialConfig accepts every combination."""
+    """TrialConfig.validate accepts every arm in every setting (robots load, arms fit them); its
+    error names the field at fault, reported where that field was set."""
     where = study.origin
-    robots = {}
     for _, setting in study.grid():
-        path, key = setting["robot"], (setting["robot"], setting["feet"], setting["joint_limits"])
-        if key not in robots:
-            try:
-                robots[key] = robot = _robot(setting)
-                robot.joints_per_leg   # the arms need one joint count on every leg
-            except (OSError, ValueError) as e:
-                raise StudyError(f"{where['settings.robot']}: robot {path}: {e}") from None
-        robot = robots[key]
-        try:
-            order = get_protocol(setting["preset"]).vec_order
-        except ValueError as e:
-            raise StudyError(f"{where['settings.preset']}: {e}") from None
         for arm in study.arms:
             try:
-                build_policy(arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH, order)
-            except ValueError as e:
-                raise StudyError(f"{where[arm]}: {e} (robot {Path(path).name}: "
-                                 f"{robot.n_legs} legs x {robot.joints_per_leg} joints)") from None
-            try:
                 TrialConfig(arm=arm, seed=study.seed, **setting).validate()
-            except ConfigError as e:   # the field at fault: report where it was set
-                raise StudyError(f"{where.get(f'settings.{e.field}', where.get(e.field, 'settings'))}: {e}") from None
-            except (OSError, ValueError) as e:
-                raise StudyError(f"settings: {e}") from None
+            except ConfigError as e:
+                place = where[arm] if e.field == "arm" else where.get(f"settings.{e.field}", where.get(e.field, "settings"))
+                raise StudyError(f"{place}: {e}") from None

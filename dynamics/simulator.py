@@ -37,6 +37,16 @@ def _backend(name: str):
     raise ValueError(f"unknown backend {name!r}; choose one of {', '.join(BACKENDS)}")
 
 
+def substeps_per_frame(substep: float, frame: float = FRAME) -> int:
+    """How many substeps make a control frame; ValueError unless `substep` divides it."""
+    if not (np.isfinite(substep) and substep > 0):
+        raise ValueError(f"substep must be > 0 seconds, got {substep!r}")
+    substeps = int(round(frame / substep))
+    if substeps < 1 or abs(substeps * substep - frame) > 1e-12:
+        raise ValueError(f"substep {substep!r} s must divide the control frame {frame} s")
+    return substeps
+
+
 class Simulator:
     def __init__(self, robot: Robot, backend: str = "native", batch: int = 1,
                  substep: float = 0.016, frame: float = FRAME,
@@ -44,11 +54,7 @@ class Simulator:
                  device=None, dtype=None, threads: int = 1):
         if not isinstance(batch, (int, np.integer)) or batch < 1:
             raise ValueError(f"batch must be a positive integer, got {batch!r}")
-        if not (np.isfinite(substep) and substep > 0):
-            raise ValueError(f"substep must be > 0 seconds, got {substep!r}")
-        self.substeps = int(round(frame / substep))
-        if self.substeps < 1 or abs(self.substeps * substep - frame) > 1e-12:
-            raise ValueError(f"substep {substep!r} s must divide the control frame {frame} s")
+        self.substeps = substeps_per_frame(substep, frame)
         self.robot, self.batch, self.frame, self.substep = robot, int(batch), frame, substep
         self.backend_name = backend
         # defaults scaled to the robot's mass and motors (exactly the defaults on the Mantis)

@@ -31,7 +31,7 @@ import torch
 
 from dynamics import MANTIS_URDF, SimulationDiverged, Simulator, load_robot
 from dynamics.parameters import contact_params, servo_params
-from dynamics.simulator import RUNAWAY_SPEED
+from dynamics.simulator import RUNAWAY_SPEED, substeps_per_frame
 from dynamics.robot import parse_feet, parse_joint_limits
 from scope.arms import build_policy, default_arm
 
@@ -137,13 +137,19 @@ class TrialConfig:
                 raise ConfigError(name, f"trial config: {name}={getattr(self, name)!r} {reason}")
         stage = "robot"
         try:
-            robot = self.load_robot()
+            try:
+                robot = self.load_robot()
+                legs, joints = robot.n_legs, robot.joints_per_leg   # one joint count on every leg
+            except (OSError, ValueError) as err:
+                raise ConfigError("robot", f"robot {self.robot}: {err}") from None
             stage = "arm"
-            build_policy(self.arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
-                         get_protocol(self.preset).vec_order)
-            physics = self.physics(robot)
+            try:
+                build_policy(self.arm, legs, joints, HISTORY_LENGTH, get_protocol(self.preset).vec_order)
+            except ValueError as err:
+                raise ConfigError("arm", f"{err} (robot {Path(self.robot).name}: {legs} legs x {joints} joints)") from None
+            self.physics(robot)
             stage = "substep"
-            Simulator(robot, backend=self.backend, batch=1, substep=self.substep, **physics)
+            substeps_per_frame(self.substep)
         except ConfigError:
             raise
         except ValueError as err:
