@@ -338,6 +338,18 @@ def _join(states: list[dict]) -> dict:
     return {k: (torch.cat([s[k] for s in states]) if v.ndim else v) for k, v in states[0].items()}
 
 
+def _split(checkpoint: dict) -> tuple[dict, dict]:
+    """(the loop's fields, {part: its state dict}) of a checkpoint's "part.key" entries."""
+    fields, parts = {}, {"sim": {}, "controller": {}, "ga": {}}
+    for key, value in checkpoint.items():
+        part, dot, name = key.partition(".")
+        if dot:
+            parts[part][name] = value
+        else:
+            fields[key] = value
+    return fields, parts
+
+
 class LoopObserver:
     """Hooks for a caller that measures the trial loop (benchmarks.trial_speed); the loop runs
     the same without one. `timed(stage, fn)` returns the callable the loop then uses for that
@@ -349,6 +361,25 @@ class LoopObserver:
 
     def loop_done(self, wall: float, cpu: float) -> None:
         pass
+
+
+@dataclass
+class LoopState:
+    """What a batch's frame loop changes besides the simulator, controller and GA, whose states
+    they keep themselves: one object, made whole by _Batch._fresh or _Batch._load."""
+    frame: int                   # frames stepped since the trials started
+    done: int                    # evaluations finished
+    wall: float                  # seconds of frame loop, over every run of the trials
+    cpu: float
+    log_tail: list               # per trial, the last row written to its log (bytes)
+    active: torch.Tensor         # (B, genome) the individuals the controller runs
+    best_distance: np.ndarray    # (B,) best DistanceDifference so far
+    resumed: bool = False        # loaded from checkpoints taken between two evaluations
+    pending: torch.Tensor | None = None        # (B, genome) the individuals under evaluation
+    window_start: object = None  # (B, 2) base position where the evaluation window began
+    window_frames: int = 0       # frames of the window recorded for the support test
+    started: float = 0.0         # perf_counter and process_time when this run began
+    cpu_started: float = 0.0
 
 
 class _Batch:
@@ -393,14 +424,12 @@ class _Batch:
             z = dict(device=self.device, dtype=self.sim.dtype)
             self._base, self._feet = torch.zeros(E, B, 2, **z), torch.zeros(E, B, F, 2, **z)
             self._down = torch.zeros(E, B, F, dtype=torch.bool, device=self.device)
-        self._k = 0   # frames recorded in the current window
         self.total = cfg.population + 2 * cfg.generations
         self.cfg = cfg
-        self._just_loaded = resume and all((d / "checkpoint.pt").exists() for d in self.dirs)
-        if self._just_loaded:
-            self._load()
+        if resume and all((d / "checkpoint.pt").exists() for d in self.dirs):
+            self.loop = self._load()
         else:
-            self._fresh()
+            self.loop = self._fresh()
         self.observer = observer
         if observer is not None:
             self._observe(observer)
@@ -416,12 +445,12 @@ class _Batch:
         self._stable_frames = observer.timed("stability", self._stable_frames)
 
     # --- state ---------------------------------------------------------------------------
-    def _fresh(self):
+    def _fresh(self) -> LoopState:
         B = len(self.configs)
-        self.frame, self.done, self.wall, self.cpu = 0, 0, 0.0, 0.0
-        self.log_tail = [logs.HEADER.encode()] * B
-        self.active = torch.zeros(B, self.controller.policy.genome_size, dtype=torch.float64, device=self.device)
-        self.best_distance = np.full(B, -np.inf)
+        loop = LoopState(frame=0, done=0, wall=0.0, cpu=0.0, log_tail=[logs.HEADER.encode()] * B,
+                         active=torch.zeros(B, self.controller.policy.genome_size, dtype=torch.float64,
+                                            device=self.device),
+                         best_distance=np.full(B, -np.inf))
         for c, d in zip(self.configs, self.dirs):
             d.mkdir(parents=True, exist_ok=True)
             (d / "result.json").unlink(missing_ok=True)
@@ -430,52 +459,55 @@ class _Batch:
                                              "preset": self.preset.to_dict(),
                                              "streams": c.streams(), "versions": versions(),
                                              "genome_size": self.controller.policy.genome_size})
+        return loop
 
     def _save(self):
-        """One checkpoint per trial, in the format of a trial run alone (batch 1)."""
+        """One checkpoint per trial, in the format of a trial run alone (batch 1): the loop's
+        fields, then each part's state dict under its name ("sim.q", "ga.population", ...)."""
         sim, ctrl, ga = self.sim.state_dict(), self.controller.state_dict(), self.ga.state_dict()
         best_genome, best_fitness = self.ga.best_genome.cpu(), self.ga.best_fitness.cpu()
         ga["batch"] = 1
+        loop = self.loop
         for b, d in enumerate(self.dirs):
             fsync_file(d / "log.csv")  # on disk before the checkpoint that counts its bytes
-            state = {"frame": torch.tensor(self.frame), "done": torch.tensor(self.done),
-                     "wall": torch.tensor(self.wall + time.perf_counter() - self.started),
-                     "cpu": torch.tensor(self.cpu + time.process_time() - self.cpu_started),
-                     "log_bytes": torch.tensor((d / "log.csv").stat().st_size),
-                     "log_tail": torch.tensor(list(self.log_tail[b]), dtype=torch.uint8),
-                     "active": self.active[b:b + 1].cpu().clone(),
-                     "window_start": torch.zeros(1, 2, dtype=torch.float64),   # a window starts here
-                     "stable": torch.zeros(1, dtype=torch.float64),
-                     "best_distance": torch.as_tensor(self.best_distance[b:b + 1])}
-            state.update({f"sim.{k}": v for k, v in _slice(sim, b).items()})
-            state.update({f"controller.{k}": v for k, v in _slice(ctrl, b).items()})
-            state.update({f"ga.{k}": _tensor(v[b:b + 1].clone() if isinstance(v, torch.Tensor) else v)
-                          for k, v in ga.items()})
-            write_torch(d / "checkpoint.pt", state)
+            fields = {"frame": torch.tensor(loop.frame), "done": torch.tensor(loop.done),
+                      "wall": torch.tensor(loop.wall + time.perf_counter() - loop.started),
+                      "cpu": torch.tensor(loop.cpu + time.process_time() - loop.cpu_started),
+                      "log_bytes": torch.tensor((d / "log.csv").stat().st_size),
+                      "log_tail": torch.tensor(list(loop.log_tail[b]), dtype=torch.uint8),
+                      "active": loop.active[b:b + 1].cpu().clone(),
+                      "window_start": torch.zeros(1, 2, dtype=torch.float64),   # a window starts here
+                      "stable": torch.zeros(1, dtype=torch.float64),
+                      "best_distance": torch.as_tensor(loop.best_distance[b:b + 1])}
+            parts = {"sim": _slice(sim, b), "controller": _slice(ctrl, b),
+                     "ga": {k: _tensor(v[b:b + 1].clone() if isinstance(v, torch.Tensor) else v) for k, v in ga.items()}}
+            write_torch(d / "checkpoint.pt", fields | {f"{part}.{k}": v for part, state in parts.items()
+                                                       for k, v in state.items()})
             self._write_best(b, best_genome, best_fitness)
 
-    def _load(self):
+    def _load(self) -> LoopState:
         states = [read_checkpoint(c, d) for c, d in zip(self.configs, self.dirs)]
         frames = {int(s["frame"]) for s in states}
         if len(frames) != 1:
             raise RuntimeError(f"checkpoints of this batch are at different frames {sorted(frames)}")
-        first = states[0]
-        self.frame, self.done, self.wall = int(first["frame"]), int(first["done"]), float(first["wall"])
-        self.cpu = float(first.get("cpu", 0.0))
-        self.log_tail = [bytes(s["log_tail"].tolist()) if "log_tail" in s else b"" for s in states]
         try:
-            self._restore(states)
+            joined = self._restore(states)
         except (KeyError, RuntimeError, ValueError, IndexError) as err:
             raise TrialError(f"{self.dirs[0] / 'checkpoint.pt'}: does not fit this trial ({err}); "
                              f"delete the directory to run the trial again") from None
+        first = states[0]
+        return LoopState(frame=int(first["frame"]), done=int(first["done"]), wall=float(first["wall"]),
+                         cpu=float(first.get("cpu", 0.0)),
+                         log_tail=[bytes(s["log_tail"].tolist()) if "log_tail" in s else b"" for s in states],
+                         active=joined["active"].to(self.device), best_distance=joined["best_distance"].numpy(),
+                         resumed=True)
 
-    def _restore(self, states: list):
-        joined = _join(states)
-        self.active = joined["active"].to(self.device)
-        self.best_distance = joined["best_distance"].numpy()
-        self.sim.load_state_dict({k[4:]: v for k, v in joined.items() if k.startswith("sim.")})
-        self.controller.load_state_dict({k[11:]: v for k, v in joined.items() if k.startswith("controller.")})
-        ga = {k[3:]: (v.item() if v.ndim == 0 else v) for k, v in joined.items() if k.startswith("ga.")}
+    def _restore(self, states: list) -> dict:
+        """The simulator, controller and GA from the checkpoints; returns the loop's joined fields."""
+        joined, parts = _split(_join(states))
+        self.sim.load_state_dict(parts["sim"])
+        self.controller.load_state_dict(parts["controller"])
+        ga = {k: (v.item() if v.ndim == 0 else v) for k, v in parts["ga"].items()}
         ga["batch"] = len(states)
         for key in ("generation", "individual", "awaiting"):
             if len({int(s[f"ga.{key}"]) for s in states}) != 1:
@@ -484,10 +516,11 @@ class _Batch:
         for s, d in zip(states, self.dirs):
             with open(d / "log.csv", "r+b") as log:   # drop rows written after the checkpoint
                 log.truncate(int(s["log_bytes"]))   # (read_checkpoint checked it only shrinks)
+        return joined
 
     def _write_best(self, b: int, best_genome: torch.Tensor, best_fitness: torch.Tensor):
         write_npz(self.dirs[b] / "best.npz", genome=best_genome[b].numpy(),
-                  fitness=np.float64(best_fitness[b]), best_distance=self.best_distance[b],
+                  fitness=np.float64(best_fitness[b]), best_distance=self.loop.best_distance[b],
                   generation=np.int64(self.ga.generation), config=np.array(json.dumps(self.configs[b].to_dict())))
 
     # --- the run -------------------------------------------------------------------------
@@ -498,19 +531,19 @@ class _Batch:
 
     def _record_support(self):
         """The support test's inputs of this frame, read from the physics state."""
-        state, k = self.sim.state, self._k
+        state, k = self.sim.state, self.loop.window_frames
         self._base[k] = state.q[:, :2]
         self._feet[k] = self.sim.physics.foot_positions(state)[:, :self.n_feet, :2]
         if self.on_numpy:
             np.greater(state.last_force[:, :self.n_feet, 2], 0.0, out=self._down[k])
         else:
             self._down[k] = state.last_force[:, :self.n_feet, 2] > 0
-        self._k = k + 1
+        self.loop.window_frames = k + 1
 
     def _stable_frames(self):
         """(B,) frames of this window with the base above the support polygon: one vectorised
         test over all its frames and robots."""
-        k, B, F = self._k, len(self.configs), self.n_feet
+        k, B, F = self.loop.window_frames, len(self.configs), self.n_feet
         if self.on_numpy:
             inside = inside_support(self._base[:k].reshape(-1, 2), self._feet[:k].reshape(-1, F, 2),
                                     self._down[:k].reshape(-1, F))
@@ -525,11 +558,11 @@ class _Batch:
         ratio = stable / self.preset.evaluation_frames
         if self.on_numpy:
             self.sim.check()
-            distance = np.linalg.norm(self._base_xy() - self.window_start, axis=1)
+            distance = np.linalg.norm(self._base_xy() - self.loop.window_start, axis=1)
         else:   # the divergence test on the device, fetched with the figures
             q, v = self.sim.state.q, self.sim.state.v
             bad = ~torch.isfinite(q).all(dim=1) | ~torch.isfinite(v).all(dim=1) | (v.abs() >= RUNAWAY_SPEED).any(dim=1)
-            distance = torch.linalg.vector_norm((self._base_xy() - self.window_start).double(), dim=1)
+            distance = torch.linalg.vector_norm((self._base_xy() - self.loop.window_start).double(), dim=1)
             packed = torch.stack([distance, ratio, bad.double()]).cpu().numpy()
             if packed[2].any():
                 self.sim.check()   # raises, naming the robots and the cause
@@ -541,48 +574,48 @@ class _Batch:
         distance, ratio, fitness = self._evaluation_figures()
         generation, slots = self.ga.generation, (self.ga.slot + 1).tolist()   # the authors' 1-based slot
         if self.recorder:   # before the tell: generation and slot of the evaluated individual
-            self.recorder.finish(distance > self.best_distance, distance, self.pending.detach().cpu().numpy(),
+            self.recorder.finish(distance > self.loop.best_distance, distance, self.loop.pending.detach().cpu().numpy(),
                                  {"generation": [generation] * len(slots), "individual": slots})
         self.ga.tell(torch.from_numpy(fitness))
         for b, (d, slot, dist, rat, fit) in enumerate(zip(self.dirs, slots, distance.tolist(), ratio.tolist(),
                                                           fitness.tolist())):
             row = logs.format_row(generation, slot, dist, rat, fit)
             append_text(d / "log.csv", row)
-            self.log_tail[b] = row.encode()
-        self.best_distance = np.maximum(self.best_distance, distance)
-        self.done += 1
+            self.loop.log_tail[b] = row.encode()
+        self.loop.best_distance = np.maximum(self.loop.best_distance, distance)
+        self.loop.done += 1
         if progress:
             progress(len(self.dirs))
 
     def run(self, progress=None) -> list[dict]:
-        self.started, self.cpu_started = time.perf_counter(), time.process_time()
+        self.loop.started, self.loop.cpu_started = time.perf_counter(), time.process_time()
         E, S = self.preset.evaluation_frames, self.preset.subepisode_frames
         every = self.cfg.checkpoint_every
-        while self.done < self.total:   # (a resume asking for exactly what is done stops at once)
-            if self.frame % E == 0:
-                if self.frame > 0 and not self._just_loaded:  # a checkpoint is taken after the tell
+        while self.loop.done < self.total:   # (a resume asking for exactly what is done stops at once)
+            if self.loop.frame % E == 0:
+                if self.loop.frame > 0 and not self.loop.resumed:  # a checkpoint is taken after the tell
                     self._finish_evaluation(progress)
-                    gen_done = self.done - self.cfg.population
-                    if self.done == self.total:
+                    gen_done = self.loop.done - self.cfg.population
+                    if self.loop.done == self.total:
                         break
                     if gen_done >= 0 and gen_done % (2 * every) == 0:
                         self._save()
-                self._just_loaded = False
-                self.pending = self.ga.ask()
-                self.window_start = self._base_xy()
-                self._k = 0
+                self.loop.resumed = False
+                self.loop.pending = self.ga.ask()
+                self.loop.window_start = self._base_xy()
+                self.loop.window_frames = 0
                 if self.recorder:
                     self.recorder.start(self.sim)
-            if self.frame % S == 0:
-                self.active = self.pending   # the controller takes a new individual at a sub-episode start
-            self.sim.step(self.controller.control(self.sim, self.frame, self.active), check=False)
-            self.frame += 1
+            if self.loop.frame % S == 0:
+                self.loop.active = self.loop.pending   # the controller takes a new individual at a sub-episode start
+            self.sim.step(self.controller.control(self.sim, self.loop.frame, self.loop.active), check=False)
+            self.loop.frame += 1
             self._record_support()
             if self.recorder:
                 self.recorder.add(self.sim)
-        wall, cpu = time.perf_counter() - self.started, time.process_time() - self.cpu_started
-        self.wall += wall
-        self.cpu += cpu
+        wall, cpu = time.perf_counter() - self.loop.started, time.process_time() - self.loop.cpu_started
+        self.loop.wall += wall
+        self.loop.cpu += cpu
         if self.observer is not None:
             self.observer.loop_done(wall, cpu)
         best_genome, best_fitness = self.ga.best_genome.cpu(), self.ga.best_fitness.cpu()
@@ -591,10 +624,10 @@ class _Batch:
     def _result(self, b: int, best_genome: torch.Tensor, best_fitness: torch.Tensor) -> dict:
         self._write_best(b, best_genome, best_fitness)
         d = self.dirs[b]
-        result = {"final_best": float(self.best_distance[b]), "best_fitness": float(best_fitness[b]),
-                  "evaluations": self.done, "generations": self.cfg.generations,
-                  "wall_seconds": self.wall, "seconds_per_evaluation": self.wall / max(self.done, 1) / len(self.dirs),
-                  "cpu_seconds_per_evaluation": self.cpu / max(self.done, 1) / len(self.dirs),
+        result = {"final_best": float(self.loop.best_distance[b]), "best_fitness": float(best_fitness[b]),
+                  "evaluations": self.loop.done, "generations": self.cfg.generations,
+                  "wall_seconds": self.loop.wall, "seconds_per_evaluation": self.loop.wall / max(self.loop.done, 1) / len(self.dirs),
+                  "cpu_seconds_per_evaluation": self.loop.cpu / max(self.loop.done, 1) / len(self.dirs),
                   "batch": len(self.dirs),
                   "robot_sha256": robot_hash(self.configs[b].robot),
                   "refined_frames": int(self.sim.refined_frames[b]),
