@@ -125,12 +125,13 @@ class NativeBackend:
         # The Simulator refuses non-finite targets; an unchecked caller (the trial loop, whose
         # targets come from the state) gets a non-finite state for those robots, which its
         # check() then reports as diverged.
-        undefined = ~np.isfinite(targets).all(axis=-1) if targets.ndim == 2 else None
-        if undefined is not None and undefined.any():
+        undefined = None
+        if targets.ndim == 2 and not np.isfinite(targets).all():
+            undefined = ~np.isfinite(targets).all(axis=-1)
             targets[undefined] = 0.0
         self._model.step(copy["q"], copy["v"], copy["anchor"], copy["touching"], copy["base_force"],
                          copy["last_force"], targets, int(substeps), self.h, self.threads, min_normal, refined)
-        if undefined is not None and undefined.any():
+        if undefined is not None:
             copy["q"][undefined] = np.nan
         return State(**copy, time=state.time + substeps * self.h, refined=state.refined + refined,
                      min_normal=min_normal)
