@@ -199,12 +199,19 @@ REMAINING = """\
   ODE's default the world CFM 1e-5, i.e. a damper of 1 / CFM = {kv_webots:.3g} N m s/rad on the
   velocity error. Ours is a velocity loop of gain {kv:.3g} N m s/rad, ten times softer, so a leg
   under load gives more (6 mm at the feet standing, against 0.8 mm with ServoParams.webots()).
-  The Webots contact and motor together are stable only at small substeps (2 ms on 50 random
-  genomes; from 4 ms up frames run away), so the webots rows run at 2 ms.
+  The Webots contact and motor together now run at 16 ms (on 50 random genomes 3 have a
+  frame redone by the runaway guard; none at 2 ms), but their stability ratio is a third of
+  the authors': the stiffer contact leaves a foot without force at the end of a frame far
+  more often (the support test counts only pushing feet), a sign of feet chattering at these
+  substeps that is not examined further here.
 - **Integrator and step**. Webots/ODE steps the whole world at 32 ms with a first-order
-  semi-implicit solver; we substep. At 16 ms (the trial default) our backend gains energy on
-  some random genomes: trials diverge, or the robot is thrown farther than any of the
-  authors' evaluations ever went (the "beyond" column). Compare the 8 ms rows.
+  semi-implicit solver; we substep. Two integrator faults once made our 16 ms robot gain
+  energy and matched the authors' upper tail for the wrong reason: the base's linear velocity
+  turned with its frame by an explicit step (a spinning robot gained speed in flight), and a
+  slipping foot kept its full friction force after it had stopped (a light foot was thrown
+  back at tens of m/s). Both are fixed (docs/method.md); with them our random gaits go about
+  a quarter less far than the authors' (the ours rows). The "beyond" column counts what would
+  be left of such energy gains.
 - **Torque limits**. The world gives the RPC coxa (at x = -1.2 m) maxTorque 1850 N m and the
   other coxae 1950 N m; our URDF gives every coxa 1900 N m.
 - **Foot offset**. The saved world has the foot spheres 1.581 to 1.597 m along the tibia
