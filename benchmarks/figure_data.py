@@ -44,9 +44,7 @@ class FigureData:
 def _replayed(task, row: dict, seconds: float) -> dict:
     from evolution.replay import replay
 
-    with np.load(task.out / "best.npz", allow_pickle=False) as saved:
-        genome = saved["genome"]
-    recording = replay(task.config, genome, seconds)
+    recording = replay(task.config, read_npz(task.out / "best.npz")["genome"], seconds)
     meta = {key: row[key] for key in ("dir", "arm", "trial", "setting")} | {
         "final_best": float(row["final_best"]), "distance": recording["distance"]}
     return {key: recording[key] for key in RECORDED} | {"meta": meta}
@@ -113,13 +111,13 @@ def read(out: Path) -> FigureData:
     folder = out / FOLDER
     try:
         saved = read_npz(folder / "curves.npz")
-        curves = {}
-        for i, entry in enumerate(json.loads(str(saved["index"]))):
+        index, curves = json.loads(str(saved["index"])), {}
+        for i, entry in enumerate(index):
             curves.setdefault(entry["setting"], {}).setdefault(entry["arm"], []).append(saved[f"curve_{i}"])
         plausibility = json.loads((folder / "plausibility.json").read_text())
         best = _recording(folder / "best.npz")
         replays = [_recording(folder / f"replay-{arm}.npz")
-                   for arm in dict.fromkeys(entry["arm"] for entry in json.loads(str(saved["index"])))
+                   for arm in dict.fromkeys(entry["arm"] for entry in index)
                    if (folder / f"replay-{arm}.npz").is_file()]
     except (OSError, KeyError, ValueError) as err:
         raise ValueError(f"{folder}: the report's data files are missing or damaged ({err}); "
