@@ -8,6 +8,8 @@ physics variant and arm, and writes a markdown comparison with a two-sample
 Kolmogorov-Smirnov test on the distances (scipy.stats.ks_2samp).
 
     python -m benchmarks.fidelity                        # 3 seeds x 100 genomes, both arms, all variants
+    python -m benchmarks.fidelity --variant ours --variant ours-feet --variant webots --arm scope \
+        --substep 0.016 0.008 0.004 --seeds 0 1 2 3 4 5 6 7 8 9        # docs/fidelity.md
     python -m benchmarks.fidelity --quick                # 1 seed x 20 genomes, scope arm, 'ours' only
     python -m benchmarks.fidelity --variant ours --contact stiffness=6.25e5 --contact damping=8e4
 
@@ -57,15 +59,18 @@ class Variant:
     what: str
     contact: ContactParams = field(default_factory=ContactParams)
     servo: ServoParams = field(default_factory=ServoParams)
+    base: str = "project"    # the named set (dynamics.parameters) the parameters change
 
     def texts(self) -> tuple[str, str]:
-        """(contact, servo) as a trial configuration names them (dynamics.parameters): the fields
-        that differ from the defaults, exactly; friction is the trial's own setting."""
+        """(contact, servo) as a trial configuration names them (dynamics.parameters): the base
+        set, then the fields that differ from it, exactly; friction is the trial's own setting."""
+        webots = self.base == "webots"
         out = []
-        for params, default in ((self.contact, ContactParams()), (self.servo, ServoParams())):
-            out.append(",".join(f"{f.name}={str(v).lower() if isinstance(v, bool) else repr(v)}"
-                                for f in dataclasses.fields(params) if f.name != "friction"
-                                and (v := getattr(params, f.name)) != getattr(default, f.name)))
+        for params, default in ((self.contact, ContactParams.webots() if webots else ContactParams()),
+                                (self.servo, ServoParams.webots() if webots else ServoParams())):
+            out.append(",".join([self.base] + [f"{f.name}={str(v).lower() if isinstance(v, bool) else repr(v)}"
+                                               for f in dataclasses.fields(params) if f.name != "friction"
+                                               and (v := getattr(params, f.name)) != getattr(default, f.name)]))
         return out[0], out[1]
 
     def changes(self) -> str:
@@ -80,7 +85,8 @@ class Variant:
 _K_SOFT, _C_SOFT = ode_spring(WEBOTS_SOFT_ERP, WEBOTS_SOFT_CFM)
 _K_WORLD, _C_WORLD = ode_spring(WEBOTS_ERP, WEBOTS_SOFT_CFM)
 VARIANTS = {
-    "ours": Variant("ours", "whole-body contact, the project's contact and servo defaults"),
+    "ours": Variant("ours", "whole-body contact, the project's own contact and servo sets (the default for "
+                    "robots other than the Mantis)"),
     "ours-feet": Variant("ours-feet", "foot-only contact (the physics before whole-body contact), "
                          "the project's defaults otherwise", ContactParams(whole_body=False)),
     "webots-contact": Variant(
@@ -92,9 +98,9 @@ VARIANTS = {
         "softCFM 1e-5 at 32 ms (the issue's reading)",
         ContactParams(stiffness=_K_WORLD, damping=_C_WORLD)),
     "webots": Variant(
-        "webots", "ContactParams.webots() and ServoParams.webots(): whole-body contact, softERP 0.2 "
+        "webots", "the Mantis's default: ContactParams.webots() and ServoParams.webots(), whole-body contact, softERP 0.2 "
         "and softCFM 1e-5 at 32 ms, and the motor's velocity row as a loop of gain 1 / CFM",
-        ContactParams.webots(), ServoParams.webots()),
+        ContactParams.webots(), ServoParams.webots(), "webots"),
 }
 ARMS = {"scope": "scope-6x9", "baseline": None}   # baseline: the preset's reading of it
 PRESET = "reference"
@@ -181,41 +187,51 @@ def authors_sample(arm: str) -> Sample:
 
 # --- the report -----------------------------------------------------------------------------
 REMAINING = """\
-- **Whole-body contact** (now the default). In Webots every part has a bounding object (body
-  box 2.4 x 1 x 0.25 m, each coxa, femur and tibia box, the foot spheres); here every URDF
-  collision primitive is a contact sphere (box corners) with the feet's law, so a gait that
-  drops the body or drags a tibia is held up there (the ours-feet rows: feet only). Box
-  corners, not faces: a box edge or face on the ground is held at its corners only.
+- **The Mantis's default is the Webots sets** (the webots rows): ContactParams.webots() and
+  ServoParams.webots(), whole-body contact. The project's own sets (the ours rows: a softer
+  contact and motors) remain the default for other robots. With the Webots sets the median
+  and the 90th percentile of the random gaits' distances come within 20 % of the authors'
+  at the study's 16 ms substep and at 8 ms, and their stability ratio within a few per cent;
+  at 4 ms the median falls a quarter short. What is left is short, not long: the differences
+  below that make our robot lose more per step (no restitution, a friction spring instead of
+  ODE's rigid friction rows, an implicit motor law) are the candidates; none is fitted here.
+- **Feet down: a touch, not a force.** The authors' feet carry TouchSensors with no type, i.e.
+  Webots' default "bumper", which reports a collision; the stability ratio counts a foot as
+  down when its sphere reaches the ground, pushing or not (the heavily damped Webots contact,
+  c = {c_soft:.3g} N s/m, holds a lifting foot that is still in the ground at zero force).
+- **The implicit solve**. Each substep is one convex minimisation (docs/method.md). The active
+  sets it replaced could cycle when releasing a sticking foot undid its friction as well: with
+  the Webots sets a foot then stayed released while it sank 1.2 m into the ground, and their
+  random gaits went 60 % farther (a median of 0.74 m at 16 ms, against 0.46 m now). A foot swung down fast is redone at finer
+  substeps when it would end one more than 1.5 cm in the ground (the runaway guard).
+- **Integration step**. Webots/ODE steps the whole world at 32 ms with a first-order
+  semi-implicit solver; we substep (the rows at 16, 8 and 4 ms show how far our answer
+  depends on it). Two integrator faults once made our 16 ms robot gain energy (the base's
+  linear velocity turned with its frame by an explicit step; a slipping foot kept its full
+  friction force after it had stopped); both are fixed. The "beyond" column counts what
+  would be left of such energy gains.
+- **Whole-body contact**. In Webots every part has a bounding object (body box 2.4 x 1 x
+  0.25 m, each coxa, femur and tibia box, the foot spheres); here every URDF collision
+  primitive is a contact sphere (box corners) with the feet's law (the ours-feet rows: feet
+  only). Box corners, not faces: a box edge or face on the ground is held at its corners only.
 - **Contact model**. ODE solves each contact as a soft constraint: the normal with softERP
-  0.2 and softCFM 1e-5 (a spring-damper of k = {k_soft:.3g} N/m, c = {c_soft:.3g} N s/m at 32 ms),
-  friction as a rigid velocity constraint inside a friction pyramid (mu 12), plus Webots'
-  default restitution 0.5 above 0.01 m/s. Ours: penalty spring-damper k = {k_ours:.3g} N/m,
-  c = {c_ours:.3g} N s/m, tangential spring {kt_ours:.3g} N/m with a sliding anchor, no restitution.
-  The webots-contact and webots-erp rows change only the normal spring-damper; the webots
-  rows the motor too. The penalty contact is not rigid: at 16 ms hard touch-downs of random
-  gaits sink a foot up to 0.17 m (tests/test_whole_body.py, a strict xfail).
+  0.2 and softCFM 1e-5 (a spring-damper of k = {k_soft:.3g} N/m, c = {c_soft:.3g} N s/m at 32 ms,
+  which the Webots sets use), friction as a rigid velocity constraint inside a friction
+  pyramid (mu 12), plus Webots' default restitution 0.5 above 0.01 m/s. Ours keeps a
+  tangential spring of {kt_ours:.3g} N/m with a sliding anchor inside a friction disc whose
+  radius is mu times the normal force at the substep's start, and has no restitution. (The
+  project's own normal spring-damper: k = {k_ours:.3g} N/m, c = {c_ours:.3g} N s/m.)
 - **Motors**. Webots' RotationalMotor (maxTorque only: P gain 10, maxVelocity 10 rad/s) sets
   an ODE joint motor: a velocity row capped at maxTorque. Its softness is the joint's CFM, by
   ODE's default the world CFM 1e-5, i.e. a damper of 1 / CFM = {kv_webots:.3g} N m s/rad on the
-  velocity error. Ours is a velocity loop of gain {kv:.3g} N m s/rad, ten times softer, so a leg
-  under load gives more (6 mm at the feet standing, against 0.8 mm with ServoParams.webots()).
-  The Webots contact and motor together now run at 16 ms (on 50 random genomes 3 have a
-  frame redone by the runaway guard; none at 2 ms), but their stability ratio is a third of
-  the authors': the stiffer contact leaves a foot without force at the end of a frame far
-  more often (the support test counts only pushing feet), a sign of feet chattering at these
-  substeps that is not examined further here.
-- **Integrator and step**. Webots/ODE steps the whole world at 32 ms with a first-order
-  semi-implicit solver; we substep. Two integrator faults once made our 16 ms robot gain
-  energy and matched the authors' upper tail for the wrong reason: the base's linear velocity
-  turned with its frame by an explicit step (a spinning robot gained speed in flight), and a
-  slipping foot kept its full friction force after it had stopped (a light foot was thrown
-  back at tens of m/s). Both are fixed (docs/method.md); with them our random gaits go about
-  a quarter less far than the authors' (the ours rows). The "beyond" column counts what would
-  be left of such energy gains.
+  velocity error, which the Webots sets use (0.8 mm at the feet standing); the project's
+  loop has gain {kv:.3g} N m s/rad (6 mm). Webots computes the commanded velocity from the
+  position at the start of its 32 ms step; ours evaluates the position error at the end of
+  each substep (implicit), a difference of a few per cent in how fast a joint closes its error.
 - **Torque limits**. The world gives the RPC coxa (at x = -1.2 m) maxTorque 1850 N m and the
   other coxae 1950 N m; our URDF gives every coxa 1900 N m.
 - **Foot offset**. The saved world has the foot spheres 1.581 to 1.597 m along the tibia
-  (force TouchSensors, attached by ODE fixed joints that drift); the URDF puts them at 1.6 m.
+  (attached by ODE fixed joints that drift); the URDF puts them at 1.6 m.
 - **Sample size**. The authors' numbers pool 10 logs per arm; ours pool the seeds run here. The
   KS p-value treats evaluations as independent, which they are not within one run (the robot
   is never reset), so read it as a distance between distributions, not a significance test.
@@ -280,7 +296,7 @@ def report(command: str, authors: dict, ours: list, variants: dict, robots: dict
                       ("world ERP (applies to joints, not contacts)", WEBOTS_ERP)):
         k, cc = ode_spring(erp, WEBOTS_SOFT_CFM)
         lines.append(f"| {what} | {erp} | {WEBOTS_SOFT_CFM:g} | {k:.3g} | {cc:.3g} |")
-    lines.append(f"| ours (ContactParams defaults) | | | {c.stiffness:.3g} | {c.damping:.3g} |")
+    lines.append(f"| the project's set (ContactParams defaults) | | | {c.stiffness:.3g} | {c.damping:.3g} |")
     lines += ["", "## Differences that remain, and why", "",
               REMAINING.format(k_soft=_K_SOFT, c_soft=_C_SOFT, k_ours=c.stiffness, c_ours=c.damping,
                                kt_ours=c.tangential_stiffness, kv=s.velocity_gain,
@@ -334,7 +350,7 @@ def main(argv=None) -> int:
     try:
         variants = {n: VARIANTS[n] for n in (args.variant or VARIANTS)}
         if args.contact or args.servo:
-            custom = Variant("custom", "foot-only contact, parameters given on the command line",
+            custom = Variant("custom", "the project's sets with the parameters given on the command line",
                              _params(args.contact, ContactParams, "contact"), _params(args.servo, ServoParams, "servo"))
             variants = {**({} if args.variant is None else variants), "custom": custom}
         if any(s < 0 for s in args.seeds) or len(set(args.seeds)) != len(args.seeds):

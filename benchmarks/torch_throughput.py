@@ -188,7 +188,7 @@ def _cpu_us_per_robot(call, batch, seconds):
 
 def solver_rows(robot, batches=(16, 256, 4096), seconds=1.0):
     """CPU time per robot of the free dynamics three ways, of the forward kinematics they
-    share, and of one solve alone (a substep solves ACTIVE_SET_PASSES times, each with a new
+    share, and of one solve alone (a substep solves NEWTON_ITERATIONS times, each with a new
     left-hand side). Each comes with its error: against pinocchio.aba, or the residual."""
     model, data = robot.model, robot.model.createData()
     q = torch.as_tensor(np.stack([pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))

@@ -12,20 +12,17 @@ returned as an explicit part f_e, evaluated at the current state, plus a velocit
 the integrator moves into its left-hand side, (M + h J^T d J) a = ... + J^T f_e. The gain
 includes h k, which is the spring evaluated at the end of the substep.
 
-Three active sets make the implicit force obey its bounds: a sticking foot whose tangential force
-at the end of the substep would exceed mu fn slips, with mu fn along that predicted force and no
-tangential gain (its anchor dragged so that its spring alone carries the slip force), while a
-slipping foot whose velocity at the end of the substep runs along that force has been stopped by
-it within the substep and sticks again, for the rest of the substep (a constant mu fn over the
-whole substep would throw a light foot back at tens of m/s); and a foot
-whose normal force at the end of the substep, f_z - g_z (v_z,next - v_z), would pull is released
-(no force, no gain), while a released foot whose spring would push after the next solve takes
-part again (in the first state.REENGAGE_PASSES passes; then release only grows, so the set
-settles). While the released set moves, the torque limits wait: changing both at once can cycle
-between a held joint on a released foot and a free joint on a pushing one. The system is solved
-again until no set changes (state.ACTIVE_SET_PASSES at most); at that bound the sets of the last
-solve are kept, the feet it still pulls on are released and the system solved again, release
-only growing, so within one more solve per foot the ground pulls on no foot, at any substep.
+The bounds make the end-of-substep forces piecewise: the normal force is max(0, f_z - g_z du_z)
+(it never pulls), the tangential force is the anchor spring's f_t - g_t du_t projected onto the
+friction disc of radius mu fn (fn: the normal force at the substep's start), and a servo's torque
+is clamped to its limit (servo.py); du is the point's velocity change over the substep. Each is
+minus the gradient of a convex function (a squared ramp, a Huber function), so the substep's
+velocity change minimises a strictly convex objective, x' (M + h D) x / 2h - rhs' x plus those
+functions, whose minimum is unique and momentum-consistent. Newton's method finds it, each step
+cut to the longest of 1, 1/2, 1/4, ... along which the objective still falls and then moved by
+the secant of its slope (state.py's constants). Unlike an active set, which switched whole
+points on and off, it cannot cycle: the active sets it replaces once left a foot released while
+it sank 1.2 m into the ground, a pushing normal and its friction undone together.
 """
 from __future__ import annotations
 
@@ -73,8 +70,9 @@ class ContactParams:
         k = ERP / (h CFM) = 6.25e5 N/m, c = (1 - ERP) / CFM = 8e4 N s/m; coulombFriction 12.
         ODE's friction is a rigid velocity row inside the pyramid: here the tangential spring
         keeps the project's value (no Webots number maps onto it). Whole-body contact, as every
-        Webots solid has a bounding object. With ServoParams.webots() stable at 2 ms substeps,
-        not at 4 to 16 ms (tests/test_webots_params.py)."""
+        Webots solid has a bounding object. The Mantis's default (dynamics.parameters). With
+        ServoParams.webots() at 16 ms the runaway guard redoes about 1 frame in 10,000 of random
+        gaits, none at 2 ms (tests/test_webots_params.py, tests/test_native_backend.py)."""
         erp, cfm, h = WEBOTS_SOFT_ERP, WEBOTS_SOFT_CFM, WEBOTS_STEP
         values = dict(stiffness=erp / (h * cfm), damping=(1.0 - erp) / cfm, friction=12.0, whole_body=True)
         return cls(**{**values, **changes})

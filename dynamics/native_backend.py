@@ -63,28 +63,20 @@ def stop_law(p: ServoParams, h: float, q, qd, lower, upper) -> tuple:
     return tau, gain
 
 
-def limit_torques(tau, gain, qd, qd_next, effort, limited, sign) -> tuple:
-    """(limited, sign) after one active-set pass of servo.limit_torques."""
-    tau, gain, qd, qd_next, effort, sign = _rows(tau, gain, qd, qd_next, effort, sign)
-    (limited,) = _rows(limited, dtype=bool)
-    _native.limit_torques(tau, gain, qd, qd_next, effort, limited, sign)
-    return limited, sign
+def end_torques(tau, gain, effort, dqd) -> tuple:
+    """(torque, curvature) of servo.end_torques, as the substep's solve takes them."""
+    tau, gain, effort, dqd = _rows(tau, gain, effort, dqd)
+    torque, curvature = np.empty_like(tau), np.empty_like(tau)
+    _native.end_torque_law(tau, gain, effort, dqd, torque, curvature)
+    return torque, curvature
 
 
-def limit_friction(p: ContactParams, force, gain, vel, vel_next, fn, slipping, direction, stopped) -> tuple:
-    """(slipping, direction, force, gain, stopped) after one pass of contact.limit_friction."""
-    force, gain, vel, vel_next, fn, direction = _rows(force, gain, vel, vel_next, fn, direction)
-    slipping, stopped = _rows(slipping, stopped, dtype=bool)
-    _native.limit_friction(_contact_numbers(p), force, gain, vel, vel_next, fn, slipping, direction, stopped)
-    return slipping, direction, force, gain, stopped
-
-
-def release_pulling(force, gain, vel, vel_next) -> np.ndarray:
-    """Which points' end-of-substep normal force would pull (contact.release_pulling)."""
-    force, gain, vel, vel_next = _rows(force, gain, vel, vel_next)
-    out = np.empty(len(force), dtype=bool)
-    _native.release_pulling(force, gain, vel, vel_next, out)
-    return out
+def end_contact(p: ContactParams, force, gain, fn, du) -> tuple:
+    """(force, stiffness, slipping) of contact.end_contact, as the substep's solve takes them."""
+    force, gain, fn, du = _rows(force, gain, fn, du)
+    out, stiffness, slipping = np.empty_like(force), np.empty((len(force), 3, 3)), np.empty(len(force), dtype=bool)
+    _native.end_contact_law(_contact_numbers(p), force, gain, fn, du, out, stiffness, slipping)
+    return out, stiffness, slipping
 
 
 class NativeBackend:
@@ -105,7 +97,8 @@ class NativeBackend:
             [int(i) for i in robot.v_index], [float(x) for x in robot.lower], [float(x) for x in robot.upper],
             [float(x) for x in robot.effort],
             _contact_numbers(contact), _servo_numbers(servo),
-            contract.ACTIVE_SET_PASSES, contract.REENGAGE_PASSES, contract.REFINE, contract.SUSPECT_SPEED)
+            contract.NEWTON_ITERATIONS, contract.LINE_SEARCH, contract.NEWTON_TOLERANCE, contract.SECANT_SLACK,
+            contract.REFINE, contract.SUSPECT_SPEED, contract.SUSPECT_DEPTH)
 
     def initial_state(self, arrays: dict, time: float = 0.0, refined=None) -> State:
         """A State of this backend's arrays (copies) from arrays of any kind."""

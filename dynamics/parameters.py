@@ -1,9 +1,11 @@
 """Contact and servo parameters as a trial names them in text: a base set, then changes.
 
-    ""                                   the project's defaults, scaled for the robot (for_robot)
+    ""                                   the robot's default set (default_set): "webots" for the
+                                         Mantis, "project" for any other robot
+    "project"                            the project's own defaults, scaled for the robot (for_robot)
     "webots"                             the authors' Webots world (ContactParams/ServoParams.webots)
-    "stiffness=6.25e5,damping=8e4"       the robot's defaults with these fields changed
-    "webots,whole_body=false"            a base set, then changes
+    "stiffness=6.25e5,damping=8e4"       the robot's default set with these fields changed
+    "project,whole_body=false"           a base set, then changes
 
 The trial's friction coefficient is its own setting (`friction`), so a contact text may not
 set it. Every problem is a ValueError naming the text and the bad part.
@@ -15,9 +17,13 @@ import dataclasses
 from .contact import ContactParams
 from .servo import ServoParams
 
-__all__ = ["contact_params", "servo_params", "parse"]
+__all__ = ["contact_params", "servo_params", "parse", "default_set"]
 
-BASES = ("webots",)
+BASES = ("project", "webots")
+# The robots whose default set is not "project", by URDF robot name: the Mantis is the authors'
+# Webots robot, and docs/fidelity.md shows that their world's contact and motors, not the
+# project's softer ones, give its random gaits the authors' distances and stability.
+DEFAULT_SETS = {"mantis": "webots"}
 _BOOLEANS = {"true": True, "false": False}
 
 
@@ -51,13 +57,20 @@ def parse(text: str, cls, what: str) -> tuple[str, dict]:
     return base, changes
 
 
+def default_set(robot) -> str:
+    """The base set a robot's contact and servo get when a text names none."""
+    return DEFAULT_SETS.get(robot.name, "project")
+
+
 def contact_params(robot, text: str = "", friction: float | None = None) -> ContactParams:
     base, changes = parse(text, ContactParams, "contact")
     if friction is not None:
         changes["friction"] = friction
+    base = base or default_set(robot)
     return ContactParams.webots(**changes) if base == "webots" else ContactParams.for_robot(robot, **changes)
 
 
 def servo_params(robot, text: str = "") -> ServoParams:
     base, changes = parse(text, ServoParams, "servo")
+    base = base or default_set(robot)
     return ServoParams.webots(**changes) if base == "webots" else ServoParams.for_robot(robot, **changes)

@@ -43,9 +43,8 @@ class ServoParams:
         """Webots' RotationalMotor with maxTorque only: P gain 10, maxVelocity 10 rad/s, and the
         velocity held by an ODE joint-motor row up to the torque limit, whose only softness is
         the joint's CFM (the world's 1e-5): a velocity loop of gain 1 / CFM = 1e5 N m s/rad.
-        Static deflection of the standing Mantis 0.8 mm at the feet (tests). With
-        ContactParams.webots() stable at 2 ms substeps; from 4 ms up random gaits run away
-        (tests/test_webots_params.py)."""
+        Static deflection of the standing Mantis 0.8 mm at the feet (tests). The Mantis's
+        default, with ContactParams.webots()."""
         return cls(**{**dict(position_gain=10.0, velocity_gain=1.0 / WEBOTS_CFM, max_velocity=10.0), **changes})
 
 

@@ -12,6 +12,7 @@ import pinocchio as pin
 import torch
 
 from .contact import ContactParams
+from .parameters import contact_params, servo_params
 from .robot import Robot
 from .servo import ServoParams
 from .state import KEYS, State
@@ -57,9 +58,10 @@ class Simulator:
         self.substeps = substeps_per_frame(substep, frame)
         self.robot, self.batch, self.frame, self.substep = robot, int(batch), frame, substep
         self.backend_name = backend
-        # defaults scaled to the robot's mass and motors (exactly the defaults on the Mantis)
-        self.contact = contact or ContactParams.for_robot(robot)
-        self.servo = servo or ServoParams.for_robot(robot)
+        # the robot's default sets (dynamics.parameters): the Webots world's for the Mantis,
+        # else the project's, scaled to the robot's mass and motors
+        self.contact = contact or contact_params(robot)
+        self.servo = servo or servo_params(robot)
         self.physics = _backend(backend)(robot, self.batch, self.contact, self.servo, substep,
                                          device=device, dtype=dtype, threads=threads)
         self.dtype = dtype or torch.float64

@@ -19,15 +19,22 @@ import numpy as np
 # foot's constant friction force could throw it back at tens of m/s within one substep).
 REFINE = 4
 SUSPECT_SPEED = 20.0   # m/s or rad/s
+# ... or whose contact sphere ends a substep deeper than this in the ground: a foot swung down
+# at 4 m/s is seen above the ground at a 16 ms substep's start and ends it 6 cm in.
+SUSPECT_DEPTH = 0.015  # m
 
-# Active-set solves per substep (the first with no bound active); then at most one release
-# solve per foot, so at most ACTIVE_SET_PASSES + F solves. On the tripod at 16 ms four passes
-# were too few (releasing still-pulling feet at the bound cost 16 % of the distance); eight
-# settle it. Re-engaging released feet only in the first two passes stopped the release set
-# from cycling: over 100 random-genome evaluations of the Mantis no frame was redone (with four
-# re-engaging passes 18 evaluations had one, with eight 27).
-ACTIVE_SET_PASSES = 8
-REENGAGE_PASSES = 2    # passes in which a released foot may take part again; then release only grows
+# The substep's implicit solve (contact.py) is a convex minimisation: Newton iterations, each
+# step cut to the longest of LINE_SEARCH halvings (1, 1/2, ...) along which the objective still
+# falls (its slope, from the forces, not its value, whose rounding hides the last digits). The
+# native backend stops once a step is below NEWTON_TOLERANCE m/s or rad/s; the torch one always
+# does them all.
+NEWTON_ITERATIONS = 20
+LINE_SEARCH = 12
+NEWTON_TOLERANCE = 1e-13
+# Where the objective is one quadratic between two candidates, its slope is linear there and the
+# secant finds the minimum; taken if the slope there is at most this fraction of the slope's
+# rise over the interval above 0 (rounding, alike in both backends' differently ordered sums).
+SECANT_SLACK = 1e-9
 
 KEYS = ("q", "v", "anchor", "touching", "base_force", "last_force")
 

@@ -2,8 +2,8 @@
 
 Same model (read from the `Robot`'s pinocchio model), contact, servo and integrator, step for
 step: per substep kinematics, M and nle, stacked foot Jacobians, penalty contact, servos and
-joint stops with implicit damping, torque limits and friction cones as active sets (all
-ACTIVE_SET_PASSES solves always done, then one release solve per foot), semi-implicit Euler;
+joint stops with implicit damping, the bounded forces solved as a convex minimisation (all
+NEWTON_ITERATIONS Newton steps always done, each with its line search), semi-implicit Euler;
 the runaway guard of state.py (one host sync per frame in `step`).
 Differentiable end to end (contact, slip and limit switches are piecewise: gradients are those
 of the branch taken); no host synchronisation and fixed shapes inside a frame, so `frame` can
@@ -23,9 +23,9 @@ from .collision import contact_points
 from .contact import ContactParams
 from .robot import Robot
 from .servo import ServoParams
-from .state import ACTIVE_SET_PASSES, KEYS, REENGAGE_PASSES, State
-from .torch_contact import contact_forces, end_forces, limit_friction, release_pulling, released_forces
-from .torch_servo import limit_torques, servo_torques, stop_torques
+from .state import KEYS, LINE_SEARCH, NEWTON_ITERATIONS, SECANT_SLACK, State
+from .torch_contact import contact_forces, dragged_anchors, end_contact
+from .torch_servo import end_torques, servo_torques, stop_torques
 
 
 class PhysicsState(NamedTuple):
@@ -35,6 +35,7 @@ class PhysicsState(NamedTuple):
     touching: torch.Tensor    # (B, F) bool
     last_force: torch.Tensor  # (B, F, 3)
     min_normal: torch.Tensor | None = None  # (B,) smallest end-of-substep foot normal force so far
+    depth: torch.Tensor | None = None       # (B,) deepest a sphere reached at a substep's start so far
 
 
 class TorchBackend:
@@ -56,7 +57,7 @@ class TorchBackend:
         self.joint_to_dof = tensor(np.eye(robot.model.nv)[robot.v_index])   # (n_joints, nv)
         self.effort, self.lower, self.upper = tensor(robot.effort), tensor(robot.lower), tensor(robot.upper)
         self.point_radius = tensor(self.points.radius)
-        self.refine, self.suspect_speed = contract.REFINE, contract.SUSPECT_SPEED   # the guard, as built
+        self.refine, self.suspect_speed, self.suspect_depth = contract.REFINE, contract.SUSPECT_SPEED, contract.SUSPECT_DEPTH
 
     # --- state -------------------------------------------------------------------------
     def initial_state(self, arrays: dict, time: float = 0.0, refined=None) -> State:
@@ -82,7 +83,8 @@ class TorchBackend:
         # a copy, so that later in-place writes to base_force cannot corrupt saved gradients
         base_force = state.base_force.clone()
         new = self.frame(start, targets, base_force, substeps)
-        runaway = ~(torch.isfinite(new.q).all(1) & (new.v.abs() < self.suspect_speed).all(1))
+        runaway = ~(torch.isfinite(new.q).all(1) & (new.v.abs() < self.suspect_speed).all(1)
+                    & ~(new.depth > self.suspect_depth))
         refined = np.zeros(self.batch, np.int64)
         if bool(runaway.any()):
             fine = self.frame(start, targets, base_force, substeps * self.refine, self.h / self.refine)
@@ -97,9 +99,14 @@ class TorchBackend:
               substeps: int, h: float | None = None) -> PhysicsState:
         """A pure function of its inputs: `substeps` substeps of h (default: the model's)
         with the targets held."""
-        for _ in range(substeps):
+        deepest = None
+        for k in range(substeps):
             state = self.substep(state, targets, base_force, h)
-        return state
+            if k > 0:   # the frame's start was the last frame's end, checked then
+                deepest = state.depth if deepest is None else torch.maximum(deepest, state.depth)
+        pos = rb.point_kinematics(self.tree, rb.kinematics(self.tree, state.q, state.v))[0]
+        end = (self.point_radius - pos[..., 2]).amax(-1)
+        return state._replace(depth=end if deepest is None else torch.maximum(deepest, end))
 
     def substep(self, state: PhysicsState, target: torch.Tensor, base_force: torch.Tensor,
                 h: float | None = None) -> PhysicsState:
@@ -111,7 +118,6 @@ class TorchBackend:
         force, gain, fn, anchor, touching = contact_forces(contact, h, pos, vel, self.point_radius,
                                                            state.anchor, state.touching)
         jac = jac.flatten(1, 2)                                              # (B, 3F, nv)
-        jac_t = jac.transpose(1, 2)
         joints, qd = q.index_select(1, self.q_index), v.index_select(1, self.v_index)
         tau, servo_gain = servo_torques(self.servo, h, target, joints, qd)
         stop, stop_gain = stop_torques(self.servo, h, joints, qd, self.lower, self.upper)
@@ -122,57 +128,66 @@ class TorchBackend:
         rhs0 = pushed - nle + stop @ self.joint_to_dof
         lhs0 = M + torch.diag_embed(h * stop_gain @ self.joint_to_dof)
 
-        # Torque limits, friction cones and the unilateral normal force as active sets. The
-        # reference stops once the sets repeat; from a repeated set every further pass repeats
-        # the same solve, so always doing all passes gives its answer without a data-dependent
-        # branch. Then, as there, the feet that the last solve still pulls on are released, one
-        # release pass per foot (a pass with nothing to release repeats the solve).
-        limited, sign = torch.zeros_like(tau, dtype=torch.bool), torch.zeros_like(tau)
-        slipping, direction = torch.zeros_like(fn, dtype=torch.bool), torch.zeros_like(pos[..., :2])
-        released, stopped = torch.zeros_like(fn, dtype=torch.bool), torch.zeros_like(fn, dtype=torch.bool)
-
-        def solve(f_eff, g_eff, limited, sign):
-            lhs = lhs0 + h * jac_t @ (g_eff.flatten(1)[..., None] * jac) \
-                + torch.diag_embed(h * torch.where(limited, 0.0, servo_gain) @ self.joint_to_dof)
-            rhs = rhs0 + (jac_t @ f_eff.flatten(1)[..., None])[..., 0] \
-                + torch.where(limited, sign * self.effort, tau) @ self.joint_to_dof
-            v_next = v + h * rb.cholesky_solve(lhs, rhs)
-            return v_next, (jac @ v_next[..., None]).unflatten(1, vel.shape[1:])[..., 0]
-
-        f_eff, g_eff = force, gain
-        for done in range(ACTIVE_SET_PASSES):
-            v_next, vel_next = solve(f_eff, g_eff, limited, sign)
-            used = f_eff, g_eff, slipping, limited, sign
-            new_limited, new_sign = limit_torques(tau, servo_gain, qd, v_next.index_select(1, self.v_index),
-                                                  self.effort, limited, sign)
-            slipping, direction, f_next, g_next, stopped = limit_friction(contact, force, gain, vel, vel_next, fn,
-                                                                          slipping, direction, stopped)
-            new_released = release_pulling(force, gain, vel, vel_next)
-            if done >= REENGAGE_PASSES:     # then release only grows, so the set settles
-                new_released = new_released | released
-            # Contact first: while the released set moves, the torque limits wait (updating
-            # both at once can cycle between a held joint on a released foot and a free joint
-            # on a pushing one).
-            moved = (new_released != released).any(-1, keepdim=True)
-            limited, sign = torch.where(moved, limited, new_limited), torch.where(moved, sign, new_sign)
-            released = new_released
-            f_eff, g_eff = released_forces(f_next, g_next, released)
-        f_eff, g_eff, slipping, limited, sign = used
-        for done in range(fn.shape[-1]):
-            pulling = release_pulling(f_eff, g_eff, vel, vel_next)
-            # one pass per foot always (no host sync); beyond them, with whole-body contact,
-            # only while a point is still pulled (one sync per extra pass); compiled, all of
-            # them (a pass with nothing to release repeats the solve)
-            if done >= self.points.n_feet and not torch.compiler.is_compiling() and not bool(pulling.any()):
-                break
-            f_eff, g_eff = released_forces(f_eff, g_eff, pulling)
-            v_next, vel_next = solve(f_eff, g_eff, limited, sign)
-        last_force, anchor = end_forces(contact, pos, f_eff, g_eff, vel, vel_next, slipping, anchor)
+        # The end-of-substep forces and torques are minus the gradients of convex potentials
+        # (torch_contact.end_contact, torch_servo.end_torques), so the velocity change x = v_next - v
+        # minimises phi(x) = x' lhs0 x / 2h - rhs0' x + the potentials: Newton's method, each step
+        # cut to the longest of 1, 1/2, 1/4, ... that does not pass the minimum along it (phi's
+        # slope there still <= 0), which cannot cycle (state.py). Always every iteration, so no
+        # data-dependent branch; the native backend stops once converged.
+        jac = jac.unflatten(1, (-1, 3))                                      # (B, F, 3, nv)
+        S = self.joint_to_dof
+        steps = 0.5 ** torch.arange(LINE_SEARCH, dtype=v.dtype, device=v.device)   # (K,)
+        x = torch.zeros_like(v)
+        du, dqd = torch.zeros_like(vel), torch.zeros_like(tau)
+        for _ in range(NEWTON_ITERATIONS):
+            f, stiffness, _ = end_contact(contact, force, gain, fn, du)
+            t, curvature = end_torques(tau, servo_gain, self.effort, dqd)
+            lx = (lhs0 @ x[..., None])[..., 0]
+            grad = lx / h - rhs0 - (jac.flatten(1, 2).mT @ f.flatten(1)[..., None])[..., 0] - t @ S
+            lhs = lhs0 + h * jac.flatten(1, 2).mT @ (stiffness @ jac).flatten(1, 2) + torch.diag_embed(h * curvature @ S)
+            d = -h * rb.cholesky_solve(lhs, grad)
+            du_d, dqd_d = (jac @ d[:, None, :, None])[..., 0], d @ S.mT
+            # phi's slope along d at each candidate step (B, K)
+            f_k, _, _ = end_contact(contact, force[:, None], gain[:, None], fn[:, None],
+                                    du[:, None] + steps[:, None, None] * du_d[:, None], stiffness=False)
+            t_k, _ = end_torques(tau[:, None], servo_gain[:, None], self.effort, dqd[:, None] + steps[:, None] * dqd_d[:, None])
+            ld = (lhs0 @ d[..., None])[..., 0]
+            slope = ((lx * d).sum(-1, keepdim=True) + steps * (ld * d).sum(-1, keepdim=True)) / h \
+                - (rhs0 * d).sum(-1, keepdim=True) - (f_k * du_d[:, None]).sum((-1, -2)) - (t_k * dqd_d[:, None]).sum(-1)
+            alpha = self._line_search(steps, slope, (grad * d).sum(-1), force, gain, fn, tau, servo_gain,
+                                      du, du_d, dqd, dqd_d, lx, ld, rhs0, d, h)
+            x = x + alpha[:, None] * d
+            du, dqd = du + alpha[:, None, None] * du_d, dqd + alpha[:, None] * dqd_d
+        last_force, _, slipping = end_contact(contact, force, gain, fn, du, stiffness=False)
+        anchor = dragged_anchors(contact, pos, last_force, slipping, anchor)
+        v_next = v + x
         min_normal = last_force[..., 2].amin(-1)
         if state.min_normal is not None:
             min_normal = torch.minimum(state.min_normal, min_normal)
         q_next, v_next = rb.advance(q, v, v_next, h)
-        return PhysicsState(q_next, v_next, anchor, touching, last_force, min_normal)
+        return PhysicsState(q_next, v_next, anchor, touching, last_force, min_normal,
+                            (self.point_radius - pos[..., 2]).amax(-1))
+
+    def _line_search(self, steps, slope, slope0, force, gain, fn, tau, servo_gain, du, du_d, dqd, dqd_d,
+                     lx, ld, rhs0, d, h):
+        """(B,) the step along d: the longest candidate (K,) at which phi's slope (B, K) is still <= 0
+        (0, where slope0 < 0, ends the list), moved by the secant of the slope to the next longer
+        candidate, where phi is a quadratic, if phi's slope is no more than a rounding above 0 there."""
+        B, K = slope.shape
+        candidates = torch.cat([steps, steps.new_zeros(1)])
+        slopes = torch.cat([slope, slope0[:, None]], 1)
+        ok = slopes <= 0.0
+        k = torch.argmax(ok.to(torch.int8), dim=1)                       # the first step not past the minimum
+        lo, s_lo = candidates[k], slopes.gather(1, k[:, None])[:, 0]
+        prev = (k - 1).clamp_min(0)
+        hi, s_hi = candidates[prev], slopes.gather(1, prev[:, None])[:, 0]
+        secant = lo + (hi - lo) * (-s_lo) / torch.where(k > 0, s_hi - s_lo, torch.ones_like(s_hi))
+        f, _, _ = end_contact(self.contact, force, gain, fn, du + secant[:, None, None] * du_d, stiffness=False)
+        t, _ = end_torques(tau, servo_gain, self.effort, dqd + secant[:, None] * dqd_d)
+        at = ((lx * d).sum(-1) + secant * (ld * d).sum(-1)) / h - (rhs0 * d).sum(-1) - (f * du_d).sum((-1, -2)) \
+            - (t * dqd_d).sum(-1)
+        take = (k > 0) & ok.any(1) & (at <= SECANT_SLACK * (s_hi - s_lo))
+        return torch.where(take, secant, torch.where(ok.any(1), lo, torch.zeros_like(lo)))
 
     def foot_positions(self, state: State) -> torch.Tensor:
         return rb.foot_kinematics(self.tree, rb.kinematics(self.tree, state.q, state.v))[0]

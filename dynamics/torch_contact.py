@@ -26,47 +26,38 @@ def contact_forces(p: ContactParams, h: float, pos, vel, radius, anchor, touchin
     return torch.cat([ft, fz[..., None]], -1), torch.stack([gt, gt, gz], -1), fn, anchor, touching_now
 
 
-def limit_friction(p: ContactParams, force, gain, vel, vel_next, fn, slipping, direction, stopped):
-    """One active-set pass of the friction cone; returns (slipping, direction, force, gain, stopped).
+def end_contact(p: ContactParams, force, gain, fn, du, stiffness: bool = True):
+    """The contact law at the end of the substep, for a change du (..., F, 3) of the points'
+    velocities over it: the force (..., F, 3), its Jacobian in du negated (..., F, 3, 3; None
+    with stiffness=False) and which points slip (..., F) bool. The force is minus the gradient
+    of a convex potential in du (a squared ramp and a Huber function), which makes the substep
+    a convex minimisation.
 
-    A sticking point whose predicted force leaves the cone slips, with the force mu fn along
-    that prediction. A slipping point whose velocity at the end of the substep runs along its
-    friction force has been stopped by it within the substep (the force would otherwise drive
-    it, as a constant mu fn over the whole substep throws a light foot back at tens of m/s): it
-    sticks again, and for the rest of the substep (`stopped`), so the set cannot cycle."""
-    predicted = force[..., :2] - gain[..., :2] * (vel_next[..., :2] - vel[..., :2])
-    squared = (predicted * predicted).sum(-1)
-    overtaken = slipping & ((direction * vel_next[..., :2]).sum(-1) > 0.0)
-    stopped = stopped | overtaken
-    new = ~slipping & ~stopped & (torch.sqrt(squared) > p.friction * fn)
+    Normal: max(0, f_z - g_z du_z), the implicit spring-damper that never pulls. Tangential: the
+    implicit anchor spring f_t - g_t du_t projected onto the friction disc of radius mu fn (fn:
+    the normal force at the substep's start), i.e. Coulomb's law with the largest dissipation."""
+    gt, gz = gain[..., 0], gain[..., 2]
+    pz = force[..., 2] - gz * du[..., 2]
+    pt = force[..., :2] - gain[..., :2] * du[..., :2]
+    squared = (pt * pt).sum(-1)
     # The floor keeps the gradients of sqrt and of the division finite where the force is
-    # zero; it changes the direction only below ~1e-154 N (1e-19 N in float32), where the
-    # slip force mu fn carries nothing either.
+    # zero; it changes the direction only below ~1e-154 N (1e-19 N in float32).
     size = torch.sqrt(squared.clamp_min(torch.finfo(squared.dtype).tiny))
-    direction = torch.where(new[..., None], predicted / size[..., None], direction)
-    slipping = (slipping & ~overtaken) | new
-    # the slipping feet's tangential parts replaced by mu fn, with no implicit gain
-    slip = slipping[..., None]
-    force = torch.cat([torch.where(slip, (p.friction * fn)[..., None] * direction, force[..., :2]),
-                       force[..., 2:]], -1)
-    gain = torch.cat([torch.where(slip, torch.zeros_like(gain[..., :2]), gain[..., :2]), gain[..., 2:]], -1)
-    return slipping, direction, force, gain, stopped
+    radius = p.friction * fn
+    slipping = size > radius
+    scale = torch.where(slipping, radius / size, torch.ones_like(size))
+    end = torch.cat([pt * scale[..., None], pz.clamp_min(0.0)[..., None]], -1)
+    if not stiffness:
+        return end, None, slipping & (gt > 0.0)
+    n = pt / size[..., None]
+    eye = torch.eye(2, dtype=pt.dtype, device=pt.device)
+    tangential = (gt * scale)[..., None, None] * (eye - slipping[..., None, None] * n[..., :, None] * n[..., None, :])
+    zero = torch.zeros_like(tangential[..., :1])
+    hessian = torch.cat([torch.cat([tangential, zero], -1),
+                         torch.cat([zero.mT, (gz * (pz > 0.0))[..., None, None]], -1)], -2)
+    return end, hessian, slipping & (gt > 0.0)
 
 
-def release_pulling(force, gain, vel, vel_next):
-    """The unilateral normal force: the feet whose end-of-substep normal force would pull
-    (..., F) bool, as in contact.py."""
-    return force[..., 2] - gain[..., 2] * (vel_next[..., 2] - vel[..., 2]) < 0.0
-
-
-def released_forces(force, gain, released):
-    """Force and gain with the released feet's rows zeroed."""
-    keep = ~released[..., None]
-    return torch.where(keep, force, torch.zeros_like(force)), torch.where(keep, gain, torch.zeros_like(gain))
-
-
-def end_forces(p: ContactParams, pos, force, gain, vel, vel_next, slipping, anchor):
-    """Forces at the end of the substep, and the anchors dragged by slipping feet."""
-    actual = force - gain * (vel_next - vel)
-    anchor = torch.where(slipping[..., None], pos[..., :2] + actual[..., :2] / p.tangential_stiffness, anchor)
-    return actual, anchor
+def dragged_anchors(p: ContactParams, pos, force, slipping, anchor):
+    """A slipping point's anchor is dragged to where its spring alone carries the slip force."""
+    return torch.where(slipping[..., None], pos[..., :2] + force[..., :2] / p.tangential_stiffness, anchor)

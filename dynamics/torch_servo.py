@@ -27,11 +27,10 @@ def stop_torques(p: ServoParams, h: float, q, qd, lower, upper):
     return -p.stop_stiffness * beyond - gain * qd, gain
 
 
-def limit_torques(tau, gain, qd, qd_next, effort, limited, sign):
-    """One active-set pass of the torque limit: free joints past the limit are held at it,
-    held joints whose free torque no longer pushes past it are freed. Returns (limited, sign)."""
-    predicted = tau - gain * (qd_next - qd)
-    over = predicted.abs() > effort
-    keep = limited & (sign * predicted > effort)
-    new = ~limited & over
-    return keep | new, torch.where(new, torch.sign(predicted), torch.where(keep, sign, torch.zeros_like(sign)))
+def end_torques(tau, gain, effort, dqd):
+    """The servo torque at the end of the substep for a change dqd of the joint velocities over
+    it, held within the torque limit: clamp(tau - gain dqd, -effort, effort) (minus the gradient
+    of a convex Huber function), and its derivative in dqd negated."""
+    predicted = tau - gain * dqd
+    held = predicted.abs() > effort
+    return torch.minimum(torch.maximum(predicted, -effort), effort), torch.where(held, 0.0, gain)

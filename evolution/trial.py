@@ -23,6 +23,7 @@ import sys
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -89,7 +90,7 @@ class TrialConfig:
     mutation_scale: float = 0.5
     feet: str = ""                # comma-separated foot links, when the robot's cannot be told apart
     joint_limits: str = ""        # limits for joints without any: R (rad) or a TOML file
-    contact: str = ""             # contact parameters: "" (the robot's defaults), "webots", NAME=VALUE,...
+    contact: str = ""             # contact parameters: "" (the robot's default set), "project", "webots", NAME=VALUE,...
     servo: str = ""               # servo parameters, likewise (dynamics.parameters)
 
     def load_robot(self):
@@ -195,6 +196,31 @@ def _differences(saved: dict, config: TrialConfig, saved_hash: str | None, free=
     return out
 
 
+def physics_record(config: TrialConfig) -> dict:
+    """The contact and servo parameters the trial's simulator runs, as its manifest and result
+    keep them: a resume must continue the same physics even where the settings' text is the
+    same but means other numbers (contact "" is the robot's default set, which code may move)."""
+    return _physics_record(config.robot, robot_hash(config.robot), config.feet, config.joint_limits,
+                           config.contact, config.servo, config.friction)
+
+
+@lru_cache(maxsize=16)   # a study checks hundreds of trials of one robot: load it once
+def _physics_record(robot: str, sha: str, feet: str, joint_limits: str, contact: str, servo: str,
+                    friction: float) -> dict:
+    config = TrialConfig(robot=robot, feet=feet, joint_limits=joint_limits, contact=contact, servo=servo,
+                         friction=friction)
+    return {part: dataclasses.asdict(params) for part, params in config.physics(config.load_robot()).items()}
+
+
+def _physics_differences(saved: dict | None, config: TrialConfig) -> list:
+    now = physics_record(config)
+    if saved is None:
+        return ["it was written before trials recorded their physics, so it may have run other "
+                "contact or servo parameters"]
+    return [f"{part} {k} {saved.get(part, {}).get(k)!r} (saved) != {v!r} (now)"
+            for part, params in now.items() for k, v in params.items() if saved.get(part, {}).get(k) != v]
+
+
 def _read_json(path: Path, what: str) -> dict:
     try:
         data = json.loads(path.read_text())
@@ -207,6 +233,7 @@ def _read_json(path: Path, what: str) -> dict:
 
 def _check_same_trial(d: Path, saved: dict, config: TrialConfig, free=FREE_ON_RESUME) -> None:
     differ = _differences(saved["config"], config, saved.get("robot_sha256"), free)
+    differ = differ or _physics_differences(saved.get("physics"), config)
     if differ:
         raise TrialError(f"{d} holds another trial: {'; '.join(differ)}; use another output directory")
 
@@ -416,6 +443,9 @@ class _Batch:
         # ratio uses the feet only (the first n_feet contact points).
         E, F = self.preset.evaluation_frames, len(self.robot.foot_frames)
         self.n_feet = F
+        radius = self.sim.contact_points().radius[:F]
+        self._foot_radius = radius.copy() if self.on_numpy else torch.as_tensor(radius, dtype=self.sim.dtype,
+                                                                                 device=self.device)
         if self.on_numpy:
             self._base = np.zeros((E, B, 2))
             self._feet = np.zeros((E, B, F, 2))
@@ -456,6 +486,7 @@ class _Batch:
             (d / "result.json").unlink(missing_ok=True)
             write_text(d / "log.csv", logs.HEADER)
             write_json(d / "manifest.json", {"config": c.to_dict(), "robot_sha256": robot_hash(c.robot),
+                                             "physics": physics_record(c),
                                              "preset": self.preset.to_dict(),
                                              "streams": c.streams(), "versions": versions(),
                                              "genome_size": self.controller.policy.genome_size})
@@ -533,11 +564,15 @@ class _Batch:
         """The support test's inputs of this frame, read from the physics state."""
         state, k = self.sim.state, self.loop.window_frames
         self._base[k] = state.q[:, :2]
-        self._feet[k] = self.sim.physics.foot_positions(state)[:, :self.n_feet, :2]
+        feet = self.sim.physics.foot_positions(state)
+        self._feet[k] = feet[..., :2]
+        # A foot is down when its sphere reaches the ground, pushing or not: the authors' feet
+        # carry Webots TouchSensors of the default type "bumper", which report a collision, not a
+        # force (a stiff, damped contact leaves a lifting foot in the ground without force).
         if self.on_numpy:
-            np.greater(state.last_force[:, :self.n_feet, 2], 0.0, out=self._down[k])
+            np.less(feet[..., 2], self._foot_radius, out=self._down[k])
         else:
-            self._down[k] = state.last_force[:, :self.n_feet, 2] > 0
+            self._down[k] = feet[..., 2] < self._foot_radius
         self.loop.window_frames = k + 1
 
     def _stable_frames(self):
@@ -632,7 +667,7 @@ class _Batch:
                   "robot_sha256": robot_hash(self.configs[b].robot),
                   "refined_frames": int(self.sim.refined_frames[b]),
                   "arm": self.cfg.arm, "trial": self.configs[b].trial, "seed": self.configs[b].seed,
-                  "config": self.configs[b].to_dict()}
+                  "config": self.configs[b].to_dict(), "physics": physics_record(self.configs[b])}
         write_json(d / "result.json", result)
         (d / "checkpoint.pt").unlink(missing_ok=True)
         return result

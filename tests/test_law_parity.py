@@ -1,9 +1,7 @@
 """The native laws (the C++ functions each substep calls) against the torch twin's, law by law,
 on random inputs that visit every branch: spheres above and in the ground, pushing and not,
-new and old contacts; servos saturated and not; joints inside and past both stops; torque
-limits held, freed and newly reached; points sticking, starting to slip, slipping and stopped by
-their friction; normal
-forces pushing and pulling. Then one whole substep from random states. float64 throughout;
+new and old contacts; servos saturated and not; joints inside and past both stops; end torques
+inside and at their limits; points sticking and slipping, normal forces pushing and released. Then one whole substep from random states. float64 throughout;
 the laws are the same arithmetic, so they agree to rounding (1e-12 relative)."""
 import numpy as np
 import pytest
@@ -67,46 +65,50 @@ def test_servo_and_stop_laws(rng):
     close(s_tau, t_stau), close(s_gain, t_sgain)
 
 
-def test_torque_limit_pass(rng):
+def test_end_torque_law(rng):
+    """The servo torque at the end of the substep: tau - g dqd within the limit, the limit
+    beyond it, and its curvature minus the torque's derivative (by differences)."""
     tau, gain = rng.normal(0, 3000, N), np.full(N, 1e4)
-    qd, qd_next = rng.normal(0, 1, N), rng.normal(0, 1, N)
-    effort = np.full(N, 2000.0)
-    limited = rng.random(N) < 0.4
-    sign = np.where(limited, rng.choice([-1.0, 1.0], N), 0.0)
-    got = native.limit_torques(tau, gain, qd, qd_next, effort, limited, sign)
-    want = twin_servo.limit_torques(T(tau), T(gain), T(qd), T(qd_next), T(effort), T(limited), T(sign))
-    assert np.array_equal(got[0], want[0].numpy()) and np.array_equal(got[1], want[1].numpy())
-    freed, reached = limited & ~got[0], ~limited & got[0]
-    assert freed.any() and reached.any()
+    dqd, effort = rng.normal(0, 0.2, N), np.full(N, 2000.0)
+    torque, curvature = native.end_torques(tau, gain, effort, dqd)
+    t_torque, t_curvature = twin_servo.end_torques(T(tau), T(gain), T(effort), T(dqd))
+    close(torque, t_torque), close(curvature, t_curvature)
+    free = np.abs(tau - gain * dqd) < effort
+    assert 0 < free.sum() < N
+    np.testing.assert_allclose(torque[free], (tau - gain * dqd)[free], rtol=1e-12)
+    np.testing.assert_array_equal(np.abs(torque[~free]), effort[~free])
+    step = 1e-7
+    numeric = -(native.end_torques(tau, gain, effort, dqd + step)[0] - torque) / step
+    np.testing.assert_allclose(numeric[free], curvature[free], rtol=1e-6)
 
 
-def test_friction_pass_and_release(rng):
+def test_end_contact_law(rng):
+    """The contact force at the end of the substep: the normal never pulls, the tangential
+    stays inside the friction disc, and the stiffness is minus the force's Jacobian in du
+    (by differences) and symmetric and positive semi-definite: the force is minus the gradient
+    of a convex function, which makes the substep's solve a convex minimisation."""
     force = rng.normal(0, 500, (N, 3))
     force[:, 2] = rng.uniform(-200, 2000, N)
-    gain = np.abs(rng.normal(0, 1e4, (N, 3)))
-    vel, vel_next = rng.normal(0, 0.1, (N, 3)), rng.normal(0, 0.1, (N, 3))
-    fn = np.abs(force[:, 2])
-    slipping = rng.random(N) < 0.3
-    angle = rng.uniform(0, 2 * np.pi, N)
-    direction = np.where(slipping[:, None], np.stack([np.cos(angle), np.sin(angle)], 1), 0.0)
-    stopped = ~slipping & (rng.random(N) < 0.2)
+    gain = np.repeat(np.abs(rng.normal(0, 1e4, (N, 1))), 3, axis=1)
+    gain[::9] = 0.0                                          # in the ground but not pushing at the start
+    fn = np.abs(force[:, 2]) * (gain[:, 0] > 0)
+    du = rng.normal(0, 0.1, (N, 3))
     p = ContactParams(friction=0.5)
-    got = native.limit_friction(p, force, gain, vel, vel_next, fn, slipping, direction, stopped)
-    want = twin.limit_friction(p, T(force), T(gain), T(vel), T(vel_next), T(fn), T(slipping), T(direction),
-                               T(stopped))
-    assert np.array_equal(got[0], want[0].numpy()) and np.array_equal(got[4], want[4].numpy())
-    for a, b in zip(got[1:4], want[1:4]):
-        close(a, b)
-    # every branch: newly slipping, slipping on, stopped by its friction (then sticking), and a
-    # point stopped before that does not slip again however far its force leaves the cone
-    overtaken = slipping & ((direction * vel_next[:, :2]).sum(1) > 0)
-    assert (got[0] & ~slipping).any() and (got[0] & slipping).any() and overtaken.any()
-    assert np.array_equal(got[4], stopped | overtaken) and not (got[0] & got[4]).any()
-    outside = np.hypot(*(force[:, :2] - gain[:, :2] * (vel_next[:, :2] - vel[:, :2])).T) > 0.5 * fn
-    assert (stopped & outside).any()
-    pulls = native.release_pulling(force, gain, vel, vel_next)
-    assert np.array_equal(pulls, twin.release_pulling(T(force), T(gain), T(vel), T(vel_next)).numpy())
-    assert 0 < pulls.sum() < N
+    f, stiffness, slipping = native.end_contact(p, force, gain, fn, du)
+    t_f, t_stiffness, t_slipping = twin.end_contact(p, T(force), T(gain), T(fn), T(du))
+    close(f, t_f), close(stiffness, t_stiffness)
+    assert np.array_equal(slipping, t_slipping.numpy()) and 0 < slipping.sum() < N
+    pushing = force[:, 2] - gain[:, 2] * du[:, 2] > 0
+    assert (f[:, 2] >= 0).all() and 0 < pushing.sum() < N
+    assert (np.hypot(f[:, 0], f[:, 1]) <= p.friction * fn * (1 + 1e-12)).all()
+    np.testing.assert_allclose(stiffness, stiffness.transpose(0, 2, 1), atol=1e-9)
+    assert (np.linalg.eigvalsh(stiffness) > -1e-6).all()
+    step = 1e-7
+    for axis in range(3):
+        moved = du.copy()
+        moved[:, axis] += step
+        numeric = -(native.end_contact(p, force, gain, fn, moved)[0] - f) / step
+        np.testing.assert_allclose(numeric, stiffness[:, :, axis], atol=1e-3 * np.abs(gain).max())
 
 
 def test_one_substep_from_random_states(mantis, rng):

@@ -115,7 +115,7 @@ def random_gaits(robot, n, seed=1):
 
 
 def test_random_gait_trajectories_match_torch(mantis):
-    """15 s (470 frames) of four random gaits: base positions within 1e-9 m all along."""
+    """15 s (470 frames) of four random gaits: base positions within 1e-7 m all along."""
     gaits = random_gaits(mantis, 4)
     sims = [dynamics.Simulator(mantis, backend=name, batch=len(gaits)) for name in ("native", "torch")]
     cpg = dynamics.PatternGenerator(mantis)
@@ -127,37 +127,55 @@ def test_random_gait_trajectories_match_torch(mantis):
         worst = max(worst, float((sims[0].base_pose()[:, :3] - sims[1].base_pose()[:, :3]).abs().max()))
     moved = (sims[0].base_pose()[:, :2] - torch.as_tensor(sims[0].standing_configuration()[:2])).norm(dim=1)
     assert moved.max() > 1.0                                   # the gaits walk
-    assert sims[0].refined_frames.tolist() == sims[1].refined_frames.tolist() == [0] * len(gaits)
-    assert worst < 1e-9
+    assert sims[0].refined_frames.tolist() == sims[1].refined_frames.tolist()   # the guard alike
+    # rounding-level differences of the two solves (1e-14 per substep) grow over 15 s of
+    # contact switching: measured 9e-9 m
+    assert worst < 1e-7
 
 
-def test_ground_never_pulls_over_100_random_genome_evaluations(mantis):
+@pytest.mark.parametrize("sets", ["project", "webots"])
+def test_ground_never_pulls_over_100_random_genome_evaluations(mantis, sets):
     """The trial loop's controller with 100 random genomes (100 GAs' first individuals), one
     15 s evaluation each: the normal force at the end of every substep is >= 0 (the native
-    backend records each frame's minimum over its substeps) and no frame is redone."""
+    backend records each frame's minimum over its substeps), and the runaway guard redoes few
+    of these 47,000 frames: under 2 %, those where a fast foot would end a substep more than
+    1.5 cm in the ground (state.SUSPECT_DEPTH), never one for its speed (45 were, at 20 m/s,
+    while a slipping foot's friction could throw it back within a substep)."""
+    from dynamics import state as contract
+    from dynamics.parameters import contact_params, servo_params
     preset = get_protocol("reference")
     controller = GaitController(mantis, "scope-6x9", preset, 100)
     genomes = SSGA(controller.policy.genome_size, 100, seeds=range(100), batch=100).ask()   # first individuals
-    sim = dynamics.Simulator(mantis, batch=100)
-    lowest = np.inf
+    sim = dynamics.Simulator(mantis, batch=100, contact=contact_params(mantis, sets), servo=servo_params(mantis, sets))
+    lowest, fastest = np.inf, 0.0
     for frame in range(preset.evaluation_frames):
         sim.step(controller.control(sim, frame, genomes))
         lowest = min(lowest, float(sim.state.min_normal.min()))
+        fastest = max(fastest, float(np.abs(sim.state.v).max()))
     assert np.isfinite(lowest) and lowest >= 0.0
-    # and the runaway guard stays silent: no frame of these 47,000 is redone (45 were, at 20
-    # m/s, while a slipping foot's friction could throw it back within a substep)
-    assert sim.refined_frames.sum() == 0
+    assert fastest < contract.SUSPECT_SPEED
+    assert sim.refined_frames.sum() < 0.02 * 100 * preset.evaluation_frames
 
 
-def test_runaway_guard_is_the_frame_at_finer_substeps(mantis, monkeypatch):
-    """Alike in both backends: a frame ending faster than SUSPECT_SPEED is redone from its start
-    at h / REFINE, and that equals stepping the frame at h / REFINE directly."""
+@pytest.mark.parametrize("trigger", ["speed", "depth"])
+def test_runaway_guard_is_the_frame_at_finer_substeps(mantis, monkeypatch, trigger):
+    """Alike in both backends: a frame ending faster than SUSPECT_SPEED, or with a sphere
+    deeper than SUSPECT_DEPTH in the ground, is redone from its start at h / REFINE, and that
+    equals stepping the frame at h / REFINE directly."""
     from dynamics import state as contract
     arrays, targets = mixed_states(mantis, 2)
-    arrays["q"][0, 2] += 1.0                                    # robot 0 in the air, flung; robot 1 not
-    arrays["v"][0, :3] = 3 * contract.SUSPECT_SPEED
+    if trigger == "speed":
+        arrays["q"][0, 2] += 1.0                                # robot 0 in the air, flung; robot 1 not
+        arrays["v"][0, :3] = 3 * contract.SUSPECT_SPEED
+        monkeypatch.setattr(contract, "SUSPECT_DEPTH", float("inf"))
+    else:
+        arrays["q"][:, 2] += [0.05, 0.3]                       # robot 0 just above the ground,
+        arrays["v"][:, :3] = 0.0
+        arrays["v"][0, 2] = -4.0                                # falling at 4 m/s; robot 1 well above
+        monkeypatch.setattr(contract, "SUSPECT_SPEED", float("inf"))
     coarse = backends(mantis, 2, 0.032)
     monkeypatch.setattr(contract, "SUSPECT_SPEED", float("inf"))
+    monkeypatch.setattr(contract, "SUSPECT_DEPTH", float("inf"))
     fine = backends(mantis, 2, 0.032 / contract.REFINE)
     for guarded, direct in zip(coarse, fine):
         convert = (lambda x: x) if isinstance(guarded, NativeBackend) else torch.as_tensor

@@ -9,13 +9,17 @@ from evolution.trial import TrialConfig, run_trial
 
 
 def test_the_texts_name_the_sets_and_their_changes(mantis):
-    assert contact_params(mantis, "", 3.0) == ContactParams.for_robot(mantis, friction=3.0)
+    assert contact_params(mantis, "", 3.0) == ContactParams.webots(friction=3.0)     # the Mantis's default set
+    assert servo_params(mantis, "") == ServoParams.webots()
+    assert contact_params(mantis, "project", 3.0) == ContactParams.for_robot(mantis, friction=3.0)
+    assert servo_params(mantis, "project") == ServoParams.for_robot(mantis)
     assert contact_params(mantis, "webots", 12.0) == ContactParams.webots()
     assert servo_params(mantis, "webots") == ServoParams.webots()
     assert contact_params(mantis, "webots, whole_body=false", 12.0) == ContactParams.webots(whole_body=False)
     changed = servo_params(mantis, "velocity_gain=2e4,max_velocity=5")
     assert (changed.velocity_gain, changed.max_velocity) == (2e4, 5.0)
-    assert changed.position_gain == ServoParams.for_robot(mantis).position_gain
+    assert changed.velocity_gain != ServoParams.webots().velocity_gain
+    assert servo_params(mantis, "project,max_velocity=5") == ServoParams.for_robot(mantis, max_velocity=5.0)
 
 
 @pytest.mark.parametrize("text, message", [

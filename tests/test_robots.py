@@ -209,7 +209,8 @@ def test_contact_and_servo_defaults_scale_with_the_robot():
     assert contact.stiffness == pytest.approx(2e5 * go1.mass / 236) and contact.friction == 1.0
     assert contact.damping / contact.stiffness == pytest.approx(ContactParams().damping / ContactParams().stiffness)
     assert servo.velocity_gain == pytest.approx(1e4 * go1.effort.max() / 3750)
-    assert Simulator(go1).contact == ContactParams.for_robot(go1)
+    assert Simulator(go1).contact == ContactParams.for_robot(go1)          # any robot but the Mantis
+    assert (Simulator(mantis).contact, Simulator(mantis).servo) == (ContactParams.webots(), ServoParams.webots())
 
 
 def test_unequal_legs_are_refused_clearly():

@@ -145,10 +145,12 @@ def test_walking_distance_float32_matches_native(mantis, reference_walk):
 
 
 def test_base_force_matches_native(mantis):
-    """A sideways push on the base through Simulator.apply_base_force."""
+    """A sideways push on the base through Simulator.apply_base_force, with the project's
+    softer contact and servo, under which 800 N moves the robot by millimetres."""
     paths = []
     for name in ("native", "torch"):
-        sim = dynamics.Simulator(mantis, backend=name, substep=0.016)
+        sim = dynamics.Simulator(mantis, backend=name, substep=0.016, contact=dynamics.ContactParams(),
+                                 servo=dynamics.ServoParams())
         sim.apply_base_force([0.0, 800.0, 0.0])
         path = []
         for _ in range(16):
@@ -270,9 +272,12 @@ def test_walking_gradient_is_the_derivative_of_the_discrete_map(mantis):
 
 
 @pytest.mark.slow
-def test_compiled_frame_matches_eager(mantis, standing):
+def test_compiled_frame_matches_eager(mantis, standing, monkeypatch):
     """torch.compile of one frame without graph breaks (so no host sync or data-dependent
-    branch inside); one to two minutes of compiling on this CPU."""
+    branch inside); with 3 Newton steps per substep, not 20, as the compiler unrolls each one
+    (a minute of compiling on this CPU): their number changes nothing of the graph's form."""
+    import dynamics.torch_backend
+    monkeypatch.setattr(dynamics.torch_backend, "NEWTON_ITERATIONS", 3)
     (state, _), _ = standing
     be = backend(mantis, batch=4)
     start = PhysicsState(*(state[k].expand(4, *state[k].shape[1:])

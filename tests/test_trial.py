@@ -144,3 +144,51 @@ def test_bad_configuration_is_refused_before_running(change, message, tmp_path):
     with pytest.raises(ValueError, match=message):
         run_trial(TrialConfig(**{**TINY, **change}), tmp_path / "never")
     assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.parametrize("backend", ["native", "torch"])
+def test_a_foot_is_down_when_it_touches_not_when_it_pushes(backend, tmp_path):
+    """The support test's feet are the authors' TouchSensors, of Webots' default type "bumper": a
+    foot in the ground counts with no force on it, a foot in the air not even with one."""
+    import torch
+    from evolution.trial import _Batch
+
+    batch = _Batch([TrialConfig(population=5, generations=0, backend=backend)], [tmp_path / "t"], resume=False)
+    sim, F = batch.sim, batch.n_feet
+    for _ in range(30):            # settle on the ground under the robot's weight
+        sim.step(batch.robot.stance)
+    state = sim.state
+    heights = np.asarray(sim.foot_positions()[0, :, 2]) - sim.contact_points().radius[:F]
+    assert (heights < 0).all()     # standing: every foot sphere is in the ground
+    zero = state.last_force * 0
+    lifted = state.q.clone() if isinstance(state.q, torch.Tensor) else state.q.copy()
+    lifted[:, 2] += 1.0
+    for q, force, down in ((state.q, zero, True), (lifted, zero + 1e3, False)):
+        sim.state = state.replace(q=q, last_force=force)
+        batch.loop.window_frames = 0
+        batch._record_support()
+        assert (np.asarray(batch._down[0]) == down).all()
+
+
+@pytest.mark.parametrize("finished", [False, True])
+def test_a_resume_refuses_a_trial_run_on_other_physics(finished, tmp_path):
+    """The settings' text can stay while its numbers move (contact "" is the robot's default set):
+    the manifest and result record the parameters the simulator ran, and a resume compares them."""
+    import json
+    from evolution.trial import TrialError
+    config = TrialConfig(**{**TINY, "generations": 1 if finished else 3})
+    d = tmp_path / "t"
+    run_trial(config, d)
+    if not finished:
+        (d / "result.json").unlink()       # as if killed after its first checkpoint
+    name = "result.json" if finished else "manifest.json"
+    saved = json.loads((d / name).read_text())
+    assert saved["physics"]["contact"]["stiffness"] == 6.25e5     # the Mantis runs the Webots sets
+    saved["physics"]["contact"]["stiffness"] = 2e5
+    (d / name).write_text(json.dumps(saved))
+    with pytest.raises(TrialError, match=r"contact stiffness 200000.0 \(saved\) != 625000.0 \(now\)"):
+        run_trial(config, d)
+    del saved["physics"]
+    (d / name).write_text(json.dumps(saved))
+    with pytest.raises(TrialError, match="before trials recorded their physics"):
+        run_trial(config, d)

@@ -40,10 +40,9 @@ def test_contact_points_are_the_feet_then_every_collision_primitive(mantis):
     assert len(dynamics.collision.contact_points(mantis, whole_body=False)) == 6
 
 
-# strict: passing flags the fix. Measured (16 random genomes, 16 ms): feet 0.168 m deep at a
-# hard touch-down, body and leg boxes 0.039 m (0.052 / 0.028 m at 8 ms); the Webots contact
-# spring-damper (6.25e5 N/m, 8e4 N s/m) diverges at 16 ms in this penalty solver.
-@pytest.mark.xfail(strict=True, reason="penalty contact at 16 ms lets parts sink more than 2 cm on hard impacts")
+# Measured (16 random genomes, 16 ms, the Webots sets): 1.48 cm at the deepest. A foot swung
+# down at 4 m/s is seen above the ground at a substep's start and ends it 6 cm in; the runaway
+# guard redoes such a frame at 4 ms (state.SUSPECT_DEPTH, 1.5 cm: 115 of these 7,520 frames).
 def test_no_part_of_the_mantis_sinks_over_15_s_of_random_gaits(mantis):
     """16 random genomes of the trial loop, 15 s: no collision primitive ever ends a frame more
     than 2 cm below the ground (checked on every frame by Pinocchio's kinematics)."""

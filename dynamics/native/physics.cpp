@@ -90,34 +90,41 @@ inline void stop(const Servo &p, double h, double x, double qd, double lower, do
   tau = -p.stop_stiffness * beyond - gain * qd;
 }
 
-// servo.limit_torques, one active-set pass of one joint: held at the limit (and its sign) or free.
-inline void limit_torque(double tau, double gain, double qd, double qd_next, double effort, bool &limited,
-                         double &sign) {
-  const double predicted = tau - gain * (qd_next - qd);
-  const bool keep = limited && sign * predicted > effort;
-  const bool fresh = !limited && std::abs(predicted) > effort;
-  sign = fresh ? (predicted > 0 ? 1.0 : (predicted < 0 ? -1.0 : 0.0)) : (keep ? sign : 0.0);
-  limited = keep || fresh;
+// servo.end_torques: the torque at the end of the substep for a joint velocity change dqd,
+// within the torque limit, and its derivative in dqd negated (the curvature of its potential).
+struct EndTorque {
+  double torque, curvature;
+};
+inline EndTorque end_torque(double tau, double gain, double effort, double dqd) {
+  const double predicted = tau - gain * dqd;
+  return {std::min(std::max(predicted, -effort), effort), std::abs(predicted) > effort ? 0.0 : gain};
 }
 
-// contact.limit_friction, one pass of one point: slipping from now on (with its direction) or not.
-// A slipping point whose end velocity runs along its friction force was stopped by it within
-// the substep: it sticks again, and stays `stopped` for the rest of the substep.
-inline bool slips(const Contact &c, const Vec3 &force, const Vec3 &gain, const Vec3 &vel, const Vec3 &vel_next,
-                  double fn, bool slipping, Eigen::Vector2d &direction, bool &stopped) {
-  const Eigen::Vector2d predicted =
-      force.head<2>() - gain.head<2>().cwiseProduct(vel_next.head<2>() - vel.head<2>());
-  const double size = std::sqrt(predicted.x() * predicted.x() + predicted.y() * predicted.y());
-  const bool overtaken = slipping && direction.x() * vel_next.x() + direction.y() * vel_next.y() > 0.0;
-  stopped = stopped || overtaken;
-  const bool fresh = !slipping && !stopped && size > c.friction * fn;
-  if (fresh) direction = predicted / std::max(size, 1e-300);
-  return (slipping && !overtaken) || fresh;
-}
-
-// contact.release_pulling: whether a point's normal force at the end of the substep would pull.
-inline bool pulls(const Vec3 &force, const Vec3 &gain, const Vec3 &vel, const Vec3 &vel_next) {
-  return force.z() - gain.z() * (vel_next.z() - vel.z()) < 0.0;
+// contact.end_contact: the force at the end of the substep for a point velocity change du:
+// normal max(0, f_z - g_z du_z), tangential f_t - g_t du_t projected onto the disc of radius
+// mu fn; its Jacobian in du negated (the Hessian of its convex potential); whether it slips.
+struct EndContact {
+  Vec3 force;
+  Eigen::Matrix3d stiffness;
+  bool slipping;
+};
+inline EndContact end_contact(const Contact &c, const Vec3 &force, const Vec3 &gain, double fn, const Vec3 &du) {
+  const double gt = gain.x(), gz = gain.z();
+  const double pz = force.z() - gz * du.z();
+  const Eigen::Vector2d pt = force.head<2>() - gain.head<2>().cwiseProduct(du.head<2>());
+  const double size = std::sqrt(std::max(pt.x() * pt.x() + pt.y() * pt.y(), std::numeric_limits<double>::min()));
+  const double radius = c.friction * fn;
+  const bool slipping = size > radius;
+  const double scale = slipping ? radius / size : 1.0;
+  const Eigen::Vector2d n = pt / size;
+  EndContact out;
+  out.force << scale * pt.x(), scale * pt.y(), std::max(pz, 0.0);
+  out.stiffness.setZero();
+  out.stiffness.topLeftCorner<2, 2>() =
+      (gt * scale) * (Eigen::Matrix2d::Identity() - (slipping ? 1.0 : 0.0) * n * n.transpose());
+  out.stiffness(2, 2) = pz > 0.0 ? gz : 0.0;
+  out.slipping = slipping && gt > 0.0;
+  return out;
 }
 }  // namespace laws
 
@@ -138,11 +145,11 @@ struct RobotState {
 // Scratch space of one thread.
 struct Workspace {
   pin::Data data;
-  Vec rhs0, rhs, a, v_next, tau, servo_gain, qd;
+  Vec rhs0, rhs, a, v_next, x, tau, servo_gain, qd;
   Mat lhs0, lhs;
   Mat joint_jac, frame_jac;  // (6, nv)
   Mat foot_rows;             // (3 n_feet, nv): the feet's linear Jacobians, full width
-  std::vector<Mat> point_jac, tangential, normal;  // per point, on its own dofs only (cols_)
+  std::vector<Mat> point_jac;                      // per point, on its own dofs only (cols_)
   std::vector<size_t> active;                      // the points reaching the ground this substep
   std::vector<Vec3> pos;                           // per point
   explicit Workspace(const pin::Model &model) : data(model) {}
@@ -153,11 +160,13 @@ class NativeModel {
   NativeModel(const std::string &serialized, std::vector<Index> point_joint, std::vector<double> point_offset,
               std::vector<double> point_radius, std::vector<Index> foot_frames, std::vector<Index> q_index, std::vector<Index> v_index, std::vector<double> lower,
               std::vector<double> upper, std::vector<double> effort, std::vector<double> contact,
-              std::vector<double> servo, int passes, int reengage, int refine, double suspect_speed)
+              std::vector<double> servo, int iterations, int line_search, double tolerance, double secant_slack,
+              int refine, double suspect_speed, double suspect_depth)
       : joint_(std::move(point_joint)), radius_(std::move(point_radius)), feet_(std::move(foot_frames)), n_feet_(static_cast<int>(feet_.size())), q_index_(std::move(q_index)),
         v_index_(std::move(v_index)), lower_(std::move(lower)), upper_(std::move(upper)),
-        effort_(std::move(effort)), passes_(passes), reengage_(reengage), refine_(refine),
-        suspect_speed_(suspect_speed) {
+        effort_(std::move(effort)), iterations_(iterations), line_search_(line_search), tolerance_(tolerance),
+        secant_slack_(secant_slack), refine_(refine),
+        suspect_speed_(suspect_speed), suspect_depth_(suspect_depth) {
     model_.loadFromString(serialized);
     const Index nj = static_cast<Index>(q_index_.size());
     if (contact.size() != 5 || servo.size() != 5) throw std::invalid_argument("contact and servo take 5 numbers each");
@@ -171,7 +180,8 @@ class NativeModel {
     if (static_cast<Index>(v_index_.size()) != nj || static_cast<Index>(lower_.size()) != nj ||
         static_cast<Index>(upper_.size()) != nj || static_cast<Index>(effort_.size()) != nj)
       throw std::invalid_argument("joint arrays differ in length");
-    if (passes_ < 1 || refine_ < 1) throw std::invalid_argument("passes and refine must be >= 1");
+    if (iterations_ < 1 || line_search_ < 1 || refine_ < 1)
+      throw std::invalid_argument("iterations, line_search and refine must be >= 1");
     for (Index j : joint_) {
       if (j < 1 || j >= static_cast<Index>(model_.njoints)) throw std::invalid_argument("point joint out of range");
       // A point's Jacobian is non-zero only on the dofs of the joints that support it (the base
@@ -285,8 +295,6 @@ class NativeModel {
     for (Index i = 0; i < F; ++i) {
       const Index n = static_cast<Index>(cols_[i].size());
       ws->point_jac.emplace_back(3, n);
-      ws->tangential.emplace_back(n, n);
-      ws->normal.emplace_back(n, n);
     }
     return ws;
   }
@@ -303,8 +311,10 @@ class NativeModel {
     return true;
   }
 
-  // A frame; a robot whose state runs away within it (faster than suspect_speed) redoes it
-  // from its start with substeps refine times finer. A state that still runs away is left
+  // A frame; a robot whose state runs away within it (faster than suspect_speed) or whose
+  // contact sphere ends a substep deeper than suspect_depth in the ground (a fast foot that
+  // the start-of-substep contact test saw above it) redoes it from its start with substeps
+  // refine times finer. A state that still runs away is left
   // as it is for the Python side to raise.
   void frame(Workspace &ws, RobotState &s, int substeps, double h, double &min_normal, bool &refined) const {
     const size_t F = joint_.size();
@@ -312,16 +322,29 @@ class NativeModel {
         start_anchor(s.anchor, s.anchor + 2 * F);
     std::vector<char> start_touching(s.touching, s.touching + F);
     min_normal = std::numeric_limits<double>::infinity();
-    for (int k = 0; k < substeps; ++k) substep(ws, s, h, min_normal);
+    double deepest = 0.0, start_depth = 0.0;  // the frame's start was the last frame's end, checked then
+    for (int k = 0; k < substeps; ++k) substep(ws, s, h, min_normal, k == 0 ? start_depth : deepest);
     refined = false;
-    if (sane(s)) return;
+    if (sane(s) && !(std::max(deepest, end_depth(ws, s)) > suspect_depth_)) return;
     std::copy(start.begin(), start.end(), s.q);
     std::copy(start_v.begin(), start_v.end(), s.v);
     std::copy(start_anchor.begin(), start_anchor.end(), s.anchor);
     for (size_t i = 0; i < F; ++i) s.touching[i] = start_touching[i];
     refined = true;
     min_normal = std::numeric_limits<double>::infinity();
-    for (int k = 0; k < substeps * refine_; ++k) substep(ws, s, h / refine_, min_normal);
+    for (int k = 0; k < substeps * refine_; ++k) substep(ws, s, h / refine_, min_normal, start_depth);
+  }
+
+  // How deep the deepest contact sphere reaches into the ground in state s (m; < 0: none touches).
+  double end_depth(Workspace &ws, const RobotState &s) const {
+    pin::forwardKinematics(model_, ws.data, Eigen::Map<const Vec>(s.q, model_.nq));
+    double deepest = -std::numeric_limits<double>::infinity();
+    for (size_t i = 0; i < joint_.size(); ++i) {
+      const Vec3 p = static_cast<int>(i) < n_feet_ ? pin::updateFramePlacement(model_, ws.data, feet_[i]).translation()
+                                                   : ws.data.oMi[joint_[i]].act(offset_[i]);
+      deepest = std::max(deepest, radius_[i] - p.z());
+    }
+    return deepest;
   }
 
   // The velocity of the point's sphere centre: sum over its dofs of its Jacobian's columns.
@@ -332,47 +355,7 @@ class NativeModel {
     return out;
   }
 
-  // The implicit solve for given contact force/gain (per active point) and torque-limit set:
-  // v_next and the active points' velocities at the end of the substep.
-  void solve(Workspace &ws, const std::vector<Vec3> &f, const std::vector<Vec3> &g, const std::vector<char> &limited,
-             const std::vector<double> &sign, double h, const Eigen::Map<const Vec> &v,
-             std::vector<Vec3> &vel_next) const {
-    ws.lhs = ws.lhs0;
-    ws.rhs = ws.rhs0;
-    for (size_t c = 0; c < ws.active.size(); ++c) {
-      // g is the full gain (sticking), (0, 0, g_z) (slipping) or zero (released or not pushing)
-      const size_t i = ws.active[c];
-      const auto &cols = cols_[i];
-      const Index n = static_cast<Index>(cols.size());
-      const bool stick = g[c].x() != 0.0, push = g[c].z() != 0.0;
-      const Eigen::VectorXd jf = ws.point_jac[i].transpose() * f[c];
-      for (Index a = 0; a < n; ++a) {
-        ws.rhs[cols[a]] += jf[a];
-        if (!stick && !push) continue;
-        for (Index b = 0; b < n; ++b)
-          ws.lhs(cols[a], cols[b]) += (stick ? ws.tangential[i](a, b) : 0.0) + (push ? ws.normal[i](a, b) : 0.0);
-      }
-    }
-    for (size_t j = 0; j < q_index_.size(); ++j) {
-      const Index d = v_index_[j];
-      if (limited[j]) {
-        ws.rhs[d] += sign[j] * effort_[j];
-      } else {
-        ws.lhs(d, d) += h * ws.servo_gain[j];
-        ws.rhs[d] += ws.tau[j];
-      }
-    }
-    // Pinocchio's tree-sparse LDL^T of the matrix placed in data.M (its upper triangle):
-    // the added terms touch only the base and each point's own chain, so M's sparsity holds.
-    ws.data.M = ws.lhs;
-    pin::cholesky::decompose(model_, ws.data);
-    ws.a = ws.rhs;
-    pin::cholesky::solve(model_, ws.data, ws.a);
-    ws.v_next = v + h * ws.a;
-    for (size_t c = 0; c < ws.active.size(); ++c) vel_next[c] = point_velocity(ws, ws.active[c], ws.v_next);
-  }
-
-  void substep(Workspace &ws, RobotState &s, double h, double &min_normal) const {
+  void substep(Workspace &ws, RobotState &s, double h, double &min_normal, double &deepest) const {
     const Index nq = model_.nq, nv = model_.nv;
     const size_t P = joint_.size(), nj = q_index_.size();
     const Contact &c = contact_;
@@ -396,6 +379,7 @@ class NativeModel {
       } else {
         ws.pos[i] = data.oMi[joint_[i]].act(offset_[i]);
       }
+      deepest = std::max(deepest, radius_[i] - ws.pos[i].z());
       if (radius_[i] - ws.pos[i].z() > 0.0) {
         active.push_back(i);
       } else {
@@ -405,7 +389,7 @@ class NativeModel {
     }
     if (active.size() < P) min_normal = std::min(min_normal, 0.0);
     const size_t F = active.size();
-    std::vector<Vec3> vel(F), force(F), gain(F), f_eff(F), g_eff(F), vel_next(F);
+    std::vector<Vec3> vel(F), force(F), gain(F);
     std::vector<double> fn(F);
     Index last_joint = -1;
     for (size_t k = 0; k < F; ++k) {
@@ -446,11 +430,6 @@ class NativeModel {
       gain[k] = law.gain;
       fn[k] = law.fn;
       s.touching[i] = true;
-      if (law.gain.z() != 0.0) {  // pushing
-        const auto &J = ws.point_jac[i];
-        ws.tangential[i].noalias() = (h * law.gain.x()) * J.topRows<2>().transpose() * J.topRows<2>();
-        ws.normal[i].noalias() = (h * law.gain.z()) * J.row(2).transpose() * J.row(2);
-      }
     }
 
     // servo.servo_torques and servo.stop_torques
@@ -470,77 +449,84 @@ class NativeModel {
       ws.lhs0(v_index_[j], v_index_[j]) += h * stop_gain;
     }
 
-    // Active sets: torque limits (servo.limit_torques), friction cones (contact.limit_friction)
-    // and the unilateral normal force (contact.release_pulling), at most passes_ solves.
-    std::vector<char> limited(nj, 0), slipping(F, 0), released(F, 0), new_limited(nj), new_slipping(F),
-        new_released(F), stopped(F, 0);
-    std::vector<double> sign(nj, 0.0), new_sign(nj);
-    std::vector<Eigen::Vector2d> direction(F, Eigen::Vector2d::Zero());
-    f_eff = force;
-    g_eff = gain;
-    for (int pass = 0; pass < passes_; ++pass) {
-      solve(ws, f_eff, g_eff, limited, sign, h, vc, vel_next);
-      bool same = true;
+    // The end-of-substep forces and torques are minus the gradients of convex potentials, so
+    // the velocity change x = v_next - v minimises phi(x) = x' lhs0 x / 2h - rhs0' x + the
+    // potentials (contact.py): Newton's method, each step cut to the longest of 1, 1/2, ... along
+    // which phi still falls (as torch_backend.substep, which always does every iteration; here
+    // it stops once a step is below tolerance_).
+    ws.x.setZero(nv);
+    std::vector<Vec3> du(F, Vec3::Zero()), du_d(F);
+    Vec dqd = Vec::Zero(nj), dqd_d(nj);
+    for (int it = 0; it < iterations_; ++it) {
+      ws.lhs = ws.lhs0;
+      const Vec lx = ws.lhs0 * ws.x;
+      ws.rhs = lx / h - ws.rhs0;  // phi's gradient, completed below
+      for (size_t k = 0; k < F; ++k) {
+        const size_t i = active[k];
+        const laws::EndContact end = laws::end_contact(c, force[k], gain[k], fn[k], du[k]);
+        const auto &cols = cols_[i];
+        const auto &J = ws.point_jac[i];
+        const Eigen::VectorXd jf = J.transpose() * end.force;
+        const Mat block = h * J.transpose() * end.stiffness * J;
+        for (size_t a2 = 0; a2 < cols.size(); ++a2) {
+          ws.rhs[cols[a2]] -= jf[a2];
+          for (size_t b2 = 0; b2 < cols.size(); ++b2) ws.lhs(cols[a2], cols[b2]) += block(a2, b2);
+        }
+      }
       for (size_t j = 0; j < nj; ++j) {
-        bool held = limited[j];
-        new_sign[j] = sign[j];
-        laws::limit_torque(ws.tau[j], ws.servo_gain[j], ws.qd[j], ws.v_next[v_index_[j]], effort_[j], held,
-                           new_sign[j]);
-        new_limited[j] = held;
-        same &= new_limited[j] == limited[j];
+        const laws::EndTorque end = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j]);
+        ws.rhs[v_index_[j]] -= end.torque;
+        ws.lhs(v_index_[j], v_index_[j]) += h * end.curvature;
       }
-      for (size_t i = 0; i < F; ++i) {
-        bool stop = stopped[i];
-        new_slipping[i] = laws::slips(c, force[i], gain[i], vel[i], vel_next[i], fn[i], slipping[i], direction[i], stop);
-        stopped[i] = stop;
-        // after reengage_ passes a released point stays released, so the set settles
-        new_released[i] = laws::pulls(force[i], gain[i], vel[i], vel_next[i]) || (pass >= reengage_ && released[i]);
-        same &= new_slipping[i] == slipping[i] && new_released[i] == released[i];
-      }
-      // Settled, or at the bound: keep the sets and forces of this last solve.
-      if (same || pass == passes_ - 1) break;
-      // Contact first: while the released set moves, the torque limits wait (updating both at
-      // once can cycle between a held joint on a released foot and a free one on a pushing foot).
-      if (new_released == released) {
-        limited = new_limited;
-        sign = new_sign;
-      }
-      slipping = new_slipping;
-      released = new_released;
-      for (size_t i = 0; i < F; ++i) {
-        f_eff[i] = force[i];
-        g_eff[i] = gain[i];
-        if (slipping[i]) {
-          f_eff[i].head<2>() = (c.friction * fn[i]) * direction[i];
-          g_eff[i].head<2>().setZero();
+      // Pinocchio's tree-sparse LDL^T of the matrix placed in data.M (its upper triangle):
+      // the added terms touch only the base and each point's own chain, so M's sparsity holds.
+      ws.data.M = ws.lhs;
+      pin::cholesky::decompose(model_, ws.data);
+      ws.a = ws.rhs;
+      pin::cholesky::solve(model_, ws.data, ws.a);
+      const Vec d = -h * ws.a;
+      if (d.cwiseAbs().maxCoeff() < tolerance_) break;  // converged: the torch twin's further steps are as small
+      for (size_t k = 0; k < F; ++k) du_d[k] = point_velocity(ws, active[k], d);
+      for (size_t j = 0; j < nj; ++j) dqd_d[j] = d[v_index_[j]];
+      const double xd = lx.dot(d), dd = (ws.lhs0 * d).dot(d), rd = ws.rhs0.dot(d);
+      // phi's slope along d at a step (as torch_backend._line_search, which says why)
+      auto slope_at = [&](double step) {
+        double slope = (xd + step * dd) / h - rd;
+        for (size_t m = 0; m < F; ++m)
+          slope -= laws::end_contact(c, force[m], gain[m], fn[m], du[m] + step * du_d[m]).force.dot(du_d[m]);
+        for (size_t j = 0; j < nj; ++j)
+          slope -= laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j] + step * dqd_d[j]).torque * dqd_d[j];
+        return slope;
+      };
+      double alpha = 0.0, hi = 0.0, s_hi = 0.0;
+      for (int k = 0; k <= line_search_; ++k) {  // the candidates 1, 1/2, ..., then 0
+        const double step = k < line_search_ ? std::ldexp(1.0, -k) : 0.0;
+        const double slope = k < line_search_ ? slope_at(step) : ws.rhs.dot(d);
+        if (slope <= 0.0) {
+          alpha = step;
+          if (k > 0) {
+            const double secant = step + (hi - step) * (-slope) / (s_hi - slope);
+            if (slope_at(secant) <= secant_slack_ * (s_hi - slope)) alpha = secant;
+          }
+          break;
         }
-        if (released[i]) f_eff[i].setZero(), g_eff[i].setZero();
+        hi = step, s_hi = slope;
       }
+      ws.x += alpha * d;
+      for (size_t k = 0; k < F; ++k) du[k] += alpha * du_d[k];
+      for (size_t j = 0; j < nj; ++j) dqd[j] += alpha * dqd_d[j];
     }
-    // At the bound the last solve may still pull on a point: release such points and solve
-    // again with the other sets as they were. Release only grows here, so this ends within one
-    // solve per active point.
-    for (;;) {
-      bool pulling = false;
-      for (size_t i = 0; i < F; ++i)
-        if (laws::pulls(f_eff[i], g_eff[i], vel[i], vel_next[i])) {
-          f_eff[i].setZero();
-          g_eff[i].setZero();
-          pulling = true;
-        }
-      if (!pulling) break;
-      solve(ws, f_eff, g_eff, limited, sign, h, vc, vel_next);
-    }
+    ws.v_next = vc + ws.x;
 
-    // contact.end_forces, then semi-implicit Euler
+    // contact.end_contact at the solution: the forces, and the slipping points' anchors dragged
     for (size_t k = 0; k < F; ++k) {
       const size_t i = active[k];
-      const Vec3 actual = f_eff[k] - g_eff[k].cwiseProduct(vel_next[k] - vel[k]);
-      Eigen::Map<Vec3>(s.last_force + 3 * i) = actual;
-      min_normal = std::min(min_normal, actual.z());
-      if (slipping[k]) {
-        s.anchor[2 * i] = ws.pos[i].x() + actual.x() / c.tangential_stiffness;
-        s.anchor[2 * i + 1] = ws.pos[i].y() + actual.y() / c.tangential_stiffness;
+      const laws::EndContact end = laws::end_contact(c, force[k], gain[k], fn[k], du[k]);
+      Eigen::Map<Vec3>(s.last_force + 3 * i) = end.force;
+      min_normal = std::min(min_normal, end.force.z());
+      if (end.slipping) {
+        s.anchor[2 * i] = ws.pos[i].x() + end.force.x() / c.tangential_stiffness;
+        s.anchor[2 * i + 1] = ws.pos[i].y() + end.force.y() / c.tangential_stiffness;
       }
     }
     // Semi-implicit Euler with the base's linear velocity carried in world axes (as
@@ -568,8 +554,10 @@ class NativeModel {
   std::vector<double> lower_, upper_, effort_;
   Contact contact_{};
   Servo servo_{};
-  int passes_, reengage_, refine_;
-  double suspect_speed_;
+  int iterations_, line_search_;
+  double tolerance_, secant_slack_;
+  int refine_;
+  double suspect_speed_, suspect_depth_;
   mutable std::mutex mutex_;
   std::vector<std::unique_ptr<Workspace>> spare_;
 };
@@ -636,52 +624,32 @@ void stop_law(std::vector<double> params, double h, Array<double> q, Array<doubl
     laws::stop(p, h, q.data()[j], qd.data()[j], lower.data()[j], upper.data()[j], tau.data()[j], gain.data()[j]);
 }
 
-void limit_torques(Array<double> tau, Array<double> gain, Array<double> qd, Array<double> qd_next,
-                   Array<double> effort, Array<bool> limited, Array<double> sign) {
+void end_torque_law(Array<double> tau, Array<double> gain, Array<double> effort, Array<double> dqd,
+                    Array<double> torque, Array<double> curvature) {
   const size_t N = tau.shape(0);
-  for (auto [a, name] : {std::pair{&gain, "gain"}, {&qd, "qd"}, {&qd_next, "qd_next"}, {&effort, "effort"},
-                         {&sign, "sign"}})
+  for (auto [a, name] : {std::pair{&gain, "gain"}, {&effort, "effort"}, {&dqd, "dqd"}, {&torque, "torque"},
+                         {&curvature, "curvature"}})
     check(*a, {N}, name);
-  check(limited, {N}, "limited");
-  for (size_t j = 0; j < N; ++j)
-    laws::limit_torque(tau.data()[j], gain.data()[j], qd.data()[j], qd_next.data()[j], effort.data()[j],
-                       limited.data()[j], sign.data()[j]);
-}
-
-// One friction pass; force and gain become the effective ones (a slipping point's tangential
-// force mu fn along its direction, with no tangential gain), as the substep's next solve takes them.
-void limit_friction(std::vector<double> params, Array<double> force, Array<double> gain, Array<double> vel,
-                    Array<double> vel_next, Array<double> fn, Array<bool> slipping, Array<double> direction,
-                    Array<bool> stopped) {
-  const Contact c = contact_params(params);
-  const size_t N = force.shape(0);
-  for (auto [a, name] : {std::pair{&gain, "gain"}, {&vel, "vel"}, {&vel_next, "vel_next"}}) check(*a, {N, 3}, name);
-  check(fn, {N}, "fn");
-  check(slipping, {N}, "slipping");
-  check(direction, {N, 2}, "direction");
-  check(stopped, {N}, "stopped");
-  for (size_t i = 0; i < N; ++i) {
-    Eigen::Map<Eigen::Vector2d> dir(direction.data() + 2 * i);
-    Eigen::Vector2d d = dir;
-    bool stop = stopped.data()[i];
-    slipping.data()[i] = laws::slips(c, row3(force, i), row3(gain, i), row3(vel, i), row3(vel_next, i), fn.data()[i],
-                                     slipping.data()[i], d, stop);
-    stopped.data()[i] = stop;
-    dir = d;
-    if (slipping.data()[i]) {
-      Eigen::Map<Eigen::Vector2d>(force.data() + 3 * i) = (c.friction * fn.data()[i]) * d;
-      Eigen::Map<Eigen::Vector2d>(gain.data() + 3 * i).setZero();
-    }
+  for (size_t j = 0; j < N; ++j) {
+    const laws::EndTorque end = laws::end_torque(tau.data()[j], gain.data()[j], effort.data()[j], dqd.data()[j]);
+    torque.data()[j] = end.torque, curvature.data()[j] = end.curvature;
   }
 }
 
-void release_pulling(Array<double> force, Array<double> gain, Array<double> vel, Array<double> vel_next,
-                     Array<bool> out) {
+void end_contact_law(std::vector<double> params, Array<double> force, Array<double> gain, Array<double> fn,
+                     Array<double> du, Array<double> out, Array<double> stiffness, Array<bool> slipping) {
+  const Contact c = contact_params(params);
   const size_t N = force.shape(0);
-  for (auto [a, name] : {std::pair{&gain, "gain"}, {&vel, "vel"}, {&vel_next, "vel_next"}}) check(*a, {N, 3}, name);
-  check(out, {N}, "out");
-  for (size_t i = 0; i < N; ++i)
-    out.data()[i] = laws::pulls(row3(force, i), row3(gain, i), row3(vel, i), row3(vel_next, i));
+  for (auto [a, name] : {std::pair{&gain, "gain"}, {&du, "du"}, {&out, "out"}}) check(*a, {N, 3}, name);
+  check(fn, {N}, "fn");
+  check(stiffness, {N, 3, 3}, "stiffness");
+  check(slipping, {N}, "slipping");
+  for (size_t i = 0; i < N; ++i) {
+    const laws::EndContact end = laws::end_contact(c, row3(force, i), row3(gain, i), fn.data()[i], row3(du, i));
+    Eigen::Map<Vec3>(out.data() + 3 * i) = end.force;
+    Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(stiffness.data() + 9 * i) = end.stiffness;
+    slipping.data()[i] = end.slipping;
+  }
 }
 
 NB_MODULE(_native, m) {
@@ -690,12 +658,14 @@ NB_MODULE(_native, m) {
   nb::class_<NativeModel>(m, "NativeModel")
       .def(nb::init<const std::string &, std::vector<Index>, std::vector<double>, std::vector<double>, std::vector<Index>,
                     std::vector<Index>, std::vector<Index>, std::vector<double>, std::vector<double>,
-                    std::vector<double>, std::vector<double>, std::vector<double>, int, int, int, double>(),
+                    std::vector<double>, std::vector<double>, std::vector<double>, int, int, double, double, int,
+                    double, double>(),
            nb::arg("serialized"), nb::arg("point_joint"), nb::arg("point_offset"), nb::arg("point_radius"),
            nb::arg("foot_frames"), nb::arg("q_index"),
            nb::arg("v_index"), nb::arg("lower"), nb::arg("upper"), nb::arg("effort"), nb::arg("contact"),
-           nb::arg("servo"), nb::arg("passes"), nb::arg("reengage"), nb::arg("refine"),
-           nb::arg("suspect_speed"))
+           nb::arg("servo"), nb::arg("iterations"), nb::arg("line_search"), nb::arg("tolerance"),
+           nb::arg("secant_slack"), nb::arg("refine"),
+           nb::arg("suspect_speed"), nb::arg("suspect_depth"))
       .def_prop_ro("nq", &NativeModel::nq)
       .def_prop_ro("nv", &NativeModel::nv)
       .def_prop_ro("n_feet", &NativeModel::n_feet)
@@ -713,10 +683,8 @@ NB_MODULE(_native, m) {
         nb::arg("tau"), nb::arg("gain"));
   m.def("stop_law", &stop_law, nb::arg("servo"), nb::arg("h"), nb::arg("q"), nb::arg("qd"), nb::arg("lower"),
         nb::arg("upper"), nb::arg("tau"), nb::arg("gain"));
-  m.def("limit_torques", &limit_torques, nb::arg("tau"), nb::arg("gain"), nb::arg("qd"), nb::arg("qd_next"),
-        nb::arg("effort"), nb::arg("limited"), nb::arg("sign"));
-  m.def("limit_friction", &limit_friction, nb::arg("contact"), nb::arg("force"), nb::arg("gain"), nb::arg("vel"),
-        nb::arg("vel_next"), nb::arg("fn"), nb::arg("slipping"), nb::arg("direction"), nb::arg("stopped"));
-  m.def("release_pulling", &release_pulling, nb::arg("force"), nb::arg("gain"), nb::arg("vel"), nb::arg("vel_next"),
-        nb::arg("out"));
+  m.def("end_torque_law", &end_torque_law, nb::arg("tau"), nb::arg("gain"), nb::arg("effort"), nb::arg("dqd"),
+        nb::arg("torque"), nb::arg("curvature"));
+  m.def("end_contact_law", &end_contact_law, nb::arg("contact"), nb::arg("force"), nb::arg("gain"), nb::arg("fn"),
+        nb::arg("du"), nb::arg("out"), nb::arg("stiffness"), nb::arg("slipping"));
 }
