@@ -111,9 +111,12 @@ def test_end_contact_law(rng):
         np.testing.assert_allclose(numeric, stiffness[:, :, axis], atol=1e-3 * np.abs(gain).max())
 
 
-def test_one_substep_from_random_states(mantis, rng):
+def test_one_substep_from_random_states(mantis, rng, monkeypatch):
     """Feet in the ground or lifted, moving, joints near and past their stops, far targets:
-    one 16 ms substep (the frame is one substep) in both backends."""
+    one 16 ms substep (the frame is one substep) in both backends. (Feet pressed 2 cm in
+    would have the runaway guard redo the frame: its depth test is off here.)"""
+    from dynamics import state as contract
+    monkeypatch.setattr(contract, "SUSPECT_DEPTH", float("inf"))
     B = 16
     sims = [Simulator(mantis, backend=name, batch=B, frame=H, substep=H) for name in ("native", "torch")]
     state = sims[0].state_dict()
