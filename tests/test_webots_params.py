@@ -51,7 +51,7 @@ def random_genome_refinements(robot, substep, n=50):
 
 def test_webots_parameters_are_stable_at_2_ms(mantis):
     """50 random genomes of the trial loop, 15 s at 2 ms substeps: almost no frame redone
-    (measured 4 of 23,500: a sphere over 1.5 cm deep, where the 236 kg body lands on a corner)."""
+    (measured 4 of 23,500)."""
     redone, frames = random_genome_refinements(mantis, 0.002)
     assert redone < 0.001 * frames
 
