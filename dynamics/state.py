@@ -26,11 +26,13 @@ SUSPECT_DEPTH = 0.015  # m
 # The substep's implicit solve (contact.py) is a convex minimisation: Newton iterations, each
 # step cut to the longest of LINE_SEARCH halvings (1, 1/2, ...) along which the objective still
 # falls (its slope, from the forces, not its value, whose rounding hides the last digits). The
-# native backend stops once a step is below NEWTON_TOLERANCE m/s or rad/s; the torch one always
-# does them all.
+# native backend stops once a full step is below NEWTON_TOLERANCE m/s or rad/s (Newton's
+# quadratic range: the next would be below rounding), or lands on the pieces it was built on
+# with no slip force turning with the velocity (it then solved the objective there exactly);
+# the torch one always does them all.
 NEWTON_ITERATIONS = 20
 LINE_SEARCH = 12
-NEWTON_TOLERANCE = 1e-13
+NEWTON_TOLERANCE = 1e-12
 # Where the objective is one quadratic between two candidates, its slope is linear there and the
 # secant finds the minimum; taken if the slope there is at most this fraction of the slope's
 # rise over the interval above 0 (rounding, alike in both backends' differently ordered sums).

@@ -457,13 +457,25 @@ class NativeModel {
     ws.x.setZero(nv);
     std::vector<Vec3> du(F, Vec3::Zero()), du_d(F);
     Vec dqd = Vec::Zero(nj), dqd_d(nj);
+    // Which piece of each law a point or joint is on (normal pushing, slipping; torque held),
+    // and whether any is curved (a slip force of positive size turns with the velocity): where
+    // a full Newton step lands on the pieces it was built on and none is curved, the objective
+    // there is the quadratic that step minimised, and it is the answer (no solve to confirm it).
+    std::vector<char> pieces(F + nj), landed(F + nj);
+    auto piece_of = [](const laws::EndContact &end) {
+      return static_cast<char>((end.stiffness(2, 2) > 0.0) | (end.slipping << 1));
+    };
+    auto curved_slip = [](const laws::EndContact &end) { return end.slipping && end.force.head<2>().squaredNorm() > 0.0; };
     for (int it = 0; it < iterations_; ++it) {
       ws.lhs = ws.lhs0;
       const Vec lx = ws.lhs0 * ws.x;
       ws.rhs = lx / h - ws.rhs0;  // phi's gradient, completed below
+      bool curved = false;
       for (size_t k = 0; k < F; ++k) {
         const size_t i = active[k];
         const laws::EndContact end = laws::end_contact(c, force[k], gain[k], fn[k], du[k]);
+        pieces[k] = piece_of(end);
+        curved |= curved_slip(end);
         const auto &cols = cols_[i];
         const auto &J = ws.point_jac[i];
         const Eigen::VectorXd jf = J.transpose() * end.force;
@@ -475,6 +487,7 @@ class NativeModel {
       }
       for (size_t j = 0; j < nj; ++j) {
         const laws::EndTorque end = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j]);
+        pieces[F + j] = end.curvature == 0.0;
         ws.rhs[v_index_[j]] -= end.torque;
         ws.lhs(v_index_[j], v_index_[j]) += h * end.curvature;
       }
@@ -515,6 +528,14 @@ class NativeModel {
       ws.x += alpha * d;
       for (size_t k = 0; k < F; ++k) du[k] += alpha * du_d[k];
       for (size_t j = 0; j < nj; ++j) dqd[j] += alpha * dqd_d[j];
+      // A full step this short is in Newton's quadratic range: the next would be far below rounding.
+      if (alpha == 1.0 && d.cwiseAbs().maxCoeff() < tolerance_) break;
+      if (alpha == 1.0 && !curved) {
+        for (size_t k = 0; k < F; ++k) landed[k] = piece_of(laws::end_contact(c, force[k], gain[k], fn[k], du[k]));
+        for (size_t j = 0; j < nj; ++j)
+          landed[F + j] = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j]).curvature == 0.0;
+        if (landed == pieces) break;
+      }
     }
     ws.v_next = vc + ws.x;
 
