@@ -29,7 +29,8 @@ SUSPECT_DEPTH = 0.015  # m
 # native backend stops once a full step is below NEWTON_TOLERANCE m/s or rad/s (Newton's
 # quadratic range: the next would be below rounding), or lands on the pieces it was built on
 # with no slip force turning with the velocity (it then solved the objective there exactly);
-# the torch one always does them all.
+# the torch one does them all on a GPU or compiled (no host sync), on a CPU until every robot's
+# step is below NEWTON_TOLERANCE.
 NEWTON_ITERATIONS = 20
 LINE_SEARCH = 12
 NEWTON_TOLERANCE = 1e-12

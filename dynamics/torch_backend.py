@@ -2,8 +2,9 @@
 
 Same model (read from the `Robot`'s pinocchio model), contact, servo and integrator, step for
 step: per substep kinematics, M and nle, stacked foot Jacobians, penalty contact, servos and
-joint stops with implicit damping, the bounded forces solved as a convex minimisation (all
-NEWTON_ITERATIONS Newton steps always done, each with its line search), semi-implicit Euler;
+joint stops with implicit damping, the bounded forces solved as a convex minimisation (Newton
+steps with a line search: all NEWTON_ITERATIONS on a GPU or compiled, on a CPU until they stop
+changing anything), semi-implicit Euler;
 the runaway guard of state.py (one host sync per frame in `step`).
 Differentiable end to end (contact, slip and limit switches are piecewise: gradients are those
 of the branch taken); no host synchronisation and fixed shapes inside a frame, so `frame` can
@@ -23,7 +24,7 @@ from .collision import contact_points
 from .contact import ContactParams
 from .robot import Robot
 from .servo import ServoParams
-from .state import KEYS, LINE_SEARCH, NEWTON_ITERATIONS, SECANT_SLACK, State
+from .state import KEYS, LINE_SEARCH, NEWTON_ITERATIONS, NEWTON_TOLERANCE, SECANT_SLACK, State
 from .torch_contact import contact_forces, dragged_anchors, end_contact
 from .torch_servo import end_torques, servo_torques, stop_torques
 
@@ -132,8 +133,8 @@ class TorchBackend:
         # (torch_contact.end_contact, torch_servo.end_torques), so the velocity change x = v_next - v
         # minimises phi(x) = x' lhs0 x / 2h - rhs0' x + the potentials: Newton's method, each step
         # cut to the longest of 1, 1/2, 1/4, ... that does not pass the minimum along it (phi's
-        # slope there still <= 0), which cannot cycle (state.py). Always every iteration, so no
-        # data-dependent branch; the native backend stops once converged.
+        # slope there still <= 0), which cannot cycle (state.py). On a GPU or compiled, every
+        # iteration, so no data-dependent branch or host sync.
         jac = jac.unflatten(1, (-1, 3))                                      # (B, F, 3, nv)
         S = self.joint_to_dof
         steps = 0.5 ** torch.arange(LINE_SEARCH, dtype=v.dtype, device=v.device)   # (K,)
@@ -158,6 +159,11 @@ class TorchBackend:
                                       du, du_d, dqd, dqd_d, lx, ld, rhs0, d, h)
             x = x + alpha[:, None] * d
             du, dqd = du + alpha[:, None, None] * du_d, dqd + alpha[:, None] * dqd_d
+            # On a CPU, eager, a host sync is cheap: stop once every robot's step is below
+            # rounding, as the native backend does (the further steps would change nothing).
+            if (x.device.type == "cpu" and not torch.compiler.is_compiling()
+                    and bool(((alpha[:, None] * d).abs().amax(1) < NEWTON_TOLERANCE).all())):
+                break
         last_force, _, slipping = end_contact(contact, force, gain, fn, du, stiffness=False)
         anchor = dragged_anchors(contact, pos, last_force, slipping, anchor)
         v_next = v + x
