@@ -192,7 +192,7 @@ REMAINING = """\
   contact and motors) remain the default for other robots. With the Webots sets the median
   and the 90th percentile of the random gaits' distances come within 20 % of the authors' at
   the study's 16 ms substep, and their stability ratio within a few per cent; at 8 and 4 ms
-  the median falls a fifth to a quarter short, the 90th percentile 15 to 20 %. What is left is short, not long: the differences
+  the median falls a fifth to a quarter short, the 90th percentile 15 to 21 %. What is left is short, not long: the differences
   below that make our robot lose more per step (no restitution, a friction spring instead of
   ODE's rigid friction rows, an implicit motor law) are the candidates; none is fitted here.
 - **Feet down: a touch, not a force.** The authors' feet carry TouchSensors with no type, i.e.
