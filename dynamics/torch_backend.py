@@ -148,15 +148,17 @@ class TorchBackend:
             lhs = lhs0 + h * jac.flatten(1, 2).mT @ (stiffness @ jac).flatten(1, 2) + torch.diag_embed(h * curvature @ S)
             d = -h * rb.cholesky_solve(lhs, grad)
             du_d, dqd_d = (jac @ d[:, None, :, None])[..., 0], d @ S.mT
-            # phi's slope along d at each candidate step (B, K)
-            f_k, _, _ = end_contact(contact, force[:, None], gain[:, None], fn[:, None],
-                                    du[:, None] + steps[:, None, None] * du_d[:, None], stiffness=False)
-            t_k, _ = end_torques(tau[:, None], servo_gain[:, None], self.effort, dqd[:, None] + steps[:, None] * dqd_d[:, None])
             ld = (lhs0 @ d[..., None])[..., 0]
-            slope = ((lx * d).sum(-1, keepdim=True) + steps * (ld * d).sum(-1, keepdim=True)) / h \
-                - (rhs0 * d).sum(-1, keepdim=True) - (f_k * du_d[:, None]).sum((-1, -2)) - (t_k * dqd_d[:, None]).sum(-1)
-            alpha = self._line_search(steps, slope, (grad * d).sum(-1), force, gain, fn, tau, servo_gain,
-                                      du, du_d, dqd, dqd_d, lx, ld, rhs0, d, h)
+
+            def slope_along(alphas):   # phi's slope along d at steps alphas (B, K)
+                f, _, _ = end_contact(contact, force[:, None], gain[:, None], fn[:, None],
+                                      du[:, None] + alphas[..., None, None] * du_d[:, None], stiffness=False)
+                t, _ = end_torques(tau[:, None], servo_gain[:, None], self.effort,
+                                   dqd[:, None] + alphas[..., None] * dqd_d[:, None])
+                return ((lx * d).sum(-1, keepdim=True) + alphas * (ld * d).sum(-1, keepdim=True)) / h \
+                    - (rhs0 * d).sum(-1, keepdim=True) - (f * du_d[:, None]).sum((-1, -2)) - (t * dqd_d[:, None]).sum(-1)
+
+            alpha = _line_search(steps, (grad * d).sum(-1), slope_along)
             x = x + alpha[:, None] * d
             du, dqd = du + alpha[:, None, None] * du_d, dqd + alpha[:, None] * dqd_d
             # On a CPU, eager, a host sync is cheap: stop once every robot's step is below
@@ -174,27 +176,6 @@ class TorchBackend:
         return PhysicsState(q_next, v_next, anchor, touching, last_force, min_normal,
                             (self.point_radius - pos[..., 2]).amax(-1))
 
-    def _line_search(self, steps, slope, slope0, force, gain, fn, tau, servo_gain, du, du_d, dqd, dqd_d,
-                     lx, ld, rhs0, d, h):
-        """(B,) the step along d: the longest candidate (K,) at which phi's slope (B, K) is still <= 0
-        (0, where slope0 < 0, ends the list), moved by the secant of the slope to the next longer
-        candidate, where phi is a quadratic, if phi's slope is no more than a rounding above 0 there."""
-        B, K = slope.shape
-        candidates = torch.cat([steps, steps.new_zeros(1)])
-        slopes = torch.cat([slope, slope0[:, None]], 1)
-        ok = slopes <= 0.0
-        k = torch.argmax(ok.to(torch.int8), dim=1)                       # the first step not past the minimum
-        lo, s_lo = candidates[k], slopes.gather(1, k[:, None])[:, 0]
-        prev = (k - 1).clamp_min(0)
-        hi, s_hi = candidates[prev], slopes.gather(1, prev[:, None])[:, 0]
-        secant = lo + (hi - lo) * (-s_lo) / torch.where(k > 0, s_hi - s_lo, torch.ones_like(s_hi))
-        f, _, _ = end_contact(self.contact, force, gain, fn, du + secant[:, None, None] * du_d, stiffness=False)
-        t, _ = end_torques(tau, servo_gain, self.effort, dqd + secant[:, None] * dqd_d)
-        at = ((lx * d).sum(-1) + secant * (ld * d).sum(-1)) / h - (rhs0 * d).sum(-1) - (f * du_d).sum((-1, -2)) \
-            - (t * dqd_d).sum(-1)
-        take = (k > 0) & ok.any(1) & (at <= SECANT_SLACK * (s_hi - s_lo))
-        return torch.where(take, secant, torch.where(ok.any(1), lo, torch.zeros_like(lo)))
-
     def foot_positions(self, state: State) -> torch.Tensor:
         return rb.foot_kinematics(self.tree, rb.kinematics(self.tree, state.q, state.v))[0]
 
@@ -202,3 +183,21 @@ class TorchBackend:
         """Free dynamics (no contact, no servo), tau over all dofs: (B, nv)."""
         as_tensor = lambda x: torch.as_tensor(x, dtype=self.dtype, device=self.device)
         return rb.accelerations(self.tree, as_tensor(q), as_tensor(v), as_tensor(tau))
+
+
+def _line_search(steps, slope0, slope_along):
+    """(B,) the step along d: the longest candidate of steps (K,) at which phi's slope is still
+    <= 0 (0, where the slope slope0 (B,) there is < 0, ends the list), moved by the secant of
+    the slope to the next longer candidate, where phi is a quadratic, if phi's slope is no more
+    than a rounding above 0 there. slope_along(alphas (B, K)) gives phi's slopes (B, K)."""
+    candidates = torch.cat([steps, steps.new_zeros(1)])
+    slopes = torch.cat([slope_along(steps.expand(len(slope0), -1)), slope0[:, None]], 1)
+    ok = slopes <= 0.0
+    k = torch.argmax(ok.to(torch.int8), dim=1)                       # the first step not past the minimum
+    lo, s_lo = candidates[k], slopes.gather(1, k[:, None])[:, 0]
+    prev = (k - 1).clamp_min(0)
+    hi, s_hi = candidates[prev], slopes.gather(1, prev[:, None])[:, 0]
+    secant = lo + (hi - lo) * (-s_lo) / torch.where(k > 0, s_hi - s_lo, torch.ones_like(s_hi))
+    at = slope_along(secant[:, None])[:, 0]
+    take = (k > 0) & ok.any(1) & (at <= SECANT_SLACK * (s_hi - s_lo))
+    return torch.where(take, secant, torch.where(ok.any(1), lo, torch.zeros_like(lo)))

@@ -145,7 +145,7 @@ struct RobotState {
 // Scratch space of one thread.
 struct Workspace {
   pin::Data data;
-  Vec rhs0, rhs, a, v_next, x, tau, servo_gain, qd;
+  Vec rhs0, rhs, a, v_next, x, tau, servo_gain;
   Mat lhs0, lhs;
   Mat joint_jac, frame_jac;  // (6, nv)
   Mat foot_rows;             // (3 n_feet, nv): the feet's linear Jacobians, full width
@@ -435,13 +435,11 @@ class NativeModel {
     // servo.servo_torques and servo.stop_torques
     ws.tau.resize(nj);
     ws.servo_gain.resize(nj);
-    ws.qd.resize(nj);
     ws.rhs0 = -data.nle;
     ws.rhs0.head<3>() += data.oMi[1].rotation().transpose() * Eigen::Map<const Vec3>(s.base_force);
     ws.lhs0 = data.M;
     for (size_t j = 0; j < nj; ++j) {
       const double x = q[q_index_[j]], qd = v[v_index_[j]];
-      ws.qd[j] = qd;
       laws::servo(p, h, s.target[j], x, qd, ws.tau[j], ws.servo_gain[j]);
       double stop_tau, stop_gain;
       laws::stop(p, h, x, qd, lower_[j], upper_[j], stop_tau, stop_gain);
@@ -503,18 +501,25 @@ class NativeModel {
       for (size_t j = 0; j < nj; ++j) dqd_d[j] = d[v_index_[j]];
       const double xd = lx.dot(d), dd = (ws.lhs0 * d).dot(d), rd = ws.rhs0.dot(d);
       // phi's slope along d at a step (as torch_backend._line_search, which says why)
-      auto slope_at = [&](double step) {
+      // (the full step's pass also notes the pieces it lands on, for the exit test below)
+      auto slope_at = [&](double step, std::vector<char> *on = nullptr) {
         double slope = (xd + step * dd) / h - rd;
-        for (size_t m = 0; m < F; ++m)
-          slope -= laws::end_contact(c, force[m], gain[m], fn[m], du[m] + step * du_d[m]).force.dot(du_d[m]);
-        for (size_t j = 0; j < nj; ++j)
-          slope -= laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j] + step * dqd_d[j]).torque * dqd_d[j];
+        for (size_t m = 0; m < F; ++m) {
+          const laws::EndContact end = laws::end_contact(c, force[m], gain[m], fn[m], du[m] + step * du_d[m]);
+          slope -= end.force.dot(du_d[m]);
+          if (on) (*on)[m] = piece_of(end);
+        }
+        for (size_t j = 0; j < nj; ++j) {
+          const laws::EndTorque end = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j] + step * dqd_d[j]);
+          slope -= end.torque * dqd_d[j];
+          if (on) (*on)[F + j] = end.curvature == 0.0;
+        }
         return slope;
       };
       double alpha = 0.0, hi = 0.0, s_hi = 0.0;
       for (int k = 0; k <= line_search_; ++k) {  // the candidates 1, 1/2, ..., then 0
         const double step = k < line_search_ ? std::ldexp(1.0, -k) : 0.0;
-        const double slope = k < line_search_ ? slope_at(step) : ws.rhs.dot(d);
+        const double slope = k == 0 ? slope_at(step, &landed) : k < line_search_ ? slope_at(step) : ws.rhs.dot(d);
         if (slope <= 0.0) {
           alpha = step;
           if (k > 0) {
@@ -530,12 +535,7 @@ class NativeModel {
       for (size_t j = 0; j < nj; ++j) dqd[j] += alpha * dqd_d[j];
       // A full step this short is in Newton's quadratic range: the next would be far below rounding.
       if (alpha == 1.0 && d.cwiseAbs().maxCoeff() < tolerance_) break;
-      if (alpha == 1.0 && !curved) {
-        for (size_t k = 0; k < F; ++k) landed[k] = piece_of(laws::end_contact(c, force[k], gain[k], fn[k], du[k]));
-        for (size_t j = 0; j < nj; ++j)
-          landed[F + j] = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j]).curvature == 0.0;
-        if (landed == pieces) break;
-      }
+      if (alpha == 1.0 && !curved && landed == pieces) break;
     }
     ws.v_next = vc + ws.x;
 
