@@ -153,6 +153,7 @@ def batch_throughput(robot, substep: float, targets: np.ndarray, batch: int, thr
     """Robot-frames per wall second and per CPU second of the native backend replaying the
     walk's targets on `batch` robots through the public step (one call per frame)."""
     sim = Simulator(robot, substep=substep, batch=batch, threads=threads)
+    sim.physics.solver_counts()
     frames, wall0, cpu0 = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - wall0 < seconds or frames < 5:
         if frames % len(targets) == 0:
@@ -160,8 +161,10 @@ def batch_throughput(robot, substep: float, targets: np.ndarray, batch: int, thr
         sim.step(np.broadcast_to(targets[frames % len(targets)], (batch, targets.shape[1])))
         frames += 1
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    counts = sim.physics.solver_counts()
     return {"batch": batch, "threads": threads, "per_wall_s": batch * frames / wall,
-            "per_cpu_s": batch * frames / cpu}
+            "per_cpu_s": batch * frames / cpu, "solves": counts["solves"] / counts["substeps"],
+            "slopes": counts["slopes"] / counts["substeps"]}
 
 
 def sweep(make, steps, robot) -> tuple[list[dict], dict]:
@@ -222,12 +225,12 @@ def main(argv=None) -> None:
     _, targets, _ = walk(Simulator(robot, substep=nat["step"]), robot)
     print(f"\nnative backend at {nat['step']:g} s, batches through one step call per frame "
           "(robot-frames per second; a frame is 32 ms)")
-    print("  batch  threads   per wall s   per CPU s   us per robot-frame (wall)")
+    print("  batch  threads   per wall s   per CPU s   us per robot-frame (wall)   Newton solves (slopes) a substep")
     for batch in BATCHES:
         for threads in (1, 2):
             row = batch_throughput(robot, nat["step"], targets, batch, threads)
             print(f"  {batch:5d}  {threads:7d}   {row['per_wall_s']:10.0f}   {row['per_cpu_s']:9.0f}"
-                  f"   {1e6 / row['per_wall_s']:8.1f}")
+                  f"   {1e6 / row['per_wall_s']:8.1f}                    {row['solves']:5.2f} ({row['slopes']:.1f})")
 
     if args.torch_batches:
         try:

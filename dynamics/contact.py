@@ -19,8 +19,8 @@ is clamped to its limit (servo.py); du is the point's velocity change over the s
 minus the gradient of a convex function (a squared ramp, a Huber function), so the substep's
 velocity change minimises a strictly convex objective, x' (M + h D) x / 2h - rhs' x plus those
 functions, whose minimum is unique and momentum-consistent. Newton's method finds it, each step
-cut to the longest of 1, 1/2, 1/4, ... along which the objective still falls and then moved by
-the secant of its slope (state.py's constants). Unlike an active set, which switched whole
+taken to the minimum of the objective along it (the root of its slope, state.py's constants),
+the first built on each servo torque's piece at the last substep's end. Unlike an active set, which switched whole
 points on and off, it cannot cycle: the active sets it replaces once left a foot released while
 it sank 1.2 m into the ground, a pushing normal and its friction undone together.
 """

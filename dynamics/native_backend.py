@@ -114,6 +114,7 @@ class NativeBackend:
         """One control frame: `substeps` substeps with the targets (B, n_joints) held."""
         copy = {k: np.array(getattr(state, k), order="C") for k in contract.KEYS}
         min_normal, refined = np.empty(self.batch), np.zeros(self.batch, dtype=bool)
+        feet = np.empty((self.batch, self.points.n_feet, 3))
         targets = np.array(targets, dtype=np.float64, order="C")
         # The Simulator refuses non-finite targets; an unchecked caller (the trial loop, whose
         # targets come from the state) gets a non-finite state for those robots, which its
@@ -123,14 +124,23 @@ class NativeBackend:
             undefined = ~np.isfinite(targets).all(axis=-1)
             targets[undefined] = 0.0
         self._model.step(copy["q"], copy["v"], copy["anchor"], copy["touching"], copy["base_force"],
-                         copy["last_force"], targets, int(substeps), self.h, self.threads, min_normal, refined)
+                         copy["last_force"], targets, int(substeps), self.h, self.threads, min_normal, refined,
+                         feet)
         if undefined is not None:
             copy["q"][undefined] = np.nan
+            feet[undefined] = np.nan
         return State(**copy, time=state.time + substeps * self.h, refined=state.refined + refined,
-                     min_normal=min_normal)
+                     min_normal=min_normal, feet=feet)
 
     def foot_positions(self, state: State) -> np.ndarray:
-        return self.point_positions(state, self.points.n_feet)
+        """(B, n_feet, 3): the frame's own, where the state came from a frame (not a copy: read only)."""
+        return state.feet if state.feet is not None else self.point_positions(state, self.points.n_feet)
+
+    def solver_counts(self) -> dict:
+        """The work of the substeps since the last call, over all robots: substeps, Newton solves
+        and evaluations of the objective's slope (the line search's)."""
+        substeps, solves, slopes = self._model.take_counts()
+        return {"substeps": substeps, "solves": solves, "slopes": slopes}
 
     def point_positions(self, state: State, n: int | None = None) -> np.ndarray:
         """(B, n, 3) centres of the first n contact spheres (default all; the feet come first)."""

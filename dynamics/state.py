@@ -24,20 +24,37 @@ SUSPECT_SPEED = 20.0   # m/s or rad/s
 SUSPECT_DEPTH = 0.015  # m
 
 # The substep's implicit solve (contact.py) is a convex minimisation: Newton iterations, each
-# step cut to the longest of LINE_SEARCH halvings (1, 1/2, ...) along which the objective still
-# falls (its slope, from the forces, not its value, whose rounding hides the last digits). The
-# native backend stops once a full step is below NEWTON_TOLERANCE m/s or rad/s (Newton's
-# quadratic range: the next would be below rounding), or lands on the pieces it was built on
-# with no slip force turning with the velocity (it then solved the objective there exactly);
-# the torch one does them all on a GPU or compiled (no host sync), on a CPU until every robot's
-# step is below NEWTON_TOLERANCE.
+# step of length 1 if the objective still falls there, else to the objective's minimum along it:
+# the root in (0, 1) of its slope (from the forces, not its value, whose rounding hides the last
+# digits), which is monotone and piecewise linear, by at most LINE_SEARCH steps of false position
+# (Illinois rule). The first Newton step continues each servo torque from its piece at the last
+# substep's end (within the limit at a frame's start): with the Webots servos' gain of 1e5 N m s
+# the pieces at x = 0 are mostly wrong, which cost a solve or two (4.8 solves a substep with
+# halvings from x = 0's pieces, 3.6 now, random gaits). The native backend stops once a full step
+# is below NEWTON_TOLERANCE m/s or rad/s (Newton's quadratic range: the next would be below
+# rounding), or lands on the pieces it was built on with no slip force turning with the velocity
+# (it then solved the objective there exactly); the torch one does them all on a GPU or
+# compiled (no host sync), on a CPU until every robot's step is below NEWTON_TOLERANCE.
 NEWTON_ITERATIONS = 20
 LINE_SEARCH = 12
 NEWTON_TOLERANCE = 1e-12
-# Where the objective is one quadratic between two candidates, its slope is linear there and the
-# secant finds the minimum; taken if the slope there is at most this fraction of the slope's
-# rise over the interval above 0 (rounding, alike in both backends' differently ordered sums).
+# The false position stops where the slope is within this fraction of its rise over (0, 1) of 0
+# (rounding, alike in both backends' differently ordered sums).
 SECANT_SLACK = 1e-9
+
+# Which solve the code above is, for the records of trials (evolution.trial.physics_record): a
+# change of the algorithm that keeps every constant moves the trajectories all the same, so a
+# resume across it must be refused. 1: the active sets (to 2026-12-13); 2: the convex solve with
+# halvings; 3: false position, the first step on the last substep's torque pieces (2026-12-14).
+SOLVER_REVISION = 3
+
+
+def solver_record() -> dict:
+    """The solve's revision and every constant it runs on (see above)."""
+    return {"revision": SOLVER_REVISION, "newton_iterations": NEWTON_ITERATIONS, "line_search": LINE_SEARCH,
+            "newton_tolerance": NEWTON_TOLERANCE, "secant_slack": SECANT_SLACK, "refine": REFINE,
+            "suspect_speed": SUSPECT_SPEED, "suspect_depth": SUSPECT_DEPTH}
+
 
 KEYS = ("q", "v", "anchor", "touching", "base_force", "last_force")
 
@@ -53,6 +70,9 @@ class State:
     time: float = 0.0
     refined: np.ndarray | None = None     # (B,) frames redone with finer substeps so far
     min_normal: object = None             # (B,) smallest foot normal force over the last frame's substeps
+    feet: object = None                   # (B, n_feet, 3) foot centres at the last frame's end, from its kinematics
 
     def replace(self, **changes) -> "State":
+        if "q" in changes:   # the feet were read from the old positions
+            changes.setdefault("feet", None)
         return replace(self, **changes)

@@ -3,8 +3,8 @@
 Same model (read from the `Robot`'s pinocchio model), contact, servo and integrator, step for
 step: per substep kinematics, M and nle, stacked foot Jacobians, penalty contact, servos and
 joint stops with implicit damping, the bounded forces solved as a convex minimisation (Newton
-steps with a line search: all NEWTON_ITERATIONS on a GPU or compiled, on a CPU until they stop
-changing anything), semi-implicit Euler;
+steps, each to the minimum along it: all NEWTON_ITERATIONS on a GPU or compiled, on a CPU until
+they stop changing anything), semi-implicit Euler;
 the runaway guard of state.py (one host sync per frame in `step`).
 Differentiable end to end (contact, slip and limit switches are piecewise: gradients are those
 of the branch taken); no host synchronisation and fixed shapes inside a frame, so `frame` can
@@ -26,7 +26,7 @@ from .robot import Robot
 from .servo import ServoParams
 from .state import KEYS, LINE_SEARCH, NEWTON_ITERATIONS, NEWTON_TOLERANCE, SECANT_SLACK, State
 from .torch_contact import contact_forces, dragged_anchors, end_contact
-from .torch_servo import end_torques, servo_torques, stop_torques
+from .torch_servo import end_torques, servo_torques, stop_torques, torque_pieces, torques_on_pieces
 
 
 class PhysicsState(NamedTuple):
@@ -37,6 +37,9 @@ class PhysicsState(NamedTuple):
     last_force: torch.Tensor  # (B, F, 3)
     min_normal: torch.Tensor | None = None  # (B,) smallest end-of-substep foot normal force so far
     depth: torch.Tensor | None = None       # (B,) deepest a sphere reached at a substep's start so far
+    # (B, n_joints) int8: each servo torque's piece at the last substep's end (none at a frame's start)
+    torque_pieces: torch.Tensor | None = None
+    feet: torch.Tensor | None = None        # (B, n_feet, 3) foot centres at the frame's end
 
 
 class TorchBackend:
@@ -94,7 +97,7 @@ class TorchBackend:
             refined = runaway.cpu().numpy().astype(np.int64)
         return State(new.q, new.v, new.anchor, new.touching, state.base_force, new.last_force,
                      time=state.time + substeps * self.h, refined=state.refined + refined,
-                     min_normal=new.min_normal)
+                     min_normal=new.min_normal, feet=new.feet)
 
     def frame(self, state: PhysicsState, targets: torch.Tensor, base_force: torch.Tensor,
               substeps: int, h: float | None = None) -> PhysicsState:
@@ -107,7 +110,8 @@ class TorchBackend:
                 deepest = state.depth if deepest is None else torch.maximum(deepest, state.depth)
         pos = rb.point_kinematics(self.tree, rb.kinematics(self.tree, state.q, state.v))[0]
         end = (self.point_radius - pos[..., 2]).amax(-1)
-        return state._replace(depth=end if deepest is None else torch.maximum(deepest, end))
+        return state._replace(depth=end if deepest is None else torch.maximum(deepest, end),
+                              feet=pos[:, :self.points.n_feet])
 
     def substep(self, state: PhysicsState, target: torch.Tensor, base_force: torch.Tensor,
                 h: float | None = None) -> PhysicsState:
@@ -132,17 +136,22 @@ class TorchBackend:
         # The end-of-substep forces and torques are minus the gradients of convex potentials
         # (torch_contact.end_contact, torch_servo.end_torques), so the velocity change x = v_next - v
         # minimises phi(x) = x' lhs0 x / 2h - rhs0' x + the potentials: Newton's method, each step
-        # cut to the longest of 1, 1/2, 1/4, ... that does not pass the minimum along it (phi's
-        # slope there still <= 0), which cannot cycle (state.py). On a GPU or compiled, every
-        # iteration, so no data-dependent branch or host sync.
+        # to the minimum along it (_line_search), the first built on each servo torque's piece at
+        # the last substep's end (within the limit at a frame's start: with the servos' high gains
+        # the pieces at x = 0 are mostly wrong). On a GPU or compiled, every iteration, so no
+        # data-dependent branch or host sync.
         jac = jac.unflatten(1, (-1, 3))                                      # (B, F, 3, nv)
         S = self.joint_to_dof
-        steps = 0.5 ** torch.arange(LINE_SEARCH, dtype=v.dtype, device=v.device)   # (K,)
         x = torch.zeros_like(v)
         du, dqd = torch.zeros_like(vel), torch.zeros_like(tau)
-        for _ in range(NEWTON_ITERATIONS):
+        guess = state.torque_pieces if state.torque_pieces is not None else torch.zeros_like(tau, dtype=torch.int8)
+        for iteration in range(NEWTON_ITERATIONS):
             f, stiffness, _ = end_contact(contact, force, gain, fn, du)
-            t, curvature = end_torques(tau, servo_gain, self.effort, dqd)
+            true_t, curvature = end_torques(tau, servo_gain, self.effort, dqd)
+            t, guessed = true_t, None
+            if iteration == 0:
+                t, curvature = torques_on_pieces(tau, servo_gain, self.effort, dqd, guess)
+                guessed = guess != torque_pieces(tau, servo_gain, self.effort, dqd)
             lx = (lhs0 @ x[..., None])[..., 0]
             grad = lx / h - rhs0 - (jac.flatten(1, 2).mT @ f.flatten(1)[..., None])[..., 0] - t @ S
             lhs = lhs0 + h * jac.flatten(1, 2).mT @ (stiffness @ jac).flatten(1, 2) + torch.diag_embed(h * curvature @ S)
@@ -158,13 +167,16 @@ class TorchBackend:
                 return ((lx * d).sum(-1, keepdim=True) + alphas * (ld * d).sum(-1, keepdim=True)) / h \
                     - (rhs0 * d).sum(-1, keepdim=True) - (f * du_d[:, None]).sum((-1, -2)) - (t * dqd_d[:, None]).sum(-1)
 
-            alpha = _line_search(steps, (grad * d).sum(-1), slope_along)
+            # phi's own slope at 0 (the model's gradient differs where a torque was continued)
+            slope0 = ((grad + (t - true_t) @ S) * d).sum(-1)
+            alpha = _line_search(slope0, slope_along)
             x = x + alpha[:, None] * d
             du, dqd = du + alpha[:, None, None] * du_d, dqd + alpha[:, None] * dqd_d
             # On a CPU, eager, a host sync is cheap: stop once every robot's step is below
             # rounding, as the native backend does (the further steps would change nothing).
             if (x.device.type == "cpu" and not torch.compiler.is_compiling()
-                    and bool(((alpha[:, None] * d).abs().amax(1) < NEWTON_TOLERANCE).all())):
+                    and bool(((alpha[:, None] * d).abs().amax(1) < NEWTON_TOLERANCE).all())
+                    and (guessed is None or not bool(guessed.any()))):
                 break
         last_force, _, slipping = end_contact(contact, force, gain, fn, du, stiffness=False)
         anchor = dragged_anchors(contact, pos, last_force, slipping, anchor)
@@ -174,9 +186,13 @@ class TorchBackend:
             min_normal = torch.minimum(state.min_normal, min_normal)
         q_next, v_next = rb.advance(q, v, v_next, h)
         return PhysicsState(q_next, v_next, anchor, touching, last_force, min_normal,
-                            (self.point_radius - pos[..., 2]).amax(-1))
+                            (self.point_radius - pos[..., 2]).amax(-1),
+                            torque_pieces(tau, servo_gain, self.effort, dqd))
 
     def foot_positions(self, state: State) -> torch.Tensor:
+        """(B, n_feet, 3): the frame's own, where the state came from a frame (not a copy: read only)."""
+        if state.feet is not None:
+            return state.feet
         return rb.foot_kinematics(self.tree, rb.kinematics(self.tree, state.q, state.v))[0]
 
     def accelerations(self, q, v, tau) -> torch.Tensor:
@@ -185,19 +201,30 @@ class TorchBackend:
         return rb.accelerations(self.tree, as_tensor(q), as_tensor(v), as_tensor(tau))
 
 
-def _line_search(steps, slope0, slope_along):
-    """(B,) the step along d: the longest candidate of steps (K,) at which phi's slope is still
-    <= 0 (0, where the slope slope0 (B,) there is < 0, ends the list), moved by the secant of
-    the slope to the next longer candidate, where phi is a quadratic, if phi's slope is no more
-    than a rounding above 0 there. slope_along(alphas (B, K)) gives phi's slopes (B, K)."""
-    candidates = torch.cat([steps, steps.new_zeros(1)])
-    slopes = torch.cat([slope_along(steps.expand(len(slope0), -1)), slope0[:, None]], 1)
-    ok = slopes <= 0.0
-    k = torch.argmax(ok.to(torch.int8), dim=1)                       # the first step not past the minimum
-    lo, s_lo = candidates[k], slopes.gather(1, k[:, None])[:, 0]
-    prev = (k - 1).clamp_min(0)
-    hi, s_hi = candidates[prev], slopes.gather(1, prev[:, None])[:, 0]
-    secant = lo + (hi - lo) * (-s_lo) / torch.where(k > 0, s_hi - s_lo, torch.ones_like(s_hi))
-    at = slope_along(secant[:, None])[:, 0]
-    take = (k > 0) & ok.any(1) & (at <= SECANT_SLACK * (s_hi - s_lo))
-    return torch.where(take, secant, torch.where(ok.any(1), lo, torch.zeros_like(lo)))
+def _line_search(slope0, slope_along):
+    """(B,) the step along d: 1 where phi's slope there is <= 0 (to rounding); else the root of the slope
+    (monotone: phi is convex) in (0, 1) by false position with the Illinois rule, to within
+    SECANT_SLACK of the slope's rise over (0, 1), or after LINE_SEARCH tries the last point below
+    it; 0 where the slope slope0 (B,) at 0 is not negative (d does not descend, by rounding).
+    slope_along(alphas (B, K)) gives phi's slopes (B, K). As the native backend, step for step."""
+    one, zero = torch.ones_like(slope0), torch.zeros_like(slope0)
+    slope1 = slope_along(one[:, None])[:, 0]
+    close = SECANT_SLACK * (slope1 - slope0).abs()
+    alpha = torch.where(slope1 <= close, one, zero)
+    searching = (slope1 > close) & (slope0 < 0.0)
+    lo, s_lo, hi, s_hi, side = zero, slope0, one, slope1, zero
+    for _ in range(LINE_SEARCH):
+        t = lo + (hi - lo) * (-s_lo) / torch.where(searching, s_hi - s_lo, one)
+        st = slope_along(t[:, None])[:, 0]
+        found = searching & (st.abs() <= close)
+        below, above = searching & ~found & (st < 0.0), searching & ~found & (st > 0.0)
+        alpha = torch.where(found, t, alpha)
+        s_hi = torch.where(below & (side < 0), 0.5 * s_hi, s_hi)    # Illinois: the same end moved twice
+        s_lo = torch.where(above & (side > 0), 0.5 * s_lo, s_lo)
+        lo, s_lo = torch.where(below, t, lo), torch.where(below, st, s_lo)
+        hi, s_hi = torch.where(above, t, hi), torch.where(above, st, s_hi)
+        side = torch.where(below, -one, torch.where(above, one, side))
+        searching = searching & ~found
+        if t.device.type == "cpu" and not torch.compiler.is_compiling() and not bool(searching.any()):
+            break
+    return torch.where(searching, lo, alpha)

@@ -34,3 +34,18 @@ def end_torques(tau, gain, effort, dqd):
     predicted = tau - gain * dqd
     held = predicted.abs() > effort
     return torch.minimum(torch.maximum(predicted, -effort), effort), torch.where(held, 0.0, gain)
+
+
+def torque_pieces(tau, gain, effort, dqd):
+    """Which piece of end_torques each joint is on (int8): 0 within the limit, 1 at +effort,
+    2 at -effort."""
+    predicted = tau - gain * dqd
+    return (predicted > effort).to(torch.int8) + 2 * (predicted < -effort).to(torch.int8)
+
+
+def torques_on_pieces(tau, gain, effort, dqd, pieces):
+    """end_torques continued from the given pieces (torque_pieces): the torque and curvature of
+    each piece's own potential, wherever dqd is."""
+    within = pieces == 0
+    torque = torch.where(within, tau - gain * dqd, torch.where(pieces == 1, effort, -effort))
+    return torque, torch.where(within, gain, 0.0)

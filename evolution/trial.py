@@ -32,6 +32,7 @@ import torch
 
 from dynamics import MANTIS_URDF, SimulationDiverged, Simulator, load_robot
 from dynamics.parameters import contact_params, servo_params
+from dynamics.state import solver_record
 from dynamics.simulator import RUNAWAY_SPEED, substeps_per_frame
 from dynamics.robot import parse_feet, parse_joint_limits
 from scope.arms import build_policy, default_arm
@@ -197,9 +198,10 @@ def _differences(saved: dict, config: TrialConfig, saved_hash: str | None, free=
 
 
 def physics_record(config: TrialConfig) -> dict:
-    """The contact and servo parameters the trial's simulator runs, as its manifest and result
-    keep them: a resume must continue the same physics even where the settings' text is the
-    same but means other numbers (contact "" is the robot's default set, which code may move)."""
+    """The contact and servo parameters the trial's simulator runs and the solve's revision and
+    constants, as its manifest and result keep them: a resume must continue the same physics even
+    where the settings' text is the same but means other numbers (contact "" is the robot's
+    default set, which code may move), or the solve changed."""
     return _physics_record(config.robot, robot_hash(config.robot), config.feet, config.joint_limits,
                            config.contact, config.servo, config.friction)
 
@@ -209,7 +211,8 @@ def _physics_record(robot: str, sha: str, feet: str, joint_limits: str, contact:
                     friction: float) -> dict:
     config = TrialConfig(robot=robot, feet=feet, joint_limits=joint_limits, contact=contact, servo=servo,
                          friction=friction)
-    return {part: dataclasses.asdict(params) for part, params in config.physics(config.load_robot()).items()}
+    record = {part: dataclasses.asdict(params) for part, params in config.physics(config.load_robot()).items()}
+    return {**record, "solver": solver_record()}
 
 
 def _physics_differences(saved: dict | None, config: TrialConfig) -> list:

@@ -82,6 +82,23 @@ def test_end_torque_law(rng):
     np.testing.assert_allclose(numeric[free], curvature[free], rtol=1e-6)
 
 
+def test_torques_continued_from_pieces(rng):
+    """The first Newton step's model of a servo torque: continued from a given piece it is that
+    piece's own law wherever dqd is (tau - g dqd within the limit, +effort, -effort), and on
+    the piece it is on (torque_pieces) it is end_torques itself."""
+    tau, gain = T(rng.normal(0, 3000, N)), T(np.full(N, 1e4))
+    dqd, effort = T(rng.normal(0, 0.2, N)), T(np.full(N, 2000.0))
+    own = twin_servo.torque_pieces(tau, gain, effort, dqd)
+    assert sorted(own.unique().tolist()) == [0, 1, 2]
+    torque, curvature = twin_servo.end_torques(tau, gain, effort, dqd)
+    assert torch.equal(torque, (tau - gain * dqd).clamp(-effort, effort))
+    assert torch.equal(twin_servo.torques_on_pieces(tau, gain, effort, dqd, own)[0], torque)
+    assert torch.equal(twin_servo.torques_on_pieces(tau, gain, effort, dqd, own)[1], curvature)
+    for piece, expected, bend in ((0, tau - gain * dqd, gain), (1, effort, 0 * gain), (2, -effort, 0 * gain)):
+        t, c = twin_servo.torques_on_pieces(tau, gain, effort, dqd, torch.full_like(own, piece))
+        assert torch.equal(t, expected) and torch.equal(c, bend)
+
+
 def test_end_contact_law(rng):
     """The contact force at the end of the substep: the normal never pulls, the tangential
     stays inside the friction disc, and the stiffness is minus the force's Jacobian in du

@@ -212,3 +212,28 @@ def test_threads_give_the_same_frames(mantis):
     a, b = one.step(one.initial_state(arrays), targets, 2), two.step(two.initial_state(arrays), targets, 2)
     for key in KEYS:
         assert np.array_equal(getattr(a, key), getattr(b, key)), key
+
+
+@pytest.mark.parametrize("redone", [False, True])
+def test_the_feet_of_a_frame_are_its_end_kinematics(mantis, redone, monkeypatch):
+    """The feet a frame hands the trial loop come from its end-of-frame kinematics (the depth
+    guard's): Pinocchio's frame placements of the end state, bit for bit as a second forward
+    kinematics would give them, also for a frame redone with finer substeps; a state with other
+    positions reads its feet again."""
+    from dynamics import state as contract
+    if redone:   # every frame is then redone
+        monkeypatch.setattr(contract, "SUSPECT_DEPTH", -1.0)
+    sim = dynamics.Simulator(mantis, batch=3)
+    for k in range(10):
+        sim.step(mantis.stance + 0.05 * np.sin(k))
+    state, n = sim.state, len(mantis.foot_frames)
+    assert (state.refined > 0).all() == redone
+    assert np.array_equal(state.feet, sim.physics.point_positions(state, n))
+    data = mantis.model.createData()
+    for b in range(3):
+        pin.framesForwardKinematics(mantis.model, data, state.q[b])
+        assert np.array_equal(state.feet[b], [data.oMf[f].translation for f in mantis.foot_frames])
+    lifted = state.q.copy()
+    lifted[:, 2] += 1.0
+    np.testing.assert_allclose(sim.physics.foot_positions(state.replace(q=lifted))[..., 2], state.feet[..., 2] + 1.0,
+                               atol=1e-12)

@@ -202,6 +202,23 @@ def test_state_round_trip_and_detached_copies(mantis):
 
 # --- gradients -------------------------------------------------------------------------------
 
+def test_line_search_finds_the_root_of_the_slope():
+    """The Newton step's length: on slopes linear with a kink (as phi's are, piecewise), the root
+    in (0, 1) within SECANT_SLACK of the slope's rise; 1 where the slope at 1 is still < 0; 0
+    where the slope at 0 is not negative."""
+    from dynamics.state import SECANT_SLACK
+    from dynamics.torch_backend import _line_search
+    start = torch.tensor([-1.0, -2.0, -0.5, -20.0, 1.0], dtype=torch.float64)
+    kink = torch.tensor([0.1, 0.5, 0.9, 0.3, 0.3], dtype=torch.float64)
+    slope_along = lambda alphas: start[:, None] + alphas + 9.0 * (alphas - kink[:, None]).clamp_min(0.0)
+    # roots: -1 + 10 t - 0.9 = 0; -2 + 10 t - 4.5 = 0; -0.5 + t = 0 (before its kink)
+    expected = torch.tensor([0.19, 0.65, 0.5, 1.0, 0.0], dtype=torch.float64)
+    alpha = _line_search(start, slope_along)
+    rise = slope_along(torch.ones(5, 1, dtype=torch.float64))[:, 0] - start
+    assert (slope_along(alpha[:, None])[:3, 0].abs() <= SECANT_SLACK * rise[:3]).all()
+    torch.testing.assert_close(alpha, expected, rtol=0, atol=1e-9)
+
+
 @pytest.fixture(scope="module")
 def standing(mantis):
     """The Mantis after 1 s standing at mid-range (all feet down, settled), and a gait that
@@ -274,10 +291,12 @@ def test_walking_gradient_is_the_derivative_of_the_discrete_map(mantis):
 @pytest.mark.slow
 def test_compiled_frame_matches_eager(mantis, standing, monkeypatch):
     """torch.compile of one frame without graph breaks (so no host sync or data-dependent
-    branch inside); with 3 Newton steps per substep, not 20, as the compiler unrolls each one
-    (a minute of compiling on this CPU): their number changes nothing of the graph's form."""
+    branch inside); with 3 Newton steps per substep, not 20, of 3 line-search steps, not 12, as
+    the compiler unrolls each one (a minute of compiling on this CPU): their number changes
+    nothing of the graph's form."""
     import dynamics.torch_backend
     monkeypatch.setattr(dynamics.torch_backend, "NEWTON_ITERATIONS", 3)
+    monkeypatch.setattr(dynamics.torch_backend, "LINE_SEARCH", 3)
     (state, _), _ = standing
     be = backend(mantis, batch=4)
     start = PhysicsState(*(state[k].expand(4, *state[k].shape[1:])

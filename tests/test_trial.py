@@ -188,6 +188,12 @@ def test_a_resume_refuses_a_trial_run_on_other_physics(finished, tmp_path):
     (d / name).write_text(json.dumps(saved))
     with pytest.raises(TrialError, match=r"contact stiffness 200000.0 \(saved\) != 625000.0 \(now\)"):
         run_trial(config, d)
+    saved["physics"]["contact"]["stiffness"] = 6.25e5    # the same numbers, an older solve
+    from dynamics.state import SOLVER_REVISION
+    saved["physics"]["solver"]["revision"] = SOLVER_REVISION - 1
+    (d / name).write_text(json.dumps(saved))
+    with pytest.raises(TrialError, match=rf"solver revision {SOLVER_REVISION - 1} \(saved\) != {SOLVER_REVISION} \(now\)"):
+        run_trial(config, d)
     del saved["physics"]
     (d / name).write_text(json.dumps(saved))
     with pytest.raises(TrialError, match="before trials recorded their physics"):

@@ -3,8 +3,9 @@
 // The same physics as dynamics/torch_backend.py, law by law (contact.py and servo.py describe
 // the laws): per substep Pinocchio's kinematics, mass matrix (crba), bias (nonLinearEffects)
 // and the Jacobians of the contact spheres that reach the ground; penalty contact, servos and joint stops with their springs and damping
-// taken implicitly; torque limits, friction cones and the unilateral normal force as active
-// sets, each solve by Pinocchio's tree-sparse Cholesky of M + h J^T G J + h D; semi-implicit
+// taken implicitly; torque limits, friction discs and the unilateral normal force as one convex
+// minimisation by Newton's method, each solve by Pinocchio's tree-sparse Cholesky of
+// M + h J^T G J + h D; semi-implicit
 // Euler. One call steps every robot through a frame; robots are split over threads.
 // Contact spheres (points: the feet first, then, for whole-body contact, the corners and
 // spheres of every link's collision shapes) sit on joints. Broadphase: a sphere that does not
@@ -27,6 +28,7 @@
 #include <nanobind/stl/vector.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <memory>
@@ -92,12 +94,19 @@ inline void stop(const Servo &p, double h, double x, double qd, double lower, do
 
 // servo.end_torques: the torque at the end of the substep for a joint velocity change dqd,
 // within the torque limit, and its derivative in dqd negated (the curvature of its potential).
+// Its piece: 0 within the limit, 1 at +effort, 2 at -effort.
 struct EndTorque {
   double torque, curvature;
+  char piece;
 };
 inline EndTorque end_torque(double tau, double gain, double effort, double dqd) {
   const double predicted = tau - gain * dqd;
-  return {std::min(std::max(predicted, -effort), effort), std::abs(predicted) > effort ? 0.0 : gain};
+  const char piece = predicted > effort ? 1 : predicted < -effort ? 2 : 0;
+  return {std::min(std::max(predicted, -effort), effort), piece ? 0.0 : gain, piece};
+}
+// The same law continued from a given piece (the quadratic, or linear, potential of that piece).
+inline EndTorque on_piece(double tau, double gain, double effort, double dqd, char piece) {
+  return {piece == 0 ? tau - gain * dqd : piece == 1 ? effort : -effort, piece ? 0.0 : gain, piece};
 }
 
 // contact.end_contact: the force at the end of the substep for a point velocity change du:
@@ -145,13 +154,21 @@ struct RobotState {
 // Scratch space of one thread.
 struct Workspace {
   pin::Data data;
-  Vec rhs0, rhs, a, v_next, x, tau, servo_gain;
-  Mat lhs0, lhs;
+  Vec rhs0, rhs, a, v_next, x, tau, servo_gain, lx, d, dqd, dqd_d, guess_error;
+  Mat lhs0;
   Mat joint_jac, frame_jac;  // (6, nv)
   Mat foot_rows;             // (3 n_feet, nv): the feet's linear Jacobians, full width
   std::vector<Mat> point_jac;                      // per point, on its own dofs only (cols_)
   std::vector<size_t> active;                      // the points reaching the ground this substep
   std::vector<Vec3> pos;                           // per point
+  // per active point of a substep: velocity, start-of-substep law, velocity change and its step
+  std::vector<Vec3> vel, force, gain, du, du_d;
+  std::vector<double> fn;
+  std::vector<char> pieces, landed;
+  std::vector<char> torque_pieces;  // per joint: its piece at the last substep's end (0 at a frame's start)
+  Eigen::Matrix<double, 3, Eigen::Dynamic> stiff_jac;  // a point's law stiffness times its Jacobian
+  // substeps stepped, Newton solves, slope evaluations: counted here, summed into the model's
+  std::array<long long, 3> counts{};
   explicit Workspace(const pin::Model &model) : data(model) {}
 };
 
@@ -190,6 +207,7 @@ class NativeModel {
       for (auto joint : model_.supports[j])
         if (joint > 0)  // joint 0 is the universe, with no dofs of the robot
           for (int k = 0; k < model_.joints[joint].nv(); ++k) cols.push_back(model_.joints[joint].idx_v() + k);
+      std::sort(cols.begin(), cols.end());  // ascending: the solve adds to M's upper triangle
       cols_.push_back(cols);
     }
     for (Index i = 0; i < nj; ++i)
@@ -205,11 +223,20 @@ class NativeModel {
   int n_points() const { return static_cast<int>(joint_.size()); }
   int n_joints() const { return static_cast<int>(q_index_.size()); }
 
+  // Work done since the last call, summed over robots: substeps, Newton solves, slope evaluations.
+  std::vector<long long> take_counts() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    std::vector<long long> out(counts_.begin(), counts_.end());
+    counts_.fill(0);
+    return out;
+  }
+
   // One control frame for every robot, in place. min_normal (B,) gets each robot's smallest
-  // end-of-substep normal force over the frame's substeps; refined (B,) whether it was redone.
+  // end-of-substep normal force over the frame's substeps; refined (B,) whether it was redone;
+  // feet (B, n_feet, 3) the foot spheres' centres at the frame's end (NaN where q is not finite).
   void step(Array<double> q, Array<double> v, Array<double> anchor, Array<bool> touching,
             Array<double> base_force, Array<double> last_force, Array<double> targets, int substeps,
-            double h, int threads, Array<double> min_normal, Array<bool> refined) {
+            double h, int threads, Array<double> min_normal, Array<bool> refined, Array<double> feet) {
     const size_t B = q.shape(0), F = joint_.size(), nj = q_index_.size();
     check(q, {B, size_t(model_.nq)}, "q");
     check(v, {B, size_t(model_.nv)}, "v");
@@ -220,6 +247,7 @@ class NativeModel {
     check(targets, {B, nj}, "targets");
     check(min_normal, {B}, "min_normal");
     check(refined, {B}, "refined");
+    check(feet, {B, size_t(n_feet_), 3}, "feet");
     if (substeps < 1 || !(h > 0) || !std::isfinite(h)) throw std::invalid_argument("substeps >= 1 and h > 0 needed");
     for (size_t i = 0; i < B * nj; ++i)
       if (!std::isfinite(targets.data()[i])) throw std::invalid_argument("targets contain NaN or infinite values");
@@ -230,7 +258,7 @@ class NativeModel {
         RobotState s{q.data() + b * model_.nq, v.data() + b * model_.nv, anchor.data() + b * F * 2,
                      base_force.data() + b * 3, last_force.data() + b * F * 3, touching.data() + b * F,
                      targets.data() + b * nj};
-        frame(*ws, s, substeps, h, min_normal.data()[b], refined.data()[b]);
+        frame(*ws, s, substeps, h, min_normal.data()[b], refined.data()[b], feet.data() + b * n_feet_ * 3);
       }
       release(std::move(ws));
     };
@@ -300,6 +328,8 @@ class NativeModel {
   }
   void release(std::unique_ptr<Workspace> ws) {
     std::lock_guard<std::mutex> lock(mutex_);
+    for (size_t i = 0; i < counts_.size(); ++i) counts_[i] += ws->counts[i];
+    ws->counts.fill(0);
     spare_.push_back(std::move(ws));
   }
 
@@ -316,32 +346,41 @@ class NativeModel {
   // the start-of-substep contact test saw above it) redoes it from its start with substeps
   // refine times finer. A state that still runs away is left
   // as it is for the Python side to raise.
-  void frame(Workspace &ws, RobotState &s, int substeps, double h, double &min_normal, bool &refined) const {
+  void frame(Workspace &ws, RobotState &s, int substeps, double h, double &min_normal, bool &refined,
+             double *feet) const {
     const size_t F = joint_.size();
     std::vector<double> start(s.q, s.q + model_.nq), start_v(s.v, s.v + model_.nv),
         start_anchor(s.anchor, s.anchor + 2 * F);
     std::vector<char> start_touching(s.touching, s.touching + F);
     min_normal = std::numeric_limits<double>::infinity();
+    ws.torque_pieces.assign(q_index_.size(), 0);
     double deepest = 0.0, start_depth = 0.0;  // the frame's start was the last frame's end, checked then
     for (int k = 0; k < substeps; ++k) substep(ws, s, h, min_normal, k == 0 ? start_depth : deepest);
     refined = false;
-    if (sane(s) && !(std::max(deepest, end_depth(ws, s)) > suspect_depth_)) return;
+    if (sane(s) && !(std::max(deepest, end_points(ws, s, feet)) > suspect_depth_)) return;
     std::copy(start.begin(), start.end(), s.q);
     std::copy(start_v.begin(), start_v.end(), s.v);
     std::copy(start_anchor.begin(), start_anchor.end(), s.anchor);
     for (size_t i = 0; i < F; ++i) s.touching[i] = start_touching[i];
     refined = true;
     min_normal = std::numeric_limits<double>::infinity();
+    ws.torque_pieces.assign(q_index_.size(), 0);
     for (int k = 0; k < substeps * refine_; ++k) substep(ws, s, h / refine_, min_normal, start_depth);
+    if (std::all_of(s.q, s.q + model_.nq, [](double x) { return std::isfinite(x); })) end_points(ws, s, feet);
+    else std::fill(feet, feet + 3 * n_feet_, std::numeric_limits<double>::quiet_NaN());
   }
 
-  // How deep the deepest contact sphere reaches into the ground in state s (m; < 0: none touches).
-  double end_depth(Workspace &ws, const RobotState &s) const {
+  // The frame's end, by one forward kinematics: how deep the deepest contact sphere reaches into
+  // the ground in state s (m; < 0: none touches), and the feet's centres, written to feet
+  // (n_feet x 3; the same arithmetic as point_positions, so the trial loop reads them from here).
+  double end_points(Workspace &ws, const RobotState &s, double *feet) const {
     pin::forwardKinematics(model_, ws.data, Eigen::Map<const Vec>(s.q, model_.nq));
     double deepest = -std::numeric_limits<double>::infinity();
     for (size_t i = 0; i < joint_.size(); ++i) {
-      const Vec3 p = static_cast<int>(i) < n_feet_ ? pin::updateFramePlacement(model_, ws.data, feet_[i]).translation()
-                                                   : ws.data.oMi[joint_[i]].act(offset_[i]);
+      const bool foot = static_cast<int>(i) < n_feet_;
+      const Vec3 p = foot ? pin::updateFramePlacement(model_, ws.data, feet_[i]).translation()
+                          : ws.data.oMi[joint_[i]].act(offset_[i]);
+      if (foot) Eigen::Map<Vec3>(feet + 3 * i) = p;
       deepest = std::max(deepest, radius_[i] - p.z());
     }
     return deepest;
@@ -389,8 +428,10 @@ class NativeModel {
     }
     if (active.size() < P) min_normal = std::min(min_normal, 0.0);
     const size_t F = active.size();
-    std::vector<Vec3> vel(F), force(F), gain(F);
-    std::vector<double> fn(F);
+    ++ws.counts[0];
+    auto &vel = ws.vel, &force = ws.force, &gain = ws.gain, &du = ws.du, &du_d = ws.du_d;
+    auto &fn = ws.fn;
+    vel.resize(F), force.resize(F), gain.resize(F), du.assign(F, Vec3::Zero()), du_d.resize(F), fn.resize(F);
     Index last_joint = -1;
     for (size_t k = 0; k < F; ++k) {
       const size_t i = active[k];
@@ -449,26 +490,30 @@ class NativeModel {
 
     // The end-of-substep forces and torques are minus the gradients of convex potentials, so
     // the velocity change x = v_next - v minimises phi(x) = x' lhs0 x / 2h - rhs0' x + the
-    // potentials (contact.py): Newton's method, each step cut to the longest of 1, 1/2, ... along
-    // which phi still falls (as torch_backend.substep, which always does every iteration; here
-    // it stops once a step is below tolerance_).
+    // potentials (contact.py): Newton's method, each step to the minimum of phi along it (as
+    // torch_backend.substep, which always does every iteration; here it stops once a step is
+    // below tolerance_ or solves phi exactly, below).
     ws.x.setZero(nv);
-    std::vector<Vec3> du(F, Vec3::Zero()), du_d(F);
-    Vec dqd = Vec::Zero(nj), dqd_d(nj);
-    // Which piece of each law a point or joint is on (normal pushing, slipping; torque held),
+    Vec &dqd = ws.dqd, &dqd_d = ws.dqd_d, &lx = ws.lx, &d = ws.d, &guess_error = ws.guess_error;
+    dqd.setZero(nj), dqd_d.resize(nj), guess_error.resize(nj);
+    // Which piece of each law a point or joint is on (normal pushing, slipping; torque's),
     // and whether any is curved (a slip force of positive size turns with the velocity): where
     // a full Newton step lands on the pieces it was built on and none is curved, the objective
     // there is the quadratic that step minimised, and it is the answer (no solve to confirm it).
-    std::vector<char> pieces(F + nj), landed(F + nj);
+    std::vector<char> &pieces = ws.pieces, &landed = ws.landed;
+    pieces.resize(F + nj), landed.resize(F + nj);
     auto piece_of = [](const laws::EndContact &end) {
       return static_cast<char>((end.stiffness(2, 2) > 0.0) | (end.slipping << 1));
     };
     auto curved_slip = [](const laws::EndContact &end) { return end.slipping && end.force.head<2>().squaredNorm() > 0.0; };
     for (int it = 0; it < iterations_; ++it) {
-      ws.lhs = ws.lhs0;
-      const Vec lx = ws.lhs0 * ws.x;
+      // phi's Hessian times h, assembled in data.M for Pinocchio's tree-sparse LDL^T (which reads
+      // its upper triangle): the added terms touch only the base and each point's own chain, so
+      // M's sparsity holds.
+      data.M = ws.lhs0;
+      lx.noalias() = ws.lhs0 * ws.x;
       ws.rhs = lx / h - ws.rhs0;  // phi's gradient, completed below
-      bool curved = false;
+      bool curved = false, guessed = false;
       for (size_t k = 0; k < F; ++k) {
         const size_t i = active[k];
         const laws::EndContact end = laws::end_contact(c, force[k], gain[k], fn[k], du[k]);
@@ -476,33 +521,40 @@ class NativeModel {
         curved |= curved_slip(end);
         const auto &cols = cols_[i];
         const auto &J = ws.point_jac[i];
-        const Eigen::VectorXd jf = J.transpose() * end.force;
-        const Mat block = h * J.transpose() * end.stiffness * J;
+        ws.stiff_jac.noalias() = h * end.stiffness * J;
         for (size_t a2 = 0; a2 < cols.size(); ++a2) {
-          ws.rhs[cols[a2]] -= jf[a2];
-          for (size_t b2 = 0; b2 < cols.size(); ++b2) ws.lhs(cols[a2], cols[b2]) += block(a2, b2);
+          ws.rhs[cols[a2]] -= J.col(a2).dot(end.force);
+          for (size_t b2 = a2; b2 < cols.size(); ++b2)  // cols ascend: the upper triangle
+            data.M(cols[a2], cols[b2]) += J.col(a2).dot(ws.stiff_jac.col(b2));
         }
       }
       for (size_t j = 0; j < nj; ++j) {
         const laws::EndTorque end = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j]);
-        pieces[F + j] = end.curvature == 0.0;
-        ws.rhs[v_index_[j]] -= end.torque;
-        ws.lhs(v_index_[j], v_index_[j]) += h * end.curvature;
+        // The first step is built on each torque's piece at the last substep's end (within the
+        // limit at a frame's start): the servos' gains are so high that the pieces at x = 0 are
+        // mostly wrong, and their continuation is the quadratic model's gradient here.
+        const laws::EndTorque model = it == 0 && ws.torque_pieces[j] != end.piece
+            ? laws::on_piece(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j], ws.torque_pieces[j]) : end;
+        guessed |= model.piece != end.piece;
+        guess_error[j] = model.torque - end.torque;
+        pieces[F + j] = model.piece;
+        ws.rhs[v_index_[j]] -= model.torque;
+        data.M(v_index_[j], v_index_[j]) += h * model.curvature;
       }
-      // Pinocchio's tree-sparse LDL^T of the matrix placed in data.M (its upper triangle):
-      // the added terms touch only the base and each point's own chain, so M's sparsity holds.
-      ws.data.M = ws.lhs;
-      pin::cholesky::decompose(model_, ws.data);
+      pin::cholesky::decompose(model_, data);
       ws.a = ws.rhs;
-      pin::cholesky::solve(model_, ws.data, ws.a);
-      const Vec d = -h * ws.a;
-      if (d.cwiseAbs().maxCoeff() < tolerance_) break;  // converged: the torch twin's further steps are as small
+      pin::cholesky::solve(model_, data, ws.a);
+      ++ws.counts[1];
+      d = -h * ws.a;
+      if (!guessed && d.cwiseAbs().maxCoeff() < tolerance_) break;  // converged: the torch twin's further steps are as small
       for (size_t k = 0; k < F; ++k) du_d[k] = point_velocity(ws, active[k], d);
       for (size_t j = 0; j < nj; ++j) dqd_d[j] = d[v_index_[j]];
-      const double xd = lx.dot(d), dd = (ws.lhs0 * d).dot(d), rd = ws.rhs0.dot(d);
+      ws.a.noalias() = ws.lhs0 * d;
+      const double xd = lx.dot(d), dd = ws.a.dot(d), rd = ws.rhs0.dot(d);
       // phi's slope along d at a step (as torch_backend._line_search, which says why)
       // (the full step's pass also notes the pieces it lands on, for the exit test below)
       auto slope_at = [&](double step, std::vector<char> *on = nullptr) {
+        ++ws.counts[2];
         double slope = (xd + step * dd) / h - rd;
         for (size_t m = 0; m < F; ++m) {
           const laws::EndContact end = laws::end_contact(c, force[m], gain[m], fn[m], du[m] + step * du_d[m]);
@@ -512,32 +564,40 @@ class NativeModel {
         for (size_t j = 0; j < nj; ++j) {
           const laws::EndTorque end = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j] + step * dqd_d[j]);
           slope -= end.torque * dqd_d[j];
-          if (on) (*on)[F + j] = end.curvature == 0.0;
+          if (on) (*on)[F + j] = end.piece;
         }
         return slope;
       };
-      double alpha = 0.0, hi = 0.0, s_hi = 0.0;
-      for (int k = 0; k <= line_search_; ++k) {  // the candidates 1, 1/2, ..., then 0
-        const double step = k < line_search_ ? std::ldexp(1.0, -k) : 0.0;
-        const double slope = k == 0 ? slope_at(step, &landed) : k < line_search_ ? slope_at(step) : ws.rhs.dot(d);
-        if (slope <= 0.0) {
-          alpha = step;
-          if (k > 0) {
-            const double secant = step + (hi - step) * (-slope) / (s_hi - slope);
-            if (slope_at(secant) <= secant_slack_ * (s_hi - slope)) alpha = secant;
-          }
-          break;
+      // The step (as torch_backend._line_search): 1 where phi's slope there is <= 0 (to rounding); else
+      // the root of the (monotone) slope in (0, 1) by false position with the Illinois rule, to
+      // a rounding of the slope's rise; 0 where d does not descend. s0 is phi's own slope at 0
+      // (the first step's model may continue a torque from another piece).
+      const double s0 = ws.rhs.dot(d) + (guessed ? guess_error.dot(dqd_d) : 0.0), s1 = slope_at(1.0, &landed);
+      const double close = secant_slack_ * std::abs(s1 - s0);
+      double alpha = s1 <= close ? 1.0 : 0.0;
+      if (s1 > close && s0 < 0.0) {
+        double lo = 0.0, s_lo = s0, hi = 1.0, s_hi = s1;
+        int side = 0;
+        alpha = -1.0;
+        for (int k = 0; k < line_search_ && alpha < 0.0; ++k) {
+          const double t = lo + (hi - lo) * (-s_lo) / (s_hi - s_lo);
+          const double st = slope_at(t);
+          if (std::abs(st) <= close) alpha = t;
+          else if (st < 0.0) lo = t, s_lo = st, s_hi *= side < 0 ? 0.5 : 1.0, side = -1;
+          else hi = t, s_hi = st, s_lo *= side > 0 ? 0.5 : 1.0, side = 1;
         }
-        hi = step, s_hi = slope;
+        if (alpha < 0.0) alpha = lo;
       }
       ws.x += alpha * d;
       for (size_t k = 0; k < F; ++k) du[k] += alpha * du_d[k];
       for (size_t j = 0; j < nj; ++j) dqd[j] += alpha * dqd_d[j];
       // A full step this short is in Newton's quadratic range: the next would be far below rounding.
-      if (alpha == 1.0 && d.cwiseAbs().maxCoeff() < tolerance_) break;
+      if (!guessed && alpha == 1.0 && d.cwiseAbs().maxCoeff() < tolerance_) break;
       if (alpha == 1.0 && !curved && landed == pieces) break;
     }
     ws.v_next = vc + ws.x;
+    for (size_t j = 0; j < nj; ++j)
+      ws.torque_pieces[j] = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j]).piece;
 
     // contact.end_contact at the solution: the forces, and the slipping points' anchors dragged
     for (size_t k = 0; k < F; ++k) {
@@ -581,6 +641,7 @@ class NativeModel {
   double suspect_speed_, suspect_depth_;
   mutable std::mutex mutex_;
   std::vector<std::unique_ptr<Workspace>> spare_;
+  std::array<long long, 3> counts_{};
 };
 
 // The laws batched over rows (points or joints), for the parity tests: outputs are written in
@@ -692,9 +753,10 @@ NB_MODULE(_native, m) {
       .def_prop_ro("n_feet", &NativeModel::n_feet)
       .def_prop_ro("n_points", &NativeModel::n_points)
       .def_prop_ro("n_joints", &NativeModel::n_joints)
+      .def("take_counts", &NativeModel::take_counts)
       .def("step", &NativeModel::step, nb::arg("q"), nb::arg("v"), nb::arg("anchor"), nb::arg("touching"),
            nb::arg("base_force"), nb::arg("last_force"), nb::arg("targets"), nb::arg("substeps"), nb::arg("h"),
-           nb::arg("threads"), nb::arg("min_normal"), nb::arg("refined"))
+           nb::arg("threads"), nb::arg("min_normal"), nb::arg("refined"), nb::arg("feet"))
       .def("point_positions", &NativeModel::point_positions, nb::arg("q"), nb::arg("out"))
       .def("accelerations", &NativeModel::accelerations, nb::arg("q"), nb::arg("v"), nb::arg("tau"),
            nb::arg("out"));
