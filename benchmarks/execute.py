@@ -207,7 +207,7 @@ def _finished(task):
 # Measured seconds per evaluation on one core against the batch size (native backend, the
 # reference preset's scope-6x9 arm; `python -m benchmarks.trial_speed`): the cost model of the
 # default batch size. Between the points the cost is interpolated in log B.
-BATCH_COST = {1: 1 / 28.1, 8: 1 / 54.0, 32: 1 / 51.0}   # 2026-12-13, the 2-core development machine
+BATCH_COST = {1: 1 / 33.2, 8: 1 / 52.8, 32: 1 / 54.7}   # 2026-12-14, the 2-core development machine
 
 
 def batch_cost(batch: int) -> float:

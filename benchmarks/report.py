@@ -52,7 +52,7 @@ def _duration(seconds: float) -> str:
 # (reference preset, scope-6x9 arm) on the 2-core development machine. No GPU figure has been
 # measured yet: `python -m benchmarks.gpu_check` on a GPU gives one.
 TRIAL_SPEED = {"where": "benchmarks.trial_speed, native backend, one core of the 2-core development machine",
-               "batch": 8, "seconds_per_evaluation": 1 / 54.0}
+               "batch": 8, "seconds_per_evaluation": 1 / 52.8}
 GPU_MEASURED = None   # {"where": ..., "evaluations_per_s": ...} once gpu_check has run on a GPU
 
 

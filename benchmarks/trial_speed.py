@@ -88,6 +88,7 @@ def main(argv=None) -> int:
           "wall time from a second, timed run")
     print(f"{'arm':<12} {'batch':>5} {'eval/s':>7} {'(cpu)':>7} {'us/frame':>9} {'physics':>8} {'policy':>7} "
           f"{'cpg':>6} {'stability':>9} {'other':>6}")
+    measure(args.arms[0], 5, args.preset, 1, args.backend)   # warm-up: the process's first trial pays one-off costs
     for arm in args.arms:
         for batch in args.batches:
             r = measure(arm, args.evaluations, args.preset, batch, args.backend)
