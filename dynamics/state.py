@@ -30,7 +30,7 @@ SUSPECT_DEPTH = 0.015  # m
 # (Illinois rule). The first Newton step continues each servo torque from its piece at the last
 # substep's end (within the limit at a frame's start): with the Webots servos' gain of 1e5 N m s
 # the pieces at x = 0 are mostly wrong, which cost a solve or two (4.8 solves a substep with
-# halvings from x = 0's pieces, 3.6 now, random gaits). The native backend stops once a full step
+# halvings from x = 0's pieces, 3.2 now, random gaits). The native backend stops once a Newton step
 # is below NEWTON_TOLERANCE m/s or rad/s (Newton's quadratic range: the next would be below
 # rounding), or lands on the pieces it was built on with no slip force turning with the velocity
 # (it then solved the objective there exactly); the torch one does them all on a GPU or

@@ -536,7 +536,7 @@ class NativeModel {
         const laws::EndTorque model = it == 0 && ws.torque_pieces[j] != end.piece
             ? laws::on_piece(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j], ws.torque_pieces[j]) : end;
         guessed |= model.piece != end.piece;
-        guess_error[j] = model.torque - end.torque;
+        if (it == 0) guess_error[j] = model.torque - end.torque;
         pieces[F + j] = model.piece;
         ws.rhs[v_index_[j]] -= model.torque;
         data.M(v_index_[j], v_index_[j]) += h * model.curvature;
@@ -591,8 +591,6 @@ class NativeModel {
       ws.x += alpha * d;
       for (size_t k = 0; k < F; ++k) du[k] += alpha * du_d[k];
       for (size_t j = 0; j < nj; ++j) dqd[j] += alpha * dqd_d[j];
-      // A full step this short is in Newton's quadratic range: the next would be far below rounding.
-      if (!guessed && alpha == 1.0 && d.cwiseAbs().maxCoeff() < tolerance_) break;
       if (alpha == 1.0 && !curved && landed == pieces) break;
     }
     ws.v_next = vc + ws.x;
