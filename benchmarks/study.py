@@ -18,6 +18,10 @@ Values come from the preset, then the file, then the flags. Every problem (an un
 wrong type, an arm that does not exist or does not fit the robot, a bad setting) is a
 StudyError naming where the value came from (`file:line`, `--flag` or `preset NAME`), raised
 by `load_study` before anything runs.
+
+Every key, its type, default and meaning: docs/study.md, which `python -m benchmarks.study
+--out docs/study.md` writes from the tables below (TOP_KEY_HELP, SETTING_HELP, PRESETS) that
+the reader itself uses.
 """
 
 from __future__ import annotations
@@ -33,11 +37,14 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from benchmarks.paths import portable_path
+from evolution.cli import Parser
+from evolution.files import write_text
 from evolution.protocols import PROTOCOLS
 from evolution.trial import ConfigError, TrialConfig
 from scope.arms import default_arm, parse_arm
 
-__all__ = ["PRESETS", "DESIGNS", "Study", "StudyError", "Trial", "load_study", "read_toml"]
+__all__ = ["PRESETS", "DESIGNS", "Study", "StudyError", "Trial", "load_study", "read_toml", "reference_page"]
 
 # The published scale (method section 7) and a smoke run that fits in minutes on 2 cores.
 PRESETS = {
@@ -83,9 +90,56 @@ DESIGNS = {
         "(0.955 n))) = 1.25, a 25 % difference. Resolving 15 % would take n = 76, 2.5 times this study "
         "(about 2.5 hours on 2 cores): the hour does not buy it at this simulator's speed."),
 }
-TOP_KEYS = ("extends", "seed", "trials", "arms", "keeps", "sparsities", "settings")
+# The study file's keys: top level (type, meaning) and [settings] (meaning; the type and the
+# default are TrialConfig's). The reader accepts exactly these keys and docs/study.md is made
+# from them, so the page cannot drift from what is read.
+DEFAULT_KEEPS, DEFAULT_SPARSITIES = ["6x9"], [0]
+TOP_KEY_HELP = {
+    "extends": ("string", "The preset the file starts from: " + ", ".join(PRESETS) + ". "
+                "`--preset` overrides it; without either the study starts from the "
+                f"`{DEFAULT_PRESET}` preset."),
+    "seed": ("integer >= 0", "The study seed: with a trial's index it fixes the trial's random streams "
+             "(GA and sensor noise), whatever the batch or the process that runs it."),
+    "trials": ("integer >= 1", "Trials per arm and setting."),
+    "arms": ("list of strings", "The arms, as `python -m evolution.trial --arm` names them: "
+             "`scope-K1xK2`, `scope-K1xK2-pP` (sparsity percentile P), `scope-K1xK2-dense`, `first54`, "
+             "`sum`, `current`. A file that sets `arms`, `keeps` or `sparsities` names all its arms: the "
+             "preset's are dropped."),
+    "keeps": ("list of strings", "Adds an arm `scope-K1xK2[-pP][-dense]` for every keep (`K1xK2` or "
+              f"`K1xK2-dense`) and every sparsity; `{json.dumps(DEFAULT_KEEPS)}` where only `sparsities` is set."),
+    "sparsities": ("list of numbers in [0, 100)", "Sparsity percentiles crossed with `keeps` (0: no "
+                   f"sparsification); `{json.dumps(DEFAULT_SPARSITIES)}` where only `keeps` is set."),
+    "settings": ("table", "The trials' settings, the keys of the next table; a list of values is a grid "
+                 "axis (every combination of the lists is a setting, each run with every arm)."),
+}
+TOP_KEYS = tuple(TOP_KEY_HELP)
 _PER_TRIAL = ("arm", "seed", "trial")
 SETTING_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrialConfig) if f.name not in _PER_TRIAL}
+SETTING_HELP = {
+    "robot": "URDF of a legged robot; a relative path is relative to the study file. The preset's arms "
+             "adapt to its legs (6x9 on the Mantis, 4x9 on a 3-joint quadruped).",
+    "preset": "The trials' protocol of method section 8: " + " or ".join(f"`{name}`" for name in PROTOCOLS)
+              + " (`reference`: what the authors' code does; `paper`: what the paper says).",
+    "generations": "Generations per trial after the initial population; each evaluates two children.",
+    "population": "The GA's population; generation 0 evaluates it one individual at a time.",
+    "sensor_noise": "Standard deviation (rad) of Gaussian noise on the joint readings the policy sees.",
+    "backend": "Physics backend: `native` (C++ on Pinocchio; `pinocchio` is its former name) or `torch` "
+               "(the same physics in batched tensor code).",
+    "substep": "Physics substep (s); it must divide the 32 ms control frame.",
+    "friction": "Coulomb friction coefficient of the robot's contact with the ground.",
+    "fitness": "`distance` (the distance walked in an evaluation) or `distance_x_stability` (times the "
+               "share of its frames with the body above the feet's support polygon).",
+    "checkpoint_every": "Generations between checkpoints (a killed trial resumes from its last one).",
+    "tournament": "Tournament size: the two fittest of it are the parents, the children replace its two worst.",
+    "mutation_rate": "Probability that each gene of a child mutates.",
+    "mutation_scale": "Standard deviation of a mutation's Gaussian step.",
+    "feet": "Comma-separated foot links, where the robot's cannot be told apart (\"\": found from the URDF).",
+    "joint_limits": "Limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file "
+                    "(\"\": none needed).",
+    "contact": "Contact parameters: \"\" (the robot's default set), `project`, `webots`, or NAME=VALUE,... "
+               "changes (dynamics.parameters).",
+    "servo": "Servo parameters, likewise.",
+}
 # Below these, rank tests have little power and the arms have not yet parted (the authors' mean
 # curves part after about 150 generations): the report says the study is a smoke test.
 SMOKE_TRIALS, SMOKE_GENERATIONS = 20, 150
@@ -356,8 +410,8 @@ def _resolve(name: str, d: dict, where: dict) -> Study:
         for i, arm in enumerate(_list(d["arms"], where.get("arms", "arms"), "arms")):
             add(arm, where.get(f"arms[{i}]", where.get("arms", "arms")))
     if "keeps" in d or "sparsities" in d:
-        keeps = _list(d.get("keeps", ["6x9"]), where.get("keeps", "keeps"), "keeps")
-        sparsities = _list(d.get("sparsities", [0]), where.get("sparsities", "sparsities"), "sparsities")
+        keeps = _list(d.get("keeps", DEFAULT_KEEPS), where.get("keeps", "keeps"), "keeps")
+        sparsities = _list(d.get("sparsities", DEFAULT_SPARSITIES), where.get("sparsities", "sparsities"), "sparsities")
         for i, keep in enumerate(keeps):
             at = where.get(f"keeps[{i}]", where.get("keeps", "keeps"))
             m = _KEEP.fullmatch(keep) if isinstance(keep, str) else None
@@ -408,3 +462,70 @@ def _check_runnable(study: Study) -> None:
             except ConfigError as e:
                 place = where[arm] if e.field == "arm" else where.get(f"settings.{e.field}", where.get(e.field, "settings"))
                 raise StudyError(f"{place}: {e}") from None
+
+
+# --- the reference page (docs/study.md) -------------------------------------------------------
+_TYPE_NAMES = {str: "string", int: "integer", float: "number", bool: "boolean"}
+
+
+def _shown(key: str, value) -> str:
+    if key == "robot":
+        value = portable_path(value)
+    return f"`{json.dumps(value)}`"
+
+
+def reference_page() -> str:
+    """docs/study.md: every key of a study file with its type, default and meaning, and the
+    presets' values, from the tables the reader uses (a setting without help is an error)."""
+    missing = sorted(set(SETTING_DEFAULTS) ^ set(SETTING_HELP))
+    if missing:
+        raise RuntimeError(f"SETTING_HELP and TrialConfig's fields differ in {missing}")
+    cell = lambda text: str(text).replace("|", "\\|")
+    md = ["# The study file", "",
+          "<!-- generated by `python -m benchmarks.study --out docs/study.md` from benchmarks/study.py; "
+          "tests/test_study.py holds this page to it -->", "",
+          "A study (`python -m benchmarks.ablate --config FILE.toml`) is a TOML file; every key is optional. "
+          "Values come from the preset, then the file, then the command line's flags; an unknown key, a "
+          "wrong type or an arm that does not fit the robot is refused before anything runs, with the "
+          "file and line. `--check` validates a file and prints it resolved, every value explicit.", "",
+          "```toml", 'extends = "quick"', "trials = 4", 'keeps = ["6x9", "3x18"]', "sparsities = [0, 50]",
+          'arms = ["first54"]', "", "[settings]", "generations = 50", "population = 20",
+          "sensor_noise = [0.0, 0.035]   # a grid axis: two settings", "```", "",
+          "## Top-level keys", "", "| key | type | default | meaning |", "|---|---|---|---|"]
+    for key, (kind, meaning) in TOP_KEY_HELP.items():
+        default = {"extends": f"`{json.dumps(DEFAULT_PRESET)}`", "settings": "the preset's, else the next table's",
+                   "keeps": "none", "sparsities": "none"}.get(key, "the preset's")
+        md.append(f"| `{key}` | {kind} | {default} | {cell(meaning)} |")
+    md += ["", "## `[settings]`", "",
+           "Each value may also be a list of values of its type: a grid axis. The default is the "
+           "preset's where the preset sets the key (next section), else this table's.", "",
+           "| key | type | default | meaning |", "|---|---|---|---|"]
+    for key, default in SETTING_DEFAULTS.items():
+        md.append(f"| `{key}` | {_TYPE_NAMES[type(default)]} | {_shown(key, default)} | {cell(SETTING_HELP[key])} |")
+    md += ["", "## Presets", "", "| preset | seed | trials | arms | settings |", "|---|---|---|---|---|"]
+    for name, preset in PRESETS.items():
+        settings = ", ".join(f"`{k}` = {_shown(k, v)}" for k, v in preset["settings"].items())
+        md.append(f"| `{name}` | {preset['seed']} | {preset['trials']} | "
+                  f"{', '.join(f'`{a}`' for a in preset['arms'])} | {settings} |")
+    return "\n".join(md) + "\n"
+
+
+def main(argv=None) -> int:
+    p = Parser(prog="python -m benchmarks.study",
+               description="Print the reference page of the study file (docs/study.md): every key, its "
+                           "type, default and meaning, and the presets.")
+    p.add_argument("--out", type=Path, help="write the page to this file instead of printing it")
+    args = p.parse_args(argv)
+    page = reference_page()
+    if args.out is None:
+        print(page, end="")
+        return 0
+    try:
+        write_text(args.out, page)
+    except OSError as err:
+        p.error(f"--out {args.out}: {err.strerror}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

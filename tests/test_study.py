@@ -149,3 +149,42 @@ def test_check_validates_and_prints_without_running(tmp_path, capsys):
     assert "2 arm(s) x 1 setting(s) x 500 trial(s) = 1000 trials" in printed
     assert 'arms = ["scope-6x9", "first54"]' in printed
     assert not out.exists()
+
+
+DOCS_STUDY = Path(__file__).resolve().parent.parent / "docs" / "study.md"
+
+
+def test_the_reference_page_is_generated_from_the_reader(capsys):
+    """docs/study.md is what `python -m benchmarks.study` prints: regenerate it with
+    `python -m benchmarks.study --out docs/study.md` after changing a key."""
+    from benchmarks import study
+
+    assert study.main([]) == 0
+    assert capsys.readouterr().out == DOCS_STUDY.read_text()
+
+
+def test_the_reference_page_names_every_key_the_reader_takes():
+    from benchmarks.study import SETTING_DEFAULTS, TOP_KEYS, reference_page
+
+    page = reference_page()
+    rows = {line.split("|")[1].strip().strip("`") for line in page.splitlines() if line.startswith("| `")}
+    assert set(TOP_KEYS) | set(SETTING_DEFAULTS) <= rows
+    assert "| `robot` | string | `\"urdf/mantis.urdf\"` |" in page     # relative, not this machine's path
+    assert "| `generations` | integer | `5000` |" in page
+
+
+def test_the_reference_page_example_is_a_valid_study(tmp_path):
+    from benchmarks.study import reference_page
+
+    example = reference_page().split("```toml\n", 1)[1].split("```", 1)[0]
+    study = load_study(config=write(tmp_path, example))
+    assert study.trials == 4 and study.settings["sensor_noise"] == (0.0, 0.035)
+    assert set(study.arms) == {"scope-6x9", "scope-6x9-p50", "scope-3x18", "scope-3x18-p50", "first54"}
+
+
+def test_a_setting_without_help_fails_the_page(monkeypatch):
+    from benchmarks import study
+
+    monkeypatch.setitem(study.SETTING_DEFAULTS, "new_field", 1)
+    with pytest.raises(RuntimeError, match="new_field"):
+        study.reference_page()

@@ -1,0 +1,21 @@
+"""Paths as published files show them: relative to the repository, never where one machine keeps it.
+
+A report, a published manifest or a reference page that names `/home/someone/scope/urdf/mantis.urdf`
+says nothing to a reader of another checkout; `urdf/mantis.urdf` does.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["REPOSITORY", "portable_path"]
+
+REPOSITORY = Path(__file__).resolve().parent.parent
+
+
+def portable_path(path) -> str:
+    """`path` relative to the repository root where it lies inside it (POSIX separators), else
+    its bare file name: a path outside the checkout is the machine's business, its name is not."""
+    resolved = Path(path).resolve()
+    if resolved.is_relative_to(REPOSITORY):
+        return resolved.relative_to(REPOSITORY).as_posix()
+    return resolved.name
