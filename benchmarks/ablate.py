@@ -98,15 +98,21 @@ def _robot_sha256(robot):
     return [robot_hash(r) for r in robot] if isinstance(robot, (list, tuple)) else robot_hash(robot)
 
 
-def check_published(study, folder: Path) -> None:
-    """StudyError unless folder/study.toml is the study as resolved now. The robot is compared
-    by content (manifest.json's robot_sha256), not by where this checkout keeps it."""
+def check_published(study, folder: Path, subset: bool = False) -> None:
+    """StudyError unless folder/study.toml is the study as resolved now (subset: the same but
+    for its arms and trial count, as a partial rerun is). The robot is compared by content
+    (manifest.json's robot_sha256), not by where this checkout keeps it."""
     published, _ = read_toml(folder / "study.toml")
     now = study.to_dict()
-    differ = [k for k in ("seed", "trials", "arms") if published.get(k) != now[k]]
+    differ = [k for k in (("seed",) if subset else ("seed", "trials", "arms")) if published.get(k) != now[k]]
     settings = published.get("settings", {})
+    def same(asked, saved):   # a partial rerun may take some of a grid axis' values
+        if subset and isinstance(saved, list):
+            return all(a in saved for a in (asked if isinstance(asked, list) else [asked]))
+        return asked == saved
+
     differ += [f"settings.{k}" for k, v in now["settings"].items()
-               if k != "robot" and settings.get(k, SETTING_DEFAULTS.get(k)) != v]
+               if k != "robot" and not same(v, settings.get(k, SETTING_DEFAULTS.get(k)))]
     try:
         recorded = json.loads((folder / "manifest.json").read_text()).get("robot_sha256")
     except (OSError, ValueError) as e:
@@ -315,11 +321,21 @@ def main(argv=None) -> int:
         print(study.to_toml(), end="")
         published = PUBLISHED / study.name
         if args.preset and not args.config and (published / "study.toml").exists():
+            rerun = out / "results.csv"
             try:
-                check_published(study, published)
+                check_published(study, published, subset=rerun.exists())
             except StudyError as e:
                 return _fail(e)
             print(f"# the published study {published / 'study.toml'} is this study")
+            if rerun.exists():   # a rerun, whole or partial: does it reproduce the published tables?
+                from benchmarks.reproduce import compare_results, format_comparison
+
+                try:
+                    rows = compare_results(rerun, published / "results.csv")
+                except ValueError as e:
+                    return _fail(e)
+                print(format_comparison(rows))
+                return 1 if any(r["verdict"] == "differ" for r in rows) else 0
         return 0
     try:
         out.mkdir(parents=True, exist_ok=True)

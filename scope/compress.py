@@ -1,5 +1,6 @@
 """SCOPE compression: 2-D DCT, truncation to the top-left block, optional sparsification (method section 3)."""
 
+import math
 import operator
 
 import torch
@@ -23,10 +24,14 @@ class SCOPE(torch.nn.Module):
     host sync, which a caller whose inputs are already checked may skip. An empty batch gives
     an empty output.
 
+    fixed_order=True (the default) computes every sample in scope.ordered's fixed order of
+    additions, so a sample's output is the same bits alone or in any batch and on any CPU or
+    device (the trials' logs depend on it); False uses GEMMs, faster for large batches.
+
     No parameters; the DCT bases are cached per (size, dtype, device) in scope.dct.
     """
 
-    def __init__(self, keep=(6, 9), sparsity: float = 0.0, check: bool = True):
+    def __init__(self, keep=(6, 9), sparsity: float = 0.0, check: bool = True, fixed_order: bool = True):
         super().__init__()
         try:
             k1, k2 = (operator.index(k) for k in keep)
@@ -40,6 +45,7 @@ class SCOPE(torch.nn.Module):
         self.keep = (k1, k2)
         self.sparsity = p
         self.check = bool(check)
+        self.fixed_order = bool(fixed_order)
 
     def extra_repr(self) -> str:
         return f"keep={self.keep}, sparsity={self.sparsity:g}"
@@ -51,7 +57,7 @@ class SCOPE(torch.nn.Module):
         check = self.check if check is None else check
         if check:
             _refuse_non_finite(x, "input")
-        c = dct2_truncated(x, *self.keep)
+        c = dct2_truncated(x, *self.keep, fixed_order=self.fixed_order)
         if check and not bool(torch.isfinite(c).all()):
             raise ValueError(f"SCOPE overflow: the DCT of an input with values up to {x.abs().max().item():.3g} "
                              f"exceeds the range of {x.dtype}")
@@ -60,8 +66,21 @@ class SCOPE(torch.nn.Module):
         mag = c.abs()
         if mag.dtype in (torch.float16, torch.bfloat16):
             mag = mag.float()  # torch.quantile computes in float32 or float64 only
-        threshold = torch.quantile(mag.flatten(-2), self.sparsity / 100.0, dim=-1)
+        threshold = _percentile(mag.flatten(-2), self.sparsity)
         return torch.where(mag < threshold[..., None, None], 0.0, c)
+
+
+def _percentile(values: torch.Tensor, p: float) -> torch.Tensor:
+    """The p-th percentile over the last axis, numpy's "linear" method written out elementwise:
+    torch.quantile's lerp may fuse a multiply-add on one CPU and not on another."""
+    ordered = values.sort(dim=-1).values
+    rank = p / 100.0 * (ordered.shape[-1] - 1)
+    below = math.floor(rank)
+    weight = rank - below
+    low, high = ordered[..., below], ordered[..., min(below + 1, ordered.shape[-1] - 1)]
+    if weight < 0.5:   # the two-sided form numpy and torch use, exact at both ends
+        return low + (high - low) * weight
+    return high - (high - low) * (1.0 - weight)
 
 
 def _refuse_non_finite(x: torch.Tensor, what: str) -> None:

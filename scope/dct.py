@@ -13,6 +13,8 @@ import math
 
 import torch
 
+from .ordered import ordered_matmul
+
 __all__ = ["dct_basis", "dct2", "idct2", "dct2_truncated", "check_keep"]
 
 
@@ -65,17 +67,22 @@ def _left(a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return (x.transpose(-1, -2) @ a.transpose(0, 1)).transpose(-1, -2)
 
 
-def dct2_truncated(x: torch.Tensor, k1: int, k2: int) -> torch.Tensor:
+def dct2_truncated(x: torch.Tensor, k1: int, k2: int, fixed_order: bool = False) -> torch.Tensor:
     """The top-left k1 x k2 block of dct2(x), computed as A_m[:k1] X A_n[:k2]^T.
 
     Only the first rows of each basis are needed, so for k2 << n this costs a fraction
-    of the full transform.
+    of the full transform. fixed_order=True sums every product in scope.ordered's fixed order:
+    each sample's block is then the same bits alone or in any batch, on any CPU or device
+    (the trials need this); the default uses GEMMs, faster on large batches.
     """
     _check(x)
     check_keep((k1, k2), x.shape)
     m, n = x.shape[-2:]
     a_m = dct_basis(m, x.dtype, x.device)[:k1]
     a_n = dct_basis(n, x.dtype, x.device)[:k2]
+    if fixed_order:
+        rows = ordered_matmul(x, a_n)                                     # (..., m, k2)
+        return ordered_matmul(rows.transpose(-1, -2), a_m).transpose(-1, -2)
     return _left(a_m, x @ a_n.transpose(0, 1))
 
 

@@ -14,6 +14,7 @@ index of the gait parameter that the baselines let it drive.
 import torch
 
 from .compress import fitting_keeps
+from .ordered import ordered_sum
 
 __all__ = ["Elementwise", "Dense", "FirstOutputs", "SumOverFrames", "Current", "vec", "check_order"]
 
@@ -101,9 +102,9 @@ class Dense(_VecHead):
         n_w = 3 * self.n_joints * self.n_features
         w = genome[..., :n_w].unflatten(-1, (3 * self.n_joints, self.n_features)).to(dtype)
         b = genome[..., n_w:].to(dtype)
-        # a product and a sum over the features, not a batched matmul: BLAS picks kernels by
-        # batch size, so W @ x of one robot would change in the last bit with its batch's size
-        return self._gait((w * x.to(dtype).unsqueeze(-2)).sum(-1) + b)
+        # products summed in scope.ordered's fixed order, not a matmul or torch's sum: their
+        # kernels, picked by batch size and CPU, would move one robot's gait in the last bit
+        return self._gait(ordered_sum(w * x.to(dtype).unsqueeze(-2)) + b)
 
 
 class _HistoryHead(_Head):
@@ -147,7 +148,7 @@ class SumOverFrames(_HistoryHead):
     def __call__(self, history: torch.Tensor, genome: torch.Tensor) -> torch.Tensor:
         self._check_history(history)
         y = self._affine(history.flatten(-2), genome, self.genome_size // 2)
-        y = y.unflatten(-1, (self.legs, self.length, self.frame_width)).sum(-2)
+        y = ordered_sum(y.unflatten(-1, (self.legs, self.length, self.frame_width)), dim=-2)
         return self._gait(y.flatten(-2))
 
 

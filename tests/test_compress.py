@@ -71,7 +71,7 @@ def test_a_coefficient_equal_to_the_percentile_is_kept():
 def test_zero_sparsity_changes_nothing_and_there_are_no_parameters():
     x = torch.from_numpy(_history((2, 6, 450), seed=5))
     encoder = scope.SCOPE(keep=(6, 9), sparsity=0)
-    assert torch.equal(encoder(x), scope.dct2_truncated(x, 6, 9))
+    assert torch.equal(encoder(x), scope.dct2_truncated(x, 6, 9, fixed_order=True))
     assert list(encoder.parameters()) == [] and list(encoder.buffers()) == []
 
 

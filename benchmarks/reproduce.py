@@ -1,0 +1,76 @@
+"""A rerun of a study against its published tables: which trials came out bit for bit, and whether
+the rest are draws from the same distributions.
+
+Each (setting, arm) cell present in both tables is compared on the trials both ran (same setting,
+arm and trial index, so the same seeds): "identical" when every such trial's final best distance
+is the same float, else a two-sample Kolmogorov-Smirnov test of the cell's final best distances
+(rerun against published), Holm-corrected across the cells: "agree" unless the corrected p is
+below ALPHA, then "differ".
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+from scipy import stats as sps
+
+from .stats import holm
+
+__all__ = ["ALPHA", "compare_results", "format_comparison"]
+
+ALPHA = 0.05
+
+
+def _read(path: Path) -> dict:
+    """(setting, arm) -> {trial index: final best} of a results.csv."""
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise ValueError(f"{path}: cannot read it ({e})") from None
+    cells: dict = {}
+    try:
+        for row in rows:
+            cells.setdefault((row["setting"], row["arm"]), {})[int(row["trial"])] = float(row["final_best"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{path}: not a study's results.csv ({e!r})") from None
+    return cells
+
+
+def compare_results(rerun: Path, published: Path) -> list[dict]:
+    """One row per (setting, arm) cell that both tables hold, in the published table's order."""
+    ours, theirs = _read(rerun), _read(published)
+    rows = []
+    for cell, published_trials in theirs.items():
+        trials = sorted(set(ours.get(cell, {})) & set(published_trials))
+        if not trials:
+            continue
+        a = [ours[cell][t] for t in trials]
+        b = [published_trials[t] for t in trials]
+        same = sum(x == y for x, y in zip(a, b))
+        p = 1.0 if same == len(trials) else float(sps.ks_2samp(a, b).pvalue)
+        rows.append({"setting": cell[0], "arm": cell[1], "trials": len(trials), "identical": same, "p": p})
+    if rows:
+        for row, p_holm in zip(rows, holm([r["p"] for r in rows])):
+            row["p_holm"] = float(p_holm)
+            row["verdict"] = ("identical" if row["identical"] == row["trials"]
+                              else "agree" if p_holm >= ALPHA else "differ")
+    return rows
+
+
+def format_comparison(rows: list[dict]) -> str:
+    """The comparison as lines: a line per cell, then the verdict over all cells."""
+    if not rows:
+        return "no trial of the rerun is in the published table"
+    lines = [f"{r['setting']:<22} {r['arm']:<22} {r['identical']:>3} of {r['trials']:>3} trials identical, "
+             f"KS Holm p = {r['p_holm']:.3g}: {r['verdict']}" for r in rows]
+    verdicts = {r["verdict"] for r in rows}
+    if verdicts == {"identical"}:
+        lines.append("the rerun reproduces the published trials bit for bit")
+    elif "differ" in verdicts:
+        lines.append(f"the rerun DIFFERS from the published distributions (Holm p < {ALPHA} in "
+                     f"{sum(r['verdict'] == 'differ' for r in rows)} cell(s))")
+    else:
+        lines.append(f"the rerun's distributions agree with the published ones (no cell with Holm p < {ALPHA}); "
+                     f"{sum(r['identical'] for r in rows)} of {sum(r['trials'] for r in rows)} trials identical")
+    return "\n".join(lines)

@@ -1,0 +1,103 @@
+"""A trial's bits do not depend on its batch nor on the CPU's kernels.
+
+Other x86-64 CPUs are imitated on this one: torch's kernels by ATEN_CPU_CAPABILITY (default,
+avx2, avx512, whichever this CPU offers), MKL's by MKL_CBWR, numpy's by NPY_DISABLE_CPU_FEATURES.
+Each setting runs in a fresh process, so the kernels are chosen anew.
+"""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ARMS = ("scope-6x9", "scope-3x18-p50", "scope-6x18-dense", "scope-2x27-p90-dense", "first54", "sum", "current")
+
+
+def _cpu_flags() -> set:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return set()
+    line = next((line for line in text.splitlines() if line.startswith("flags")), "")
+    return set(line.split(":", 1)[-1].split())
+
+
+def capabilities() -> list:
+    """The torch CPU capabilities this CPU can run (torch needs AVX2 with FMA, or AVX-512)."""
+    flags = _cpu_flags()
+    offered = ["default"]
+    if {"avx2", "fma"} <= flags:
+        offered.append("avx2")
+    if {"avx512f", "avx512bw", "avx512vl", "avx512dq"} <= flags:
+        offered.append("avx512")
+    return offered
+
+
+# Kernel settings that imitate other CPUs; each is run in its own process.
+SETTINGS = [{"ATEN_CPU_CAPABILITY": c} for c in capabilities()] + [
+    {"MKL_CBWR": "COMPATIBLE"},
+    {"NPY_DISABLE_CPU_FEATURES": "AVX2 FMA3 AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR"},
+]
+
+_POLICY_DIGESTS = """
+import hashlib, json, torch
+from scope.arms import build_policy
+def digest(t):
+    return hashlib.sha256(t.numpy().tobytes()).hexdigest()
+out = {}
+for arm in %r:
+    policy = build_policy(arm, 6, 3, 50, "row")
+    generator = torch.Generator().manual_seed(7)
+    genomes = torch.rand(30, policy.genome_size, generator=generator, dtype=torch.float64) * 2 - 1
+    history = torch.randn(30, 6, 450, generator=generator, dtype=torch.float64)
+    alone = torch.cat([policy(history[i:i + 1], genomes[i:i + 1]) for i in range(30)])
+    batched = {b: digest(torch.cat([policy(history[i:i + b], genomes[i:i + b]) for i in range(0, 30, b)]))
+               for b in (3, 10, 15, 30)}
+    out[arm] = {"alone": digest(alone), "batches differing": [b for b, d in batched.items() if d != digest(alone)]}
+print(json.dumps(out))
+""" % (ARMS,)
+
+_TRIAL_DIGESTS = """
+import hashlib, json, sys, tempfile
+from pathlib import Path
+from evolution.trial import TrialConfig, run_trials
+out = {}
+with tempfile.TemporaryDirectory() as tmp:
+    for arm in %r:
+        dirs = [Path(tmp) / arm / str(k) for k in (3, 4)]
+        run_trials([TrialConfig(arm=arm, trial=k, sensor_noise=0.035, population=6, generations=2,
+                                checkpoint_every=1) for k in (3, 4)], dirs)
+        out[arm] = [hashlib.sha256((d / "log.csv").read_bytes()).hexdigest() for d in dirs]
+print(json.dumps(out))
+""" % (("scope-6x9", "scope-3x18-p50", "scope-6x18-dense", "sum"),)
+
+
+def _run(script: str, setting: dict) -> dict:
+    env = {**os.environ, **setting, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, f"{setting}: {done.stderr[-2000:]}"
+    return json.loads(done.stdout.splitlines()[-1])
+
+
+def test_a_robots_policy_is_the_same_bits_alone_in_any_batch_and_under_every_kernel_setting():
+    results = {json.dumps(s): _run(_POLICY_DIGESTS, s) for s in SETTINGS}
+    for setting, digests in results.items():
+        for arm, found in digests.items():
+            assert found["batches differing"] == [], f"{arm} under {setting}: these batches differ from alone"
+    first_setting, first = next(iter(results.items()))
+    for setting, digests in results.items():
+        assert {a: d["alone"] for a, d in digests.items()} == {a: d["alone"] for a, d in first.items()}, \
+            f"under {setting} the policy's outputs differ from those under {first_setting}"
+
+
+@pytest.mark.slow
+def test_a_trial_log_is_the_same_bytes_under_every_kernel_setting():
+    """Four arms, each a lockstep batch of two trials with sensor noise, two generations: the
+    logs' bytes under each setting equal those under the first."""
+    results = {json.dumps(s): _run(_TRIAL_DIGESTS, s) for s in SETTINGS}
+    first_setting, first = next(iter(results.items()))
+    for setting, digests in results.items():
+        assert digests == first, f"trial logs under {setting} differ from those under {first_setting}"
