@@ -373,8 +373,10 @@ def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=N
             if j.get("type") not in LEG_JOINTS:
                 raise URDFError(path, f"joint '{j.get('name')}' of the leg to '{foot}' has type "
                                       f"'{j.get('type')}'; a leg joint is revolute, continuous or prismatic")
-    given, changed = _set_limits(path, legs, joint_limits)
-    xml = ET.tostring(root, encoding="unicode") if changed else path.read_text(encoding="utf-8", errors="replace")
+    given, _ = _set_limits(path, legs, joint_limits)
+    # Pinocchio gets the tree the screen checked, not the file: one reading of every name and
+    # number (expat folds a tab or newline in an attribute into a space, tinyxml2 keeps it).
+    xml = ET.tostring(root, encoding="unicode")
     model = _build(path, xml)
     names = [j.get("name") for leg in legs for j in leg]
 

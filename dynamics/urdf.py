@@ -17,15 +17,39 @@ import numpy as np
 
 MAX_BYTES = 16 * 2**20      # far above any real robot description (a few hundred kB at most)
 MAX_ELEMENTS = 5000         # links + joints; real legged robots have well under 200
-# Beyond these a number is a typo or an attack, and the dynamics would overflow: a mass or length
-# of 1e9 (kg, m) is already absurd; limits allow a wide "unlimited" velocity or effort.
-LARGEST = 1e9
-LARGEST_LIMIT = 1e30
+# Bounds of the XML itself. Measured on the 70 URDFs of example-robot-data (the venv's copy) and
+# the Mantis: at most 3,851 elements and 4,140 attributes in a file (tiago_dual), 12 attributes on
+# one element (pr2), nesting depth 7 (alex). urdfdom's XML parser (tinyxml2) looks attributes up
+# in time quadratic in their count per element, so that bound keeps Pinocchio's parse short.
+MAX_XML_ELEMENTS = 50_000
+MAX_ATTRIBUTES = 64         # per element
+MAX_XML_ATTRIBUTES = 200_000
+MAX_DEPTH = 32
+MAX_NAME = 256              # characters in a link, joint or robot name
+# Bounds on each number's magnitude, from the same files: the largest seen, with a margin of 20
+# to 1,000 that no real robot is near; beyond them the dynamics overflow or lose all precision.
+LENGTH = 100.0              # m: origins, geometry, axes; largest seen 2.4 m (the Mantis's body box)
+ANGLE = 100.0               # rad: rpy; largest seen 4.71 (talos)
+MASS = 1e4                  # kg per link; largest seen 200 kg (the Mantis's body)
+MOMENT = 1e5                # kg m^2 per inertia entry; largest seen 113 (the Mantis's body)
+POSITION_LIMIT = 1e20       # rad or m; iris writes 1e16 for "unlimited"
+EFFORT = 1e7                # N m or N; largest seen 5e4 (baxter)
+VELOCITY = 1e6              # rad/s or m/s; largest seen 1e4 (baxter)
+JOINT_LAW = 1e9             # damping, friction, mimic and safety gains; largest seen 2e6 (pr2 k_velocity)
 JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed", "floating", "planar")
 INERTIA = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 
+# One grammar for a number, the one urdfdom reads (std::istringstream in the classic locale, read
+# to its end) and float() reads alike: ASCII digits, an optional sign, fraction and exponent. No
+# whitespace, no other digits (float() takes "\u0661" and " 1 ", urdfdom refuses both and drops
+# the value), no inf, nan or hexadecimal. A list of numbers is split on ASCII spaces only, as
+# urdfdom splits it.
+NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+
 # Any DTD declaration can pull in external files or expand without bound; URDFs never need one.
-_DOCTYPE = re.compile(rb"<!DOCTYPE|<!ENTITY", re.IGNORECASE)
+_DOCTYPE = re.compile(r"<!DOCTYPE|<!ENTITY", re.IGNORECASE)
+# urdfdom reads every file as UTF-8 whatever it declares; expat would honour the declaration.
+_ENCODING = re.compile(r"\A\ufeff?<\?xml[^>]*?encoding\s*=\s*[\"']([^\"']*)[\"']")
 
 
 class URDFError(ValueError):
@@ -38,20 +62,29 @@ class URDFError(ValueError):
 
 
 def read_urdf(path: Path, root_tag: str = "robot") -> ET.Element:
-    """The root element of a well-formed URDF (or SRDF) within the size limits; DTDs refused."""
+    """The root element of a well-formed URDF (or SRDF): a regular file of UTF-8 text within the
+    size and XML bounds above; DTDs refused."""
+    if path.exists() and not path.is_file():
+        raise URDFError(path, "not a regular file (a URDF is read from a file, not a pipe or device)")
     if not path.is_file():
         raise FileNotFoundError(f"URDF not found: {path}")
     size = path.stat().st_size
     if size > MAX_BYTES:
         raise URDFError(path, f"file is {size} bytes, above the {MAX_BYTES}-byte limit for a URDF")
     raw = path.read_bytes()
-    if _DOCTYPE.search(raw):
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise URDFError(path, f"not UTF-8 text (byte {err.start} is {raw[err.start]:#04x}); "
+                              "a URDF is read as UTF-8") from None
+    declared = _ENCODING.match(text)
+    if declared and declared[1].lower() != "utf-8":
+        raise URDFError(path, f"declares encoding {declared[1]!r}; a URDF is read as UTF-8 "
+                              "(Pinocchio ignores the declaration), so save it as UTF-8")
+    if _DOCTYPE.search(text):
         raise URDFError(path, "declares a DOCTYPE or XML entities, which are not resolved "
                               "(a URDF needs none); remove the declaration")
-    try:
-        root = ET.fromstring(raw)
-    except ET.ParseError as err:
-        raise URDFError(path, f"not well-formed XML ({err})") from None
+    root = _parse(path, text)
     if root.tag != root_tag:
         raise URDFError(path, f"root element is <{root.tag}>, expected <{root_tag}>")
     count = len(root.findall("link")) + len(root.findall("joint"))
@@ -60,20 +93,55 @@ def read_urdf(path: Path, root_tag: str = "robot") -> ET.Element:
     return root
 
 
+_CHUNK = 1 << 16
+
+
+def _parse(path: Path, text: str) -> ET.Element:
+    """The XML tree, parsed in pieces and refused as soon as it passes a bound. Fed as text,
+    expat reads it as UTF-8, as urdfdom does."""
+    parser = ET.XMLPullParser(("start", "end"))
+    elements = attributes = depth = 0
+    root = None
+    try:
+        for at in range(0, len(text), _CHUNK):
+            parser.feed(text[at:at + _CHUNK])
+            for event, element in parser.read_events():
+                if event == "end":
+                    depth -= 1
+                    continue
+                elements, attributes, depth = elements + 1, attributes + len(element.attrib), depth + 1
+                root = element if root is None else root
+                problem = (f"<{element.tag[:40]}> has {len(element.attrib)} attributes, above the limit of "
+                           f"{MAX_ATTRIBUTES}" if len(element.attrib) > MAX_ATTRIBUTES else
+                           f"more than {MAX_XML_ELEMENTS} elements" if elements > MAX_XML_ELEMENTS else
+                           f"more than {MAX_XML_ATTRIBUTES} attributes" if attributes > MAX_XML_ATTRIBUTES else
+                           f"elements nested more than {MAX_DEPTH} deep" if depth > MAX_DEPTH else None)
+                if problem:
+                    raise URDFError(path, f"{problem}; no robot description is near it")
+        parser.close()
+        for _ in parser.read_events():
+            pass
+        return root
+    except ET.ParseError as err:
+        raise URDFError(path, f"not well-formed XML ({err})") from None
+
+
 def numbers(element: ET.Element | None, attribute: str, count: int, where: str, problems: list,
-            default: str | None = None, largest: float = LARGEST) -> np.ndarray | None:
-    """`count` finite numbers (|x| <= largest) from an attribute, or None with the problem recorded."""
+            default: str | None = None, largest: float = LENGTH) -> np.ndarray | None:
+    """`count` numbers of the one grammar (NUMBER), |x| <= largest, from an attribute, or None
+    with the problem recorded."""
     text = None if element is None else element.get(attribute)
     if text is None:
         if default is None:
             problems.append(f"{where}: attribute '{attribute}' is missing")
             return None
         text = default
-    try:
-        values = np.array([float(t) for t in text.split()])
-    except ValueError:
-        problems.append(f"{where}: {attribute}={text!r} is not {count} number(s)")
+    pieces = [text] if count == 1 else [t for t in text.split(" ") if t]
+    if not all(NUMBER.fullmatch(t) for t in pieces):
+        problems.append(f"{where}: {attribute}={text!r} is not {count} number(s) (ASCII decimal: digits, "
+                        "an optional sign, point and exponent; lists separated by spaces)")
         return None
+    values = np.array([float(t) for t in pieces])
     if values.size != count:
         problems.append(f"{where}: {attribute}={text!r} has {values.size} number(s), expected {count}")
         return None
@@ -90,15 +158,15 @@ def _origin(element: ET.Element, where: str, problems: list) -> None:
     origin = element.find("origin")
     if origin is not None:
         numbers(origin, "xyz", 3, f"{where} <origin>", problems, "0 0 0")
-        numbers(origin, "rpy", 3, f"{where} <origin>", problems, "0 0 0")
+        numbers(origin, "rpy", 3, f"{where} <origin>", problems, "0 0 0", largest=ANGLE)
 
 
 def _check_inertial(name: str, inertial: ET.Element, problems: list) -> None:
     where = f"link '{name}' <inertial>"
     _origin(inertial, where, problems)
-    mass = numbers(inertial.find("mass"), "value", 1, f"{where} <mass>", problems)
+    mass = numbers(inertial.find("mass"), "value", 1, f"{where} <mass>", problems, largest=MASS)
     element = inertial.find("inertia")
-    values = [numbers(element, k, 1, f"{where} <inertia>", problems, "0") for k in INERTIA]
+    values = [numbers(element, k, 1, f"{where} <inertia>", problems, "0", largest=MOMENT) for k in INERTIA]
     if mass is None or any(v is None for v in values):
         return
     xx, xy, xz, yy, yz, zz = (float(v[0]) for v in values)
@@ -155,28 +223,42 @@ def _check_joint(joint: ET.Element, links: set, problems: list) -> None:
                 problems.append(f"{where} <axis>: xyz={axis.get('xyz')!r} is the zero vector")
     limit = joint.find("limit")
     if limit is not None:
-        for attribute in ("lower", "upper", "effort", "velocity"):
+        for attribute, largest in (("lower", POSITION_LIMIT), ("upper", POSITION_LIMIT), ("effort", EFFORT),
+                                   ("velocity", VELOCITY)):
             if limit.get(attribute) is not None:
-                numbers(limit, attribute, 1, f"{where} <limit>", problems, largest=LARGEST_LIMIT)
+                numbers(limit, attribute, 1, f"{where} <limit>", problems, largest=largest)
     for tag, attributes in (("dynamics", ("damping", "friction")), ("mimic", ("multiplier", "offset")),
                             ("safety_controller", ("soft_lower_limit", "soft_upper_limit",
-                                                   "k_position", "k_velocity"))):
+                                                   "k_position", "k_velocity")),
+                            ("calibration", ("rising", "falling"))):
         element = joint.find(tag)
         for attribute in attributes:
             if element is not None and element.get(attribute) is not None:
-                numbers(element, attribute, 1, f"{where} <{tag}>", problems, largest=LARGEST_LIMIT)
+                numbers(element, attribute, 1, f"{where} <{tag}>", problems, largest=JOINT_LAW)
+
+
+NAME_RULE = f"must be 1 to {MAX_NAME} printable characters without spaces at either end"
+
+
+def _good_name(name: str) -> bool:
+    """A name every reader keeps as written: Pinocchio, the viewer, file and column names."""
+    return 0 < len(name) <= MAX_NAME and name.isprintable() and name == name.strip()
 
 
 def check_urdf(path: Path, root: ET.Element) -> None:
     """Raise URDFError listing every unreadable or unphysical number, name or reference."""
     problems: list[str] = []
     links: set[str] = set()
+    if root.get("name") is not None and not _good_name(root.get("name")):
+        problems.append(f"robot name={root.get('name')[:MAX_NAME]!r} {NAME_RULE}")
     for tag in ("link", "joint"):
         seen = set()
         for element in root.findall(tag):
             name = element.get("name")
             if not name:
                 problems.append(f"a <{tag}> has no name")
+            elif not _good_name(name):
+                problems.append(f"{tag} name={name[:MAX_NAME]!r} {NAME_RULE}")
             elif name in seen:
                 problems.append(f"{tag} name '{name}' is used twice")
             seen.add(name)

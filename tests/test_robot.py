@@ -83,7 +83,7 @@ MANTIS_TEXT = MANTIS_URDF.read_text()
     ('<mass value="2.0"/>', '<mass value="0"/>', "body of link 'RP_femur': mass 0.0 must be finite and > 0"),
     ('iyy="0.37875"', 'iyy="3.0"', "body of link 'RP_\\w+': principal moments .* triangle"),
     ('effort="3750"', 'effort="0"', "joint 'RPF' <limit>: effort='0' must be > 0"),
-    ('xyz="0.3 0 0"', 'xyz="0.3 nan 0"', "joint 'RPF' <origin>: xyz='0.3 nan 0' is not finite"),
+    ('xyz="0.3 0 0"', 'xyz="0.3 nan 0"', r"joint 'RPF' <origin>: xyz='0.3 nan 0' is not 3 number\(s\)"),
     ('<sphere radius="0.15"/></geometry>\n    </collision>', '<sphere radius="-0.15"/></geometry>\n    </collision>',
      "<sphere>: radius='-0.15' must be > 0"),
     ('lower="0.6981317008" upper="1.3962634016"', 'lower="1.3962634016" upper="0.6981317008"',
