@@ -19,6 +19,7 @@ that no part of the robot goes below the ground.
 """
 from __future__ import annotations
 
+import math
 import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -62,7 +63,7 @@ def _origin(element, where: str) -> pin.SE3:
     return pin.SE3(pin.rpy.rpyToMatrix(*rpy), xyz)
 
 
-def _mesh_file(filename: str, urdf: Path) -> Path | None:
+def mesh_file(filename: str, urdf: Path) -> Path | None:
     """A mesh's file: package://NAME/rest under the nearest ancestor folder NAME of the URDF,
     file:// paths, or paths relative to the URDF's folder."""
     if filename.startswith("package://"):
@@ -78,7 +79,7 @@ def _mesh_file(filename: str, urdf: Path) -> Path | None:
 
 def _mesh_corners(shape, urdf: Path, where: str) -> tuple[np.ndarray | None, str]:
     """The 8 corners of a mesh's oriented bounding box, or None and why not."""
-    found = _mesh_file(shape.get("filename", ""), urdf)
+    found = mesh_file(shape.get("filename", ""), urdf)
     if found is None:
         return None, ""
     scale = _numbers(shape, "scale", 3, where, "1 1 1")
@@ -107,8 +108,9 @@ def _shape_primitives(shape, where: str, rim_points: int, urdf: Path | None = No
         half = _positive(shape, "length", 1, where)[0] / 2.0
         if shape.tag == "capsule":
             return "capsule end", np.array([[0.0, 0.0, -half], [0.0, 0.0, half]]), np.full(2, radius)
-        angle = 2.0 * np.pi * np.arange(rim_points) / rim_points
-        ring = np.stack([radius * np.cos(angle), radius * np.sin(angle), np.zeros(rim_points)], axis=1)
+        angle = 2.0 * np.pi * np.arange(rim_points) / rim_points   # libm's, not numpy's (evolution.controller says why)
+        ring = np.stack([radius * np.array([math.cos(a) for a in angle]),
+                         radius * np.array([math.sin(a) for a in angle]), np.zeros(rim_points)], axis=1)
         centres = np.concatenate([ring + (0.0, 0.0, -half), ring + (0.0, 0.0, half)])
         return "cylinder rim", centres, np.zeros(2 * rim_points)
     if shape.tag == "mesh":

@@ -81,7 +81,10 @@ class GaitController:
             gait = self.gait.detach().cpu().double().numpy()
             self._split = tuple(np.ascontiguousarray(gait[..., k]) for k in range(3))
         phase, amplitude, offset = self._split
-        target = np.sin(self._omega * time + phase)
+        # libm's sine, element by element: numpy's own float64 sine (its AVX-512 kernel) gives
+        # other bits than libm's on some CPUs, and a chaotic trial would then go elsewhere
+        angle = self._omega * time + phase
+        target = np.fromiter(map(math.sin, angle.ravel()), float, angle.size).reshape(angle.shape)
         target *= amplitude
         target += offset
         rate = self.cpg.rate_limit   # clamps in the order of dynamics.cpg (np.clip costs more per call)

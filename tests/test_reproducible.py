@@ -36,10 +36,22 @@ def capabilities() -> list:
     return offered
 
 
-# Kernel settings that imitate other CPUs; each is run in its own process.
+def _numpy_without_avx2() -> str:
+    """NPY_DISABLE_CPU_FEATURES for numpy's baseline kernels (numpy >= 2.4 names feature groups;
+    an unknown name is ignored, so the older names are given where the groups do not exist)."""
+    import numpy as np
+
+    groups = "X86_V3" in np._core._multiarray_umath.__cpu_features__
+    return "X86_V3 X86_V4" if groups else "AVX2 FMA3 AVX512F AVX512CD AVX512_SKX"
+
+
+# Kernel settings that imitate other CPUs, each run in its own process. Not imitated: glibc's
+# libm without FMA (GLIBC_TUNABLES=glibc.cpu.hwcaps=-FMA,-AVX2), whose sin, cos and exp give
+# other bits; the README states that limit.
 SETTINGS = [{"ATEN_CPU_CAPABILITY": c} for c in capabilities()] + [
     {"MKL_CBWR": "COMPATIBLE"},
-    {"NPY_DISABLE_CPU_FEATURES": "AVX2 FMA3 AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR"},
+    {"NPY_DISABLE_CPU_FEATURES": _numpy_without_avx2()},
+    {"OPENBLAS_CORETYPE": "Prescott"},   # numpy's and scipy's OpenBLAS on its generic x86-64 kernels
 ]
 
 _POLICY_DIGESTS = """
