@@ -27,8 +27,10 @@ import time
 from pathlib import Path
 
 from benchmarks import stats
+from benchmarks.machine import describe as describe_machine
 from benchmarks.study import PRESETS, SETTING_DEFAULTS, StudyError, Trial, load_study, read_toml
-from evolution.cli import Parser
+from evolution.bounds import BOUNDS
+from evolution.cli import Parser, RawHelpFormatter, nonempty_path
 from evolution.files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
 from scope.arms import parse_arm
 
@@ -40,7 +42,7 @@ PUBLISHED = Path(__file__).resolve().parent.parent / "docs" / "results"
 TIMING_COLUMNS = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")  # vary by run
 RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial", "seed", "preset",
                   "generations", "population", "sensor_noise", "backend", "final_best",
-                  "best_fitness", "evaluations", *TIMING_COLUMNS, "dir")
+                  "best_fitness", "evaluations", "falls", *TIMING_COLUMNS, "dir")
 STATS_COLUMNS = ("setting", "arm", "baseline", "alternative", "n_arm", "n_baseline", "median_arm", "median_baseline",
                  "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high", "note")
 
@@ -63,6 +65,7 @@ def results_row(task: Trial, result: dict, out: Path) -> dict:
         "trial": c.trial, "seed": c.seed, "preset": c.preset, "generations": c.generations,
         "population": c.population, "sensor_noise": c.sensor_noise, "backend": c.backend,
         **{k: result[k] for k in ("final_best", "best_fitness", "evaluations", *TIMING_COLUMNS[:2])},
+        "falls": "" if result.get("falls") is None else result["falls"],   # "": not recorded (an older trial)
         "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or "",
         "dir": task.out.relative_to(out).as_posix(),
     }
@@ -160,7 +163,7 @@ def _manifest(study, args, argv, wall: dict) -> dict:
     return {"study": study.to_dict(), "seed": study.seed, "robot_sha256": _robot_sha256(study.settings["robot"]), "command": [sys.executable, "-m", "benchmarks.ablate", *argv],
             "execution": {"ray": args.ray, "workers": args.workers or os.cpu_count()},
             "versions": versions() | extra, "git_commit": commit, "host": platform.node(),
-            "cpu_count": os.cpu_count(), **wall}
+            "cpu_count": os.cpu_count(), "cpu": describe_machine(), **wall}
 
 
 def _check_same_study(out: Path, study) -> None:
@@ -181,15 +184,16 @@ def _check_same_study(out: Path, study) -> None:
 
 def _parser() -> argparse.ArgumentParser:
     p = Parser(prog="python -m benchmarks.ablate", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="\n".join(__doc__.splitlines()[1:]))
+               formatter_class=RawHelpFormatter, epilog="\n".join(__doc__.splitlines()[1:]))
     p.add_argument("--preset", choices=list(PRESETS), help="study preset (default: the file's extends, else quick)")
-    p.add_argument("--config", type=Path, help="study file (TOML); see benchmarks/study.py")
-    p.add_argument("--out", type=Path, help="output directory (default runs/ablate-NAME)")
+    p.add_argument("--config", type=nonempty_path, help="study file (TOML); its keys: docs/study.md")
+    p.add_argument("--out", type=nonempty_path, help="output directory (default runs/ablate-NAME)")
     p.add_argument("--trials", type=int, help="trials per arm and setting")
     p.add_argument("--arms", help="comma-separated arms, e.g. scope-6x9,scope-6x9-p50,first54")
-    p.add_argument("--generations", type=int)
-    p.add_argument("--population", type=int)
+    p.add_argument("--generations", type=int, help="generations per trial (default: the preset's; quick: "
+                   f"{PRESETS['quick']['settings']['generations']})")
+    p.add_argument("--population", type=int, help="the GA's population (default: the preset's; quick: "
+                   f"{PRESETS['quick']['settings']['population']})")
     p.add_argument("--seed", type=int, help="study seed")
     p.add_argument("--sensor-noise", help="std (rad) of noise on joint readings; a comma list is a grid axis")
     p.add_argument("--protocol", "--trial-preset", dest="protocol", choices=("reference", "paper"),
@@ -199,11 +203,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--device", help="the torch backend's device: cpu or cuda (default cpu)")
     p.add_argument("--batch", type=int, help="trials per lockstep batch in each worker (default: the "
                    "least modelled wall time, benchmarks.execute.default_batch)")
-    p.add_argument("--robot", type=Path, help="URDF of a legged robot (the preset's arms adapt to its legs)")
+    p.add_argument("--robot", type=nonempty_path, help="URDF of a legged robot (the preset's arms adapt to its legs)")
     p.add_argument("--feet", help="comma-separated foot links of --robot, when they cannot be told apart")
     p.add_argument("--joint-limits", help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
+    p.add_argument("--effort", help="efforts for leg joints that have none: N (every one gets N, in N m or N) "
+                   "or a TOML file (default = N, [joints] name = N)")
     p.add_argument("--contact", help="contact parameters: webots, or NAME=VALUE,... changes (dynamics.parameters)")
     p.add_argument("--servo", help="servo parameters: webots, or NAME=VALUE,... changes")
+    p.add_argument("--fall-scores-zero", action="store_true", default=None,
+                   help="evaluations in which the robot fell score 0 (docs/method.md, section 5; "
+                        "settings.fall_scores_zero in a study file)")
     p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster: its address, or auto")
     p.add_argument("--check", action="store_true", help="validate the study, print it, run nothing")
@@ -212,7 +221,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _limits(text: str) -> str:
-    """--joint-limits: a number stays one; a TOML file's path is made absolute."""
+    """--joint-limits, --effort: a number stays one; a TOML file's path is made absolute."""
     try:
         float(text)
         return text
@@ -234,7 +243,9 @@ def _overrides(args, parser) -> dict:
                              ("robot", "--robot", args.robot and str(args.robot.resolve())),
                              ("feet", "--feet", args.feet),
                              ("joint_limits", "--joint-limits", args.joint_limits and _limits(args.joint_limits)),
-                             ("contact", "--contact", args.contact), ("servo", "--servo", args.servo)):
+                             ("effort", "--effort", args.effort and _limits(args.effort)),
+                             ("contact", "--contact", args.contact), ("servo", "--servo", args.servo),
+                             ("fall_scores_zero", "--fall-scores-zero", args.fall_scores_zero)):
         if value is not None:
             o[f"settings.{key}"] = (value, flag)
     if args.sensor_noise is not None:
@@ -286,6 +297,16 @@ def _check_device(device: str | None, tasks: list) -> None:
         raise StudyError(f"--device {device!r}: use cpu or cuda")
 
 
+def _warn_robots(tasks: list) -> None:
+    """Each robot's notes (what of its file is left out) once, before anything runs; load_study
+    has loaded every robot, so none fails here."""
+    from dynamics.robot import warn
+
+    for config in {(t.config.robot, t.config.feet, t.config.joint_limits, t.config.effort): t.config
+                   for t in tasks}.values():
+        warn(config.load_robot())
+
+
 def _fail(error) -> int:
     """A study that cannot run: one line on stderr, exit status 2."""
     print(f"python -m benchmarks.ablate: error: {' '.join(str(error).split())}", file=sys.stderr)
@@ -296,10 +317,10 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = _parser()
     args = parser.parse_args(argv)
-    if args.workers is not None and args.workers < 1:
-        parser.error(f"--workers must be at least 1, got {args.workers}")
-    if args.batch is not None and args.batch < 1:
-        parser.error(f"--batch must be at least 1, got {args.batch}")
+    for key in ("workers", "batch"):
+        value = getattr(args, key)
+        if value is not None and not 1 <= value <= BOUNDS[key]:
+            parser.error(f"--{key} must be in [1, {BOUNDS[key]:,}], got {value}")
     started = time.time()
     try:
         study = load_study(args.preset, args.config, _overrides(args, parser))
@@ -315,6 +336,7 @@ def main(argv=None) -> int:
             _check_trials(tasks, args.ray)
     except StudyError as e:
         return _fail(e)
+    _warn_robots(tasks)
     print(f"study {study.name}: {len(study.arms)} arm(s) x {len(study.grid())} setting(s) x {study.trials} "
           f"trial(s) = {len(tasks)} trials, {sum(t.evaluations for t in tasks)} evaluations -> {out}")
     if args.check:

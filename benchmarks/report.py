@@ -8,6 +8,7 @@ function per part of report.md.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -17,6 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import figure_data, findings, plots, reference
+from benchmarks.paths import portable_path
+from benchmarks.reproduce import STATEMENT
 from benchmarks.study import DESIGNS, PRESETS
 from evolution.files import write_text
 from evolution.protocols import get_protocol
@@ -25,13 +28,15 @@ __all__ = ["FIGURES", "estimates", "write_report", "for_publication"]
 
 FIGURES = {  # file -> caption (the report names each file beside its image)
     "curves.png": "Mean best-so-far distance per generation over the trials of each arm, with 95 % "
-                  "bands (Student t over trials; the paper's Figure 3). Right: the authors' mean curves "
+                  "bands (percentile bootstrap of the mean over trials, inside the trials' range; the paper's "
+                  "Figure 3). Right: the authors' mean curves "
                   "over their 500 runs per arm, from Webots, a different simulator: compare shapes, not values.",
     "ratios.png": "The shape of the curves: each arm's mean best-so-far over its generation-0 value, ours "
                   "(first setting) and the authors' Webots curves (black) over the same generations.",
     "heatmap.png": "Median final best distance over keep (k1 x k2) and sparsity percentile, scope arms only.",
-    "dct.png": "|DCT-II| of a real recorded pose history (the best individual's replay) at full size "
-               "and the kept top-left block (the paper's Figure 2); log colour scale.",
+    "dct.png": "|DCT-II| of a real recorded pose history (the replay of the best individual of a SCOPE "
+               "arm) at full size and the top-left block its arm keeps (the paper's Figure 2); log colour "
+               "scale. Drawn only where the study has a SCOPE arm: the baselines see no DCT.",
     "walk.gif": "The best individual of the study walking (replayed from a fresh start), a 3-D stick "
                 "figure from the recorded base pose and joint angles.",
 }
@@ -176,7 +181,12 @@ def _draw(out: Path, data, webots, table: list, generations: int, robot_of) -> t
     plots.heatmap(_medians(table), out / "heatmap.png")
     best, meta = data.best, data.best["meta"]
     label = f"{meta['arm']} trial {meta['trial']}"
-    plots.dct_heatmaps(best["history"], tuple(meta["keep"]), out / "dct.png", f" ({label}, t = {best['times'][-1]:.0f} s)")
+    if data.dct is not None:
+        d = data.dct["meta"]
+        plots.dct_heatmaps(data.dct["history"], tuple(d["keep"]), out / "dct.png",
+                           f" ({d['arm']} trial {d['trial']}, t = {data.dct['times'][-1]:.0f} s)")
+    else:
+        (out / "dct.png").unlink(missing_ok=True)   # an earlier report's, of other arms
     walk_gif(robot_of(meta["dir"]), best, out / "walk.gif", seconds=meta["evaluation_seconds"], title=f"{label}: ")
     for replay in data.replays:
         m = replay["meta"]
@@ -203,30 +213,53 @@ def _findings_section(study, comparisons: list, generations: int) -> list:
     return md
 
 
+def _portable(value):
+    """A setting as a report shows it: a path (robot, joint-limits file) relative to the repository."""
+    if isinstance(value, list):
+        return [_portable(v) for v in value]
+    return portable_path(value) if isinstance(value, str) and Path(value).is_absolute() else value
+
+
 def _configuration_section(study, s: dict, tasks: list, robot, command: str) -> list:
     return ["## Configuration", "",
             _table(("", "value"), [
                 ("robot", f"{robot.name}: {robot.n_legs} legs x {robot.joints_per_leg} joints, {robot.mass:.1f} kg; "
                           f"feet {', '.join(f'`{f}`' for f in robot.feet)}; stance: {robot.stance_source}"),
+                *(("left out of the robot's file", note) for note in robot.notes),
                 ("arms", ", ".join(f"`{a}`" for a in study.arms)),
                 ("baselines", ", ".join(f"`{a}`" for a in study.baselines) or "none"),
                 ("trials per arm and setting", study.trials), ("study seed", study.seed),
-                *((f"settings.{k}", f"`{v}`") for k, v in s.items()),
+                *((f"settings.{k}", f"`{_portable(v)}`") for k, v in s.items()),
                 ("trials / evaluations", f"{len(tasks)} / {sum(t.evaluations for t in tasks):,}")]),
             "", f"Command: `{command}`. The resolved study: [study.toml](study.toml) "
                 "(`--config` reads it back); versions, seed and command line: [manifest.json](manifest.json).", ""]
+
+
+def _reproduction_section(out: Path) -> list:
+    """Where the study ran (manifest.json) and what reruns of it give."""
+    try:
+        cpu = json.loads((out / "manifest.json").read_text()).get("cpu")
+    except (OSError, ValueError):
+        cpu = None
+    ran = (f"This run's CPU: {cpu['cpu']} ({cpu['machine']}; {', '.join(cpu['kernel_features']) or 'no FMA'})."
+           if isinstance(cpu, dict) else "This run's manifest records no CPU model.")
+    return ["## Reproducing it", "", f"{ran} {STATEMENT}", ""]
 
 
 def _results_section(table: list, tasks: list, data) -> list:
     md = ["## Results", "", f"One row per trial: [results.csv](results.csv) ({len(table)} finished of "
           f"{len(tasks)}). Final best distance (m), the best DistanceDifference of each trial "
           "(docs/method.md, section 7):", ""]
-    groups = {}
+    groups, fallen = {}, {}
     for r in table:
         groups.setdefault((r["setting"], r["arm"]), []).append(float(r["final_best"]))
-    md += [_table(("setting", "arm", "n", "median", "mean", "min", "max"),
+        fallen.setdefault((r["setting"], r["arm"]), []).append((r.get("falls", ""), int(r["evaluations"])))
+    md += [_table(("setting", "arm", "n", "median", "mean", "min", "max", "fallen evaluations"),
                   [(k[0] or "-", f"`{k[1]}`", len(v), _num(np.median(v)), _num(np.mean(v)),
-                    _num(min(v)), _num(max(v))) for k, v in groups.items()]), ""]
+                    _num(min(v)), _num(max(v)), _falls(fallen[k])) for k, v in groups.items()]), "",
+           "Fallen evaluations: those in which the robot's base turned upside down or its body lay on the "
+           "ground for most of the evaluation (docs/method.md, section 5; log.csv's Fell column). With "
+           "`settings.fall_scores_zero` true they score 0; otherwise their distances count as they are.", ""]
     far = data.far
     md += [f"Plausibility: {len(far)} of the {data.evaluations:,} evaluations of these trials went farther in 15 s "
            f"than the farthest of all the authors' 1,155 Webots runs ({data.farthest:.2f} m, evolved gaits included)"
@@ -237,6 +270,15 @@ def _results_section(table: list, tasks: list, data) -> list:
                 " integrator's known limits)"
               + "; the figures and replays below leave such trials out" if far else "") + ".", ""]
     return md
+
+
+def _falls(trials: list) -> str:
+    """'F of N' fallen evaluations over a group's trials; trials that did not record falls
+    (written before trials logged them) are named as unknown, never counted as 0."""
+    known = [(int(f), n) for f, n in trials if f not in ("", None)]
+    text = f"{sum(f for f, _ in known):,} of {sum(n for _, n in known):,}" if known else "unknown"
+    unknown = len(trials) - len(known)
+    return text + (f" ({unknown} trial(s) unknown)" if known and unknown else "")
 
 
 def _statistics_section(comparisons: list) -> list:
@@ -264,14 +306,16 @@ def _figures_section(data) -> list:
     times, base = np.asarray(best["times"]), np.asarray(best["base_pose"])
     end = min(int(np.searchsorted(times, times[0] + evaluation, "right")), len(times)) - 1
     shown = float(np.linalg.norm(base[end, :2] - base[0, :2]))
-    keep = meta["keep"]
     notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{reference.MEAN_CURVES.name}`.",
-             "dct.png": f" History of {label}, replayed for {times[-1]:.1f} s; "
-                        f"kept block {keep[0]} x {keep[1]}.",
              "walk.gif": f" {label}, the first {evaluation:.2f} s (one evaluation), in which it "
                          f"moves {shown:.2f} m (its trial's best evaluation: {meta['final_best']:.2f} m)."}
+    if data.dct is not None:
+        d, seconds = data.dct["meta"], float(np.asarray(data.dct["times"])[-1])
+        notes["dct.png"] = (f" History of {d['arm']} trial {d['trial']}, replayed for {seconds:.1f} s; "
+                            f"kept block {d['keep'][0]} x {d['keep'][1]}.")
+    figures = {name: caption for name, caption in FIGURES.items() if name != "dct.png" or data.dct is not None}
     md = ["## Figures", ""]
-    for k, (name, caption) in enumerate(FIGURES.items(), 1):
+    for k, (name, caption) in enumerate(figures.items(), 1):
         md += [f"### Figure {k}: {name}", "", f"![{name}]({name})", "",
                f"*{name}*: {caption}{notes.get(name, '')}", ""]
     return md
@@ -370,7 +414,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     scope_arms = [a for a in study.arms if a not in study.baselines]
     protocol_baseline = get_protocol(s["preset"]).baseline if isinstance(s["preset"], str) else None
     md = [*_header(study, s), *_findings_section(study, comparisons, generations),
-          *_configuration_section(study, s, tasks, robot, info["command"]),
+          *_configuration_section(study, s, tasks, robot, info["command"]), *_reproduction_section(out),
           *_results_section(table, tasks, data), *_statistics_section(comparisons),
           *_shape_section(first_setting, ours, theirs, generations,
                           (scope_arms[0] if scope_arms else None, protocol_baseline)),

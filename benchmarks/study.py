@@ -39,7 +39,8 @@ from pathlib import Path
 
 from benchmarks.paths import portable_path
 from evolution.cli import Parser
-from evolution.files import write_text
+from evolution.bounds import BOUNDS
+from evolution.files import read_regular, write_text
 from evolution.protocols import PROTOCOLS
 from evolution.trial import ConfigError, TrialConfig
 from scope.arms import default_arm, parse_arm
@@ -136,14 +137,22 @@ SETTING_HELP = {
     "feet": "Comma-separated foot links, where the robot's cannot be told apart (\"\": found from the URDF).",
     "joint_limits": "Limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file "
                     "(\"\": none needed).",
+    "effort": "Efforts (motor limits, N m or N) for leg joints that have none: N (every one gets N) or a TOML "
+              "file (\"\": none needed).",
     "contact": "Contact parameters: \"\" (the robot's default set), `project`, `webots`, or NAME=VALUE,... "
                "changes (dynamics.parameters).",
     "servo": "Servo parameters, likewise.",
+    "fall_scores_zero": "An evaluation in which the robot fell (docs/method.md, section 5) scores 0 distance "
+                        "and fitness; false: its distance counts as it is.",
 }
 # Below these, rank tests have little power and the arms have not yet parted (the authors' mean
 # curves part after about 150 generations): the report says the study is a smoke test.
 SMOKE_TRIALS, SMOKE_GENERATIONS = 20, 150
 _KEEP = re.compile(r"(\d+)x(\d+)(-dense)?")
+# A study's name names its output and published folders, and is read back from its study.toml.
+NAME = re.compile(r"[A-Za-z0-9_-]+")
+NAME_RULE = "must be letters, digits, '-' and '_' only"
+STUDY_BYTES = 1_000_000     # a study file is a few hundred bytes; the published ones are under 1 kB
 
 
 class StudyError(ValueError):
@@ -255,13 +264,18 @@ def read_toml(path) -> tuple:
     """(raw dict, origin) from a study file; unknown keys fail here with a close match."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = read_regular(path, STUDY_BYTES).decode()
     except OSError as e:
         raise StudyError(f"{path}: cannot read the study file ({e.strerror})") from None
     except UnicodeDecodeError as e:
         raise StudyError(f"{path}: not a text file, so not TOML (byte {e.start} is {e.object[e.start]:#04x})") from None
+    except ValueError as e:   # a pipe or device, or too large
+        raise StudyError(f"{e}; a study file is a regular TOML file") from None
     try:
         raw = tomllib.loads(text)
+    except RecursionError:   # tomllib reads nested tables and arrays recursively
+        raise StudyError(f"{path}: tables or arrays nested too deeply for TOML's reader; a study file "
+                         "nests at most two levels") from None
     except tomllib.TOMLDecodeError as e:
         line = re.search(r"line (\d+)", str(e))
         line = line[1] if line else max(1, len(text.splitlines()))  # "at end of document"
@@ -334,14 +348,21 @@ def load_study(preset: str | None = None, config=None, overrides: dict | None = 
             merged[key] = value
         where[key] = flag
     name = Path(config).stem if config is not None else base
+    if not NAME.fullmatch(name):
+        raise StudyError(f"{config}: the study's name {name!r} (the file's name) {NAME_RULE}")
     _adapt_preset_arms(merged, where)
     study = _resolve(name, merged, where)
+    total = len(study.arms) * study.trials * math.prod(len(v) for v in study.settings.values() if isinstance(v, tuple))
+    if total > BOUNDS["study trials"]:
+        raise StudyError(f"{where.get('trials', 'trials')}: {total:,} trials (arms x settings x trials), above "
+                         f"the limit of {BOUNDS['study trials']:,}")
     _check_runnable(study)
     return study
 
 
 def _robot(setting: dict):
-    return TrialConfig(robot=setting["robot"], feet=setting["feet"], joint_limits=setting["joint_limits"]).load_robot()
+    return TrialConfig(robot=setting["robot"], feet=setting["feet"], joint_limits=setting["joint_limits"],
+                       effort=setting["effort"]).load_robot()
 
 
 def _adapt_preset_arms(merged: dict, where: dict) -> None:
@@ -351,7 +372,7 @@ def _adapt_preset_arms(merged: dict, where: dict) -> None:
     if "arms" not in merged or not str(where.get("arms", "")).startswith("preset"):
         return
     setting = SETTING_DEFAULTS | merged["settings"]
-    if not all(isinstance(setting[k], str) for k in ("robot", "feet", "joint_limits")):
+    if not all(isinstance(setting[k], str) for k in ("robot", "feet", "joint_limits", "effort")):
         return   # a grid of robots shares its arms: they must fit every robot as written
     try:
         robot = _robot(setting)
@@ -374,11 +395,11 @@ def _adapt_preset_arms(merged: dict, where: dict) -> None:
     where["arms"] = f"{where['arms']} (adapted to {Path(setting['robot']).name}: {legs} legs x {per_leg} joints)"
 
 
-def _integer(value, where: str, key: str, low: int) -> int:
+def _integer(value, where: str, key: str, low: int, high: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise StudyError(f"{where}: {key} must be an integer, got {value!r}")
-    if value < low:
-        raise StudyError(f"{where}: {key} must be >= {low}, got {value}")
+    if not low <= value <= high:
+        raise StudyError(f"{where}: {key} must be in [{low}, {high:,}], got {value}")
     return value
 
 
@@ -390,8 +411,8 @@ def _list(value, where: str, key: str) -> list:
 
 def _resolve(name: str, d: dict, where: dict) -> Study:
     """Types and ranges of the top-level keys and settings; the arm list with its origins."""
-    seed = _integer(d.get("seed", 0), where.get("seed", "seed"), "seed", 0)
-    trials = _integer(d.get("trials"), where.get("trials", "trials"), "trials", 1)
+    seed = _integer(d.get("seed", 0), where.get("seed", "seed"), "seed", 0, BOUNDS["seed"])
+    trials = _integer(d.get("trials"), where.get("trials", "trials"), "trials", 1, BOUNDS["trials"])
     arms, origin = [], {}
 
     def add(arm, at):
@@ -443,7 +464,7 @@ def _setting(key: str, value, default, at: str):
     """A setting's value in the type of TrialConfig's default (an int is a fine float)."""
     kind = type(default)
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
+        value = float(value) if abs(value) < 2**1023 else math.inf   # refused below, not an OverflowError
     if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
         raise StudyError(f"{at}: settings.{key} must be {kind.__name__}, got {value!r}")
     if kind is float and not math.isfinite(value):
@@ -477,9 +498,9 @@ def _shown(key: str, value) -> str:
 def reference_page() -> str:
     """docs/study.md: every key of a study file with its type, default and meaning, and the
     presets' values, from the tables the reader uses (a setting without help is an error)."""
-    missing = sorted(set(SETTING_DEFAULTS) ^ set(SETTING_HELP))
+    missing = sorted(set(SETTING_DEFAULTS) - set(SETTING_HELP))
     if missing:
-        raise RuntimeError(f"SETTING_HELP and TrialConfig's fields differ in {missing}")
+        raise RuntimeError(f"SETTING_HELP has no meaning for the TrialConfig field(s) {missing}")
     cell = lambda text: str(text).replace("|", "\\|")
     md = ["# The study file", "",
           "<!-- generated by `python -m benchmarks.study --out docs/study.md` from benchmarks/study.py; "

@@ -21,7 +21,8 @@ import numpy as np
 import pinocchio as pin
 
 from .stance import computed_stance
-from .urdf import URDFError, body_problems, captured_stderr, check_urdf, read_urdf
+from .collision import mesh_file
+from .urdf import URDFError, body_problems, captured_stderr, check_urdf, drop_bad_visuals, read_urdf
 
 # The Mantis lives in the repository's urdf/; a wheel carries it beside this package
 # (CMakeLists.txt installs it there), so that a non-editable install finds it too.
@@ -31,9 +32,13 @@ LEG_JOINTS = ("revolute", "continuous", "prismatic")
 # The SRDF group_state read as the home stance: these, else the first named standing_...
 STANCE_NAMES = ("standing", "half_sitting")
 LOWEST = 0.25     # feet lie this fraction of the robot's zero-pose height above the lowest one       # the SRDF group_state read as the home stance
+TREES_ONLY = ("the project simulates kinematic trees (each link the child of at most one joint, one root); "
+              "a closed linkage must be cut to a tree, with its loop's joint left out or replaced by one actuated joint")
 LIMITS_HELP = ("give limits with joint_limits=R (every unlimited joint gets [-R, R] rad; "
                "--joint-limits R on the command line) or a TOML file (default = [lo, hi] and/or "
                "a [joints] table of name = [lo, hi])")
+EFFORT_HELP = ("give it with effort=N (every leg joint without one gets N, in N m or N; --effort N on the "
+               "command line) or a TOML file (default = N and/or a [joints] table of name = N)")
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,6 +65,8 @@ class Robot:
     stance_source: str = "mid-range"
     given_limits: tuple[tuple[str, str], ...] = ()  # (joint, where its limits came from)
     locked: tuple[str, ...] = ()        # actuated joints outside the legs, held at the stance
+    given_effort: tuple[tuple[str, str], ...] = ()  # (joint, where its effort came from)
+    notes: tuple[str, ...] = ()         # what of the file is left out (never what the physics needs)
 
     @property
     def n_joints(self) -> int:
@@ -94,6 +101,8 @@ class Robot:
                              f"effort {self.effort[i]:g}  stance {self.stance[i]:+.4f}")
         for joint, where in self.given_limits:
             lines.append(f"  limits of {joint} given by {where}")
+        for joint, where in self.given_effort:
+            lines.append(f"  effort of {joint} given by {where}")
         if self.locked:
             lines.append(f"  locked at the stance: {', '.join(self.locked)}")
         return "\n".join(lines)
@@ -114,13 +123,15 @@ def _tree(path: Path, root: ET.Element):
     for j in root.findall("joint"):
         child = _link(j, "child")
         if child in parent:
-            raise URDFError(path, f"link '{child}' is the child of joints '{parent[child].get('name')}' "
-                                  f"and '{j.get('name')}'")
+            raise URDFError(path, f"closed linkage: link '{child}' is the child of joints "
+                                  f"'{parent[child].get('name')}' and '{j.get('name')}'; {TREES_ONLY}")
         parent[child] = j
         children.setdefault(_link(j, "parent"), []).append(j)
     roots = [name for name in links if name not in parent]
+    if not roots:
+        raise URDFError(path, f"closed linkage: every link is some joint's child; {TREES_ONLY}")
     if len(roots) != 1:
-        raise URDFError(path, f"expected one root link, found {roots or 'none (the joints form a loop)'}")
+        raise URDFError(path, f"expected one root link, found {roots}")
     order, stack = [], [roots[0]]
     while stack:
         name = stack.pop()
@@ -202,6 +213,52 @@ def _fixed_placement(path_joints) -> pin.SE3:
 
 # --- limits ----------------------------------------------------------------------------------
 
+def _effort_option(effort):
+    """effort -> (default N or None, {joint: N}, description), like _limit_option."""
+    if effort is None:
+        return None, {}, ""
+
+    def positive(value, where):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{where} = {value!r}: an effort must be a finite number > 0 (N m or N)")
+        return float(value)
+
+    if isinstance(effort, (int, float)) and not isinstance(effort, bool):
+        n = positive(effort, "effort")
+        return n, {}, f"the default effort {n:g}"
+    file = Path(effort)
+    try:
+        data = tomllib.loads(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"effort file not found: {file}") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"{file}: not a readable TOML file of joint efforts ({err})") from None
+    if set(data) - {"default", "joints"} or not isinstance(data.get("joints", {}), dict):
+        raise ValueError(f"{file}: expected only 'default = N' and a [joints] table, got {sorted(data)}")
+    default = positive(data["default"], f"{file}: default") if "default" in data else None
+    return default, {name: positive(v, f"{file}: joints.{name}") for name, v in data.get("joints", {}).items()}, str(file)
+
+
+def _set_effort(path, legs, effort):
+    """Give leg joints the efforts of the option (in the XML, as _set_limits does limits): the
+    default to joints whose URDF has none, a [joints] entry to its joint whatever the URDF says."""
+    default, per_joint, where = _effort_option(effort)
+    leg_names = {j.get("name") for leg in legs for j in leg}
+    missing = sorted(set(per_joint) - leg_names)
+    if missing:
+        raise URDFError(path, f"efforts given for {missing}, which are not leg joints (leg joints: {sorted(leg_names)})")
+    given = []
+    for j in (j for leg in legs for j in leg):
+        name, limit = j.get("name"), j.find("limit")
+        absent = limit is None or limit.get("effort") is None
+        if name in per_joint or (absent and default is not None):
+            if limit is None:
+                limit = ET.SubElement(j, "limit")
+            limit.set("effort", repr(per_joint.get(name, default)))
+            given.append((name, where + (" (the URDF has none)" if absent else "")))
+    return tuple(given)
+
+
 def _limit_option(joint_limits):
     """joint_limits -> (default (lo, hi) or None, {joint: (lo, hi)}, description)."""
     if joint_limits is None:
@@ -264,7 +321,9 @@ def _set_limits(path, legs, joint_limits):
         if not lo < hi:
             problems.append(f"joint '{name}' <limit>: lower={limit.get('lower')} is not below upper={limit.get('upper')}")
         effort = limit.get("effort")
-        if effort is None or not float(effort) > 0:
+        if effort is None:
+            problems.append(f"joint '{name}' <limit> has no effort (an actuated leg joint needs one); {EFFORT_HELP}")
+        elif not float(effort) > 0:
             problems.append(f"joint '{name}' <limit>: effort={effort!r} must be > 0 (an actuated leg joint)")
         velocity = limit.get("velocity")
         if velocity is None or not float(velocity) > 0:
@@ -320,7 +379,7 @@ def _build(path: Path, xml: str) -> pin.Model:
 
 
 def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=None,
-               joint_limits=None, stance_height: float | None = None) -> Robot:
+               joint_limits=None, stance_height: float | None = None, effort=None) -> Robot:
     """Read a legged URDF; meshes are not needed (only inertias, joints and foot spheres).
 
     feet: link names of the feet when the heuristic cannot tell (the error lists candidates).
@@ -329,10 +388,16 @@ def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=N
     stance: joint angles (in joint order, or {joint: angle}) when there is no SRDF stance.
     joint_limits: for joints without limits: R (every one gets [-R, R] rad) or a TOML file.
     stance_height: foot depth below the hips for a computed stance (default 0.75 of the reach).
+    effort: for leg joints without an effort: N (N m or N) or a TOML file (EFFORT_HELP).
+
+    What is left out of the file is in `notes`: <visual> elements with bad numbers (only drawn)
+    and collision meshes that cannot be found (no ground contact there).
     """
     path = Path(path)
     root = read_urdf(path)
+    notes = drop_bad_visuals(root)
     check_urdf(path, root)
+    notes += _missing_collision_meshes(path, root)
     links, order, parent, children = _tree(path, root)
     chains = _chains(order, parent)
     depth = {name: i for i, name in enumerate(order)}
@@ -373,6 +438,7 @@ def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=N
             if j.get("type") not in LEG_JOINTS:
                 raise URDFError(path, f"joint '{j.get('name')}' of the leg to '{foot}' has type "
                                       f"'{j.get('type')}'; a leg joint is revolute, continuous or prismatic")
+    given_effort = _set_effort(path, legs, effort)
     given, _ = _set_limits(path, legs, joint_limits)
     # Pinocchio gets the tree the screen checked, not the file: one reading of every name and
     # number (expat folds a tab or newline in an attribute into a space, tinyxml2 keeps it).
@@ -429,7 +495,7 @@ def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=N
         mass=float(sum(inertia.mass for inertia in model.inertias)),
         q_index=q_index, v_index=np.array([j.idx_v for j in joints]),
         foot_frames=tuple(frames), foot_radius=np.array(radii), feet=tuple(feet),
-        given_limits=given, locked=locked_names)
+        given_limits=given, locked=locked_names, given_effort=given_effort, notes=tuple(notes))
     if source is not None:
         angles = np.clip([q_full[full_model.joints[full_model.getJointId(n)].idx_q] for n in names], lower, upper)
     elif stance is not None:
@@ -439,6 +505,15 @@ def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=N
     object.__setattr__(robot, "stance", np.asarray(angles, dtype=float))
     object.__setattr__(robot, "stance_source", source)
     return robot
+
+
+def _missing_collision_meshes(path: Path, root: ET.Element) -> list[str]:
+    """One note naming every collision mesh whose file is not found (the contact leaves it out)."""
+    missing = [f"link '{link.get('name')}' {mesh.get('filename')!r}" for link in root.findall("link")
+               for mesh in link.findall("collision/geometry/mesh") if mesh_file(mesh.get("filename", ""), path) is None]
+    if not missing:
+        return []
+    return [f"{len(missing)} collision mesh(es) not found, so left out of the ground contact: {', '.join(missing)}"]
 
 
 def _user_stance(path, names, stance, lower, upper) -> np.ndarray:
@@ -467,17 +542,19 @@ def _common_prefix(names: tuple[str, ...]) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m dynamics.robot",
                                 description="Print what is read from a legged robot's URDF.")
-    p.add_argument("urdf", type=Path, nargs="?", default=MANTIS_URDF)
+    p.add_argument("urdf", type=Path, nargs="?", help="a legged robot's URDF (default: the Mantis, urdf/mantis.urdf)")
     p.add_argument("--srdf", type=Path, help="SRDF with a 'standing' group_state (default: one beside the URDF)")
     p.add_argument("--feet", help="comma-separated link names of the feet, when the heuristic cannot tell")
     p.add_argument("--joint-limits", help="R (rad) or a TOML file: limits for joints that have none")
+    p.add_argument("--effort", help="N or a TOML file: the effort of leg joints that have none")
     args = p.parse_args(argv)
     try:
-        robot = load_robot(args.urdf, srdf=args.srdf, feet=parse_feet(args.feet),
-                           joint_limits=parse_joint_limits(args.joint_limits))
+        robot = load_robot(args.urdf or MANTIS_URDF, srdf=args.srdf, feet=parse_feet(args.feet),
+                           joint_limits=parse_joint_limits(args.joint_limits), effort=parse_effort(args.effort))
     except (URDFError, FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    warn(robot)
     try:
         print(robot.summary())
     except BrokenPipeError:   # piped into head: fine
@@ -485,9 +562,26 @@ def main(argv=None) -> int:
     return 0
 
 
+def warn(robot: Robot, file=None) -> None:
+    """The robot's notes (what of its file is left out), one line each on stderr: the command
+    lines that load a robot say them once."""
+    for note in robot.notes:
+        print(f"warning: {robot.path}: {note}", file=file or sys.stderr)
+
+
 def parse_feet(text: str | None):
-    """The --feet option: 'a,b,c' -> ['a', 'b', 'c']."""
-    return [t.strip() for t in text.split(",") if t.strip()] or None if text else None
+    """The --feet option: 'a,b,c' -> ['a', 'b', 'c']; ValueError for an empty name (',,,')."""
+    if not text:
+        return None
+    names = [t.strip() for t in text.split(",")]
+    if not all(names):
+        raise ValueError(f"feet {text!r}: give link names separated by commas, none of them empty")
+    return names
+
+
+def parse_effort(text: str | None):
+    """The --effort option: a number (N m or N) or a TOML file's path."""
+    return parse_joint_limits(text)
 
 
 def parse_joint_limits(text: str | None):

@@ -185,21 +185,38 @@ def _check_link(link: ET.Element, problems: list) -> None:
     inertial = link.find("inertial")
     if inertial is not None:
         _check_inertial(name, inertial, problems)
-    for tag in ("collision", "visual"):
-        for i, item in enumerate(link.findall(tag)):
-            where = f"link '{name}' <{tag}> {i}"
-            _origin(item, where, problems)
-            geometry = item.find("geometry")
-            if geometry is None or len(geometry) == 0:
-                problems.append(f"{where}: has no <geometry>")
-                continue
-            shape = geometry[0]
-            sizes = {"sphere": [("radius", 1)], "box": [("size", 3)],
-                     "cylinder": [("radius", 1), ("length", 1)]}.get(shape.tag, [])
-            for attribute, count in sizes:
-                value = numbers(shape, attribute, count, f"{where} <{shape.tag}>", problems)
-                if value is not None and np.any(value <= 0):
-                    problems.append(f"{where} <{shape.tag}>: {attribute}={shape.get(attribute)!r} must be > 0")
+    for i, item in enumerate(link.findall("collision")):   # <visual>: drop_bad_visuals
+        _check_shape(item, f"link '{name}' <collision> {i}", problems)
+
+
+def _check_shape(item: ET.Element, where: str, problems: list) -> None:
+    """A <collision> or <visual> element: its origin, a geometry, and positive sizes."""
+    _origin(item, where, problems)
+    geometry = item.find("geometry")
+    if geometry is None or len(geometry) == 0:
+        problems.append(f"{where}: has no <geometry>")
+        return
+    shape = geometry[0]
+    sizes = {"sphere": [("radius", 1)], "box": [("size", 3)],
+             "cylinder": [("radius", 1), ("length", 1)]}.get(shape.tag, [])
+    for attribute, count in sizes:
+        value = numbers(shape, attribute, count, f"{where} <{shape.tag}>", problems)
+        if value is not None and np.any(value <= 0):
+            problems.append(f"{where} <{shape.tag}>: {attribute}={shape.get(attribute)!r} must be > 0")
+
+
+def drop_bad_visuals(root: ET.Element) -> list[str]:
+    """Remove each <visual> element that _check_shape faults, and say why: a visual is only
+    drawn, never simulated, so its problems never refuse a robot (and never reach Pinocchio)."""
+    notes = []
+    for link in root.findall("link"):
+        for i, item in enumerate(link.findall("visual")):
+            problems = []
+            _check_shape(item, f"link '{link.get('name')}' <visual> {i}", problems)
+            if problems:
+                link.remove(item)
+                notes.append("; ".join(problems) + " (left out; it is only drawn)")
+    return notes
 
 
 def _check_joint(joint: ET.Element, links: set, problems: list) -> None:

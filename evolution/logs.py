@@ -3,26 +3,39 @@
 One owner for the format: its columns, the text of a row, the reader, and best-so-far. Our
 trials write it (evolution.trial); the authors' Webots logs (benchmarks.reference) are read with
 it. Distances are written with repr(), so a row reads back as exactly the number written.
+Our trials add a last column, Fell (1 where the robot fell during the evaluation, else 0:
+docs/method.md, section 5); a log without it (the authors', or ours begun before it was
+written) reads as one whose falls are unknown.
 """
 from __future__ import annotations
 
 import csv
 import gzip
+import io
 import math
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["COLUMNS", "HEADER", "format_row", "read_table", "read_log", "best_so_far", "final_best",
-           "offspring_mean"]
+from .files import read_regular
 
-COLUMNS = ("Generation", "Individual", "DistanceDifference", "StabilityRatio", "Fitness")
-HEADER = ",".join(COLUMNS) + "\n"
+__all__ = ["COLUMNS", "FELL", "HEADER", "format_row", "read_table", "read_log", "log_columns", "falls",
+           "best_so_far", "final_best", "offspring_mean"]
+
+# A log of the largest run evolution.bounds allows (1,000,000 generations, 2 rows each) is
+# about 130 MB; the longest of the authors' shipped logs is 0.7 MB.
+TABLE_BYTES = 256 * 2**20
+COLUMNS = ("Generation", "Individual", "DistanceDifference", "StabilityRatio", "Fitness")   # the authors'
+FELL = "Fell"
+HEADER = ",".join((*COLUMNS, FELL)) + "\n"
 
 
-def format_row(generation: int, individual: int, distance: float, ratio: float, fitness: float) -> str:
-    """One evaluation: generation, 1-based population slot, distance (m), stability ratio, fitness."""
-    return f"{int(generation)},{int(individual)},{float(distance)!r},{float(ratio)!r},{float(fitness)!r}\n"
+def format_row(generation: int, individual: int, distance: float, ratio: float, fitness: float,
+               fell: bool | None = None) -> str:
+    """One evaluation: generation, 1-based population slot, distance (m), stability ratio, fitness
+    and, unless None (a log without the column), whether the robot fell."""
+    row = f"{int(generation)},{int(individual)},{float(distance)!r},{float(ratio)!r},{float(fitness)!r}"
+    return row + ("" if fell is None else f",{int(bool(fell))}") + "\n"
 
 
 def finite(text: str) -> float:
@@ -32,18 +45,23 @@ def finite(text: str) -> float:
     return value
 
 
-def read_table(path, columns: dict, whole: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def read_table(path, columns: dict, whole: bool = False, optional: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Read CSV `path` (or `path.gz`) into a structured array of `columns` (name -> (parser, dtype)).
 
     The header must name every column (others are ignored); each row must have as many
-    fields as the header. Errors name the file and line. Returns (table, line numbers).
+    fields as the header. Columns of `optional` (alike) are read where the header names them.
+    Errors name the file and line. Returns (table, line numbers).
     A dtype of None means text, sized to the longest value. With `whole`, a file whose last
     line lacks its newline (a write cut short) is an error.
     """
     path = Path(path)
-    opener = gzip.open if path.suffix == ".gz" else open
-    with opener(path, "rt", newline="") as f:
-        text = f.read()
+    data = read_regular(path, TABLE_BYTES)   # a pipe or device is refused, not waited on
+    if path.suffix == ".gz":
+        with gzip.GzipFile(fileobj=io.BytesIO(data)) as f:
+            data = f.read(TABLE_BYTES + 1)
+        if len(data) > TABLE_BYTES:
+            raise ValueError(f"{path}: more than {TABLE_BYTES:,} bytes uncompressed, the limit for a table")
+    text = data.decode()
     if whole and text and not text.endswith("\n"):
         raise ValueError(f"{path}: the last line is incomplete (no newline): a write was cut short")
     reader = csv.reader(text.splitlines())
@@ -51,6 +69,7 @@ def read_table(path, columns: dict, whole: bool = False) -> tuple[np.ndarray, np
     missing = [name for name in columns if name not in header]
     if missing:
         raise ValueError(f"{path}:1: header {header} lacks column(s) {missing}")
+    columns = columns | {name: kind for name, kind in (optional or {}).items() if name in header}
     fields = [(name, header.index(name), parse) for name, (parse, _) in columns.items()]
     rows, lines = [], []
     for row in reader:
@@ -87,14 +106,32 @@ def read_log(path) -> np.ndarray:
     """One raw log, `Generation,Individual,DistanceDifference,StabilityRatio,Fitness`.
 
     Returns a structured array with those fields (Generation and Individual int, the rest
-    float). Generation 0 holds the initial evaluations (100 in the authors' runs), each later
-    generation the children (2). Raises ValueError naming file and line on malformed input.
+    float) and Fell (0 or 1) where the log has it. Generation 0 holds the initial evaluations
+    (100 in the authors' runs), each later generation the children (2). Raises ValueError
+    naming file and line on malformed input.
     """
     columns = {name: (int, np.int64) for name in COLUMNS[:2]}
     columns.update({name: (finite, np.float64) for name in COLUMNS[2:]})
-    log, lines = read_table(path, columns, whole=True)
+    log, lines = read_table(path, columns, whole=True, optional={FELL: (_flag, np.int8)})
     _check_generations(path, log["Generation"], lines)
     return log
+
+
+def _flag(text: str) -> int:
+    if text not in ("0", "1"):
+        raise ValueError(f"{text!r} is not 0 or 1")
+    return int(text)
+
+
+def log_columns(path) -> list[str]:
+    """The column names of a log's header line."""
+    with open(path, newline="") as f:
+        return [name.strip() for name in next(csv.reader([f.readline()]), [])]
+
+
+def falls(log: np.ndarray) -> int | None:
+    """How many evaluations of `log` fell; None where the log does not record falls."""
+    return int(log[FELL].sum()) if FELL in (log.dtype.names or ()) else None
 
 
 def _generation_starts(log: np.ndarray) -> np.ndarray:

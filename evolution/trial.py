@@ -29,15 +29,17 @@ from typing import Callable, Sequence
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from dynamics import MANTIS_URDF, SimulationDiverged, Simulator, load_robot
 from dynamics.parameters import contact_params, servo_params
 from dynamics.state import solver_record
 from dynamics.simulator import RUNAWAY_SPEED, substeps_per_frame
-from dynamics.robot import parse_feet, parse_joint_limits
+from dynamics.robot import parse_effort, parse_feet, parse_joint_limits, warn
 from scope.arms import build_policy, default_arm
 
-from .cli import Parser
+from .bounds import BOUNDS
+from .cli import Parser, nonempty_path, summary
 from . import logs
 from .controller import HISTORY_LENGTH, GaitController
 from .files import (DirectoryBusy, DirectoryLock, append_text, check_output_dir, fsync_file, read_npz,
@@ -91,12 +93,15 @@ class TrialConfig:
     mutation_scale: float = 0.5
     feet: str = ""                # comma-separated foot links, when the robot's cannot be told apart
     joint_limits: str = ""        # limits for joints without any: R (rad) or a TOML file
+    effort: str = ""              # efforts for leg joints without any: N (N m or N) or a TOML file
     contact: str = ""             # contact parameters: "" (the robot's default set), "project", "webots", NAME=VALUE,...
     servo: str = ""               # servo parameters, likewise (dynamics.parameters)
+    fall_scores_zero: bool = False  # a fallen evaluation (docs/method.md, section 5) scores 0 distance and fitness
 
     def load_robot(self):
-        """The robot as this configuration reads it (feet and joint limits included)."""
-        return load_robot(self.robot, feet=parse_feet(self.feet), joint_limits=parse_joint_limits(self.joint_limits))
+        """The robot as this configuration reads it (feet, joint limits and efforts included)."""
+        return load_robot(self.robot, feet=parse_feet(self.feet), joint_limits=parse_joint_limits(self.joint_limits),
+                          effort=parse_effort(self.effort))
 
     def physics(self, robot) -> dict:
         """The Simulator's contact and servo parameters for `robot` (ConfigError for bad text)."""
@@ -116,13 +121,17 @@ class TrialConfig:
         except ValueError as err:
             raise ConfigError("preset", f"trial config: preset={self.preset!r}: {err}") from None
         checks = [
-            (isinstance(self.generations, int) and self.generations >= 0, "generations", "must be an integer >= 0"),
+            (isinstance(self.generations, int) and 0 <= self.generations <= BOUNDS["generations"], "generations",
+             f"must be an integer in [0, {BOUNDS['generations']:,}]"),
             (isinstance(self.tournament, int) and self.tournament >= 2, "tournament",
              "must be an integer >= 2 (two parents are drawn)"),
-            (isinstance(self.population, int) and self.population >= self.tournament, "population",
-             f"must be an integer >= the tournament size {self.tournament}"),
-            (isinstance(self.seed, int) and self.seed >= 0, "seed", "must be an integer >= 0"),
-            (isinstance(self.trial, int) and self.trial >= 0, "trial", "must be an integer >= 0"),
+            (isinstance(self.population, int) and self.tournament <= self.population <= BOUNDS["population"],
+             "population", f"must be an integer from the tournament size {self.tournament} to "
+             f"{BOUNDS['population']:,}"),
+            (isinstance(self.seed, int) and 0 <= self.seed <= BOUNDS["seed"], "seed",
+             f"must be an integer in [0, {BOUNDS['seed']:,}]"),
+            (isinstance(self.trial, int) and 0 <= self.trial <= BOUNDS["seed"], "trial",
+             f"must be an integer in [0, {BOUNDS['seed']:,}]"),
             (np.isfinite(self.sensor_noise) and self.sensor_noise >= 0, "sensor_noise", "must be >= 0"),
             (self.backend in ("native", "pinocchio", "torch"), "backend",
              "must be 'native' (formerly 'pinocchio') or 'torch'"),
@@ -133,6 +142,7 @@ class TrialConfig:
             (0 <= self.mutation_rate <= 1, "mutation_rate", "must lie in [0, 1]"),
             (np.isfinite(self.substep) and self.substep > 0, "substep", "must be > 0 seconds"),
             (np.isfinite(self.mutation_scale) and self.mutation_scale >= 0, "mutation_scale", "must be >= 0"),
+            (isinstance(self.fall_scores_zero, bool), "fall_scores_zero", "must be true or false"),
         ]
         for ok, name, reason in checks:
             if not ok:
@@ -203,14 +213,14 @@ def physics_record(config: TrialConfig) -> dict:
     where the settings' text is the same but means other numbers (contact "" is the robot's
     default set, which code may move), or the solve changed."""
     return _physics_record(config.robot, robot_hash(config.robot), config.feet, config.joint_limits,
-                           config.contact, config.servo, config.friction)
+                           config.contact, config.servo, config.friction, config.effort)
 
 
 @lru_cache(maxsize=16)   # a study checks hundreds of trials of one robot: load it once
 def _physics_record(robot: str, sha: str, feet: str, joint_limits: str, contact: str, servo: str,
-                    friction: float) -> dict:
+                    friction: float, effort: str) -> dict:
     config = TrialConfig(robot=robot, feet=feet, joint_limits=joint_limits, contact=contact, servo=servo,
-                         friction=friction)
+                         friction=friction, effort=effort)
     record = {part: dataclasses.asdict(params) for part, params in config.physics(config.load_robot()).items()}
     return {**record, "solver": solver_record()}
 
@@ -449,14 +459,25 @@ class _Batch:
         radius = self.sim.contact_points().radius[:F]
         self._foot_radius = radius.copy() if self.on_numpy else torch.as_tensor(radius, dtype=self.sim.dtype,
                                                                                  device=self.device)
+        # The fall test's inputs (docs/method.md, section 5): the base quaternion's x and y, and
+        # whether a contact sphere of the body (any not on a foot's own moving link) touches.
+        points = self.sim.contact_points()
+        foot_joints = set(points.joint[:F].tolist())
+        body = [i for i in range(F, len(points)) if int(points.joint[i]) not in foot_joints]
         if self.on_numpy:
             self._base = np.zeros((E, B, 2))
             self._feet = np.zeros((E, B, F, 2))
             self._down = np.zeros((E, B, F), dtype=bool)
+            self._tilt, self._resting = np.zeros((E, B, 2)), np.zeros((E, B), dtype=bool)
+            self._body_points = np.array(body, dtype=np.int64)
         else:
             z = dict(device=self.device, dtype=self.sim.dtype)
             self._base, self._feet = torch.zeros(E, B, 2, **z), torch.zeros(E, B, F, 2, **z)
             self._down = torch.zeros(E, B, F, dtype=torch.bool, device=self.device)
+            self._tilt = torch.zeros(E, B, 2, **z)
+            self._resting = torch.zeros(E, B, dtype=torch.bool, device=self.device)
+            self._body_points = torch.as_tensor(body, dtype=torch.int64, device=self.device)
+        self._fell_column = [True] * B   # the log has the Fell column (a log begun before it had none)
         self.total = cfg.population + 2 * cfg.generations
         self.cfg = cfg
         if resume and all((d / "checkpoint.pt").exists() for d in self.dirs):
@@ -529,6 +550,7 @@ class _Batch:
         except (KeyError, RuntimeError, ValueError, IndexError) as err:
             raise TrialError(f"{self.dirs[0] / 'checkpoint.pt'}: does not fit this trial ({err}); "
                              f"delete the directory to run the trial again") from None
+        self._fell_column = [logs.FELL in logs.log_columns(d / "log.csv") for d in self.dirs]
         first = states[0]
         return LoopState(frame=int(first["frame"]), done=int(first["done"]), wall=float(first["wall"]),
                          cpu=float(first.get("cpu", 0.0)),
@@ -576,6 +598,9 @@ class _Batch:
             np.less(feet[..., 2], self._foot_radius, out=self._down[k])
         else:
             self._down[k] = feet[..., 2] < self._foot_radius
+        self._tilt[k] = state.q[:, 3:5]
+        if len(self._body_points):
+            self._resting[k] = state.touching[:, self._body_points].any(1)
         self.loop.window_frames = k + 1
 
     def _stable_frames(self):
@@ -590,10 +615,21 @@ class _Batch:
                                       self._down[:k].reshape(-1, F))
         return inside.reshape(k, B).sum(dim=0).double()
 
+    def _fallen(self):
+        """(B,) bool: the robot fell during this window (docs/method.md, section 5): the base's
+        up axis pointed below the horizon at some frame (its world z, 1 - 2 (x^2 + y^2) from
+        the quaternion, below 0), or the body touched the ground in more than half the frames
+        of an evaluation."""
+        k, tilt = self.loop.window_frames, self._tilt[:self.loop.window_frames]
+        upside = (tilt * tilt).sum(-1) > 0.5
+        resting = self._resting[:k].sum(0) > self.preset.evaluation_frames / 2
+        return upside.any(0) | resting
+
     def _evaluation_figures(self):
-        """(distance, ratio, fitness) as float64 numpy (B,): one host sync on the torch backend."""
+        """(distance, ratio, fitness, fell) as numpy (B,): one host sync on the torch backend."""
         stable = self._stable_frames()
         ratio = stable / self.preset.evaluation_frames
+        fell = self._fallen()
         if self.on_numpy:
             self.sim.check()
             distance = np.linalg.norm(self._base_xy() - self.loop.window_start, axis=1)
@@ -601,23 +637,25 @@ class _Batch:
             q, v = self.sim.state.q, self.sim.state.v
             bad = ~torch.isfinite(q).all(dim=1) | ~torch.isfinite(v).all(dim=1) | (v.abs() >= RUNAWAY_SPEED).any(dim=1)
             distance = torch.linalg.vector_norm((self._base_xy() - self.loop.window_start).double(), dim=1)
-            packed = torch.stack([distance, ratio, bad.double()]).cpu().numpy()
+            packed = torch.stack([distance, ratio, bad.double(), fell.double()]).cpu().numpy()
             if packed[2].any():
                 self.sim.check()   # raises, naming the robots and the cause
-            distance, ratio = packed[0], packed[1]
+            distance, ratio, fell = packed[0], packed[1], packed[3] > 0
+        if self.cfg.fall_scores_zero:
+            distance = np.where(fell, 0.0, distance)
         fitness = distance * ratio if self.cfg.fitness == "distance_x_stability" else distance
-        return distance, ratio, fitness
+        return distance, ratio, fitness, fell
 
     def _finish_evaluation(self, progress):
-        distance, ratio, fitness = self._evaluation_figures()
+        distance, ratio, fitness, fell = self._evaluation_figures()
         generation, slots = self.ga.generation, (self.ga.slot + 1).tolist()   # the authors' 1-based slot
         if self.recorder:   # before the tell: generation and slot of the evaluated individual
             self.recorder.finish(distance > self.loop.best_distance, distance, self.loop.pending.detach().cpu().numpy(),
                                  {"generation": [generation] * len(slots), "individual": slots})
         self.ga.tell(torch.from_numpy(fitness))
-        for b, (d, slot, dist, rat, fit) in enumerate(zip(self.dirs, slots, distance.tolist(), ratio.tolist(),
-                                                          fitness.tolist())):
-            row = logs.format_row(generation, slot, dist, rat, fit)
+        for b, (d, slot, dist, rat, fit, down) in enumerate(zip(self.dirs, slots, distance.tolist(), ratio.tolist(),
+                                                                fitness.tolist(), fell.tolist())):
+            row = logs.format_row(generation, slot, dist, rat, fit, down if self._fell_column[b] else None)
             append_text(d / "log.csv", row)
             self.loop.log_tail[b] = row.encode()
         self.loop.best_distance = np.maximum(self.loop.best_distance, distance)
@@ -671,6 +709,8 @@ class _Batch:
                   "refined_frames": int(self.sim.refined_frames[b]),
                   "arm": self.cfg.arm, "trial": self.configs[b].trial, "seed": self.configs[b].seed,
                   "config": self.configs[b].to_dict(), "physics": physics_record(self.configs[b])}
+        # fallen evaluations; None where the log was begun before it recorded falls
+        result["falls"] = logs.falls(_read_log(d / "log.csv"))
         write_json(d / "result.json", result)
         (d / "checkpoint.pt").unlink(missing_ok=True)
         return result
@@ -731,33 +771,44 @@ def run_trial(config: TrialConfig, out_dir: Path, resume: bool = True,
 
 def main(argv=None) -> int:
     defaults = TrialConfig()
-    p = Parser(prog="python -m evolution.trial", description=__doc__.splitlines()[0])
+    p = Parser(prog="python -m evolution.trial", description=summary(__doc__))
     p.add_argument("--robot", default=defaults.robot, help="URDF of a legged robot")
     p.add_argument("--arm", help="scope-K1xK2[-pP][-dense], first54, sum or current (default: the robot's "
                    "scope-LEGSx(3 x joints per leg), scope-6x9 on the Mantis)")
     p.add_argument("--protocol", "--preset", dest="preset", default=defaults.preset, choices=sorted(PROTOCOLS),
                    help="protocol of method section 8 (--preset: its former name)")
-    p.add_argument("--generations", type=int, default=defaults.generations)
-    p.add_argument("--population", type=int, default=defaults.population)
+    p.add_argument("--generations", type=int, default=defaults.generations,
+                   help="generations after the initial population, two evaluations each (the paper's 5000: "
+                   "10,100 evaluations with a population of 100)")
+    p.add_argument("--population", type=int, default=defaults.population, help="the GA's population")
     p.add_argument("--seed", type=int, default=defaults.seed, help="study seed")
     p.add_argument("--trial", type=int, default=defaults.trial, help="trial index (with --seed fixes the streams)")
     p.add_argument("--sensor-noise", type=float, default=defaults.sensor_noise, help="std (rad) on joint readings")
-    p.add_argument("--backend", default=defaults.backend, choices=("native", "pinocchio", "torch"))
+    p.add_argument("--backend", default=defaults.backend, choices=("native", "pinocchio", "torch"),
+                   help="physics backend (pinocchio: the former name of native)")
     p.add_argument("--substep", type=float, default=defaults.substep, help="physics substep (s)")
-    p.add_argument("--friction", type=float, default=defaults.friction)
-    p.add_argument("--fitness", default=defaults.fitness, choices=FITNESS_MODES)
-    p.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every, help="generations")
-    p.add_argument("--tournament", type=int, default=defaults.tournament)
-    p.add_argument("--mutation-rate", type=float, default=defaults.mutation_rate)
-    p.add_argument("--mutation-scale", type=float, default=defaults.mutation_scale)
+    p.add_argument("--friction", type=float, default=defaults.friction, help="Coulomb friction coefficient")
+    p.add_argument("--fitness", default=defaults.fitness, choices=FITNESS_MODES,
+                   help="distance walked per evaluation, or times the share of frames above the support polygon")
+    p.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every, help="generations between checkpoints")
+    p.add_argument("--tournament", type=int, default=defaults.tournament, help="tournament size of the GA")
+    p.add_argument("--mutation-rate", type=float, default=defaults.mutation_rate,
+                   help="probability that a gene of a child mutates")
+    p.add_argument("--mutation-scale", type=float, default=defaults.mutation_scale,
+                   help="standard deviation of a mutation's Gaussian step")
     p.add_argument("--feet", default=defaults.feet, help="comma-separated foot links (python -m dynamics.robot "
                    "URDF lists what is found)")
     p.add_argument("--joint-limits", default=defaults.joint_limits,
                    help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
+    p.add_argument("--effort", default=defaults.effort, help="efforts for leg joints that have none: N "
+                   "(every one gets N, in N m or N) or a TOML file (default = N, [joints] name = N)")
     p.add_argument("--contact", default=defaults.contact, help="contact parameters: webots, or NAME=VALUE,... "
                    "changes of the robot's defaults (dynamics.parameters)")
     p.add_argument("--servo", default=defaults.servo, help="servo parameters, likewise")
-    p.add_argument("--out", type=Path, required=True, help="output directory of the trial")
+    p.add_argument("--fall-scores-zero", action="store_true", help="an evaluation in which the robot fell "
+                   "(its base upside down, or its body on the ground most of the time: docs/method.md, "
+                   "section 5) scores distance and fitness 0; falls are logged either way (log.csv's Fell)")
+    p.add_argument("--out", type=nonempty_path, required=True, help="output directory of the trial")
     p.add_argument("--resume", action="store_true", help="continue a killed trial from its checkpoint "
                    "(refused if the directory holds another configuration; --generations may grow)")
     p.add_argument("--check", action="store_true", help="check the configuration and --out, run nothing")
@@ -774,13 +825,20 @@ def main(argv=None) -> int:
             arm = default_arm(robot.n_legs, robot.joints_per_leg)
         config = dataclasses.replace(config, arm=arm)
         config.validate()
+        warn(config.load_robot())
         if not resume and (out / "log.csv").exists():
             raise TrialError(f"{out} already holds a trial; pass --resume to continue it or choose another --out")
         preflight(config, out, resume)
         if check:
             print(f"ok: {config.arm} trial {config.trial} into {out}")
             return 0
-        result = run_trial(config, out, resume=resume, record=record)
+        total = config.population + 2 * config.generations
+        done = _resume_frame(config, out) // get_protocol(config.preset).evaluation_frames if resume else 0
+        # A trial of the default 5,000 generations runs for hours: a terminal sees it move
+        # (disable=None: no bar where stderr is not a terminal, as in the study's workers' logs).
+        with tqdm(total=total, initial=min(done, total), unit="eval", desc=f"{config.arm} trial {config.trial}",
+                  disable=None, file=sys.stderr, dynamic_ncols=True, smoothing=0.05) as bar:
+            result = run_trial(config, out, resume=resume, record=record, progress=bar.update)
     except (ValueError, DirectoryBusy, OSError, SimulationDiverged) as err:  # bad input, busy or unusable --out
         p.error(str(err))
     print(f"{config.arm} trial {config.trial}: best distance {result['final_best']:.3f} m "

@@ -16,13 +16,17 @@ from __future__ import annotations
 
 import base64
 import json
-import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+import xml.etree.ElementTree as ET
+
 import numpy as np
 import pinocchio as pin
+
+from dynamics.collision import mesh_file
+from dynamics.urdf import captured_stderr, drop_bad_visuals, read_urdf
 
 __all__ = ["Part", "robot_parts", "link_poses", "replay_html", "write_html"]
 
@@ -73,31 +77,53 @@ def _meshcat_shape(geometry, name: str):
     raise ValueError(f"geometry {name!r}: shape {type(geometry).__name__} cannot be drawn")
 
 
+def _drawable_xml(path: Path) -> str:
+    """The URDF as Pinocchio's geometry reader gets it: the <visual> elements load_robot keeps,
+    and of the shapes' meshes only those found (named by their absolute path, so Pinocchio
+    finds what the contact found): what is missing is left undrawn, the robot's notes name it."""
+    root = read_urdf(path)          # refuses any DTD or entity
+    drop_bad_visuals(root)
+    for link in root.findall("link"):
+        for tag in ("visual", "collision"):
+            for item in link.findall(tag):
+                mesh = item.find("geometry/mesh")
+                if mesh is None:
+                    continue
+                found = mesh_file(mesh.get("filename", ""), path)
+                if found is None:
+                    link.remove(item)
+                else:
+                    mesh.set("filename", str(found.resolve()))
+    return ET.tostring(root, encoding="unicode")
+
+
 def robot_parts(robot) -> list[Part]:
-    """The robot's shapes: each link's <visual> shapes, or its <collision> shapes if it has none."""
-    model, xml = robot.model, Path(robot.path).read_text()
-    if re.search(r"<!DOCTYPE|<!ENTITY", xml, re.IGNORECASE):   # never resolve entities
-        raise ValueError(f"{robot.path}: declares a DOCTYPE or XML entities; a URDF needs none")
-    # package://NAME/... is looked for in each folder above the URDF
-    packages = [str(d) for d in Path(robot.path).resolve().parents]
-    by_link: dict[str, list] = {}
+    """The robot's shapes: each link's <visual> shapes, or its <collision> shapes if it has none.
+    What cannot be drawn (a mesh not found, or one Pinocchio cannot read) is left out."""
+    model, xml = robot.model, _drawable_xml(Path(robot.path))
+    by_link: dict[int, list] = {}
     for kind in (pin.GeometryType.VISUAL, pin.GeometryType.COLLISION):
-        found: dict[str, list] = {}
-        for g in pin.buildGeomFromUrdfString(model, xml, kind, package_dirs=packages).geometryObjects:
-            found.setdefault(model.frames[g.parentFrame].name, []).append(g)
-        for link, shapes in found.items():
-            by_link.setdefault(link, shapes)
+        with captured_stderr():   # a mesh reader's complaints: the shapes it could not read are left out
+            try:
+                objects = pin.buildGeomFromUrdfString(model, xml, kind).geometryObjects
+            except (RuntimeError, ValueError) as err:
+                warnings.warn(f"{robot.path}: the {kind.name.lower()} shapes are not drawn: {err}", stacklevel=2)
+                objects = []
+        found: dict[int, list] = {}
+        for g in objects:
+            found.setdefault(g.parentFrame, []).append(g)
+        for frame, shapes in found.items():
+            by_link.setdefault(frame, shapes)
     # meshcat's cylinders lie along y, URDF's along z
     upright = pin.SE3(pin.rpy.rpyToMatrix(np.pi / 2, 0, 0), np.zeros(3))
     parts = []
-    for link, shapes in by_link.items():
-        frame = model.getFrameId(link)
+    for frame, shapes in by_link.items():
         for g in shapes:
             shape = _meshcat_shape(g.geometry, g.name)
             local = model.frames[frame].placement.inverse() * g.placement
             if type(shape).__name__ == "Cylinder":
                 local = local * upright
-            parts.append(Part(link, frame, shape, local))
+            parts.append(Part(model.frames[frame].name, frame, shape, local))
     return parts
 
 
