@@ -128,6 +128,15 @@ class Simulator:
             raise ValueError(f"{what} contain NaN or infinite values (robots {rows})")
         return np.ascontiguousarray(array, dtype=float)
 
+    def _check_tensor(self, value: torch.Tensor, width: int, what: str) -> None:
+        """_batched's refusals, for a tensor left where it is (on its device, in its graph)."""
+        if value.shape not in ((width,), (self.batch, width)):
+            raise ValueError(f"{what} must have shape ({self.batch}, {width}), got {tuple(value.shape)}")
+        bad = ~torch.isfinite(value.detach())
+        if bool(bad.any()):
+            rows = list(range(self.batch)) if value.dim() == 1 else bad.any(dim=1).nonzero().flatten().tolist()
+            raise ValueError(f"{what} contain NaN or infinite values (robots {rows})")
+
     def step(self, targets, check: bool = True) -> None:
         """Advance one control frame with the joint position targets held (B, n_joints).
 
@@ -137,8 +146,10 @@ class Simulator:
             self.state = self.physics.step(self.state, targets, self.substeps)
             return
         if self.physics.takes_tensors and isinstance(targets, torch.Tensor):
-            # Stays on the device and differentiable, with no check: call check() now and then
-            # to catch a diverged state.
+            # Stays on the device and differentiable. Unless check=False the targets are refused
+            # as any others are (one host sync); the state is not checked: call check() for that.
+            if check:
+                self._check_tensor(targets, self.robot.n_joints, "targets")
             self.state = self.physics.step(self.state, targets, self.substeps)
         else:
             targets = self._batched(targets, self.robot.n_joints, "targets")

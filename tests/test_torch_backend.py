@@ -307,3 +307,27 @@ def test_compiled_frame_matches_eager(mantis, standing, monkeypatch):
     compiled = torch.compile(be.frame, fullgraph=True, dynamic=False)
     for ours, eager in zip(compiled(start, targets, force, 2), be.frame(start, targets, force, 2)):
         torch.testing.assert_close(ours, eager, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("backend", ["native", "torch"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("as_tensor", [False, True], ids=["array", "tensor"])
+def test_both_backends_refuse_non_finite_targets_and_forces_alike(mantis, backend, bad, as_tensor):
+    """Issue 29: on c0bdcbe the torch backend stepped NaN targets given as a tensor into non-finite
+    joint positions, where the native backend refused them."""
+    sim = dynamics.Simulator(mantis, backend=backend, batch=2)
+    targets = np.tile(mantis.stance, (2, 1))
+    targets[1, 4] = bad
+    force = np.zeros((2, 3))
+    force[0, 2] = bad
+    convert = torch.as_tensor if as_tensor else np.asarray
+    before = sim.joint_positions().clone()
+    with pytest.raises(ValueError, match=r"^targets contain NaN or infinite values \(robots \[1\]\)$"):
+        sim.step(convert(targets))
+    with pytest.raises(ValueError, match=r"^base force contain NaN or infinite values \(robots \[0\]\)$"):
+        sim.apply_base_force(convert(force))
+    with pytest.raises(ValueError, match=r"^targets must have shape \(2, 18\), got \(2, 5\)$"):
+        sim.step(convert(targets[:, :5]))
+    assert torch.equal(sim.joint_positions(), before) and sim.time == 0.0   # nothing was stepped
+    sim.step(convert(np.tile(mantis.stance, (2, 1))))
+    assert torch.isfinite(sim.joint_positions()).all() and sim.time > 0
