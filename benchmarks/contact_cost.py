@@ -8,7 +8,6 @@ kept; the ratio is the figure (issue 12: within 1.5x).
 """
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
@@ -16,6 +15,7 @@ import torch
 
 from dynamics import ContactParams, PatternGenerator, Simulator, load_robot, tripod_gait
 from evolution.controller import GaitController
+from evolution.cli import Parser, summary
 from evolution.protocols import get_protocol
 from evolution.ssga import SSGA
 
@@ -54,8 +54,8 @@ def genome_targets(robot, n: int = 16) -> np.ndarray:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=3)
+    parser = Parser(prog="python -m benchmarks.contact_cost", description=summary(__doc__))
+    parser.add_argument("--repeats", type=int, default=3, help="timed repeats; the fastest counts")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")

@@ -9,16 +9,17 @@ Kolmogorov-Smirnov test on the distances (scipy.stats.ks_2samp).
 
     python -m benchmarks.fidelity                        # 3 seeds x 100 genomes, both arms, all variants
     python -m benchmarks.fidelity --variant ours --variant ours-feet --variant webots --arm scope \
-        --substep 0.016 0.008 0.004 --seeds 0 1 2 3 4 5 6 7 8 9        # docs/fidelity.md
+        --substep 0.016 0.008 0.004 --seeds 0 1 2 3 4 5 6 7 8 9 --report docs/fidelity.md   # the published page
     python -m benchmarks.fidelity --quick                # 1 seed x 20 genomes, scope arm, 'ours' only
     python -m benchmarks.fidelity --variant ours --contact stiffness=6.25e5 --contact damping=8e4
 
 Variants are named, documented parameter sets (VARIANTS); none is fitted to the logs. Finished
 trials are kept under --runs and reused by a later call with the same settings and robot file.
+The report goes to RUNS/report.md (RUNS/quick.md with --quick); the tracked docs/fidelity.md
+is written only when `--report docs/fidelity.md` asks for it.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import shlex
@@ -33,7 +34,9 @@ from scipy import stats
 from benchmarks import reference
 from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged
 from evolution import logs
-from evolution.files import DirectoryBusy
+from evolution.cli import Parser, nonempty_path, summary
+from evolution.bounds import BOUNDS
+from evolution.files import DirectoryBusy, check_output_dir, check_output_file, write_text
 
 # The authors' world (Webots R2025a, ODE): basic time step 32 ms (WorldInfo default), ERP 0.62
 # and CFM 1e-5 (WorldInfo), one ContactProperties with coulombFriction 12 and softCFM 1e-5;
@@ -321,7 +324,7 @@ def _params(pairs, cls, what: str):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.fidelity", description=__doc__.splitlines()[0])
+    p = Parser(prog="python -m benchmarks.fidelity", description=summary(__doc__))
     p.add_argument("--variant", action="append", choices=sorted(VARIANTS),
                    help="physics variant (repeatable; default: all)")
     p.add_argument("--contact", action="append", default=[], metavar="NAME=VALUE",
@@ -332,31 +335,40 @@ def main(argv=None) -> int:
     p.add_argument("--robot", action="append", type=Path, help="URDF (repeatable; default: the Mantis)")
     p.add_argument("--before-robot", type=Path, help="a URDF before a change (e.g. git show HEAD~:urdf/mantis.urdf), "
                    "run with the first variant at the first substep only, for before/after rows")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--seeds", type=int, nargs="+", help="trial seeds, one trial each (default: 0 1 2; --quick: 0)")
     p.add_argument("--population", type=int, help="genomes per trial (default: the authors' 100; --quick: 20)")
-    p.add_argument("--backend", default="pinocchio", choices=("pinocchio", "torch"))
+    p.add_argument("--backend", default="pinocchio", choices=("pinocchio", "torch"),
+                   help="physics backend (pinocchio: the native one)")
     p.add_argument("--substep", type=float, nargs="+", default=[0.016], help="physics substep(s) (s)")
     p.add_argument("--quick", action="store_true", help="seed 0, 20 genomes, scope arm, 'ours' (a smoke run)")
-    p.add_argument("--runs", type=Path, default=Path("runs/fidelity"), help="where trials are kept")
-    p.add_argument("--report", type=Path, help="markdown output (default: docs/fidelity.md; "
-                   "with --quick, RUNS/quick.md)")
+    p.add_argument("--runs", type=nonempty_path, default=Path("runs/fidelity"), help="where trials are kept")
+    p.add_argument("--report", type=nonempty_path, help="markdown output (default: RUNS/report.md; with --quick, "
+                   "RUNS/quick.md); the published page is docs/fidelity.md")
     args = p.parse_args(argv)
     command = "python -m benchmarks.fidelity" + "".join(" " + shlex.quote(a) for a in (argv or sys.argv[1:]))
     if args.quick:
-        args.seeds, args.population = [0], args.population or 20
         args.arm, args.variant = args.arm or ["scope"], args.variant or ["ours"]
-    args.population = args.population or 100
-    args.report = args.report or (args.runs / "quick.md" if args.quick else Path("docs/fidelity.md"))
+    args.seeds = args.seeds if args.seeds is not None else [0] if args.quick else [0, 1, 2]
+    args.population = args.population if args.population is not None else 20 if args.quick else 100
+    args.report = args.report or args.runs / ("quick.md" if args.quick else "report.md")
     try:
+        # Every input and output is checked before the first simulation.
+        if (len(args.seeds) > BOUNDS["seeds"] or len(set(args.seeds)) != len(args.seeds)
+                or not all(0 <= s <= BOUNDS["seed"] for s in args.seeds)):
+            raise ValueError(f"--seeds {args.seeds}: need at most {BOUNDS['seeds']:,} distinct integers "
+                             f"in [0, {BOUNDS['seed']:,}]")
+        if not 5 <= args.population <= BOUNDS["population"]:
+            raise ValueError(f"--population {args.population}: need 5 (the tournament size) to "
+                             f"{BOUNDS['population']:,}")
+        if any(not (np.isfinite(h) and h > 0) for h in args.substep):
+            raise ValueError(f"--substep {args.substep}: need positive seconds")
+        check_output_file(args.report)
+        check_output_dir(args.runs)
         variants = {n: VARIANTS[n] for n in (args.variant or VARIANTS)}
         if args.contact or args.servo:
             custom = Variant("custom", "the project's sets with the parameters given on the command line",
                              _params(args.contact, ContactParams, "contact"), _params(args.servo, ServoParams, "servo"))
             variants = {**({} if args.variant is None else variants), "custom": custom}
-        if any(s < 0 for s in args.seeds) or len(set(args.seeds)) != len(args.seeds):
-            raise ValueError(f"--seeds {args.seeds}: need distinct integers >= 0")
-        if args.population < 5:
-            raise ValueError(f"--population {args.population}: need at least 5 (the tournament size)")
         robots = {}
         for path in [*(args.robot or [MANTIS_URDF]), *([args.before_robot] if args.before_robot else [])]:
             if not Path(path).is_file():
@@ -365,8 +377,6 @@ def main(argv=None) -> int:
         arms = args.arm or list(ARMS)
         authors = {arm: authors_sample(arm) for arm in arms}
         ours = []
-        if any(not (np.isfinite(h) and h > 0) for h in args.substep):
-            raise ValueError(f"--substep {args.substep}: need positive seconds")
         # The cross product of robots, substeps, variants and arms; a --before-robot only with the
         # first variant at the first substep.
         combos = [(robot, substep, variant) for robot in robots if robot != args.before_robot
@@ -386,8 +396,11 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 1
     text = report(command, authors, ours, variants, robots)
-    args.report.parent.mkdir(parents=True, exist_ok=True)
-    args.report.write_text(text + "\n")
+    try:
+        write_text(args.report, text + "\n")
+    except OSError as err:   # checked above; the disk can still fill or the folder change
+        print(f"error: --report {args.report}: {err.strerror}", file=sys.stderr)
+        return 1
     print(text)
     return 0
 

@@ -7,6 +7,9 @@ so that the report (benchmarks.report) only reads and draws:
 - best.npz: the study's best plausible trial, its best genome replayed from a fresh start for
   long enough to fill the pose history (base pose, joints, ground forces and the history
   matrix, as evolution.replay records them), and what it is (JSON);
+- dct.npz: alike, for the best plausible trial of a SCOPE arm (the best trial's, where that
+  is one), with the block its arm keeps; absent where the study has no SCOPE arm, whose
+  policies see no DCT;
 - replay-ARM.npz: each arm's best plausible trial replayed alike for one evaluation.
 
 `compute` writes them (atomically, each file whole or absent); `read` gives them back.
@@ -39,6 +42,7 @@ class FigureData:
     evaluations: int        # evaluations in all the trials
     best: dict              # the best plausible trial's replay: RECORDED arrays + "meta"
     replays: list           # per arm, alike
+    dct: dict | None        # the best plausible SCOPE trial's replay, alike ("meta" with "keep"); None: no SCOPE arm
 
 
 def _replayed(task, row: dict, seconds: float) -> dict:
@@ -80,17 +84,23 @@ def compute(out: Path, tasks: list, table: list) -> None:
     # the figures show gaits: a trial whose best is a simulator failure is left out of them
     shown = [r for r in table if float(r["final_best"]) <= farthest] or table
     task_of = {t.out: t for t in tasks}
+
+    def filled(row: dict) -> dict:   # replayed for an evaluation, and long enough to fill the history
+        preset = get_protocol(task_of[out / row["dir"]].config.preset)
+        fill = HISTORY_LENGTH * (1 if preset.push_every_frame else preset.subepisode_frames)
+        return _replayed(task_of[out / row["dir"]], row, max(preset.evaluation_frames, fill) * FRAME)
+
     best = max(shown, key=lambda r: float(r["final_best"]))
-    task = task_of[out / best["dir"]]
-    preset = get_protocol(task.config.preset)
-    fill = HISTORY_LENGTH * (1 if preset.push_every_frame else preset.subepisode_frames)
-    evaluation = preset.evaluation_frames * FRAME
-    recording = _replayed(task, best, max(preset.evaluation_frames, fill) * FRAME)
-    scope_arms = [parse_arm(r["arm"]) for r in sorted(shown, key=lambda r: -float(r["final_best"]))
-                  if r["kind"] == "scope"]
-    m, n = np.shape(recording["history"])
-    keep = list(scope_arms[0].keep) if scope_arms else [min(6, m), min(9, n)]
-    _write_recording(folder / "best.npz", recording, keep=keep, evaluation_seconds=evaluation)
+    recording = filled(best)
+    evaluation = get_protocol(task_of[out / best["dir"]].config.preset).evaluation_frames * FRAME
+    _write_recording(folder / "best.npz", recording, evaluation_seconds=evaluation)
+    scope_rows = [r for r in shown if r["kind"] == "scope"]
+    if scope_rows:
+        row = max(scope_rows, key=lambda r: float(r["final_best"]))
+        _write_recording(folder / "dct.npz", recording if row is best else filled(row),
+                         keep=list(parse_arm(row["arm"]).keep))
+    else:
+        (folder / "dct.npz").unlink(missing_ok=True)
 
     for old in folder.glob("replay-*.npz"):
         old.unlink()
@@ -116,6 +126,7 @@ def read(out: Path) -> FigureData:
             curves.setdefault(entry["setting"], {}).setdefault(entry["arm"], []).append(saved[f"curve_{i}"])
         plausibility = json.loads((folder / "plausibility.json").read_text())
         best = _recording(folder / "best.npz")
+        dct = _recording(folder / "dct.npz") if (folder / "dct.npz").is_file() else None
         replays = [_recording(folder / f"replay-{arm}.npz")
                    for arm in dict.fromkeys(entry["arm"] for entry in index)
                    if (folder / f"replay-{arm}.npz").is_file()]
@@ -123,4 +134,4 @@ def read(out: Path) -> FigureData:
         raise ValueError(f"{folder}: the report's data files are missing or damaged ({err}); "
                          "rerun the study's command to compute them") from None
     return FigureData(curves, plausibility["far"], plausibility["farthest"], plausibility["evaluations"],
-                      best, replays)
+                      best, replays, dct)

@@ -8,11 +8,15 @@ when its Holm-adjusted p is below ALPHA.
 
 from __future__ import annotations
 
-import argparse
 import csv
+import io
 import math
 import sys
 from pathlib import Path
+
+from evolution.bounds import BOUNDS
+from evolution.cli import Parser, nonempty_path, summary
+from evolution.files import read_regular
 
 __all__ = ["ALPHA", "best_arms", "significant", "headline", "findings", "main"]
 
@@ -158,18 +162,46 @@ def findings(rows, generations: int) -> list:
     return md + [""]
 
 
+STATS_BYTES = 10_000_000   # the medium study's stats.csv is 4 kB
+# Every row's figures that the sentences print, and those of a tested row (no note).
+FIGURES = ("median_arm", "median_baseline", "median_diff")
+TESTED_FIGURES = ("p_holm", "ci_low", "ci_high", "cliffs_delta")
+
+
+def read_stats(path: Path) -> list:
+    """The rows of a study's stats.csv; ValueError naming the line of the first that the
+    sentences cannot use (a missing column, a figure that is not a finite number)."""
+    try:
+        text = read_regular(path, STATS_BYTES).decode()
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not a text file (byte {e.start} is {e.object[e.start]:#04x})") from None
+    rows = list(csv.DictReader(io.StringIO(text, newline="")))
+    if not rows:
+        raise ValueError(f"{path}: no comparison rows (an empty or header-only file)")
+    for line, row in enumerate(rows, 2):
+        missing = [k for k in ("setting", "arm", "baseline", "alternative", "note", *FIGURES, *TESTED_FIGURES)
+                   if row.get(k) is None]
+        if missing:
+            raise ValueError(f"{path}:{line}: no {', '.join(missing)} (not a stats.csv of benchmarks.ablate)")
+        for key in FIGURES + (() if row["note"] else TESTED_FIGURES):
+            if not math.isfinite(_float(row[key])):
+                raise ValueError(f"{path}:{line}: {key} {row[key]!r} is not a finite number")
+    return rows
+
+
 def main(argv=None) -> int:
     """python -m benchmarks.findings STATS.csv --generations G: the headline, as the README shows it."""
-    p = argparse.ArgumentParser(prog="python -m benchmarks.findings", description=main.__doc__)
-    p.add_argument("stats", type=Path, help="a study's stats.csv")
+    p = Parser(prog="python -m benchmarks.findings", description=summary(main.__doc__))
+    p.add_argument("stats", type=nonempty_path, help="a study's stats.csv")
     p.add_argument("--generations", type=int, required=True, help="the study's generations")
     args = p.parse_args(argv)
+    if not 0 <= args.generations <= BOUNDS["generations"]:
+        p.error(f"--generations must be in [0, {BOUNDS['generations']:,}], got {args.generations}")
     try:
-        with open(args.stats, newline="") as f:
-            rows = list(csv.DictReader(f))
+        rows = read_stats(args.stats)
         print(" ".join(headline(rows, args.generations)))
     except (OSError, KeyError, ValueError) as e:
-        print(f"python -m benchmarks.findings: error: {args.stats}: {e}", file=sys.stderr)
+        print(f"python -m benchmarks.findings: error: {e}", file=sys.stderr)   # each names the file
         return 2
     return 0
 

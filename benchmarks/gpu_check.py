@@ -11,7 +11,6 @@
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import tempfile
 import time
@@ -21,6 +20,7 @@ import numpy as np
 import torch
 
 from evolution.logs import read_log
+from evolution.cli import Parser, summary
 from dynamics import ContactParams, Simulator
 from evolution.controller import GaitController
 from evolution.protocols import get_protocol
@@ -123,9 +123,9 @@ def small_study(device: str) -> bool:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.gpu_check", description=__doc__.splitlines()[0])
-    p.add_argument("--device", default="cuda")
-    p.add_argument("--batches", nargs="+", type=int, default=[1024, 4096, 16384])
+    p = Parser(prog="python -m benchmarks.gpu_check", description=summary(__doc__))
+    p.add_argument("--device", default="cuda", help="torch device to check")
+    p.add_argument("--batches", nargs="+", type=int, default=[1024, 4096, 16384], help="batch sizes to time")
     p.add_argument("--frames", type=int, default=20, help="timed frames per batch size")
     args = p.parse_args(argv)
     try:

@@ -15,7 +15,6 @@ The authors' data ships with the project in `benchmarks/data/webots/` (see its R
 
 from __future__ import annotations
 
-import argparse
 import re
 import sys
 from datetime import datetime
@@ -24,6 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import stats
+from evolution.cli import Parser, nonempty_path, summary
+from evolution.bounds import BOUNDS
 from evolution.logs import COLUMNS as LOG_COLUMNS
 from evolution.logs import best_so_far, final_best, finite, offspring_mean, read_log, read_table
 
@@ -192,16 +193,18 @@ def mean_curves(path) -> np.ndarray:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="python -m benchmarks.reference",
         description="The paper's statistic (method section 7) from the authors' Webots results.",
     )
-    parser.add_argument("path", type=Path, nargs="?", default=SUMMARY,
-                        help="a folder of DCT-*/GA-* logs, or the summary CSV (default: the shipped summary)")
-    parser.add_argument("-n", type=int, default=PAPER_N, help="most recent runs per arm (%(default)s)")
+    parser.add_argument("path", type=nonempty_path, nargs="?",
+                        help="a folder of DCT-*/GA-* logs, or the summary CSV (default: the shipped summary, "
+                             f"benchmarks/data/webots/{SUMMARY.name})")
+    parser.add_argument("-n", type=int, default=PAPER_N, help="most recent runs per arm")
     args = parser.parse_args(argv)
-    if args.n < 1:
-        parser.error(f"-n must be at least 1, got {args.n}")
+    args.path = args.path or SUMMARY
+    if not 1 <= args.n <= BOUNDS["runs"]:
+        parser.error(f"-n must be in [1, {BOUNDS['runs']:,}], got {args.n}")
     try:
         if args.path.is_dir():
             runs, kind = scan_logs(args.path), "raw logs"

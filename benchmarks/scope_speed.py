@@ -9,7 +9,6 @@ followed by slicing, and a torch.fft formulation of the DCT (Makhoul's reorderin
 figure comes with its largest deviation from scipy, so a fast but wrong variant shows.
 """
 
-import argparse
 import math
 import os
 import statistics
@@ -20,6 +19,7 @@ import scipy.fft
 import torch
 
 import scope
+from evolution.cli import Parser, summary
 
 
 def _fft_dct_last(x: torch.Tensor) -> torch.Tensor:
@@ -48,9 +48,9 @@ def median_ms(fn, repeats: int) -> float:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batch", type=int, default=4096)
-    parser.add_argument("--repeats", type=int, default=10)
+    parser = Parser(prog="python -m benchmarks.scope_speed", description=summary(__doc__))
+    parser.add_argument("--batch", type=int, default=4096, help="pose histories per encoding")
+    parser.add_argument("--repeats", type=int, default=10, help="timed repeats")
     args = parser.parse_args(argv)
 
     x64 = np.random.default_rng(0).normal(size=(args.batch, 6, 450))

@@ -132,12 +132,17 @@ def holm(pvalues) -> np.ndarray:
     return adjusted
 
 
-def mean_curve_band(curves, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean across runs, per generation, with a Student-t confidence interval of that mean.
+def mean_curve_band(curves, confidence: float = 0.95, resamples: int = 2000,
+                    seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean across runs, per generation, with a percentile bootstrap interval of that mean.
 
     `curves` has one row per run and one column per generation (e.g. best-so-far curves).
-    The band is mean +- t_{(1+c)/2, n-1} * SEM, which needs at least two runs; where all runs
-    agree the band collapses onto the mean. Returns (mean, low, high), each of length G.
+    scipy.stats.bootstrap resamples the runs (whole rows, the same resamples at every
+    generation, so the band is one curve's) `resamples` times from a generator seeded with
+    `seed`. A percentile interval of resampled means lies within the runs' range at each
+    generation, so a band of distances never goes below 0 m, as a Student-t band does at
+    n = 3. Needs at least two runs; where all runs agree the band collapses onto the mean.
+    Returns (mean, low, high), each of length G.
     """
     confidence = _confidence(confidence)
     try:
@@ -152,9 +157,16 @@ def mean_curve_band(curves, confidence: float = 0.95) -> tuple[np.ndarray, np.nd
     if bad.size:
         run, gen = bad[0]
         raise ValueError(f"curves[{run}, {gen}] (run {run}, generation {gen}) is {c[run, gen]}")
-    mean = c.mean(axis=0)
-    half = stats.t.ppf(0.5 + confidence / 2, c.shape[0] - 1) * stats.sem(c, axis=0)
-    return mean, mean - half, mean + half
+    # Batches of about 2e7 resampled values bound the memory (160 MB); 500 runs x 5,001
+    # generations take 20 s on one core of the 2-core development machine (30 x 201: 0.2 s).
+    batch = max(1, int(2e7 // c.size))
+    result = stats.bootstrap((c,), np.mean, axis=0, vectorized=True, method="percentile",
+                             confidence_level=confidence, n_resamples=resamples, batch=batch,
+                             random_state=np.random.default_rng(seed))   # as above: scipy >= 1.11
+    low, high = result.confidence_interval
+    # The mean of equal values can round an ulp past them: clip to the runs' range.
+    low, high = np.clip(low, c.min(axis=0), c.max(axis=0)), np.clip(high, c.min(axis=0), c.max(axis=0))
+    return c.mean(axis=0), low, high
 
 
 def compare(

@@ -99,9 +99,9 @@ TOP_KEY_HELP = {
     "extends": ("string", "The preset the file starts from: " + ", ".join(PRESETS) + ". "
                 "`--preset` overrides it; without either the study starts from the "
                 f"`{DEFAULT_PRESET}` preset."),
-    "seed": ("integer >= 0", "The study seed: with a trial's index it fixes the trial's random streams "
+    "seed": (f"integer in [0, {BOUNDS['seed']:,}]", "The study seed: with a trial's index it fixes the trial's random streams "
              "(GA and sensor noise), whatever the batch or the process that runs it."),
-    "trials": ("integer >= 1", "Trials per arm and setting."),
+    "trials": (f"integer in [1, {BOUNDS['trials']:,}]", "Trials per arm and setting."),
     "arms": ("list of strings", "The arms, as `python -m evolution.trial --arm` names them: "
              "`scope-K1xK2`, `scope-K1xK2-pP` (sparsity percentile P), `scope-K1xK2-dense`, `first54`, "
              "`sum`, `current`. A file that sets `arms`, `keeps` or `sparsities` names all its arms: the "

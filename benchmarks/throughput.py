@@ -12,7 +12,6 @@ threads share the CPU time; on a loaded machine the two-thread figure is a lower
 """
 from __future__ import annotations
 
-import argparse
 import time
 from contextlib import contextmanager
 
@@ -23,6 +22,7 @@ import torch
 from dynamics import (FRAME, ContactParams, PatternGenerator, ServoParams, SimulationDiverged, Simulator,
                       load_robot, tripod_gait)
 from dynamics.validation import mujoco_address, mujoco_spec, mujoco_state
+from evolution.cli import Parser, summary
 
 FRAMES = 470                                    # one evaluation, 15.04 s (method section 5)
 NATIVE_STEPS = (0.002, 0.004, 0.008, 0.016, 0.032)
@@ -199,10 +199,10 @@ def print_sweep(title: str, rows, chosen) -> None:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.throughput", description=__doc__.split("\n")[0])
+    parser = Parser(prog="python -m benchmarks.throughput", description=summary(__doc__))
     parser.add_argument("--torch-batches", type=lambda s: tuple(int(b) for b in s.split(",")),
                         help="also time the torch backend at these batch sizes, e.g. 1,16,256,4096")
-    parser.add_argument("--torch-device", default="cpu")
+    parser.add_argument("--torch-device", default="cpu", help="device of the torch backend's rows")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     robot = load_robot()

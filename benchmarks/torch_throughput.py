@@ -15,7 +15,6 @@ with central differences of several step sizes, standing (no contact switch) and
 """
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
@@ -26,6 +25,7 @@ from dynamics import FRAME, PatternGenerator, Simulator, load_robot, tripod_gait
 from dynamics import torch_rigid_body as rb
 from dynamics.torch_backend import PhysicsState
 from dynamics.validation import SwitchCounter, jacobian_against_differences, standing_start, walk_positions
+from evolution.cli import Parser, summary
 
 
 def _sync(device) -> None:
@@ -252,10 +252,11 @@ def _print_rows(title, rows):
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--dtype", default="float32", choices=("float32", "float64"))
-    parser.add_argument("--batches", default="1,16,256,4096", type=lambda s: tuple(int(b) for b in s.split(",")))
+    parser = Parser(prog="python -m benchmarks.torch_throughput", description=summary(__doc__))
+    parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, ...")
+    parser.add_argument("--dtype", default="float32", choices=("float32", "float64"), help="physics dtype")
+    parser.add_argument("--batches", default="1,16,256,4096", type=lambda s: tuple(int(b) for b in s.split(",")),
+                        help="comma-separated batch sizes")
     parser.add_argument("--seconds", type=float, default=3.0, help="timing per row (wall clock)")
     parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's own)")
     parser.add_argument("--graph", action="store_true", help="replay frames as CUDA graphs (cuda only)")

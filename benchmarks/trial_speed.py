@@ -3,7 +3,6 @@ frame's wall time in physics, in SCOPE and the policy, and in the pattern genera
 bookkeeping. `python -m benchmarks.trial_speed [--arms scope-6x9 sum] [--batches 1 8 32] [--evaluations N]`."""
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from collections import defaultdict
@@ -11,8 +10,12 @@ from pathlib import Path
 
 import torch
 
+from evolution.cli import Parser, summary
 from evolution.protocols import get_protocol
 from evolution.trial import LoopObserver, TrialConfig, run_trials
+
+# The smallest trial: a population of the default tournament size (5), no generation.
+MIN_EVALUATIONS = TrialConfig().tournament
 
 
 class _Timed:
@@ -52,7 +55,9 @@ def measure(arm: str, evaluations: int, preset: str = "reference", batch: int = 
             backend: str = "native") -> dict:
     """One batch of `batch` trials of `evaluations` evaluations each, on one core: the frame
     loop's speed (its setup, a second or so per batch, left out: a study's trials are hours)."""
-    population = max(5, evaluations - 2 * ((evaluations - 5) // 2))
+    if evaluations < MIN_EVALUATIONS:
+        raise ValueError(f"evaluations={evaluations}: need at least {MIN_EVALUATIONS}")
+    population = max(MIN_EVALUATIONS, evaluations - 2 * ((evaluations - MIN_EVALUATIONS) // 2))
     generations = (evaluations - population) // 2
     configs = [TrialConfig(arm=arm, preset=preset, population=population, generations=generations,
                            checkpoint_every=10**6, trial=k, backend=backend) for k in range(batch)]
@@ -74,13 +79,17 @@ def measure(arm: str, evaluations: int, preset: str = "reference", batch: int = 
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.trial_speed", description=__doc__.splitlines()[0])
-    p.add_argument("--arms", nargs="+", default=["scope-6x9", "sum"])
-    p.add_argument("--batches", nargs="+", type=int, default=[1, 8, 32])
-    p.add_argument("--evaluations", type=int, default=10, help="per trial")
-    p.add_argument("--preset", default="reference")
-    p.add_argument("--backend", default="native", choices=("native", "torch"))
+    p = Parser(prog="python -m benchmarks.trial_speed", description=summary(__doc__))
+    p.add_argument("--arms", nargs="+", default=["scope-6x9", "sum"], help="arms to time")
+    p.add_argument("--batches", nargs="+", type=int, default=[1, 8, 32], help="trials per lockstep batch")
+    p.add_argument("--evaluations", type=int, default=10,
+                   help=f"evaluations per trial, at least {MIN_EVALUATIONS} (a population of the tournament size)")
+    p.add_argument("--preset", default="reference", help="the trials' protocol (method section 8)")
+    p.add_argument("--backend", default="native", choices=("native", "torch"), help="physics backend")
     args = p.parse_args(argv)
+    if args.evaluations < MIN_EVALUATIONS:
+        p.error(f"--evaluations {args.evaluations}: need at least {MIN_EVALUATIONS} (a trial's first "
+                f"evaluations are a population of at least the tournament size, {MIN_EVALUATIONS})")
     torch.set_num_threads(1)  # one core, as the study's workers run
     print(f"one core, {args.backend} backend, preset {args.preset}, {args.evaluations} evaluations of "
           f"{get_protocol(args.preset).evaluation_frames} frames per trial; us/frame is per batch frame")

@@ -11,7 +11,6 @@ Anything else (another exception, an unphysical model, text left on stderr) is a
 """
 from __future__ import annotations
 
-import argparse
 import importlib.metadata
 import tempfile
 import time
@@ -23,6 +22,7 @@ import numpy as np
 
 from dynamics import MANTIS_URDF, URDFError, load_robot
 from dynamics.urdf import captured_stderr
+from evolution.cli import Parser, summary
 
 _ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \
     / "cmeel.prefix/share/example-robot-data/robots"
@@ -184,9 +184,9 @@ def format_table(table: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.urdf_fuzz", description=__doc__.splitlines()[0])
-    p.add_argument("--mutants", type=int, default=2000)
-    p.add_argument("--seed", type=int, default=0)
+    p = Parser(prog="python -m benchmarks.urdf_fuzz", description=summary(__doc__))
+    p.add_argument("--mutants", type=int, default=2000, help="mutated URDFs to load")
+    p.add_argument("--seed", type=int, default=0, help="seed of the mutations")
     args = p.parse_args(argv)
     if args.mutants < 1:
         p.error(f"--mutants must be >= 1, got {args.mutants}")

@@ -269,10 +269,14 @@ def _limit_option(joint_limits):
             raise ValueError(f"joint_limits={joint_limits!r}: a default span must be a finite angle > 0 rad")
         return (-r, r), {}, f"the default span [-{r:g}, {r:g}] rad"
     file = Path(joint_limits)
+    if file.exists() and not file.is_file():   # a pipe would block the read
+        raise ValueError(f"{file}: not a regular file, so not a TOML file of joint limits")
     try:
         data = tomllib.loads(file.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise FileNotFoundError(f"joint limits file not found: {file}") from None
+    except RecursionError:   # tomllib reads nested tables recursively
+        raise ValueError(f"{file}: tables nested too deeply for a TOML file of joint limits") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
         raise ValueError(f"{file}: not a readable TOML file of joint limits ({err})") from None
     unknown = set(data) - {"default", "joints"}

@@ -1,18 +1,48 @@
-"""The project's command lines: bad input ends in one line on stderr and exit status 2."""
+"""The project's command lines: bad input ends in one line on stderr and exit status 2; --help
+shows every option's default and the command's whole first paragraph."""
 from __future__ import annotations
 
 import argparse
 import sys
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Each option's default appended to its help, except None, False and [] (an option without a
+    value, or whose help says in words what it defaults to)."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False or action.default == []:
+            return action.help
+        return super()._get_help_string(action)
+
+
+class RawHelpFormatter(argparse.RawDescriptionHelpFormatter, HelpFormatter):
+    """HelpFormatter, with the description and epilog kept as written (examples, one per line)."""
+
+
+def summary(doc: str) -> str:
+    """The first paragraph of a module's docstring as one line: a whole sentence for --help
+    (its first line alone can stop mid-sentence)."""
+    return " ".join(doc.strip().split("\n\n")[0].split())
+
+
 class Parser(argparse.ArgumentParser):
     """argparse, with every error as one line (no usage block) that points to --help."""
 
     def __init__(self, *args, **kwargs):
-        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        kwargs.setdefault("formatter_class", HelpFormatter)
         super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         message = " ".join(str(message).split())  # one line, whatever the message held
         sys.stderr.write(f"{self.prog}: error: {message} (see --help)\n")
         raise SystemExit(2)
+
+
+def nonempty_path(text: str):
+    """An option's path: a non-empty one (Path('') would be the current directory)."""
+    from pathlib import Path
+
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is not a path")
+    return Path(text)

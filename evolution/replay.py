@@ -17,17 +17,18 @@ import torch
 
 from dynamics import Simulator
 
-from .cli import Parser
+from .bounds import BOUNDS
+from .cli import Parser, nonempty_path, summary
 from .controller import GaitController
-from .files import read_npz
+from .files import check_output_file, read_npz
 from .protocols import get_protocol
 from .trial import TrialConfig
 
 
 def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0) -> dict:
     """Run one genome from a standing start, recording the trajectory frame by frame."""
-    if not (np.isfinite(seconds) and seconds > 0):
-        raise ValueError(f"seconds must be > 0, got {seconds!r}")
+    if not (np.isfinite(seconds) and 0 < seconds <= BOUNDS["seconds"]):
+        raise ValueError(f"seconds must be in (0, {BOUNDS['seconds']:g}], got {seconds!r}")
     robot, preset = config.load_robot(), get_protocol(config.preset)
     sim = Simulator(robot, backend=config.backend, substep=config.substep, **config.physics(robot))
     controller = GaitController(robot, config.arm, preset, 1, config.sensor_noise, [config.streams()[1]])
@@ -95,15 +96,19 @@ def load_source(source: Path, arm: str | None = None, recorded: bool = False) ->
 
 
 def main(argv=None) -> int:
-    p = Parser(prog="python -m evolution.replay", description=__doc__.splitlines()[0])
-    p.add_argument("source", type=Path, help="best.npz, a recording, a trial directory or a study's output")
-    p.add_argument("--seconds", type=float, default=15.0)
-    p.add_argument("--html", type=Path, help="write the walk as a self-contained 3-D page here")
+    p = Parser(prog="python -m evolution.replay", description=summary(__doc__))
+    p.add_argument("source", type=nonempty_path, help="best.npz, a recording, a trial directory or a study's output")
+    p.add_argument("--seconds", type=float, default=15.0, help="how long to replay a genome (s)")
+    p.add_argument("--html", type=nonempty_path, help="write the walk as a self-contained 3-D page here")
     p.add_argument("--arm", help="the arm of the genome (a study: the best trial of this arm)")
     p.add_argument("--recorded", action="store_true",
                    help=f"show the trial's recorded best evaluation ({RECORDING}, from --record) as it ran")
     args = p.parse_args(argv)
     try:
+        if not (np.isfinite(args.seconds) and 0 < args.seconds <= BOUNDS["seconds"]):
+            raise ValueError(f"--seconds must be in (0, {BOUNDS['seconds']:g}], got {args.seconds!r}")
+        if args.html is not None:
+            check_output_file(args.html)
         config, saved = load_source(args.source, args.arm, args.recorded)
         if "base_pose" in saved:   # a recording: shown as it was run
             recording = saved

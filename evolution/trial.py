@@ -278,7 +278,29 @@ def _read_finished(d: Path, config: TrialConfig) -> dict:
         raise CorruptTrial(f"{d / 'best.npz'}: unreadable ({err})") from None
     if not np.all(np.isfinite(genome)):
         raise CorruptTrial(f"{d / 'best.npz'}: the genome has non-finite genes")
+    _check_records(d, result)
     return result
+
+
+def _check_records(d: Path, result: dict) -> None:
+    """CorruptTrial unless manifest.json and best.npz record the trial that result.json records:
+    every setting but those free on a resume, the robot file's hash and the physics."""
+    default = TrialConfig().to_dict()
+    ran = {k: result["config"].get(k, v) for k, v in default.items()}
+    manifest = _read_json(d / "manifest.json", "manifest.json")
+    try:
+        best = json.loads(str(read_npz(d / "best.npz")["config"]))
+    except (OSError, ValueError, KeyError) as err:
+        raise CorruptTrial(f"{d / 'best.npz'}: no readable configuration ({err})") from None
+    for name, saved in (("manifest.json", manifest["config"]), ("best.npz", best)):
+        if not isinstance(saved, dict):
+            raise CorruptTrial(f"{d / name}: holds no trial configuration")
+        differ = [f"{k} {saved.get(k, default[k])!r} != {v!r}" for k, v in ran.items()
+                  if k not in FREE_ON_RESUME and saved.get(k, default[k]) != v]
+        if name == "manifest.json":
+            differ += [f"{k} differs" for k in ("robot_sha256", "physics") if manifest.get(k) != result.get(k)]
+        if differ:
+            raise CorruptTrial(f"{d / name} records another trial than result.json: {'; '.join(differ)}")
 
 
 def finished_result(config: TrialConfig, d: Path) -> dict | None:
@@ -356,10 +378,18 @@ def preflight(config: TrialConfig, d: Path, resume: bool = True) -> None:
         except CorruptTrial:
             pass  # repaired when it runs
         return
-    if (d / "manifest.json").exists():
-        _check_same_trial(d, _read_json(d / "manifest.json", "manifest.json"), config)
+    _check_manifest(d, config)
     if (d / "checkpoint.pt").exists():
         read_checkpoint(config, d)
+
+
+def _check_manifest(d: Path, config: TrialConfig) -> None:
+    """An unfinished trial resumes only as the trial its manifest records (TrialError)."""
+    if (d / "manifest.json").exists():
+        _check_same_trial(d, _read_json(d / "manifest.json", "manifest.json"), config)
+    elif (d / "checkpoint.pt").exists():
+        raise TrialError(f"{d / 'checkpoint.pt'}: no manifest.json says which trial it belongs to; cannot "
+                         f"resume (delete {d} to run the trial again)")
 
 
 def _tensor(value) -> torch.Tensor:
@@ -742,8 +772,8 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
         results = [finished_result(c, d) if resume else None for c, d in zip(configs, dirs)]
         todo = [i for i, r in enumerate(results) if r is None]
         for i in todo:
-            if resume and (dirs[i] / "manifest.json").exists():
-                _check_same_trial(dirs[i], _read_json(dirs[i] / "manifest.json", "manifest.json"), configs[i])
+            if resume:
+                _check_manifest(dirs[i], configs[i])
         # Trials that resume together must be at the same frame: a batch killed while it wrote
         # its checkpoints can leave some a checkpoint behind. Each group runs as one batch.
         groups = {}

@@ -1,4 +1,5 @@
-"""Shared fixtures: the Mantis, and solo12 from example-robot-data as a second, unrelated URDF."""
+"""Shared fixtures: the Mantis, and solo12 from example-robot-data as a second, unrelated URDF;
+the `quick` marker on a fast, representative subset (`python -m pytest -q -m quick`)."""
 from __future__ import annotations
 
 import importlib.metadata
@@ -7,6 +8,22 @@ from pathlib import Path
 import pytest
 
 import dynamics
+
+
+# Whole files, each under about 20 s on one core of the 2-core development machine (pytest
+# --durations): the DCT and SCOPE, the heads and arms, the GA, reading a URDF, contact and servo
+# sets (with one short trial), the support polygon, the study file, statistics, the commands'
+# help, defaults and refusals. Left out: physics parities, whole trials and studies, the browser.
+QUICK = ("test_dct.py", "test_arms.py", "test_heads.py", "test_compress.py", "test_history.py", "test_ssga.py",
+         "test_cpg.py", "test_robot.py", "test_mantis_urdf.py", "test_kinematics.py", "test_collision.py",
+         "test_parameters.py", "test_stability.py", "test_study.py", "test_stats.py", "test_help.py",
+         "test_commands.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name in QUICK:
+            item.add_marker(pytest.mark.quick)
 
 
 @pytest.fixture(scope="session")

@@ -244,3 +244,33 @@ def test_the_report_only_reads_files(pool_run, tiny, tmp_path, monkeypatch):
     assert all((out / name).is_file() for name in FIGURES)
     with pytest.raises(ValueError, match=r"data: the report's data files are missing"):
         figure_data.read(tmp_path)
+
+
+def test_the_dct_figure_is_a_scope_trials_and_paths_are_the_repositorys(pool_run, tiny, tmp_path):
+    """dct.png shows the history of the best SCOPE trial with its arm's kept block, and is not
+    drawn for a study of baselines alone (they see no DCT); the report and the published
+    manifest name the robot relative to the repository, never this machine's path."""
+    from benchmarks import figure_data
+
+    out = tmp_path / "out"
+    shutil.copytree(pool_run, out)
+    assert ablate.main(["--config", str(tiny), "--out", str(out), "--workers", "1"]) == 0
+    dct = figure_data.read(out).dct
+    assert dct["meta"]["arm"] == "scope-6x9" and dct["meta"]["keep"] == [6, 9]
+    report = (out / "report.md").read_text()
+    assert (out / "dct.png").is_file() and f"History of scope-6x9 trial {dct['meta']['trial']}" in report
+    assert "| settings.robot | `urdf/mantis.urdf` |" in report and str(ROOT) not in report
+
+    baselines = tmp_path / "baselines.toml"
+    baselines.write_text(TINY.replace('arms = ["scope-6x9", "first54"]', 'arms = ["first54"]'))
+    assert ablate.main(["--config", str(baselines), "--out", str(out), "--workers", "1"]) == 0
+    report = (out / "report.md").read_text()
+    assert figure_data.read(out).dct is None and not (out / "dct.png").exists() and "dct.png" not in report
+
+    published = publish(out, tmp_path / "published")
+    assert not (published / "dct.png").exists() and (published / "curves.png").is_file()
+    manifest = json.loads((published / "manifest.json").read_text())
+    assert manifest["study"]["settings"]["robot"] == "urdf/mantis.urdf" and manifest["command"][0] == "python"
+    for path in published.iterdir():   # (study.toml names the robot relative to itself, by design)
+        if path.suffix in (".md", ".json", ".csv"):
+            assert str(ROOT) not in path.read_text(), path.name

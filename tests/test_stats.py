@@ -2,6 +2,7 @@ import itertools
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from benchmarks.stats import (
     bootstrap_median_difference,
@@ -97,15 +98,39 @@ def test_holm_bounds_and_order_invariance():
     np.testing.assert_allclose(holm(p[perm]), adjusted[perm])
 
 
-def test_mean_curve_band_hand_computed():
+def test_mean_curve_band_two_runs_hand_computed():
     mean, low, high = mean_curve_band([[0.0, 2.0, 5.0], [2.0, 4.0, 5.0]])
-    # Two runs: SEM = |x1 - x2| / 2, t(0.975, 1 dof) = 12.7062047...
+    # Two runs: a resample's mean is x1, (x1 + x2) / 2 or x2 (probabilities 1/4, 1/2, 1/4), so the
+    # 2.5 and 97.5 percentiles of 2,000 of them are the two runs themselves.
     np.testing.assert_allclose(mean, [1.0, 3.0, 5.0])
-    np.testing.assert_allclose(high - mean, [12.7062047362, 12.7062047362, 0.0])
-    np.testing.assert_allclose(mean - low, high - mean)
+    np.testing.assert_allclose(low, [0.0, 2.0, 5.0])
+    np.testing.assert_allclose(high, [2.0, 4.0, 5.0])
 
 
-def test_mean_curve_band_narrows_with_runs():
+def test_mean_curve_band_stays_within_the_runs_at_n_3():
+    """The issue's case: three best-so-far curves near 0 m, where mean - t * SEM goes below 0."""
+    rng = np.random.default_rng(3)
+    curves = np.maximum.accumulate(rng.exponential(0.05, (3, 201)) * [[1.0], [1.0], [8.0]], axis=1)
+    t_low = curves.mean(0) - scipy.stats.t.ppf(0.975, 2) * scipy.stats.sem(curves, axis=0)
+    assert (t_low < 0).all()                       # what the Student-t band drew
+    mean, low, high = mean_curve_band(curves)
+    assert (curves.min(0) <= low).all() and (high <= curves.max(0)).all() and (low >= 0).all()
+    assert (low <= mean).all() and (mean <= high).all()
+    assert (high - low > 0).all()                   # a band, not a line, where the runs differ
+
+
+def test_mean_curve_band_is_the_t_band_for_many_runs():
+    rng = np.random.default_rng(5)
+    curves = np.cumsum(rng.uniform(0, 1, (200, 30)), axis=1)
+    mean, low, high = mean_curve_band(curves)
+    half = scipy.stats.t.ppf(0.975, 199) * scipy.stats.sem(curves, axis=0)
+    # percentile bootstrap of a mean of 200 near-normal means: within 10 % of the t half-width
+    # (measured: 7 % at most at this seed, the bootstrap percentiles' own sampling error)
+    np.testing.assert_allclose(high - mean, half, rtol=0.1)
+    np.testing.assert_allclose(mean - low, half, rtol=0.1)
+
+
+def test_mean_curve_band_narrows_with_runs_and_is_reproducible():
     rng = np.random.default_rng(5)
     curves = np.cumsum(rng.uniform(0, 1, (200, 30)), axis=1)
     mean, low, high = mean_curve_band(curves[:20])
@@ -113,6 +138,7 @@ def test_mean_curve_band_narrows_with_runs():
     assert np.all(low < mean) and np.all(mean < high)
     assert np.all(high_all - low_all < high - low)
     assert np.all(mean_curve_band(curves, confidence=0.5)[2] < mean_curve_band(curves)[2])
+    np.testing.assert_array_equal(mean_curve_band(curves[:20])[1], low)
 
 
 def test_compare_grid():

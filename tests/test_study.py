@@ -164,11 +164,12 @@ def test_the_reference_page_is_generated_from_the_reader(capsys):
 
 
 def test_the_reference_page_names_every_key_the_reader_takes():
-    from benchmarks.study import SETTING_DEFAULTS, TOP_KEYS, reference_page
+    from benchmarks.study import SETTING_DEFAULTS, SETTING_HELP, TOP_KEYS, reference_page
 
     page = reference_page()
     rows = {line.split("|")[1].strip().strip("`") for line in page.splitlines() if line.startswith("| `")}
     assert set(TOP_KEYS) | set(SETTING_DEFAULTS) <= rows
+    assert set(SETTING_HELP) == set(SETTING_DEFAULTS)                # no help for a setting that is gone
     assert "| `robot` | string | `\"urdf/mantis.urdf\"` |" in page     # relative, not this machine's path
     assert "| `generations` | integer | `5000` |" in page
 

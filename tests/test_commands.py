@@ -1,0 +1,43 @@
+"""What the commands do by default: a trial shows its progress in a terminal, a benchmark writes
+under runs/ (never over a tracked file unless asked), and an impossible size is one line."""
+from __future__ import annotations
+
+import io
+
+import pytest
+
+from benchmarks import fidelity, trial_speed
+from evolution import trial
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_a_trial_shows_its_progress_in_a_terminal(tmp_path, monkeypatch, capsys):
+    terminal = _Terminal()
+    monkeypatch.setattr("sys.stderr", terminal)
+    args = ["--generations", "1", "--population", "4", "--tournament", "2", "--out", str(tmp_path / "t")]
+    assert trial.main(args) == 0
+    shown = terminal.getvalue()
+    assert "scope-6x9 trial 0" in shown and "6/6" in shown and "eval" in shown   # 4 + 2 x 1 evaluations
+    assert "best distance" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("evaluations", ["3", "0", "-2"])
+def test_trial_speed_refuses_too_few_evaluations_in_one_line(evaluations, capsys):
+    with pytest.raises(SystemExit) as stop:
+        trial_speed.main(["--evaluations", evaluations])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err.count("\n") == 1
+    assert f"--evaluations {evaluations}: need at least 5" in err and "Traceback" not in err
+
+
+def test_fidelity_writes_under_runs_not_over_docs(tmp_path, monkeypatch):
+    """Without --report the report goes to RUNS/report.md; docs/fidelity.md only when asked."""
+    monkeypatch.chdir(tmp_path)
+    args = ["--seeds", "0", "--population", "5", "--arm", "scope", "--variant", "ours", "--runs", "runs/fidelity"]
+    assert fidelity.main(args) == 0
+    assert (tmp_path / "runs" / "fidelity" / "report.md").is_file()
+    assert not (tmp_path / "docs").exists()
