@@ -163,7 +163,7 @@ def _manifest(study, args, argv, wall: dict) -> dict:
     return {"study": study.to_dict(), "seed": study.seed, "robot_sha256": _robot_sha256(study.settings["robot"]), "command": [sys.executable, "-m", "benchmarks.ablate", *argv],
             "execution": {"ray": args.ray, "workers": args.workers or os.cpu_count()},
             "versions": versions() | extra, "git_commit": commit, "host": platform.node(),
-            "cpu_count": os.cpu_count(), "cpu": describe_machine(), **wall}
+            "cpu_count": os.cpu_count(), **wall}
 
 
 def _check_same_study(out: Path, study) -> None:
@@ -407,7 +407,7 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
         return _fail(e)
     wall = {"started": started, "execution_seconds": time.time() - ran, "skipped": skipped,
             "load_average": os.getloadavg(), "batch": batch, "batch_how": batch_how,
-            "device": args.device or "cpu"}
+            "device": args.device or "cpu", "cpu": describe_machine()}
     where = f"Ray ({args.ray})" if args.ray else f"{args.workers or os.cpu_count()} local worker(s)"
     wall["invocations"] = _invocations(out, len(tasks)) + [
         {"started": started, "execution_seconds": wall["execution_seconds"], "ran": len(tasks) - skipped,

@@ -8,7 +8,6 @@ function per part of report.md.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -235,14 +234,10 @@ def _configuration_section(study, s: dict, tasks: list, robot, command: str) -> 
                 "(`--config` reads it back); versions, seed and command line: [manifest.json](manifest.json).", ""]
 
 
-def _reproduction_section(out: Path) -> list:
-    """Where the study ran (manifest.json) and what reruns of it give."""
-    try:
-        cpu = json.loads((out / "manifest.json").read_text()).get("cpu")
-    except (OSError, ValueError):
-        cpu = None
+def _reproduction_section(cpu: dict | None) -> list:
+    """The machine that ran the trials (benchmarks.machine.describe) and what reruns give."""
     ran = (f"This run's CPU: {cpu['cpu']} ({cpu['machine']}; {', '.join(cpu['kernel_features']) or 'no FMA'})."
-           if isinstance(cpu, dict) else "This run's manifest records no CPU model.")
+           if isinstance(cpu, dict) else "The run recorded no CPU model.")
     return ["## Reproducing it", "", f"{ran} {STATEMENT}", ""]
 
 
@@ -401,7 +396,8 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     """Draw the figures into `out` and write out/report.md, from the files alone: the results
     rows (`table`, finished trials), the rows of stats.csv (`comparisons`) and OUT/data/
     (benchmarks.figure_data). info: command, started (time.time()), execution_seconds, skipped
-    (trials found finished), where (workers or Ray), load_average, batch, invocations.
+    (trials found finished), where (workers or Ray), load_average, batch, invocations, cpu
+    (benchmarks.machine.describe()).
     """
     data = figure_data.read(out)
     webots = reference.mean_curves(reference.MEAN_CURVES)
@@ -414,7 +410,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     scope_arms = [a for a in study.arms if a not in study.baselines]
     protocol_baseline = get_protocol(s["preset"]).baseline if isinstance(s["preset"], str) else None
     md = [*_header(study, s), *_findings_section(study, comparisons, generations),
-          *_configuration_section(study, s, tasks, robot, info["command"]), *_reproduction_section(out),
+          *_configuration_section(study, s, tasks, robot, info["command"]), *_reproduction_section(info.get("cpu")),
           *_results_section(table, tasks, data), *_statistics_section(comparisons),
           *_shape_section(first_setting, ours, theirs, generations,
                           (scope_arms[0] if scope_arms else None, protocol_baseline)),

@@ -16,9 +16,21 @@ from scipy import stats as sps
 
 from .stats import holm
 
-__all__ = ["ALPHA", "compare_results", "format_comparison"]
+__all__ = ["ALPHA", "STATEMENT", "compare_results", "format_comparison"]
 
 ALPHA = 0.05
+
+# What reproduces where (README and every report). tests/test_reproducible.py holds the first
+# sentence on one machine by imitating other CPUs' kernels; the second names what it cannot.
+STATEMENT = (
+    "A trial reruns bit for bit, alone or in a lockstep batch of any size, on any x86-64 CPU with FMA "
+    "under glibc: the physics is compiled without runtime dispatch, the policy adds in a fixed order "
+    "(scope.ordered), and the suite checks the policy and short trials under torch's default, AVX2 and "
+    "AVX-512 kernels (those the CPU has), MKL's compatible mode, numpy's baseline kernels and "
+    "OpenBLAS' generic core. On a CPU without FMA, or with another C library, libm's sin, cos and exp "
+    "give other last bits, so the chaotic trials go elsewhere: the same distributions, not the same "
+    "trials. `python -m benchmarks.ablate --preset NAME --out RUN --check` compares a rerun, whole or "
+    "partial, with the published tables and says which of the two it is.")
 
 
 def _read(path: Path) -> dict:

@@ -204,6 +204,10 @@ def test_quick_preset_end_to_end(tmp_path):
     assert "64 cores through Ray" in report and "one GPU, batched backend" in report
 
     assert "## Findings" in report and " ".join(findings.headline(read_table(out / "stats.csv"), 6)) in report
+    # where it ran and what a rerun gives: the machine from manifest.json, the project's statement
+    from benchmarks.machine import cpu_model
+    from benchmarks.reproduce import STATEMENT
+    assert f"This run's CPU: {cpu_model()}" in report and STATEMENT in report
 
     published = publish(out, tmp_path / "published")   # without trials or replay pages, portable
     assert sorted(p.name for p in published.iterdir()) == sorted(

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -113,3 +114,44 @@ def test_a_trial_log_is_the_same_bytes_under_every_kernel_setting():
     first_setting, first = next(iter(results.items()))
     for setting, digests in results.items():
         assert digests == first, f"trial logs under {setting} differ from those under {first_setting}"
+
+
+def _results(path: Path, rows: list) -> Path:
+    header = "setting,arm,trial,final_best\n"
+    path.write_text(header + "".join(f"{s},{a},{t},{d!r}\n" for s, a, t, d in rows))
+    return path
+
+
+def test_the_rerun_check_tells_identical_from_agreeing_from_differing(tmp_path):
+    from benchmarks.reproduce import compare_results, format_comparison
+
+    rng = np.random.default_rng(0)
+    published = [("noise=0", arm, t, float(d)) for arm in ("a", "b") for t, d in enumerate(rng.lognormal(1.5, 0.3, 20))]
+    theirs = _results(tmp_path / "published.csv", published)
+    same = _results(tmp_path / "same.csv", published[:5] + published[20:23])      # a partial rerun
+    rows = compare_results(same, theirs)
+    assert [(r["arm"], r["trials"], r["identical"], r["verdict"]) for r in rows] == [("a", 5, 5, "identical"),
+                                                                                      ("b", 3, 3, "identical")]
+    assert format_comparison(rows).endswith("bit for bit")
+    redrawn = [(s, a, t, float(d)) for (s, a, t, _), d in zip(published, rng.lognormal(1.5, 0.3, 40))]
+    rows = compare_results(_results(tmp_path / "redrawn.csv", redrawn), theirs)
+    assert [r["verdict"] for r in rows] == ["agree", "agree"]      # new draws of the same distribution
+    shifted = [(s, a, t, d * (2.0 if a == "b" else 1.0)) for s, a, t, d in published]
+    rows = compare_results(_results(tmp_path / "shifted.csv", shifted), theirs)
+    assert [r["verdict"] for r in rows] == ["identical", "differ"] and rows[1]["p_holm"] < 1e-6
+    assert "DIFFERS" in format_comparison(rows)
+
+
+@pytest.mark.slow
+def test_published_baseline_trials_rerun_bit_for_bit(tmp_path):
+    """Two trials of the published medium study's first54 arm, rerun here, end as published
+    (the published run used another CPU), and --check says so."""
+    out = tmp_path / "rerun"
+    command = [sys.executable, "-m", "benchmarks.ablate", "--preset", "medium", "--arms", "first54",
+               "--trials", "2", "--sensor-noise", "0", "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    ran = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert ran.returncode == 0, ran.stderr[-2000:]
+    checked = subprocess.run(command + ["--check"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert checked.returncode == 0, checked.stderr[-2000:]
+    assert "2 of   2 trials identical" in checked.stdout and "bit for bit" in checked.stdout
