@@ -204,3 +204,15 @@ def test_the_flag_reaches_the_trial(tmp_path):
     assert json.loads((out / "result.json").read_text())["config"]["fall_scores_zero"] is True
     study = command("benchmarks.ablate", "--fall-scores-zero", "--check", "--out", str(tmp_path / "s"))
     assert study.returncode == 0 and "fall_scores_zero = true" in study.stdout
+
+
+@pytest.mark.slow
+def test_a_short_study_on_a_quadruped_ends_with_a_report_that_counts_falls(tmp_path):
+    out = tmp_path / "study"
+    done = command("benchmarks.ablate", "--preset", "quick", "--robot", str(GO1), "--arms", "scope-4x9",
+                   "--trials", "1", "--generations", "0", "--population", "5", "--workers", "1", "--out", str(out))
+    assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr[-2000:]
+    falls = logs.falls(logs.read_log(out / "trials/scope-4x9/trial-0/log.csv"))
+    assert "| - | `scope-4x9` | 1 |" in (report := (out / "report.md").read_text())
+    assert f"| {falls} of 5 |" in report and "fallen evaluations" in report
+    assert (out / "results.csv").read_text().splitlines()[1].split(",")[16] == str(falls)
