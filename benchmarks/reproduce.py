@@ -1,8 +1,8 @@
 """A rerun of a study against its published tables: which trials came out bit for bit, and whether
 the rest are draws from the same distributions.
 
-Each (setting, arm) cell present in both tables is compared on the trials both ran (same setting,
-arm and trial index, so the same seeds): "identical" when every such trial's final best distance
+Each cell (one arm under one configuration) present in both tables is compared on the trials
+both ran (same configuration and trial index, so the same seeds): "identical" when every such trial's final best distance
 is the same float, else a two-sample Kolmogorov-Smirnov test of the cell's final best distances
 (rerun against published), Holm-corrected across the cells: "agree" unless the corrected p is
 below ALPHA, then "differ".
@@ -33,8 +33,13 @@ STATEMENT = (
     "partial, with the published tables and says which of the two it is.")
 
 
+# What a results row says of its trial's configuration: a cell is matched on these, not on the
+# setting's label, which names only the grid axes of the study that ran it.
+_CONFIG_COLUMNS = ("arm", "seed", "preset", "generations", "population", "sensor_noise", "backend")
+
+
 def _read(path: Path) -> dict:
-    """(setting, arm) -> {trial index: final best} of a results.csv."""
+    """(configuration, setting label) -> {trial index: final best} of a results.csv."""
     try:
         with open(path, newline="") as f:
             rows = list(csv.DictReader(f))
@@ -43,25 +48,28 @@ def _read(path: Path) -> dict:
     cells: dict = {}
     try:
         for row in rows:
-            cells.setdefault((row["setting"], row["arm"]), {})[int(row["trial"])] = float(row["final_best"])
+            config = tuple(row.get(c, "") for c in _CONFIG_COLUMNS)
+            cells.setdefault(config, (row["setting"] or "-", {}))[1][int(row["trial"])] = float(row["final_best"])
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{path}: not a study's results.csv ({e!r})") from None
     return cells
 
 
 def compare_results(rerun: Path, published: Path) -> list[dict]:
-    """One row per (setting, arm) cell that both tables hold, in the published table's order."""
+    """One row per cell (trials of one arm and configuration) that both tables hold, in the
+    published table's order, named by the published setting's label."""
     ours, theirs = _read(rerun), _read(published)
     rows = []
-    for cell, published_trials in theirs.items():
-        trials = sorted(set(ours.get(cell, {})) & set(published_trials))
+    for config, (setting, published_trials) in theirs.items():
+        rerun_trials = ours.get(config, ("", {}))[1]
+        trials = sorted(set(rerun_trials) & set(published_trials))
         if not trials:
             continue
-        a = [ours[cell][t] for t in trials]
+        a = [rerun_trials[t] for t in trials]
         b = [published_trials[t] for t in trials]
         same = sum(x == y for x, y in zip(a, b))
         p = 1.0 if same == len(trials) else float(sps.ks_2samp(a, b).pvalue)
-        rows.append({"setting": cell[0], "arm": cell[1], "trials": len(trials), "identical": same, "p": p})
+        rows.append({"setting": setting, "arm": config[0], "trials": len(trials), "identical": same, "p": p})
     if rows:
         for row, p_holm in zip(rows, holm([r["p"] for r in rows])):
             row["p_holm"] = float(p_holm)

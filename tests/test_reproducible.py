@@ -117,8 +117,8 @@ def test_a_trial_log_is_the_same_bytes_under_every_kernel_setting():
 
 
 def _results(path: Path, rows: list) -> Path:
-    header = "setting,arm,trial,final_best\n"
-    path.write_text(header + "".join(f"{s},{a},{t},{d!r}\n" for s, a, t, d in rows))
+    header = "setting,arm,sensor_noise,trial,final_best\n"
+    path.write_text(header + "".join(f"{s},{a},0.0,{t},{d!r}\n" for s, a, t, d in rows))
     return path
 
 
