@@ -6,6 +6,7 @@ Each setting runs in a fresh process, so the kernels are chosen anew.
 """
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -155,3 +156,11 @@ def test_published_baseline_trials_rerun_bit_for_bit(tmp_path):
     checked = subprocess.run(command + ["--check"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert checked.returncode == 0, checked.stderr[-2000:]
     assert "2 of   2 trials identical" in checked.stdout and "bit for bit" in checked.stdout
+
+
+def test_the_readme_states_what_reproduces_where_as_the_reports_do():
+    from benchmarks.reproduce import STATEMENT
+
+    block = re.search(r"<!-- reproduction: start -->\n(.*?)\n<!-- reproduction: end -->",
+                      (ROOT / "README.md").read_text(), re.S)
+    assert block and block[1] == STATEMENT
