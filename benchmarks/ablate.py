@@ -29,6 +29,7 @@ from pathlib import Path
 from benchmarks import stats
 from benchmarks.machine import describe as describe_machine
 from benchmarks.study import PRESETS, SETTING_DEFAULTS, StudyError, Trial, load_study, read_toml
+from dynamics.simulator import BACKENDS
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, RawHelpFormatter, nonempty_path
 from evolution.files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
@@ -198,8 +199,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--sensor-noise", help="std (rad) of noise on joint readings; a comma list is a grid axis")
     p.add_argument("--protocol", "--trial-preset", dest="protocol", choices=("reference", "paper"),
                    help="the trials' protocol of method section 8 (--trial-preset: its former name)")
-    p.add_argument("--backend", choices=("native", "pinocchio", "torch"),
-                   help="physics backend (default native; pinocchio is its former name)")
+    p.add_argument("--backend", choices=BACKENDS, help="physics backend (default native)")
     p.add_argument("--device", help="the torch backend's device: cpu or cuda (default cpu)")
     p.add_argument("--batch", type=int, help="trials per lockstep batch in each worker (default: the "
                    "least modelled wall time, benchmarks.execute.default_batch)")

@@ -1,9 +1,10 @@
 """Cost of whole-body ground contact: `python -m benchmarks.contact_cost [--repeats 3]`.
 
-The native backend's CPU time per control frame on the Mantis (one core), with whole-body
-contact (every URDF collision primitive, dynamics.collision.contact_points) against foot-only
-contact, on the tripod and on 16 random genomes of the trial loop (which drop the body or drag
-a leg now and then). The two are timed alternately in one process and the best of the repeats
+The native backend's CPU time per control frame on the Mantis (one core) with the trials'
+physics (TrialConfig.simulator: the Webots sets, whole-body contact with every URDF collision
+primitive, dynamics.collision.contact_points) against the same with foot-only contact, on the
+tripod and on 16 random genomes of the trial loop (which drop the body or drag a leg now and
+then). The two are timed alternately in one process and the best of the repeats
 kept; the ratio is the figure (issue 12: within 1.5x).
 """
 from __future__ import annotations
@@ -13,17 +14,18 @@ import time
 import numpy as np
 import torch
 
-from dynamics import ContactParams, PatternGenerator, Simulator, load_robot, tripod_gait
+from dynamics import PatternGenerator, tripod_gait
 from evolution.controller import GaitController
 from evolution.cli import Parser, summary
 from evolution.protocols import get_protocol
 from evolution.ssga import SSGA
+from evolution.trial import TrialConfig
 
 FRAMES = 470
 
 
 def tripod_targets(robot) -> np.ndarray:
-    sim, cpg = Simulator(robot), PatternGenerator(robot)
+    sim, cpg = TrialConfig().simulator(robot=robot), PatternGenerator(robot)
     gait = torch.as_tensor(tripod_gait(robot)[None])
     out = []
     for _ in range(FRAMES):
@@ -34,7 +36,8 @@ def tripod_targets(robot) -> np.ndarray:
 
 def replay(robot, whole_body: bool, targets: np.ndarray) -> float:
     """CPU seconds per robot-frame replaying targets (FRAMES, B, n_joints)."""
-    sim = Simulator(robot, batch=targets.shape[1], contact=ContactParams(whole_body=whole_body))
+    config = TrialConfig(contact="" if whole_body else "whole_body=false")
+    sim = config.simulator(targets.shape[1], robot=robot)
     start = time.process_time()
     for frame in targets:
         sim.step(frame, check=False)
@@ -45,7 +48,7 @@ def genome_targets(robot, n: int = 16) -> np.ndarray:
     preset = get_protocol("reference")
     controller = GaitController(robot, "scope-6x9", preset, n)
     genomes = SSGA(controller.policy.genome_size, n, seeds=range(n), batch=n).ask()
-    sim = Simulator(robot, batch=n)
+    sim = TrialConfig().simulator(n, robot=robot)
     out = []
     for frame in range(FRAMES):
         out.append(np.asarray(controller.control(sim, frame, genomes), dtype=float))
@@ -59,7 +62,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}")
-    robot = load_robot()
+    robot = TrialConfig().load_robot()
     for name, targets in (("tripod", tripod_targets(robot)), ("16 random genomes", genome_targets(robot))):
         best = {True: np.inf, False: np.inf}
         for _ in range(args.repeats):

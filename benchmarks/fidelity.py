@@ -33,6 +33,8 @@ from scipy import stats
 
 from benchmarks import reference
 from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged
+from dynamics.contact import WEBOTS_SOFT_CFM, WEBOTS_SOFT_ERP, WEBOTS_STEP
+from dynamics.servo import WEBOTS_CFM
 from evolution import logs
 from evolution.cli import Parser, nonempty_path, summary
 from evolution.bounds import BOUNDS
@@ -41,13 +43,13 @@ from evolution.files import DirectoryBusy, check_output_dir, check_output_file, 
 # The authors' world (Webots R2025a, ODE): basic time step 32 ms (WorldInfo default), ERP 0.62
 # and CFM 1e-5 (WorldInfo), one ContactProperties with coulombFriction 12 and softCFM 1e-5;
 # it sets no softERP, so contacts use the ContactProperties default softERP 0.2 (and the
-# defaults bounce 0.5 above bounceVelocity 0.01 m/s).
-WEBOTS_STEP = 0.032
+# defaults bounce 0.5 above bounceVelocity 0.01 m/s). The values the physics uses are kept by
+# dynamics.contact (step, softERP, softCFM) and dynamics.servo (CFM); the world's ERP, which
+# applies to joints, not contacts, only by this comparison.
 WEBOTS_ERP = 0.62
-WEBOTS_SOFT_ERP = 0.2
-WEBOTS_SOFT_CFM = 1.0e-5
-WEBOTS_CFM = 1.0e-5          # WorldInfo CFM (its default), which ODE joints and motors take
-WEBOTS_FRICTION = 12.0
+# Trials stored before the native backend was renamed sit under its former name and carry it in
+# their configurations; they are still read (the command line offers the current names only).
+FORMER_BACKEND_NAMES = {"native": "pinocchio"}
 
 
 def ode_spring(erp: float, cfm: float, h: float = WEBOTS_STEP) -> tuple[float, float]:
@@ -147,16 +149,22 @@ def sha8(path: Path) -> str:
 
 
 def run_ours(variant: Variant, arm: str, seeds, population: int, robot: Path, runs: Path,
-             backend: str = "pinocchio", substep: float = 0.016) -> Sample:
+             backend: str = "native", substep: float = 0.016) -> Sample:
     """Our generation 0, one trial per seed. A trial whose simulation diverges keeps the
-    evaluations it finished before (its log), and the reason is noted in the sample."""
+    evaluations it finished before (its log), and the reason is noted in the sample. Trials kept
+    under the backend's former name (FORMER_BACKEND_NAMES) are reused."""
     from evolution.protocols import get_protocol
     from evolution.trial import TrialConfig, run_trial
 
     name = ARMS[arm] or get_protocol(PRESET).baseline
     contact, servo = variant.texts()
     physics_id = hashlib.sha256(repr((contact, servo, variant.contact.friction)).encode()).hexdigest()[:8]
-    where = runs / f"{variant.name}-{physics_id}-{sha8(robot)}-{backend}-{substep:g}" / name
+    def folder(backend_name):
+        return runs / f"{variant.name}-{physics_id}-{sha8(robot)}-{backend_name}-{substep:g}" / name
+
+    where, former = folder(backend), FORMER_BACKEND_NAMES.get(backend)
+    if former and not where.is_dir() and folder(former).is_dir():
+        where, backend = folder(former), former
     sample = Sample(f"ours, {variant.name}, {name}, {substep * 1e3:g} ms")
     for s in seeds:
         config = TrialConfig(robot=str(robot), arm=name, preset=PRESET, generations=0, population=population,
@@ -337,8 +345,7 @@ def main(argv=None) -> int:
                    "run with the first variant at the first substep only, for before/after rows")
     p.add_argument("--seeds", type=int, nargs="+", help="trial seeds, one trial each (default: 0 1 2; --quick: 0)")
     p.add_argument("--population", type=int, help="genomes per trial (default: the authors' 100; --quick: 20)")
-    p.add_argument("--backend", default="pinocchio", choices=("pinocchio", "torch"),
-                   help="physics backend (pinocchio: the native one)")
+    p.add_argument("--backend", default="native", choices=("native", "torch"), help="physics backend")
     p.add_argument("--substep", type=float, nargs="+", default=[0.016], help="physics substep(s) (s)")
     p.add_argument("--quick", action="store_true", help="seed 0, 20 genomes, scope arm, 'ours' (a smoke run)")
     p.add_argument("--runs", type=nonempty_path, default=Path("runs/fidelity"), help="where trials are kept")

@@ -21,7 +21,6 @@ import torch
 
 from evolution.logs import read_log
 from evolution.cli import Parser, summary
-from dynamics import ContactParams, Simulator
 from evolution.controller import GaitController
 from evolution.protocols import get_protocol
 from evolution.trial import TrialConfig, run_trials
@@ -29,10 +28,12 @@ from evolution.trial import TrialConfig, run_trials
 # Trials of three evaluations (population 3, no generation); tournament 2 fits.
 CHECK = dict(backend="torch", population=3, generations=0, tournament=2, checkpoint_every=1)
 FRAMES = 10   # frames compared state by state (a sub-episode start, its held frame, CPG frames)
-# Largest |q| difference after FRAMES frames against the native backend in float64. Measured on
-# the CPU: torch float64 1e-13, torch float32 4.7e-5 (float32 rounding, 2.4e-7 after one frame,
-# grown by the contact events). Later the trajectories part (contact makes them chaotic: a
-# float32 run is 0.3 rad away after 50 frames), so whole evaluations are reported, not held.
+# Largest |q| difference after FRAMES frames of a trial's physics (TrialConfig.simulator: the
+# Webots sets on the Mantis) against the native backend in float64. Measured on the CPU
+# (tests/test_batches.py runs it): torch float64 6.6e-14, torch float32 8.8e-5 (float32
+# rounding, 5.3e-8 after one frame, grown by the contact events). float64 is held looser, as a
+# GPU's reductions round in other orders. Later the trajectories part (contact makes them
+# chaotic), so whole evaluations are reported, not held.
 FLOAT64_ATOL, FLOAT32_ATOL = 1e-9, 2e-4
 
 
@@ -42,10 +43,9 @@ def _sync(device: torch.device) -> None:
 
 
 def _trajectory(backend: str, device, dtype, batch: int = 4, frames: int = FRAMES) -> np.ndarray:
-    preset, config = get_protocol("reference"), TrialConfig()
+    preset, config = get_protocol("reference"), TrialConfig(backend=backend)
     robot = config.load_robot()
-    sim = Simulator(robot, backend=backend, batch=batch, substep=config.substep,
-                    contact=ContactParams(friction=config.friction), device=device, dtype=dtype)
+    sim = config.simulator(batch, device or "cpu", dtype or torch.float64, robot=robot)
     ctrl = GaitController(robot, config.arm, preset, batch, device=sim.device if backend == "torch" else None)
     genomes = torch.rand(batch, ctrl.policy.genome_size, dtype=torch.float64,
                          generator=torch.Generator().manual_seed(1)) * 2 - 1
@@ -86,8 +86,7 @@ def throughput(device: str, batch: int, frames: int, arm: str = "scope-6x9", dty
     preset = get_protocol("reference")
     config = TrialConfig(arm=arm, backend="torch")
     robot = config.load_robot()
-    sim = Simulator(robot, backend="torch", batch=batch, substep=config.substep,
-                    contact=ContactParams(friction=config.friction), device=device, dtype=dtype)
+    sim = config.simulator(batch, device, dtype, robot=robot)
     ctrl = GaitController(robot, arm, preset, batch, device=sim.device)
     genomes = torch.rand(batch, ctrl.policy.genome_size, dtype=torch.float64, device=sim.device) * 2 - 1
     F = len(robot.foot_frames)

@@ -19,10 +19,10 @@ import mujoco
 import numpy as np
 import torch
 
-from dynamics import (FRAME, ContactParams, PatternGenerator, ServoParams, SimulationDiverged, Simulator,
-                      load_robot, tripod_gait)
+from dynamics import FRAME, ContactParams, PatternGenerator, ServoParams, SimulationDiverged, tripod_gait
 from dynamics.validation import mujoco_address, mujoco_spec, mujoco_state
 from evolution.cli import Parser, summary
+from evolution.trial import TrialConfig
 
 FRAMES = 470                                    # one evaluation, 15.04 s (method section 5)
 NATIVE_STEPS = (0.002, 0.004, 0.008, 0.016, 0.032)
@@ -39,11 +39,14 @@ class MujocoWalker:
     The servo is a position actuator with the same gains and torque limits: kp = Kd Kp and
     kv = Kd equal the Webots-like servo as long as the commanded velocity Kp (target - q) stays
     under its limit, which the pattern generator's 5 deg clamp guarantees (0.87 < 10 rad/s).
+    contact, servo: default the sets a trial of the robot runs (TrialConfig.physics), as the
+    native rows do.
     """
 
     def __init__(self, robot, timestep: float, contact: ContactParams | None = None,
                  servo: ServoParams | None = None):
-        contact, servo = contact or ContactParams(), servo or ServoParams()
+        trial = TrialConfig().physics(robot)
+        contact, servo = contact or trial["contact"], servo or trial["servo"]
         spec = mujoco_spec(robot.path)
         spec.option.timestep = timestep
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST   # stiff servo damping
@@ -66,7 +69,7 @@ class MujocoWalker:
         self.data = mujoco.MjData(self.model)
         self.qadr, _ = mujoco_address(robot, self.model)
         self.substeps = round(FRAME / timestep)
-        self.start = mujoco_state(robot, self.model, Simulator(robot).standing_configuration(),
+        self.start = mujoco_state(robot, self.model, native(robot).standing_configuration(),
                                   np.zeros(robot.model.nv))
         self.reset()
 
@@ -92,6 +95,11 @@ class MujocoWalker:
 
 
 # --- measuring -----------------------------------------------------------------------------------
+
+def native(robot, substep: float = TrialConfig.substep, batch: int = 1, threads: int = 1):
+    """The native backend with a trial's physics (TrialConfig.simulator) at `substep`."""
+    return TrialConfig(substep=substep).simulator(batch, robot=robot, threads=threads)
+
 
 @contextmanager
 def one_thread():
@@ -144,15 +152,15 @@ def measure(engine, robot, repeats: int = 3) -> dict:
 
 def native_realtime_factor(substep: float, repeats: int = 3) -> float:
     """Physics-only real-time factor of the native backend, Mantis tripod, one core."""
-    robot = load_robot()
-    return measure(Simulator(robot, substep=substep), robot, repeats)["physics"]
+    robot = TrialConfig().load_robot()
+    return measure(native(robot, substep), robot, repeats)["physics"]
 
 
 def batch_throughput(robot, substep: float, targets: np.ndarray, batch: int, threads: int,
                      seconds: float = 2.0) -> dict:
     """Robot-frames per wall second and per CPU second of the native backend replaying the
     walk's targets on `batch` robots through the public step (one call per frame)."""
-    sim = Simulator(robot, substep=substep, batch=batch, threads=threads)
+    sim = native(robot, substep, batch, threads)
     sim.physics.solver_counts()
     frames, wall0, cpu0 = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - wall0 < seconds or frames < 5:
@@ -205,11 +213,11 @@ def main(argv=None) -> None:
     parser.add_argument("--torch-device", default="cpu", help="device of the torch backend's rows")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    robot = load_robot()
+    robot = TrialConfig().load_robot()
     print(f"Mantis ({robot.path.name}), tripod for {FRAMES} frames ({FRAMES * FRAME:.2f} s), one core; "
           f"x RT = simulated seconds per CPU second")
 
-    nat_rows, nat = sweep(lambda h: Simulator(robot, substep=h), NATIVE_STEPS, robot)
+    nat_rows, nat = sweep(lambda h: native(robot, h), NATIVE_STEPS, robot)
     print_sweep("native backend (C++ on Pinocchio; semi-implicit Euler, implicit damping)", nat_rows, nat)
     mj_rows, mj = sweep(lambda h: MujocoWalker(robot, h), MUJOCO_STEPS, robot)
     print_sweep(f"MuJoCo {mujoco.__version__} (implicitfast, elliptic cones)", mj_rows, mj)
@@ -222,7 +230,7 @@ def main(argv=None) -> None:
     print(f"  native per robot, one core: {frame_us:.1f} us a frame, "
           f"{frame_us * nat['step'] / FRAME:.1f} us a substep of {nat['step']:g} s")
 
-    _, targets, _ = walk(Simulator(robot, substep=nat["step"]), robot)
+    _, targets, _ = walk(native(robot, nat["step"]), robot)
     print(f"\nnative backend at {nat['step']:g} s, batches through one step call per frame "
           "(robot-frames per second; a frame is 32 ms)")
     print("  batch  threads   per wall s   per CPU s   us per robot-frame (wall)   Newton solves (slopes) a substep")

@@ -21,11 +21,12 @@ import numpy as np
 import pinocchio as pin
 import torch
 
-from dynamics import FRAME, PatternGenerator, Simulator, load_robot, tripod_gait
+from dynamics import FRAME, PatternGenerator, tripod_gait
 from dynamics import torch_rigid_body as rb
 from dynamics.torch_backend import PhysicsState
 from dynamics.validation import SwitchCounter, jacobian_against_differences, standing_start, walk_positions
 from evolution.cli import Parser, summary
+from evolution.trial import TrialConfig
 
 
 def _sync(device) -> None:
@@ -33,9 +34,10 @@ def _sync(device) -> None:
         torch.cuda.synchronize()
 
 
-def _walker(robot, batch, backend="torch", **kwargs):
-    sim = Simulator(robot, backend=backend, batch=batch, substep=0.016, **kwargs)
-    dtype, device = (sim.dtype, sim.device) if backend == "torch" else (torch.float64, "cpu")
+def _walker(robot, batch, backend="torch", device="cpu", dtype=torch.float64):
+    """A simulator with a trial's physics (TrialConfig.simulator, 16 ms substeps) and the tripod's targets."""
+    sim = TrialConfig(backend=backend).simulator(batch, device, dtype, robot=robot)
+    dtype, device = sim.dtype, sim.device
     cpg = PatternGenerator(robot)
     gait = torch.as_tensor(tripod_gait(robot), dtype=dtype, device=device).expand(batch, -1, -1)
     return sim, lambda: cpg(gait, sim.time, sim.joint_positions())
@@ -266,7 +268,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    robot, dtype = load_robot(), getattr(torch, args.dtype)
+    robot, dtype = TrialConfig().load_robot(), getattr(torch, args.dtype)
     print(f"Mantis tripod, substep 16 ms; torch {torch.__version__}, {torch.get_num_threads()} threads, "
           f"device {args.device}, {args.dtype}")
     reference = native_row(robot, seconds=args.seconds)

@@ -15,8 +15,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dynamics import Simulator
-
 from .bounds import BOUNDS
 from .cli import Parser, nonempty_path, summary
 from .controller import GaitController
@@ -30,7 +28,7 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0) -> di
     if not (np.isfinite(seconds) and 0 < seconds <= BOUNDS["seconds"]):
         raise ValueError(f"seconds must be in (0, {BOUNDS['seconds']:g}], got {seconds!r}")
     robot, preset = config.load_robot(), get_protocol(config.preset)
-    sim = Simulator(robot, backend=config.backend, substep=config.substep, **config.physics(robot))
+    sim = config.simulator(robot=robot)
     controller = GaitController(robot, config.arm, preset, 1, config.sensor_noise, [config.streams()[1]])
     genome = torch.as_tensor(np.asarray(genome, dtype=np.float64)).reshape(1, -1)
     if genome.shape[1] != controller.policy.genome_size:

@@ -34,7 +34,7 @@ from tqdm import tqdm
 from dynamics import MANTIS_URDF, SimulationDiverged, Simulator, load_robot
 from dynamics.parameters import contact_params, servo_params
 from dynamics.state import solver_record
-from dynamics.simulator import RUNAWAY_SPEED, substeps_per_frame
+from dynamics.simulator import BACKENDS, RUNAWAY_SPEED, substeps_per_frame
 from dynamics.robot import parse_effort, parse_feet, parse_joint_limits, warn
 from scope.arms import build_policy, default_arm
 
@@ -113,6 +113,18 @@ class TrialConfig:
             except ValueError as err:
                 raise ConfigError(field, f"trial config: {err}") from None
         return out
+
+    def simulator(self, batch: int = 1, device="cpu", dtype=torch.float64, robot=None, threads: int = 1) -> Simulator:
+        """A Simulator of `batch` robots with exactly the physics a trial of this configuration
+        runs: its robot, backend, substep, contact and servo sets and friction. robot: the robot as
+        load_robot() gives it, to skip reading it again. device, dtype: the torch backend's; the
+        native backend runs on the CPU in float64 and refuses others. threads: the native backend's."""
+        robot = self.load_robot() if robot is None else robot
+        on_torch = self.backend == "torch"
+        if not on_torch and (torch.device(device).type != "cpu" or dtype != torch.float64):
+            raise ValueError(f"the {self.backend} backend runs on the CPU in float64, not on {device} in {dtype}")
+        return Simulator(robot, backend=self.backend, batch=batch, substep=self.substep, **self.physics(robot),
+                         device=device if on_torch else None, dtype=dtype if on_torch else None, threads=threads)
 
     def validate(self) -> None:
         """Refuse a bad configuration before any simulation starts: ConfigError naming the field."""
@@ -470,10 +482,7 @@ class _Batch:
         self.preset = get_protocol(cfg.preset)
         self.robot = cfg.load_robot()
         B = len(self.configs)
-        torch_device = device if cfg.backend == "torch" else None
-        self.sim = Simulator(self.robot, backend=cfg.backend, batch=B, substep=cfg.substep,
-                             **cfg.physics(self.robot), device=torch_device,
-                             dtype=dtype if cfg.backend == "torch" else None)
+        self.sim = cfg.simulator(B, device or "cpu", dtype or torch.float64, robot=self.robot)
         self.on_numpy = isinstance(self.sim.state.q, np.ndarray)
         self.device = torch.device("cpu") if self.on_numpy else self.sim.device
         seeds = [c.streams() for c in self.configs]
@@ -814,8 +823,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=defaults.seed, help="study seed")
     p.add_argument("--trial", type=int, default=defaults.trial, help="trial index (with --seed fixes the streams)")
     p.add_argument("--sensor-noise", type=float, default=defaults.sensor_noise, help="std (rad) on joint readings")
-    p.add_argument("--backend", default=defaults.backend, choices=("native", "pinocchio", "torch"),
-                   help="physics backend (pinocchio: the former name of native)")
+    p.add_argument("--backend", default=defaults.backend, choices=BACKENDS, help="physics backend")
     p.add_argument("--substep", type=float, default=defaults.substep, help="physics substep (s)")
     p.add_argument("--friction", type=float, default=defaults.friction, help="Coulomb friction coefficient")
     p.add_argument("--fitness", default=defaults.fitness, choices=FITNESS_MODES,

@@ -11,11 +11,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from benchmarks import ablate, gpu_check
 from benchmarks.execute import default_batch
-from dynamics import ContactParams, Simulator
 from evolution.controller import GaitController
 from evolution.protocols import get_protocol
 from evolution.trial import TrialConfig
@@ -24,11 +24,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _torch_frames(genomes: torch.Tensor, frames: int) -> torch.Tensor:
-    """q after `frames` frames of the trial loop's controller and the torch backend (float64)."""
+    """q after `frames` frames of the trial loop's controller and the torch backend (float64),
+    on a trial's physics."""
     config = TrialConfig(backend="torch")
     robot = config.load_robot()
-    sim = Simulator(robot, backend="torch", batch=len(genomes), substep=config.substep,
-                    contact=ContactParams(friction=config.friction))
+    sim = config.simulator(len(genomes), robot=robot)
     ctrl = GaitController(robot, config.arm, get_protocol(config.preset), len(genomes))
     for k in range(frames):
         sim.step(ctrl.control(sim, k, genomes), check=False)
@@ -43,11 +43,11 @@ def test_torch_batch_of_eight_equals_its_batch_one_runs():
     for k in (0, 3, 7):
         alone = _torch_frames(genomes[k:k + 1], frames)
         # Batched reductions round in another order, and contact events grow that rounding
-        # (float32 against float64: 2e-7 after one frame, 5e-5 after ten, 0.3 rad after 50), so
-        # whole 470-frame evaluations part (measured: up to 12 % after two evaluations) and
-        # the comparison stops after 30 frames, where float64 rounding has grown to ~1e-12.
+        # (float32 against float64: 5e-8 after one frame, 9e-5 after ten, gpu_check), so whole
+        # 470-frame evaluations part and the comparison stops after 30 frames, where float64
+        # rounding has grown to 1.1e-13 (measured for these robots on the trials' physics).
         # A robot mixed up with its neighbours would be off by whole radians.
-        torch.testing.assert_close(batched[k:k + 1], alone, rtol=0, atol=1e-9)
+        torch.testing.assert_close(batched[k:k + 1], alone, rtol=0, atol=1e-12)
 
 
 STUDY = """\
@@ -111,7 +111,16 @@ def test_default_batch_follows_the_cost_model():
 def test_gpu_check_runs_on_the_cpu_at_toy_sizes():
     torch.set_num_threads(1)
     native = gpu_check._trajectory("native", None, None)
-    assert np.abs(gpu_check._trajectory("torch", "cpu", torch.float64) - native).max() <= gpu_check.FLOAT64_ATOL
-    assert np.abs(gpu_check._trajectory("torch", "cpu", torch.float32) - native).max() <= gpu_check.FLOAT32_ATOL
+    # On the CPU the torch twin's float64 rounding is measured at 6.6e-14 after these 10 frames,
+    # float32 at 8.8e-5 (gpu_check's comment); the check's own bounds hold a GPU too.
+    err64 = np.abs(gpu_check._trajectory("torch", "cpu", torch.float64) - native).max()
+    err32 = np.abs(gpu_check._trajectory("torch", "cpu", torch.float32) - native).max()
+    assert err64 <= 1e-12 and err64 <= gpu_check.FLOAT64_ATOL
+    assert 1e-6 < err32 <= gpu_check.FLOAT32_ATOL     # float32 really ran: its rounding shows
+    started = time.perf_counter()
     r = gpu_check.throughput("cpu", 2, 2)
-    assert r["batch"] == 2 and r["robot_frames_per_s"] > 0
+    elapsed = time.perf_counter() - started
+    # The rate counts the timed frames (2 robots x 2 frames) over their own wall time, which is
+    # part of the call's: a rate below 4 / elapsed would have timed more than the frames.
+    assert r["batch"] == 2 and r["robot_frames_per_s"] >= 4 / elapsed
+    assert r["evaluations_per_s"] * get_protocol("reference").evaluation_frames == pytest.approx(r["robot_frames_per_s"])

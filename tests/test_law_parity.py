@@ -2,7 +2,9 @@
 on random inputs that visit every branch: spheres above and in the ground, pushing and not,
 new and old contacts; servos saturated and not; joints inside and past both stops; end torques
 inside and at their limits; points sticking and slipping, normal forces pushing and released. Then one whole substep from random states. float64 throughout;
-the laws are the same arithmetic, so they agree to rounding (1e-12 relative)."""
+the laws are the same arithmetic, so they agree to rounding (1e-12 relative). The whole-substep
+test builds both Simulators directly: it compares the backends on one substep, not a trial's
+physics."""
 import numpy as np
 import pytest
 import torch

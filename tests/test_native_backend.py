@@ -1,5 +1,7 @@
 """The native backend (C++ on Pinocchio) held against the torch twin in float64, and the
-unilateral contact: the ground never pulls, at any substep, on the trial loop's own gaits."""
+unilateral contact: the ground never pulls, at any substep, on the trial loop's own gaits.
+The parity tests build both backends' Simulators directly, on the same parameters: they compare
+the backends, not a trial's physics (TrialConfig.simulator, which the trial-loop gaits use)."""
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -13,6 +15,7 @@ from dynamics.torch_backend import TorchBackend
 from evolution.controller import GaitController
 from evolution.protocols import get_protocol
 from evolution.ssga import SSGA
+from evolution.trial import TrialConfig
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -142,11 +145,10 @@ def test_ground_never_pulls_over_100_random_genome_evaluations(mantis, sets):
     1.5 cm in the ground (state.SUSPECT_DEPTH), never one for its speed (45 were, at 20 m/s,
     while a slipping foot's friction could throw it back within a substep)."""
     from dynamics import state as contract
-    from dynamics.parameters import contact_params, servo_params
     preset = get_protocol("reference")
     controller = GaitController(mantis, "scope-6x9", preset, 100)
     genomes = SSGA(controller.policy.genome_size, 100, seeds=range(100), batch=100).ask()   # first individuals
-    sim = dynamics.Simulator(mantis, batch=100, contact=contact_params(mantis, sets), servo=servo_params(mantis, sets))
+    sim = TrialConfig(contact=sets, servo=sets).simulator(100, robot=mantis)
     lowest, fastest = np.inf, 0.0
     for frame in range(preset.evaluation_frames):
         sim.step(controller.control(sim, frame, genomes))

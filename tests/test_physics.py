@@ -1,4 +1,6 @@
-"""Whole-robot physics of the native backend (the default) on the Mantis: free fall, standing, friction, walking."""
+"""Whole-robot physics of the native backend (the default) on the Mantis: free fall, standing, friction, walking.
+Simulators are built directly, on the parameters each law is tested with (friction 1, the
+project's contact, other substeps), not a trial's physics (TrialConfig.simulator)."""
 from pathlib import Path
 
 import numpy as np

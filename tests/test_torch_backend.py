@@ -1,5 +1,6 @@
 """The torch backend held against Pinocchio and the native backend, state by state, and its gradients
-against finite differences."""
+against finite differences. Simulators are built directly, both backends on the same parameters:
+these compare the backends, not a trial's physics (TrialConfig.simulator)."""
 import numpy as np
 import pinocchio as pin
 import pytest

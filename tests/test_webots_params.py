@@ -8,6 +8,7 @@ from dynamics import ContactParams, ServoParams, Simulator
 from evolution.controller import GaitController
 from evolution.protocols import get_protocol
 from evolution.ssga import SSGA
+from evolution.trial import TrialConfig
 
 
 def test_webots_values_follow_ode():
@@ -19,7 +20,7 @@ def test_webots_values_follow_ode():
 
 def foot_deflection(robot, servo, contact):
     """Largest distance (m) of a foot from where the commanded angles would put it, after 3 s
-    standing at the stance."""
+    standing at the stance (a Simulator of the sets compared, built directly)."""
     sim = Simulator(robot, servo=servo, contact=contact)
     for _ in range(round(3.0 / sim.frame)):
         sim.step(robot.stance)
@@ -43,7 +44,7 @@ def random_genome_refinements(robot, substep, n=50):
     preset = get_protocol("reference")
     controller = GaitController(robot, "scope-6x9", preset, n)
     genomes = SSGA(controller.policy.genome_size, n, seeds=range(n), batch=n).ask()
-    sim = Simulator(robot, batch=n, substep=substep, servo=ServoParams.webots(), contact=ContactParams.webots())
+    sim = TrialConfig(substep=substep).simulator(n, robot=robot)   # a trial's: the Webots sets on the Mantis
     for frame in range(preset.evaluation_frames):
         sim.step(controller.control(sim, frame, genomes))
     return int(sim.refined_frames.sum()), n * preset.evaluation_frames

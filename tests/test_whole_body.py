@@ -1,5 +1,7 @@
 """Whole-body ground contact (issue 12): every URDF collision primitive touches the ground with
-the feet's law, in both backends; no part sinks, a falling biped lands, a body at rest is held."""
+the feet's law, in both backends; no part sinks, a falling biped lands, a body at rest is held.
+Random gaits run on a trial's physics (TrialConfig.simulator); the other tests build a Simulator
+of the robot's default sets, or of foot-only contact, to test the contact itself."""
 import importlib.metadata
 from pathlib import Path
 
@@ -13,6 +15,7 @@ from dynamics.collision import CollisionGeometry
 from evolution.controller import GaitController
 from evolution.protocols import get_protocol
 from evolution.ssga import SSGA
+from evolution.trial import TrialConfig
 from tests.test_native_backend import body_height, folded
 
 ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \
@@ -49,7 +52,7 @@ def test_no_part_of_the_mantis_sinks_over_15_s_of_random_gaits(mantis):
     preset = get_protocol("reference")
     controller = GaitController(mantis, "scope-6x9", preset, 16)
     genomes = SSGA(controller.policy.genome_size, 16, seeds=range(16), batch=16).ask()
-    sim = Simulator(mantis, batch=16)
+    sim = TrialConfig().simulator(16, robot=mantis)   # the trials' physics
     deepest = np.zeros(16)
     for frame in range(preset.evaluation_frames):
         sim.step(controller.control(sim, frame, genomes))
