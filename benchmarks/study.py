@@ -398,8 +398,10 @@ def _adapt_preset_arms(merged: dict, where: dict) -> None:
 def _integer(value, where: str, key: str, low: int, high: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise StudyError(f"{where}: {key} must be an integer, got {value!r}")
-    if not low <= value <= high:
-        raise StudyError(f"{where}: {key} must be in [{low}, {high:,}], got {value}")
+    if value < low:
+        raise StudyError(f"{where}: {key} must be >= {low}, got {value}")
+    if value > high:   # a typo or an attack: the tasks alone would fill the memory
+        raise StudyError(f"{where}: {key} must be <= {high:,}, got {value}")
     return value
 
 

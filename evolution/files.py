@@ -11,6 +11,7 @@ import fcntl
 import json
 import os
 import signal
+import stat
 import tempfile
 import zipfile
 from pathlib import Path
@@ -72,6 +73,16 @@ def check_output_dir(path: Path) -> None:
         os.rmdir(tempfile.mkdtemp(dir=existing, prefix=".probe-"))
     except OSError as err:
         raise ValueError(f"output directory {path}: cannot create directories in {existing} ({err.strerror})") from None
+
+
+def check_output_file(path: Path) -> None:
+    """ValueError unless a file can be written at path (run before the work that makes it)."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"output file {path} is a directory")
+    if path.exists() and not path.is_file():
+        raise ValueError(f"output file {path} is not a regular file")
+    check_output_dir(path.parent)
 
 
 def remove_temporaries(directory: Path) -> list:
@@ -163,6 +174,26 @@ def write_torch(path: Path, state: dict) -> None:
 
 def read_torch(path: Path) -> dict:
     return torch.load(path, weights_only=True)  # tensors and plain containers only: no code runs
+
+
+def read_regular(path: Path, limit: int) -> bytes:
+    """The bytes of a regular file of at most `limit` bytes. ValueError for a pipe, device or
+    directory (reading one would block or never end: it is opened without blocking and looked
+    at before anything is read) and for a larger file; OSError where it cannot be opened."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise ValueError(f"{path}: not a regular file")
+        if info.st_size > limit:
+            raise ValueError(f"{path}: {info.st_size} bytes, above the limit of {limit:,} for this input")
+        with os.fdopen(fd, "rb", closefd=False) as handle:
+            data = handle.read(limit + 1)
+    finally:
+        os.close(fd)
+    if len(data) > limit:   # it grew while being read
+        raise ValueError(f"{path}: more than {limit:,} bytes, the limit for this input")
+    return data
 
 
 def read_npz(path: Path) -> dict:

@@ -21,13 +21,14 @@ import numpy as np
 import pytest
 import torch
 
-from benchmarks import ablate
+from benchmarks import ablate, fidelity, findings, publish, reference
 from dynamics import MANTIS_URDF
 from evolution import logs, replay, trial
 from evolution.files import DirectoryLock
 from evolution.trial import TrialConfig, run_trial
 
-COMMANDS = {"trial": trial.main, "replay": replay.main, "ablate": ablate.main}
+COMMANDS = {"trial": trial.main, "replay": replay.main, "ablate": ablate.main, "findings": findings.main,
+            "reference": reference.main, "fidelity": fidelity.main, "publish": publish.main}
 SMALL = dict(population=4, tournament=2, checkpoint_every=1)
 FINISHED = TrialConfig(generations=1, **SMALL)     # 6 evaluations
 UNFINISHED = TrialConfig(generations=3, **SMALL)   # 10 evaluations, stopped after 7: checkpoint at 6
@@ -311,7 +312,192 @@ def _study_with_toml(tmp: Path, fx: dict, text: bytes | None = None) -> Path:
     return out
 
 
-REFUSED, ACCEPTED = (sum(parts, []) for parts in zip(_trial_cases(), _replay_cases(), _ablate_cases()))
+# --- issue 29: the second round (traversal, hangs, huge counts, FIFOs, two readings) -----------
+HUGE = str(2**70)
+
+
+def _fifo(tmp: Path, name: str) -> Path:
+    os.mkfifo(tmp / name)   # opened for reading it would block until a writer came
+    return tmp / name
+
+
+def _mantis_with(tmp: Path, old: str, new: str, encoding: str = "utf-8") -> Path:
+    text = MANTIS_URDF.read_text()
+    assert old in text
+    return _write(tmp / "r.urdf", text.replace(old, new, 1).encode(encoding))
+
+
+ROBOT_MUTANTS = {   # issue 29's URDFs: each refused by the screen before Pinocchio reads it
+    "600,000 attributes on one element": ('<robot name="mantis">', '<robot name="mantis" '
+                                          + " ".join(f'a{i}="1"' for i in range(600_000)) + ">"),
+    "a joint origin of 0 0 -9e8": ('<origin xyz="0.3 0 0" rpy="0 0 0"/>', '<origin xyz="0 0 -9e8" rpy="0 0 0"/>'),
+    "a joint origin of 1e8 0 0": ('<origin xyz="0.3 0 0" rpy="0 0 0"/>', '<origin xyz="1e8 0 0" rpy="0 0 0"/>'),
+    "a mass of ' 1 '": ('<mass value="2.0"/>', '<mass value=" 1 "/>'),
+    "an Arabic-Indic digit as a mass": ('<mass value="2.0"/>', '<mass value="\u0661"/>'),
+    "a mass of 9.9e8 kg": ('<mass value="2.0"/>', '<mass value="9.9e8"/>'),
+}
+
+
+def _robot_case(command: str, what: str):
+    old, new = ROBOT_MUTANTS[what]
+    if command == "trial":
+        return lambda tmp, fx: ["--generations", "1", *ARGS, "--robot", str(_mantis_with(tmp, old, new)),
+                                "--out", str(tmp / "out")]
+    return lambda tmp, fx: ["--config", str(fx["study"]), "--robot", str(_mantis_with(tmp, old, new)),
+                            "--out", str(tmp / "o"), "--check"]
+
+
+def _latin1_robot(tmp: Path) -> Path:
+    text = MANTIS_URDF.read_text().replace('<?xml version="1.0"?>', '<?xml version="1.0" encoding="ISO-8859-1"?>')
+    return _write(tmp / "r.urdf", text.replace("RP_femur", "RP_f\u00e9mur").encode("latin-1"))
+
+
+def _publishable(tmp: Path, first_line: str) -> Path:
+    """A finished study's output with every file publish copies, and study.toml's first line."""
+    from benchmarks.report import FIGURES
+
+    run = tmp / "run"
+    run.mkdir()
+    for name in ("results.csv", "stats.csv", *FIGURES):
+        _write(run / name, b"x\n")
+    _write(run / "report.md", b"# report\n")
+    _write(run / "manifest.json", b"{}\n")
+    _write(run / "study.toml", f'{first_line}\nseed = 0\ntrials = 1\narms = ["scope-6x9"]\n\n[settings]\n'
+                               f'robot = "{MANTIS_URDF}"\n'.encode())
+    return run
+
+
+def _escape(tmp: Path) -> str:
+    """A study name that climbs from docs/results/ to tmp/escaped."""
+    from benchmarks.ablate import PUBLISHED
+
+    return os.path.relpath(tmp / "escaped", PUBLISHED)
+
+
+def _nested_toml(depth: int) -> bytes:
+    return ("trials = 1\nx = " + "{a = " * depth + "1" + "}" * depth + "\n").encode()
+
+
+def _stats(tmp: Path, change=None) -> Path:
+    text = (Path(__file__).resolve().parent.parent / "docs" / "results" / "medium" / "stats.csv").read_text()
+    return _write(tmp / "stats.csv", (change(text) if change else text).encode())
+
+
+def _round_two_cases():
+    trial_refused = [
+        ("--feet ,,,", lambda tmp, fx: ["--generations", "1", *ARGS, "--feet", ",,,", "--out", str(tmp / "out")]),
+        ("--out ''", lambda tmp, fx: ["--generations", "1", *ARGS, "--out", ""]),
+        ("--seed 2**70", lambda tmp, fx: ["--generations", "1", *ARGS, "--seed", HUGE, "--out", str(tmp / "out")]),
+        ("--trial 2**70", lambda tmp, fx: ["--generations", "1", *ARGS, "--trial", HUGE, "--out", str(tmp / "out")]),
+        ("--generations 10**9", lambda tmp, fx: ["--generations", "1000000000", *ARGS, "--out", str(tmp / "out")]),
+        ("--population 10**12", lambda tmp, fx: ["--generations", "1", "--population", "1000000000000",
+                                                 "--out", str(tmp / "out")]),
+        ("--robot a FIFO", lambda tmp, fx: ["--generations", "1", *ARGS, "--robot", str(_fifo(tmp, "r.urdf")),
+                                            "--out", str(tmp / "out")]),
+        ("--joint-limits a FIFO", lambda tmp, fx: ["--generations", "1", *ARGS, "--joint-limits",
+                                                   str(_fifo(tmp, "limits.toml")), "--out", str(tmp / "out")]),
+        ("--joint-limits 400 nested tables", lambda tmp, fx: [
+            "--generations", "1", *ARGS, "--joint-limits", str(_write(tmp / "l.toml", _nested_toml(400))),
+            "--out", str(tmp / "out")]),
+        ("--robot latin-1 with a non-ASCII name", lambda tmp, fx: [
+            "--generations", "1", *ARGS, "--robot", str(_latin1_robot(tmp)), "--out", str(tmp / "out")]),
+        ("--resume a checkpoint without its manifest", lambda tmp, fx: [
+            "--generations", "3", *ARGS, "--out", str(_unlink(_copy(fx["unfinished"], tmp / "d"), "manifest.json")),
+            "--resume"]),
+        *((f"--robot with {what}", _robot_case("trial", what)) for what in ROBOT_MUTANTS),
+    ]
+    replay_refused = [
+        ("--seconds 1e9", lambda tmp, fx: [str(fx["finished"] / "best.npz"), "--seconds", "1e9"]),
+        ("--html unwritable", lambda tmp, fx: [str(fx["finished"] / "best.npz"), "--html", str(_unwritable(tmp) / "w.html")]),
+        ("--html a directory", lambda tmp, fx: [str(fx["finished"] / "best.npz"), "--html", str(tmp)]),
+        ("source a FIFO", lambda tmp, fx: [str(_fifo(tmp, "best.npz"))]),
+        ("source ''", lambda tmp, fx: [""]),
+    ]
+
+    def study(*extra):
+        return lambda tmp, fx: ["--config", str(fx["study"]), "--out", str(tmp / "o"), *extra, "--check"]
+
+    def config(text: bytes, name="s.toml"):
+        return lambda tmp, fx: ["--config", str(_write(tmp / name, text)), "--out", str(tmp / "o"), "--check"]
+
+    ablate_refused = [
+        ("--trials 2**63", study("--trials", str(2**63))), ("--batch 10**9", study("--batch", str(10**9))),
+        ("--workers 100000", study("--workers", "100000")), ("--population 10**12", study("--population", str(10**12))),
+        ("--generations 10**9", study("--generations", str(10**9))), ("--seed 2**70", study("--seed", HUGE)),
+        ("--config trials = 10**20", config(b"trials = 99999999999999999999\n")),
+        ("--config population = 10**20", config(b"[settings]\npopulation = 99999999999999999999\n")),
+        ("--config friction = 10**400", config(b"[settings]\nfriction = 1" + b"0" * 400 + b"\n")),
+        ("--config 400 nested inline tables", config(_nested_toml(400))),
+        ("--config a FIFO", lambda tmp, fx: ["--config", str(_fifo(tmp, "s.toml")), "--check"]),
+        ("--config a name that is no identifier", config(b"trials = 1\n", "my study.toml")),
+        ("--out ''", lambda tmp, fx: ["--config", str(fx["study"]), "--out", "", "--check"]),
+        ("--robot latin-1 with a non-ASCII name", lambda tmp, fx: study("--robot", str(_latin1_robot(tmp)))(tmp, fx)),
+        *((f"--robot with {what}", _robot_case("ablate", what)) for what in ROBOT_MUTANTS),
+    ]
+    findings_refused = [
+        ("--generations -1", lambda tmp, fx: [str(_stats(tmp)), "--generations", "-1"]),
+        ("--generations 10**9", lambda tmp, fx: [str(_stats(tmp)), "--generations", str(10**9)]),
+        ("a stats.csv of NaN", lambda tmp, fx: [str(_stats(tmp, lambda t: "\n".join(
+            ",".join("nan" if i > 5 and c not in ("", "greater", "two-sided") else c for i, c in enumerate(line.split(",")))
+            if n else line for n, line in enumerate(t.splitlines())) + "\n")), "--generations", "200"]),
+        ("an empty stats.csv", lambda tmp, fx: [str(_write(tmp / "stats.csv", b"")), "--generations", "200"]),
+        ("a header-only stats.csv", lambda tmp, fx: [str(_stats(tmp, lambda t: t.splitlines()[0] + "\n")),
+                                                     "--generations", "200"]),
+        ("a FIFO", lambda tmp, fx: [str(_fifo(tmp, "stats.csv")), "--generations", "200"]),
+        ("a missing file", lambda tmp, fx: [str(tmp / "none.csv"), "--generations", "200"]),
+        ("a binary file", lambda tmp, fx: [str(_write(tmp / "stats.csv", bytes(range(256)))), "--generations", "200"]),
+        ("--generations missing (argparse)", lambda tmp, fx: [str(_stats(tmp))]),
+    ]
+    reference_refused = [
+        ("-n 10**30", lambda tmp, fx: ["-n", str(10**30)]), ("-n 0", lambda tmp, fx: ["-n", "0"]),
+        ("-n x (argparse)", lambda tmp, fx: ["-n", "x"]),
+        ("a FIFO", lambda tmp, fx: [str(_fifo(tmp, "runs.csv"))]),
+        ("a folder holding a FIFO log", lambda tmp, fx: [str(_fifo(tmp, "DCT-1_SC_DF_250524_110939.csv").parent)]),
+    ]
+    fidelity_refused = [
+        ("--quick --seeds -1", lambda tmp, fx: ["--quick", "--seeds", "-1", "--runs", str(tmp / "runs")]),
+        ("--quick --population 0", lambda tmp, fx: ["--quick", "--population", "0", "--runs", str(tmp / "runs")]),
+        ("--seeds 2**70", lambda tmp, fx: ["--quick", "--seeds", HUGE, "--runs", str(tmp / "runs")]),
+        ("--population 10**12", lambda tmp, fx: ["--quick", "--population", str(10**12), "--runs", str(tmp / "runs")]),
+        ("--report unwritable", lambda tmp, fx: ["--quick", "--runs", str(tmp / "runs"),
+                                                 "--report", str(_unwritable(tmp) / "r.md")]),
+        ("--report a directory", lambda tmp, fx: ["--quick", "--runs", str(tmp / "runs"), "--report", str(tmp)]),
+        ("--runs unwritable", lambda tmp, fx: ["--quick", "--runs", str(_unwritable(tmp))]),
+    ]
+    publish_refused = [
+        ("a study name that climbs out of docs/results", lambda tmp, fx: [
+            str(_publishable(tmp, f"# study {_escape(tmp)}, every value explicit"))]),
+        ("--to the study itself", lambda tmp, fx: [str(run := _publishable(tmp, "# study tiny, every value explicit")),
+                                                    "--to", str(run)]),
+        ("--to inside the study", lambda tmp, fx: [str(run := _publishable(tmp, "# study tiny, every value explicit")),
+                                                    "--to", str(run / "pub")]),
+        ("--to unwritable", lambda tmp, fx: [str(_publishable(tmp, "# study tiny, every value explicit")),
+                                             "--to", str(_unwritable(tmp))]),
+        ("an empty study.toml", lambda tmp, fx: [str(_write(tmp / "study.toml", b"").parent)]),
+    ]
+    accepted = [
+        ("publish", "--to a folder beside the study", lambda tmp, fx: [
+            str(_publishable(tmp, "# study tiny, every value explicit")), "--to", str(tmp / "pub")]),
+        ("findings", "the medium study's stats.csv", lambda tmp, fx: [str(_stats(tmp)), "--generations", "200"]),
+        ("reference", "-n 500", lambda tmp, fx: ["-n", "500"]),
+        ("ablate", "--check, --batch and --workers at their bounds", study("--batch", "100000", "--workers", "4096")),
+        ("replay", "--seconds 0.1, --html beside it", lambda tmp, fx: [
+            str(fx["finished"] / "best.npz"), "--seconds", "0.1", "--html", str(tmp / "w.html")]),
+    ]
+    refused = ([("trial", *c) for c in trial_refused] + [("replay", *c) for c in replay_refused]
+               + [("ablate", *c) for c in ablate_refused] + [("findings", *c) for c in findings_refused]
+               + [("reference", *c) for c in reference_refused] + [("fidelity", *c) for c in fidelity_refused]
+               + [("publish", *c) for c in publish_refused])
+    return refused, accepted
+
+
+def _unlink(d: Path, name: str) -> Path:
+    (d / name).unlink()
+    return d
+
+
+REFUSED, ACCEPTED = (sum(parts, []) for parts in zip(_trial_cases(), _replay_cases(), _ablate_cases(),
+                                                        _round_two_cases()))
 
 
 def invoke(command: str, argv: list) -> tuple:
@@ -335,10 +521,14 @@ def refused_clearly(code, stderr, crash) -> bool:
 
 @pytest.fixture(scope="module")
 def fixtures(tmp_path_factory):
-    fx = make_fixtures(tmp_path_factory.mktemp("fixtures"))
+    root = tmp_path_factory.mktemp("fixtures")
+    fx = make_fixtures(root)
     fx["locked"] = tmp_path_factory.mktemp("locked")
+    before, outside = _digest(root), _outside()
     with DirectoryLock(fx["locked"]):   # held by this process: every run into it must be refused
         yield fx
+    # No case lost or changed the trials it read, nor wrote outside its own folder.
+    assert _digest(root) == before and _outside() == outside
 
 
 @pytest.mark.parametrize("command, name, make", REFUSED, ids=[f"{c[0]}: {c[1]}" for c in REFUSED])
@@ -411,28 +601,123 @@ def test_every_kind_of_damage_is_detected(damage, fixtures, tmp_path):
     assert trial.finished_result(FINISHED, d) is None and (d / "corrupt-1").is_dir()
 
 
+def _digest(root: Path) -> dict:
+    """sha256 of every file below root (the fixtures), to tell whether a case changed one."""
+    import hashlib
+
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and p.name != DirectoryLock.NAME}
+
+
+def _outside() -> tuple:
+    """What a case could write outside its own folder: the working directory and docs/results."""
+    from benchmarks.ablate import PUBLISHED
+
+    return tuple(sorted(os.listdir("."))), tuple(sorted(p.name for p in PUBLISHED.iterdir()))
+
+
+COLUMNS = ("refused cleanly", "accepted valid", "accepted invalid", "refused, not in one line",
+           "valid refused", "crashes", "hangs (> 10 s)", "tracebacks", "data lost", "written outside")
+
+
+def table(root: Path, cases=None, hang: float = 10.0, limit: int = 120) -> tuple:
+    """Run every case of the table (or `cases`, (command, name, make, bad)) in this process:
+    (counts per column, one line per case). A case still running after `limit` s is stopped
+    by SIGALRM (a blocked open() of a FIFO returns to Python for it)."""
+    import signal
+    import time
+
+    class _Hang(Exception):
+        pass
+
+    def alarm(*_):
+        raise _Hang
+
+    fx = make_fixtures(root / "fx")
+    fx["locked"] = root / "locked"
+    fx["locked"].mkdir()
+    lock = DirectoryLock(fx["locked"])
+    cases = cases or [(*c, True) for c in REFUSED] + [(*c, False) for c in ACCEPTED]
+    counts, lines = dict.fromkeys(COLUMNS, 0), []
+    before, outside = _digest(root / "fx"), _outside()
+    previous = signal.signal(signal.SIGALRM, alarm)
+    try:
+        for n, (command, name, make, bad) in enumerate(cases):
+            tmp = root / f"case{n}"
+            tmp.mkdir()
+            start = time.perf_counter()
+            signal.alarm(limit)
+            try:
+                code, _, stderr, crash = invoke(command, make(tmp, fx))
+                hung = time.perf_counter() - start > hang
+            except _Hang:
+                code, stderr, crash, hung = None, "", f"stopped after {limit} s", True
+            finally:
+                signal.alarm(0)
+            kinds = [k for k, happened in (
+                ("hangs (> 10 s)", hung), ("crashes", crash is not None), ("tracebacks", "Traceback" in stderr),
+                ("data lost", _digest(root / "fx") != before),
+                ("written outside", _outside() != outside or (tmp / "escaped").exists())) if happened]
+            if not kinds:
+                ok = code in (0, None)
+                kinds = (["accepted invalid" if ok else "refused cleanly" if refused_clearly(code, stderr, crash)
+                          else "refused, not in one line"] if bad else ["accepted valid" if ok else "valid refused"])
+            for k in kinds:
+                counts[k] += 1
+            before, outside = _digest(root / "fx"), _outside()
+            said = ((crash or stderr).strip().splitlines() or [""])[-1]
+            lines.append(f"{command:9s} {'bad ' if bad else 'good'} {', '.join(kinds):24s} {name}: {said[:140]}")
+    finally:
+        signal.signal(signal.SIGALRM, previous)
+        lock.release()
+    return counts, lines
+
+
 if __name__ == "__main__":   # the table's figures
     import tempfile
 
     with tempfile.TemporaryDirectory() as root:
-        fx = make_fixtures(Path(root) / "fx")
-        fx["locked"] = Path(root) / "locked"
-        fx["locked"].mkdir()
-        lock = DirectoryLock(fx["locked"])
-        counts = {"refused clearly": 0, "accepted valid": 0, "crashes": 0, "other": 0}
-        for n, (command, name, make) in enumerate(REFUSED + ACCEPTED):
-            tmp = Path(root) / f"case{n}"
-            tmp.mkdir()
-            code, _, stderr, crash = invoke(command, make(tmp, fx))
-            bad = n < len(REFUSED)
-            kind = ("crashes" if crash else "refused clearly" if bad and refused_clearly(code, stderr, crash)
-                    else "accepted valid" if not bad and code in (0, None) else "other")
-            counts[kind] += 1
-            first = (crash or stderr).strip().splitlines()[-1:] or [""]
-            print(f"{command:7s} {'bad ' if bad else 'good'} {kind:16s} {name}: {first[0][:150]}")
-        print(f"tried {len(REFUSED) + len(ACCEPTED)} ({len(REFUSED)} bad, {len(ACCEPTED)} valid): "
-              + ", ".join(f"{k} {v}" for k, v in counts.items()))
-        sys.exit(counts["crashes"] + counts["other"] > 0)
+        counts, lines = table(Path(root))
+    print("\n".join(lines))
+    print(f"tried {len(REFUSED) + len(ACCEPTED)} ({len(REFUSED)} bad, {len(ACCEPTED)} valid): "
+          + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    sys.exit(sum(counts[k] for k in COLUMNS[2:]) > 0)
+
+
+def test_publish_writes_nothing_outside_its_folder_nor_over_its_study(tmp_path):
+    """Issue 29: study.toml's first line named the published folder, so
+    '# study ../../../../tmp/x, every value explicit' wrote outside docs/results/; and
+    --to the study itself rewrote its own report.md."""
+    run = _publishable(tmp_path, f"# study {_escape(tmp_path)}, every value explicit")
+    code, _, stderr, _ = invoke("publish", [str(run)])
+    assert code == 2 and "the study's name" in stderr and not (tmp_path / "escaped").exists()
+    _write(run / "study.toml", (run / "study.toml").read_bytes().replace(_escape(tmp_path).encode(), b"tiny"))
+    report = (run / "report.md").read_bytes()
+    for target in (run, run / "published"):
+        code, _, stderr, _ = invoke("publish", [str(run), "--to", str(target)])
+        assert code == 2 and "inside the study it publishes" in stderr
+    assert (run / "report.md").read_bytes() == report and not (run / "published").exists()
+    assert invoke("publish", [str(run), "--to", str(tmp_path / "published")])[0] == 0
+
+
+def test_a_finished_trial_whose_records_disagree_is_moved_aside_and_rerun(fixtures, tmp_path):
+    """Issue 29: a finished trial whose manifest.json said mutation_rate 0.5 (its result.json and
+    the command 0.003) passed --resume with no word."""
+    for name, edit in (("manifest.json", lambda b: b.replace(b'"mutation_rate": 0.003', b'"mutation_rate": 0.5')),
+                       ("manifest.json", lambda b: b.replace(b'"robot_sha256": "', b'"robot_sha256": "0')),
+                       ("best.npz", None)):
+        d = _copy(fixtures["finished"], tmp_path / f"d{name}{id(edit)}")
+        if edit:
+            _edit(d / name, edit)
+            assert (d / name).read_bytes() != (fixtures["finished"] / name).read_bytes()
+        else:   # a best.npz of another trial (seed 9)
+            saved = dict(np.load(d / "best.npz"))
+            config = json.loads(str(saved["config"])) | {"seed": 9}
+            _npz(d / "best.npz", **(saved | {"config": np.array(json.dumps(config))}))
+        code, _, stderr, crash = invoke("trial", ["--generations", "1", *ARGS, "--out", str(d), "--resume"])
+        assert crash is None and code in (0, None), stderr
+        assert f"{name} records another trial than result.json" in stderr and (d / "corrupt-1" / name).is_file()
+        assert (d / "log.csv").read_bytes() == (fixtures["finished"] / "log.csv").read_bytes()   # rerun alike
 
 
 def test_atomic_writes_get_the_mode_of_an_ordinary_new_file(tmp_path):

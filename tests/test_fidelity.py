@@ -49,8 +49,10 @@ def test_small_run_writes_the_report(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--seeds", "-1"], "--seeds [-1]: need distinct integers >= 0"),
-    (["--population", "3"], "--population 3: need at least 5"),
+    (["--seeds", "-1"], "--seeds [-1]: need at most 1,000 distinct integers in [0, 4,294,967,295]"),
+    (["--quick", "--seeds", "-1"], "--seeds [-1]: need at most 1,000 distinct integers"),   # --quick kept them
+    (["--population", "3"], "--population 3: need 5 (the tournament size) to 100,000"),
+    (["--quick", "--population", "0"], "--population 0: need 5"),
     (["--contact", "stiffnes=1"], "--contact 'stiffnes=1': expected NAME=VALUE"),
     (["--servo", "velocity_gain=x"], "--servo 'velocity_gain=x': 'x' is not a number"),
     (["--contact", "damping=-1"], "contact damping must be finite and >= 0"),
