@@ -12,6 +12,8 @@ Anything else (another exception, an unphysical model, text left on stderr) is a
 from __future__ import annotations
 
 import importlib.metadata
+import os
+import re
 import tempfile
 import time
 import xml.etree.ElementTree as ET
@@ -19,8 +21,10 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 from dynamics import MANTIS_URDF, URDFError, load_robot
+from dynamics import urdf
 from dynamics.urdf import captured_stderr
 from evolution.cli import Parser, summary
 
@@ -38,17 +42,102 @@ BAD_NUMBERS = ("abc", "nan", "inf", "-inf", "", "1 2", "x", "-1", "0", "-0.5", "
 REMOVABLE = ("parent", "child", "limit", "inertial", "mass", "inertia", "origin", "axis", "geometry",
              "sphere", "collision")
 JOINT_TYPES = ("continuous", "prismatic", "fixed", "floating", "planar", "bogus", "")
+# Issue 29's families: hostile files, not just broken ones.
+ISSUE_29 = ("many-attributes", "magnitude", "number-text", "encoding", "whitespace", "xml-bounds", "not-a-file")
+NUMBER_TEXTS = (" 1 ", "1 ", " 1", "\u0661", "\u0663.\u0665", "\uff11", "\U0001d7cf", "\u00b9", "1\u00a0", "1e",
+                "1.2.3", "--1", ".", "+", "1_000", "0x1p3", "1\t", "\t1", "1,5", "1d2", "+.5e-3", "5.", "-0")
+BOUND = {"rpy": urdf.ANGLE, "value": urdf.MASS, "effort": urdf.EFFORT, "velocity": urdf.VELOCITY,
+         "lower": urdf.POSITION_LIMIT, "upper": urdf.POSITION_LIMIT} | dict.fromkeys(urdf.INERTIA, urdf.MOMENT)
 
 
 def _pick(rng, items):
     return items[int(rng.integers(len(items)))]
 
 
-def mutate(root: ET.Element, rng) -> tuple[str, str]:
-    """Change `root` in place in one random way; (kind, what) of the change."""
+def _write_utf8(path: Path, text: str) -> None:
+    path.write_text(text, encoding="utf-8")
+
+
+def hostile(root: ET.Element, rng, kind: str):
+    """Issue 29's families: change `root` in place, or say how to write its text; (what, write)."""
+    sites = [(e, a) for e in root.iter() if e.tag in NUMERIC for a in NUMERIC[e.tag] if e.get(a) is not None]
+    element, attribute = _pick(rng, sites)
+    if kind == "many-attributes":   # tinyxml2 looks attributes up in quadratic time
+        n = int(_pick(rng, (8, 60, 65, 5_000, 300_000)))
+        for i in range(n):
+            element.set(f"x{i}", "1")
+        return f"{n} attributes more on <{element.tag}>", _write_utf8
+    if kind == "magnitude":   # at, just past or far past the bound for the quantity
+        bound = BOUND.get(attribute, urdf.LENGTH)
+        value = float(_pick(rng, (bound, bound * 1.01, 10.0 ** rng.uniform(0, 13)))) * _pick(rng, (1, -1))
+        parts = element.get(attribute).split()
+        parts[int(rng.integers(len(parts)))] = repr(value)
+        element.set(attribute, " ".join(parts))
+        return f"<{element.tag} {attribute}={element.get(attribute)!r}>", _write_utf8
+    if kind == "number-text":   # float() reads these; urdfdom does not, or reads them otherwise
+        parts = element.get(attribute).split()
+        text = _pick(rng, NUMBER_TEXTS)
+        parts[int(rng.integers(len(parts)))] = text
+        element.set(attribute, " ".join(parts))
+        return f"<{element.tag} {attribute}={element.get(attribute)!r}>", _write_utf8
+    if kind == "encoding":
+        form = _pick(rng, ("latin-1 name", "latin-1 declared", "utf-16", "utf-8 bom", "bad byte", "utf-8 name", "nul"))
+        link = _pick(rng, root.findall("link"))
+        if form in ("latin-1 name", "utf-8 name"):
+            old = link.get("name")
+            for e in root.iter():
+                if e.tag in ("link", "parent", "child"):
+                    for key in ("name", "link"):
+                        if e.get(key) == old:
+                            e.set(key, old + "_\u00e9")
+        encodings = {"latin-1 name": "latin-1", "latin-1 declared": "latin-1", "utf-16": "utf-16"}
+
+        def write(path: Path, text: str) -> None:
+            head = ('<?xml version="1.0" encoding="ISO-8859-1"?>\n' if form.startswith("latin-1") else
+                    "\ufeff" if form == "utf-8 bom" else "")
+            data = (head + text).encode(encodings.get(form, "utf-8"))
+            if form in ("bad byte", "nul"):
+                at = data.index(b">") + 1
+                data = data[:at] + (b"<!-- \xff -->" if form == "bad byte" else b"\0") + data[at:]
+            path.write_bytes(data)
+        return f"written as {form}", write
+    if kind == "whitespace":   # a literal tab or newline: expat folds it into a space, tinyxml2 does not
+        separator = _pick(rng, ("\t", "\n", "\r\n"))
+
+        def write(path: Path, text: str) -> None:
+            path.write_bytes(re.sub(r'(xyz|rpy|size)="([^"]*) ', lambda m: f'{m[1]}="{m[2]}{separator}', text,
+                                    count=int(rng.integers(1, 50))).encode())
+        return f"lists separated by {separator!r}", write
+    if kind == "xml-bounds":
+        form = _pick(rng, ("deep", "shallow", "many elements", "some elements", "many attributes"))
+        link = _pick(rng, root.findall("link"))
+        if form in ("deep", "shallow"):
+            below = link
+            for _ in range(40 if form == "deep" else 20):
+                below = ET.SubElement(below, "nested")
+        else:
+            for _ in range({"many elements": 60_000, "some elements": 2_000, "many attributes": 4_000}[form]):
+                ET.SubElement(root, "extra", {f"a{i}": "1" for i in range(60 if form == "many attributes" else 0)})
+        return f"{form} (XML bounds)", _write_utf8
+
+    def not_a_file(path: Path, text: str) -> None:
+        (os.mkfifo if rng.integers(2) else os.mkdir)(path)
+    return "a FIFO or a directory", not_a_file
+
+
+def mutate(root: ET.Element, rng, kinds=None) -> tuple[str, str, object]:
+    """Change `root` in place in one random way (one of `kinds`, default all);
+    (kind, what, write) of the change, write(path, text) writing the file."""
     links, joints = root.findall("link"), root.findall("joint")
-    kind = _pick(rng, ("number", "number", "number", "remove-attribute", "remove-element",
-                       "joint-type", "reparent", "duplicate", "rename-link", "deep-chain"))
+    kind = _pick(rng, kinds or ("number", "number", "number", "remove-attribute", "remove-element",
+                                "joint-type", "reparent", "duplicate", "rename-link", "deep-chain") + ISSUE_29)
+    if kind in ISSUE_29:
+        return (kind, *hostile(root, rng, kind))
+    return (*_broken(root, rng, kind, links, joints), _write_utf8)
+
+
+def _broken(root: ET.Element, rng, kind: str, links, joints) -> tuple[str, str]:
+    """The first round's changes (issue 13): a broken file, not a hostile one."""
     if kind in ("number", "remove-attribute"):
         sites = [(e, a) for e in root.iter() if e.tag in NUMERIC for a in NUMERIC[e.tag] if e.get(a) is not None]
         element, attribute = _pick(rng, sites)
@@ -129,8 +218,36 @@ def physics_problems(robot, root: ET.Element) -> list[str]:
     return problems
 
 
-def run(n: int, seed: int, folder: Path, progress=None) -> dict:
-    """Try n mutants; {kind: Counter(outcome)} plus the failures' descriptions."""
+def _placement_problems(robot, root: ET.Element) -> list[str]:
+    """Where Pinocchio put each moving joint at the zero pose, against the XML's origins as the
+    screen read them: a file read two ways shows here (and in the masses)."""
+    if robot.locked:   # a reduced model holds the locked joints at the stance, not at zero
+        return []
+    joints = {j.find("child").get("link"): j for j in root.findall("joint")}
+    model = robot.model
+    data = model.createData()
+    pin.forwardKinematics(model, data, pin.neutral(model))
+    problems = []
+    for i in range(2, model.njoints):   # 1 is the free flyer at the identity
+        joint = root.find(f"joint[@name='{model.names[i]}']") if "'" not in model.names[i] else None
+        if joint is None:
+            continue
+        placement, j = pin.SE3.Identity(), joint
+        while j is not None:
+            origin = j.find("origin")
+            xyz, rpy = ((origin.get(k) if origin is not None else None) or "0 0 0" for k in ("xyz", "rpy"))
+            placement = pin.SE3(pin.rpy.rpyToMatrix(*map(float, rpy.split())),
+                                np.array([float(t) for t in xyz.split()])) * placement
+            j = joints.get(j.find("parent").get("link"))
+        if not np.allclose(placement.homogeneous, data.oMi[i].homogeneous, rtol=1e-9, atol=1e-9):
+            problems.append(f"joint {model.names[i]} at {data.oMi[i].translation} in Pinocchio, "
+                            f"{placement.translation} in the file")
+    return problems
+
+
+def run(n: int, seed: int, folder: Path, progress=None, kinds=None) -> dict:
+    """Try n mutants (of `kinds`, default all); {kind: Counter(outcome)} plus the failures'
+    descriptions."""
     rng = np.random.default_rng(seed)
     table: dict[str, Counter] = defaultdict(Counter)
     failures = []
@@ -138,13 +255,14 @@ def run(n: int, seed: int, folder: Path, progress=None) -> dict:
     for k in range(n):
         base = BASES[k % len(BASES)]
         root = ET.fromstring(texts[base])
-        kind, what = mutate(root, rng)
+        kind, what, write = mutate(root, rng, kinds)
         path = folder / f"mutant{k}_{base.stem}.urdf"
-        path.write_text(ET.tostring(root, encoding="unicode"))
+        write(path, ET.tostring(root, encoding="unicode"))
+        start = time.perf_counter()
         try:
             with captured_stderr() as err:
                 robot = load_robot(path)
-            problems = physics_problems(robot, root)
+            problems = physics_problems(robot, root) + _placement_problems(robot, root)
             outcome = "accepted, invalid" if problems else "accepted valid"
             if problems:
                 failures.append(f"{path.name} ({what}): {problems[0]}")
@@ -159,13 +277,18 @@ def run(n: int, seed: int, folder: Path, progress=None) -> dict:
             table[kind]["stderr left"] += 1
             failures.append(f"{path.name} ({what}): wrote to stderr: {err.text[:200]}")
         table[kind][outcome] += 1
-        path.unlink()
+        if time.perf_counter() - start > HANG:
+            table[kind]["hung (> 10 s)"] += 1
+            failures.append(f"{path.name} ({what}): {time.perf_counter() - start:.0f} s")
+        path.rmdir() if path.is_dir() else path.unlink()
         if progress:
             progress(k)
     return {"table": table, "failures": failures}
 
 
-COLUMNS = ("refused clearly", "accepted valid", "refused, file not named", "accepted, invalid", "crashed", "stderr left")
+COLUMNS = ("refused clearly", "accepted valid", "refused, file not named", "accepted, invalid", "crashed", "stderr left",
+           "hung (> 10 s)")
+HANG = 10.0   # seconds: a load that takes longer is a failure (a real robot loads in well under 1 s)
 
 
 def format_table(table: dict) -> str:
