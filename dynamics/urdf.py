@@ -93,7 +93,7 @@ def read_urdf(path: Path, root_tag: str = "robot") -> ET.Element:
     return root
 
 
-_CHUNK = 1 << 16
+_CHUNK = 1 << 20   # expat rescans an unfinished tag at each feed: few, large feeds
 
 
 def _parse(path: Path, text: str) -> ET.Element:

@@ -645,10 +645,11 @@ def table(root: Path, cases=None, hang: float = 10.0, limit: int = 120) -> tuple
         for n, (command, name, make, bad) in enumerate(cases):
             tmp = root / f"case{n}"
             tmp.mkdir()
+            argv = make(tmp, fx)   # writing an 8 MB URDF is not the command's time
             start = time.perf_counter()
             signal.alarm(limit)
             try:
-                code, _, stderr, crash = invoke(command, make(tmp, fx))
+                code, _, stderr, crash = invoke(command, argv)
                 hung = time.perf_counter() - start > hang
             except _Hang:
                 code, stderr, crash, hung = None, "", f"stopped after {limit} s", True

@@ -55,7 +55,8 @@ def test_a_joint_origin_at_the_bound_loads(tmp_path):
 @pytest.mark.parametrize("old, new, problem", [
     (FEMUR_MASS, '<mass value="9.9e8"/>', r"<mass>: value='9.9e8' is out of range \(\|x\| > 10000\)"),
     ('iyy="0.37875"', 'iyy="2e5"', r"<inertia>: iyy='2e5' is out of range"),
-    ('<sphere radius="0.15"/>', '<sphere radius="1e3"/>', r"<sphere>: radius='1e3' is out of range"),
+    ('<sphere radius="0.15"/></geometry>\n    </collision>', '<sphere radius="1e3"/></geometry>\n    </collision>',
+     r"<collision> 0 <sphere>: radius='1e3' is out of range"),
     ('rpy="0 0 0"/>', 'rpy="0 0 1e9"/>', r"<origin>: rpy='0 0 1e9' is out of range \(\|x\| > 100\)"),
     ('effort="3750"', 'effort="1e12"', r"<limit>: effort='1e12' is out of range"),
 ], ids=["mass", "inertia", "radius", "rpy", "effort"])
