@@ -95,7 +95,7 @@ def throughput(device: str, batch: int, frames: int, arm: str = "scope-6x9", dty
     def run(n, start):
         for k in range(n):
             sim.step(ctrl.control(sim, start + k, genomes), check=False)
-            feet[k % frames] = sim.physics.foot_positions(sim.state)[:, :F, :2]
+            feet[k % frames] = sim.foot_positions()[:, :F, :2]
 
     run(2, 0)   # warm-up: kernels, caches
     _sync(sim.device)

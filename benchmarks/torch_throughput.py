@@ -155,7 +155,7 @@ def aba_accelerations(tree, q, v, tau):
     sizes = [1] + [len(level.parent) for level in tree.levels]
     inertia = list(tree.inertia.expand(batch, -1, -1, -1).split(sizes, 1))
     bias = list(force.split(sizes, 1))
-    transforms = [rb._affine_in_trig(level.to_child, torch.cos(a), torch.sin(a))
+    transforms = [rb.affine_in_trig(level.to_child, torch.cos(a), torch.sin(a))
                   for level in tree.levels for a in [q.index_select(1, level.q_index)[..., None, None]]]
     saved = []
     for k in reversed(range(len(tree.levels))):

@@ -19,7 +19,7 @@ MIN_EVALUATIONS = TrialConfig().tournament
 
 
 class _Timed:
-    """A callable that adds its wall time to a bucket; other attributes are the callable's."""
+    """A callable that adds its wall time to a bucket."""
 
     def __init__(self, fn, bucket: str, totals: dict):
         self.fn, self.bucket, self.totals = fn, bucket, totals
@@ -30,9 +30,6 @@ class _Timed:
             return self.fn(*args, **kwargs)
         finally:
             self.totals[self.bucket] += time.perf_counter() - start
-
-    def __getattr__(self, name):
-        return getattr(self.fn, name)
 
 
 class StageTimer(LoopObserver):

@@ -165,7 +165,7 @@ class Simulator:
         finite = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(v), axis=1)
         base_fast = np.any(np.abs(v[:, :6]) >= RUNAWAY_SPEED, axis=1)
         joints_fast = np.any(np.abs(v[:, 6:]) >= RUNAWAY_SPEED, axis=1)
-        bad = ~finite | base_fast | joints_fast
+        bad = ~finite | base_fast | joints_fast     # diverged(), with its causes apart
         if not bad.any():
             return
         causes = []
@@ -179,6 +179,14 @@ class Simulator:
         raise SimulationDiverged(
             f"simulation diverged at t = {self.time:.3f} s ({'; '.join(causes)}; speed limit "
             f"{RUNAWAY_SPEED:g} m/s or rad/s); try a smaller substep than {self.substep} s")
+
+    def diverged(self):
+        """(B,) bool: the robots check() would report (a non-finite state, or a speed past
+        RUNAWAY_SPEED), in the state's own arrays: on a device, without a host sync."""
+        q, v = self.state.q, self.state.v
+        if isinstance(q, torch.Tensor):
+            return ~torch.isfinite(q).all(dim=1) | ~torch.isfinite(v).all(dim=1) | (v.abs() >= RUNAWAY_SPEED).any(dim=1)
+        return ~np.isfinite(q).all(axis=1) | ~np.isfinite(v).all(axis=1) | (np.abs(v) >= RUNAWAY_SPEED).any(axis=1)
 
     def apply_base_force(self, force) -> None:
         """A constant world-frame force (B, 3) on the base origin, held until changed."""
@@ -213,9 +221,11 @@ class Simulator:
         """The contact spheres (dynamics.collision.ContactPoints): joints, offsets, radii, links."""
         return self.physics.points
 
-    def foot_positions(self) -> torch.Tensor:
-        """(B, n_feet, 3): foot sphere centres in the world frame."""
-        return self._out(self.physics.foot_positions(self.state))
+    def foot_positions(self, as_tensor: bool = True):
+        """(B, n_feet, 3): foot sphere centres in the world frame. as_tensor=False: in the state's
+        own arrays (numpy on the native backend, uncopied), for a loop that reads them every frame."""
+        feet = self.physics.foot_positions(self.state)
+        return self._out(feet) if as_tensor else feet
 
     def state_dict(self) -> dict:
         state = {k: self._out(getattr(self.state, k)).detach().clone() for k in KEYS}

@@ -154,7 +154,9 @@ def quaternion_matrix(quat: torch.Tensor) -> torch.Tensor:
                         torch.stack([txz - twy, tyz + twx, 1 - (txx + tyy)], -1)], -2)
 
 
-def _affine_in_trig(parts: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+def affine_in_trig(parts: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """A joint's transform from its three parts (a level's to_child or placement): affine in the
+    cosine and sine of the joint angle."""
     return parts[0] + c * parts[1] + s * parts[2]
 
 
@@ -176,14 +178,14 @@ def kinematics(tree: RigidBodyTree, q: torch.Tensor, v: torch.Tensor) -> Kinemat
         angle = q.index_select(1, level.q_index)[..., None, None]
         c, s = torch.cos(angle), torch.sin(angle)
         qd = v.index_select(1, level.v_index)[..., None]
-        moved = _affine_in_trig(level.to_child, c, s) @ stack.index_select(1, level.parent)
+        moved = affine_in_trig(level.to_child, c, s) @ stack.index_select(1, level.parent)
         vel = moved[..., nv] + level.motion[..., nv] * qd
         # v_i x (S qd) with S = [0; axis] is qd (v_lin x axis, w x axis)
         bias = moved[..., nv + 1] + qd * torch.linalg.cross(
             vel.unflatten(-1, (2, 3)), level.axis[:, None].expand(vel.shape[:-1] + (2, 3))).flatten(-2)
         stack = torch.cat([moved[..., :nv] + level.motion[..., :nv], vel[..., None], bias[..., None]], -1)
         stacks.append(stack)
-        placements.append(placements[-1].index_select(1, level.parent) @ _affine_in_trig(level.placement, c, s))
+        placements.append(placements[-1].index_select(1, level.parent) @ affine_in_trig(level.placement, c, s))
     return Kinematics(torch.cat(stacks, 1), torch.cat(placements, 1))
 
 

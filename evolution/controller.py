@@ -21,7 +21,9 @@ HISTORY_LENGTH = 50  # method section 2
 
 class GaitController:
     def __init__(self, robot: Robot, arm: str, preset: Protocol, batch: int,
-                 sensor_noise: float = 0.0, noise_seeds=None, device=None):
+                 sensor_noise: float = 0.0, noise_seeds=None, device=None, timed=None):
+        """timed(stage, fn) -> callable: how a caller that measures the stages wraps the policy
+        and the pattern generator ("policy", "cpg"; evolution.trial.LoopObserver.timed)."""
         self.robot, self.preset, self.batch = robot, preset, batch
         self.policy = build_policy(arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
                                    preset.vec_order)
@@ -35,6 +37,9 @@ class GaitController:
         self._split = None   # the gait as numpy (phase, amplitude, offset), for _cpg_numpy
         self._omega = 2.0 * math.pi * self.cpg.frequency
         self._lower, self._upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
+        timed = timed or (lambda stage, fn: fn)
+        self._run_policy = timed("policy", self.policy)
+        self._run_cpg, self._run_cpg_numpy = timed("cpg", self.cpg), timed("cpg", self._cpg_numpy)
 
     def read(self, sim):
         """Joint readings, with the sensor noise of the study (one stream per trial): a float64
@@ -64,14 +69,14 @@ class GaitController:
         if start or self.preset.push_every_frame:
             self.history.push(torch.from_numpy(measured) if on_numpy else measured, sim.time)
         if start:
-            self.gait = self.policy(self.history.matrix(), genomes.to(self.history.dtype))
+            self.gait = self._run_policy(self.history.matrix(), genomes.to(self.history.dtype))
             self._split = None
             if self.preset.hold_first_frame:
                 return self.targets
         if on_numpy:
-            self.targets = self._cpg_numpy(sim.time, measured)
+            self.targets = self._run_cpg_numpy(sim.time, measured)
         else:   # unchecked (no host sync per frame): genomes come from the GA, the sim checks per evaluation
-            self.targets = self.cpg(self.gait, sim.time, measured, check=False)
+            self.targets = self._run_cpg(self.gait, sim.time, measured, check=False)
         return self.targets
 
     def _cpg_numpy(self, time: float, measured: np.ndarray) -> np.ndarray:

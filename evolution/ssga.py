@@ -269,6 +269,28 @@ class SSGA:
                                awaiting=bool(d["awaiting"]))
 
 
+    def trial_state_dicts(self) -> list[dict]:
+        """One state_dict per GA of the batch, each as a GA of batch 1 gives it, so that a
+        trial's checkpoint reads alone or in any batch (load_trial_state_dicts)."""
+        d = self.state_dict()
+        return [{k: (v[b:b + 1].clone() if isinstance(v, torch.Tensor) else v) for k, v in d.items()} | {"batch": 1}
+                for b in range(self.config.batch)]
+
+    def load_trial_state_dicts(self, states) -> None:
+        """Restore the batch from one batch-1 state_dict per GA, in order (ValueError where they
+        are not at the same generation and individual, or are not of batch 1)."""
+        if len(states) != self.config.batch:
+            raise ValueError(f"{len(states)} GA states for a batch of {self.config.batch}")
+        for key in _COUNTERS:
+            if len({int(s[key]) for s in states}) != 1:
+                raise ValueError(f"the trials' GAs are at different {key}s")
+        if any(int(s["batch"]) != 1 for s in states):
+            raise ValueError("a trial's GA state must be of batch 1")
+        joined = {k: (torch.cat([torch.as_tensor(s[k]) for s in states]) if k in TENSORS + ("rng",) else v)
+                  for k, v in states[0].items()}
+        self.load_state_dict(joined | {"batch": len(states)})
+
+
 _init = init   # SSGA.__init__'s parameter `init` (the gene range) shadows the function
 
 

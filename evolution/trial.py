@@ -34,7 +34,7 @@ from tqdm import tqdm
 from dynamics import MANTIS_URDF, SimulationDiverged, Simulator, load_robot
 from dynamics.parameters import contact_params, servo_params
 from dynamics.state import solver_record
-from dynamics.simulator import BACKENDS, RUNAWAY_SPEED, substeps_per_frame
+from dynamics.simulator import BACKENDS, substeps_per_frame
 from dynamics.robot import parse_effort, parse_feet, parse_joint_limits, warn
 from scope.arms import build_policy, default_arm
 
@@ -485,9 +485,16 @@ class _Batch:
         self.sim = cfg.simulator(B, device or "cpu", dtype or torch.float64, robot=self.robot)
         self.on_numpy = isinstance(self.sim.state.q, np.ndarray)
         self.device = torch.device("cpu") if self.on_numpy else self.sim.device
+        # Each stage of a frame runs through the observer's timed callable (none: the plain one).
+        self.observer = observer
+        timed = observer.timed if observer is not None else (lambda stage, fn: fn)
+        self._step = timed("physics", self.sim.step)
+        self._support_inputs = timed("stability", self._record_support)
+        self._support_test = timed("stability", self._stable_frames)
         seeds = [c.streams() for c in self.configs]
         self.controller = GaitController(self.robot, cfg.arm, self.preset, B, cfg.sensor_noise,
-                                         [s[1] for s in seeds], device=self.device)
+                                         [s[1] for s in seeds], device=self.device,
+                                         timed=observer.timed if observer is not None else None)
         size = self.controller.policy.genome_size
         self.ga = SSGA(size, cfg.population, cfg.tournament, cfg.mutation_rate, cfg.mutation_scale,
                        seeds=[s[0] for s in seeds], batch=B, device=self.device)
@@ -523,19 +530,6 @@ class _Batch:
             self.loop = self._load()
         else:
             self.loop = self._fresh()
-        self.observer = observer
-        if observer is not None:
-            self._observe(observer)
-
-    def _observe(self, observer: LoopObserver):
-        """Route each stage of a frame through the observer's timed callables."""
-        ctrl = self.controller
-        self.sim.step = observer.timed("physics", self.sim.step)
-        ctrl.policy = observer.timed("policy", ctrl.policy)
-        ctrl.cpg = observer.timed("cpg", ctrl.cpg)
-        ctrl._cpg_numpy = observer.timed("cpg", ctrl._cpg_numpy)
-        self._record_support = observer.timed("stability", self._record_support)
-        self._stable_frames = observer.timed("stability", self._stable_frames)
 
     # --- state ---------------------------------------------------------------------------
     def _fresh(self) -> LoopState:
@@ -558,9 +552,8 @@ class _Batch:
     def _save(self):
         """One checkpoint per trial, in the format of a trial run alone (batch 1): the loop's
         fields, then each part's state dict under its name ("sim.q", "ga.population", ...)."""
-        sim, ctrl, ga = self.sim.state_dict(), self.controller.state_dict(), self.ga.state_dict()
+        sim, ctrl, ga = self.sim.state_dict(), self.controller.state_dict(), self.ga.trial_state_dicts()
         best_genome, best_fitness = self.ga.best_genome.cpu(), self.ga.best_fitness.cpu()
-        ga["batch"] = 1
         loop = self.loop
         for b, d in enumerate(self.dirs):
             fsync_file(d / "log.csv")  # on disk before the checkpoint that counts its bytes
@@ -573,8 +566,7 @@ class _Batch:
                       "window_start": torch.zeros(1, 2, dtype=torch.float64),   # a window starts here
                       "stable": torch.zeros(1, dtype=torch.float64),
                       "best_distance": torch.as_tensor(loop.best_distance[b:b + 1])}
-            parts = {"sim": _slice(sim, b), "controller": _slice(ctrl, b),
-                     "ga": {k: _tensor(v[b:b + 1].clone() if isinstance(v, torch.Tensor) else v) for k, v in ga.items()}}
+            parts = {"sim": _slice(sim, b), "controller": _slice(ctrl, b), "ga": {k: _tensor(v) for k, v in ga[b].items()}}
             write_torch(d / "checkpoint.pt", fields | {f"{part}.{k}": v for part, state in parts.items()
                                                        for k, v in state.items()})
             self._write_best(b, best_genome, best_fitness)
@@ -602,12 +594,9 @@ class _Batch:
         joined, parts = _split(_join(states))
         self.sim.load_state_dict(parts["sim"])
         self.controller.load_state_dict(parts["controller"])
-        ga = {k: (v.item() if v.ndim == 0 else v) for k, v in parts["ga"].items()}
-        ga["batch"] = len(states)
-        for key in ("generation", "individual", "awaiting"):
-            if len({int(s[f"ga.{key}"]) for s in states}) != 1:
-                raise ValueError(f"the trials' GAs are at different {key}s")
-        self.ga.load_state_dict(ga)
+        # each trial's GA state as it saved it (0-d tensors: its numbers)
+        self.ga.load_trial_state_dicts([{k[3:]: (v.item() if v.ndim == 0 else v) for k, v in s.items()
+                                         if k.startswith("ga.")} for s in states])
         for s, d in zip(states, self.dirs):
             with open(d / "log.csv", "r+b") as log:   # drop rows written after the checkpoint
                 log.truncate(int(s["log_bytes"]))   # (read_checkpoint checked it only shrinks)
@@ -628,7 +617,7 @@ class _Batch:
         """The support test's inputs of this frame, read from the physics state."""
         state, k = self.sim.state, self.loop.window_frames
         self._base[k] = state.q[:, :2]
-        feet = self.sim.physics.foot_positions(state)
+        feet = self.sim.foot_positions(as_tensor=False)
         self._feet[k] = feet[..., :2]
         # A foot is down when its sphere reaches the ground, pushing or not: the authors' feet
         # carry Webots TouchSensors of the default type "bumper", which report a collision, not a
@@ -666,15 +655,14 @@ class _Batch:
 
     def _evaluation_figures(self):
         """(distance, ratio, fitness, fell) as numpy (B,): one host sync on the torch backend."""
-        stable = self._stable_frames()
+        stable = self._support_test()
         ratio = stable / self.preset.evaluation_frames
         fell = self._fallen()
         if self.on_numpy:
             self.sim.check()
             distance = np.linalg.norm(self._base_xy() - self.loop.window_start, axis=1)
         else:   # the divergence test on the device, fetched with the figures
-            q, v = self.sim.state.q, self.sim.state.v
-            bad = ~torch.isfinite(q).all(dim=1) | ~torch.isfinite(v).all(dim=1) | (v.abs() >= RUNAWAY_SPEED).any(dim=1)
+            bad = self.sim.diverged()
             distance = torch.linalg.vector_norm((self._base_xy() - self.loop.window_start).double(), dim=1)
             packed = torch.stack([distance, ratio, bad.double(), fell.double()]).cpu().numpy()
             if packed[2].any():
@@ -723,9 +711,9 @@ class _Batch:
                     self.recorder.start(self.sim)
             if self.loop.frame % S == 0:
                 self.loop.active = self.loop.pending   # the controller takes a new individual at a sub-episode start
-            self.sim.step(self.controller.control(self.sim, self.loop.frame, self.loop.active), check=False)
+            self._step(self.controller.control(self.sim, self.loop.frame, self.loop.active), check=False)
             self.loop.frame += 1
-            self._record_support()
+            self._support_inputs()
             if self.recorder:
                 self.recorder.add(self.sim)
         wall, cpu = time.perf_counter() - self.loop.started, time.process_time() - self.loop.cpu_started
