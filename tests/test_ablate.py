@@ -21,6 +21,7 @@ from benchmarks.animation import GIF_SIZE
 from benchmarks.publish import publish
 from benchmarks.report import FIGURES
 from benchmarks.study import load_study
+from evolution.logs import read_log
 
 ROOT = Path(__file__).resolve().parents[1]
 # 2 arms x 2 trials of 6 + 2 x 3 evaluations; a checkpoint every generation, so a kill
@@ -84,7 +85,9 @@ def test_results_table_has_one_row_per_trial(pool_run, tiny):
     for r, t in zip(rows, tasks):
         assert int(r["evaluations"]) == t.evaluations == 12
         result = json.loads((t.out / "result.json").read_text())
-        assert float(r["final_best"]) == result["final_best"] > 0
+        # the table's figure is the trial's, and that is the farthest evaluation its log holds
+        log = read_log(t.out / "log.csv")
+        assert float(r["final_best"]) == result["final_best"] == log["DistanceDifference"].max()
         assert r["dir"] == t.out.relative_to(pool_run).as_posix()
 
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from benchmarks import fidelity
+from benchmarks import fidelity, reference
 from dynamics import MANTIS_URDF
 
 
@@ -15,17 +15,22 @@ def test_ode_spring_of_the_authors_world():
     assert contact.friction == 12.0
 
 
-def test_authors_generation0_statistics():
-    # Generation 0 of the 10 shipped logs per arm: 100 random genomes each (issue 12's table).
-    for arm, mean, p90, best in (("scope", 0.771, 1.664, 4.072), ("baseline", 0.807, 1.789, 3.882)):
+def test_authors_generation0_agrees_with_their_500_runs():
+    """Generation 0 of the 10 shipped logs per arm (100 random genomes each), as fidelity reads
+    it, against the authors' own figures over their 500 runs per arm (mean-curves.csv, generation
+    0): the mean distance and the mean of each run's best lie within 3 standard errors of the 10
+    runs (measured: within 1)."""
+    curves = reference.mean_curves(reference.MEAN_CURVES)
+    for arm in ("scope", "baseline"):
         sample = fidelity.authors_sample(arm)
         row = sample.row()
         assert row["runs"] == 10 and row["n"] == 1000
         assert all(d.size == 100 for d in sample.distances)
-        assert row["mean"] == pytest.approx(mean, abs=5e-4)
-        assert row["p90"] == pytest.approx(p90, abs=5e-4)
-        assert row["best"] == pytest.approx(best, abs=5e-4)
-        assert row["median"] == pytest.approx(0.57, abs=0.01)
+        means, bests = (np.array([f(d) for d in sample.distances]) for f in (np.mean, np.max))
+        for ours, per_run, theirs in ((row["mean"], means, curves[f"{arm}_mean_generation_average"][0]),
+                                      (row["best"], bests, curves[f"{arm}_mean_best_so_far"][0])):
+            assert ours == pytest.approx(per_run.mean(), rel=1e-12)
+            assert abs(ours - theirs) < 3 * per_run.std(ddof=1) / np.sqrt(per_run.size), (arm, ours, theirs)
 
 
 def test_small_run_writes_the_report(tmp_path, capsys):

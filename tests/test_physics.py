@@ -1,6 +1,6 @@
 """Whole-robot physics of the native backend (the default) on the Mantis: free fall, standing, friction, walking.
-Simulators are built directly, on the parameters each law is tested with (friction 1, the
-project's contact, other substeps), not a trial's physics (TrialConfig.simulator)."""
+The tripod walks on a trial's physics (TrialConfig.simulator); the other tests build their
+Simulators directly, on the parameters each law is tested with (friction 1, other substeps)."""
 from pathlib import Path
 
 import numpy as np
@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from dynamics import FRAME, ContactParams, PatternGenerator, Simulator, tripod_gait
+from evolution.trial import TrialConfig
 
 G = 9.81
 
@@ -73,19 +74,21 @@ def standing(mantis):
 
 
 def test_standing_carries_the_weight(standing, mantis):
-    normal = standing.contact_forces()[0, :, 2].sum().item()
-    # Measured: equal to m g to 1e-14 relative.
-    assert normal == pytest.approx(mantis.mass * G, rel=0.005)
+    """After 3 s the feet carry m g, and by Hooke's law: the springs' stiffness times the feet's
+    summed sink is the weight (measured on the Mantis's Webots sets: both to 2e-10 relative,
+    0.617 mm per foot; the body's own spheres carry nothing)."""
+    weight = mantis.mass * G
+    assert standing.all_contact_forces()[0, :, 2].sum().item() == pytest.approx(weight, rel=1e-8)
+    assert standing.contact_forces()[0, :, 2].sum().item() == pytest.approx(weight, rel=1e-8)
     depth = mantis.foot_radius - standing.foot_positions()[0, :, 2].numpy()
-    # Measured 1.93 mm per foot (about m g / 6 / stiffness).
-    assert np.all((depth > 0) & (depth < 0.01))
+    assert np.all(depth > 0) and standing.contact.stiffness * depth.sum() == pytest.approx(weight, rel=1e-8)
 
 
 def test_standing_stays_put(standing):
     start = standing.base_pose()[0, :3].clone()
     path = torch.stack(hold(standing, 313, lambda s: s.base_pose()[0, :3].clone()))   # 10 s
-    # Measured: under 1e-15 m.
-    assert (path - start).abs().max().item() < 1e-3
+    # Measured: 1.5e-13 m (the Mantis's Webots sets).
+    assert (path - start).abs().max().item() < 1e-11
 
 
 # --- friction ------------------------------------------------------------------------------------
@@ -126,7 +129,7 @@ def test_friction_slides_above_the_cone(mantis, ratio):
 
 def tripod_walk(robot, substep=0.016, friction=12.0, frames=470):
     """Hand-set tripod for one evaluation (15.04 s): horizontal distance, lowest up-axis z."""
-    sim = Simulator(robot, substep=substep, contact=ContactParams(friction=friction))
+    sim = TrialConfig(substep=substep, friction=friction).simulator(robot=robot)
     cpg, gait = PatternGenerator(robot), torch.as_tensor(tripod_gait(robot))[None]
     start, lowest = sim.base_pose()[0, :2].clone(), 1.0
     for _ in range(frames):
@@ -142,20 +145,20 @@ def walk(mantis):
 
 def test_tripod_walks(walk):
     distance, lowest = walk
-    # Measured 12.10 m, up axis never below 0.9998.
-    assert distance > 1.0 and lowest > 0.9
+    # Measured 12.00 m (12.11 at 8 ms, 12.23 at 4 ms), the up axis never below 0.99990 (0.8 deg).
+    assert distance == pytest.approx(12.0, rel=0.02) and lowest > 0.9995
 
 
 def test_tripod_distance_converges_in_the_substep(mantis, walk):
     half, lowest = tripod_walk(mantis, substep=0.008)
-    # Measured 12.10 m at 0.016 s, 12.14 m at 0.008 s (0.3 %).
-    assert half == pytest.approx(walk[0], rel=0.05) and lowest > 0.9
+    # Measured 12.00 m at 0.016 s, 12.11 m at 0.008 s (0.9 %).
+    assert half == pytest.approx(walk[0], rel=0.02) and lowest > 0.9995
 
 
 def test_tripod_needs_friction(mantis, walk):
     distance, _ = tripod_walk(mantis, friction=0.0)
-    # Measured 0.003 m: the feet slide under the body, which only rocks.
-    assert distance < walk[0] / 10
+    # Measured 0.006 m: the feet slide under the body, which only rocks.
+    assert distance < 0.02
 
 
 @pytest.mark.parametrize("suspect_speed", [None, float("inf")])

@@ -33,11 +33,30 @@ def test_log_format_and_seeds(alone, tmp_path):
     log = read_log(alone[0] / "log.csv")
     assert (log["Generation"] == 0).sum() == 6 and len(log) == 6 + 2 * 3
     assert sorted(log["Individual"][:6]) == list(range(1, 7))
-    assert np.all(log["DistanceDifference"] >= 0) and np.all((0 <= log["StabilityRatio"]) & (log["StabilityRatio"] <= 1))
     again = tmp_path / "again"
     run_trial(TrialConfig(trial=0, **TINY), again)
     assert _log(again) == _log(alone[0])          # same seed: byte-identical
     assert _log(alone[1]) != _log(alone[0])       # another trial index: another stream
+
+
+def test_the_first_evaluation_walks_the_first_genome_from_the_standing_start(alone):
+    """The robot is never reset, but a trial's first evaluation starts from the standing start:
+    its DistanceDifference is how far evolution.replay walks the GA's first genome (drawn from
+    the trial's own stream) in one evaluation window, so the window, the genome it ran and the
+    distance's definition are the trial loop's own. Its stability ratios are the support test's:
+    no constant (measured on these 12 evaluations: 0.23 to 0.99)."""
+    import json
+    from evolution.replay import replay
+    from evolution.ssga import SSGA
+
+    config = TrialConfig(trial=0, **TINY)
+    log = read_log(alone[0] / "log.csv")
+    genes = json.loads((alone[0] / "manifest.json").read_text())["genome_size"]
+    first = SSGA(genes, config.population, config.tournament, config.mutation_rate, config.mutation_scale,
+                 seeds=[config.streams()[0]]).ask()[0].numpy()
+    walked = replay(config, first, seconds=470 * 0.032)["distance"]
+    assert log["Individual"][0] == 1 and log["DistanceDifference"][0] == pytest.approx(walked, rel=1e-12, abs=0)
+    assert len(np.unique(log["StabilityRatio"])) > 1 and 0 < log["StabilityRatio"].min() < log["StabilityRatio"].max() < 1
 
 
 class _Counter(LoopObserver):
@@ -48,7 +67,7 @@ class _Counter(LoopObserver):
         def counted(*args, **kwargs):
             self.calls[stage] = self.calls.get(stage, 0) + 1
             return fn(*args, **kwargs)
-        return counted if stage != "cpg" else fn   # the controller reads the cpg's attributes
+        return counted
 
     def loop_done(self, wall, cpu):
         self.loops.append((wall, cpu))
@@ -56,12 +75,19 @@ class _Counter(LoopObserver):
 
 def test_an_observer_sees_every_stage_and_changes_nothing(alone, tmp_path):
     observer = _Counter()
-    run_trials([TrialConfig(trial=0, **TINY)], [tmp_path / "observed"], observer=observer)
+    started = time.perf_counter()
+    [result] = run_trials([TrialConfig(trial=0, **TINY)], [tmp_path / "observed"], observer=observer)
+    elapsed = time.perf_counter() - started
     frames = (6 + 2 * 3) * 470                        # reference protocol: 470 frames per evaluation
+    subepisodes = -(-frames // 98)                    # the policy runs once per 98-frame sub-episode
     assert observer.calls["physics"] == frames
-    assert observer.calls["policy"] == -(-frames // 98)   # once per 98-frame sub-episode
+    assert observer.calls["policy"] == subepisodes
+    assert observer.calls["cpg"] == frames - subepisodes   # a sub-episode's first frame holds its targets
     assert observer.calls["stability"] == frames + 6 + 2 * 3   # each frame's inputs, each evaluation's test
-    assert len(observer.loops) == 1 and observer.loops[0][0] > 0
+    # The observer gets the frame loop's own seconds, the ones the result reports, within the call's.
+    [(wall, cpu)] = observer.loops
+    assert result["wall_seconds"] == wall <= elapsed
+    assert result["cpu_seconds_per_evaluation"] == pytest.approx(cpu / (6 + 2 * 3), rel=1e-12)
     assert _log(tmp_path / "observed") == _log(alone[0])
 
 
@@ -121,14 +147,17 @@ def test_killed_trial_resumes_to_identical_logs(tmp_path):
 
 
 def test_evolution_improves_on_the_initial_population(tmp_path):
-    # The robot is never reset, so an evaluation's distance also depends on the state the
-    # previous individual left: fitness is noisy, and a short run may not beat a lucky
-    # initial best. Measured: study seed 1 beats it at generation 27 (1.82 -> 2.96 m); seed 0
-    # did not within 40 generations.
-    result = run_trial(TrialConfig(population=10, generations=30, seed=1, checkpoint_every=100), tmp_path)
-    log = read_log(tmp_path / "log.csv")
-    initial_best = log["DistanceDifference"][log["Generation"] == 0].max()
-    assert result["final_best"] > initial_best
+    """In every one of four trials (study seeds 0 to 3, one lockstep batch), the last 20 children
+    walk 1.5 times farther on average than the 10 random genomes they started from: selection works. The
+    robot is never reset, so an evaluation also depends on the state the previous one left and
+    a single best is noisy; a mean of 20 is not. Measured over seeds 0 to 5: 1.9 to 8 times the
+    initial mean (0.32 -> 2.56 m for seed 0)."""
+    dirs = [tmp_path / f"s{k}" for k in range(4)]
+    run_trials([TrialConfig(population=10, generations=30, seed=k, checkpoint_every=100) for k in range(4)], dirs)
+    for d in dirs:
+        log = read_log(d / "log.csv")
+        distance, children = log["DistanceDifference"], log["Generation"] > 0
+        assert distance[children][-20:].mean() > 1.5 * distance[~children].mean(), d.name
 
 
 @pytest.mark.parametrize("change, message", [

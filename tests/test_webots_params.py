@@ -11,11 +11,24 @@ from evolution.ssga import SSGA
 from evolution.trial import TrialConfig
 
 
-def test_webots_values_follow_ode():
-    c, s = ContactParams.webots(), ServoParams.webots()
-    assert (c.stiffness, c.damping, c.friction, c.whole_body) == pytest.approx((0.2 / (0.032 * 1e-5), 0.8 / 1e-5, 12, True))
-    assert (s.position_gain, s.velocity_gain, s.max_velocity) == pytest.approx((10.0, 1e5, 10.0))
-    assert ContactParams.webots(friction=1.0).friction == 1.0
+# The authors' world as its file sets it (mantis.wbt, WorldInfo; SPEC.md, "World"): one
+# ContactProperties with softCFM 1e-05 and coulombFriction 12 and no softERP (Webots' default
+# 0.2); no basicTimeStep (Webots' default 32 ms).
+WORLD_STEP, WORLD_SOFT_ERP, WORLD_SOFT_CFM, WORLD_FRICTION = 0.032, 0.2, 1e-5, 12.0
+
+
+def test_the_webots_contact_sinks_as_odes_soft_contact(mantis):
+    """ODE holds a resting contact where its soft row balances the load: CFM f / h = ERP e / h^2
+    (ODE manual, "Soft constraint and constraint force mixing"), so under the robot's weight its
+    feet sink in all e = m g h softCFM / softERP, 3.70 mm for the Mantis in the authors' world.
+    Ours on the Webots sets, standing 3 s: the same sink (measured to 1.1e-10 relative)."""
+    sim = Simulator(mantis, servo=ServoParams.webots(), contact=ContactParams.webots())
+    for _ in range(round(3.0 / sim.frame)):
+        sim.step(mantis.middle_configuration())
+    sink = (mantis.foot_radius - sim.foot_positions()[0, :, 2].numpy()).sum()
+    ode = mantis.mass * 9.81 * WORLD_STEP * WORLD_SOFT_CFM / WORLD_SOFT_ERP
+    assert sink == pytest.approx(ode, rel=1e-8)
+    assert (sim.contact.friction, sim.contact.whole_body) == (WORLD_FRICTION, True)   # every Webots solid collides
 
 
 def foot_deflection(robot, servo, contact):
