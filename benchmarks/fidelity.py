@@ -112,7 +112,8 @@ PRESET = "reference"
 
 
 def authors_farthest() -> float:
-    """The farthest any evaluation of the authors' 1,155 runs went in 15 s, evolved gaits included."""
+    """The farthest any evaluation of the authors' runs (all of benchmarks/data/webots/runs-summary.csv)
+    went in 15 s, evolved gaits included."""
     return float(reference.read_summary(reference.SUMMARY)["final_best"].max())
 
 
@@ -274,7 +275,8 @@ def report(command: str, authors: dict, ours: list, variants: dict, robots: dict
              "generation 0 of their shipped logs (`benchmarks/data/webots/logs`). KS: two-sample "
              "Kolmogorov-Smirnov test (scipy.stats.ks_2samp) of our distances against the authors' of the "
              "same arm; ratio: ours / authors.", "",
-             f"Beyond: evaluations that went farther than any of the authors' 1,155 runs ever did "
+             f"Beyond: evaluations that went farther than any of the authors' "
+             f"{len(reference.read_summary(reference.SUMMARY)):,} runs ever did "
              f"({authors_farthest():.1f} m, evolved gaits included), i.e. a simulation that gained energy "
              "without diverging.", "",
              "| sample | runs | evaluations | beyond | mean (m) | median (m) | 90th pct (m) | best per run, mean (m) "

@@ -257,7 +257,8 @@ def _results_section(table: list, tasks: list, data) -> list:
            "`settings.fall_scores_zero` true they score 0; otherwise their distances count as they are.", ""]
     far = data.far
     md += [f"Plausibility: {len(far)} of the {data.evaluations:,} evaluations of these trials went farther in 15 s "
-           f"than the farthest of all the authors' 1,155 Webots runs ({data.farthest:.2f} m, evolved gaits included)"
+           f"than the farthest of all the authors' {len(reference.read_summary(reference.SUMMARY)):,} Webots runs "
+           f"({data.farthest:.2f} m, evolved gaits included)"
            + (": " + "; ".join(f"`{e['dir']}` evaluation {e['evaluation']}, {e['distance']:.1f} m"
                                + (" (its trial's final best)" if e["distance"] == e["final_best"] else "")
                                for e in far[:5])
@@ -352,7 +353,7 @@ def _cost_rows(c: float, basis: str, batch: int) -> tuple:
                      "all trials in lockstep batches on the device"))
     else:
         rows.append(("one GPU, batched backend (`torch`)", "not measured",
-                     "not measured: no GPU was lent (`python -m benchmarks.gpu_check` measures it)", "-"))
+                     "not measured (`python -m benchmarks.gpu_check` on a GPU measures it)", "-"))
     return est, rows
 
 

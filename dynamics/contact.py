@@ -39,7 +39,7 @@ class ContactParams:
     tangential_damping: float = 4.0e3
     friction: float = 12.0            # Coulomb coefficient (Webots world of the authors: 12)
     # Whole-body contact: every collision primitive of the URDF (collision.contact_points)
-    # touches the ground, not only the feet; the same law and active sets apply to each.
+    # touches the ground, not only the feet; the same law applies to each.
     whole_body: bool = True
 
     def __post_init__(self):
@@ -71,8 +71,9 @@ class ContactParams:
         ODE's friction is a rigid velocity row inside the pyramid: here the tangential spring
         keeps the project's value (no Webots number maps onto it). Whole-body contact, as every
         Webots solid has a bounding object. The Mantis's default (dynamics.parameters). With
-        ServoParams.webots() at 16 ms the runaway guard redoes about 1 frame in 10,000 of random
-        gaits, none at 2 ms (tests/test_webots_params.py, tests/test_native_backend.py)."""
+        ServoParams.webots() the runaway guard redoes few frames of random gaits, where a fast
+        foot would end a substep deep in the ground: 1.5 % at 16 ms, 4 of 23,500 at 2 ms
+        (measured by tests/test_webots_params.py, which holds them under 2 % and 0.1 %)."""
         erp, cfm, h = WEBOTS_SOFT_ERP, WEBOTS_SOFT_CFM, WEBOTS_STEP
         values = dict(stiffness=erp / (h * cfm), damping=(1.0 - erp) / cfm, friction=12.0, whole_body=True)
         return cls(**{**values, **changes})

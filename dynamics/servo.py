@@ -4,8 +4,8 @@ The commanded velocity is Kp (target - q), limited to the motor's maximum veloci
 velocity loop (gain Kd) delivers it, limited to the motor's torque. As in contact.py the torque
 is split into an explicit part and an implicit velocity gain; the gain Kd (1 + h Kp) also
 evaluates the position error at the end of the substep. The torque limit is a box on the
-end-of-substep torque, as an active set: a free joint past the limit is held at it (constant
-torque, no gain), a held joint whose free torque no longer pushes past it is freed. Joint stops
+end-of-substep torque: the torque is clamped to it, a Huber piece of the substep's convex
+objective (contact.py), which the Newton solve finds without switching sets. Joint stops
 are penalty springs with damping outside the motor (not torque limited). Written in C++
 (dynamics/native/physics.cpp) and torch (torch_servo.py).
 """
