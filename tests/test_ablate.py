@@ -227,6 +227,7 @@ def test_quick_preset_end_to_end(tmp_path):
         assert manifest["versions"][package]
 
 
+@pytest.mark.slow
 def test_the_report_only_reads_files(pool_run, tiny, tmp_path, monkeypatch):
     """Drawn again from the same output directory, with replaying a genome made to fail and
     the data step skipped, the report comes out the same: it reads benchmarks.figure_data's
@@ -253,6 +254,7 @@ def test_the_report_only_reads_files(pool_run, tiny, tmp_path, monkeypatch):
         figure_data.read(tmp_path)
 
 
+@pytest.mark.slow
 def test_the_dct_figure_is_a_scope_trials_and_paths_are_the_repositorys(pool_run, tiny, tmp_path):
     """dct.png shows the history of the best SCOPE trial with its arm's kept block, and is not
     drawn for a study of baselines alone (they see no DCT); the report and the published

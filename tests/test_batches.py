@@ -76,6 +76,7 @@ def _outputs(out: Path) -> dict:
     return {"results": rows, "stats": (out / "stats.csv").read_bytes(), "files": files}
 
 
+@pytest.mark.slow
 def test_study_killed_in_the_middle_of_a_batch_reruns_identical(tmp_path):
     (tmp_path / "study.toml").write_text(STUDY)
     whole = tmp_path / "whole"

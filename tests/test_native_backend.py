@@ -117,6 +117,7 @@ def random_gaits(robot, n, seed=1):
     return torch.as_tensor(gaits)
 
 
+@pytest.mark.slow
 def test_random_gait_trajectories_match_torch(mantis):
     """15 s (470 frames) of four random gaits: base positions within 1e-7 m all along."""
     gaits = random_gaits(mantis, 4)

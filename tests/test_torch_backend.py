@@ -137,6 +137,7 @@ def test_tripod_trajectory_float32_matches_native(mantis, reference_walk):
     assert np.abs(path - reference_walk[:len(path)]).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_walking_distance_float32_matches_native(mantis, reference_walk):
     """15 s (one evaluation, 470 frames) in float32: the distance walked within 1 %."""
     path = tripod_run(mantis, 15.04, backend="torch", dtype=torch.float32)
@@ -229,6 +230,7 @@ def standing(mantis):
     return start, gait
 
 
+@pytest.mark.slow
 def test_gradcheck_one_frame(mantis, standing):
     """One frame (two substeps, all active-set passes) from a standing state nudged into
     motion; gradients with respect to targets, q and v."""
@@ -275,6 +277,7 @@ def test_standing_gradient_matches_finite_differences(mantis, standing):
     assert row["fd_norm"] > 1e-6 and row["relative_error"] < 1e-4
 
 
+@pytest.mark.slow
 def test_walking_gradient_is_the_derivative_of_the_discrete_map(mantis):
     """Across contact switches autograd differentiates the map with every switch held at its
     substep: central differences small enough not to move a switch agree with it (1e-7

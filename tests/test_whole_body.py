@@ -60,6 +60,7 @@ def test_no_part_of_the_mantis_sinks_over_15_s_of_random_gaits(mantis):
     assert deepest.max() < 0.02, deepest
 
 
+@pytest.mark.slow
 def test_the_biped_falls_onto_the_ground_not_through_it():
     """bolt (example-robot-data) on its point feet cannot stand: it topples. Its body and legs
     (mesh collision shapes, as their bounding boxes) land on the ground and stay above -3 cm
