@@ -32,6 +32,7 @@ import numpy as np
 from scipy import stats
 
 from benchmarks import reference
+from benchmarks.paths import portable_path
 from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged
 from dynamics.contact import WEBOTS_SOFT_CFM, WEBOTS_SOFT_ERP, WEBOTS_STEP
 from dynamics.servo import WEBOTS_CFM
@@ -300,7 +301,7 @@ def report(command: str, authors: dict, ours: list, variants: dict, robots: dict
     lines += ["", "Physics variants (none fitted to the logs):", ""]
     lines += [f"- `{v.name}`: {v.what} ({v.changes()})." for v in variants.values()]
     lines += ["", "Robot files:", ""]
-    lines += [f"- `{label}`: {path}" for path, label in robots.items()]
+    lines += [f"- `{label}`: {portable_path(path)}" for path, label in robots.items()]
     c, s = ContactParams(), ServoParams()
     lines += ["", "## Webots contact as a spring-damper", "",
               "ODE turns a constraint's (ERP, CFM) at step h into k = ERP / (h CFM), c = (1 - ERP) / CFM:", "",

@@ -16,11 +16,10 @@ from dynamics import URDFError, load_robot
 from evolution import logs
 from evolution.trial import LoopObserver, TrialConfig, run_trials
 
-try:
-    ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \
-        / "cmeel.prefix/share/example-robot-data/robots"
-except importlib.metadata.PackageNotFoundError:
-    pytest.skip("example-robot-data is not installed", allow_module_level=True)
+# example-robot-data is a declared test dependency (pyproject's test extra): a missing copy
+# fails at collection, as the conftest's solo12 fixture does, rather than skipping these tests.
+ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \
+    / "cmeel.prefix/share/example-robot-data/robots"
 GO1 = ROBOTS / "go1_description/urdf/go1.urdf"
 SOLO12 = ROBOTS / "solo_description/robots/solo12.urdf"
 ROOT = Path(__file__).resolve().parents[1]
