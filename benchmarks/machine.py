@@ -2,6 +2,7 @@
 the libraries pick (and so, where the code does not fix the order, the bits of a result)."""
 from __future__ import annotations
 
+import functools
 import platform
 from pathlib import Path
 
@@ -12,6 +13,7 @@ __all__ = ["cpu_model", "cpu_features", "KERNEL_FEATURES", "describe"]
 KERNEL_FEATURES = ("fma", "avx2", "avx512f")
 
 
+@functools.lru_cache(maxsize=1)   # the CPU does not change while a process runs
 def _cpuinfo() -> str:
     try:
         return Path("/proc/cpuinfo").read_text(errors="replace")

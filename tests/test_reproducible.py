@@ -14,22 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from benchmarks.machine import cpu_features
+
 ROOT = Path(__file__).resolve().parents[1]
 ARMS = ("scope-6x9", "scope-3x18-p50", "scope-6x18-dense", "scope-2x27-p90-dense", "first54", "sum", "current")
 
 
-def _cpu_flags() -> set:
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return set()
-    line = next((line for line in text.splitlines() if line.startswith("flags")), "")
-    return set(line.split(":", 1)[-1].split())
-
-
 def capabilities() -> list:
     """The torch CPU capabilities this CPU can run (torch needs AVX2 with FMA, or AVX-512)."""
-    flags = _cpu_flags()
+    flags = cpu_features()
     offered = ["default"]
     if {"avx2", "fma"} <= flags:
         offered.append("avx2")
