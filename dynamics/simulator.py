@@ -160,14 +160,15 @@ class Simulator:
         """Raise SimulationDiverged if any robot's state is non-finite or runs away, naming the
         cause seen: a non-finite state, the base's speed, the joints running away, and whether
         an external base force was held on the robot."""
+        bad = self.diverged()
+        bad = np.asarray(bad.cpu().numpy() if isinstance(bad, torch.Tensor) else bad)
+        if not bad.any():
+            return
         q, v, force = (np.asarray(x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x)
                        for x in (self.state.q, self.state.v, self.state.base_force))
         finite = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(v), axis=1)
         base_fast = np.any(np.abs(v[:, :6]) >= RUNAWAY_SPEED, axis=1)
         joints_fast = np.any(np.abs(v[:, 6:]) >= RUNAWAY_SPEED, axis=1)
-        bad = ~finite | base_fast | joints_fast     # diverged(), with its causes apart
-        if not bad.any():
-            return
         causes = []
         for b in np.flatnonzero(bad):
             cause = ("non-finite state" if not finite[b] else
@@ -181,9 +182,9 @@ class Simulator:
             f"{RUNAWAY_SPEED:g} m/s or rad/s); try a smaller substep than {self.substep} s")
 
     def diverged(self):
-        """(B,) bool: the robots check() would report (a non-finite state, or a speed past
+        """(B,) bool: the robots check() reports (a non-finite state, or a speed past
         RUNAWAY_SPEED), in the state's own arrays: on a device, without a host sync."""
-        q, v = self.state.q, self.state.v
+        q, v = (x.detach() if isinstance(x, torch.Tensor) else x for x in (self.state.q, self.state.v))
         if isinstance(q, torch.Tensor):
             return ~torch.isfinite(q).all(dim=1) | ~torch.isfinite(v).all(dim=1) | (v.abs() >= RUNAWAY_SPEED).any(dim=1)
         return ~np.isfinite(q).all(axis=1) | ~np.isfinite(v).all(axis=1) | (np.abs(v) >= RUNAWAY_SPEED).any(axis=1)
