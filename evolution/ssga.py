@@ -179,6 +179,8 @@ def _view(key, doc):
 class SSGA:
     """A thin shell over `init`, `ask` and `tell` that holds the current `state`."""
 
+    step_name = "generation"   # one log generation: the initial population, then two children
+
     def __init__(self, genome_size, population=100, tournament=5, mutation_rate=0.003,
                  mutation_scale=0.5, init=(-1.0, 1.0), seeds=None, batch=1, device=None,
                  dtype=torch.float64, seed=None):
@@ -206,9 +208,10 @@ class SSGA:
         genes, self.state = ask(self.config, self.state)
         return genes
 
-    def tell(self, fitness):
+    def tell(self, fitness, measures=None):
         """Fitness (B,) of the individual returned by the last ask() (higher is better); a
-        plain number when the batch is 1."""
+        plain number when the batch is 1. ``measures`` (the loop's other figures) is not used:
+        the GA selects on fitness alone."""
         self.state = tell(self.config, self.state, fitness)
 
     # ---- read-only views --------------------------------------------------------------

@@ -1,0 +1,57 @@
+"""Optimizers behind one ask/tell seam, batched over the trials of one batch.
+
+The trial loop builds its optimizer only through `make` and uses only the members of
+`Optimizer`: it asks one individual per trial, evaluates it on the running robot, and tells
+its fitness (higher is better) with the figures the loop measured for it. Every optimizer is
+asked exactly ``population + 2 * generations`` times per trial, so each gets the SSGA's budget.
+
+- ``ssga``: the steady-state GA of method section 6 (`evolution.ssga.SSGA`, unchanged).
+- ``cmaes``: CMA-ES from CyberAgent's `cmaes` (`evolution.optimizers.cmaes`).
+- ``map-elites``: MAP-Elites from pyribs (`evolution.optimizers.map_elites`).
+"""
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from ..ssga import SSGA
+
+__all__ = ["NAMES", "Optimizer", "make"]
+
+NAMES = ("ssga", "cmaes", "map-elites")
+
+
+class Optimizer(Protocol):
+    """B = len(seeds) independent optimizers, one per trial, stepped together."""
+    step_name: str              # what one log "generation" is for this optimizer
+    generation: int             # the optimizer's own step of the pending individual (log column)
+    slot: torch.Tensor          # (B,) long: 0-based index of the pending individual in its step
+    best_genome: torch.Tensor   # (B, G) best told so far
+    best_fitness: torch.Tensor  # (B,)
+
+    def ask(self) -> torch.Tensor:
+        """(B, G): the next individual per trial."""
+
+    def tell(self, fitness: torch.Tensor, measures: dict[str, np.ndarray] | None = None) -> None:
+        """Fitness (B,) of the last asked individuals, higher is better; `measures`: the
+        per-evaluation figures the loop computed ("distance", "stability_ratio", ... (B,) each)."""
+
+    def trial_state_dicts(self) -> list[dict]:
+        """One dict per trial of numpy arrays / numbers: the whole state, generators included."""
+
+    def load_trial_state_dicts(self, states: list[dict]) -> None:
+        """Restore the batch from one `trial_state_dicts` entry per trial, in order."""
+
+
+def make(name: str, genome_size: int, *, seeds: list[int], population: int, tournament: int,
+         mutation_rate: float, mutation_scale: float, init: tuple[float, float],
+         dtype=torch.float64, device="cpu") -> Optimizer:
+    """One independent optimizer per seed (trial) of the batch. ``population``, ``tournament``
+    and the mutation figures are the SSGA's; the other optimizers take the library's defaults
+    and read ``init`` as the gene range."""
+    if name == "ssga":
+        return SSGA(genome_size, population, tournament, mutation_rate, mutation_scale, init,
+                    seeds=seeds, batch=len(seeds), device=device, dtype=dtype)
+    if name in NAMES:
+        raise ValueError(f"optimizer {name!r} is not built yet")
+    raise ValueError(f"optimizer={name!r}: must be one of {', '.join(NAMES)}")
