@@ -9,7 +9,7 @@ Rerunning into the same --out skips finished trials and resumes the others from 
 checkpoints. One run at a time writes an --out (an OS lock; a second gets the first's PID).
 results.csv is rebuilt from every intact finished trial. Output: trials/ (per-trial logs), results.csv (one row per trial), stats.csv
 (every SCOPE arm against every baseline and against the first SCOPE arm), data/ (what the figures show:
-benchmarks.figure_data), the figures, report.md, study.toml
+benchmarks.analysis.figure_data), the figures, report.md, study.toml
 and manifest.json.
 """
 
@@ -26,9 +26,9 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks import stats
-from benchmarks.machine import describe as describe_machine
-from benchmarks.study import PRESETS, SETTING_DEFAULTS, StudyError, Trial, load_study, read_toml
+from benchmarks.analysis import stats
+from benchmarks.harness.machine import describe as describe_machine
+from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, StudyError, Trial, load_study, read_toml
 from dynamics.simulator import BACKENDS
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, RawHelpFormatter, nonempty_path
@@ -202,7 +202,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=BACKENDS, help="physics backend (default native)")
     p.add_argument("--device", help="the torch backend's device: cpu or cuda (default cpu)")
     p.add_argument("--batch", type=int, help="trials per lockstep batch in each worker (default: the "
-                   "least modelled wall time, benchmarks.execute.default_batch)")
+                   "least modelled wall time, benchmarks.harness.execute.default_batch)")
     p.add_argument("--robot", type=nonempty_path, help="URDF of a legged robot (the preset's arms adapt to its legs)")
     p.add_argument("--feet", help="comma-separated foot links of --robot, when they cannot be told apart")
     p.add_argument("--joint-limits", help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
@@ -271,7 +271,7 @@ def _check_trials(tasks: list, ray: str | None) -> None:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         raise StudyError(f"{len(problems)} trial(s) cannot resume: {problems[0]}{more}")
     if ray:
-        from benchmarks.execute import ExecutionError, check_ray
+        from benchmarks.harness.execute import ExecutionError, check_ray
 
         try:
             check_ray(ray)
@@ -350,7 +350,7 @@ def main(argv=None) -> int:
                 return _fail(e)
             print(f"# the published study {published / 'study.toml'} is this study")
             if rerun.exists():   # a rerun, whole or partial: does it reproduce the published tables?
-                from benchmarks.reproduce import compare_results, format_comparison
+                from benchmarks.harness.reproduce import compare_results, format_comparison
 
                 try:
                     rows = compare_results(rerun, published / "results.csv")
@@ -372,7 +372,7 @@ def main(argv=None) -> int:
 
 
 def _run(study, tasks, out, args, argv, started, parser) -> int:
-    from benchmarks.execute import ExecutionError, execute, study_batch
+    from benchmarks.harness.execute import ExecutionError, execute, study_batch
 
     remove_temporaries(out)
     _check_same_study(out, study)  # again, now that no other run can write it
@@ -395,7 +395,7 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
 
     skipped = sum((t.out / "result.json").exists() for t in tasks)
     batch = args.batch or study_batch(tasks, args.workers or os.cpu_count() or 1)
-    batch_how = "--batch" if args.batch else "the least modelled wall time (benchmarks.execute.default_batch)"
+    batch_how = "--batch" if args.batch else "the least modelled wall time (benchmarks.harness.execute.default_batch)"
     ran = time.time()
     try:
         results = execute(tasks, args.workers, args.ray, on_result, on_scanned=on_scanned,
@@ -418,8 +418,8 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
     write_csv(out / "stats.csv", STATS_COLUMNS, comparisons)
     failed = [(t, r) for t, r in zip(tasks, results) if isinstance(r, BaseException)]
     if table and not args.no_report:
-        from benchmarks import figure_data
-        from benchmarks.report import write_report
+        from benchmarks.analysis import figure_data
+        from benchmarks.analysis.report import write_report
 
         figure_data.compute(out, tasks, table)    # what the figures show; the report only reads
 

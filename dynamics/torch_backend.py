@@ -9,7 +9,7 @@ the runaway guard of state.py (one host sync per frame in `step`).
 Differentiable end to end (contact, slip and limit switches are piecewise: gradients are those
 of the branch taken); no host synchronisation and fixed shapes inside a frame, so `frame` can
 be compiled (fullgraph) or captured in a CUDA graph. On a CPU one torch thread per process is
-as fast as two for these small tensors (benchmarks/torch_throughput.py): use processes.
+as fast as two for these small tensors (benchmarks/speed/torch_throughput.py): use processes.
 """
 from __future__ import annotations
 

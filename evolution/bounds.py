@@ -10,7 +10,7 @@ BOUNDS = {
     "generations": 1_000_000,   # the paper runs 5,000
     "population": 100_000,      # the authors' 100; a genome is 54 numbers
     "seed": 2**32 - 1,          # a study seed or a trial index: NumPy's seeds are 32-bit words
-    "batch": 100_000,           # trials in one lockstep batch; benchmarks.torch_throughput tries 4,096
+    "batch": 100_000,           # trials in one lockstep batch; benchmarks.speed.torch_throughput tries 4,096
     "workers": 4_096,           # local worker processes; a large server has 256 cores
     "seconds": 3_600.0,         # of a replayed walk; an evaluation is 15 s
     "seeds": 1_000,             # seeds of one fidelity run; docs/fidelity.md uses 10

@@ -1,7 +1,7 @@
 """The trial log, in the authors' format, and the figures read from it.
 
 One owner for the format: its columns, the text of a row, the reader, and best-so-far. Our
-trials write it (evolution.trial); the authors' Webots logs (benchmarks.reference) are read with
+trials write it (evolution.trial); the authors' Webots logs (benchmarks.validation.reference) are read with
 it. Distances are written with repr(), so a row reads back as exactly the number written.
 Our trials add a last column, Fell (1 where the robot fell during the evaluation, else 0:
 docs/method.md, section 5); a log without it (the authors', or ours begun before it was

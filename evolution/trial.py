@@ -433,7 +433,7 @@ def _split(checkpoint: dict) -> tuple[dict, dict]:
 
 
 class LoopObserver:
-    """Hooks for a caller that measures the trial loop (benchmarks.trial_speed); the loop runs
+    """Hooks for a caller that measures the trial loop (benchmarks.speed.trial_speed); the loop runs
     the same without one. `timed(stage, fn)` returns the callable the loop then uses for that
     stage (physics, policy, cpg or stability); `loop_done(wall, cpu)` gets the frame loop's own
     wall and CPU seconds (the batch's setup left out) when a run ends."""

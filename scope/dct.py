@@ -2,7 +2,7 @@
 
 C = A_m X A_n^T, with A_n[k, i] = s_k cos(pi (2 i + 1) k / (2 n)), s_0 = sqrt(1/n),
 s_k = sqrt(2/n) (scipy's ``norm="ortho"``). A is orthogonal, so the inverse is
-X = A_m^T C A_n. Why products and not FFTs (``python -m benchmarks.scope_speed``, 4096 x 6 x 450
+X = A_m^T C A_n. Why products and not FFTs (``python -m benchmarks.speed.scope_speed``, 4096 x 6 x 450
 on 2 CPU cores): the truncated 6 x 9 block that SCOPE needs costs two thin GEMMs, ~20x faster
 than scipy's full transform; for the full transform the GEMMs beat a torch.fft formulation
 by ~3x, while scipy's pocketfft is 1.3-2.5x faster still but neither differentiable nor on GPU.

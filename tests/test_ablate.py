@@ -16,11 +16,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from benchmarks import ablate, findings, plots, stats
-from benchmarks.animation import GIF_SIZE
-from benchmarks.publish import publish
-from benchmarks.report import FIGURES
-from benchmarks.study import load_study
+from benchmarks import ablate
+
+from benchmarks.analysis import findings, plots, stats
+from benchmarks.analysis.animation import GIF_SIZE
+from benchmarks.harness.publish import publish
+from benchmarks.analysis.report import FIGURES
+from benchmarks.harness.study import load_study
 from evolution.logs import read_log
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -208,8 +210,8 @@ def test_quick_preset_end_to_end(tmp_path):
 
     assert "## Findings" in report and " ".join(findings.headline(read_table(out / "stats.csv"), 6)) in report
     # where it ran and what a rerun gives: the machine from manifest.json, the project's statement
-    from benchmarks.machine import cpu_model
-    from benchmarks.reproduce import STATEMENT
+    from benchmarks.harness.machine import cpu_model
+    from benchmarks.harness.reproduce import STATEMENT
     assert f"This run's CPU: {cpu_model()}" in report and STATEMENT in report
 
     published = publish(out, tmp_path / "published")   # without trials or replay pages, portable
@@ -230,9 +232,9 @@ def test_quick_preset_end_to_end(tmp_path):
 @pytest.mark.slow
 def test_the_report_only_reads_files(pool_run, tiny, tmp_path, monkeypatch):
     """Drawn again from the same output directory, with replaying a genome made to fail and
-    the data step skipped, the report comes out the same: it reads benchmarks.figure_data's
+    the data step skipped, the report comes out the same: it reads benchmarks.analysis.figure_data's
     files and replays nothing. Without those files it says so in one line."""
-    from benchmarks import figure_data
+    from benchmarks.analysis import figure_data
 
     out = tmp_path / "out"
     shutil.copytree(pool_run, out)
@@ -259,7 +261,7 @@ def test_the_dct_figure_is_a_scope_trials_and_paths_are_the_repositorys(pool_run
     """dct.png shows the history of the best SCOPE trial with its arm's kept block, and is not
     drawn for a study of baselines alone (they see no DCT); the report and the published
     manifest name the robot relative to the repository, never this machine's path."""
-    from benchmarks import figure_data
+    from benchmarks.analysis import figure_data
 
     out = tmp_path / "out"
     shutil.copytree(pool_run, out)

@@ -21,7 +21,13 @@ import numpy as np
 import pytest
 import torch
 
-from benchmarks import ablate, fidelity, findings, publish, reference
+from benchmarks import ablate
+
+from benchmarks.validation import fidelity, reference
+
+from benchmarks.analysis import findings
+
+from benchmarks.harness import publish
 from dynamics import MANTIS_URDF
 from evolution import logs, replay, trial
 from evolution.files import DirectoryLock
@@ -354,7 +360,7 @@ def _latin1_robot(tmp: Path) -> Path:
 
 def _publishable(tmp: Path, first_line: str) -> Path:
     """A finished study's output with every file publish copies, and study.toml's first line."""
-    from benchmarks.report import FIGURES
+    from benchmarks.analysis.report import FIGURES
 
     run = tmp / "run"
     run.mkdir()

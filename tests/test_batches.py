@@ -1,5 +1,6 @@
 """Trials in lockstep batches: the torch backend's batch equals its batch-1 runs, a study killed
-in the middle of a batch ends identical, the default batch size, the GPU check at toy sizes."""
+in the middle of a batch ends identical, the default batch size, the twin in float64 and float32
+against the native backend (the figures benchmarks.speed.gpu_check holds a GPU to)."""
 from __future__ import annotations
 
 import csv
@@ -14,8 +15,9 @@ import numpy as np
 import pytest
 import torch
 
-from benchmarks import ablate, gpu_check
-from benchmarks.execute import default_batch
+from benchmarks import ablate
+
+from benchmarks.harness.execute import default_batch
 from evolution.controller import GaitController
 from evolution.protocols import get_protocol
 from evolution.trial import TrialConfig
@@ -23,16 +25,15 @@ from evolution.trial import TrialConfig
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _torch_frames(genomes: torch.Tensor, frames: int) -> torch.Tensor:
-    """q after `frames` frames of the trial loop's controller and the torch backend (float64),
-    on a trial's physics."""
-    config = TrialConfig(backend="torch")
+def _torch_frames(genomes: torch.Tensor, frames: int, backend: str = "torch", dtype=torch.float64) -> torch.Tensor:
+    """q after `frames` frames of the trial loop's controller and a backend, on a trial's physics."""
+    config = TrialConfig(backend=backend)
     robot = config.load_robot()
-    sim = config.simulator(len(genomes), robot=robot)
+    sim = config.simulator(len(genomes), dtype=dtype, robot=robot)
     ctrl = GaitController(robot, config.arm, get_protocol(config.preset), len(genomes))
     for k in range(frames):
         sim.step(ctrl.control(sim, k, genomes), check=False)
-    return sim.state.q
+    return torch.as_tensor(sim.state.q).double()
 
 
 def test_torch_batch_of_eight_equals_its_batch_one_runs():
@@ -109,19 +110,13 @@ def test_default_batch_follows_the_cost_model():
     assert default_batch([(500, 10100)] * 2, 2) >= 8
 
 
-def test_gpu_check_runs_on_the_cpu_at_toy_sizes():
+def test_the_twin_in_float64_and_float32_follows_the_native_backend_over_ten_frames():
     torch.set_num_threads(1)
-    native = gpu_check._trajectory("native", None, None)
-    # On the CPU the torch twin's float64 rounding is measured at 6.6e-14 after these 10 frames,
-    # float32 at 8.8e-5 (gpu_check's comment); the check's own bounds hold a GPU too.
-    err64 = np.abs(gpu_check._trajectory("torch", "cpu", torch.float64) - native).max()
-    err32 = np.abs(gpu_check._trajectory("torch", "cpu", torch.float32) - native).max()
-    assert err64 <= 1e-12 and err64 <= gpu_check.FLOAT64_ATOL
-    assert 1e-6 < err32 <= gpu_check.FLOAT32_ATOL     # float32 really ran: its rounding shows
-    started = time.perf_counter()
-    r = gpu_check.throughput("cpu", 2, 2)
-    elapsed = time.perf_counter() - started
-    # The rate counts the timed frames (2 robots x 2 frames) over their own wall time, which is
-    # part of the call's: a rate below 4 / elapsed would have timed more than the frames.
-    assert r["batch"] == 2 and r["robot_frames_per_s"] >= 4 / elapsed
-    assert r["evaluations_per_s"] * get_protocol("reference").evaluation_frames == pytest.approx(r["robot_frames_per_s"])
+    genomes = torch.rand(4, 108, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    native = _torch_frames(genomes, 10, backend="native")
+    # Measured on the CPU after these 10 frames (a sub-episode start, its held frame, CPG
+    # frames): float64 6.6e-14, float32 8.8e-5 (its rounding, grown by the contact events).
+    err64 = (_torch_frames(genomes, 10) - native).abs().max().item()
+    err32 = (_torch_frames(genomes, 10, dtype=torch.float32) - native).abs().max().item()
+    assert err64 <= 1e-12
+    assert 1e-6 < err32 <= 2e-4     # float32 really ran: its rounding shows

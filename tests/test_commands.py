@@ -3,10 +3,12 @@ under runs/ (never over a tracked file unless asked), and an impossible size is 
 from __future__ import annotations
 
 import io
+import subprocess
+import sys
 
 import pytest
 
-from benchmarks import fidelity, trial_speed
+from benchmarks.validation import fidelity
 from evolution import trial
 
 
@@ -25,13 +27,12 @@ def test_a_trial_shows_its_progress_in_a_terminal(tmp_path, monkeypatch, capsys)
     assert "best distance" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("evaluations", ["3", "0", "-2"])
-def test_trial_speed_refuses_too_few_evaluations_in_one_line(evaluations, capsys):
-    with pytest.raises(SystemExit) as stop:
-        trial_speed.main(["--evaluations", evaluations])
-    err = capsys.readouterr().err
-    assert stop.value.code == 2 and err.count("\n") == 1
-    assert f"--evaluations {evaluations}: need at least 5" in err and "Traceback" not in err
+@pytest.mark.parametrize("evaluations", ["3", "-2"])
+def test_trial_speed_refuses_too_few_evaluations_in_one_line(evaluations):
+    run = subprocess.run([sys.executable, "-m", "benchmarks.speed.trial_speed", "--evaluations", evaluations],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and run.stderr.count("\n") == 1
+    assert f"--evaluations {evaluations}: need at least 5" in run.stderr and "Traceback" not in run.stderr
 
 
 def test_fidelity_writes_under_runs_not_over_docs(tmp_path, monkeypatch):

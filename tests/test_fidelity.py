@@ -1,8 +1,8 @@
-"""benchmarks.fidelity: the Webots conversions, the authors' generation 0, a small run end to end."""
+"""benchmarks.validation.fidelity: the Webots conversions, the authors' generation 0, a small run end to end."""
 import numpy as np
 import pytest
 
-from benchmarks import fidelity, reference
+from benchmarks.validation import fidelity, reference
 from dynamics import MANTIS_URDF
 
 
@@ -41,7 +41,7 @@ def test_small_run_writes_the_report(tmp_path, capsys):
             "--contact", "stiffness=3e5", "--before-robot", str(before)]
     assert fidelity.main(args) == 0
     text = report.read_text()
-    assert "python -m benchmarks.fidelity --quick --population 5" in text
+    assert "python -m benchmarks.validation.fidelity --quick --population 5" in text
     rows = [line for line in text.splitlines() if line.startswith("| ours, ")]
     assert len(rows) == 2 and "ours, custom" in rows[1] and "stiffness=3e+05" in text
     first = next(line for line in text.splitlines() if line.startswith("| before: ours, ours,"))

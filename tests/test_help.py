@@ -7,10 +7,10 @@ import importlib
 
 import pytest
 
-COMMANDS = ["evolution.trial", "evolution.replay", "benchmarks.ablate", "benchmarks.contact_cost",
-            "benchmarks.fidelity", "benchmarks.findings", "benchmarks.gpu_check", "benchmarks.publish",
-            "benchmarks.reference", "benchmarks.scope_speed", "benchmarks.study", "benchmarks.throughput",
-            "benchmarks.torch_throughput", "benchmarks.trial_speed", "benchmarks.urdf_fuzz", "dynamics.robot"]
+COMMANDS = ["evolution.trial", "evolution.replay", "benchmarks.ablate", "benchmarks.speed.contact_cost",
+            "benchmarks.validation.fidelity", "benchmarks.analysis.findings", "benchmarks.speed.gpu_check", "benchmarks.harness.publish",
+            "benchmarks.validation.reference", "benchmarks.speed.scope_speed", "benchmarks.harness.study", "benchmarks.speed.throughput",
+            "benchmarks.speed.torch_throughput", "benchmarks.speed.trial_speed", "benchmarks.validation.urdf_fuzz", "dynamics.robot"]
 
 
 def _help(module: str, monkeypatch, capsys) -> tuple:

@@ -149,3 +149,15 @@ def test_own_names_are_not_flagged():
     fake = ROOT / "dynamics" / "_house_example.py"
     found = findings({**_parsed(), fake: ast.parse(source)})
     assert not [line for line in found if "_house_example.py" in line], found
+
+
+def test_no_test_imports_a_speed_script():
+    """benchmarks/speed/ holds scripts that time things; tests hold physics and behaviour, so a
+    test runs a speed script only as a user does (python -m), never imports it."""
+    found = []
+    for path in sorted((ROOT / "tests").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [f"{node.module}.{a.name}" for a in node.names] if isinstance(node, ast.ImportFrom) and node.module else [])
+            found += [f"{path.name}:{node.lineno}: {n}" for n in names if n.startswith("benchmarks.speed")]
+    assert not found, "\n".join(found)

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from benchmarks import ablate
-from benchmarks.stats import NOT_ENOUGH
+from benchmarks.analysis.stats import NOT_ENOUGH
 
 ROOT = Path(__file__).resolve().parents[1]
 # 2 arms x 1 trial of 4 + 2 x 1 evaluations; a checkpoint after 4.

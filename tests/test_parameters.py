@@ -1,7 +1,7 @@
 """Contact and servo parameters named in text (dynamics.parameters), and a trial that uses them."""
 import pytest
 
-from benchmarks.fidelity import VARIANTS
+from benchmarks.validation.fidelity import VARIANTS
 from dynamics import ContactParams, ServoParams
 from dynamics.parameters import contact_params, servo_params
 from evolution.logs import read_log

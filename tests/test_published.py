@@ -1,5 +1,5 @@
 """The published medium study (docs/results/medium): its file is the preset, its statistics
-follow from its results, and the README's headline is what benchmarks.findings says of them."""
+follow from its results, and the README's headline is what benchmarks.analysis.findings says of them."""
 
 import csv
 import io
@@ -9,9 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import ablate, findings
+from benchmarks import ablate
+
+from benchmarks.analysis import findings
 from benchmarks.ablate import PUBLISHED, STATS_COLUMNS, check_published, stats_rows
-from benchmarks.study import StudyError, load_study
+from benchmarks.harness.study import StudyError, load_study
 
 MEDIUM = PUBLISHED / "medium"
 README = Path(__file__).resolve().parent.parent / "README.md"

@@ -3,7 +3,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks import reference as ref
+from benchmarks.validation import reference as ref
 
 # The authors' data as the project ships it (benchmarks/data/webots).
 SUMMARY = ref.SUMMARY

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.machine import cpu_features
+from benchmarks.harness.machine import cpu_features
 
 ROOT = Path(__file__).resolve().parents[1]
 ARMS = ("scope-6x9", "scope-3x18-p50", "scope-6x18-dense", "scope-2x27-p90-dense", "first54", "sum", "current")
@@ -117,7 +117,7 @@ def _results(path: Path, rows: list) -> Path:
 
 
 def test_the_rerun_check_tells_identical_from_agreeing_from_differing(tmp_path):
-    from benchmarks.reproduce import compare_results, format_comparison
+    from benchmarks.harness.reproduce import compare_results, format_comparison
 
     rng = np.random.default_rng(0)
     published = [("noise=0", arm, t, float(d)) for arm in ("a", "b") for t, d in enumerate(rng.lognormal(1.5, 0.3, 20))]
@@ -152,7 +152,7 @@ def test_published_baseline_trials_rerun_bit_for_bit(tmp_path):
 
 
 def test_the_readme_states_what_reproduces_where_as_the_reports_do():
-    from benchmarks.reproduce import STATEMENT
+    from benchmarks.harness.reproduce import STATEMENT
 
     block = re.search(r"<!-- reproduction: start -->\n(.*?)\n<!-- reproduction: end -->",
                       (ROOT / "README.md").read_text(), re.S)

@@ -176,7 +176,7 @@ GO1 = ROBOTS / "go1_description/urdf/go1.urdf"
 
 
 def test_preset_arms_adapt_to_the_robot():
-    from benchmarks.study import load_study
+    from benchmarks.harness.study import load_study
     study = load_study(overrides={"settings.robot": (str(GO1), "--robot")})
     assert study.arms == ("scope-4x9", "scope-4x9-p50", "scope-2x18", "scope-2x18-p50", "first54", "sum", "current")
     assert load_study().arms[:4] == ("scope-6x9", "scope-6x9-p50", "scope-3x18", "scope-3x18-p50")
@@ -214,7 +214,7 @@ def test_contact_and_servo_defaults_scale_with_the_robot():
 
 
 def test_unequal_legs_are_refused_clearly():
-    from benchmarks.study import StudyError, load_study
+    from benchmarks.harness.study import StudyError, load_study
     robot = load_robot(GO1, feet=["FL_foot", "FR_thigh_rotor"])   # a 3-joint and a 1-joint "leg"
     with pytest.raises(ValueError, match=r"different joint counts \(FL 3, FR_hip_joint 1\).*--feet"):
         robot.joints_per_leg

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from benchmarks.stats import (
+from benchmarks.analysis.stats import (
     bootstrap_median_difference,
     cliffs_delta,
     compare,

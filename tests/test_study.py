@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from benchmarks import ablate
-from benchmarks.study import PRESETS, StudyError, load_study
+from benchmarks.harness.study import PRESETS, StudyError, load_study
 
 
 def write(tmp_path: Path, text: str, name: str = "study.toml") -> Path:
@@ -155,16 +155,16 @@ DOCS_STUDY = Path(__file__).resolve().parent.parent / "docs" / "study.md"
 
 
 def test_the_reference_page_is_generated_from_the_reader(capsys):
-    """docs/study.md is what `python -m benchmarks.study` prints: regenerate it with
-    `python -m benchmarks.study --out docs/study.md` after changing a key."""
-    from benchmarks import study
+    """docs/study.md is what `python -m benchmarks.harness.study` prints: regenerate it with
+    `python -m benchmarks.harness.study --out docs/study.md` after changing a key."""
+    from benchmarks.harness import study
 
     assert study.main([]) == 0
     assert capsys.readouterr().out == DOCS_STUDY.read_text()
 
 
 def test_the_reference_page_names_every_key_the_reader_takes():
-    from benchmarks.study import SETTING_DEFAULTS, SETTING_HELP, TOP_KEYS, reference_page
+    from benchmarks.harness.study import SETTING_DEFAULTS, SETTING_HELP, TOP_KEYS, reference_page
 
     page = reference_page()
     rows = {line.split("|")[1].strip().strip("`") for line in page.splitlines() if line.startswith("| `")}
@@ -175,7 +175,7 @@ def test_the_reference_page_names_every_key_the_reader_takes():
 
 
 def test_the_reference_page_example_is_a_valid_study(tmp_path):
-    from benchmarks.study import reference_page
+    from benchmarks.harness.study import reference_page
 
     example = reference_page().split("```toml\n", 1)[1].split("```", 1)[0]
     study = load_study(config=write(tmp_path, example))
@@ -184,7 +184,7 @@ def test_the_reference_page_example_is_a_valid_study(tmp_path):
 
 
 def test_a_setting_without_help_fails_the_page(monkeypatch):
-    from benchmarks import study
+    from benchmarks.harness import study
 
     monkeypatch.setitem(study.SETTING_DEFAULTS, "new_field", 1)
     with pytest.raises(RuntimeError, match="new_field"):

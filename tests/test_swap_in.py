@@ -106,7 +106,7 @@ def test_leg_joints_without_effort_take_the_option(tmp_path):
     assert command("dynamics.robot", str(path), "--effort", "2.5").returncode == 0
     config = TrialConfig(robot=str(path), arm="scope-4x9", effort="2.5")
     config.validate()
-    from benchmarks.study import StudyError, load_study
+    from benchmarks.harness.study import StudyError, load_study
     with pytest.raises(StudyError, match="has no effort"):
         load_study(overrides={"settings.robot": (str(path), "--robot")})
     assert load_study(overrides={"settings.robot": (str(path), "--robot"),

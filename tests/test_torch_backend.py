@@ -283,7 +283,7 @@ def test_walking_gradient_is_the_derivative_of_the_discrete_map(mantis):
     substep: central differences small enough not to move a switch agree with it (1e-7
     relative measured over 0.5 s with the old sticky ground; over 1 s now, as the unilateral
     feet first touch down again after 0.5 s), while larger steps move switches and disagree
-    (`python -m benchmarks.torch_throughput --gradients`: 7 % at eps 1e-3 over 0.5 s,
+    (`python -m benchmarks.speed.torch_throughput --gradients`: 7 % at eps 1e-3 over 0.5 s,
     about 100 % at eps 1e-4 over 2 s)."""
     gait, counter = torch.as_tensor(dynamics.tripod_gait(mantis)), SwitchCounter()
     walk_positions(mantis, gait[None], 1.0, record=counter)

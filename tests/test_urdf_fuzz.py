@@ -1,6 +1,6 @@
 """Issue 13: every mutant URDF is refused with a URDFError naming its file, or loads a model that
-passes the physics checks; nothing else escapes (benchmarks/urdf_fuzz.py runs 2,000+)."""
-from benchmarks.urdf_fuzz import COLUMNS, ISSUE_29, format_table, run
+passes the physics checks; nothing else escapes (benchmarks/validation/urdf_fuzz.py runs 2,000+)."""
+from benchmarks.validation.urdf_fuzz import COLUMNS, ISSUE_29, format_table, run
 
 
 def test_three_hundred_mutants_are_refused_clearly_or_load_valid(tmp_path):

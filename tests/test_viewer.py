@@ -144,9 +144,9 @@ def test_bad_sources_end_in_one_line(recorded, tmp_path, capsys):
 
 
 def test_study_data_holds_one_replay_per_arm(tmp_path, capsys):
-    from benchmarks import figure_data
+    from benchmarks.analysis import figure_data
     from benchmarks.ablate import RESULT_COLUMNS, results_row, write_csv
-    from benchmarks.study import load_study
+    from benchmarks.harness.study import load_study
     from evolution.viewer import write_html
 
     torch.set_num_threads(1)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from scipy import stats as sps
 
-from .stats import holm
+from benchmarks.analysis.stats import holm
 
 __all__ = ["ALPHA", "STATEMENT", "compare_results", "format_comparison"]
 

@@ -1,6 +1,6 @@
 """Speed of SCOPE encoding on a batch of pose histories, and of scope.dct2 against scipy.
 
-    python -m benchmarks.scope_speed [--batch 4096] [--repeats 10]
+    python -m benchmarks.speed.scope_speed [--batch 4096] [--repeats 10]
 
 Prints, per dtype, the median wall time per batch of: SCOPE(keep=(6, 9)) (the truncated
 transform the trial loop runs), the full scope.dct2, scipy.fft.dctn on the same batch (one
@@ -48,7 +48,7 @@ def median_ms(fn, repeats: int) -> float:
 
 
 def main(argv=None) -> None:
-    parser = Parser(prog="python -m benchmarks.scope_speed", description=summary(__doc__))
+    parser = Parser(prog="python -m benchmarks.speed.scope_speed", description=summary(__doc__))
     parser.add_argument("--batch", type=int, default=4096, help="pose histories per encoding")
     parser.add_argument("--repeats", type=int, default=10, help="timed repeats")
     args = parser.parse_args(argv)

@@ -190,8 +190,8 @@ def read_stats(path: Path) -> list:
 
 
 def main(argv=None) -> int:
-    """python -m benchmarks.findings STATS.csv --generations G: the headline, as the README shows it."""
-    p = Parser(prog="python -m benchmarks.findings", description=summary(main.__doc__))
+    """python -m benchmarks.analysis.findings STATS.csv --generations G: the headline, as the README shows it."""
+    p = Parser(prog="python -m benchmarks.analysis.findings", description=summary(main.__doc__))
     p.add_argument("stats", type=nonempty_path, help="a study's stats.csv")
     p.add_argument("--generations", type=int, required=True, help="the study's generations")
     args = p.parse_args(argv)
@@ -201,7 +201,7 @@ def main(argv=None) -> int:
         rows = read_stats(args.stats)
         print(" ".join(headline(rows, args.generations)))
     except (OSError, KeyError, ValueError) as e:
-        print(f"python -m benchmarks.findings: error: {e}", file=sys.stderr)   # each names the file
+        print(f"python -m benchmarks.analysis.findings: error: {e}", file=sys.stderr)   # each names the file
         return 2
     return 0
 

@@ -1,4 +1,4 @@
-"""Cost of whole-body ground contact: `python -m benchmarks.contact_cost [--repeats 3]`.
+"""Cost of whole-body ground contact: `python -m benchmarks.speed.contact_cost [--repeats 3]`.
 
 The native backend's CPU time per control frame on the Mantis (one core) with the trials'
 physics (TrialConfig.simulator: the Webots sets, whole-body contact with every URDF collision
@@ -57,7 +57,7 @@ def genome_targets(robot, n: int = 16) -> np.ndarray:
 
 
 def main(argv=None) -> int:
-    parser = Parser(prog="python -m benchmarks.contact_cost", description=summary(__doc__))
+    parser = Parser(prog="python -m benchmarks.speed.contact_cost", description=summary(__doc__))
     parser.add_argument("--repeats", type=int, default=3, help="timed repeats; the fastest counts")
     args = parser.parse_args(argv)
     if args.repeats < 1:

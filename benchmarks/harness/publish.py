@@ -1,6 +1,6 @@
 """Publish a finished study's outputs with the project: report, tables, figures, study file.
 
-    python -m benchmarks.publish runs/ablate-medium              # into docs/results/medium
+    python -m benchmarks.harness.publish runs/ablate-medium              # into docs/results/medium
 
 Copies what a reader needs (report.md, its still figures, results.csv, stats.csv, study.toml,
 manifest.json), never the per-trial directories, checkpoints, the replay pages or the walk
@@ -20,9 +20,9 @@ import sys
 from pathlib import Path
 
 from benchmarks.ablate import PUBLISHED
-from benchmarks.paths import portable_path
-from benchmarks.report import FIGURES, for_publication
-from benchmarks.study import NAME, NAME_RULE, StudyError, read_toml
+from benchmarks.harness.paths import portable_path
+from benchmarks.analysis.report import FIGURES, for_publication
+from benchmarks.harness.study import NAME, NAME_RULE, StudyError, read_toml
 from evolution.cli import Parser, nonempty_path, summary
 from evolution.files import check_output_dir, write_bytes, write_text
 
@@ -107,14 +107,14 @@ def publish(run: Path, target: Path | None = None) -> Path:
 
 
 def main(argv=None) -> int:
-    p = Parser(prog="python -m benchmarks.publish", description=summary(__doc__))
+    p = Parser(prog="python -m benchmarks.harness.publish", description=summary(__doc__))
     p.add_argument("run", type=nonempty_path, help="a finished study's output directory (python -m benchmarks.ablate --out)")
     p.add_argument("--to", type=nonempty_path, help="where to (default docs/results/NAME)")
     args = p.parse_args(argv)
     try:
         target = publish(args.run, args.to)
     except (StudyError, OSError, UnicodeDecodeError) as e:
-        print(f"python -m benchmarks.publish: error: {e}", file=sys.stderr)
+        print(f"python -m benchmarks.harness.publish: error: {e}", file=sys.stderr)
         return 2
     print(f"published {args.run} -> {target}")
     return 0

@@ -1,7 +1,7 @@
 """report.md of a study: configuration, results, statistics, figures, timing and estimates.
 
 The report only reads: the results table, the statistics and the data files that
-benchmarks.figure_data computed from the trials (best-so-far curves, the plausibility count and
+benchmarks.analysis.figure_data computed from the trials (best-so-far curves, the plausibility count and
 the best individuals' replays); it draws the figures from them and writes the text, a section
 function per part of report.md.
 """
@@ -16,10 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import figure_data, findings, plots, reference
-from benchmarks.paths import portable_path
-from benchmarks.reproduce import STATEMENT
-from benchmarks.study import DESIGNS, PRESETS
+from benchmarks.analysis import figure_data, findings, plots
+
+from benchmarks.validation import reference
+from benchmarks.harness.paths import portable_path
+from benchmarks.harness.reproduce import STATEMENT
+from benchmarks.harness.study import DESIGNS, PRESETS
 from evolution.files import write_text
 from evolution.protocols import get_protocol
 
@@ -52,10 +54,10 @@ def _duration(seconds: float) -> str:
 
 
 # Measured elsewhere than in the study at hand (the report marks where): evaluations per second
-# per core of the native backend's trial loop at a batch size, from `python -m benchmarks.trial_speed`
+# per core of the native backend's trial loop at a batch size, from `python -m benchmarks.speed.trial_speed`
 # (reference preset, scope-6x9 arm) on the 2-core development machine. No GPU figure has been
-# measured yet: `python -m benchmarks.gpu_check` on a GPU gives one.
-TRIAL_SPEED = {"where": "benchmarks.trial_speed, native backend, one core of the 2-core development machine",
+# measured yet: `python -m benchmarks.speed.gpu_check` on a GPU gives one.
+TRIAL_SPEED = {"where": "benchmarks.speed.trial_speed, native backend, one core of the 2-core development machine",
                "batch": 8, "seconds_per_evaluation": 1 / 52.8}
 GPU_MEASURED = None   # {"where": ..., "evaluations_per_s": ...} once gpu_check has run on a GPU
 
@@ -171,7 +173,7 @@ REPLAYS_UNPUBLISHED = ("(This copy of the report is published without them: the 
 # --- the report ------------------------------------------------------------------------------
 def _draw(out: Path, data, webots, table: list, generations: int, robot_of) -> tuple:
     """The figures, from the data files: (first setting, our shape ratios, the authors')."""
-    from benchmarks.animation import walk_gif
+    from benchmarks.analysis.animation import walk_gif
     from evolution.viewer import write_html
 
     plots.curves(data.curves, webots, out / "curves.png")
@@ -235,7 +237,7 @@ def _configuration_section(study, s: dict, tasks: list, robot, command: str) -> 
 
 
 def _reproduction_section(cpu: dict | None) -> list:
-    """The machine that ran the trials (benchmarks.machine.describe) and what reruns give."""
+    """The machine that ran the trials (benchmarks.harness.machine.describe) and what reruns give."""
     ran = (f"This run's CPU: {cpu['cpu']} ({cpu['machine']}; {', '.join(cpu['kernel_features']) or 'no FMA'})."
            if isinstance(cpu, dict) else "The run recorded no CPU model.")
     return ["## Reproducing it", "", f"{ran} {STATEMENT}", ""]
@@ -353,7 +355,7 @@ def _cost_rows(c: float, basis: str, batch: int) -> tuple:
                      "all trials in lockstep batches on the device"))
     else:
         rows.append(("one GPU, batched backend (`torch`)", "not measured",
-                     "not measured (`python -m benchmarks.gpu_check` on a GPU measures it)", "-"))
+                     "not measured (`python -m benchmarks.speed.gpu_check` on a GPU measures it)", "-"))
     return est, rows
 
 
@@ -396,9 +398,9 @@ def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
 def write_report(out: Path, study, tasks: list, table: list, comparisons: list, info: dict) -> None:
     """Draw the figures into `out` and write out/report.md, from the files alone: the results
     rows (`table`, finished trials), the rows of stats.csv (`comparisons`) and OUT/data/
-    (benchmarks.figure_data). info: command, started (time.time()), execution_seconds, skipped
+    (benchmarks.analysis.figure_data). info: command, started (time.time()), execution_seconds, skipped
     (trials found finished), where (workers or Ray), load_average, batch, invocations, cpu
-    (benchmarks.machine.describe()).
+    (benchmarks.harness.machine.describe()).
     """
     data = figure_data.read(out)
     webots = reference.mean_curves(reference.MEAN_CURVES)

@@ -1,6 +1,6 @@
 """Seeded URDF mutation fuzzer for `dynamics.load_robot`; prints its table.
 
-    python -m benchmarks.urdf_fuzz --mutants 2000 --seed 0
+    python -m benchmarks.validation.urdf_fuzz --mutants 2000 --seed 0
 
 Each mutant is one real description (the Mantis and robots of example-robot-data) with one
 random change: a number made unreadable, non-finite, negative or zero, an attribute or element
@@ -307,7 +307,7 @@ def format_table(table: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = Parser(prog="python -m benchmarks.urdf_fuzz", description=summary(__doc__))
+    p = Parser(prog="python -m benchmarks.validation.urdf_fuzz", description=summary(__doc__))
     p.add_argument("--mutants", type=int, default=2000, help="mutated URDFs to load")
     p.add_argument("--seed", type=int, default=0, help="seed of the mutations")
     args = p.parse_args(argv)

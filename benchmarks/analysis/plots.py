@@ -1,6 +1,6 @@
 """The study's figures (PNG, matplotlib): curves, the keep x sparsity heatmap, DCT heatmaps.
 
-Plotting only: the numbers come from benchmarks.stats and the results table. Every figure has
+Plotting only: the numbers come from benchmarks.analysis.stats and the results table. Every figure has
 a fixed size in inches at DPI (no tight bounding box), so its pixel size is known in advance:
 pixel_size(name, panels).
 """
@@ -18,7 +18,7 @@ from matplotlib import patheffects  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from benchmarks import stats  # noqa: E402
+from benchmarks.analysis import stats  # noqa: E402
 
 __all__ = ["DPI", "SIZES", "pixel_size", "curves", "ratios", "heatmap", "dct_heatmaps"]
 
@@ -44,7 +44,7 @@ def curves(curves_by_setting: dict, webots, path) -> None:
     """Mean best-so-far per generation with 95 % bands (the paper's Figure 3), per arm.
 
     curves_by_setting: setting label -> arm -> (runs, generations + 1) best-so-far array. One
-    panel per setting, on a shared scale; webots (benchmarks.reference mean_curves, or None)
+    panel per setting, on a shared scale; webots (benchmarks.validation.reference mean_curves, or None)
     gets the last panel: another simulator, another scale.
     """
     panels = len(curves_by_setting) + 1

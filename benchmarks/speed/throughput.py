@@ -1,4 +1,4 @@
-"""Simulator speed against MuJoCo: `python -m benchmarks.throughput [--torch-batches 1,16,256,4096]`.
+"""Simulator speed against MuJoCo: `python -m benchmarks.speed.throughput [--torch-batches 1,16,256,4096]`.
 
 Real-time factor (simulated seconds per CPU second) of the native backend on the Mantis on
 one core, and of MuJoCo on the same URDF walking the same tripod. Like is compared with like:
@@ -207,7 +207,7 @@ def print_sweep(title: str, rows, chosen) -> None:
 
 
 def main(argv=None) -> None:
-    parser = Parser(prog="python -m benchmarks.throughput", description=summary(__doc__))
+    parser = Parser(prog="python -m benchmarks.speed.throughput", description=summary(__doc__))
     parser.add_argument("--torch-batches", type=lambda s: tuple(int(b) for b in s.split(",")),
                         help="also time the torch backend at these batch sizes, e.g. 1,16,256,4096")
     parser.add_argument("--torch-device", default="cpu", help="device of the torch backend's rows")
@@ -242,11 +242,11 @@ def main(argv=None) -> None:
 
     if args.torch_batches:
         try:
-            from benchmarks.torch_throughput import torch_rows
+            from benchmarks.speed.torch_throughput import torch_rows
         except ModuleNotFoundError as err:
-            if err.name != "benchmarks.torch_throughput":
+            if err.name != "benchmarks.speed.torch_throughput":
                 raise
-            print("\ntorch backend: benchmarks/torch_throughput.py is not there yet")
+            print("\ntorch backend: benchmarks/speed/torch_throughput.py is not there yet")
             return
         print(f"\ntorch backend ({args.torch_device})")
         for row in torch_rows(robot, batches=args.torch_batches, device=args.torch_device):

@@ -1,4 +1,4 @@
-"""The study loop on a GPU, checked in a few minutes: `python -m benchmarks.gpu_check`.
+"""The study loop on a GPU, checked in a few minutes: `python -m benchmarks.speed.gpu_check`.
 
 1. The trial loop's first frames on the torch backend on the device, in float64 and float32,
    against the native backend's float64 run on the CPU (held to float64 and float32 rounding
@@ -30,7 +30,7 @@ CHECK = dict(backend="torch", population=3, generations=0, tournament=2, checkpo
 FRAMES = 10   # frames compared state by state (a sub-episode start, its held frame, CPG frames)
 # Largest |q| difference after FRAMES frames of a trial's physics (TrialConfig.simulator: the
 # Webots sets on the Mantis) against the native backend in float64. Measured on the CPU
-# (tests/test_batches.py runs it): torch float64 6.6e-14, torch float32 8.8e-5 (float32
+# (tests/test_batches.py holds the same frames): torch float64 6.6e-14, torch float32 8.8e-5 (float32
 # rounding, 5.3e-8 after one frame, grown by the contact events). float64 is held looser, as a
 # GPU's reductions round in other orders. Later the trajectories part (contact makes them
 # chaotic), so whole evaluations are reported, not held.
@@ -122,7 +122,7 @@ def small_study(device: str) -> bool:
 
 
 def main(argv=None) -> int:
-    p = Parser(prog="python -m benchmarks.gpu_check", description=summary(__doc__))
+    p = Parser(prog="python -m benchmarks.speed.gpu_check", description=summary(__doc__))
     p.add_argument("--device", default="cuda", help="torch device to check")
     p.add_argument("--batches", nargs="+", type=int, default=[1024, 4096, 16384], help="batch sizes to time")
     p.add_argument("--frames", type=int, default=20, help="timed frames per batch size")

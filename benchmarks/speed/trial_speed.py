@@ -1,6 +1,6 @@
 """Where a trial's time goes: evaluations per second per core, and the share of a control
 frame's wall time in physics, in SCOPE and the policy, and in the pattern generator and
-bookkeeping. `python -m benchmarks.trial_speed [--arms scope-6x9 sum] [--batches 1 8 32] [--evaluations N]`."""
+bookkeeping. `python -m benchmarks.speed.trial_speed [--arms scope-6x9 sum] [--batches 1 8 32] [--evaluations N]`."""
 from __future__ import annotations
 
 import tempfile
@@ -76,7 +76,7 @@ def measure(arm: str, evaluations: int, preset: str = "reference", batch: int = 
 
 
 def main(argv=None) -> int:
-    p = Parser(prog="python -m benchmarks.trial_speed", description=summary(__doc__))
+    p = Parser(prog="python -m benchmarks.speed.trial_speed", description=summary(__doc__))
     p.add_argument("--arms", nargs="+", default=["scope-6x9", "sum"], help="arms to time")
     p.add_argument("--batches", nargs="+", type=int, default=[1, 8, 32], help="trials per lockstep batch")
     p.add_argument("--evaluations", type=int, default=10,

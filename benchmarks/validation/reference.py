@@ -9,8 +9,8 @@ one-sided Mann-Whitney U (SCOPE greater), scipy defaults.
 
 The authors' data ships with the project in `benchmarks/data/webots/` (see its README):
 
-    python -m benchmarks.reference          # the shipped per-run summary
-    python -m benchmarks.reference PATH     # PATH: a folder of logs (.csv or .csv.gz), or a summary CSV
+    python -m benchmarks.validation.reference          # the shipped per-run summary
+    python -m benchmarks.validation.reference PATH     # PATH: a folder of logs (.csv or .csv.gz), or a summary CSV
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import stats
+from benchmarks.analysis import stats
 from evolution.cli import Parser, nonempty_path, summary
 from evolution.bounds import BOUNDS
 from evolution.logs import COLUMNS as LOG_COLUMNS
@@ -48,7 +48,7 @@ __all__ = [
     "main",
 ]
 
-DATA = Path(__file__).resolve().parent / "data" / "webots"
+DATA = Path(__file__).resolve().parents[1] / "data" / "webots"
 SUMMARY = DATA / "runs-summary.csv"        # one row per run, all 1,155 of the authors' logs
 MEAN_CURVES = DATA / "mean-curves.csv"     # per generation, over the paper's 500 runs per arm
 LOGS = DATA / "logs"                       # 20 raw logs, {scope,baseline}/*.csv.gz
@@ -194,7 +194,7 @@ def mean_curves(path) -> np.ndarray:
 
 def main(argv=None) -> int:
     parser = Parser(
-        prog="python -m benchmarks.reference",
+        prog="python -m benchmarks.validation.reference",
         description="The paper's statistic (method section 7) from the authors' Webots results.",
     )
     parser.add_argument("path", type=nonempty_path, nargs="?",

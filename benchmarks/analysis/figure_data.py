@@ -1,5 +1,5 @@
 """What a study's report shows, computed from its trials and kept as data files in OUT/data/,
-so that the report (benchmarks.report) only reads and draws:
+so that the report (benchmarks.analysis.report) only reads and draws:
 
 - curves.npz: each finished trial's best-so-far distance per generation, with an index (JSON)
   of its setting, arm and directory;
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import reference
+from benchmarks.validation import reference
 from evolution import logs
 from evolution.files import read_npz, write_json, write_npz
 from evolution.protocols import get_protocol

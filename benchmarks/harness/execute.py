@@ -148,7 +148,7 @@ def _run_ray(jobs, address: str, progress, finished, device=None) -> None:
     if not ray.is_initialized():
         _reachable(address)
         # Tasks import the project: from an install, or else from this checkout's path.
-        root = str(Path(__file__).resolve().parents[1])
+        root = str(Path(__file__).resolve().parents[2])
         path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
         try:
             ray.init(address=address, log_to_driver=False,
@@ -205,7 +205,7 @@ def _finished(task):
 
 # --- the study's trials ----------------------------------------------------------------------
 # Measured seconds per evaluation on one core against the batch size (native backend, the
-# reference preset's scope-6x9 arm; `python -m benchmarks.trial_speed`): the cost model of the
+# reference preset's scope-6x9 arm; `python -m benchmarks.speed.trial_speed`): the cost model of the
 # default batch size. Between the points the cost is interpolated in log B.
 BATCH_COST = {1: 1 / 33.2, 8: 1 / 52.8, 32: 1 / 54.7}   # 2026-12-14, the 2-core development machine
 
@@ -257,7 +257,7 @@ def study_batch(tasks: list, workers: int) -> int:
 def execute(tasks: list, workers: int | None = None, ray_address: str | None = None,
             on_result: Callable | None = None, show: bool = True, on_scanned: Callable | None = None,
             batch: int | None = None, device: str | None = None) -> list:
-    """Run every task (benchmarks.study.Trial); returns a result dict or an exception per task.
+    """Run every task (benchmarks.harness.study.Trial); returns a result dict or an exception per task.
 
     batch: trials per lockstep batch (default: default_batch() for these trials and cores);
     device: the torch backend's device. on_result(index, result) is called in this process as

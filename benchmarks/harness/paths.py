@@ -9,7 +9,7 @@ from pathlib import Path
 
 __all__ = ["REPOSITORY", "portable_path"]
 
-REPOSITORY = Path(__file__).resolve().parent.parent
+REPOSITORY = Path(__file__).resolve().parents[2]
 
 
 def portable_path(path) -> str:

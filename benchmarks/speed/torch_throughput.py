@@ -1,7 +1,7 @@
 """Throughput of the torch backend beside the native backend, and how its gradients agree
 with finite differences.
 
-    python -m benchmarks.torch_throughput [--device cpu|cuda] [--dtype float32|float64]
+    python -m benchmarks.speed.torch_throughput [--device cpu|cuda] [--dtype float32|float64]
         [--batches 1,16,256,4096] [--seconds 3] [--threads N] [--graph] [--compile] [--gradients] [--solvers]
 
 Every robot walks the tripod (pattern generator in the loop, Mantis, 16 ms substeps). Rows
@@ -254,7 +254,7 @@ def _print_rows(title, rows):
 
 
 def main(argv=None) -> None:
-    parser = Parser(prog="python -m benchmarks.torch_throughput", description=summary(__doc__))
+    parser = Parser(prog="python -m benchmarks.speed.torch_throughput", description=summary(__doc__))
     parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, ...")
     parser.add_argument("--dtype", default="float32", choices=("float32", "float64"), help="physics dtype")
     parser.add_argument("--batches", default="1,16,256,4096", type=lambda s: tuple(int(b) for b in s.split(",")),

@@ -7,11 +7,11 @@ our generation 0 (`evolution.trial.run_trials`, reference preset, `--generations
 physics variant and arm, and writes a markdown comparison with a two-sample
 Kolmogorov-Smirnov test on the distances (scipy.stats.ks_2samp).
 
-    python -m benchmarks.fidelity                        # 3 seeds x 100 genomes, both arms, all variants
-    python -m benchmarks.fidelity --variant ours --variant ours-feet --variant webots --arm scope \
+    python -m benchmarks.validation.fidelity                        # 3 seeds x 100 genomes, both arms, all variants
+    python -m benchmarks.validation.fidelity --variant ours --variant ours-feet --variant webots --arm scope \
         --substep 0.016 0.008 0.004 --seeds 0 1 2 3 4 5 6 7 8 9 --report docs/fidelity.md   # the published page
-    python -m benchmarks.fidelity --quick                # 1 seed x 20 genomes, scope arm, 'ours' only
-    python -m benchmarks.fidelity --variant ours --contact stiffness=6.25e5 --contact damping=8e4
+    python -m benchmarks.validation.fidelity --quick                # 1 seed x 20 genomes, scope arm, 'ours' only
+    python -m benchmarks.validation.fidelity --variant ours --contact stiffness=6.25e5 --contact damping=8e4
 
 Variants are named, documented parameter sets (VARIANTS); none is fitted to the logs. Finished
 trials are kept under --runs and reused by a later call with the same settings and robot file.
@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from benchmarks import reference
-from benchmarks.paths import portable_path
+from benchmarks.validation import reference
+from benchmarks.harness.paths import portable_path
 from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged
 from dynamics.contact import WEBOTS_SOFT_CFM, WEBOTS_SOFT_ERP, WEBOTS_STEP
 from dynamics.servo import WEBOTS_CFM
@@ -335,7 +335,7 @@ def _params(pairs, cls, what: str):
 
 
 def main(argv=None) -> int:
-    p = Parser(prog="python -m benchmarks.fidelity", description=summary(__doc__))
+    p = Parser(prog="python -m benchmarks.validation.fidelity", description=summary(__doc__))
     p.add_argument("--variant", action="append", choices=sorted(VARIANTS),
                    help="physics variant (repeatable; default: all)")
     p.add_argument("--contact", action="append", default=[], metavar="NAME=VALUE",
@@ -355,7 +355,7 @@ def main(argv=None) -> int:
     p.add_argument("--report", type=nonempty_path, help="markdown output (default: RUNS/report.md; with --quick, "
                    "RUNS/quick.md); the published page is docs/fidelity.md")
     args = p.parse_args(argv)
-    command = "python -m benchmarks.fidelity" + "".join(" " + shlex.quote(a) for a in (argv or sys.argv[1:]))
+    command = "python -m benchmarks.validation.fidelity" + "".join(" " + shlex.quote(a) for a in (argv or sys.argv[1:]))
     if args.quick:
         args.arm, args.variant = args.arm or ["scope"], args.variant or ["ours"]
     args.seeds = args.seeds if args.seeds is not None else [0] if args.quick else [0, 1, 2]

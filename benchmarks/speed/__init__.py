@@ -1,0 +1,1 @@
+"""Speed scripts, each printing the CPU model and MuJoCo's figure from the same run. Tests import none of them."""
