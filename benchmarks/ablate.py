@@ -215,6 +215,11 @@ def _parser() -> argparse.ArgumentParser:
                         "settings.fall_scores_zero in a study file)")
     p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster: its address, or auto")
+    p.add_argument("--records", type=nonempty_path, metavar="FOLDER",
+                   help="a published folder whose trials/ holds finished trials of this study as records "
+                        "(python -m benchmarks.harness.publish --records): they are restored, checked as a "
+                        "resume checks a trial, and not run again (default: docs/results/NAME when the "
+                        "preset's published study has records and is this study)")
     p.add_argument("--check", action="store_true", help="validate the study, print it, run nothing")
     p.add_argument("--no-report", action="store_true", help="trials, results.csv and stats.csv only")
     return p
@@ -271,10 +276,11 @@ def _check_trials(tasks: list, ray: str | None) -> None:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         raise StudyError(f"{len(problems)} trial(s) cannot resume: {problems[0]}{more}")
     if ray:
-        from benchmarks.harness.execute import ExecutionError, check_ray
+        from benchmarks.harness.cluster import check_ray
+        from benchmarks.harness.execute import ExecutionError
 
         try:
-            check_ray(ray)
+            check_ray(ray, [t.config for t in tasks])
         except ExecutionError as e:
             raise StudyError(str(e)) from None
 
@@ -307,6 +313,28 @@ def _warn_robots(tasks: list) -> None:
         warn(config.load_robot())
 
 
+def _records_folder(study, args) -> Path | None:
+    """The folder of published records this run continues from: --records (StudyError unless
+    it holds records of this study), else the preset's published folder where it has records
+    and is this study (a partial rerun's arms and trials included), else None."""
+    from benchmarks.harness.records import TRIALS
+
+    if args.records is not None:
+        folder = Path(args.records)
+        if not (folder / TRIALS).is_dir() or not (folder / "study.toml").is_file():
+            raise StudyError(f"--records {folder}: no published records there (no {TRIALS}/ and study.toml)")
+        check_published(study, folder, subset=True)
+        return folder
+    folder = PUBLISHED / study.name
+    if args.preset and not args.config and (folder / TRIALS).is_dir():
+        try:
+            check_published(study, folder, subset=True)
+        except StudyError:
+            return None
+        return folder
+    return None
+
+
 def _fail(error) -> int:
     """A study that cannot run: one line on stderr, exit status 2."""
     print(f"python -m benchmarks.ablate: error: {' '.join(str(error).split())}", file=sys.stderr)
@@ -332,6 +360,7 @@ def main(argv=None) -> int:
         _check_same_study(out, study)
         tasks = study.tasks(out)
         _check_device(args.device, tasks)
+        args.records = _records_folder(study, args)
         if args.check:
             _check_trials(tasks, args.ray)
     except StudyError as e:
@@ -377,6 +406,17 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
     remove_temporaries(out)
     _check_same_study(out, study)  # again, now that no other run can write it
     write_text(out / "study.toml", study.to_toml())
+    # What the run is, before it runs: a run stopped before its end still leaves its study's
+    # manifest (robot sha256, versions, commit) for publish --records.
+    early = {"started": started, "invocations": _invocations(out, len(tasks))}
+    write_text(out / "manifest.json", json.dumps(_manifest(study, args, argv, early), indent=2) + "\n")
+    parts = []
+    if args.records:
+        from benchmarks.harness import records
+
+        restored = records.restore_all(args.records, tasks, out)
+        parts = records.parts(args.records)
+        print(f"restored {restored} finished trial(s) from the records in {args.records}; they are checked, not rerun")
     rows = [None] * len(tasks)
     scanned = [False]
 
@@ -407,7 +447,7 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
         return _fail(e)
     wall = {"started": started, "execution_seconds": time.time() - ran, "skipped": skipped,
             "load_average": os.getloadavg(), "batch": batch, "batch_how": batch_how,
-            "device": args.device or "cpu", "cpu": describe_machine()}
+            "device": args.device or "cpu", "cpu": describe_machine(), "parts": parts}
     where = f"Ray ({args.ray})" if args.ray else f"{args.workers or os.cpu_count()} local worker(s)"
     wall["invocations"] = _invocations(out, len(tasks)) + [
         {"started": started, "execution_seconds": wall["execution_seconds"], "ran": len(tasks) - skipped,

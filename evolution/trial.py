@@ -315,6 +315,12 @@ def _check_records(d: Path, result: dict) -> None:
             raise CorruptTrial(f"{d / name} records another trial than result.json: {'; '.join(differ)}")
 
 
+def check_finished(config: TrialConfig, d: Path) -> dict:
+    """result.json of the finished trial in d once its files are checked as a resume checks them;
+    CorruptTrial for damaged files, TrialError for another trial's. Nothing is moved or written."""
+    return _read_finished(Path(d), config)
+
+
 def finished_result(config: TrialConfig, d: Path) -> dict | None:
     """The result of the finished trial in d (call it holding d's lock), or None to run it.
 

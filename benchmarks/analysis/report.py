@@ -370,6 +370,11 @@ def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
     load = ", ".join(f"{x:.1f}" for x in info["load_average"])
     runs = [r for r in info.get("invocations", []) if r["ran"]]
     md = ["## Timing", ""]
+    if info.get("parts"):   # trials restored from published records (benchmarks.harness.records)
+        md += ["- The study ran in parts; the trials restored from published records were published by: "
+               + "; ".join(f"part {k + 1}, {len(p['trials'])} trial(s), commit {(p.get('commit') or 'unknown')[:7]} "
+                           f"on {p['machine']['cpu']} ({', '.join(p['machine']['kernel_features']) or 'no FMA/AVX2'}), "
+                           f"published {p['published']}" for k, p in enumerate(info["parts"])) + "."]
     if runs:
         md += [f"- The study's {len(tasks)} trials ({sum(t.evaluations for t in tasks):,} evaluations) took "
                f"{sum(r['execution_seconds'] for r in runs):.0f} s wall ({_duration(sum(r['execution_seconds'] for r in runs))}) "

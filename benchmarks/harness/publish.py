@@ -1,6 +1,7 @@
 """Publish a finished study's outputs with the project: report, tables, figures, study file.
 
     python -m benchmarks.harness.publish runs/ablate-medium              # into docs/results/medium
+    python -m benchmarks.harness.publish runs/ablate-long --records      # its finished trials too
 
 Copies what a reader needs (report.md, its still figures, results.csv, stats.csv, study.toml,
 manifest.json), never the per-trial directories, checkpoints, the replay pages or the walk
@@ -9,6 +10,12 @@ more than LIMIT_BYTES. The published study.toml names the robot relative to itse
 `--config docs/results/NAME/study.toml` works in any checkout; the published manifest.json
 names it relative to the repository, and its command the `python` it ran, not where one
 machine keeps them.
+
+--records also publishes each finished trial as a compact record under trials/
+(benchmarks.harness.records), for a study that runs in parts: it needs no report, adds only the
+trials not yet published, and notes the part (commit, CPU, trials) in parts.json. A later
+`python -m benchmarks.ablate` of the same study, on any machine, restores those trials and runs
+the rest.
 """
 
 from __future__ import annotations
@@ -20,28 +27,60 @@ import sys
 from pathlib import Path
 
 from benchmarks.ablate import PUBLISHED
+from benchmarks.harness import records
 from benchmarks.harness.paths import portable_path
 from benchmarks.analysis.report import FIGURES, for_publication
 from benchmarks.harness.study import NAME, NAME_RULE, StudyError, read_toml
 from evolution.cli import Parser, nonempty_path, summary
 from evolution.files import check_output_dir, write_bytes, write_text
 
-__all__ = ["LIMIT_BYTES", "publish", "main"]
+__all__ = ["LIMIT_BYTES", "RECORDS_LIMIT_BYTES", "publish", "main"]
 
 LIMIT_BYTES = 5_000_000
+RECORDS_LIMIT_BYTES = 25_000_000   # a published folder with its trials' records
 TABLES = ("report.md", "results.csv", "stats.csv", "manifest.json")
 LEFT_OUT = ("walk.gif",)   # 2 MB of animation: it stays in the study's output directory
 
 
-def _files(run: Path) -> list:
-    """The tables, and the figures the report shows (dct.png only where the study has a SCOPE arm)."""
+def _files(run: Path, partial: bool = False) -> list:
+    """The tables, and the figures the report shows (dct.png only where the study has a SCOPE arm);
+    partial: those of them that exist (a study still running in parts has no report yet)."""
     report = (run / "report.md").read_text() if (run / "report.md").is_file() else ""
     shown = [f for f in FIGURES if f not in LEFT_OUT and (f"![{f}]({f})" in report or f != "dct.png")]
     names = [*TABLES, *shown]
     missing = [n for n in names if not (run / n).is_file()]
+    if partial:
+        return [n for n in names if n not in missing]
     if missing:
-        raise StudyError(f"{run}: not a finished study with a report (missing {', '.join(missing)})")
+        raise StudyError(f"{run}: not a finished study with a report (missing {', '.join(missing)}); "
+                         "--records publishes the finished trials of one that is not")
     return names
+
+
+def _publish_records(run: Path, target: Path, already: int) -> int:
+    """Record each finished trial of the study in run that target has not; returns the bytes of
+    the published folder afterwards (StudyError over RECORDS_LIMIT_BYTES)."""
+    from benchmarks.harness.study import load_study
+    from evolution.trial import TrialError
+
+    try:
+        tasks = load_study(config=run / "study.toml").tasks(run)
+    except StudyError as e:
+        raise StudyError(f"{run / 'study.toml'}: {e}") from None
+    new = []
+    for task in tasks:
+        folder = target / task.out.relative_to(run)
+        if (task.out / "result.json").is_file() and not records.recorded(folder):
+            try:
+                records.check_trial(task.config, task.out)
+            except TrialError as e:
+                raise StudyError(f"not published: {e}") from None
+            already += records.record(task.out, folder)
+            new.append(task.out.relative_to(run).as_posix())
+        if already > RECORDS_LIMIT_BYTES:
+            raise StudyError(f"{target}: over {RECORDS_LIMIT_BYTES / 1e6:.0f} MB with the records of {run}")
+    records.add_part(target, new)
+    return already
 
 
 def _portable_study(run: Path, target: Path) -> str:
@@ -74,8 +113,9 @@ def _portable_manifest(run: Path) -> str:
     return json.dumps(manifest, indent=2) + "\n"
 
 
-def publish(run: Path, target: Path | None = None) -> Path:
-    """Copy the study in `run` to `target` (default docs/results/NAME); returns target."""
+def publish(run: Path, target: Path | None = None, with_records: bool = False) -> Path:
+    """Copy the study in `run` to `target` (default docs/results/NAME); returns target.
+    with_records: its finished trials as records too (a study not yet finished included)."""
     run = Path(run)
     if not (run / "study.toml").is_file():
         raise StudyError(f"{run}: no study.toml, so not a study's output directory")
@@ -93,16 +133,21 @@ def publish(run: Path, target: Path | None = None) -> Path:
         check_output_dir(target)
     except ValueError as e:
         raise StudyError(str(e)) from None
-    names = _files(run)
+    names = _files(run, partial=with_records)
     size = sum((run / n).stat().st_size for n in names)
     if size > LIMIT_BYTES:
         raise StudyError(f"{run}: {size / 1e6:.1f} MB to publish, over the limit of {LIMIT_BYTES / 1e6:.0f} MB")
     target.mkdir(parents=True, exist_ok=True)
+    if with_records:
+        held = sum(f.stat().st_size for f in target.rglob("*") if f.is_file())
+        _publish_records(run, target, held + size)
     for n in names:
         write_bytes(target / n, (run / n).read_bytes())
     write_text(target / "study.toml", _portable_study(run, target))
-    write_text(target / "manifest.json", _portable_manifest(run))
-    write_text(target / "report.md", for_publication((run / "report.md").read_text(), LEFT_OUT))
+    if "manifest.json" in names:
+        write_text(target / "manifest.json", _portable_manifest(run))
+    if "report.md" in names:
+        write_text(target / "report.md", for_publication((run / "report.md").read_text(), LEFT_OUT))
     return target
 
 
@@ -110,9 +155,11 @@ def main(argv=None) -> int:
     p = Parser(prog="python -m benchmarks.harness.publish", description=summary(__doc__))
     p.add_argument("run", type=nonempty_path, help="a finished study's output directory (python -m benchmarks.ablate --out)")
     p.add_argument("--to", type=nonempty_path, help="where to (default docs/results/NAME)")
+    p.add_argument("--records", action="store_true",
+                   help="also publish each finished trial as a record under trials/ (a study run in parts)")
     args = p.parse_args(argv)
     try:
-        target = publish(args.run, args.to)
+        target = publish(args.run, args.to, args.records)
     except (StudyError, OSError, UnicodeDecodeError) as e:
         print(f"python -m benchmarks.harness.publish: error: {e}", file=sys.stderr)
         return 2

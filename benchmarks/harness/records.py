@@ -1,0 +1,124 @@
+"""A study's finished trials as compact records, so that a study runs in parts on any machines.
+
+A record is what a resume checks of a finished trial, without its checkpoint: result.json,
+manifest.json, best.npz and the log, gzipped (log.csv.gz, written with no timestamp so the same
+trial gives the same bytes). Records keep the study's own layout, trials/[SETTING/]ARM/trial-K/,
+under a published folder (docs/results/NAME/trials/). A later run of the study restores each
+record into its --out before anything runs, and the trial loop then checks it exactly as it
+checks a finished trial it finds on a resume: configuration, robot sha256, physics record, the
+log's rows against result.json and the best genome. So only the trials not yet recorded run.
+"""
+from __future__ import annotations
+
+import gzip
+import json
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+from benchmarks.harness.machine import describe
+from evolution.files import read_regular, write_bytes, write_json
+from evolution.trial import TrialError, check_finished
+
+__all__ = ["FILES", "LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "check_trial", "parts", "record",
+           "recorded", "restore", "restore_all"]
+
+FILES = ("result.json", "manifest.json", "best.npz")
+LOG = "log.csv"
+LIMIT_BYTES = 50_000_000   # one record's file
+TRIALS = "trials"          # the records' folder within a published study's
+PARTS = "parts.json"       # beside trials/: which commit and machine published which trials
+
+
+def recorded(folder: Path) -> bool:
+    """Whether folder holds a trial's record."""
+    return all((Path(folder) / n).is_file() for n in (*FILES, LOG + ".gz"))
+
+
+def record(trial_dir: Path, target: Path) -> int:
+    """Write the finished trial in trial_dir as a record in target; returns the bytes written."""
+    trial_dir, target = Path(trial_dir), Path(target)
+    target.mkdir(parents=True, exist_ok=True)
+    written = 0
+    for name in FILES:
+        data = read_regular(trial_dir / name, LIMIT_BYTES)
+        write_bytes(target / name, data)
+        written += len(data)
+    packed = gzip.compress(read_regular(trial_dir / LOG, LIMIT_BYTES), compresslevel=9, mtime=0)
+    write_bytes(target / (LOG + ".gz"), packed)
+    return written + len(packed)
+
+
+def restore(folder: Path, trial_dir: Path) -> None:
+    """Write the record in folder into trial_dir as the finished trial it records, in place of
+    whatever part of it ran there (its checkpoint is removed: the record is further along)."""
+    folder, trial_dir = Path(folder), Path(trial_dir)
+    trial_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        log = gzip.decompress(read_regular(folder / (LOG + ".gz"), LIMIT_BYTES))
+    except (OSError, EOFError) as e:   # gzip.BadGzipFile is an OSError
+        raise TrialError(f"{folder / (LOG + '.gz')}: not a gzipped log ({e})") from None
+    (trial_dir / "checkpoint.pt").unlink(missing_ok=True)   # first: it never meets the record's log
+    write_bytes(trial_dir / LOG, log)
+    for name in ("manifest.json", "best.npz", "result.json"):   # result.json last: it marks the trial finished
+        write_bytes(trial_dir / name, read_regular(folder / name, LIMIT_BYTES))
+
+
+def check(folder: Path, config) -> None:
+    """TrialError unless the record in folder is a whole, finished trial of `config`, checked
+    as a resume checks one (in a scratch directory: nothing is moved or written beside it)."""
+    with tempfile.TemporaryDirectory() as scratch:
+        restore(folder, Path(scratch) / "trial")
+        try:
+            check_finished(config, Path(scratch) / "trial")
+        except TrialError as e:   # named by the record, not by the scratch copy
+            raise TrialError(f"{folder}: {str(e).replace(str(Path(scratch) / 'trial'), str(folder))}") from None
+
+
+def check_trial(config, trial_dir: Path) -> None:
+    """TrialError unless trial_dir holds a whole, finished trial of `config` (checked as a
+    resume checks one; nothing is moved)."""
+    check_finished(config, trial_dir)
+
+
+def parts(folder: Path) -> list:
+    """The parts that published records into folder, oldest first ([] before any)."""
+    try:
+        return json.loads(read_regular(Path(folder) / PARTS, LIMIT_BYTES))["parts"]
+    except FileNotFoundError:
+        return []
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise TrialError(f"{Path(folder) / PARTS}: unreadable ({e})") from None
+
+
+def _commit() -> str | None:
+    try:
+        run = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                             cwd=Path(__file__).resolve().parent)
+    except OSError:
+        return None
+    return run.stdout.strip() or None
+
+
+def add_part(folder: Path, trials: list) -> None:
+    """Note in folder/parts.json that this checkout and machine published `trials` (relative
+    trial directories); nothing is noted for none."""
+    if trials:
+        entry = {"commit": _commit(), "machine": describe(), "published": time.strftime("%Y-%m-%d"),
+                 "trials": sorted(trials)}
+        write_json(Path(folder) / PARTS, {"parts": parts(folder) + [entry]})
+
+
+def restore_all(records: Path, tasks, out: Path) -> int:
+    """Restore into out every task's record found in the published folder `records` (the
+    study's layout, trials/ within both) whose
+    trial out does not already hold finished; returns how many were restored. The trial loop
+    checks each one when it reaches it."""
+    records, out, restored = Path(records), Path(out), 0
+    for task in tasks:
+        folder = records / task.out.relative_to(out)   # out/trials/... <- records/trials/...
+        if recorded(folder) and not (task.out / "result.json").exists():
+            restore(folder, task.out)
+            restored += 1
+    return restored

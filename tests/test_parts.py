@@ -1,0 +1,100 @@
+"""A study in parts: part 1 runs some trials and publishes them as records, part 2 starts from
+an empty directory, restores them, runs the rest, and ends with the tables of the study run in
+one go; a damaged or foreign record is caught as a resume catches a damaged trial."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from benchmarks import ablate
+from benchmarks.harness import publish, records
+
+STUDY = """\
+trials = 2
+arms = ["scope-6x9", "first54"]
+[settings]
+generations = 2
+population = 4
+tournament = 2
+"""
+
+
+def _table(path: Path) -> list:
+    """results.csv or stats.csv without the columns that time a run or name where it ran."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [{k: v for k, v in r.items() if k not in (*ablate.TIMING_COLUMNS, "dir")} for r in rows]
+
+
+def _run(tmp_path: Path, out: str, *extra: str) -> int:
+    return ablate.main(["--config", str(tmp_path / "study.toml"), "--out", str(tmp_path / out),
+                        "--workers", "1", "--no-report", *extra])
+
+
+@pytest.fixture(scope="module")
+def parts(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("parts")
+    (tmp / "study.toml").write_text(STUDY)
+    assert _run(tmp, "whole") == 0
+    assert _run(tmp, "part1", "--trials", "1") == 0                      # a part that ran trial 0 only
+    assert publish.main([str(tmp / "part1"), "--to", str(tmp / "published"), "--records"]) == 0
+    return tmp
+
+
+def test_a_study_in_two_parts_ends_with_the_tables_of_one_run(parts, capsys):
+    assert _run(parts, "part2", "--records", str(parts / "published")) == 0   # a fresh directory
+    assert "restored 2 finished trial(s)" in capsys.readouterr().out
+    for table in ("results.csv", "stats.csv"):
+        assert _table(parts / "part2" / table) == _table(parts / "whole" / table)
+    for arm in ("scope-6x9", "first54"):   # the restored trials' files are the published ones
+        for name in ("log.csv", "best.npz", "result.json"):
+            assert (parts / "part2/trials" / arm / "trial-0" / name).read_bytes() == \
+                   (parts / "part1/trials" / arm / "trial-0" / name).read_bytes()
+    logged = [p["trials"] for p in records.parts(parts / "published")]
+    assert logged == [["trials/first54/trial-0", "trials/scope-6x9/trial-0"]]
+    # part 2 publishes into the same folder: only its new trials form the second part
+    assert publish.main([str(parts / "part2"), "--to", str(parts / "published"), "--records"]) == 0
+    logged = [p["trials"] for p in records.parts(parts / "published")]
+    assert logged[1] == ["trials/first54/trial-1", "trials/scope-6x9/trial-1"]
+    assert all(p["machine"]["cpu"] for p in records.parts(parts / "published"))
+
+
+@pytest.mark.slow
+def test_a_damaged_record_is_run_again_and_the_tables_still_agree(parts, tmp_path, capsys):
+    damaged = tmp_path / "published"
+    damaged.mkdir()
+    for f in (parts / "published").rglob("*"):
+        if f.is_file():
+            (damaged / f.relative_to(parts / "published")).parent.mkdir(parents=True, exist_ok=True)
+            (damaged / f.relative_to(parts / "published")).write_bytes(f.read_bytes())
+    result = damaged / "trials/first54/trial-0/result.json"
+    data = json.loads(result.read_text())
+    data["final_best"] += 1.0    # a record whose result its log does not give
+    result.write_text(json.dumps(data))
+    (tmp_path / "study.toml").write_text(STUDY)
+    assert _run(tmp_path, "again", "--records", str(damaged)) == 0
+    assert "damaged finished trial" in capsys.readouterr().err
+    assert _table(tmp_path / "again" / "results.csv") == _table(parts / "whole" / "results.csv")
+
+
+def test_records_of_another_study_are_refused_in_one_line(parts, tmp_path, capsys):
+    (tmp_path / "study.toml").write_text(STUDY.replace("generations = 2", "generations = 3"))
+    assert _run(tmp_path, "other", "--records", str(parts / "published")) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "settings.generations" in err and "Traceback" not in err
+
+
+def test_publishing_a_damaged_trial_as_a_record_is_refused(parts, tmp_path, capsys):
+    run = tmp_path / "run"
+    for f in (parts / "part1").rglob("*"):
+        if f.is_file() and "corrupt-" not in str(f):
+            (run / f.relative_to(parts / "part1")).parent.mkdir(parents=True, exist_ok=True)
+            (run / f.relative_to(parts / "part1")).write_bytes(f.read_bytes())
+    log = run / "trials/scope-6x9/trial-0/log.csv"
+    log.write_text("".join(log.read_text().splitlines(keepends=True)[:-1]))   # a row lost
+    assert publish.main([str(run), "--to", str(tmp_path / "pub"), "--records"]) == 2
+    err = capsys.readouterr().err
+    assert "trials/scope-6x9/trial-0" in err and "Traceback" not in err
