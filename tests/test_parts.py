@@ -7,6 +7,7 @@ import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from benchmarks import ablate
@@ -98,3 +99,22 @@ def test_publishing_a_damaged_trial_as_a_record_is_refused(parts, tmp_path, caps
     assert publish.main([str(run), "--to", str(tmp_path / "pub"), "--records"]) == 2
     err = capsys.readouterr().err
     assert "trials/scope-6x9/trial-0" in err and "Traceback" not in err
+
+
+def test_the_advantage_table_reads_the_authors_ratios_and_ours():
+    """The long study's table of SCOPE over the baseline: the authors' ratios are those their
+    mean curves give (1.16 at generation 200, 1.25 at 500 and 1,000, 1.21 at 2,000, 1.17 at
+    5,000, as the long-study issue reads them), ours the ratio of our arms' mean curves."""
+    from benchmarks.analysis.report import advantage
+    from benchmarks.validation import reference
+
+    webots = reference.mean_curves(reference.MEAN_CURVES)
+    g = np.arange(5001, dtype=float)
+    ours = {"scope-6x9": [2 + g / 1000, 2 + g / 500], "first54": [1 + g / 1000, 1 + g / 1000]}
+    columns, rows = advantage(ours, "scope-6x9", ["first54", "current"], webots, 5000)
+    assert columns == [200, 500, 1000, 2000, 3000, 5000]
+    # (the issue's two decimals; 3,000 is not among its generations)
+    assert rows["authors"][:4] + rows["authors"][5:] == pytest.approx([1.16, 1.25, 1.25, 1.21, 1.17], abs=0.008)
+    assert rows["scope-6x9/first54"] == pytest.approx([(4 + 3 * x / 1000) / (2 + 2 * x / 1000) for x in columns])
+    assert "scope-6x9/current" not in rows        # an arm the study did not run
+    assert advantage(ours, "scope-6x9", ["first54"], webots, 199) == ([], {})

@@ -25,7 +25,7 @@ from benchmarks.harness.study import DESIGNS, PRESETS
 from evolution.files import write_text
 from evolution.protocols import get_protocol
 
-__all__ = ["FIGURES", "estimates", "write_report", "for_publication"]
+__all__ = ["ADVANTAGE_GENERATIONS", "FIGURES", "advantage", "estimates", "write_report", "for_publication"]
 
 FIGURES = {  # file -> caption (the report names each file beside its image)
     "curves.png": "Mean best-so-far distance per generation over the trials of each arm, with 95 % "
@@ -90,6 +90,7 @@ def _num(x, digits=3) -> str:
 
 # --- figures ---------------------------------------------------------------------------------
 RATIO_GENERATIONS = (10, 25, 50, 100, 150, 200, 500, 1000, 2000, 5000)  # the shape table's columns
+ADVANTAGE_GENERATIONS = (200, 500, 1000, 2000, 3000, 5000)   # the advantage table's (issue of the long study)
 
 
 def _ratio(runs) -> np.ndarray:
@@ -143,6 +144,35 @@ def _shape_section(setting: str, ours: dict, theirs: dict, generations: int, mat
                 f"`{mine}` {end[mine]:.2f} against {w[arm]:.2f} for the authors' {arm}" for mine, arm in pairs) + "."
         md.append("")
     return md
+
+
+def advantage(by_arm: dict, scope_arm: str, baselines: list, webots, generations: int) -> tuple:
+    """(columns, rows): SCOPE's mean best-so-far over each baseline's at ADVANTAGE_GENERATIONS up to
+    `generations`; rows map a label to its ratios, the authors' ("authors") first where their
+    mean curves reach that far. by_arm: arm -> best-so-far curves, one per trial."""
+    columns = [g for g in ADVANTAGE_GENERATIONS if g <= generations]
+    mean = {arm: np.asarray(runs, dtype=float).mean(axis=0) for arm, runs in by_arm.items()}
+    rows = {}
+    if columns and webots is not None and len(webots["generation"]) > columns[-1]:
+        theirs = webots["scope_mean_best_so_far"] / webots["baseline_mean_best_so_far"]
+        rows["authors"] = [float(theirs[g]) for g in columns]
+    for b in baselines:
+        if columns and scope_arm in mean and b in mean:
+            rows[f"{scope_arm}/{b}"] = [float(mean[scope_arm][g] / mean[b][g]) for g in columns]
+    return columns, rows
+
+
+def _advantage_section(curves: dict, webots, generations: int, scope_arm: str | None, baselines: list) -> list:
+    setting, by_arm = next(iter(curves.items()))
+    columns, rows = advantage(by_arm, scope_arm, baselines, webots, generations)
+    if not columns or len(rows) < 2:
+        return []
+    shown = [("**authors (Webots): scope / baseline**" if k == "authors" else "`{}` / `{}`".format(*k.split("/")),
+              *(f"{v:.2f}" for v in r)) for k, r in rows.items()]
+    return ["## SCOPE's advantage over the run", "",
+            "Mean best-so-far distance of the SCOPE arm over the baseline's, generation by generation"
+            + (f" ({setting})" if setting else "") + "; the authors' ratio from their mean curves:", "",
+            _table(("ratio", *(f"g = {g}" for g in columns)), shown), ""]
 
 
 def _medians(table: list) -> dict:
@@ -422,5 +452,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
           *_results_section(table, tasks, data), *_statistics_section(comparisons),
           *_shape_section(first_setting, ours, theirs, generations,
                           (scope_arms[0] if scope_arms else None, protocol_baseline)),
+          *_advantage_section(data.curves, webots, generations, scope_arms[0] if scope_arms else None,
+                              list(study.baselines)),
           *_figures_section(data), *_replays_section(data), *_timing_section(table, tasks, s, info)]
     write_text(out / "report.md", "\n".join(md))

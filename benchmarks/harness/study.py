@@ -66,6 +66,10 @@ PRESETS = {
                  "first54", "sum", "current"],
         "settings": {"preset": "reference", "generations": 200, "population": 100, "sensor_noise": [0.0, 0.035]},
     },
+    "long": {
+        "seed": 0, "trials": 30, "arms": ["scope-6x9", "first54", "current"],
+        "settings": {"preset": "reference", "generations": 5000, "population": 100, "sensor_noise": 0.0},
+    },
     "reference": {
         "seed": 0, "trials": 500, "arms": ["scope-6x9", PROTOCOLS["reference"].baseline],
         "settings": {"preset": "reference", "generations": 5000, "population": 100},
@@ -90,6 +94,18 @@ DESIGNS = {
         "test at alpha 0.05 with 80 % power resolves a ratio of exp(0.30 sqrt(2 (1.96 + 0.84)^2 / "
         "(0.955 n))) = 1.25, a 25 % difference. Resolving 15 % would take n = 76, 2.5 times this study "
         "(about 2.5 hours on 2 cores): the hour does not buy it at this simulator's speed."),
+    "long": (
+        "The paper's run length: 5,000 generations of population 100 (10,100 evaluations per trial), "
+        "the reference protocol, no sensor noise. Three arms: scope-6x9, first54 (the authors' baseline "
+        "as their code runs it) and current (the baseline that tied with scope-6x9 in the medium study); "
+        "sum is left out, as it lost to every other arm there and a fourth arm costs a third more. "
+        "n = 30 trials per arm: the authors' final-best log standard deviations are 0.19 (SCOPE) and 0.39 "
+        "(baseline), 0.31 pooled (the medium study's pilot gave 0.30 at generation 200), so the paper's "
+        "one-sided rank test at alpha 0.05 with 80 % power resolves a ratio of exp(0.31 sqrt(2 (1.645 + "
+        "0.84)^2 / (0.955 n))) = 1.22. The authors' own ratio at generation 5,000 is 1.17 (their mean "
+        "best-so-far curves), which would take n = 50 per arm. 909,000 evaluations in all: more than one "
+        "sitting of a 2-core machine, so the study runs in parts that publish their finished trials as "
+        "records (python -m benchmarks.harness.publish --records) and continue from them on any machine."),
 }
 # The study file's keys: top level (type, meaning) and [settings] (meaning; the type and the
 # default are TrialConfig's). The reader accepts exactly these keys and docs/study.md is made
