@@ -1,8 +1,11 @@
 """A study's finished trials as compact records, so that a study runs in parts on any machines.
 
 A record is what a resume checks of a finished trial, without its checkpoint: result.json,
-manifest.json, best.npz and the log, gzipped (log.csv.gz, written with no timestamp so the same
-trial gives the same bytes). Records keep the study's own layout, trials/[SETTING/]ARM/trial-K/,
+manifest.json, best.npz and the log, xz-compressed (log.csv.xz; the format holds no timestamp,
+so the same trial gives the same bytes). xz rather than gzip: a 10,100-evaluation log is about
+0.66 MB of text, 250 kB gzipped and 205 kB in xz (measured on a synthetic log of that length:
+evolution.logs rows, gamma-distributed distances, stability ratios k/470), which keeps 90 such trials and their genomes under the 25 MB a
+published folder may hold. Records keep the study's own layout, trials/[SETTING/]ARM/trial-K/,
 under a published folder (docs/results/NAME/trials/). A later run of the study restores each
 record into its --out before anything runs, and the trial loop then checks it exactly as it
 checks a finished trial it finds on a resume: configuration, robot sha256, physics record, the
@@ -10,7 +13,7 @@ log's rows against result.json and the best genome. So only the trials not yet r
 """
 from __future__ import annotations
 
-import gzip
+import lzma
 import json
 import subprocess
 import tempfile
@@ -21,11 +24,12 @@ from benchmarks.harness.machine import describe
 from evolution.files import read_regular, write_bytes, write_json
 from evolution.trial import TrialError, check_finished
 
-__all__ = ["FILES", "LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "check_trial", "parts", "record",
+__all__ = ["FILES", "LOG", "PACKED_LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "check_trial", "parts", "record",
            "recorded", "restore", "restore_all"]
 
 FILES = ("result.json", "manifest.json", "best.npz")
 LOG = "log.csv"
+PACKED_LOG = LOG + ".xz"
 LIMIT_BYTES = 50_000_000   # one record's file
 TRIALS = "trials"          # the records' folder within a published study's
 PARTS = "parts.json"       # beside trials/: which commit and machine published which trials
@@ -33,7 +37,7 @@ PARTS = "parts.json"       # beside trials/: which commit and machine published 
 
 def recorded(folder: Path) -> bool:
     """Whether folder holds a trial's record."""
-    return all((Path(folder) / n).is_file() for n in (*FILES, LOG + ".gz"))
+    return all((Path(folder) / n).is_file() for n in (*FILES, PACKED_LOG))
 
 
 def record(trial_dir: Path, target: Path) -> int:
@@ -45,8 +49,8 @@ def record(trial_dir: Path, target: Path) -> int:
         data = read_regular(trial_dir / name, LIMIT_BYTES)
         write_bytes(target / name, data)
         written += len(data)
-    packed = gzip.compress(read_regular(trial_dir / LOG, LIMIT_BYTES), compresslevel=9, mtime=0)
-    write_bytes(target / (LOG + ".gz"), packed)
+    packed = lzma.compress(read_regular(trial_dir / LOG, LIMIT_BYTES), preset=9 | lzma.PRESET_EXTREME)
+    write_bytes(target / PACKED_LOG, packed)
     return written + len(packed)
 
 
@@ -56,9 +60,9 @@ def restore(folder: Path, trial_dir: Path) -> None:
     folder, trial_dir = Path(folder), Path(trial_dir)
     trial_dir.mkdir(parents=True, exist_ok=True)
     try:
-        log = gzip.decompress(read_regular(folder / (LOG + ".gz"), LIMIT_BYTES))
-    except (OSError, EOFError) as e:   # gzip.BadGzipFile is an OSError
-        raise TrialError(f"{folder / (LOG + '.gz')}: not a gzipped log ({e})") from None
+        log = lzma.decompress(read_regular(folder / PACKED_LOG, LIMIT_BYTES), format=lzma.FORMAT_XZ)
+    except (OSError, EOFError, lzma.LZMAError) as e:
+        raise TrialError(f"{folder / PACKED_LOG}: not an xz-compressed log ({e})") from None
     (trial_dir / "checkpoint.pt").unlink(missing_ok=True)   # first: it never meets the record's log
     write_bytes(trial_dir / LOG, log)
     for name in ("manifest.json", "best.npz", "result.json"):   # result.json last: it marks the trial finished
