@@ -8,8 +8,8 @@ study leaves no process behind that could still write. Each trial's
 random streams depend on (study seed, trial index) alone, so where it runs does not change
 its result.
 
-On a Ray cluster every node must see the output directory, the robot's URDF and the project
-(installed, or this checkout) at the same paths: a shared filesystem.
+On a Ray cluster (benchmarks.harness.cluster) the driver owns the output directory: the nodes
+share no filesystem with it, but each runs the driver's installation of the project.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ import math
 import multiprocessing
 import os
 import queue
-import socket
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -26,7 +25,7 @@ from typing import Callable
 
 from tqdm import tqdm
 
-__all__ = ["execute", "check_ray", "ExecutionError", "default_batch", "batches", "study_batch"]
+__all__ = ["execute", "run_batch", "ExecutionError", "default_batch", "batches", "study_batch"]
 
 
 class ExecutionError(RuntimeError):
@@ -36,7 +35,7 @@ _POLL = 0.2  # seconds between progress updates
 _progress_queue = None  # in pool workers: where progress messages go
 
 
-def _one_batch(configs: list, outs: list, index: int, report: Callable, device=None) -> list:
+def run_batch(configs: list, outs: list, index: int, report: Callable, device=None) -> list:
     """Run (or resume) a batch of compatible trials in lockstep; report(index, n) after every n
     evaluations. Returns a result or an exception per trial: a batch that fails (one robot
     diverging stops its batch) is run again trial by trial from its checkpoints, so that a
@@ -80,7 +79,7 @@ def _pool_init(messages, parent: int) -> None:
 
 
 def _pool_task(configs: list, outs: list, index: int, device) -> list:
-    return _one_batch(configs, outs, index, lambda i, n: _progress_queue.put((i, n)), device)
+    return run_batch(configs, outs, index, lambda i, n: _progress_queue.put((i, n)), device)
 
 
 def _run_pool(jobs, workers: int, progress, finished, device=None) -> None:
@@ -109,84 +108,6 @@ def _drain(messages, progress) -> None:
             progress(*messages.get_nowait())
         except queue.Empty:
             return
-
-
-# --- Ray -------------------------------------------------------------------------------------
-class _Counter:
-    """A Ray actor that collects progress messages from the tasks until the driver takes them."""
-
-    def __init__(self):
-        self.messages = []
-
-    def add(self, index: int, n: int) -> None:
-        self.messages.append((index, n))
-
-    def take(self) -> list:
-        out, self.messages = self.messages, []
-        return out
-
-
-def _ray_task(configs: list, outs: list, index: int, counter, device) -> list:
-    return _one_batch(configs, outs, index, lambda i, n: counter.add.remote(i, n), device)
-
-
-def _reachable(address: str) -> None:
-    """ExecutionError unless something listens at a HOST:PORT address (ray.init would wait for
-    minutes); 'auto' and other forms are left to ray.init."""
-    host, sep, port = address.rpartition(":")
-    if not sep or not port.isdigit() or "/" in address:
-        return
-    try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
-    except OSError as err:
-        raise ExecutionError(f"--ray {address}: nothing answers there ({err.strerror or err})") from None
-
-
-def _run_ray(jobs, address: str, progress, finished, device=None) -> None:
-    import ray
-
-    if not ray.is_initialized():
-        _reachable(address)
-        # Tasks import the project: from an install, or else from this checkout's path.
-        root = str(Path(__file__).resolve().parents[2])
-        path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
-        try:
-            ray.init(address=address, log_to_driver=False,
-                     runtime_env={"env_vars": {"PYTHONPATH": path}})
-        except (ConnectionError, ValueError, RuntimeError) as err:
-            raise ExecutionError(f"--ray {address}: cannot connect to a Ray cluster ({err})") from None
-    counter = ray.remote(num_cpus=0)(_Counter).remote()
-    task = ray.remote(num_cpus=1)(_ray_task)
-    pending = {task.remote(configs, outs, i, counter, device): i for i, configs, outs in jobs}
-    try:
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1, timeout=_POLL)
-            for message in ray.get(counter.take.remote()):
-                progress(*message)
-            for ref in done:
-                i = pending.pop(ref)
-                try:
-                    finished(i, ray.get(ref))
-                except ray.exceptions.RayError as error:
-                    finished(i, error)
-        for message in ray.get(counter.take.remote()):
-            progress(*message)
-    except BaseException:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        raise
-
-
-def check_ray(address: str) -> None:
-    """ExecutionError unless a Ray cluster answers at address (connects, then disconnects)."""
-    import ray
-
-    _reachable(address)
-    try:
-        ray.init(address=address, log_to_driver=False)
-    except (ConnectionError, ValueError, RuntimeError) as err:
-        raise ExecutionError(f"--ray {address}: cannot connect to a Ray cluster ({err})") from None
-    ray.shutdown()
 
 
 def _finished(task):
@@ -317,15 +238,20 @@ def execute(tasks: list, workers: int | None = None, ray_address: str | None = N
 
     jobs = [(j, [tasks[i].config.to_dict() for i in g], [str(tasks[i].out) for i in g])
             for j, g in enumerate(groups)]
-    started = time.perf_counter()
+    started, where = time.perf_counter(), ""
     try:
         if jobs and ray_address:
-            _run_ray(jobs, ray_address, progress, batch_finished, device)
+            from .cluster import run as run_on_ray
+
+            ran = run_on_ray(jobs, ray_address, progress, batch_finished, device, say=bar.write)
+            where = f" on {ran['nodes']} Ray node(s)" + (
+                f", {ran['resubmitted']} batch(es) resubmitted after their node or worker was lost"
+                if ran["resubmitted"] else "")
         elif jobs:
             _run_pool(jobs, min(cores, len(jobs)), progress, batch_finished, device)
     finally:
         bar.close()
     if jobs and show:
         print(f"{len(todo)} trial(s) ran in {len(jobs)} batch(es) of up to {batch} in "
-              f"{time.perf_counter() - started:.1f} s")
+              f"{time.perf_counter() - started:.1f} s{where}")
     return results

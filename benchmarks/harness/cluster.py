@@ -1,0 +1,339 @@
+"""A study's batches on a Ray cluster whose nodes share no filesystem with the driver.
+
+The driver owns --out. Each batch of trials runs as one Ray task in a temporary directory of
+its node: it receives the trials' configurations and, where they resume, their files as bytes
+(evolution.transfer), and streams back what it makes (a Ray streaming generator: the driver
+owns every value it yields): its progress, each checkpoint it takes and, at the end, each
+finished trial's files. The driver writes them into the trial directories and checks them as
+a resume would. Nothing on a worker node outlives its task: a batch whose node or worker dies
+is submitted again, from the last checkpoints the driver holds, up to RETRIES times; a trial's
+random streams depend on (study seed, trial index) alone, so it ends as it would have.
+
+Every node runs the driver's installation of the project (Ray ships no code here: the native
+backend is compiled, so each node has the project installed, e.g. the same checkout and
+virtual environment): before any task, the driver asks each node for its project's version,
+a hash of its Python sources and of its native module, the versions of what the numbers
+depend on and the sha256 of the study's robot files, and refuses in one line if one differs.
+Each batch reports its node's answer again first, so a node that joins later is held to it too.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import queue
+import socket
+import tempfile
+import threading
+import time
+from collections import deque
+from functools import lru_cache
+from pathlib import Path
+from typing import Callable
+
+from .execute import ExecutionError, run_batch
+
+__all__ = ["RETRIES", "installation", "differences", "connect", "check_ray", "check_nodes", "run"]
+
+RETRIES = 3          # resubmissions of one batch whose node or worker died (Ray's own default max_retries)
+CHECK_SECONDS = 120  # how long a node may take to answer the installation check (it starts a worker)
+NO_CPU_SECONDS = 120  # how long the study waits for a node with a CPU when none is left
+_POLL = 0.2          # seconds between progress messages of a batch, and between the driver's looks
+
+
+# --- the installation every node must run ---------------------------------------------------
+def _sha256(path: Path) -> str | None:
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+@lru_cache(maxsize=1)   # once per process: the code it runs is the code it read then
+def _project() -> dict:
+    import benchmarks
+    import dynamics
+    import evolution
+    import scope
+    from evolution.files import versions
+
+    sources = hashlib.sha256()
+    for package in (scope, dynamics, evolution, benchmarks):
+        root = Path(package.__file__).resolve().parent
+        for path in sorted(root.rglob("*.py")):
+            sources.update(path.relative_to(root.parent).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    native = importlib.util.find_spec("dynamics._native")
+    out = {"project sources": sources.hexdigest(),
+           "native module": _sha256(native.origin) if native and native.origin else None}
+    return out | {f"version of {k}": v for k, v in versions().items()}
+
+
+def installation(files: list) -> dict:
+    """What this process's results depend on: the project's version, a hash of its Python
+    sources (the four packages' .py files by relative path) and of its native module, the versions
+    evolution.files.versions() records, and the sha256 of each of `files` (None where missing)."""
+    return _project() | {f"file {f}": _sha256(f) for f in files}
+
+
+def differences(ours: dict, theirs: dict) -> list:
+    """'what: X there, Y here' for each entry of two installation() answers that differs."""
+    def short(value):
+        return "missing" if value is None else value[:12] if isinstance(value, str) and len(value) == 64 else value
+
+    return [f"{k}: {short(theirs.get(k))} there, {short(ours.get(k))} here"
+            for k in sorted(set(ours) | set(theirs)) if ours.get(k) != theirs.get(k)]
+
+
+def _files(configs) -> list:
+    """The files a study's trials read, at the driver's paths: robots, and TOML limits or efforts."""
+    named = {c.robot for c in configs} | {v for c in configs for v in (c.joint_limits, c.effort)
+                                          if v and Path(v).is_file()}
+    return sorted(str(Path(f).resolve()) for f in named)
+
+
+# --- connecting -----------------------------------------------------------------------------
+def _reachable(address: str) -> None:
+    """ExecutionError unless something listens at a HOST:PORT address (ray.init would wait for
+    minutes); 'auto' and other forms are left to ray.init."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "/" in address:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
+    except OSError as err:
+        raise ExecutionError(f"--ray {address}: nothing answers there ({err.strerror or err})") from None
+
+
+def connect(address: str) -> None:
+    """Join the Ray cluster at address as its driver (ExecutionError if none answers)."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    _reachable(address)
+    try:
+        ray.init(address=address, log_to_driver=False)
+    except (ConnectionError, ValueError, RuntimeError) as err:
+        raise ExecutionError(f"--ray {address}: cannot connect to a Ray cluster ({' '.join(str(err).split())})") from None
+
+
+def check_nodes(address: str, configs) -> dict:
+    """ExecutionError, in one line, unless every alive node with a CPU answers installation()
+    as the driver does; returns the driver's answer."""
+    import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    files = _files(configs)
+    ours = installation(files)
+    nodes = [n for n in ray.nodes() if n.get("Alive") and n.get("Resources", {}).get("CPU", 0) >= 1]
+    if not nodes:
+        raise ExecutionError(f"--ray {address}: the cluster has no node with a CPU to run trials on")
+    probe = ray.remote(num_cpus=0, max_retries=0)(installation)
+    asked = [(n, probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote(files))
+             for n in nodes]
+    for node, ref in asked:
+        where = f"--ray {address}: node {node.get('NodeManagerAddress')} ({node['NodeID'][:8]})"
+        try:
+            theirs = ray.get(ref, timeout=CHECK_SECONDS)
+        except ray.exceptions.GetTimeoutError:
+            raise ExecutionError(f"{where} did not answer the installation check in {CHECK_SECONDS} s") from None
+        except ray.exceptions.RayError as err:
+            reason = (str(err).strip().splitlines() or [type(err).__name__])[-1]
+            raise ExecutionError(f"{where}: the installation check failed there ({reason})") from None
+        differ = differences(ours, theirs)
+        if differ:
+            more = f" (and {len(differ) - 1} more)" if len(differ) > 1 else ""
+            raise ExecutionError(f"{where} does not run the driver's installation: {differ[0]}{more}; every node "
+                                 "needs the driver's project and robot files at the same paths (README, Cluster)")
+    return ours
+
+
+def check_ray(address: str, configs=()) -> None:
+    """ExecutionError unless a Ray cluster answers at address and each node runs the driver's
+    installation (connects, checks, disconnects)."""
+    import ray
+
+    connect(address)
+    try:
+        check_nodes(address, configs)
+    finally:
+        ray.shutdown()
+
+
+# --- a batch on a node ----------------------------------------------------------------------
+def _batch_task(configs: list, files: list, index: int, device, checked: list):
+    """A Ray task, one batch: its trials run in a thread (evolution.trial writes a temporary
+    directory of this node), while this generator yields to the driver: this node's installation,
+    evaluations done (at most every _POLL s), each checkpoint, then every trial's outcome."""
+    import ray
+
+    from evolution.transfer import Outbox
+
+    yield {"installation": installation(checked), "node": ray.get_runtime_context().get_node_id()}
+    with tempfile.TemporaryDirectory(prefix="scope-batch-") as tmp:
+        boxes = [Outbox(Path(tmp) / f"trial-{k}", f) for k, f in enumerate(files)]
+        messages = queue.Queue()
+
+        def report(_, n):   # in the trials' thread, between two of their writes
+            messages.put(("evaluations", n))
+            for k, box in enumerate(boxes):
+                packed = box.checkpoint()
+                if packed is not None:
+                    messages.put(("checkpoint", (k, packed)))
+
+        def work():
+            try:
+                outcome = run_batch(configs, [box.d for box in boxes], index, report, device)
+            except BaseException as err:   # noqa: BLE001 - handed to the generator, which raises it
+                outcome = err
+            messages.put(("outcome", outcome))
+
+        threading.Thread(target=work, daemon=True).start()
+        counted, sent = 0, time.monotonic()
+        while True:
+            try:
+                kind, value = messages.get(timeout=_POLL)
+            except queue.Empty:
+                kind, value = None, None
+            if kind == "evaluations":
+                counted += value
+            if counted and (kind not in (None, "evaluations") or time.monotonic() - sent >= _POLL):
+                yield {"evaluations": counted}
+                counted, sent = 0, time.monotonic()
+            if kind == "checkpoint":
+                yield {"checkpoint": value[0], "packed": value[1]}
+            elif kind == "outcome":
+                if isinstance(value, BaseException):
+                    raise value
+                outcomes = []
+                for k, (box, result) in enumerate(zip(boxes, value)):
+                    if isinstance(result, BaseException):   # its last checkpoint, for a rerun
+                        packed = box.checkpoint()
+                        if packed is not None:
+                            yield {"checkpoint": k, "packed": packed}
+                        outcomes.append({"error": result})
+                    else:
+                        outcomes.append({"packed": box.finished()})
+                yield {"finished": outcomes}
+                return
+
+
+# --- the driver -----------------------------------------------------------------------------
+def _retryable():
+    import ray.exceptions as rex
+
+    return (rex.NodeDiedError, rex.WorkerCrashedError, rex.ObjectLostError, rex.OutOfMemoryError,
+            rex.LocalRayletDiedError)
+
+
+def run(jobs: list, address: str, progress: Callable, finished: Callable, device=None,
+        say: Callable = print) -> dict:
+    """Run each job (index, configuration dicts, trial directories) as a batch on the cluster;
+    progress(index, n) as evaluations are done, finished(index, outcomes) with a result or an
+    exception per trial; say(line) tells of lost batches. Returns {"resubmitted": batches
+    submitted again, "nodes": how many nodes ran batches}."""
+    import ray
+
+    from evolution import transfer
+    from evolution.trial import TrialConfig, TrialError
+
+    connect(address)
+    raw = {j: c for j, c, _ in jobs}
+    configs = {j: [TrialConfig.from_dict(c) for c in cs] for j, cs, _ in jobs}
+    dirs = {j: [Path(d) for d in ds] for j, _, ds in jobs}
+    checked = _files([c for cs in configs.values() for c in cs])
+    ours = check_nodes(address, [c for cs in configs.values() for c in cs])
+    task = ray.remote(num_cpus=1, max_retries=0)(_batch_task)
+    retryable = _retryable()
+
+    waiting = deque(j for j, _, _ in jobs)
+    running: dict = {}                    # generator -> job
+    attempts = dict.fromkeys(raw, 0)
+    base, shown = {}, {}                  # evaluations the attempt has done, from its start; shown on the bar
+    held = {j: {} for j in raw}           # trial -> evaluations its checkpoint in the driver's hands holds
+    errors = {j: {} for j in raw}         # trial -> what went wrong writing its checkpoint
+    resubmitted, nodes = 0, set()
+
+    def submit(j):
+        snaps = [transfer.snapshot(c, d) for c, d in zip(configs[j], dirs[j])]
+        held[j] = dict(enumerate(s["done"] for s in snaps))
+        base[j] = sum(held[j].values())
+        shown.setdefault(j, base[j])      # as in the pool, what was done before shows at the end
+        attempts[j] += 1
+        gen = task.options(num_returns="streaming").remote(raw[j], [s["files"] for s in snaps], j, device, checked)
+        running[gen] = j
+
+    def end(gen, j, outcomes):
+        running.pop(gen, None)
+        finished(j, outcomes)
+
+    def handle(gen, j, message):
+        if "installation" in message:
+            nodes.add(message["node"])
+            differ = differences(ours, message["installation"])
+            if differ:
+                ray.cancel(gen, force=True)
+                end(gen, j, ExecutionError(f"the node that ran this batch does not run the driver's "
+                                           f"installation: {'; '.join(differ)}"))
+        elif "evaluations" in message:
+            base[j] += message["evaluations"]
+            if base[j] > shown[j]:
+                progress(j, base[j] - shown[j])
+                shown[j] = base[j]
+        elif "checkpoint" in message:
+            k = message["checkpoint"]
+            try:
+                held[j][k] = transfer.receive_checkpoint(configs[j][k], dirs[j][k], message["packed"])
+            except (TrialError, OSError) as err:
+                errors[j][k] = err
+        elif "finished" in message:
+            outcomes = []
+            for k, sent in enumerate(message["finished"]):
+                if k in errors[j]:
+                    outcomes.append(errors[j][k])
+                elif "error" in sent:
+                    outcomes.append(sent["error"])
+                else:
+                    try:
+                        outcomes.append(transfer.receive_finished(configs[j][k], dirs[j][k], sent["packed"]))
+                    except (TrialError, OSError) as err:
+                        outcomes.append(err)
+            end(gen, j, outcomes)
+
+    no_cpu_since = None
+    try:
+        while waiting or running:
+            cpus = int(ray.cluster_resources().get("CPU", 0))
+            no_cpu_since = None if cpus else no_cpu_since or time.monotonic()
+            if no_cpu_since and time.monotonic() - no_cpu_since > NO_CPU_SECONDS:
+                raise ExecutionError(f"--ray {address}: no node with a CPU has been in the cluster for "
+                                     f"{NO_CPU_SECONDS} s; rerun the same command to resume")
+            room = max(1, cpus) - len(running)
+            while waiting and room > 0:
+                submit(waiting.popleft())
+                room -= 1
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=_POLL)
+            for gen in ready:
+                j = running[gen]
+                try:
+                    message = ray.get(next(gen))
+                except StopIteration:
+                    end(gen, j, ExecutionError("the batch ended without sending its trials back"))
+                except retryable as err:
+                    running.pop(gen)
+                    reason = (str(err).strip().splitlines() or [""])[0].split(". ")[0]   # Ray's first sentence
+                    if attempts[j] > RETRIES:
+                        finished(j, err)
+                        continue
+                    say(f"lost     batch {j} ({type(err).__name__}: {reason}) after {base[j]} evaluations; "
+                        f"resubmitted from its last checkpoints, {sum(held[j].values())} evaluations")
+                    resubmitted += 1
+                    waiting.appendleft(j)
+                except ray.exceptions.RayError as err:
+                    end(gen, j, err)
+                else:
+                    handle(gen, j, message)
+    except BaseException:
+        for gen in running:
+            ray.cancel(gen, force=True)
+        raise
+    return {"resubmitted": resubmitted, "nodes": len(nodes)}
