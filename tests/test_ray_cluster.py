@@ -16,8 +16,6 @@ import pytest
 
 from test_ablate import ROOT, read_table, run_ablate, without_timing
 
-pytestmark = pytest.mark.ray
-
 # One arm, two trials of 6 + 2 x 3 evaluations, a batch each: one batch per node. A checkpoint
 # every generation, so that the killed batch has one to resume from.
 TINY = """\
@@ -76,6 +74,7 @@ def _ran(study: dict) -> str:
     return study["output"]
 
 
+@pytest.mark.ray
 def test_a_killed_node_is_survived(cluster):
     killed = cluster["studies"][1]
     output = _ran(killed)
@@ -88,6 +87,7 @@ def test_a_killed_node_is_survived(cluster):
     assert not list(out.glob("trials/*/trial-*/checkpoint.pt"))
 
 
+@pytest.mark.ray
 def test_every_trial_file_reaches_the_driver(cluster):
     if not cluster["hidden"]:
         pytest.skip("no mount namespace with a tmpfs for the second node here")
@@ -104,3 +104,20 @@ def test_every_trial_file_reaches_the_driver(cluster):
         ours, theirs = (json.loads((d / trial / "result.json").read_text()) for d in (out, pool))
         assert {k: v for k, v in ours.items() if k not in TIMING} == {k: v for k, v in theirs.items() if k not in TIMING}
         assert not (out / trial / "checkpoint.pt").exists()
+
+
+def test_what_a_node_runs_is_compared_entry_by_entry():
+    """The installation check's answer: the project's sources and native module, the versions,
+    and each study file by its sha256; a node that differs is told in a line per entry."""
+    from benchmarks.harness.cluster import differences, installation
+    from dynamics import MANTIS_URDF
+
+    ours = installation([str(MANTIS_URDF)])
+    assert {"project sources", "native module", "version of scope-hexapod", "version of torch",
+            f"file {MANTIS_URDF}"} <= set(ours) and ours["native module"] and ours[f"file {MANTIS_URDF}"]
+    assert installation([str(MANTIS_URDF)]) == ours and differences(ours, dict(ours)) == []
+    theirs = dict(ours, **{"native module": "0" * 64, f"file {MANTIS_URDF}": None, "version of torch": "0.1"})
+    assert differences(ours, theirs) == [
+        f"file {MANTIS_URDF}: missing there, {ours[f'file {MANTIS_URDF}'][:12]} here",
+        f"native module: 000000000000 there, {ours['native module'][:12]} here",
+        f"version of torch: 0.1 there, {ours['version of torch']} here"]
