@@ -10,7 +10,8 @@ import pytest
 COMMANDS = ["evolution.trial", "evolution.replay", "benchmarks.ablate", "benchmarks.speed.contact_cost",
             "benchmarks.validation.fidelity", "benchmarks.analysis.findings", "benchmarks.speed.gpu_check", "benchmarks.harness.publish",
             "benchmarks.validation.reference", "benchmarks.speed.scope_speed", "benchmarks.harness.study", "benchmarks.speed.throughput",
-            "benchmarks.speed.torch_throughput", "benchmarks.speed.trial_speed", "benchmarks.validation.urdf_fuzz", "dynamics.robot"]
+            "benchmarks.speed.torch_throughput", "benchmarks.speed.trial_speed", "benchmarks.validation.urdf_fuzz", "dynamics.robot",
+            "benchmarks.speed.cma_cost"]
 
 
 def _help(module: str, monkeypatch, capsys) -> tuple:

@@ -52,6 +52,10 @@ def make(name: str, genome_size: int, *, seeds: list[int], population: int, tour
     if name == "ssga":
         return SSGA(genome_size, population, tournament, mutation_rate, mutation_scale, init,
                     seeds=seeds, batch=len(seeds), device=device, dtype=dtype)
-    if name in NAMES:
-        raise ValueError(f"optimizer {name!r} is not built yet")
+    if name == "cmaes":
+        from .cmaes import CMAES
+        return CMAES(genome_size, seeds=seeds, init=init, dtype=dtype, device=device)
+    if name == "map-elites":
+        from .map_elites import MapElites
+        return MapElites(genome_size, seeds=seeds, population=population, init=init, dtype=dtype, device=device)
     raise ValueError(f"optimizer={name!r}: must be one of {', '.join(NAMES)}")
