@@ -1,4 +1,4 @@
-"""The study end to end: outputs, statistics, kill and resume, Ray against the process pool."""
+"""The study end to end: outputs, statistics, kill and resume (Ray: tests/test_ray_cluster.py)."""
 
 from __future__ import annotations
 
@@ -155,18 +155,6 @@ def test_killed_study_resumes_to_the_same_results(pool_run, tiny, tmp_path):
     for log in pool_run.glob("trials/*/trial-*/log.csv"):
         assert (out / log.relative_to(pool_run)).read_text() == log.read_text()
     assert not list(out.glob("trials/*/trial-*/checkpoint.pt"))
-
-
-def test_ray_gives_the_same_results_as_the_pool(pool_run, tiny, tmp_path):
-    ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        address = ray.get_runtime_context().gcs_address
-        out = tmp_path / "out"
-        run_ablate("--config", tiny, "--out", out, "--ray", address, "--no-report")
-    finally:
-        ray.shutdown()
-    assert without_timing(read_table(out / "results.csv")) == without_timing(read_table(pool_run / "results.csv"))
 
 
 @pytest.mark.slow

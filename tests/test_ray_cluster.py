@@ -8,12 +8,14 @@ killed mid-study. Each ends with the tables and the trial files of the process p
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from dynamics import MANTIS_URDF
 from test_ablate import ROOT, read_table, run_ablate, without_timing
 
 # One arm, two trials of 6 + 2 x 3 evaluations, a batch each: one batch per node. A checkpoint
@@ -53,12 +55,15 @@ def cluster(tmp_path_factory):
     (driver / "seen-by-the-driver").write_text("")
     hidden = _refused([*NAMESPACES, "unshare", "--mount", "mount", "-t", "tmpfs", "tmpfs", str(driver)]) is None
     (folder / "tiny.toml").write_text(TINY)
+    shutil.copy(MANTIS_URDF, driver / "mantis.urdf")   # a robot file the second node cannot see
     study = ["--config", str(folder / "tiny.toml"), "--batch", "1", "--no-report"]
     pool = folder / "pool"
     run_ablate(*study, "--out", pool, "--workers", 2)
     spec = {"work": str(folder / "nodes"), "hide": str(driver) if hidden else None,
             "report": str(folder / "report.json"),
             "studies": [{"args": [*study, "--out", str(driver / "whole")]},
+                        {"args": [*study, "--robot", str(driver / "mantis.urdf"), "--out", str(driver / "refused"),
+                                  "--check"]},
                         {"args": [*study, "--out", str(driver / "killed")], "kill": True}]}
     (folder / "spec.json").write_text(json.dumps(spec))
     subprocess.run([*NAMESPACES, sys.executable, str(ROOT / "tests" / "loopback_cluster.py"), str(folder / "spec.json")],
@@ -76,7 +81,7 @@ def _ran(study: dict) -> str:
 
 @pytest.mark.ray
 def test_a_killed_node_is_survived(cluster):
-    killed = cluster["studies"][1]
+    killed = cluster["studies"][2]
     output = _ran(killed)
     assert "killed_at" in killed, "the study ended before the second node could be killed"
     lost = [line for line in output.splitlines() if line.startswith("lost     batch")]
@@ -104,6 +109,19 @@ def test_every_trial_file_reaches_the_driver(cluster):
         ours, theirs = (json.loads((d / trial / "result.json").read_text()) for d in (out, pool))
         assert {k: v for k, v in ours.items() if k not in TIMING} == {k: v for k, v in theirs.items() if k not in TIMING}
         assert not (out / trial / "checkpoint.pt").exists()
+
+
+@pytest.mark.ray
+def test_a_node_without_the_studys_robot_file_is_refused_in_one_line(cluster):
+    if not cluster["hidden"]:
+        pytest.skip("no mount namespace with a tmpfs for the second node here")
+    refused = cluster["studies"][1]
+    errors = [line for line in refused["output"].splitlines() if "error:" in line]
+    assert refused["returncode"] == 2 and len(errors) == 1, refused["output"][-3000:]
+    robot = cluster["driver"] / "mantis.urdf"
+    assert errors[0].startswith("python -m benchmarks.ablate: error: --ray 127.0.0.1:6390: node 127.0.0.1 (")
+    assert f"does not run the driver's installation: file {robot}: missing there, " in errors[0]
+    assert "Traceback" not in refused["output"]
 
 
 def test_what_a_node_runs_is_compared_entry_by_entry():

@@ -143,7 +143,7 @@ def check_nodes(address: str, configs) -> dict:
         if differ:
             more = f" (and {len(differ) - 1} more)" if len(differ) > 1 else ""
             raise ExecutionError(f"{where} does not run the driver's installation: {differ[0]}{more}; every node "
-                                 "needs the driver's project and robot files at the same paths (README, Cluster)")
+                                 "needs the driver's project and robot files at the same paths (README: On a Ray cluster)")
     return ours
 
 
