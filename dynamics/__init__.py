@@ -7,11 +7,11 @@ warnings.filterwarnings("ignore", message="'dynamics.robot' found in sys.modules
 
 from .contact import ContactParams
 from .cpg import PatternGenerator
-from .gaits import tripod_gait
+from .gaits import RandomSinusoids, tripod_gait
 from .robot import MANTIS_URDF, Robot, load_robot
 from .urdf import URDFError
 from .servo import ServoParams
 from .simulator import FRAME, SimulationDiverged, Simulator
 
 __all__ = ["ContactParams", "FRAME", "MANTIS_URDF", "PatternGenerator", "Robot", "ServoParams",
-           "SimulationDiverged", "Simulator", "URDFError", "load_robot", "tripod_gait"]
+           "RandomSinusoids", "SimulationDiverged", "Simulator", "URDFError", "load_robot", "tripod_gait"]
