@@ -7,6 +7,18 @@ Normal: a spring-damper on the sphere's penetration that never pulls. Tangential
 anchored where the foot touched down, so static friction truly holds; when the spring would
 exceed mu times the normal force the foot slips and the anchor is dragged along.
 
+Speculative contact: a sphere enters a substep's solve if it is in the ground at the start or
+would be at the end (by its velocity at the start, or by the solved velocity, after which the
+solve goes on), and every sphere in the solve has the normal law's full gain, wherever it is
+and however it moves at the start: its end-of-substep normal force is max(0, k d_end + c
+(d_end - max(d, 0)) / h), d and d_end = d - h u its depths at the start and the end (u its end
+velocity), i.e. max(0, k d_end - c u) for one in the ground at the start (the law before) and
+max(0, (k + c / h) d_end) for one above it (the damper on the depth gained within the
+substep), zero unless it would end in the ground. Without it a foot swung down was first seen
+deep in the ground, and one that was leaving the ground at a substep's start had no force while
+the servos drove it back in (python -m benchmarks.speed.redo: 128 of 1,000 frames of random
+sinusoidal gaits redone at 16 ms, now none). Friction needs the start-of-substep law to push.
+
 Spring and damping are integrated implicitly (MuJoCo's "implicit damping"): each force is
 returned as an explicit part f_e, evaluated at the current state, plus a velocity gain d that
 the integrator moves into its left-hand side, (M + h J^T d J) a = ... + J^T f_e. The gain
@@ -71,9 +83,10 @@ class ContactParams:
         ODE's friction is a rigid velocity row inside the pyramid: here the tangential spring
         keeps the project's value (no Webots number maps onto it). Whole-body contact, as every
         Webots solid has a bounding object. The Mantis's default (dynamics.parameters). With
-        ServoParams.webots() the runaway guard redoes few frames of random gaits, where a fast
-        foot would end a substep deep in the ground: 1.5 % at 16 ms, 4 of 23,500 at 2 ms
-        (measured by tests/test_webots_params.py, which holds them under 2 % and 0.1 %)."""
+        ServoParams.webots() the runaway guard redoes no frame of 50 random genomes' evaluations
+        at 2, 16 or 32 ms (tests/test_webots_params.py holds them under 0.1 %; 1.5 % at 16 ms
+        were redone before the speculative broadphase, where a fast foot ended a substep deep
+        in the ground)."""
         erp, cfm, h = WEBOTS_SOFT_ERP, WEBOTS_SOFT_CFM, WEBOTS_STEP
         values = dict(stiffness=erp / (h * cfm), damping=(1.0 - erp) / cfm, friction=12.0, whole_body=True)
         return cls(**{**values, **changes})

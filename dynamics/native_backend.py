@@ -137,10 +137,11 @@ class NativeBackend:
         return state.feet if state.feet is not None else self.point_positions(state, self.points.n_feet)
 
     def solver_counts(self) -> dict:
-        """The work of the substeps since the last call, over all robots: substeps, Newton solves
-        and evaluations of the objective's slope (the line search's)."""
-        substeps, solves, slopes = self._model.take_counts()
-        return {"substeps": substeps, "solves": solves, "slopes": slopes}
+        """The work of the substeps since the last call, over all robots: substeps, Newton solves,
+        evaluations of the objective's slope (the line search's) and spheres that entered the
+        solve after a solve (the speculative broadphase's misses, each costing further solves)."""
+        substeps, solves, slopes, entered = self._model.take_counts()
+        return {"substeps": substeps, "solves": solves, "slopes": slopes, "entered": entered}
 
     def point_positions(self, state: State, n: int | None = None) -> np.ndarray:
         """(B, n, 3) centres of the first n contact spheres (default all; the feet come first)."""

@@ -19,8 +19,11 @@ import numpy as np
 # foot's constant friction force could throw it back at tens of m/s within one substep).
 REFINE = 4
 SUSPECT_SPEED = 20.0   # m/s or rad/s
-# ... or whose contact sphere ends a substep deeper than this in the ground: a foot swung down
-# at 4 m/s is seen above the ground at a 16 ms substep's start and ends it 6 cm in.
+# ... or whose contact sphere ends a substep deeper than this in the ground. Before the
+# speculative broadphase (contact.py) a foot swung down at 4 m/s was seen above the ground at a
+# 16 ms substep's start and ended it 6 cm in, and one in the ground that was leaving at the
+# start had no force however the servos then drove it in: random sinusoidal gaits redid 128 of
+# 1,000 frames at 16 ms, now none (python -m benchmarks.speed.redo).
 SUSPECT_DEPTH = 0.015  # m
 
 # The substep's implicit solve (contact.py) is a convex minimisation: Newton iterations, each
@@ -34,8 +37,10 @@ SUSPECT_DEPTH = 0.015  # m
 # is below NEWTON_TOLERANCE m/s or rad/s (Newton's quadratic range: the next would be below
 # rounding), or lands on the pieces it was built on with no slip force turning with the velocity
 # (it then solved the objective there exactly); the torch one does them all on a GPU or
-# compiled (no host sync), on a CPU until every robot's step is below NEWTON_TOLERANCE.
-NEWTON_ITERATIONS = 20
+# compiled (no host sync), on a CPU until every robot's step is below NEWTON_TOLERANCE. 30: the
+# speculative spheres' kinks cost solves; from random states with feet in and above the ground
+# and joints at 3 rad/s (tests/test_law_parity.py) some robots need 21 to 30 (none more, of 48).
+NEWTON_ITERATIONS = 30
 LINE_SEARCH = 12
 NEWTON_TOLERANCE = 1e-12
 # The false position stops where the slope is within this fraction of its rise over (0, 1) of 0
@@ -45,8 +50,9 @@ SECANT_SLACK = 1e-9
 # Which solve the code above is, for the records of trials (evolution.trial.physics_record): a
 # change of the algorithm that keeps every constant moves the trajectories all the same, so a
 # resume across it must be refused. 1: the active sets (to 2026-12-13); 2: the convex solve with
-# halvings; 3: false position, the first step on the last substep's torque pieces (2026-12-14).
-SOLVER_REVISION = 3
+# halvings; 3: false position, the first step on the last substep's torque pieces (2026-12-14);
+# 4: speculative contact, every sphere's normal law with its full gain, 30 iterations.
+SOLVER_REVISION = 4
 
 
 def solver_record() -> dict:
@@ -69,7 +75,7 @@ class State:
     last_force: object   # (B, F, 3) ground force on each foot at the end of the last substep
     time: float = 0.0
     refined: np.ndarray | None = None     # (B,) frames redone with finer substeps so far
-    min_normal: object = None             # (B,) smallest foot normal force over the last frame's substeps
+    min_normal: object = None             # (B,) smallest end-of-substep normal force on a foot over the last frame's substeps (0 if one was off the ground)
     feet: object = None                   # (B, n_feet, 3) foot centres at the last frame's end, from its kinematics
 
     def replace(self, **changes) -> "State":

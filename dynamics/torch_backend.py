@@ -181,7 +181,7 @@ class TorchBackend:
         last_force, _, slipping = end_contact(contact, force, gain, fn, du, stiffness=False)
         anchor = dragged_anchors(contact, pos, last_force, slipping, anchor)
         v_next = v + x
-        min_normal = last_force[..., 2].amin(-1)
+        min_normal = last_force[:, :self.points.n_feet, 2].amin(-1)
         if state.min_normal is not None:
             min_normal = torch.minimum(state.min_normal, min_normal)
         q_next, v_next = rb.advance(q, v, v_next, h)

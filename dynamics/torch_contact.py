@@ -11,15 +11,17 @@ from .contact import ContactParams
 
 def contact_forces(p: ContactParams, h: float, pos, vel, radius, anchor, touching):
     """pos, vel (..., F, 3); radius (F,); anchor (..., F, 2); touching (..., F) bool. Returns
-    the sticking force and gain (..., F, 3), fn (..., F), the anchors and touching flags."""
+    the sticking force and gain (..., F, 3), fn (..., F), the anchors and touching flags.
+    Every sphere gets the normal law's full gain, above the ground too (speculative contact:
+    end_contact's max(0, .) decides); friction only where the start-of-substep law pushes."""
     depth = radius - pos[..., 2]
     touching_now = depth > 0.0
     vz = vel[..., 2]
     pushing = touching_now & (p.stiffness * depth > p.damping * vz)   # never pull the foot down
     push = pushing.to(pos.dtype)
     fn = push * (p.stiffness * depth - p.damping * vz)
-    gz = push * (p.damping + h * p.stiffness)
-    fz = push * (p.stiffness * depth) - gz * vz
+    gz = torch.full_like(depth, p.damping + h * p.stiffness)
+    fz = p.stiffness * depth + p.damping * depth.clamp_max(0.0) / h - gz * vz
     anchor = torch.where((touching_now & ~touching)[..., None], pos[..., :2], anchor)
     kt, gt = p.tangential_stiffness, push * (p.tangential_damping + h * p.tangential_stiffness)
     ft = (push * -kt)[..., None] * (pos[..., :2] - anchor) - gt[..., None] * vel[..., :2]

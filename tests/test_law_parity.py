@@ -51,6 +51,31 @@ def test_contact_law(rng):
         close(a, b)
 
 
+def test_speculative_normal_law(rng):
+    """Every sphere in the solve gets the normal law's full gain c + h k, above the ground too
+    (speculative contact) and in it while leaving at the start: at the end of the substep its
+    normal force is k d_end - c u in the ground at the start (u its end velocity, d_end = d - h u
+    its end depth) and (k + c / h) d_end above it (the damper on the depth gained within the
+    substep), each held at >= 0. So a sphere above the ground pushes only where it would end
+    in it, and the law is continuous at d = 0."""
+    pos = rng.uniform(-0.05, 0.05, (N, 3))
+    pos[:, 2] = rng.uniform(-0.02, 0.03, N)
+    vel = rng.normal(0, 1.0, (N, 3))
+    radius, anchor, touching = np.full(N, 0.01), pos[:, :2].copy(), rng.random(N) < 0.5
+    du = rng.normal(0, 1.0, (N, 3))
+    for p in (CONTACT, ContactParams.webots()):
+        force, gain, fn, _, _ = native.contact_law(p, H, pos, vel, radius, anchor, touching)
+        end = native.end_contact(p, force, gain, fn, du)[0][:, 2]
+        d, u = radius - pos[:, 2], vel[:, 2] + du[:, 2]
+        d_end = d - H * u
+        expected = np.where(d > 0, p.stiffness * d_end - p.damping * u, (p.stiffness + p.damping / H) * d_end)
+        close(end, np.maximum(expected, 0.0))
+        np.testing.assert_array_equal(gain[:, 2], p.damping + H * p.stiffness)
+        leaving = (d > 0) & (fn == 0)
+        assert (end[d <= 0] > 0).any() and (end[d <= 0] == 0).any() and (end[leaving] > 0).any()
+        assert ((end > 0) == (expected > 0)).all() and (d_end[(d <= 0) & (end > 0)] > 0).all()
+
+
 def test_servo_and_stop_laws(rng):
     lower, upper = np.full(N, -0.4), np.full(N, 0.4)
     q = rng.uniform(-0.45, 0.45, N)                         # some past each stop

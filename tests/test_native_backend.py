@@ -1,5 +1,6 @@
 """The native backend (C++ on Pinocchio) held against the torch twin in float64, and the
-unilateral contact: the ground never pulls, at any substep, on the trial loop's own gaits.
+unilateral contact: the ground never pulls, at any substep, on the trial loop's own gaits, and
+the runaway guard almost never redoes a frame.
 The parity tests build both backends' Simulators directly, on the same parameters: they compare
 the backends, not a trial's physics (TrialConfig.simulator, which the trial-loop gaits use)."""
 import numpy as np
@@ -140,24 +141,45 @@ def test_random_gait_trajectories_match_torch(mantis):
 @pytest.mark.parametrize("sets", ["project", "webots"])
 def test_ground_never_pulls_over_100_random_genome_evaluations(mantis, sets):
     """The trial loop's controller with 100 random genomes (100 GAs' first individuals), one
-    15 s evaluation each: the normal force at the end of every substep is >= 0 (the native
-    backend records each frame's minimum over its substeps), and the runaway guard redoes few
-    of these 47,000 frames: under 2 %, those where a fast foot would end a substep more than
-    1.5 cm in the ground (state.SUSPECT_DEPTH), never one for its speed (45 were, at 20 m/s,
-    while a slipping foot's friction could throw it back within a substep)."""
+    15 s evaluation each. The normal forces the solve applied on the feet at the end of every
+    substep (State.min_normal: their smallest over the feet and a frame's substeps, a foot off
+    the ground counting 0) and on every sphere at the end of each frame are never negative; and
+    they are the forces that carry the robot: on average over the frames the spheres' normal
+    forces add up to its weight (within 2 %; measured 0.6 % short on the project's sets, 0.9 % on
+    the Webots sets, each frame's last substep standing for the frame). The runaway guard redoes under 1 frame
+    in 1,000 (measured: none on the Webots sets, 23 of 47,000 on the project's softer contact;
+    1.5 % were redone on the Webots sets before the speculative broadphase)."""
     from dynamics import state as contract
     preset = get_protocol("reference")
     controller = GaitController(mantis, "scope-6x9", preset, 100)
     genomes = SSGA(controller.policy.genome_size, 100, seeds=range(100), batch=100).ask()   # first individuals
     sim = TrialConfig(contact=sets, servo=sets).simulator(100, robot=mantis)
-    lowest, fastest = np.inf, 0.0
+    lowest, lowest_end, fastest, carried = np.inf, np.inf, 0.0, 0.0
     for frame in range(preset.evaluation_frames):
         sim.step(controller.control(sim, frame, genomes))
         lowest = min(lowest, float(sim.state.min_normal.min()))
+        normal = sim.all_contact_forces()[..., 2]
+        lowest_end = min(lowest_end, float(normal.min()))
+        carried += float(normal.sum()) / (100 * preset.evaluation_frames)
         fastest = max(fastest, float(np.abs(sim.state.v).max()))
-    assert np.isfinite(lowest) and lowest >= 0.0
+    assert lowest >= 0.0 and lowest_end >= 0.0
+    assert carried == pytest.approx(mantis.mass * 9.81, rel=0.02)
     assert fastest < contract.SUSPECT_SPEED
-    assert sim.refined_frames.sum() < 0.02 * 100 * preset.evaluation_frames
+    assert sim.refined_frames.sum() < 0.001 * 100 * preset.evaluation_frames
+
+
+def test_random_sinusoidal_gaits_redo_almost_no_frame(mantis):
+    """20 random sinusoidal gaits (dynamics.RandomSinusoids, as benchmarks.speed.redo drives
+    them) straight through a trial's Simulator, with no pattern generator and no rate limit,
+    10 s at 16 and 32 ms: under 1 frame in 1,000 redone by the runaway guard (measured none;
+    128 and 213 per 1,000 before the speculative broadphase)."""
+    frames = 312
+    for substep in (0.016, 0.032):
+        sim = TrialConfig(substep=substep).simulator(20, robot=mantis)
+        gaits = dynamics.RandomSinusoids(mantis, 20, seed=0)
+        for _ in range(frames):
+            sim.step(gaits.targets(sim.time))
+        assert sim.refined_frames.sum() < 0.001 * 20 * frames, substep
 
 
 @pytest.mark.parametrize("trigger", ["speed", "depth"])

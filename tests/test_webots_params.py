@@ -65,14 +65,15 @@ def random_genome_refinements(robot, substep, n=50):
 
 def test_webots_parameters_are_stable_at_2_ms(mantis):
     """50 random genomes of the trial loop, 15 s at 2 ms substeps: almost no frame redone
-    (measured 4 of 23,500)."""
+    (measured none of 23,500; 4 before the speculative broadphase)."""
     redone, frames = random_genome_refinements(mantis, 0.002)
     assert redone < 0.001 * frames
 
 
-def test_webots_parameters_need_few_frames_redone_at_16_ms(mantis):
-    """At the study's 16 ms the guard redoes a frame where a fast foot would end a substep more
-    than 1.5 cm in the ground (state.SUSPECT_DEPTH); that stays rare: under 2 % of the frames
-    (measured 1.5 %), and nothing diverges."""
-    redone, frames = random_genome_refinements(mantis, 0.016)
-    assert redone < 0.02 * frames
+@pytest.mark.parametrize("substep", [0.016, 0.032])
+def test_webots_parameters_need_almost_no_frame_redone(mantis, substep):
+    """At 16 and 32 ms the guard would redo a frame where a sphere ends a substep more than
+    1.5 cm in the ground (state.SUSPECT_DEPTH): with the speculative broadphase that stays under
+    1 in 1,000 (measured none at either; 1.5 % at 16 ms before it), and nothing diverges."""
+    redone, frames = random_genome_refinements(mantis, substep)
+    assert redone < 0.001 * frames

@@ -2,15 +2,16 @@
 //
 // The same physics as dynamics/torch_backend.py, law by law (contact.py and servo.py describe
 // the laws): per substep Pinocchio's kinematics, mass matrix (crba), bias (nonLinearEffects)
-// and the Jacobians of the contact spheres that reach the ground; penalty contact, servos and joint stops with their springs and damping
+// and the Jacobians of the contact spheres in the solve; penalty contact, servos and joint stops with their springs and damping
 // taken implicitly; torque limits, friction discs and the unilateral normal force as one convex
 // minimisation by Newton's method, each solve by Pinocchio's tree-sparse Cholesky of
 // M + h J^T G J + h D; semi-implicit
 // Euler. One call steps every robot through a frame; robots are split over threads.
 // Contact spheres (points: the feet first, then, for whole-body contact, the corners and
-// spheres of every link's collision shapes) sit on joints. Broadphase: a sphere that does not
-// reach below the ground at the start of the substep has no force and no gain in this law, so
-// only those that do get a Jacobian and enter the solve; the others are exactly absent.
+// spheres of every link's collision shapes) sit on joints. Broadphase (speculative): a sphere
+// enters the solve if it is in the ground at the substep's start or would be at its end (by its
+// velocity at the start, then by the solved velocity); the law gives any other no force, so it is
+// exactly absent, and the solve's answer is the torch twin's over every sphere.
 #include <pinocchio/algorithm/aba.hpp>
 #include <pinocchio/algorithm/cholesky.hpp>
 #include <pinocchio/algorithm/crba.hpp>
@@ -58,7 +59,9 @@ struct Servo {
 // The laws of contact.py and servo.py, one point or joint at a time: the substep below calls
 // them, and the module exposes them (batched) so that tests hold them against the torch twin.
 namespace laws {
-// contact.contact_forces for a sphere that reaches the ground (depth > 0), assumed to stick.
+// contact.contact_forces for a sphere in the solve, assumed to stick: the implicit normal
+// spring-damper on its depth, for any start depth (above the ground: depth < 0), with the full
+// gain; friction (the tangential spring, the disc's fn) only where its start-of-substep law pushes.
 struct ContactForce {
   Vec3 force, gain;
   double fn;
@@ -66,12 +69,12 @@ struct ContactForce {
 inline ContactForce contact(const Contact &c, double h, const Vec3 &pos, const Vec3 &vel, double depth,
                             double anchor_x, double anchor_y) {
   const double vz = vel.z();
-  const bool pushing = c.stiffness * depth > c.damping * vz;
-  const double gz = pushing ? c.damping + h * c.stiffness : 0.0;
+  const bool pushing = depth > 0.0 && c.stiffness * depth > c.damping * vz;
+  const double gz = c.damping + h * c.stiffness;
   const double gt = pushing ? c.tangential_damping + h * c.tangential_stiffness : 0.0;
   const double kt = pushing ? -c.tangential_stiffness : 0.0;
   return {Vec3(kt * (pos.x() - anchor_x) - gt * vel.x(), kt * (pos.y() - anchor_y) - gt * vel.y(),
-               (pushing ? c.stiffness * depth : 0.0) - gz * vz),
+               c.stiffness * depth + c.damping * std::min(depth, 0.0) / h - gz * vz),
           Vec3(gt, gt, gz), pushing ? c.stiffness * depth - c.damping * vz : 0.0};
 }
 
@@ -165,10 +168,12 @@ struct Workspace {
   std::vector<Vec3> vel, force, gain, du, du_d;
   std::vector<double> fn;
   std::vector<char> pieces, landed;
+  std::vector<char> inside;         // per point: in the solve this substep
   std::vector<char> torque_pieces;  // per joint: its piece at the last substep's end (0 at a frame's start)
   Eigen::Matrix<double, 3, Eigen::Dynamic> stiff_jac;  // a point's law stiffness times its Jacobian
-  // substeps stepped, Newton solves, slope evaluations: counted here, summed into the model's
-  std::array<long long, 3> counts{};
+  // substeps stepped, Newton solves, slope evaluations, spheres that entered after a solve:
+  // counted here, summed into the model's
+  std::array<long long, 4> counts{};
   explicit Workspace(const pin::Model &model) : data(model) {}
 };
 
@@ -223,7 +228,8 @@ class NativeModel {
   int n_points() const { return static_cast<int>(joint_.size()); }
   int n_joints() const { return static_cast<int>(q_index_.size()); }
 
-  // Work done since the last call, summed over robots: substeps, Newton solves, slope evaluations.
+  // Work done since the last call, summed over robots: substeps, Newton solves, slope evaluations,
+  // spheres that entered the solve after a solve (the speculative broadphase missed them).
   std::vector<long long> take_counts() {
     std::lock_guard<std::mutex> lock(mutex_);
     std::vector<long long> out(counts_.begin(), counts_.end());
@@ -394,6 +400,13 @@ class NativeModel {
     return out;
   }
 
+  // The world velocity's z of point i's sphere centre for the joint velocities data.v holds
+  // (the broadphase's test only: the law takes the Jacobian's, which differs by rounding).
+  double point_vz(const pin::Data &data, size_t i) const {
+    const pin::Motion &m = data.v[joint_[i]];
+    return data.oMi[joint_[i]].rotation().row(2).dot(m.linear() + m.angular().cross(offset_[i]));
+  }
+
   void substep(Workspace &ws, RobotState &s, double h, double &min_normal, double &deepest) const {
     const Index nq = model_.nq, nv = model_.nv;
     const size_t P = joint_.size(), nj = q_index_.size();
@@ -403,14 +416,18 @@ class NativeModel {
     Eigen::Map<Vec> q(s.q, nq), v(s.v, nv);
     Eigen::Map<const Vec> vc(s.v, nv);
 
-    pin::nonLinearEffects(model_, data, q, v);
+    pin::nonLinearEffects(model_, data, q, v);  // and the joints' velocities data.v
     pin::crba(model_, data, q);
     pin::computeJointJacobians(model_, data, q);  // and the joint placements data.oMi
     data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
 
-    // Broadphase: the points whose sphere reaches below the ground; the others touch nothing.
+    // Broadphase (speculative): a sphere enters the solve if it reaches below the ground at the
+    // substep's start or its velocity there would carry it below within the substep; after the
+    // solve, one that the solved velocity carries below enters too and the solve goes on
+    // (below). The others have no force in this law at the solution: they are exactly absent.
     auto &active = ws.active;
     active.clear();
+    ws.inside.assign(P, 0);
     for (size_t i = 0; i < P; ++i) {
       if (static_cast<int>(i) < n_feet_) {  // the feet by their frames (as foot_positions reads them)
         pin::updateFramePlacement(model_, data, feet_[i]);
@@ -418,60 +435,58 @@ class NativeModel {
       } else {
         ws.pos[i] = data.oMi[joint_[i]].act(offset_[i]);
       }
-      deepest = std::max(deepest, radius_[i] - ws.pos[i].z());
-      if (radius_[i] - ws.pos[i].z() > 0.0) {
-        active.push_back(i);
-      } else {
-        s.touching[i] = false;
-        Eigen::Map<Vec3>(s.last_force + 3 * i).setZero();
-      }
+      const double depth = radius_[i] - ws.pos[i].z();
+      deepest = std::max(deepest, depth);
+      if (depth > 0.0 || depth - h * point_vz(data, i) > 0.0) active.push_back(i), ws.inside[i] = 1;
     }
-    if (active.size() < P) min_normal = std::min(min_normal, 0.0);
-    const size_t F = active.size();
     ++ws.counts[0];
     auto &vel = ws.vel, &force = ws.force, &gain = ws.gain, &du = ws.du, &du_d = ws.du_d;
     auto &fn = ws.fn;
-    vel.resize(F), force.resize(F), gain.resize(F), du.assign(F, Vec3::Zero()), du_d.resize(F), fn.resize(F);
+    vel.clear(), force.clear(), gain.clear(), du.clear(), du_d.clear(), fn.clear();
     Index last_joint = -1;
-    for (size_t k = 0; k < F; ++k) {
-      const size_t i = active[k];
+    // Point i's Jacobian (ws.point_jac, for feet also ws.foot_rows), its velocity and its
+    // start-of-substep law (contact.contact_forces: every pushing point assumed to stick);
+    // x: the velocity change so far (its du).
+    auto enter = [&](size_t i, const Vec &x) {
       if (static_cast<int>(i) < n_feet_) {
         ws.frame_jac.setZero();
         pin::getFrameJacobian(model_, data, feet_[i], pin::LOCAL_WORLD_ALIGNED, ws.frame_jac);
         ws.foot_rows.middleRows<3>(3 * i) = ws.frame_jac.topRows<3>();
         for (size_t a = 0; a < cols_[i].size(); ++a) ws.point_jac[i].col(a) = ws.foot_rows.block<3, 1>(3 * i, cols_[i][a]);
-        vel[k] = point_velocity(ws, i, v);
-        continue;
+      } else {
+        if (joint_[i] != last_joint) {  // points of one link come in a row: one joint Jacobian
+          ws.joint_jac.setZero();
+          pin::getJointJacobian(model_, data, joint_[i], pin::LOCAL_WORLD_ALIGNED, ws.joint_jac);
+          last_joint = joint_[i];
+        }
+        // linear velocity of the point: v_origin + w x r, r from the joint origin (world axes)
+        const Vec3 r = ws.pos[i] - data.oMi[joint_[i]].translation();
+        for (size_t a = 0; a < cols_[i].size(); ++a) {
+          const Index d = cols_[i][a];
+          ws.point_jac[i].col(a) = ws.joint_jac.block<3, 1>(0, d) + ws.joint_jac.block<3, 1>(3, d).cross(r);
+        }
       }
-      if (joint_[i] != last_joint) {  // points of one link come in a row: one joint Jacobian
-        ws.joint_jac.setZero();
-        pin::getJointJacobian(model_, data, joint_[i], pin::LOCAL_WORLD_ALIGNED, ws.joint_jac);
-        last_joint = joint_[i];
-      }
-      // linear velocity of the point: v_origin + w x r, r from the joint origin (world axes)
-      const Vec3 r = ws.pos[i] - data.oMi[joint_[i]].translation();
-      for (size_t a = 0; a < cols_[i].size(); ++a) {
-        const Index d = cols_[i][a];
-        ws.point_jac[i].col(a) = ws.joint_jac.block<3, 1>(0, d) + ws.joint_jac.block<3, 1>(3, d).cross(r);
-      }
-      vel[k] = point_velocity(ws, i, v);
-    }
-
-    // contact.contact_forces: every pushing point assumed to stick
-    for (size_t k = 0; k < F; ++k) {
-      const size_t i = active[k];
+      vel.push_back(point_velocity(ws, i, v));
       const Vec3 &pos = ws.pos[i];
-      if (!s.touching[i]) {
-        s.anchor[2 * i] = pos.x();
-        s.anchor[2 * i + 1] = pos.y();
+      const double depth = radius_[i] - pos.z();
+      if (depth > 0.0) {
+        if (!s.touching[i]) {
+          s.anchor[2 * i] = pos.x();
+          s.anchor[2 * i + 1] = pos.y();
+        }
+        s.touching[i] = true;
+      } else {
+        s.touching[i] = false;
       }
-      const laws::ContactForce law = laws::contact(c, h, pos, vel[k], radius_[i] - pos.z(), s.anchor[2 * i],
-                                                   s.anchor[2 * i + 1]);
-      force[k] = law.force;
-      gain[k] = law.gain;
-      fn[k] = law.fn;
-      s.touching[i] = true;
-    }
+      const laws::ContactForce law = laws::contact(c, h, pos, vel.back(), depth, s.anchor[2 * i], s.anchor[2 * i + 1]);
+      force.push_back(law.force);
+      gain.push_back(law.gain);
+      fn.push_back(law.fn);
+      du.push_back(point_velocity(ws, i, x));
+      du_d.emplace_back();
+    };
+    ws.x.setZero(nv);
+    for (size_t i : active) enter(i, ws.x);
 
     // servo.servo_torques and servo.stop_torques
     ws.tau.resize(nj);
@@ -493,7 +508,6 @@ class NativeModel {
     // potentials (contact.py): Newton's method, each step to the minimum of phi along it (as
     // torch_backend.substep, which always does every iteration; here it stops once a step is
     // below tolerance_ or solves phi exactly, below).
-    ws.x.setZero(nv);
     Vec &dqd = ws.dqd, &dqd_d = ws.dqd_d, &lx = ws.lx, &d = ws.d, &guess_error = ws.guess_error;
     dqd.setZero(nj), dqd_d.resize(nj), guess_error.resize(nj);
     // Which piece of each law a point or joint is on (normal pushing, slipping; torque's),
@@ -501,108 +515,139 @@ class NativeModel {
     // a full Newton step lands on the pieces it was built on and none is curved, the objective
     // there is the quadratic that step minimised, and it is the answer (no solve to confirm it).
     std::vector<char> &pieces = ws.pieces, &landed = ws.landed;
-    pieces.resize(F + nj), landed.resize(F + nj);
     auto piece_of = [](const laws::EndContact &end) {
       return static_cast<char>((end.stiffness(2, 2) > 0.0) | (end.slipping << 1));
     };
     auto curved_slip = [](const laws::EndContact &end) { return end.slipping && end.force.head<2>().squaredNorm() > 0.0; };
-    for (int it = 0; it < iterations_; ++it) {
-      // phi's Hessian times h, assembled in data.M for Pinocchio's tree-sparse LDL^T (which reads
-      // its upper triangle): the added terms touch only the base and each point's own chain, so
-      // M's sparsity holds.
-      data.M = ws.lhs0;
-      lx.noalias() = ws.lhs0 * ws.x;
-      ws.rhs = lx / h - ws.rhs0;  // phi's gradient, completed below
-      bool curved = false, guessed = false;
-      for (size_t k = 0; k < F; ++k) {
-        const size_t i = active[k];
-        const laws::EndContact end = laws::end_contact(c, force[k], gain[k], fn[k], du[k]);
-        pieces[k] = piece_of(end);
-        curved |= curved_slip(end);
-        const auto &cols = cols_[i];
-        const auto &J = ws.point_jac[i];
-        ws.stiff_jac.noalias() = h * end.stiffness * J;
-        for (size_t a2 = 0; a2 < cols.size(); ++a2) {
-          ws.rhs[cols[a2]] -= J.col(a2).dot(end.force);
-          for (size_t b2 = a2; b2 < cols.size(); ++b2)  // cols ascend: the upper triangle
-            data.M(cols[a2], cols[b2]) += J.col(a2).dot(ws.stiff_jac.col(b2));
-        }
-      }
-      for (size_t j = 0; j < nj; ++j) {
-        const laws::EndTorque end = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j]);
-        // The first step is built on each torque's piece at the last substep's end (within the
-        // limit at a frame's start): the servos' gains are so high that the pieces at x = 0 are
-        // mostly wrong, and their continuation is the quadratic model's gradient here.
-        const laws::EndTorque model = it == 0 && ws.torque_pieces[j] != end.piece
-            ? laws::on_piece(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j], ws.torque_pieces[j]) : end;
-        guessed |= model.piece != end.piece;
-        if (it == 0) guess_error[j] = model.torque - end.torque;
-        pieces[F + j] = model.piece;
-        ws.rhs[v_index_[j]] -= model.torque;
-        data.M(v_index_[j], v_index_[j]) += h * model.curvature;
-      }
-      pin::cholesky::decompose(model_, data);
-      ws.a = ws.rhs;
-      pin::cholesky::solve(model_, data, ws.a);
-      ++ws.counts[1];
-      d = -h * ws.a;
-      if (!guessed && d.cwiseAbs().maxCoeff() < tolerance_) break;  // converged: the torch twin's further steps are as small
-      for (size_t k = 0; k < F; ++k) du_d[k] = point_velocity(ws, active[k], d);
-      for (size_t j = 0; j < nj; ++j) dqd_d[j] = d[v_index_[j]];
-      ws.a.noalias() = ws.lhs0 * d;
-      const double xd = lx.dot(d), dd = ws.a.dot(d), rd = ws.rhs0.dot(d);
-      // phi's slope along d at a step (as torch_backend._line_search, which says why)
-      // (the full step's pass also notes the pieces it lands on, for the exit test below)
-      auto slope_at = [&](double step, std::vector<char> *on = nullptr) {
-        ++ws.counts[2];
-        double slope = (xd + step * dd) / h - rd;
-        for (size_t m = 0; m < F; ++m) {
-          const laws::EndContact end = laws::end_contact(c, force[m], gain[m], fn[m], du[m] + step * du_d[m]);
-          slope -= end.force.dot(du_d[m]);
-          if (on) (*on)[m] = piece_of(end);
+    // first: the solve's first round, whose first step continues each servo torque from its
+    // piece at the last substep's end; a later round (points entered) goes on from its x.
+    auto newton = [&](bool first) {
+      const size_t F = active.size();
+      pieces.resize(F + nj), landed.resize(F + nj);
+      for (int it = 0; it < iterations_; ++it) {
+        // phi's Hessian times h, assembled in data.M for Pinocchio's tree-sparse LDL^T (which reads
+        // its upper triangle): the added terms touch only the base and each point's own chain, so
+        // M's sparsity holds.
+        data.M = ws.lhs0;
+        lx.noalias() = ws.lhs0 * ws.x;
+        ws.rhs = lx / h - ws.rhs0;  // phi's gradient, completed below
+        bool curved = false, guessed = false;
+        for (size_t k = 0; k < F; ++k) {
+          const size_t i = active[k];
+          const laws::EndContact end = laws::end_contact(c, force[k], gain[k], fn[k], du[k]);
+          pieces[k] = piece_of(end);
+          curved |= curved_slip(end);
+          const auto &cols = cols_[i];
+          const auto &J = ws.point_jac[i];
+          ws.stiff_jac.noalias() = h * end.stiffness * J;
+          for (size_t a2 = 0; a2 < cols.size(); ++a2) {
+            ws.rhs[cols[a2]] -= J.col(a2).dot(end.force);
+            for (size_t b2 = a2; b2 < cols.size(); ++b2)  // cols ascend: the upper triangle
+              data.M(cols[a2], cols[b2]) += J.col(a2).dot(ws.stiff_jac.col(b2));
+          }
         }
         for (size_t j = 0; j < nj; ++j) {
-          const laws::EndTorque end = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j] + step * dqd_d[j]);
-          slope -= end.torque * dqd_d[j];
-          if (on) (*on)[F + j] = end.piece;
+          const laws::EndTorque end = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j]);
+          // The first step is built on each torque's piece at the last substep's end (within the
+          // limit at a frame's start): the servos' gains are so high that the pieces at x = 0 are
+          // mostly wrong, and their continuation is the quadratic model's gradient here.
+          const laws::EndTorque model = first && it == 0 && ws.torque_pieces[j] != end.piece
+              ? laws::on_piece(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j], ws.torque_pieces[j]) : end;
+          guessed |= model.piece != end.piece;
+          if (first && it == 0) guess_error[j] = model.torque - end.torque;
+          pieces[F + j] = model.piece;
+          ws.rhs[v_index_[j]] -= model.torque;
+          data.M(v_index_[j], v_index_[j]) += h * model.curvature;
         }
-        return slope;
-      };
-      // The step (as torch_backend._line_search): 1 where phi's slope there is <= 0 (to rounding); else
-      // the root of the (monotone) slope in (0, 1) by false position with the Illinois rule, to
-      // a rounding of the slope's rise; 0 where d does not descend. s0 is phi's own slope at 0
-      // (the first step's model may continue a torque from another piece).
-      const double s0 = ws.rhs.dot(d) + (guessed ? guess_error.dot(dqd_d) : 0.0), s1 = slope_at(1.0, &landed);
-      const double close = secant_slack_ * std::abs(s1 - s0);
-      double alpha = s1 <= close ? 1.0 : 0.0;
-      if (s1 > close && s0 < 0.0) {
-        double lo = 0.0, s_lo = s0, hi = 1.0, s_hi = s1;
-        int side = 0;
-        alpha = -1.0;
-        for (int k = 0; k < line_search_ && alpha < 0.0; ++k) {
-          const double t = lo + (hi - lo) * (-s_lo) / (s_hi - s_lo);
-          const double st = slope_at(t);
-          if (std::abs(st) <= close) alpha = t;
-          else if (st < 0.0) lo = t, s_lo = st, s_hi *= side < 0 ? 0.5 : 1.0, side = -1;
-          else hi = t, s_hi = st, s_lo *= side > 0 ? 0.5 : 1.0, side = 1;
+        pin::cholesky::decompose(model_, data);
+        ws.a = ws.rhs;
+        pin::cholesky::solve(model_, data, ws.a);
+        ++ws.counts[1];
+        d = -h * ws.a;
+        if (!guessed && d.cwiseAbs().maxCoeff() < tolerance_) break;  // converged: the torch twin's further steps are as small
+        for (size_t k = 0; k < F; ++k) du_d[k] = point_velocity(ws, active[k], d);
+        for (size_t j = 0; j < nj; ++j) dqd_d[j] = d[v_index_[j]];
+        ws.a.noalias() = ws.lhs0 * d;
+        const double xd = lx.dot(d), dd = ws.a.dot(d), rd = ws.rhs0.dot(d);
+        // phi's slope along d at a step (as torch_backend._line_search, which says why)
+        // (the full step's pass also notes the pieces it lands on, for the exit test below)
+        auto slope_at = [&](double step, std::vector<char> *on = nullptr) {
+          ++ws.counts[2];
+          double slope = (xd + step * dd) / h - rd;
+          for (size_t m = 0; m < F; ++m) {
+            const laws::EndContact end = laws::end_contact(c, force[m], gain[m], fn[m], du[m] + step * du_d[m]);
+            slope -= end.force.dot(du_d[m]);
+            if (on) (*on)[m] = piece_of(end);
+          }
+          for (size_t j = 0; j < nj; ++j) {
+            const laws::EndTorque end = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j] + step * dqd_d[j]);
+            slope -= end.torque * dqd_d[j];
+            if (on) (*on)[F + j] = end.piece;
+          }
+          return slope;
+        };
+        // The step (as torch_backend._line_search): 1 where phi's slope there is <= 0 (to rounding); else
+        // the root of the (monotone) slope in (0, 1) by false position with the Illinois rule, to
+        // a rounding of the slope's rise; 0 where d does not descend. s0 is phi's own slope at 0
+        // (the first step's model may continue a torque from another piece).
+        const double s0 = ws.rhs.dot(d) + (guessed ? guess_error.dot(dqd_d) : 0.0), s1 = slope_at(1.0, &landed);
+        const double close = secant_slack_ * std::abs(s1 - s0);
+        double alpha = s1 <= close ? 1.0 : 0.0;
+        if (s1 > close && s0 < 0.0) {
+          double lo = 0.0, s_lo = s0, hi = 1.0, s_hi = s1;
+          int side = 0;
+          alpha = -1.0;
+          for (int k = 0; k < line_search_ && alpha < 0.0; ++k) {
+            const double t = lo + (hi - lo) * (-s_lo) / (s_hi - s_lo);
+            const double st = slope_at(t);
+            if (std::abs(st) <= close) alpha = t;
+            else if (st < 0.0) lo = t, s_lo = st, s_hi *= side < 0 ? 0.5 : 1.0, side = -1;
+            else hi = t, s_hi = st, s_lo *= side > 0 ? 0.5 : 1.0, side = 1;
+          }
+          if (alpha < 0.0) alpha = lo;
         }
-        if (alpha < 0.0) alpha = lo;
+        ws.x += alpha * d;
+        for (size_t k = 0; k < F; ++k) du[k] += alpha * du_d[k];
+        for (size_t j = 0; j < nj; ++j) dqd[j] += alpha * dqd_d[j];
+        if (alpha == 1.0 && !curved && landed == pieces) break;
       }
-      ws.x += alpha * d;
-      for (size_t k = 0; k < F; ++k) du[k] += alpha * du_d[k];
-      for (size_t j = 0; j < nj; ++j) dqd[j] += alpha * dqd_d[j];
-      if (alpha == 1.0 && !curved && landed == pieces) break;
+    };
+    newton(true);
+    // A sphere left out that the solved velocity carries below the ground (a foot the servos
+    // turn down within the substep) would have a force there: it enters, and the solve goes on
+    // from its answer, until none is left out that would push. The answer is then the minimum
+    // over every sphere (the torch twin's, which solves over all of them).
+    for (;;) {
+      ws.v_next = vc + ws.x;
+      pin::forwardKinematics(model_, data, q, ws.v_next);  // data.v at v_next (data.oMi unchanged)
+      const size_t before = active.size();
+      for (size_t i = 0; i < P; ++i)
+        if (!ws.inside[i] && radius_[i] - ws.pos[i].z() - h * point_vz(data, i) > 0.0) {
+          active.push_back(i), ws.inside[i] = 1;
+          enter(i, ws.x);
+        }
+      if (active.size() == before) break;
+      ws.counts[3] += static_cast<long long>(active.size() - before);
+      newton(false);
     }
-    ws.v_next = vc + ws.x;
+    const size_t F = active.size();
+    for (size_t i = 0; i < P; ++i)
+      if (!ws.inside[i]) {
+        s.touching[i] = false;
+        Eigen::Map<Vec3>(s.last_force + 3 * i).setZero();
+      }
     for (size_t j = 0; j < nj; ++j)
       ws.torque_pieces[j] = laws::end_torque(ws.tau[j], ws.servo_gain[j], effort_[j], dqd[j]).piece;
 
-    // contact.end_contact at the solution: the forces, and the slipping points' anchors dragged
+    // contact.end_contact at the solution: the forces, and the slipping points' anchors dragged;
+    // min_normal: the feet's normal forces (a foot left out has none)
+    if (std::any_of(ws.inside.begin(), ws.inside.begin() + n_feet_, [](char in) { return !in; }))
+      min_normal = std::min(min_normal, 0.0);
     for (size_t k = 0; k < F; ++k) {
       const size_t i = active[k];
       const laws::EndContact end = laws::end_contact(c, force[k], gain[k], fn[k], du[k]);
       Eigen::Map<Vec3>(s.last_force + 3 * i) = end.force;
-      min_normal = std::min(min_normal, end.force.z());
+      if (static_cast<int>(i) < n_feet_) min_normal = std::min(min_normal, end.force.z());
       if (end.slipping) {
         s.anchor[2 * i] = ws.pos[i].x() + end.force.x() / c.tangential_stiffness;
         s.anchor[2 * i + 1] = ws.pos[i].y() + end.force.y() / c.tangential_stiffness;
@@ -639,7 +684,7 @@ class NativeModel {
   double suspect_speed_, suspect_depth_;
   mutable std::mutex mutex_;
   std::vector<std::unique_ptr<Workspace>> spare_;
-  std::array<long long, 3> counts_{};
+  std::array<long long, 4> counts_{};
 };
 
 // The laws batched over rows (points or joints), for the parity tests: outputs are written in
@@ -654,8 +699,8 @@ static Servo servo_params(const std::vector<double> &p) {
 }
 static Vec3 row3(const Array<double> &a, size_t i) { return Eigen::Map<const Vec3>(a.data() + 3 * i); }
 
-// As in a substep: a sphere not reaching the ground has no force and is not touching; one that
-// reaches it anchors where it first touched.
+// As in a substep, for spheres in the solve: one in the ground is touching, and anchors where it
+// first touched; one above it is not (its normal law speculative).
 void contact_law(std::vector<double> params, double h, Array<double> pos, Array<double> vel, Array<double> radius,
                  Array<double> anchor, Array<bool> touching, Array<double> force, Array<double> gain,
                  Array<double> fn) {
@@ -670,19 +715,12 @@ void contact_law(std::vector<double> params, double h, Array<double> pos, Array<
     const Vec3 p = row3(pos, i);
     const double depth = radius.data()[i] - p.z();
     double *anc = anchor.data() + 2 * i;
-    if (!(depth > 0.0)) {
-      touching.data()[i] = false;
-      Eigen::Map<Vec3>(force.data() + 3 * i).setZero();
-      Eigen::Map<Vec3>(gain.data() + 3 * i).setZero();
-      fn.data()[i] = 0.0;
-      continue;
-    }
-    if (!touching.data()[i]) anc[0] = p.x(), anc[1] = p.y();
+    if (depth > 0.0 && !touching.data()[i]) anc[0] = p.x(), anc[1] = p.y();
+    touching.data()[i] = depth > 0.0;
     const laws::ContactForce law = laws::contact(c, h, p, row3(vel, i), depth, anc[0], anc[1]);
     Eigen::Map<Vec3>(force.data() + 3 * i) = law.force;
     Eigen::Map<Vec3>(gain.data() + 3 * i) = law.gain;
     fn.data()[i] = law.fn;
-    touching.data()[i] = true;
   }
 }
 
