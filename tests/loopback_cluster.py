@@ -11,7 +11,7 @@ an empty tmpfs, in its own mount namespace: the driver's, as on a cluster that s
 filesystem; optional), "studies" (each {"args": python -m benchmarks.ablate's arguments but
 --ray, "kill": kill the second node's raylet once one of its batches has taken a checkpoint}),
 run one after another, and "report", the file it writes: per study its exit status, output and
-seconds and when the node was killed; what the second node sees in "hide"; "cannot_start" where
+seconds, when the node was killed and when each trial ended or a batch was lost; what the second node sees in "hide"; "cannot_start" where
 the cluster did not come up.
 """
 from __future__ import annotations
@@ -25,6 +25,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -91,10 +92,20 @@ def _alive_nodes() -> int:
 def _study(work: Path, n: int, study: dict, env: dict) -> dict:
     """Run one study on the cluster; with study["kill"], kill the second node's raylet once one of
     its batches has taken a checkpoint."""
-    out, report = work / f"study-{n}.txt", {}
+    out, report = work / f"study-{n}.txt", {"events": []}
     began = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "benchmarks.ablate", *study["args"], "--ray", ADDRESS],
-                            cwd=ROOT, env=env, stdout=open(out, "wb"), stderr=subprocess.STDOUT)
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+    def read():   # the output, and when each trial ended or batch was lost (seconds after the start)
+        with open(out, "wb") as copy:
+            for line in proc.stdout:
+                copy.write(line)
+                if line.startswith((b"done ", b"lost ")):
+                    report["events"].append([round(time.monotonic() - began, 2), line.decode(errors="replace")[:160]])
+
+    reader = threading.Thread(target=read)
+    reader.start()
     if study.get("kill"):
         batches = work / "second" / "tmp"
         _wait_for("a checkpoint on the second node",
@@ -110,6 +121,7 @@ def _study(work: Path, n: int, study: dict, env: dict) -> dict:
         proc.kill()
         report["returncode"] = "timed out"
     report["seconds"] = time.monotonic() - began
+    reader.join(timeout=30)
     report["output"] = out.read_text(errors="replace")
     return report
 
