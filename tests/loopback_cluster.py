@@ -32,6 +32,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PORT = 6390
 ADDRESS = f"127.0.0.1:{PORT}"
+RAY = str(Path(sys.executable).with_name("ray"))   # the ray command beside this Python
 RAY_TEMP = Path(tempfile.mkdtemp(prefix="ray-loopback-", dir="/tmp"))
 
 
@@ -41,7 +42,7 @@ def _node(work: Path, name: str, args: list, env: dict, hide: str | None = None)
     namespace with a tmpfs over that folder."""
     for part in ("cwd", "tmp"):
         (work / name / part).mkdir(parents=True, exist_ok=True)
-    command = ["ray", "start", "--block", "--num-cpus", "1", "--temp-dir", str(RAY_TEMP / name),
+    command = [RAY, "start", "--block", "--num-cpus", "1", "--temp-dir", str(RAY_TEMP / name),
                "--disable-usage-stats", *args]
     if hide:
         command = ["unshare", "--mount", "sh", "-c", 'mount -t tmpfs tmpfs "$0" && exec "$@"', hide, *command]
@@ -155,7 +156,7 @@ def main(spec_path: str) -> int:
         report["cluster_seconds"] = time.monotonic() - started
         report["studies"] = [_study(work, n, study, env) for n, study in enumerate(spec["studies"])]
     Path(spec["report"]).write_text(json.dumps(report, indent=2))
-    subprocess.run(["ray", "stop", "--force"], env=env, capture_output=True)   # this PID namespace's alone
+    subprocess.run([RAY, "stop", "--force"], env=env, capture_output=True)   # this PID namespace's alone
     shutil.rmtree(RAY_TEMP, ignore_errors=True)
     return 0
 

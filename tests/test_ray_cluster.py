@@ -28,7 +28,7 @@ generations = 3
 population = 6
 checkpoint_every = 1
 """
-NAMESPACES = ["unshare", "--net", "--pid", "--fork", "--kill-child", "--mount-proc"]
+NAMESPACES = ["unshare", "--net", "--pid", "--fork", "--kill-child", "--mount-proc"]   # + --map-root-user, not root
 TIMING = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")
 
 
@@ -47,13 +47,17 @@ def cluster(tmp_path_factory):
     whole, one with the second node's raylet killed."""
     pytest.importorskip("ray")
     folder = tmp_path_factory.mktemp("cluster")
-    why = _refused([*NAMESPACES, "true"])
+    namespaces = NAMESPACES
+    why = _refused([*namespaces, "true"])
+    if why:
+        namespaces = [*NAMESPACES, "--map-root-user"]
+        why = _refused([*namespaces, "true"]) and why
     if why:
         pytest.skip(f"no network and PID namespaces for a loopback cluster here: {why}")
     driver = folder / "driver"   # the driver's folder: hidden from the second node
     driver.mkdir()
     (driver / "seen-by-the-driver").write_text("")
-    hidden = _refused([*NAMESPACES, "unshare", "--mount", "mount", "-t", "tmpfs", "tmpfs", str(driver)]) is None
+    hidden = _refused([*namespaces, "unshare", "--mount", "mount", "-t", "tmpfs", "tmpfs", str(driver)]) is None
     (folder / "tiny.toml").write_text(TINY)
     shutil.copy(MANTIS_URDF, driver / "mantis.urdf")   # a robot file the second node cannot see
     study = ["--config", str(folder / "tiny.toml"), "--batch", "1", "--no-report"]
@@ -66,7 +70,7 @@ def cluster(tmp_path_factory):
                                   "--check"]},
                         {"args": [*study, "--out", str(driver / "killed")], "kill": True}]}
     (folder / "spec.json").write_text(json.dumps(spec))
-    subprocess.run([*NAMESPACES, sys.executable, str(ROOT / "tests" / "loopback_cluster.py"), str(folder / "spec.json")],
+    subprocess.run([*namespaces, sys.executable, str(ROOT / "tests" / "loopback_cluster.py"), str(folder / "spec.json")],
                    cwd=ROOT, check=True, timeout=1200)
     report = json.loads((folder / "report.json").read_text())
     if "cannot_start" in report:
