@@ -1,7 +1,7 @@
 """The ablation study: run every arm x setting x trial, then tables, statistics, figures, report.
 
     python -m benchmarks.ablate                          # the quick preset, into runs/ablate-quick
-    python -m benchmarks.ablate --preset reference --ray auto --out /mnt/cluster/ref
+    python -m benchmarks.ablate --preset reference --ray HEAD_IP:6379 --out results/ref   # README: On a Ray cluster
     python -m benchmarks.ablate --config study.toml --trials 8 --workers 2
     python -m benchmarks.ablate --config study.toml --check    # validate only
 
@@ -214,7 +214,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="evaluations in which the robot fell score 0 (docs/method.md, section 5; "
                         "settings.fall_scores_zero in a study file)")
     p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
-    p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster: its address, or auto")
+    p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster: its address, or auto; this "
+                   "machine keeps --out, every node needs its installation (README: On a Ray cluster)")
     p.add_argument("--records", type=nonempty_path, metavar="FOLDER",
                    help="a published folder whose trials/ holds finished trials of this study as records "
                         "(python -m benchmarks.harness.publish --records): they are restored, checked as a "

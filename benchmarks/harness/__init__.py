@@ -1,1 +1,1 @@
-"""The study harness: presets and the study file (study), running trials on a pool or Ray (execute), publishing (publish), the reproduction statement (reproduce), paths and machine description."""
+"""The study harness: presets and the study file (study), running trials on a pool or Ray (execute; cluster: Ray nodes that share no filesystem), publishing (publish), the reproduction statement (reproduce), paths and machine description."""
