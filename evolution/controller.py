@@ -14,32 +14,33 @@ from dynamics import PatternGenerator, Robot
 from scope import PoseHistory
 from scope.arms import build_policy
 
+from .checkpoint import joined, per_trial
 from .protocols import Protocol
 
 HISTORY_LENGTH = 50  # method section 2
 
 
 class GaitController:
-    def __init__(self, robot: Robot, arm: str, preset: Protocol, batch: int,
+    def __init__(self, robot: Robot, arm: str, protocol: Protocol, batch: int,
                  sensor_noise: float = 0.0, noise_seeds=None, device=None, timed=None):
         """timed(stage, fn) -> callable: how a caller that measures the stages wraps the policy
-        and the pattern generator ("policy", "cpg"; evolution.trial.LoopObserver.timed)."""
-        self.robot, self.preset, self.batch = robot, preset, batch
+        and the pattern generator ("policy", "cpg"; evolution.loop.LoopObserver.timed)."""
+        self.robot, self.protocol, self.batch = robot, protocol, batch
         self.policy = build_policy(arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
-                                   preset.vec_order)
-        self.cpg = PatternGenerator(robot, preset.frequency)
+                                   protocol.vec_order)
+        self.cpg = PatternGenerator(robot, protocol.frequency)
         self.history = PoseHistory(batch, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH, device=device)
         self.sensor_noise = float(sensor_noise)
         seeds = noise_seeds if noise_seeds is not None else range(batch)
         self.noise_rngs = [torch.Generator().manual_seed(int(s)) for s in seeds]
         self.gait = torch.zeros(batch, robot.n_joints, 3, dtype=torch.float64, device=device)
         self.targets = None
-        self._split = None   # the gait as numpy (phase, amplitude, offset), for _cpg_numpy
+        self._split = None   # the gait as numpy (phase, amplitude, offset), for cpg_numpy
         self._omega = 2.0 * math.pi * self.cpg.frequency
         self._lower, self._upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
         timed = timed or (lambda stage, fn: fn)
         self._run_policy = timed("policy", self.policy)
-        self._run_cpg, self._run_cpg_numpy = timed("cpg", self.cpg), timed("cpg", self._cpg_numpy)
+        self._run_cpg, self._run_cpg_numpy = timed("cpg", self.cpg), timed("cpg", self.cpg_numpy)
 
     def read(self, sim):
         """Joint readings, with the sensor noise of the study (one stream per trial): a float64
@@ -63,15 +64,14 @@ class GaitController:
             self.targets = self.targets.numpy().copy()
         if self.targets is None:
             self.targets = measured.copy() if on_numpy else measured.clone()  # motors hold their pose
-        start = frame % self.preset.subepisode_frames == 0
+        start = frame % self.protocol.subepisode_frames == 0
         if start:   # a diverged robot is reported as such before its readings reach the policy
             sim.check()
-        if start or self.preset.push_every_frame:
+        if start or self.protocol.push_every_frame:
             self.history.push(torch.from_numpy(measured) if on_numpy else measured, sim.time)
         if start:
-            self.gait = self._run_policy(self.history.matrix(), genomes.to(self.history.dtype))
-            self._split = None
-            if self.preset.hold_first_frame:
+            self.use_gait(self._run_policy(self.history.matrix(), genomes.to(self.history.dtype)))
+            if self.protocol.hold_first_frame:
                 return self.targets
         if on_numpy:
             self.targets = self._run_cpg_numpy(sim.time, measured)
@@ -79,9 +79,15 @@ class GaitController:
             self.targets = self._run_cpg(self.gait, sim.time, measured, check=False)
         return self.targets
 
-    def _cpg_numpy(self, time: float, measured: np.ndarray) -> np.ndarray:
-        """The pattern generator (dynamics.cpg, the same formula) in a few numpy ops: at batch 1
-        torch's per-op overhead would cost more than the arithmetic."""
+    def use_gait(self, gait: torch.Tensor) -> None:
+        """Run `gait` (B, n_joints, 3: phase, amplitude, offset) from now on."""
+        self.gait = gait
+        self._split = None
+
+    def cpg_numpy(self, time: float, measured: np.ndarray) -> np.ndarray:
+        """The pattern generator's fast path for numpy joint readings: dynamics.cpg's formula and
+        clamps, in that order, in a few numpy ops (at batch 1 torch's per-op overhead would cost
+        more than the arithmetic). tests/test_trial_parts.py holds it to dynamics.cpg."""
         if self._split is None:   # per gait (once per sub-episode): phase, amplitude, offset
             gait = self.gait.detach().cpu().double().numpy()
             self._split = tuple(np.ascontiguousarray(gait[..., k]) for k in range(3))
@@ -103,6 +109,14 @@ class GaitController:
                             else torch.empty(0, dtype=torch.float64))
         state["noise_rng"] = torch.stack([g.get_state() for g in self.noise_rngs])
         return state
+
+    def trial_state_dicts(self) -> list[dict]:
+        """One state_dict per trial of the batch, each as a controller of batch 1 gives it."""
+        return per_trial(self.state_dict(), self.batch)
+
+    def load_trial_state_dicts(self, states: list[dict]) -> None:
+        """Restore the batch from one batch-1 state_dict per trial, in order."""
+        self.load_state_dict(joined(states))
 
     def load_state_dict(self, state: dict) -> None:
         self.history.load_state_dict({k[8:]: v for k, v in state.items() if k.startswith("history.")})

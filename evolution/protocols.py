@@ -1,7 +1,7 @@
 """The two protocols of method section 8: what the authors' code does, and what the paper says.
 
-A trial names its protocol in the setting `preset` (TrialConfig.preset, the key every log,
-manifest and results table written so far carries); on the command line it is `--protocol`."""
+A trial names its protocol in the setting `protocol` (TrialConfig.protocol, `--protocol`); trial
+directories written before the rename carry it as `preset`, and read the same."""
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass

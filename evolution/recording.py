@@ -14,27 +14,30 @@ from pathlib import Path
 import numpy as np
 
 from .files import write_npz
+from .loop import LoopObserver
 
 FILE = "best_evaluation.npz"
 
 
-class EvaluationRecorder:
+class EvaluationRecorder(LoopObserver):
+    """Watches the frame loop through its hooks (evolution.loop.LoopObserver)."""
+
     def __init__(self, dirs, configs):
         self.dirs, self.configs = [Path(d) for d in dirs], list(configs)
         self.frames: list[tuple] = []
 
-    def start(self, sim) -> None:
+    def evaluation_started(self, sim) -> None:
         """A new evaluation window begins at the simulator's present state."""
         self.frames = []
-        self.add(sim)
+        self.frame_done(sim)
 
-    def add(self, sim) -> None:
+    def frame_done(self, sim) -> None:
         """Keep the present frame (after a step)."""
         read = lambda x: x.detach().cpu().double().numpy().copy()  # noqa: E731
         self.frames.append((sim.time, read(sim.base_pose()), read(sim.joint_positions()),
                             read(sim.contact_forces())))
 
-    def finish(self, improved, distance, genomes, where: dict) -> None:
+    def evaluation_done(self, improved, distance, genomes, where: dict) -> None:
         """Write the window for each trial b whose evaluation improved its best distance."""
         if not self.frames:
             return

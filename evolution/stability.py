@@ -12,6 +12,7 @@ from functools import lru_cache
 from itertools import combinations
 
 import numpy as np
+import torch
 
 # A triple of feet whose triangle has sin(angle at its first corner) below this is a line:
 # like Qhull, we give collinear feet no support area.
@@ -27,17 +28,25 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
-def inside_support(point_xy: np.ndarray, feet_xy: np.ndarray, down: np.ndarray,
-                   tolerance: float = 1e-9) -> np.ndarray:
+def inside_support(point_xy, feet_xy, down, tolerance: float = 1e-9):
     """(B,) bool: whether each robot's horizontal point (B, 2) lies in the convex hull of its
     feet that are down. feet_xy (B, F, 2), down (B, F) bool. Points within `tolerance` metres
     outside an edge count as inside. Fewer than three feet down, or all of them on a line,
-    support nothing of positive area: False."""
-    point_xy, feet_xy, down = np.asarray(point_xy, float), np.asarray(feet_xy, float), np.asarray(down, bool)
-    triples = _triples(feet_xy.shape[1])
-    if triples.size == 0:
-        return np.zeros(len(point_xy), dtype=bool)
+    support nothing of positive area: False.
+
+    One kernel for numpy arrays and torch tensors: on tensors it runs the same operations on
+    their device (no host sync) and gives a bool tensor there; elsewhere numpy arrays."""
+    on_torch = isinstance(feet_xy, torch.Tensor)
+    xp = torch if on_torch else np
+    if not on_torch:
+        point_xy, feet_xy, down = np.asarray(point_xy, float), np.asarray(feet_xy, float), np.asarray(down, bool)
     F = feet_xy.shape[1]
+    triples = _triples(F)
+    if triples.size == 0:
+        return (torch.zeros(len(point_xy), dtype=torch.bool, device=feet_xy.device) if on_torch
+                else np.zeros(len(point_xy), dtype=bool))
+    if on_torch:
+        triples = torch.as_tensor(triples, device=feet_xy.device)
     a, b, c = triples.T
     ab, bc, ca = a * F + b, b * F + c, c * F + a         # pairs of each triangle's edges, flat
     # Terms of every pair of feet once (F^2), then gathered per triangle: far fewer operations
@@ -45,33 +54,14 @@ def inside_support(point_xy: np.ndarray, feet_xy: np.ndarray, down: np.ndarray,
     d = feet_xy - point_xy[:, None, :]                   # feet seen from the point
     sides = _cross(d[:, :, None], d[:, None, :]).reshape(len(d), F * F)   # cross(f_i - p, f_j - p)
     span = (feet_xy[:, None] - feet_xy[:, :, None]).reshape(len(d), F * F, 2)   # f_j - f_i
-    length = np.sqrt(span[..., 0] ** 2 + span[..., 1] ** 2)
+    length = xp.sqrt(span[..., 0] ** 2 + span[..., 1] ** 2)
     area2 = _cross(span[:, ab], span[:, a * F + c])       # twice the signed area of (a, b, c)
-    solid = np.abs(area2) > _FLAT * length[:, ab] * length[:, ca]
+    solid = xp.abs(area2) > _FLAT * length[:, ab] * length[:, ca]
     usable = down[:, a] & down[:, b] & down[:, c] & solid
     # Signed distance of the point from each edge's line, positive on the triangle's side,
     # against the tolerance (zero-length edges: against the tolerance itself).
-    slack = -tolerance * np.where(length > 0, length, 1.0)
-    sign = np.sign(area2)
+    slack = -tolerance * xp.where(length > 0, length, 1.0)
+    sign = xp.sign(area2)
     within = ((sign * sides[:, ab] >= slack[:, ab]) & (sign * sides[:, bc] >= slack[:, bc])
               & (sign * sides[:, ca] >= slack[:, ca]))
-    return (usable & within).any(axis=1)
-
-
-def inside_support_torch(point_xy, feet_xy, down, tolerance: float = 1e-9):
-    """inside_support on torch tensors, on their device (no host sync): the same test, op by op."""
-    import torch
-
-    triples = torch.as_tensor(_triples(feet_xy.shape[-2]), device=feet_xy.device)
-    if triples.numel() == 0:
-        return torch.zeros(point_xy.shape[0], dtype=torch.bool, device=point_xy.device)
-    corners = feet_xy[:, triples]
-    edges = torch.roll(corners, -1, dims=2) - corners
-    lengths = torch.linalg.vector_norm(edges, dim=-1)
-    area2 = _cross(edges[:, :, 0], -edges[:, :, 2])
-    solid = area2.abs() > _FLAT * lengths[:, :, 0] * lengths[:, :, 2]
-    usable = down[:, triples].all(dim=2) & solid
-    offsets = point_xy[:, None, None, :] - corners
-    side = torch.sign(area2)[:, :, None] * _cross(edges, offsets) / torch.where(lengths > 0, lengths, 1.0)
-    within = (side >= -tolerance).all(dim=2)
-    return (usable & within).any(dim=1)
+    return (usable & within).any(1)

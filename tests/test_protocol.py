@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from evolution import trial as trial_module
+from evolution.controller import GaitController
 from evolution.files import read_npz
 from evolution.replay import replay
 from evolution.trial import TrialConfig, run_trial
@@ -13,7 +13,7 @@ from evolution.trial import TrialConfig, run_trial
 def _record_control(monkeypatch):
     """Record, per control frame, which genome drove it and whether the history grew."""
     seen = []
-    original = trial_module.GaitController.control
+    original = GaitController.control
 
     def control(self, sim, frame, genomes):
         before = int(self.history.count[0])
@@ -21,14 +21,14 @@ def _record_control(monkeypatch):
         seen.append((frame, genomes[0, 0].item(), int(self.history.count[0]) - before))
         return targets
 
-    monkeypatch.setattr(trial_module.GaitController, "control", control)
+    monkeypatch.setattr(GaitController, "control", control)
     return seen
 
 
 @pytest.mark.parametrize("preset, takeover, pushes", [("reference", 490, 5), ("paper", 470, 470)])
 def test_individuals_take_over_at_a_subepisode_start(preset, takeover, pushes, monkeypatch, tmp_path):
     seen = _record_control(monkeypatch)
-    run_trial(TrialConfig(preset=preset, population=5, generations=0), tmp_path)
+    run_trial(TrialConfig(protocol=preset, population=5, generations=0), tmp_path)
     frames, first_gene, pushed = map(np.array, zip(*seen))
     assert len(frames) == 5 * 470 and np.array_equal(frames, np.arange(5 * 470))
     genomes = read_npz(tmp_path / "best.npz")  # any saved genome: only the switch frame matters

@@ -75,7 +75,7 @@ def _ancestors(link, parent):
 
 
 def _stand(robot, seconds=5.0):
-    sim = Simulator(robot, backend="pinocchio")
+    sim = Simulator(robot, backend="native")
     start = float(sim.base_pose()[0, 2])
     for _ in range(round(seconds / sim.frame)):
         sim.step(robot.stance)

@@ -167,7 +167,7 @@ def test_evolution_improves_on_the_initial_population(tmp_path):
     (dict(population=4), "population=4"),
     (dict(mutation_rate=-0.1), "mutation_rate"),
     (dict(generations=-1), "generations"),
-    (dict(preset="fast"), "preset"),
+    (dict(protocol="fast"), "protocol"),
 ])
 def test_bad_configuration_is_refused_before_running(change, message, tmp_path):
     with pytest.raises(ValueError, match=message):
@@ -180,10 +180,10 @@ def test_a_foot_is_down_when_it_touches_not_when_it_pushes(backend, tmp_path):
     """The support test's feet are the authors' TouchSensors, of Webots' default type "bumper": a
     foot in the ground counts with no force on it, a foot in the air not even with one."""
     import torch
-    from evolution.trial import _Batch
+    from evolution.loop import Batch
 
-    batch = _Batch([TrialConfig(population=5, generations=0, backend=backend)], [tmp_path / "t"], resume=False)
-    sim, F = batch.sim, batch.n_feet
+    batch = Batch([TrialConfig(population=5, generations=0, backend=backend)], [tmp_path / "t"], resume=False)
+    sim, F = batch.sim, batch.evaluation.n_feet
     for _ in range(30):            # settle on the ground under the robot's weight
         sim.step(batch.robot.stance)
     state = sim.state
@@ -194,9 +194,9 @@ def test_a_foot_is_down_when_it_touches_not_when_it_pushes(backend, tmp_path):
     lifted[:, 2] += 1.0
     for q, force, down in ((state.q, zero, True), (lifted, zero + 1e3, False)):
         sim.state = state.replace(q=q, last_force=force)
-        batch.loop.window_frames = 0
-        batch._record_support()
-        assert (np.asarray(batch._down[0]) == down).all()
+        batch.evaluation.frames = 0
+        batch.evaluation.record()
+        assert (np.asarray(batch.evaluation.down[0]) == down).all()
 
 
 @pytest.mark.parametrize("finished", [False, True])

@@ -1,0 +1,245 @@
+"""The frame loop of B trials in lockstep: each frame the controller sets the joint targets and the
+simulator steps; each evaluation window the optimizer asks an individual per trial and is told
+its fitness, and the log gets a row per trial.
+
+The loop does no per-robot Python: the controller, the optimizer (evolution.optimizers) and the
+evaluation's tests (evolution.evaluation) work on the whole batch. Callers that watch the loop
+(timing: benchmarks.speed.trial_speed; recording: evolution.recording) do so through the hooks
+of LoopObserver, which the loop calls; nothing of the loop is rebound.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from . import checkpoint, logs, optimizers, trialdir
+from .config import TrialConfig, shared
+from .controller import GaitController
+from .evaluation import Evaluation
+from .files import fsync_file
+from .protocols import get_protocol
+from .trialdir import TrialError, read_checkpoint
+
+GENE_RANGE = (-1.0, 1.0)   # the initial individuals' genes are uniform in it (method section 6)
+
+
+class LoopObserver:
+    """Hooks of the frame loop; the loop runs the same without any. Each hook does nothing here.
+
+    timed(stage, fn): the callable the loop then uses for a stage ("physics", "policy", "cpg",
+    "stability"), e.g. fn wrapped in a timer. evaluation_started(sim): a window begins at the
+    simulator's present state. frame_done(sim): a frame was stepped and recorded.
+    evaluation_done(improved, distance, genomes, where): a window ended, before the optimizer is
+    told; improved (B,) bool: the distance beat the trial's best so far; genomes (B, G) numpy;
+    where: {"generation": [...], "individual": [...]} per trial, as the log writes them.
+    loop_done(wall, cpu): the frame loop's own wall and CPU seconds (the setup left out)."""
+
+    def timed(self, stage: str, fn: Callable) -> Callable:
+        return fn
+
+    def evaluation_started(self, sim) -> None:
+        pass
+
+    def frame_done(self, sim) -> None:
+        pass
+
+    def evaluation_done(self, improved, distance, genomes, where: dict) -> None:
+        pass
+
+    def loop_done(self, wall: float, cpu: float) -> None:
+        pass
+
+
+@dataclass
+class LoopState:
+    """What the frame loop changes besides the simulator, controller, optimizer and evaluation,
+    whose states they keep themselves: made whole by Batch._fresh or Batch._load."""
+    frame: int                   # frames stepped since the trials started
+    done: int                    # evaluations finished
+    wall: float                  # seconds of frame loop, over every run of the trials
+    cpu: float
+    log_tail: list               # per trial, the last row written to its log (bytes)
+    active: torch.Tensor         # (B, genome) the individuals the controller runs
+    best_distance: np.ndarray    # (B,) best DistanceDifference so far
+    resumed: bool = False        # loaded from checkpoints taken between two evaluations
+    pending: torch.Tensor | None = None        # (B, genome) the individuals under evaluation
+    started: float = 0.0         # perf_counter and process_time when this run began
+    cpu_started: float = 0.0
+
+
+class Batch:
+    """B trials in lockstep, from a fresh start or from their checkpoints (resume, where every
+    directory has one)."""
+
+    def __init__(self, configs: Sequence[TrialConfig], dirs: Sequence[Path], resume: bool, device=None,
+                 dtype=None, observers: Sequence[LoopObserver] = ()):
+        self.configs, self.dirs = list(configs), [Path(d) for d in dirs]
+        self.observers = list(observers)
+        cfg = shared(self.configs)
+        self.protocol = get_protocol(cfg.protocol)
+        self.robot = cfg.load_robot()
+        B = len(self.configs)
+        self.sim = cfg.simulator(B, device or "cpu", dtype or torch.float64, robot=self.robot)
+        on_numpy = isinstance(self.sim.state.q, np.ndarray)
+        self.device = torch.device("cpu") if on_numpy else self.sim.device
+        self._step = self.timed("physics", self.sim.step)
+        seeds = [c.streams() for c in self.configs]
+        self.controller = GaitController(self.robot, cfg.arm, self.protocol, B, cfg.sensor_noise,
+                                         [s[1] for s in seeds], device=self.device, timed=self.timed)
+        self.optimizer = optimizers.make(cfg.optimizer, self.controller.policy.genome_size, seeds=[s[0] for s in seeds],
+                                         population=cfg.population, tournament=cfg.tournament,
+                                         mutation_rate=cfg.mutation_rate, mutation_scale=cfg.mutation_scale,
+                                         init=GENE_RANGE, device=self.device)
+        self.evaluation = Evaluation(self.sim, self.robot, self.protocol, cfg.fitness, cfg.fall_scores_zero,
+                                     timed=self.timed)
+        self._fell_column = [True] * B   # the log has the Fell column (a log begun before it had none)
+        self.total = cfg.evaluations
+        self.cfg = cfg
+        if resume and all((d / "checkpoint.pt").exists() for d in self.dirs):
+            self.loop = self._load()
+        else:
+            self.loop = self._fresh()
+
+    def timed(self, stage: str, fn: Callable) -> Callable:
+        """fn as the observers wrap it for `stage` (each in turn)."""
+        for observer in self.observers:
+            fn = observer.timed(stage, fn)
+        return fn
+
+    def _parts(self) -> dict:
+        """The parts whose states a checkpoint keeps, each giving one state dict per trial."""
+        return {"sim": checkpoint.Batched(self.sim, len(self.dirs)), "controller": self.controller,
+                "ga": self.optimizer}
+
+    # --- state ---------------------------------------------------------------------------
+    def _fresh(self) -> LoopState:
+        B = len(self.configs)
+        loop = LoopState(frame=0, done=0, wall=0.0, cpu=0.0, log_tail=[logs.HEADER.encode()] * B,
+                         active=torch.zeros(B, self.controller.policy.genome_size, dtype=torch.float64,
+                                            device=self.device),
+                         best_distance=np.full(B, -np.inf))
+        for c, d in zip(self.configs, self.dirs):
+            trialdir.start(d, c, self.protocol, self.controller.policy.genome_size)
+        return loop
+
+    def _save(self):
+        """One checkpoint per trial, in the format of a trial run alone (evolution.checkpoint)."""
+        states = {name: part.trial_state_dicts() for name, part in self._parts().items()}
+        best_genome, best_fitness = self.optimizer.best_genome.cpu(), self.optimizer.best_fitness.cpu()
+        loop = self.loop
+        for b, d in enumerate(self.dirs):
+            fsync_file(d / "log.csv")  # on disk before the checkpoint that counts its bytes
+            fields = {"frame": torch.tensor(loop.frame), "done": torch.tensor(loop.done),
+                      "wall": torch.tensor(loop.wall + time.perf_counter() - loop.started),
+                      "cpu": torch.tensor(loop.cpu + time.process_time() - loop.cpu_started),
+                      "log_bytes": torch.tensor((d / "log.csv").stat().st_size),
+                      "log_tail": torch.tensor(list(loop.log_tail[b]), dtype=torch.uint8),
+                      "active": loop.active[b:b + 1].cpu().clone(),
+                      "window_start": torch.zeros(1, 2, dtype=torch.float64),   # a window starts here
+                      "stable": torch.zeros(1, dtype=torch.float64),
+                      "best_distance": torch.as_tensor(loop.best_distance[b:b + 1])}
+            checkpoint.write(d / "checkpoint.pt", fields, {name: s[b] for name, s in states.items()})
+            self._write_best(b, best_genome, best_fitness)
+
+    def _load(self) -> LoopState:
+        states = [read_checkpoint(c, d) for c, d in zip(self.configs, self.dirs)]
+        frames = {int(s["frame"]) for s in states}
+        if len(frames) != 1:
+            raise RuntimeError(f"checkpoints of this batch are at different frames {sorted(frames)}")
+        try:
+            fields = self._restore(states)
+        except (KeyError, RuntimeError, ValueError, IndexError) as err:
+            raise TrialError(f"{self.dirs[0] / 'checkpoint.pt'}: does not fit this trial ({err}); "
+                             f"delete the directory to run the trial again") from None
+        self._fell_column = [trialdir.has_fell_column(d) for d in self.dirs]
+        first = fields[0]
+        return LoopState(frame=int(first["frame"]), done=int(first["done"]), wall=float(first["wall"]),
+                         cpu=float(first.get("cpu", 0.0)),
+                         log_tail=[bytes(f["log_tail"].tolist()) if "log_tail" in f else b"" for f in fields],
+                         active=torch.cat([f["active"] for f in fields]).to(self.device),
+                         best_distance=torch.cat([f["best_distance"] for f in fields]).numpy(), resumed=True)
+
+    def _restore(self, states: list) -> list[dict]:
+        """The parts from the checkpoints, and the logs cut to what they count; returns the loop's
+        fields of each checkpoint."""
+        unpacked = [checkpoint.unpack(s) for s in states]
+        for name, part in self._parts().items():
+            part.load_trial_state_dicts([parts[name] for _, parts in unpacked])
+        for s, d in zip(states, self.dirs):
+            trialdir.truncate_log(d, int(s["log_bytes"]))
+        return [fields for fields, _ in unpacked]
+
+    def _write_best(self, b: int, best_genome: torch.Tensor, best_fitness: torch.Tensor):
+        trialdir.write_best(self.dirs[b], self.configs[b], best_genome[b].numpy(), best_fitness[b],
+                            self.loop.best_distance[b], self.optimizer.generation)
+
+    # --- the run -------------------------------------------------------------------------
+    def _finish_evaluation(self, progress):
+        distance, ratio, fitness, fell = self.evaluation.figures()
+        # before the tell: generation and slot of the evaluated individual (the authors' 1-based slot)
+        generation, slots = self.optimizer.generation, (self.optimizer.slot + 1).tolist()
+        genomes = self.loop.pending.detach().cpu().numpy()
+        for observer in self.observers:
+            observer.evaluation_done(distance > self.loop.best_distance, distance, genomes,
+                                     {"generation": [generation] * len(slots), "individual": slots})
+        self.optimizer.tell(torch.from_numpy(fitness), measures={"distance": distance, "stability_ratio": ratio,
+                                                                 "fell": fell})
+        for b, (d, slot, dist, rat, fit, down) in enumerate(zip(self.dirs, slots, distance.tolist(), ratio.tolist(),
+                                                                fitness.tolist(), fell.tolist())):
+            row = logs.format_row(generation, slot, dist, rat, fit, down if self._fell_column[b] else None)
+            trialdir.append_row(d, row)
+            self.loop.log_tail[b] = row.encode()
+        self.loop.best_distance = np.maximum(self.loop.best_distance, distance)
+        self.loop.done += 1
+        if progress:
+            progress(len(self.dirs))
+
+    def run(self, progress=None) -> list[dict]:
+        """Run the trials to their end; each trial's result (result.json) in order."""
+        loop = self.loop
+        loop.started, loop.cpu_started = time.perf_counter(), time.process_time()
+        E, S = self.protocol.evaluation_frames, self.protocol.subepisode_frames
+        every = self.cfg.checkpoint_every
+        while loop.done < self.total:   # (a resume asking for exactly what is done stops at once)
+            if loop.frame % E == 0:
+                if loop.frame > 0 and not loop.resumed:  # a checkpoint is taken after the tell
+                    self._finish_evaluation(progress)
+                    gen_done = loop.done - self.cfg.population
+                    if loop.done == self.total:
+                        break
+                    if gen_done >= 0 and gen_done % (2 * every) == 0:
+                        self._save()
+                loop.resumed = False
+                loop.pending = self.optimizer.ask()
+                self.evaluation.start()
+                for observer in self.observers:
+                    observer.evaluation_started(self.sim)
+            if loop.frame % S == 0:
+                loop.active = loop.pending   # the controller takes a new individual at a sub-episode start
+            self._step(self.controller.control(self.sim, loop.frame, loop.active), check=False)
+            loop.frame += 1
+            self.evaluation.record()
+            for observer in self.observers:
+                observer.frame_done(self.sim)
+        wall, cpu = time.perf_counter() - loop.started, time.process_time() - loop.cpu_started
+        loop.wall += wall
+        loop.cpu += cpu
+        for observer in self.observers:
+            observer.loop_done(wall, cpu)
+        best_genome, best_fitness = self.optimizer.best_genome.cpu(), self.optimizer.best_fitness.cpu()
+        return [self._result(b, best_genome, best_fitness) for b in range(len(self.dirs))]
+
+    def _result(self, b: int, best_genome: torch.Tensor, best_fitness: torch.Tensor) -> dict:
+        self._write_best(b, best_genome, best_fitness)
+        loop, B = self.loop, len(self.dirs)
+        return trialdir.finish(self.dirs[b], self.configs[b], {
+            "final_best": float(loop.best_distance[b]), "best_fitness": float(best_fitness[b]),
+            "evaluations": loop.done, "generations": self.cfg.generations, "wall_seconds": loop.wall,
+            "seconds_per_evaluation": loop.wall / max(loop.done, 1) / B,
+            "cpu_seconds_per_evaluation": loop.cpu / max(loop.done, 1) / B, "batch": B,
+            "refined_frames": int(self.sim.refined_frames[b])})

@@ -1,0 +1,251 @@
+"""A trial directory: what it holds, the checks before a run reuses it, and its records.
+
+DIR holds log.csv (the authors' format, written as the run goes), manifest.json (what runs
+here, written at the start), checkpoint.pt (evolution.checkpoint, every few generations),
+best.npz and, at the end, result.json, which marks the trial finished.
+
+Resuming checks what it resumes: the saved configuration field by field (config.diff), the
+physics, the checkpoint and the log's length and last row; any mismatch is a TrialError naming
+the reason. A finished trial whose files disagree with each other is reported, moved to
+DIR/corrupt-N/ and run again.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import checkpoint, logs
+from .config import FREE_ON_RESUME, TrialConfig, diff, physics_diff, physics_record, robot_hash
+from .files import append_text, check_output_dir, read_npz, versions, write_json, write_npz, write_text
+
+TRIAL_FILES = ("result.json", "log.csv", "best.npz", "manifest.json", "checkpoint.pt")
+
+
+class TrialError(ValueError):
+    """A trial directory that cannot be used as asked; the message names it and the reason."""
+
+
+class CorruptTrial(TrialError):
+    """A finished trial whose files are unreadable or disagree with each other."""
+
+
+# --- reading and checking -------------------------------------------------------------------
+
+def _read_json(path: Path, what: str) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CorruptTrial(f"{path}: {what} is unreadable ({err})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
+        raise CorruptTrial(f"{path}: {what} holds no trial configuration")
+    return data
+
+
+def _check_same_trial(d: Path, saved: dict, config: TrialConfig, free=FREE_ON_RESUME) -> None:
+    sha = saved.get("robot_sha256")
+    differ = list(diff(saved["config"], config.to_dict(), free=free if sha else set(free) - {"robot"},
+                       robot_sha256=sha).values())
+    differ = differ or physics_diff(saved.get("physics"), config)
+    if differ:
+        raise TrialError(f"{d} holds another trial: {'; '.join(differ)}; use another output directory")
+
+
+def read_log(path: Path) -> np.ndarray:
+    """The trial's log (CorruptTrial where it is not a whole one)."""
+    try:
+        return logs.read_log(path)
+    except (OSError, EOFError, UnicodeDecodeError, ValueError) as err:
+        raise CorruptTrial(f"not a whole trial log: {err}") from None
+
+
+def _read_finished(d: Path, config: TrialConfig) -> dict:
+    """result.json once the trial's files agree with it; TrialError for another trial's files."""
+    result = _read_json(d / "result.json", "result.json")
+    missing = [k for k in ("final_best", "best_fitness", "evaluations", "wall_seconds") if k not in result]
+    if missing:
+        raise CorruptTrial(f"{d / 'result.json'}: lacks {missing}")
+    _check_same_trial(d, result, config, free=("robot", "checkpoint_every"))
+    log = read_log(d / "log.csv")
+    expected = config.evaluations
+    if not (len(log) == result["evaluations"] == expected):
+        raise CorruptTrial(f"{d / 'log.csv'}: {len(log)} rows, result.json says {result['evaluations']!r}, "
+                           f"the trial has {expected} evaluations")
+    if logs.final_best(log) != result["final_best"]:
+        raise CorruptTrial(f"{d / 'result.json'}: final_best {result['final_best']!r} is not the log's best distance")
+    try:
+        genome = read_npz(d / "best.npz")["genome"]
+    except (OSError, ValueError, KeyError, EOFError) as err:
+        raise CorruptTrial(f"{d / 'best.npz'}: unreadable ({err})") from None
+    if not np.all(np.isfinite(genome)):
+        raise CorruptTrial(f"{d / 'best.npz'}: the genome has non-finite genes")
+    _check_records(d, result)
+    return result
+
+
+def _check_records(d: Path, result: dict) -> None:
+    """CorruptTrial unless manifest.json and best.npz record the trial that result.json records:
+    every setting but those free on a resume, the robot file's hash and the physics."""
+    ran = TrialConfig.from_dict(result["config"]).to_dict()
+    manifest = _read_json(d / "manifest.json", "manifest.json")
+    try:
+        best = json.loads(str(read_npz(d / "best.npz")["config"]))
+    except (OSError, ValueError, KeyError) as err:
+        raise CorruptTrial(f"{d / 'best.npz'}: no readable configuration ({err})") from None
+    for name, saved in (("manifest.json", manifest["config"]), ("best.npz", best)):
+        if not isinstance(saved, dict):
+            raise CorruptTrial(f"{d / name}: holds no trial configuration")
+        differ = list(diff(saved, ran, free=FREE_ON_RESUME).values())
+        if name == "manifest.json":
+            differ += [f"{k} differs" for k in ("robot_sha256", "physics") if manifest.get(k) != result.get(k)]
+        if differ:
+            raise CorruptTrial(f"{d / name} records another trial than result.json: {'; '.join(differ)}")
+
+
+def check_finished(config: TrialConfig, d: Path) -> dict:
+    """result.json of the finished trial in d once its files are checked as a resume checks them;
+    CorruptTrial for damaged files, TrialError for another trial's. Nothing is moved or written."""
+    return _read_finished(Path(d), config)
+
+
+def finished_result(config: TrialConfig, d: Path) -> dict | None:
+    """The result of the finished trial in d (call it holding d's lock), or None to run it.
+
+    A finished trial whose files are damaged is reported on stderr, its files moved to
+    d/corrupt-N/, and None returned; files of another trial raise TrialError.
+    """
+    d = Path(d)
+    if not (d / "result.json").exists():
+        return None
+    try:
+        return _read_finished(d, config)
+    except CorruptTrial as err:
+        n = 1
+        while (d / f"corrupt-{n}").exists():
+            n += 1
+        aside = d / f"corrupt-{n}"
+        aside.mkdir()
+        for name in TRIAL_FILES:
+            if (d / name).exists():
+                os.replace(d / name, aside / name)
+        print(f"warning: damaged finished trial: {err}; moved its files to {aside} and running it again",
+              file=sys.stderr)
+        return None
+
+
+def read_checkpoint(config: TrialConfig, d: Path) -> dict:
+    """The checkpoint of an unfinished trial, once it and the log are checked to belong together."""
+    d, path = Path(d), Path(d) / "checkpoint.pt"
+    try:
+        state = checkpoint.read(path)
+    except checkpoint.CheckpointError as err:
+        raise TrialError(f"{path}: {err}; delete {d} to run the trial again") from None
+    log, counted = d / "log.csv", int(state["log_bytes"])
+    if not log.is_file():
+        raise TrialError(f"{log}: missing, but {path.name} counts {counted} bytes of it; cannot resume")
+    size = log.stat().st_size
+    if size < counted:
+        raise TrialError(f"{log}: {size} bytes, but {path.name} counts {counted}: the log lost rows; "
+                         f"cannot resume (delete {d} to run the trial again)")
+    if "log_tail" in state:
+        tail = bytes(state["log_tail"].tolist())
+        with open(log, "rb") as f:
+            f.seek(counted - len(tail))
+            if f.read(len(tail)) != tail:
+                raise TrialError(f"{log}: its row at byte {counted} is not the one {path.name} saw; cannot resume")
+    done, total = int(state["done"]), config.evaluations
+    if done > total:
+        ran = max(0, done - config.population) // 2
+        raise TrialError(f"generations={config.generations}: {d} has already run {ran} generations "
+                         f"({done} evaluations); ask for at least {ran}")
+    return state
+
+
+def resume_frame(config: TrialConfig, d: Path) -> int:
+    """The frame an unfinished trial resumes from: its checkpoint's, else 0."""
+    if not (Path(d) / "checkpoint.pt").exists():
+        return 0
+    return int(read_checkpoint(config, d)["frame"])
+
+
+def check_manifest(d: Path, config: TrialConfig) -> None:
+    """An unfinished trial resumes only as the trial its manifest records (TrialError)."""
+    if (d / "manifest.json").exists():
+        _check_same_trial(d, _read_json(d / "manifest.json", "manifest.json"), config)
+    elif (d / "checkpoint.pt").exists():
+        raise TrialError(f"{d / 'checkpoint.pt'}: no manifest.json says which trial it belongs to; cannot "
+                         f"resume (delete {d} to run the trial again)")
+
+
+def preflight(config: TrialConfig, d: Path, resume: bool = True) -> None:
+    """Every check of a run into d that needs no simulation (and changes nothing)."""
+    d = Path(d)
+    try:
+        check_output_dir(d)
+    except ValueError as err:
+        raise TrialError(str(err)) from None
+    if not resume or not d.is_dir():
+        return
+    if (d / "result.json").exists():
+        try:
+            _read_finished(d, config)
+        except CorruptTrial:
+            pass  # repaired when it runs
+        return
+    check_manifest(d, config)
+    if (d / "checkpoint.pt").exists():
+        read_checkpoint(config, d)
+
+
+def has_fell_column(d: Path) -> bool:
+    """Whether d's log has the Fell column (a log begun before it recorded falls has none)."""
+    return logs.FELL in logs.log_columns(d / "log.csv")
+
+
+# --- writing --------------------------------------------------------------------------------
+
+def start(d: Path, config: TrialConfig, protocol, genome_size: int) -> None:
+    """A fresh trial in d: no result, a log of its header alone, the manifest of what runs."""
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "result.json").unlink(missing_ok=True)
+    write_text(d / "log.csv", logs.HEADER)
+    write_json(d / "manifest.json", {"config": config.to_dict(), "robot_sha256": robot_hash(config.robot),
+                                     "physics": physics_record(config), "protocol": protocol.to_dict(),
+                                     "streams": config.streams(), "versions": versions(),
+                                     "genome_size": genome_size})
+
+
+def append_row(d: Path, row: str) -> None:
+    append_text(d / "log.csv", row)
+
+
+def truncate_log(d: Path, size: int) -> None:
+    """Drop the rows written after the checkpoint that counts `size` bytes (read_checkpoint
+    checked that the log only shrinks)."""
+    with open(d / "log.csv", "r+b") as log:
+        log.truncate(size)
+
+
+def write_best(d: Path, config: TrialConfig, genome: np.ndarray, fitness: float, best_distance: float,
+               generation: int) -> None:
+    write_npz(d / "best.npz", genome=genome, fitness=np.float64(fitness), best_distance=best_distance,
+              generation=np.int64(generation), config=np.array(json.dumps(config.to_dict())))
+
+
+def finish(d: Path, config: TrialConfig, figures: dict) -> dict:
+    """Write result.json from the run's figures, the configuration and its records, and drop the
+    checkpoint: the trial is finished. Returns the result."""
+    first = ("final_best", "best_fitness", "evaluations", "generations", "wall_seconds", "seconds_per_evaluation",
+             "cpu_seconds_per_evaluation", "batch")
+    result = {k: figures[k] for k in first} | {"robot_sha256": robot_hash(config.robot)} | \
+        {k: v for k, v in figures.items() if k not in first} | \
+        {"arm": config.arm, "trial": config.trial, "seed": config.seed, "config": config.to_dict(),
+         "physics": physics_record(config)}
+    # fallen evaluations; None where the log was begun before it recorded falls
+    result["falls"] = logs.falls(read_log(d / "log.csv"))
+    write_json(d / "result.json", result)
+    (d / "checkpoint.pt").unlink(missing_ok=True)
+    return result
