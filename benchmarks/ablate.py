@@ -63,7 +63,7 @@ def results_row(task: Trial, result: dict, out: Path) -> dict:
         "setting": task.setting, "arm": c.arm, "kind": arm.kind,
         "keep": f"{arm.keep[0]}x{arm.keep[1]}" if arm.keep else "",
         "sparsity": arm.sparsity if arm.kind == "scope" else "", "dense": arm.dense,
-        "trial": c.trial, "seed": c.seed, "preset": c.preset, "generations": c.generations,
+        "trial": c.trial, "seed": c.seed, "preset": c.protocol, "generations": c.generations,
         "population": c.population, "sensor_noise": c.sensor_noise, "backend": c.backend,
         **{k: result[k] for k in ("final_best", "best_fitness", "evaluations", *TIMING_COLUMNS[:2])},
         "falls": "" if result.get("falls") is None else result["falls"],   # "": not recorded (an older trial)
@@ -97,7 +97,7 @@ def stats_rows(rows: list, seed: int = 0) -> list:
 
 def _robot_sha256(robot):
     """sha256 of the robot's URDF (a list of them where the robot is a grid axis)."""
-    from evolution.trial import robot_hash
+    from evolution.config import robot_hash
 
     return [robot_hash(r) for r in robot] if isinstance(robot, (list, tuple)) else robot_hash(robot)
 
@@ -172,12 +172,19 @@ def _check_same_study(out: Path, study) -> None:
     previous = out / "study.toml"
     if not previous.exists():
         return
+    from evolution.config import diff
+
     old, _ = read_toml(previous)
     new = study.to_dict()
     differ = [k for k in ("seed",) if old.get(k) != new[k]]
-    # a setting added since the study was written has its default
-    differ += [f"settings.{k}" for k, v in new["settings"].items()
-               if old.get("settings", {}).get(k, SETTING_DEFAULTS.get(k)) != v]
+    # The robot by content where the earlier run's manifest recorded it: a moved checkout or
+    # another worktree still continues its --out. A setting added since has its default.
+    try:
+        sha = json.loads((out / "manifest.json").read_text()).get("robot_sha256")
+    except (OSError, ValueError, AttributeError):
+        sha = None
+    differ += [f"settings.{k}" for k in diff(old.get("settings", {}), new["settings"], SETTING_DEFAULTS,
+                                             robot_sha256=sha)]
     if differ:
         raise StudyError(f"{previous}: {out} holds a study with other {', '.join(differ)}; "
                          "use another --out (arms and trials may change between reruns, settings not)")
@@ -197,6 +204,8 @@ def _parser() -> argparse.ArgumentParser:
                    f"{PRESETS['quick']['settings']['population']})")
     p.add_argument("--seed", type=int, help="study seed")
     p.add_argument("--sensor-noise", help="std (rad) of noise on joint readings; a comma list is a grid axis")
+    p.add_argument("--optimizer", help="the optimizer: ssga, cmaes or map-elites (evolution.optimizers); a comma "
+                   "list is a grid axis")
     p.add_argument("--protocol", "--trial-preset", dest="protocol", choices=("reference", "paper"),
                    help="the trials' protocol of method section 8 (--trial-preset: its former name)")
     p.add_argument("--backend", choices=BACKENDS, help="physics backend (default native)")
@@ -244,7 +253,7 @@ def _overrides(args, parser) -> dict:
         o["arms"] = ([a.strip() for a in args.arms.split(",") if a.strip()], "--arms")
     for key, flag, value in (("generations", "--generations", args.generations),
                              ("population", "--population", args.population),
-                             ("preset", "--protocol", args.protocol),
+                             ("protocol", "--protocol", args.protocol),
                              ("backend", "--backend", args.backend),
                              ("robot", "--robot", args.robot and str(args.robot.resolve())),
                              ("feet", "--feet", args.feet),
@@ -260,6 +269,9 @@ def _overrides(args, parser) -> dict:
         except ValueError:
             parser.error(f"--sensor-noise: expected numbers separated by commas, got {args.sensor_noise!r}")
         o["settings.sensor_noise"] = (noise if len(noise) > 1 else noise[0], "--sensor-noise")
+    if args.optimizer is not None:
+        names = [v.strip() for v in args.optimizer.split(",")]
+        o["settings.optimizer"] = (names if len(names) > 1 else names[0], "--optimizer")
     return o
 
 

@@ -29,7 +29,7 @@ def test_published_scale_and_smoke_flag():
     for name in ("reference", "paper"):
         study = load_study(name)
         assert study.trials == 500 and study.settings["generations"] == 5000
-        assert study.settings["preset"] == name and not study.smoke
+        assert study.settings["protocol"] == name and not study.smoke
     assert load_study("quick").smoke
 
 
@@ -69,8 +69,8 @@ def test_flags_override_preset_and_file(tmp_path):
         "settings.generations": (2, "--generations")})
     assert (study.trials, study.arms) == (3, ("scope-6x9", "current"))
     assert study.settings["generations"] == 2 and study.settings["population"] == 12
-    assert study.settings["preset"] == "reference"
-    assert load_study("paper", config=path).settings["preset"] == "paper"  # --preset beats extends
+    assert study.settings["protocol"] == "reference"
+    assert load_study("paper", config=path).settings["protocol"] == "paper"  # --preset beats extends
 
 
 def test_resolved_study_reads_back_to_the_same_trials(tmp_path):

@@ -86,13 +86,13 @@ def compute(out: Path, tasks: list, table: list) -> None:
     task_of = {t.out: t for t in tasks}
 
     def filled(row: dict) -> dict:   # replayed for an evaluation, and long enough to fill the history
-        preset = get_protocol(task_of[out / row["dir"]].config.preset)
+        preset = get_protocol(task_of[out / row["dir"]].config.protocol)
         fill = HISTORY_LENGTH * (1 if preset.push_every_frame else preset.subepisode_frames)
         return _replayed(task_of[out / row["dir"]], row, max(preset.evaluation_frames, fill) * FRAME)
 
     best = max(shown, key=lambda r: float(r["final_best"]))
     recording = filled(best)
-    evaluation = get_protocol(task_of[out / best["dir"]].config.preset).evaluation_frames * FRAME
+    evaluation = get_protocol(task_of[out / best["dir"]].config.protocol).evaluation_frames * FRAME
     _write_recording(folder / "best.npz", recording, evaluation_seconds=evaluation)
     scope_rows = [r for r in shown if r["kind"] == "scope"]
     if scope_rows:
@@ -107,7 +107,7 @@ def compute(out: Path, tasks: list, table: list) -> None:
     for arm in dict.fromkeys(r["arm"] for r in shown):
         row = max((r for r in shown if r["arm"] == arm), key=lambda r: float(r["final_best"]))
         task = task_of[out / row["dir"]]
-        seconds = get_protocol(task.config.preset).evaluation_frames * FRAME
+        seconds = get_protocol(task.config.protocol).evaluation_frames * FRAME
         _write_recording(folder / f"replay-{arm}.npz", _replayed(task, row, seconds), evaluation_seconds=seconds)
 
 

@@ -446,7 +446,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     robot = robot_of(data.best["meta"]["dir"])
     first_setting, ours, theirs = _draw(out, data, webots, table, generations, robot_of)
     scope_arms = [a for a in study.arms if a not in study.baselines]
-    protocol_baseline = get_protocol(s["preset"]).baseline if isinstance(s["preset"], str) else None
+    protocol_baseline = get_protocol(s["protocol"]).baseline if isinstance(s["protocol"], str) else None
     md = [*_header(study, s), *_findings_section(study, comparisons, generations),
           *_configuration_section(study, s, tasks, robot, info["command"]), *_reproduction_section(info.get("cpu")),
           *_results_section(table, tasks, data), *_statistics_section(comparisons),

@@ -9,7 +9,7 @@ A study file (every key optional; a list in [settings] is a grid axis)::
     keeps = ["6x9", "3x18", "6x3-dense"]  # adds scope-K1xK2[-pP][-dense] for every keep ...
     sparsities = [0, 50, 90]              # ... and sparsity percentile
     [settings]                            # any TrialConfig field but arm, seed and trial
-    preset = "reference"                  # the protocol of method section 8: reference or paper
+    protocol = "reference"                # the protocol of method section 8: reference or paper
     generations = 5
     population = 10
     sensor_noise = [0.0, 0.05]            # two settings: without and with noise
@@ -42,7 +42,8 @@ from evolution.cli import Parser
 from evolution.bounds import BOUNDS
 from evolution.files import read_regular, write_text
 from evolution.protocols import PROTOCOLS
-from evolution.trial import ConfigError, TrialConfig
+from evolution.config import FORMER_KEYS, ConfigError, TrialConfig
+from evolution.optimizers import NAMES as OPTIMIZERS
 from scope.arms import default_arm, parse_arm
 
 __all__ = ["PRESETS", "DESIGNS", "Study", "StudyError", "Trial", "load_study", "read_toml", "reference_page"]
@@ -52,7 +53,7 @@ PRESETS = {
     "quick": {
         "seed": 0, "trials": 3,
         "arms": ["scope-6x9", "scope-6x9-p50", "scope-3x18", "scope-3x18-p50", "first54", "sum", "current"],
-        "settings": {"preset": "reference", "generations": 6, "population": 10},
+        "settings": {"protocol": "reference", "generations": 6, "population": 10},
     },
     # The first real answer, sized for 60 minutes on 2 cores (docs/results/medium/report.md):
     # the keeps at sparsity 0 and the sparsities at 6x9, against the three baselines, without
@@ -64,19 +65,24 @@ PRESETS = {
         "seed": 0, "trials": 30,
         "arms": ["scope-6x9", "scope-3x18", "scope-2x27", "scope-6x18-dense", "scope-6x9-p50", "scope-6x9-p90",
                  "first54", "sum", "current"],
-        "settings": {"preset": "reference", "generations": 200, "population": 100, "sensor_noise": [0.0, 0.035]},
+        "settings": {"protocol": "reference", "generations": 200, "population": 100, "sensor_noise": [0.0, 0.035]},
     },
     "long": {
         "seed": 0, "trials": 30, "arms": ["scope-6x9", "first54", "current"],
-        "settings": {"preset": "reference", "generations": 5000, "population": 100, "sensor_noise": 0.0},
+        "settings": {"protocol": "reference", "generations": 5000, "population": 100, "sensor_noise": 0.0},
+    },
+    "optimizers": {
+        "seed": 0, "trials": 20, "arms": ["scope-6x9", "first54", "current"],
+        "settings": {"protocol": "reference", "generations": 1000, "population": 100, "sensor_noise": 0.0,
+                     "optimizer": ["ssga", "cmaes", "map-elites"]},
     },
     "reference": {
         "seed": 0, "trials": 500, "arms": ["scope-6x9", PROTOCOLS["reference"].baseline],
-        "settings": {"preset": "reference", "generations": 5000, "population": 100},
+        "settings": {"protocol": "reference", "generations": 5000, "population": 100},
     },
     "paper": {
         "seed": 0, "trials": 500, "arms": ["scope-6x9", PROTOCOLS["paper"].baseline],
-        "settings": {"preset": "paper", "generations": 5000, "population": 100},
+        "settings": {"protocol": "paper", "generations": 5000, "population": 100},
     },
 }
 DEFAULT_PRESET = "quick"
@@ -106,6 +112,19 @@ DESIGNS = {
         "best-so-far curves), which would take n = 50 per arm. 909,000 evaluations in all: more than one "
         "sitting of a 2-core machine, so the study runs in parts that publish their finished trials as "
         "records (python -m benchmarks.harness.publish --records) and continue from them on any machine."),
+    "optimizers": (
+        "Does SCOPE's benefit carry over to other optimizers (issue 27)? scope-6x9, first54 and current, "
+        "each run by the SSGA, CMA-ES (cmaes; full CMA on the 108 genes of scope-6x9 and current, the "
+        "separable variant on first54's 5,400) and MAP-Elites (pyribs, over the stability ratio), "
+        "the reference protocol, no sensor noise. Every optimizer gets the SSGA's budget of 1,000 "
+        "generations of population 100, 2,100 evaluations per trial: 116 CMA-ES generations on 108 "
+        "genes (lambda 18), 72 on 5,400 (lambda 29), and 31 MAP-Elites batches of 64 after its 100 "
+        "initial genomes. n = 20 trials per arm and optimizer: with the log standard deviation of the "
+        "best distance at 0.31 (the long study's pooled figure; the medium pilot's 0.30), a one-sided "
+        "rank test with 80 % power resolves a ratio of exp(0.31 sqrt(2 (1.645 + 0.84)^2 / (0.955 n))) "
+        "= 1.28 at alpha 0.05, and 1.38 at Holm's strictest threshold of the six comparisons (SCOPE "
+        "against two baselines within each of three optimizers, z = 2.39). 378,000 evaluations, about "
+        "2.4 CPU hours at 23 ms each (the medium study's median): 1.2 hours on 2 cores."),
 }
 # The study file's keys: top level (type, meaning) and [settings] (meaning; the type and the
 # default are TrialConfig's). The reader accepts exactly these keys and docs/study.md is made
@@ -135,12 +154,13 @@ SETTING_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrialConfig) i
 SETTING_HELP = {
     "robot": "URDF of a legged robot; a relative path is relative to the study file. The preset's arms "
              "adapt to its legs (6x9 on the Mantis, 4x9 on a 3-joint quadruped).",
-    "preset": "The trials' protocol of method section 8: " + " or ".join(f"`{name}`" for name in PROTOCOLS)
-              + " (`reference`: what the authors' code does; `paper`: what the paper says).",
+    "protocol": "The trials' protocol of method section 8: " + " or ".join(f"`{name}`" for name in PROTOCOLS)
+                + " (`reference`: what the authors' code does; `paper`: what the paper says). A study file "
+                "may still call it `preset`, its former name.",
     "generations": "Generations per trial after the initial population; each evaluates two children.",
     "population": "The GA's population; generation 0 evaluates it one individual at a time.",
     "sensor_noise": "Standard deviation (rad) of Gaussian noise on the joint readings the policy sees.",
-    "backend": "Physics backend: `native` (C++ on Pinocchio; `pinocchio` is its former name) or `torch` "
+    "backend": "Physics backend: `native` (C++ on Pinocchio) or `torch` "
                "(the same physics in batched tensor code).",
     "substep": "Physics substep (s); it must divide the 32 ms control frame.",
     "friction": "Coulomb friction coefficient of the robot's contact with the ground.",
@@ -158,6 +178,8 @@ SETTING_HELP = {
     "contact": "Contact parameters: \"\" (the robot's default set), `project`, `webots`, or NAME=VALUE,... "
                "changes (dynamics.parameters).",
     "servo": "Servo parameters, likewise.",
+    "optimizer": "The optimizer (evolution.optimizers): " + ", ".join(f"`{name}`" for name in OPTIMIZERS)
+                 + "; `ssga` is the steady-state GA of method section 6.",
     "fall_scores_zero": "An evaluation in which the robot fell (docs/method.md, section 5) scores 0 distance "
                         "and fitness; false: its distance counts as it is.",
 }
@@ -312,6 +334,10 @@ def read_toml(path) -> tuple:
     settings = raw.get("settings", {})
     if not isinstance(settings, dict):
         raise StudyError(f"{at('settings')}: settings must be a table ([settings]), got {settings!r}")
+    for old, new in FORMER_KEYS.items():   # a study file of an earlier version
+        if old in settings and new not in settings:
+            settings[new] = settings.pop(old)
+            lines[f"settings.{new}"] = lines.get(f"settings.{old}", 1)
     unknown(settings, list(SETTING_DEFAULTS), "settings.")
     origin = {key: at(key) for key in raw if key != "settings"}
     origin |= {f"settings.{key}": at(f"settings.{key}") for key in settings}

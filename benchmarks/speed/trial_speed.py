@@ -12,7 +12,8 @@ import torch
 
 from evolution.cli import Parser, summary
 from evolution.protocols import get_protocol
-from evolution.trial import LoopObserver, TrialConfig, run_trials
+from evolution.loop import LoopObserver
+from evolution.trial import TrialConfig, run_trials
 
 # The smallest trial: a population of the default tournament size (5), no generation.
 MIN_EVALUATIONS = TrialConfig().tournament
@@ -48,7 +49,7 @@ class StageTimer(LoopObserver):
         self.cpu += cpu
 
 
-def measure(arm: str, evaluations: int, preset: str = "reference", batch: int = 1,
+def measure(arm: str, evaluations: int, protocol: str = "reference", batch: int = 1,
             backend: str = "native") -> dict:
     """One batch of `batch` trials of `evaluations` evaluations each, on one core: the frame
     loop's speed (its setup, a second or so per batch, left out: a study's trials are hours)."""
@@ -56,7 +57,7 @@ def measure(arm: str, evaluations: int, preset: str = "reference", batch: int = 
         raise ValueError(f"evaluations={evaluations}: need at least {MIN_EVALUATIONS}")
     population = max(MIN_EVALUATIONS, evaluations - 2 * ((evaluations - MIN_EVALUATIONS) // 2))
     generations = (evaluations - population) // 2
-    configs = [TrialConfig(arm=arm, preset=preset, population=population, generations=generations,
+    configs = [TrialConfig(arm=arm, protocol=protocol, population=population, generations=generations,
                            checkpoint_every=10**6, trial=k, backend=backend) for k in range(batch)]
 
     def run(time_stages: bool) -> StageTimer:
@@ -68,7 +69,7 @@ def measure(arm: str, evaluations: int, preset: str = "reference", batch: int = 
     plain = run(False)    # the speed, without the timers' own overhead
     timed = run(True)     # the shares of a frame
     n = (population + 2 * generations) * batch
-    frames = (population + 2 * generations) * get_protocol(preset).evaluation_frames
+    frames = (population + 2 * generations) * get_protocol(protocol).evaluation_frames
     shares = {k: v / timed.wall for k, v in timed.totals.items()}
     shares["bookkeeping"] = 1 - sum(shares.values())
     return {"arm": arm, "batch": batch, "evaluations": n, "wall": plain.wall, "evaluations_per_s": n / plain.wall,
@@ -81,23 +82,23 @@ def main(argv=None) -> int:
     p.add_argument("--batches", nargs="+", type=int, default=[1, 8, 32], help="trials per lockstep batch")
     p.add_argument("--evaluations", type=int, default=10,
                    help=f"evaluations per trial, at least {MIN_EVALUATIONS} (a population of the tournament size)")
-    p.add_argument("--preset", default="reference", help="the trials' protocol (method section 8)")
+    p.add_argument("--protocol", default="reference", help="the trials' protocol (method section 8)")
     p.add_argument("--backend", default="native", choices=("native", "torch"), help="physics backend")
     args = p.parse_args(argv)
     if args.evaluations < MIN_EVALUATIONS:
         p.error(f"--evaluations {args.evaluations}: need at least {MIN_EVALUATIONS} (a trial's first "
                 f"evaluations are a population of at least the tournament size, {MIN_EVALUATIONS})")
     torch.set_num_threads(1)  # one core, as the study's workers run
-    print(f"one core, {args.backend} backend, preset {args.preset}, {args.evaluations} evaluations of "
-          f"{get_protocol(args.preset).evaluation_frames} frames per trial; us/frame is per batch frame")
+    print(f"one core, {args.backend} backend, protocol {args.protocol}, {args.evaluations} evaluations of "
+          f"{get_protocol(args.protocol).evaluation_frames} frames per trial; us/frame is per batch frame")
     print("eval/s: evaluations per second of wall time (per CPU second in brackets); shares of a frame's "
           "wall time from a second, timed run")
     print(f"{'arm':<12} {'batch':>5} {'eval/s':>7} {'(cpu)':>7} {'us/frame':>9} {'physics':>8} {'policy':>7} "
           f"{'cpg':>6} {'stability':>9} {'other':>6}")
-    measure(args.arms[0], 5, args.preset, 1, args.backend)   # warm-up: the process's first trial pays one-off costs
+    measure(args.arms[0], 5, args.protocol, 1, args.backend)   # warm-up: the process's first trial pays one-off costs
     for arm in args.arms:
         for batch in args.batches:
-            r = measure(arm, args.evaluations, args.preset, batch, args.backend)
+            r = measure(arm, args.evaluations, args.protocol, batch, args.backend)
             s = r["shares"]
             print(f"{arm:<12} {batch:5d} {r['evaluations_per_s']:7.2f} {r['evaluations_per_cpu_s']:7.2f} "
                   f"{r['us_per_frame']:9.0f} "

@@ -109,7 +109,7 @@ VARIANTS = {
         ContactParams.webots(), ServoParams.webots(), "webots"),
 }
 ARMS = {"scope": "scope-6x9", "baseline": None}   # baseline: the preset's reading of it
-PRESET = "reference"
+PROTOCOL = "reference"
 
 
 def authors_farthest() -> float:
@@ -158,7 +158,7 @@ def run_ours(variant: Variant, arm: str, seeds, population: int, robot: Path, ru
     from evolution.protocols import get_protocol
     from evolution.trial import TrialConfig, run_trial
 
-    name = ARMS[arm] or get_protocol(PRESET).baseline
+    name = ARMS[arm] or get_protocol(PROTOCOL).baseline
     contact, servo = variant.texts()
     physics_id = hashlib.sha256(repr((contact, servo, variant.contact.friction)).encode()).hexdigest()[:8]
     def folder(backend_name):
@@ -166,10 +166,10 @@ def run_ours(variant: Variant, arm: str, seeds, population: int, robot: Path, ru
 
     where, former = folder(backend), FORMER_BACKEND_NAMES.get(backend)
     if former and not where.is_dir() and folder(former).is_dir():
-        where, backend = folder(former), former
+        where = folder(former)   # their stored backend "pinocchio" reads as "native" (evolution.config)
     sample = Sample(f"ours, {variant.name}, {name}, {substep * 1e3:g} ms")
     for s in seeds:
-        config = TrialConfig(robot=str(robot), arm=name, preset=PRESET, generations=0, population=population,
+        config = TrialConfig(robot=str(robot), arm=name, protocol=PROTOCOL, generations=0, population=population,
                              seed=s, backend=backend, substep=substep, friction=variant.contact.friction,
                              contact=contact, servo=servo)
         d = where / f"population{population}-seed{s}"
