@@ -273,3 +273,20 @@ def test_the_dct_figure_is_a_scope_trials_and_paths_are_the_repositorys(pool_run
     for path in published.iterdir():   # (study.toml names the robot relative to itself, by design)
         if path.suffix in (".md", ".json", ".csv"):
             assert str(ROOT) not in path.read_text(), path.name
+
+
+def test_optimizer_is_a_study_axis_like_sensor_noise(capsys):
+    """--optimizer: one name sets every trial's optimizer, a comma list is a grid axis (one
+    setting per optimizer); an unknown one is refused in one line naming the flag."""
+    def check(*flags):
+        code = ablate.main(["--arms", "scope-6x9", "--trials", "1", "--check", *flags])
+        return code, capsys.readouterr().out
+
+    code, out = check("--optimizer", "ssga,cmaes,map-elites")
+    assert code == 0 and 'optimizer = ["ssga", "cmaes", "map-elites"]' in out and "3 setting(s)" in out
+    code, out = check("--optimizer", "cmaes")
+    assert code == 0 and 'optimizer = "cmaes"' in out and "1 setting(s)" in out
+    assert ablate.main(["--arms", "scope-6x9", "--check", "--optimizer", "ssga,cma"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "python -m benchmarks.ablate: error: --optimizer: trial config: optimizer='cma' must be one of "
+        "ssga, cmaes, map-elites"]
