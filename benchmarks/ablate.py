@@ -28,6 +28,7 @@ from pathlib import Path
 
 from benchmarks.analysis import stats
 from benchmarks.harness.machine import describe as describe_machine
+from dynamics.state import SOLVER_REVISION
 from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, StudyError, Trial, load_study, read_toml
 from dynamics.simulator import BACKENDS
 from evolution.bounds import BOUNDS
@@ -164,7 +165,7 @@ def _manifest(study, args, argv, wall: dict) -> dict:
     return {"study": study.to_dict(), "seed": study.seed, "robot_sha256": _robot_sha256(study.settings["robot"]), "command": [sys.executable, "-m", "benchmarks.ablate", *argv],
             "execution": {"ray": args.ray, "workers": args.workers or os.cpu_count()},
             "versions": versions() | extra, "git_commit": commit, "host": platform.node(),
-            "cpu_count": os.cpu_count(), **wall}
+            "cpu_count": os.cpu_count(), "solver_revision": SOLVER_REVISION, **wall}
 
 
 def _check_same_study(out: Path, study) -> None:

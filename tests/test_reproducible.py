@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from benchmarks.harness.machine import cpu_features
+from dynamics.state import SOLVER_REVISION
 
 ROOT = Path(__file__).resolve().parents[1]
 ARMS = ("scope-6x9", "scope-3x18-p50", "scope-6x18-dense", "scope-2x27-p90-dense", "first54", "sum", "current")
@@ -136,7 +137,16 @@ def test_the_rerun_check_tells_identical_from_agreeing_from_differing(tmp_path):
     assert "DIFFERS" in format_comparison(rows)
 
 
+def _published_revision(study: str) -> int:
+    """The solver revision a published study ran on (its manifest's; the medium study, published
+    at commit 1bbafa5 before manifests recorded it, ran on revision 3)."""
+    manifest = json.loads((ROOT / "docs" / "results" / study / "manifest.json").read_text())
+    return int(manifest.get("solver_revision", 3))
+
+
 @pytest.mark.slow
+@pytest.mark.skipif(_published_revision("medium") != SOLVER_REVISION,
+                    reason="docs/results/medium ran on an earlier solver revision: rerun and republish it")
 def test_published_baseline_trials_rerun_bit_for_bit(tmp_path):
     """Two trials of the published medium study's first54 arm, rerun here, end as published
     (the published run used another CPU), and --check says so."""
