@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 import torch
 
+from benchmarks.harness.machine import cpu_model
 from dynamics import FRAME, ContactParams, PatternGenerator, ServoParams, SimulationDiverged, tripod_gait
 from dynamics.validation import mujoco_address, mujoco_spec, mujoco_state
 from evolution.cli import Parser, summary
@@ -194,6 +195,22 @@ def sweep(make, steps, robot) -> tuple[list[dict], dict]:
     return rows, chosen
 
 
+def mujoco_sweep(robot) -> tuple[list[dict], dict]:
+    """MuJoCo's rows at MUJOCO_STEPS and its chosen step (sweep's rule)."""
+    return sweep(lambda h: MujocoWalker(robot, h), MUJOCO_STEPS, robot)
+
+
+def why_chosen(rows, chosen) -> str:
+    """Why sweep chose `chosen`: the next step's distance off the smallest step's, or its error."""
+    later = [row for row in rows if row["step"] > chosen["step"]]
+    if not later:
+        return f"the largest step tried, within {TOLERANCE:.0%} of the smallest step's 15 s distance"
+    nxt, reference = later[0], rows[0]["distance"]
+    off = nxt["error"] if "error" in nxt else f"its 15 s distance is off the {rows[0]['step']:g} s one by " \
+        f"{nxt['distance'] / reference - 1:+.1%}"
+    return f"the largest step within {TOLERANCE:.0%} of the smallest step's 15 s distance ({nxt['step']:g} s: {off})"
+
+
 def print_sweep(title: str, rows, chosen) -> None:
     print(f"\n{title}\n  step s   15 s distance m   vs smallest   physics x RT   loop x RT")
     reference = rows[0]["distance"]
@@ -214,13 +231,15 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     robot = TrialConfig().load_robot()
+    print(f"CPU: {cpu_model()}")
     print(f"Mantis ({robot.path.name}), tripod for {FRAMES} frames ({FRAMES * FRAME:.2f} s), one core; "
           f"x RT = simulated seconds per CPU second")
 
     nat_rows, nat = sweep(lambda h: native(robot, h), NATIVE_STEPS, robot)
     print_sweep("native backend (C++ on Pinocchio; semi-implicit Euler, implicit damping)", nat_rows, nat)
-    mj_rows, mj = sweep(lambda h: MujocoWalker(robot, h), MUJOCO_STEPS, robot)
+    mj_rows, mj = mujoco_sweep(robot)
     print_sweep(f"MuJoCo {mujoco.__version__} (implicitfast, elliptic cones)", mj_rows, mj)
+    print(f"  MuJoCo at {mj['step']:g} s: {why_chosen(mj_rows, mj)}")
     print(f"\nat the chosen steps (native {nat['step']:g} s, MuJoCo {mj['step']:g} s):\n"
           f"  physics: native {nat['physics']:.1f} x RT, MuJoCo {mj['physics']:.1f} x RT, "
           f"ratio {nat['physics'] / mj['physics']:.2f} (target >= 2)\n"

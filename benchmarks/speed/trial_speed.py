@@ -1,6 +1,10 @@
 """Where a trial's time goes: evaluations per second per core, and the share of a control
 frame's wall time in physics, in SCOPE and the policy, and in the pattern generator and
-bookkeeping. `python -m benchmarks.speed.trial_speed [--arms scope-6x9 sum] [--batches 1 8 32] [--evaluations N]`."""
+bookkeeping. `python -m benchmarks.speed.trial_speed [--arms scope-6x9 sum] [--batches 1 8 32] [--evaluations N]`.
+
+Beside them, MuJoCo's physics-only evaluation rate from the same run (benchmarks.speed.throughput:
+its real-time factor on the tripod at its chosen step, on one core, divided by an evaluation's
+simulated seconds) and each row's evaluations per CPU second against it (issue 24's target: 5x)."""
 from __future__ import annotations
 
 import tempfile
@@ -10,6 +14,9 @@ from pathlib import Path
 
 import torch
 
+from benchmarks.harness.machine import cpu_model
+from benchmarks.speed.throughput import mujoco_sweep, why_chosen
+from dynamics import FRAME
 from evolution.cli import Parser, summary
 from evolution.protocols import get_protocol
 from evolution.loop import LoopObserver
@@ -89,12 +96,18 @@ def main(argv=None) -> int:
         p.error(f"--evaluations {args.evaluations}: need at least {MIN_EVALUATIONS} (a trial's first "
                 f"evaluations are a population of at least the tournament size, {MIN_EVALUATIONS})")
     torch.set_num_threads(1)  # one core, as the study's workers run
+    seconds = get_protocol(args.protocol).evaluation_frames * FRAME
+    mj_rows, mj = mujoco_sweep(TrialConfig().load_robot())
+    mujoco_rate = mj["physics"] / seconds
+    print(f"CPU: {cpu_model()}")
+    print(f"MuJoCo physics only: {mj['physics']:.1f} x RT at {mj['step']:g} s ({why_chosen(mj_rows, mj)}), "
+          f"{mujoco_rate:.2f} evaluations of {seconds:.2f} s per CPU second")
     print(f"one core, {args.backend} backend, protocol {args.protocol}, {args.evaluations} evaluations of "
           f"{get_protocol(args.protocol).evaluation_frames} frames per trial; us/frame is per batch frame")
     print("eval/s: evaluations per second of wall time (per CPU second in brackets); shares of a frame's "
-          "wall time from a second, timed run")
+          "wall time from a second, timed run; x MuJoCo: eval/s per CPU second over MuJoCo's")
     print(f"{'arm':<12} {'batch':>5} {'eval/s':>7} {'(cpu)':>7} {'us/frame':>9} {'physics':>8} {'policy':>7} "
-          f"{'cpg':>6} {'stability':>9} {'other':>6}")
+          f"{'cpg':>6} {'stability':>9} {'other':>6} {'x MuJoCo':>8}")
     measure(args.arms[0], 5, args.protocol, 1, args.backend)   # warm-up: the process's first trial pays one-off costs
     for arm in args.arms:
         for batch in args.batches:
@@ -103,7 +116,7 @@ def main(argv=None) -> int:
             print(f"{arm:<12} {batch:5d} {r['evaluations_per_s']:7.2f} {r['evaluations_per_cpu_s']:7.2f} "
                   f"{r['us_per_frame']:9.0f} "
                   f"{s['physics']:8.1%} {s['policy']:7.1%} {s['cpg']:6.1%} {s['stability']:9.1%} "
-                  f"{s['bookkeeping']:6.1%}", flush=True)
+                  f"{s['bookkeeping']:6.1%} {r['evaluations_per_cpu_s'] / mujoco_rate:8.2f}", flush=True)
     return 0
 
 
