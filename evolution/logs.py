@@ -6,6 +6,10 @@ it. Distances are written with repr(), so a row reads back as exactly the number
 Our trials add a last column, Fell (1 where the robot fell during the evaluation, else 0:
 docs/method.md, section 5); a log without it (the authors', or ours begun before it was
 written) reads as one whose falls are unknown.
+
+An optimizer with figures of its own per step (evolution.optimizers: step_figures, e.g.
+MAP-Elites' archive coverage and QD score) also gets the steps log, steps.csv: one row per
+optimizer step (the log's Generation), its figures as of the end of that step.
 """
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ import numpy as np
 from .files import read_regular
 
 __all__ = ["COLUMNS", "FELL", "HEADER", "format_row", "read_table", "read_log", "log_columns", "falls",
-           "best_so_far", "final_best", "offspring_mean"]
+           "best_so_far", "final_best", "offspring_mean", "step_header", "format_step_row", "read_steps"]
 
 # A log of the largest run evolution.bounds allows (1,000,000 generations, 2 rows each) is
 # about 130 MB; the longest of the authors' shipped logs is 0.7 MB.
@@ -155,3 +159,33 @@ def offspring_mean(log: np.ndarray) -> np.ndarray:
     starts = _generation_starts(log)
     counts = np.diff(starts, append=log.size)
     return np.add.reduceat(log["DistanceDifference"], starts) / counts
+
+
+# --- the steps log (steps.csv) ---------------------------------------------------------------
+# Column names of the optimizers' step figures (evolution.optimizers: step_figures); a figure
+# not named here is its own column name.
+STEP_COLUMNS = {"coverage": "Coverage", "qd_score": "QDScore"}
+
+
+def step_header(figures) -> str:
+    """The steps log's header line for figures named `figures` (in order)."""
+    return ",".join(("Generation", *(STEP_COLUMNS.get(name, name) for name in figures))) + "\n"
+
+
+def format_step_row(generation: int, values) -> str:
+    """One finished optimizer step: its generation and its figures, written with repr()."""
+    return ",".join((str(int(generation)), *(repr(float(v)) for v in values))) + "\n"
+
+
+def read_steps(path) -> np.ndarray:
+    """A steps log: Generation (int) and every other column of its header (float), the
+    generations 0, 1, 2, ... in order. ValueError naming file and line on malformed input."""
+    columns = {"Generation": (int, np.int64)} | {name: (finite, np.float64) for name in log_columns(path)
+                                                 if name != "Generation"}
+    steps, lines = read_table(path, columns, whole=True)
+    _check_generations(path, steps["Generation"], lines)
+    steps_done = np.diff(steps["Generation"], prepend=-1)
+    if (steps_done != 1).any():
+        i = int(np.flatnonzero(steps_done != 1)[0])
+        raise ValueError(f"{path}:{lines[i]}: generation {steps['Generation'][i]} repeats; one row per step")
+    return steps

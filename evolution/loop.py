@@ -6,6 +6,10 @@ The loop does no per-robot Python: the controller, the optimizer (evolution.opti
 evaluation's tests (evolution.evaluation) work on the whole batch. Callers that watch the loop
 (timing: benchmarks.speed.trial_speed; recording: evolution.recording) do so through the hooks
 of LoopObserver, which the loop calls; nothing of the loop is rebound.
+
+An optimizer with figures per step (step_figures: MAP-Elites' coverage and QD score) gets a row
+of them in each trial's steps log (evolution.logs, trialdir.STEPS) whenever its generation
+advances; a checkpoint counts that log's bytes as it counts the log's.
 """
 from __future__ import annotations
 
@@ -64,6 +68,7 @@ class LoopState:
     wall: float                  # seconds of frame loop, over every run of the trials
     cpu: float
     log_tail: list               # per trial, the last row written to its log (bytes)
+    steps_tail: list             # per trial, the last row written to its steps log (bytes; b"" where none)
     active: torch.Tensor         # (B, genome) the individuals the controller runs
     best_distance: np.ndarray    # (B,) best DistanceDifference so far
     resumed: bool = False        # loaded from checkpoints taken between two evaluations
@@ -98,6 +103,7 @@ class Batch:
         self.evaluation = Evaluation(self.sim, self.robot, self.protocol, cfg.fitness, cfg.fall_scores_zero,
                                      timed=self.timed)
         self._fell_column = [True] * B   # the log has the Fell column (a log begun before it had none)
+        self._step_figures = list(self.optimizer.step_figures())   # the steps log's figures (none: no log)
         self.total = cfg.evaluations
         self.cfg = cfg
         if resume and all((d / "checkpoint.pt").exists() for d in self.dirs):
@@ -119,12 +125,14 @@ class Batch:
     # --- state ---------------------------------------------------------------------------
     def _fresh(self) -> LoopState:
         B = len(self.configs)
+        header = logs.step_header(self._step_figures) if self._step_figures else None
         loop = LoopState(frame=0, done=0, wall=0.0, cpu=0.0, log_tail=[logs.HEADER.encode()] * B,
+                         steps_tail=[header.encode() if header else b""] * B,
                          active=torch.zeros(B, self.controller.policy.genome_size, dtype=torch.float64,
                                             device=self.device),
                          best_distance=np.full(B, -np.inf))
         for c, d in zip(self.configs, self.dirs):
-            trialdir.start(d, c, self.protocol, self.controller.policy.genome_size)
+            trialdir.start(d, c, self.protocol, self.controller.policy.genome_size, header)
         return loop
 
     def _save(self):
@@ -143,6 +151,10 @@ class Batch:
                       "window_start": torch.zeros(1, 2, dtype=torch.float64),   # a window starts here
                       "stable": torch.zeros(1, dtype=torch.float64),
                       "best_distance": torch.as_tensor(loop.best_distance[b:b + 1])}
+            if self._step_figures:
+                fsync_file(d / trialdir.STEPS)
+                fields |= {"steps_bytes": torch.tensor((d / trialdir.STEPS).stat().st_size),
+                           "steps_tail": torch.tensor(list(loop.steps_tail[b]), dtype=torch.uint8)}
             checkpoint.write(d / "checkpoint.pt", fields, {name: s[b] for name, s in states.items()})
             self._write_best(b, best_genome, best_fitness)
 
@@ -161,6 +173,7 @@ class Batch:
         return LoopState(frame=int(first["frame"]), done=int(first["done"]), wall=float(first["wall"]),
                          cpu=float(first.get("cpu", 0.0)),
                          log_tail=[bytes(f["log_tail"].tolist()) if "log_tail" in f else b"" for f in fields],
+                         steps_tail=[bytes(f["steps_tail"].tolist()) if "steps_tail" in f else b"" for f in fields],
                          active=torch.cat([f["active"] for f in fields]).to(self.device),
                          best_distance=torch.cat([f["best_distance"] for f in fields]).numpy(), resumed=True)
 
@@ -172,6 +185,10 @@ class Batch:
             part.load_trial_state_dicts([parts[name] for _, parts in unpacked])
         for s, d in zip(states, self.dirs):
             trialdir.truncate_log(d, int(s["log_bytes"]))
+            if self._step_figures:
+                if "steps_bytes" not in s:
+                    raise ValueError(f"it counts no bytes of {trialdir.STEPS}, which this optimizer writes")
+                trialdir.truncate_log(d, int(s["steps_bytes"]), trialdir.STEPS)
         return [fields for fields, _ in unpacked]
 
     def _write_best(self, b: int, best_genome: torch.Tensor, best_fitness: torch.Tensor):
@@ -194,6 +211,12 @@ class Batch:
             row = logs.format_row(generation, slot, dist, rat, fit, down if self._fell_column[b] else None)
             trialdir.append_row(d, row)
             self.loop.log_tail[b] = row.encode()
+        if self._step_figures and self.optimizer.generation != generation:   # a step ended with this tell
+            figures = self.optimizer.step_figures()
+            for b, d in enumerate(self.dirs):
+                row = logs.format_step_row(generation, [figures[name][b] for name in self._step_figures])
+                trialdir.append_step(d, row)
+                self.loop.steps_tail[b] = row.encode()
         self.loop.best_distance = np.maximum(self.loop.best_distance, distance)
         self.loop.done += 1
         if progress:
@@ -242,4 +265,4 @@ class Batch:
             "evaluations": loop.done, "generations": self.cfg.generations, "wall_seconds": loop.wall,
             "seconds_per_evaluation": loop.wall / max(loop.done, 1) / B,
             "cpu_seconds_per_evaluation": loop.cpu / max(loop.done, 1) / B, "batch": B,
-            "refined_frames": int(self.sim.refined_frames[b])})
+            "refined_frames": int(self.sim.refined_frames[b]), "step_name": self.optimizer.step_name})

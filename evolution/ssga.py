@@ -243,6 +243,10 @@ class SSGA:
                             "order (-1 before the first).")
     last_cut = _view("cut", "(B,) crossover cut of the last generation (0 before the first).")
 
+    def step_figures(self) -> dict:
+        """None: the GA's steps have no figures of their own beyond the log's."""
+        return {}
+
     # ---- checkpoints: the state written field by field ----------------------------------
 
     def state_dict(self):

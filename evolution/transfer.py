@@ -8,7 +8,9 @@ the last one; at the end, Outbox.finished() packs the finished trial. The owner 
 receive_checkpoint() and receive_finished(), in the order a trial writes its own directory: the
 log's rows first (flushed to disk), then the checkpoint that counts them, atomically; and it
 checks what it wrote as a resume checks a trial (the checkpoint against the log; a finished trial
-by its files' cross-checks). Only bytes and numbers travel.
+by its files' cross-checks). Only bytes and numbers travel. A trial's steps log (trialdir.STEPS,
+a row per optimizer step, where its optimizer writes one) is small and travels whole, cut to the
+bytes its checkpoint counts.
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ import torch
 
 from .files import DirectoryLock, fsync_file, read_regular, remove_temporaries, write_bytes
 from .trial import TrialConfig, TrialError, check_finished, read_checkpoint
+from .trialdir import STEPS
 
 __all__ = ["snapshot", "Outbox", "receive_checkpoint", "receive_finished"]
 
@@ -35,7 +38,7 @@ def _read(path: Path) -> bytes:
 def snapshot(config: TrialConfig, d: Path) -> dict:
     """The files that continuing the unfinished trial in d elsewhere needs, as bytes: its
     manifest.json (a run checks it is the same trial), and with a checkpoint, checkpoint.pt,
-    best.npz and log.csv up to the rows the checkpoint counts. Also the number of evaluations the
+    best.npz, log.csv and the steps log up to the rows the checkpoint counts. Also the number of evaluations the
     checkpoint holds ("done"). A checkpoint that cannot be read is sent as it is: the run elsewhere
     refuses it as a run here would."""
     d = Path(d)
@@ -44,7 +47,7 @@ def snapshot(config: TrialConfig, d: Path) -> dict:
         return {"files": files, "done": done}
     with DirectoryLock(d):
         remove_temporaries(d)
-        for name in ("manifest.json", "checkpoint.pt", "best.npz", "log.csv"):
+        for name in ("manifest.json", "checkpoint.pt", "best.npz", "log.csv", STEPS):
             if (d / name).is_file() and (name == "manifest.json" or (d / "checkpoint.pt").is_file()):
                 files[name] = _read(d / name)
         if "checkpoint.pt" in files:
@@ -54,8 +57,18 @@ def snapshot(config: TrialConfig, d: Path) -> dict:
                 pass
             else:
                 files["log.csv"] = files["log.csv"][:int(state["log_bytes"])]
+                _cut_steps(files, state)
                 done = int(state["done"])
     return {"files": files, "done": done}
+
+
+def _cut_steps(files: dict, state: dict) -> None:
+    """The steps log in files cut to the bytes the checkpoint `state` counts (none: dropped)."""
+    if STEPS in files:
+        if "steps_bytes" in state:
+            files[STEPS] = files[STEPS][:int(state["steps_bytes"])]
+        else:
+            del files[STEPS]
 
 
 class Outbox:
@@ -86,13 +99,20 @@ class Outbox:
             return None
         self.seen = stamp
         data = _read(self.d / "checkpoint.pt")
-        counted = int(torch.load(io.BytesIO(data), weights_only=True)["log_bytes"])
-        return self._pack(counted, {"checkpoint.pt": data})
+        state = torch.load(io.BytesIO(data), weights_only=True)
+        files = {"checkpoint.pt": data}
+        if (self.d / STEPS).is_file():
+            files[STEPS] = _read(self.d / STEPS)
+            _cut_steps(files, state)
+        return self._pack(int(state["log_bytes"]), files)
 
     def finished(self) -> dict:
-        """The finished trial, packed: its remaining log rows, best.npz, manifest.json, result.json."""
-        return self._pack((self.d / "log.csv").stat().st_size,
-                          {name: _read(self.d / name) for name in _FINISHED})
+        """The finished trial, packed: its remaining log rows, best.npz, manifest.json, result.json
+        and the steps log where it has one."""
+        files = {name: _read(self.d / name) for name in _FINISHED}
+        if (self.d / STEPS).is_file():
+            files[STEPS] = _read(self.d / STEPS)
+        return self._pack((self.d / "log.csv").stat().st_size, files)
 
     def _pack(self, upto: int, files: dict) -> dict:
         if upto < self.sent:
@@ -129,7 +149,7 @@ def receive_checkpoint(config: TrialConfig, d: Path, packed: dict) -> int:
     with DirectoryLock(d):
         _append_rows(d, packed)
         files = packed["files"]
-        for name in ("manifest.json", "best.npz", "checkpoint.pt"):   # the checkpoint last
+        for name in ("manifest.json", "best.npz", STEPS, "checkpoint.pt"):   # the checkpoint last
             if name in files:
                 write_bytes(d / name, files[name])
         return int(read_checkpoint(config, d)["done"])
@@ -143,6 +163,10 @@ def receive_finished(config: TrialConfig, d: Path, packed: dict) -> dict:
     d.mkdir(parents=True, exist_ok=True)
     with DirectoryLock(d):
         _append_rows(d, packed)
+        if STEPS in packed["files"]:
+            write_bytes(d / STEPS, packed["files"][STEPS])
+        else:
+            (d / STEPS).unlink(missing_ok=True)
         for name in _FINISHED:   # result.json last: from there on the trial counts as finished
             write_bytes(d / name, packed["files"][name])
         (d / "checkpoint.pt").unlink(missing_ok=True)

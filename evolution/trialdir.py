@@ -2,7 +2,9 @@
 
 DIR holds log.csv (the authors' format, written as the run goes), manifest.json (what runs
 here, written at the start), checkpoint.pt (evolution.checkpoint, every few generations),
-best.npz and, at the end, result.json, which marks the trial finished.
+best.npz and, at the end, result.json, which marks the trial finished. Under an optimizer with
+figures per step (MAP-Elites), also steps.csv (evolution.logs: one row per optimizer step),
+which a checkpoint counts and a resume cuts exactly as it does the log.
 
 Resuming checks what it resumes: the saved configuration field by field (config.diff), the
 physics, the checkpoint and the log's length and last row; any mismatch is a TrialError naming
@@ -22,7 +24,8 @@ from . import checkpoint, logs
 from .config import FREE_ON_RESUME, TrialConfig, diff, physics_diff, physics_record, robot_hash
 from .files import append_text, check_output_dir, read_npz, versions, write_json, write_npz, write_text
 
-TRIAL_FILES = ("result.json", "log.csv", "best.npz", "manifest.json", "checkpoint.pt")
+STEPS = "steps.csv"   # the steps log, where the optimizer has step figures
+TRIAL_FILES = ("result.json", "log.csv", STEPS, "best.npz", "manifest.json", "checkpoint.pt")
 
 
 class TrialError(ValueError):
@@ -82,6 +85,11 @@ def _read_finished(d: Path, config: TrialConfig) -> dict:
         raise CorruptTrial(f"{d / 'best.npz'}: unreadable ({err})") from None
     if not np.all(np.isfinite(genome)):
         raise CorruptTrial(f"{d / 'best.npz'}: the genome has non-finite genes")
+    if (d / STEPS).exists():
+        try:
+            logs.read_steps(d / STEPS)
+        except (OSError, UnicodeDecodeError, ValueError) as err:
+            raise CorruptTrial(f"not a whole steps log: {err}") from None
     _check_records(d, result)
     return result
 
@@ -143,25 +151,33 @@ def read_checkpoint(config: TrialConfig, d: Path) -> dict:
         state = checkpoint.read(path)
     except checkpoint.CheckpointError as err:
         raise TrialError(f"{path}: {err}; delete {d} to run the trial again") from None
-    log, counted = d / "log.csv", int(state["log_bytes"])
-    if not log.is_file():
-        raise TrialError(f"{log}: missing, but {path.name} counts {counted} bytes of it; cannot resume")
-    size = log.stat().st_size
-    if size < counted:
-        raise TrialError(f"{log}: {size} bytes, but {path.name} counts {counted}: the log lost rows; "
-                         f"cannot resume (delete {d} to run the trial again)")
-    if "log_tail" in state:
-        tail = bytes(state["log_tail"].tolist())
-        with open(log, "rb") as f:
-            f.seek(counted - len(tail))
-            if f.read(len(tail)) != tail:
-                raise TrialError(f"{log}: its row at byte {counted} is not the one {path.name} saw; cannot resume")
+    _check_counted(d, path, "log.csv", int(state["log_bytes"]), state.get("log_tail"))
+    if "steps_bytes" in state:
+        _check_counted(d, path, STEPS, int(state["steps_bytes"]), state.get("steps_tail"))
     done, total = int(state["done"]), config.evaluations
     if done > total:
         ran = max(0, done - config.population) // 2
         raise TrialError(f"generations={config.generations}: {d} has already run {ran} generations "
                          f"({done} evaluations); ask for at least {ran}")
     return state
+
+
+def _check_counted(d: Path, path: Path, name: str, counted: int, tail) -> None:
+    """TrialError unless d/name holds at least the `counted` bytes that the checkpoint at path
+    counts, the last of them `tail` (the row it saw last; None: not recorded)."""
+    log = d / name
+    if not log.is_file():
+        raise TrialError(f"{log}: missing, but {path.name} counts {counted} bytes of it; cannot resume")
+    size = log.stat().st_size
+    if size < counted:
+        raise TrialError(f"{log}: {size} bytes, but {path.name} counts {counted}: the log lost rows; "
+                         f"cannot resume (delete {d} to run the trial again)")
+    if tail is not None:
+        tail = bytes(tail.tolist())
+        with open(log, "rb") as f:
+            f.seek(counted - len(tail))
+            if f.read(len(tail)) != tail:
+                raise TrialError(f"{log}: its row at byte {counted} is not the one {path.name} saw; cannot resume")
 
 
 def resume_frame(config: TrialConfig, d: Path) -> int:
@@ -207,11 +223,16 @@ def has_fell_column(d: Path) -> bool:
 
 # --- writing --------------------------------------------------------------------------------
 
-def start(d: Path, config: TrialConfig, protocol, genome_size: int) -> None:
-    """A fresh trial in d: no result, a log of its header alone, the manifest of what runs."""
+def start(d: Path, config: TrialConfig, protocol, genome_size: int, steps_header: str | None = None) -> None:
+    """A fresh trial in d: no result, a log of its header alone (and, given `steps_header`, a
+    steps log of it alone; else none), the manifest of what runs."""
     d.mkdir(parents=True, exist_ok=True)
     (d / "result.json").unlink(missing_ok=True)
     write_text(d / "log.csv", logs.HEADER)
+    if steps_header is None:
+        (d / STEPS).unlink(missing_ok=True)
+    else:
+        write_text(d / STEPS, steps_header)
     write_json(d / "manifest.json", {"config": config.to_dict(), "robot_sha256": robot_hash(config.robot),
                                      "physics": physics_record(config), "protocol": protocol.to_dict(),
                                      "streams": config.streams(), "versions": versions(),
@@ -222,10 +243,14 @@ def append_row(d: Path, row: str) -> None:
     append_text(d / "log.csv", row)
 
 
-def truncate_log(d: Path, size: int) -> None:
-    """Drop the rows written after the checkpoint that counts `size` bytes (read_checkpoint
-    checked that the log only shrinks)."""
-    with open(d / "log.csv", "r+b") as log:
+def append_step(d: Path, row: str) -> None:
+    append_text(d / STEPS, row)
+
+
+def truncate_log(d: Path, size: int, name: str = "log.csv") -> None:
+    """Drop the rows of d/name (the log, or STEPS) written after the checkpoint that counts
+    `size` bytes of it (read_checkpoint checked that it only shrinks)."""
+    with open(d / name, "r+b") as log:
         log.truncate(size)
 
 

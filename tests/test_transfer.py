@@ -16,7 +16,7 @@ CONFIG = TrialConfig(population=6, generations=2, checkpoint_every=1)
 TIMING = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")
 
 
-def run_elsewhere(files: dict, d: Path) -> tuple[list, dict]:
+def run_elsewhere(files: dict, d: Path, config: TrialConfig = CONFIG) -> tuple[list, dict]:
     """Run the trial in d from a snapshot's files: the checkpoints it packs, in order, and the
     finished trial."""
     box, sent = Outbox(d, files), []
@@ -26,7 +26,7 @@ def run_elsewhere(files: dict, d: Path) -> tuple[list, dict]:
         if packed is not None:
             sent.append(packed)
 
-    run_trials([CONFIG], [d], progress=progress)
+    run_trials([config], [d], progress=progress)
     return sent, box.finished()
 
 
@@ -84,3 +84,23 @@ def test_what_does_not_fit_the_owners_copy_is_refused(remote, tmp_path):
             receive_checkpoint(CONFIG, owner, sent[0])
         with pytest.raises(TrialError, match=reason):
             (receive_finished if packed is done else receive_checkpoint)(CONFIG, owner, packed)
+
+
+def test_the_steps_log_travels_cut_to_what_the_checkpoint_counts(tmp_path):
+    # MAP-Elites writes steps.csv: its step 0 ends with the 6 initial genomes, checkpointed with them
+    config = TrialConfig(optimizer="map-elites", population=6, tournament=2, generations=2, checkpoint_every=1)
+    sent, done = run_elsewhere({}, tmp_path / "remote", config)
+    whole = (tmp_path / "remote" / "steps.csv").read_bytes()
+    assert whole.count(b"\n") == 2 and all("steps.csv" in p["files"] for p in sent)
+    owner = tmp_path / "owner"
+    assert receive_checkpoint(config, owner, sent[0]) == 6     # then the run is lost
+    assert (owner / "steps.csv").read_bytes() == whole
+    (owner / "steps.csv").write_bytes(whole + b"1,0.5,1.0\n")   # a row after the checkpoint
+    again = snapshot(config, owner)
+    assert again["files"]["steps.csv"] == whole
+    resent, done = run_elsewhere(again["files"], tmp_path / "again", config)
+    for packed in resent:
+        receive_checkpoint(config, owner, packed)
+    receive_finished(config, owner, done)
+    same_files(owner, tmp_path / "remote")
+    assert (owner / "steps.csv").read_bytes() == whole

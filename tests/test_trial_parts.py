@@ -61,10 +61,11 @@ def _outputs(d: Path) -> dict:
 
 def _old_format(d: Path) -> None:
     """Rewrite d's records as a trial directory of the earlier format: the protocol stored as
-    `preset`, no `optimizer`."""
+    `preset`, no `optimizer`, no `step_name`."""
     for name in ("manifest.json", "result.json"):
         if (d / name).exists():
             data = json.loads((d / name).read_text())
+            data.pop("step_name", None)
             config = data["config"]
             data["config"] = {("preset" if k == "protocol" else k): v for k, v in config.items() if k != "optimizer"}
             (d / name).write_text(json.dumps(data))
@@ -96,6 +97,9 @@ def runs(tmp_path_factory):
 def test_a_killed_batch_resumes_to_the_bytes_of_an_uninterrupted_one(runs):
     for whole, killed in zip(runs["whole"], runs["killed"]):
         assert _outputs(killed) == _outputs(whole)
+        # the log's Generation is the SSGA's own generation, and the GA has no steps log
+        assert json.loads((whole / "result.json").read_text())["step_name"] == "generation"
+        assert not (whole / "steps.csv").exists() and not (killed / "steps.csv").exists()
     assert _outputs(runs["whole"][0])["log"] != _outputs(runs["whole"][1])["log"]
 
 

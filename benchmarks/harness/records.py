@@ -1,7 +1,8 @@
 """A study's finished trials as compact records, so that a study runs in parts on any machines.
 
 A record is what a resume checks of a finished trial, without its checkpoint: result.json,
-manifest.json, best.npz and the log, xz-compressed (log.csv.xz; the format holds no timestamp,
+manifest.json, best.npz, the steps log where the trial has one (evolution.trialdir.STEPS: a row
+per optimizer step, a few kB) and the log, xz-compressed (log.csv.xz; the format holds no timestamp,
 so the same trial gives the same bytes). xz rather than gzip: a 10,100-evaluation log is about
 0.66 MB of text, 250 kB gzipped and 205 kB in xz (measured on a synthetic log of that length:
 evolution.logs rows, gamma-distributed distances, stability ratios k/470), which keeps 90 such trials and their genomes under the 25 MB a
@@ -23,11 +24,13 @@ from pathlib import Path
 from benchmarks.harness.machine import describe
 from evolution.files import read_regular, write_bytes, write_json
 from evolution.trial import TrialError, check_finished
+from evolution.trialdir import STEPS
 
-__all__ = ["FILES", "LOG", "PACKED_LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "check_trial", "parts", "record",
+__all__ = ["FILES", "OPTIONAL", "LOG", "PACKED_LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "check_trial", "parts", "record",
            "recorded", "restore", "restore_all"]
 
 FILES = ("result.json", "manifest.json", "best.npz")
+OPTIONAL = (STEPS,)        # recorded where the trial has them
 LOG = "log.csv"
 PACKED_LOG = LOG + ".xz"
 LIMIT_BYTES = 50_000_000   # one record's file
@@ -45,7 +48,7 @@ def record(trial_dir: Path, target: Path) -> int:
     trial_dir, target = Path(trial_dir), Path(target)
     target.mkdir(parents=True, exist_ok=True)
     written = 0
-    for name in FILES:
+    for name in (*FILES, *(n for n in OPTIONAL if (trial_dir / n).is_file())):
         data = read_regular(trial_dir / name, LIMIT_BYTES)
         write_bytes(target / name, data)
         written += len(data)
@@ -65,6 +68,11 @@ def restore(folder: Path, trial_dir: Path) -> None:
         raise TrialError(f"{folder / PACKED_LOG}: not an xz-compressed log ({e})") from None
     (trial_dir / "checkpoint.pt").unlink(missing_ok=True)   # first: it never meets the record's log
     write_bytes(trial_dir / LOG, log)
+    for name in OPTIONAL:   # the record's, or none (not one left from a run of the trial there)
+        if (folder / name).is_file():
+            write_bytes(trial_dir / name, read_regular(folder / name, LIMIT_BYTES))
+        else:
+            (trial_dir / name).unlink(missing_ok=True)
     for name in ("manifest.json", "best.npz", "result.json"):   # result.json last: it marks the trial finished
         write_bytes(trial_dir / name, read_regular(folder / name, LIMIT_BYTES))
 

@@ -36,6 +36,11 @@ class Optimizer(Protocol):
         """Fitness (B,) of the last asked individuals, higher is better; `measures`: the
         per-evaluation figures the loop computed ("distance", "stability_ratio", ... (B,) each)."""
 
+    def step_figures(self) -> dict[str, np.ndarray]:
+        """Figures of the optimizer's last finished step, name -> (B,), which the loop writes to
+        each trial's steps log (steps.csv) whenever `generation` advances; {} (no steps log)
+        where the log's columns say all (ssga, cmaes). The names are the same at every call."""
+
     def trial_state_dicts(self) -> list[dict]:
         """One dict per trial of numpy arrays / numbers: the whole state, generators included."""
 

@@ -176,6 +176,10 @@ class CMAES:
         """(B, G) genome of best_fitness (NaN before any)."""
         return torch.from_numpy(self._best_genome.copy()).to(self.device, self.dtype)
 
+    def step_figures(self) -> dict:
+        """None: a generation's figures beyond the log's (mean, sigma) live in the checkpoint."""
+        return {}
+
     # ---- checkpoints -------------------------------------------------------------------
 
     def trial_state_dicts(self) -> list[dict]:

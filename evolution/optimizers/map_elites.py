@@ -216,6 +216,10 @@ class MapElites:
         """(B,) the archive's QD score: the sum of its elites' fitness (offset 0)."""
         return np.array([float(a.stats.qd_score) for a in self.archives])
 
+    def step_figures(self) -> dict:
+        """The archive's coverage and qd_score ((B,) each), as of its last iteration."""
+        return {"coverage": self.coverage, "qd_score": self.qd_score}
+
     # ---- checkpoints -------------------------------------------------------------------
 
     def trial_state_dicts(self) -> list[dict]:
