@@ -1,6 +1,7 @@
 """Trials run by CMA-ES and MAP-Elites (`--optimizer`): a batch killed mid-generation resumes to
-the bytes of an uninterrupted one, a log generation is the optimizer's own step, and a trial
-directory of one optimizer does not resume under another."""
+the bytes of an uninterrupted one, a log generation is the optimizer's own step, MAP-Elites'
+steps log holds its archive's coverage and QD score per step, and a trial directory of one
+optimizer does not resume under another."""
 from __future__ import annotations
 
 import json
@@ -16,7 +17,7 @@ from ribs.archives import GridArchive
 from benchmarks.harness import records
 from evolution import logs
 from evolution.config import TrialConfig
-from evolution.files import read_npz, read_torch
+from evolution.files import read_npz, read_torch, write_torch
 from evolution.loop import LoopObserver
 from evolution.optimizers.map_elites import CELLS
 from evolution.trial import TrialError, run_trials
@@ -68,9 +69,27 @@ def _check_steps(d: Path) -> np.ndarray:
 
 
 def test_a_map_elites_trial_logs_coverage_and_qd_score_per_step(tmp_path):
-    # 3 evaluations: the initial genomes, MAP-Elites' step 0, finished
-    config = TrialConfig(optimizer="map-elites", population=3, tournament=2, generations=0, seed=5)
+    # 5 evaluations: the initial genomes (MAP-Elites' step 0, then a checkpoint), 2 of step 1
+    config = TrialConfig(optimizer="map-elites", population=3, tournament=2, generations=1, checkpoint_every=1,
+                         seed=5)
     d = tmp_path / "trial"
+    with pytest.raises(KeyboardInterrupt):
+        run_trials([config], [d], observer=Kill(4))
+    # a resume checks the steps log against the checkpoint as it checks the log
+    steps = (d / "steps.csv").read_bytes()
+    for damaged, reason in ((None, "missing"), (steps[:-1], "lost rows"), (steps[:-2] + b"9\n", "is not the one")):
+        (d / "steps.csv").unlink(missing_ok=True)
+        if damaged is not None:
+            (d / "steps.csv").write_bytes(damaged)
+        with pytest.raises(TrialError, match=f"steps.csv.*{reason}"):
+            run_trials([config], [d])
+    (d / "steps.csv").write_bytes(steps)
+    saved = (d / "checkpoint.pt").read_bytes()   # a checkpoint of before steps.csv does not resume
+    write_torch(d / "checkpoint.pt", {k: v for k, v in read_torch(d / "checkpoint.pt").items()
+                                      if k not in ("steps_bytes", "steps_tail")})
+    with pytest.raises(TrialError, match="counts no bytes of steps.csv"):
+        run_trials([config], [d])
+    (d / "checkpoint.pt").write_bytes(saved)
     run_trials([config], [d])
     assert (d / "steps.csv").read_text().splitlines()[0] == "Generation,Coverage,QDScore"
     steps = _check_steps(d)
