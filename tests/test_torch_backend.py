@@ -132,6 +132,7 @@ def test_tripod_trajectory_float64_matches_native(mantis, reference_walk):
     assert np.abs(path - reference_walk[:len(path)]).max() < 1e-6
 
 
+@pytest.mark.slow
 def test_tripod_trajectory_float32_matches_native(mantis, reference_walk):
     path = tripod_run(mantis, 2.0, backend="torch", dtype=torch.float32)
     assert np.abs(path - reference_walk[:len(path)]).max() < 1e-3
@@ -251,6 +252,7 @@ def test_gradcheck_one_frame(mantis, standing):
     assert torch.autograd.gradcheck(frame, inputs)             # eps 1e-6, atol 1e-5, rtol 1e-3
 
 
+@pytest.mark.slow
 def test_standing_gradient_matches_finite_differences(mantis, standing):
     """Standing while the femur targets move, no contact switching: d(base position after
     1 s)/d(gait parameters, i.e. the targets) and d/d(initial state) by autograd agree with

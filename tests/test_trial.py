@@ -128,6 +128,7 @@ def test_progress_and_finished_trials_are_not_rerun(alone):
     assert calls == [] and result["evaluations"] == 6 + 2 * 3   # finished: read back, not rerun
 
 
+@pytest.mark.slow
 def test_killed_trial_resumes_to_identical_logs(tmp_path):
     whole = tmp_path / "whole"
     run_trial(TrialConfig(**{**TINY, "generations": 40}), whole)

@@ -1,8 +1,11 @@
 """Issue 13: every mutant URDF is refused with a URDFError naming its file, or loads a model that
 passes the physics checks; nothing else escapes (benchmarks/validation/urdf_fuzz.py runs 2,000+)."""
+import pytest
+
 from benchmarks.validation.urdf_fuzz import COLUMNS, ISSUE_29, format_table, run
 
 
+@pytest.mark.slow
 def test_three_hundred_mutants_are_refused_clearly_or_load_valid(tmp_path):
     result = run(300, seed=1, folder=tmp_path)
     table = result["table"]
