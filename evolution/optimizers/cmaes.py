@@ -22,7 +22,7 @@ import torch
 
 import cmaes
 
-from .state import check_stamp, load_random_state, random_state, stamp
+from .state import BestSoFar, check_stamp, load_random_state, random_state, stamp
 
 __all__ = ["CMAES", "FULL_MAX_GENES", "library_optimizer"]
 
@@ -122,7 +122,7 @@ class CMAES:
         self._asked = [[] for _ in self.seeds]    # this generation's candidates, per trial
         self._values = [[] for _ in self.seeds]   # their negated fitness, as told
         self._awaiting = False
-        self._best_fitness, self._best_genome = np.full(B, -np.inf), np.full((B, G), np.nan)
+        self.best = BestSoFar(B, G)
 
     def _new(self, seed: int):
         return library_optimizer(self.genome_size, seed, (self.low, self.high))
@@ -145,9 +145,7 @@ class CMAES:
             raise ValueError(f"fitness has shape {f.shape}, expected ({len(self.seeds)},)")
         for values, v in zip(self._values, f):
             values.append(np.inf if np.isnan(v) else -float(v))
-        better = f > self._best_fitness                                    # NaN never wins
-        self._best_fitness = np.where(better, f, self._best_fitness)
-        self._best_genome[better] = np.stack([a[-1] for a in self._asked])[better]
+        self.best.update(f, np.stack([a[-1] for a in self._asked]))
         self._awaiting = False
         if len(self._asked[0]) == self.population_size:
             for lib, asked, values in zip(self.libraries, self._asked, self._values):
@@ -169,12 +167,12 @@ class CMAES:
     @property
     def best_fitness(self) -> torch.Tensor:
         """(B,) best fitness told so far (-inf before any)."""
-        return torch.from_numpy(self._best_fitness.copy()).to(self.device, self.dtype)
+        return torch.from_numpy(self.best.fitness.copy()).to(self.device, self.dtype)
 
     @property
     def best_genome(self) -> torch.Tensor:
         """(B, G) genome of best_fitness (NaN before any)."""
-        return torch.from_numpy(self._best_genome.copy()).to(self.device, self.dtype)
+        return torch.from_numpy(self.best.genome.copy()).to(self.device, self.dtype)
 
     def step_figures(self) -> dict:
         """None: a generation's figures beyond the log's (mean, sigma) live in the checkpoint."""
@@ -189,8 +187,7 @@ class CMAES:
         return [stamp("cmaes", cmaes) | {
             "genome_size": G, "low": self.low, "high": self.high, "seed": seed,
             "asked": np.array(asked, dtype=np.float64).reshape(-1, G), "values": np.array(values, dtype=np.float64),
-            "awaiting": self._awaiting, "best_fitness": float(self._best_fitness[b]),
-            "best_genome": self._best_genome[b].copy()} | _library_state(lib)
+            "awaiting": self._awaiting} | self.best.state(b) | _library_state(lib)
             for b, (seed, lib, asked, values) in enumerate(zip(self.seeds, self.libraries, self._asked, self._values))]
 
     def load_trial_state_dicts(self, states) -> None:
@@ -214,5 +211,4 @@ class CMAES:
         self._asked = [list(np.array(s["asked"], dtype=np.float64).reshape(-1, self.genome_size)) for s in states]
         self._values = [[float(v) for v in np.asarray(s["values"], dtype=np.float64)] for s in states]
         self._awaiting = bool(states[0]["awaiting"])
-        self._best_fitness = np.array([float(s["best_fitness"]) for s in states])
-        self._best_genome = np.stack([np.asarray(s["best_genome"], dtype=np.float64) for s in states])
+        self.best.load(states)

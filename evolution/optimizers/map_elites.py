@@ -24,7 +24,7 @@ from ribs.archives import GridArchive
 from ribs.emitters import IsoLineEmitter
 from ribs.schedulers import Scheduler
 
-from .state import check_stamp, generator_state, load_generator_state, stamp
+from .state import BestSoFar, check_stamp, generator_state, load_generator_state, stamp
 
 __all__ = ["MapElites", "MEASURE", "CELLS"]
 
@@ -119,7 +119,7 @@ class MapElites:
         self._objective, self._measure = [], []    # told so far in it, each (B,)
         self._before_ask = None                    # the generators' states before its ask
         self._awaiting = False
-        self._best_fitness, self._best_genome = np.full(B, -np.inf), np.full((B, G), np.nan)
+        self.best = BestSoFar(B, G)
 
     def _build(self):
         G = self.genome_size
@@ -174,9 +174,7 @@ class MapElites:
         genes = self._batch[:, len(self._objective)]
         self._objective.append(f)
         self._measure.append(m)
-        better = f > self._best_fitness
-        self._best_fitness = np.where(better, f, self._best_fitness)
-        self._best_genome[better] = genes[better]
+        self.best.update(f, genes)
         self._awaiting = False
         if len(self._objective) == self._batch.shape[1]:
             objective, measure = np.stack(self._objective, 1), np.stack(self._measure, 1)
@@ -199,12 +197,12 @@ class MapElites:
     @property
     def best_fitness(self) -> torch.Tensor:
         """(B,) best fitness told so far (-inf before any)."""
-        return torch.from_numpy(self._best_fitness.copy()).to(self.device, self.dtype)
+        return torch.from_numpy(self.best.fitness.copy()).to(self.device, self.dtype)
 
     @property
     def best_genome(self) -> torch.Tensor:
         """(B, G) genome of best_fitness (NaN before any)."""
-        return torch.from_numpy(self._best_genome.copy()).to(self.device, self.dtype)
+        return torch.from_numpy(self.best.genome.copy()).to(self.device, self.dtype)
 
     @property
     def coverage(self) -> np.ndarray:
@@ -236,8 +234,7 @@ class MapElites:
                 "batch": self._batch[b].copy() if pending else np.zeros((0, G)),
                 "objective": np.array([o[b] for o in self._objective], dtype=np.float64).reshape(k),
                 "measure": np.array([m[b] for m in self._measure], dtype=np.float64).reshape(k),
-                "best_fitness": float(self._best_fitness[b]), "best_genome": self._best_genome[b].copy(),
-            } | _archive_state(archive) | now[b]
+            } | self.best.state(b) | _archive_state(archive) | now[b]
             if pending:
                 s |= {f"ask_{key}": v for key, v in self._before_ask[b].items()}
             states.append(s)
@@ -274,5 +271,4 @@ class MapElites:
         self._iteration, self._awaiting = iteration, awaiting
         self._objective = [np.array([float(s["objective"][i]) for s in states]) for i in range(k)]
         self._measure = [np.array([float(s["measure"][i]) for s in states]) for i in range(k)]
-        self._best_fitness = np.array([float(s["best_fitness"]) for s in states])
-        self._best_genome = np.stack([np.asarray(s["best_genome"], dtype=np.float64) for s in states])
+        self.best.load(states)

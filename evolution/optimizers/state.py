@@ -7,8 +7,28 @@ as their bit generator's state, 128-bit integers split into 32-bit words.
 """
 import numpy as np
 
-__all__ = ["stamp", "check_stamp", "random_state", "load_random_state", "generator_state",
+__all__ = ["BestSoFar", "stamp", "check_stamp", "random_state", "load_random_state", "generator_state",
            "load_generator_state"]
+
+
+class BestSoFar:
+    """Each trial's best fitness told so far and its genome (-inf and NaN before any; a NaN
+    fitness never wins), as the optimizers without the SSGA's own bookkeeping keep it."""
+
+    def __init__(self, batch: int, genome_size: int):
+        self.fitness, self.genome = np.full(batch, -np.inf), np.full((batch, genome_size), np.nan)
+
+    def update(self, fitness: np.ndarray, genes: np.ndarray) -> None:
+        better = fitness > self.fitness
+        self.fitness = np.where(better, fitness, self.fitness)
+        self.genome[better] = genes[better]
+
+    def state(self, b: int) -> dict:
+        return {"best_fitness": float(self.fitness[b]), "best_genome": self.genome[b].copy()}
+
+    def load(self, states: list) -> None:
+        self.fitness = np.array([float(s["best_fitness"]) for s in states])
+        self.genome = np.stack([np.asarray(s["best_genome"], dtype=np.float64) for s in states])
 
 
 def _text(text: str) -> np.ndarray:
