@@ -112,20 +112,28 @@ class NativeBackend:
 
     def step(self, state: State, targets, substeps: int) -> State:
         """One control frame: `substeps` substeps with the targets (B, n_joints) held."""
-        copy = {k: np.array(getattr(state, k), order="C") for k in contract.KEYS}
-        min_normal, refined = np.empty(self.batch), np.zeros(self.batch, dtype=bool)
+        # At batch 1 this wrapper's numpy calls are a good part of a frame: no copy that is not
+        # needed, and no up-front test of the targets (the C++ step refuses non-finite targets
+        # before it touches anything, and writes every robot's min_normal and refined).
+        copy = {k: getattr(state, k).copy() for k in contract.KEYS}
+        min_normal, refined = np.empty(self.batch), np.empty(self.batch, dtype=bool)
         feet = np.empty((self.batch, self.points.n_feet, 3))
-        targets = np.array(targets, dtype=np.float64, order="C")
-        # The Simulator refuses non-finite targets; an unchecked caller (the trial loop, whose
-        # targets come from the state) gets a non-finite state for those robots, which its
-        # check() then reports as diverged.
+        targets = np.require(targets, np.float64, ["C", "W"])   # a copy only where needed
+        args = [copy["q"], copy["v"], copy["anchor"], copy["touching"], copy["base_force"], copy["last_force"],
+                targets, int(substeps), self.h, self.threads, min_normal, refined, feet]
         undefined = None
-        if targets.ndim == 2 and not np.isfinite(targets).all():
-            undefined = ~np.isfinite(targets).all(axis=-1)
-            targets[undefined] = 0.0
-        self._model.step(copy["q"], copy["v"], copy["anchor"], copy["touching"], copy["base_force"],
-                         copy["last_force"], targets, int(substeps), self.h, self.threads, min_normal, refined,
-                         feet)
+        try:
+            self._model.step(*args)
+        except ValueError:
+            # The Simulator refuses non-finite targets; an unchecked caller (the trial loop, whose
+            # targets come from the state) gets a non-finite state for those robots, which its
+            # check() then reports as diverged.
+            finite = np.isfinite(targets).all(axis=-1) if targets.ndim == 2 else None
+            if finite is None or finite.all():
+                raise
+            undefined = ~finite
+            args[6] = np.where(undefined[:, None], 0.0, targets)
+            self._model.step(*args)
         if undefined is not None:
             copy["q"][undefined] = np.nan
             feet[undefined] = np.nan
