@@ -187,7 +187,7 @@ class CMAES:
         return [stamp("cmaes", cmaes) | {
             "genome_size": G, "low": self.low, "high": self.high, "seed": seed,
             "asked": np.array(asked, dtype=np.float64).reshape(-1, G), "values": np.array(values, dtype=np.float64),
-            "awaiting": self._awaiting} | self.best.state(b) | _library_state(lib)
+            "awaiting": self._awaiting} | self.best.entries(b) | _library_state(lib)
             for b, (seed, lib, asked, values) in enumerate(zip(self.seeds, self.libraries, self._asked, self._values))]
 
     def load_trial_state_dicts(self, states) -> None:

@@ -234,7 +234,7 @@ class MapElites:
                 "batch": self._batch[b].copy() if pending else np.zeros((0, G)),
                 "objective": np.array([o[b] for o in self._objective], dtype=np.float64).reshape(k),
                 "measure": np.array([m[b] for m in self._measure], dtype=np.float64).reshape(k),
-            } | self.best.state(b) | _archive_state(archive) | now[b]
+            } | self.best.entries(b) | _archive_state(archive) | now[b]
             if pending:
                 s |= {f"ask_{key}": v for key, v in self._before_ask[b].items()}
             states.append(s)

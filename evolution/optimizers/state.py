@@ -23,7 +23,7 @@ class BestSoFar:
         self.fitness = np.where(better, fitness, self.fitness)
         self.genome[better] = genes[better]
 
-    def state(self, b: int) -> dict:
+    def entries(self, b: int) -> dict:
         return {"best_fitness": float(self.fitness[b]), "best_genome": self.genome[b].copy()}
 
     def load(self, states: list) -> None:
