@@ -43,12 +43,14 @@ def test_torch_batch_of_eight_equals_its_batch_one_runs():
     batched = _torch_frames(genomes, frames)
     for k in (0, 3, 7):
         alone = _torch_frames(genomes[k:k + 1], frames)
-        # Batched reductions round in another order, and contact events grow that rounding
-        # (float32 against float64: 5e-8 after one frame, 9e-5 after ten, gpu_check), so whole
-        # 470-frame evaluations part and the comparison stops after 30 frames, where float64
-        # rounding has grown to 1.1e-13 (measured for these robots on the trials' physics).
-        # A robot mixed up with its neighbours would be off by whole radians.
-        torch.testing.assert_close(batched[k:k + 1], alone, rtol=0, atol=1e-12)
+        # Batched reductions round in another order, the batch's Newton loop runs until every
+        # robot has converged (a robot alone may stop a step earlier, within the solve's
+        # tolerance), and contact events grow both, so whole 470-frame evaluations part and the
+        # comparison stops after 30 frames: 4.0e-12 there, measured for these robots on the
+        # trials' physics at solver revision 4 (1.1e-13 at revision 3, before speculative
+        # contact added contact events). A robot mixed up with its neighbours would be off by
+        # whole radians.
+        torch.testing.assert_close(batched[k:k + 1], alone, rtol=0, atol=2e-11)
 
 
 STUDY = """\

@@ -20,11 +20,14 @@ from test_ablate import ROOT, read_table, run_ablate, without_timing
 
 # One arm, two trials of 6 + 2 x 3 evaluations, a batch each: one batch per node. A checkpoint
 # every generation, so that the killed batch has one to resume from.
+# Eight generations with a checkpoint after each: the second node is killed just after its first
+# checkpoint, and 14 of a trial's 22 evaluations are then still to run (with 3 generations an idle
+# machine finished the batch between the checkpoint and the kill, and no batch was lost).
 TINY = """\
 trials = 2
 arms = ["scope-6x9"]
 [settings]
-generations = 3
+generations = 8
 population = 6
 checkpoint_every = 1
 """
