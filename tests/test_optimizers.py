@@ -12,7 +12,6 @@ from ribs.emitters import IsoLineEmitter
 from ribs.schedulers import Scheduler
 
 from evolution import optimizers
-from evolution.optimizers import map_elites
 from evolution.optimizers.cmaes import FULL_MAX_GENES
 from evolution.ssga import SSGA
 

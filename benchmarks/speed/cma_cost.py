@@ -12,7 +12,6 @@ from __future__ import annotations
 import time
 
 import cmaes
-import numpy as np
 
 from benchmarks.harness.machine import cpu_model
 from evolution.cli import Parser, summary
