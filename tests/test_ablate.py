@@ -187,6 +187,8 @@ def test_quick_preset_end_to_end(tmp_path):
 
     report = (out / "report.md").read_text()
     assert "smoke-scale study, too small for conclusions" in report.lower()
+    redone = [json.loads(f.read_text())["refined_frames"] for f in out.glob("trials/**/result.json")]
+    assert f"at most {max(redone)} (" in report and f"{sum(redone):,} in all the trials" in report
     # The robot as the study read it: legs, feet and where its stance came from.
     assert "mantis: 6 legs x 3 joints, 236.0 kg; feet `RP_foot`" in report and "stance: mid-range" in report
     for name in FIGURES:

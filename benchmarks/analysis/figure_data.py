@@ -43,6 +43,7 @@ class FigureData:
     best: dict              # the best plausible trial's replay: RECORDED arrays + "meta"
     replays: list           # per arm, alike
     dct: dict | None        # the best plausible SCOPE trial's replay, alike ("meta" with "keep"); None: no SCOPE arm
+    redone: list = ()       # frames the runaway guard redid, one count per trial (result.json's refined_frames)
 
 
 def _replayed(task, row: dict, seconds: float) -> dict:
@@ -79,7 +80,10 @@ def compute(out: Path, tasks: list, table: list) -> None:
         far += [{"dir": row["dir"], "evaluation": int(i) + 1, "distance": float(distance[i]),
                  "final_best": float(row["final_best"])} for i in np.flatnonzero(distance > farthest)]
         evaluations += int(distance.size)
-    write_json(folder / "plausibility.json", {"farthest": farthest, "evaluations": evaluations, "far": far})
+    # frames the runaway guard redid at finer substeps: a trial whose physics gains energy shows it
+    redone = [int(json.loads((out / row["dir"] / "result.json").read_text()).get("refined_frames", 0)) for row in table]
+    write_json(folder / "plausibility.json", {"farthest": farthest, "evaluations": evaluations, "far": far,
+                                              "redone": redone})
 
     # the figures show gaits: a trial whose best is a simulator failure is left out of them
     shown = [r for r in table if float(r["final_best"]) <= farthest] or table
@@ -134,4 +138,4 @@ def read(out: Path) -> FigureData:
         raise ValueError(f"{folder}: the report's data files are missing or damaged ({err}); "
                          "rerun the study's command to compute them") from None
     return FigureData(curves, plausibility["far"], plausibility["farthest"], plausibility["evaluations"],
-                      best, replays, dct)
+                      best, replays, dct, plausibility.get("redone", []))

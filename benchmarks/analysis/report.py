@@ -297,6 +297,11 @@ def _results_section(table: list, tasks: list, data) -> list:
               + ". Such a distance is the simulator's failure, not a gait (docs/method.md lists the"
                 " integrator's known limits)"
               + "; the figures and replays below leave such trials out" if far else "") + ".", ""]
+    if data.redone:
+        redone = np.asarray(data.redone)
+        md += [f"Frames the runaway guard redid at finer substeps (result.json's refined_frames): median "
+               f"{np.median(redone):g} per trial, at most {redone.max()} (`{table[int(redone.argmax())]['dir']}`), "
+               f"{redone.sum():,} in all the trials.", ""]
     return md
 
 
