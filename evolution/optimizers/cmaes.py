@@ -22,7 +22,7 @@ import torch
 
 import cmaes
 
-from .state import BestSoFar, check_stamp, load_random_state, random_state, stamp
+from .state import BestSoFar, BestViews, check_stamp, load_random_state, random_state, stamp
 
 __all__ = ["CMAES", "FULL_MAX_GENES", "library_optimizer"]
 
@@ -99,7 +99,7 @@ def _load_library_state(opt, d: dict) -> None:
             setattr(opt, name, type(fresh)(float(d[key])) if fresh is not None else float(d[key]))
 
 
-class CMAES:
+class CMAES(BestViews):
     """B independent CMA-ES (len(seeds)), asked and told together, one candidate at a time."""
 
     step_name = "generation"   # one log generation: the library's, lambda candidates
@@ -163,16 +163,6 @@ class CMAES:
         """(B,) index of the pending candidate (asked, not yet told) in its generation."""
         k = len(self._asked[0]) - (1 if self._awaiting else 0)
         return torch.full((len(self.seeds),), k, dtype=torch.long)
-
-    @property
-    def best_fitness(self) -> torch.Tensor:
-        """(B,) best fitness told so far (-inf before any)."""
-        return torch.from_numpy(self.best.fitness.copy()).to(self.device, self.dtype)
-
-    @property
-    def best_genome(self) -> torch.Tensor:
-        """(B, G) genome of best_fitness (NaN before any)."""
-        return torch.from_numpy(self.best.genome.copy()).to(self.device, self.dtype)
 
     def step_figures(self) -> dict:
         """None: a generation's figures beyond the log's (mean, sigma) live in the checkpoint."""

@@ -24,7 +24,7 @@ from ribs.archives import GridArchive
 from ribs.emitters import IsoLineEmitter
 from ribs.schedulers import Scheduler
 
-from .state import BestSoFar, check_stamp, generator_state, load_generator_state, stamp
+from .state import BestSoFar, BestViews, check_stamp, generator_state, load_generator_state, stamp
 
 __all__ = ["MapElites", "MEASURE", "CELLS"]
 
@@ -95,7 +95,7 @@ def _generators(archive: GridArchive, emitter: IsoLineEmitter) -> tuple[np.rando
     return archive._rng, emitter._rng
 
 
-class MapElites:
+class MapElites(BestViews):
     """B independent MAP-Elites (len(seeds)), asked and told together, one genome at a time."""
 
     step_name = "iteration"   # one log generation: one scheduler iteration (a batch of the emitter)
@@ -193,16 +193,6 @@ class MapElites:
         """(B,) index of the pending genome (asked, not yet told) in its batch."""
         k = len(self._objective)   # those told: the pending one is next
         return torch.full((len(self.seeds),), k, dtype=torch.long)
-
-    @property
-    def best_fitness(self) -> torch.Tensor:
-        """(B,) best fitness told so far (-inf before any)."""
-        return torch.from_numpy(self.best.fitness.copy()).to(self.device, self.dtype)
-
-    @property
-    def best_genome(self) -> torch.Tensor:
-        """(B, G) genome of best_fitness (NaN before any)."""
-        return torch.from_numpy(self.best.genome.copy()).to(self.device, self.dtype)
 
     @property
     def coverage(self) -> np.ndarray:

@@ -6,8 +6,9 @@ Text (the optimizer's name, its library's version) is stored as its bytes; numpy
 as their bit generator's state, 128-bit integers split into 32-bit words.
 """
 import numpy as np
+import torch
 
-__all__ = ["BestSoFar", "stamp", "check_stamp", "random_state", "load_random_state", "generator_state",
+__all__ = ["BestSoFar", "BestViews", "stamp", "check_stamp", "random_state", "load_random_state", "generator_state",
            "load_generator_state"]
 
 
@@ -29,6 +30,21 @@ class BestSoFar:
     def load(self, states: list) -> None:
         self.fitness = np.array([float(s["best_fitness"]) for s in states])
         self.genome = np.stack([np.asarray(s["best_genome"], dtype=np.float64) for s in states])
+
+
+class BestViews:
+    """best_fitness and best_genome as the Optimizer protocol gives them, read from an
+    optimizer's `best` (a BestSoFar) on its device and dtype: copies, so callers cannot change it."""
+
+    @property
+    def best_fitness(self):
+        """(B,) best fitness told so far (-inf before any)."""
+        return torch.from_numpy(self.best.fitness.copy()).to(self.device, self.dtype)
+
+    @property
+    def best_genome(self):
+        """(B, G) genome of best_fitness (NaN before any)."""
+        return torch.from_numpy(self.best.genome.copy()).to(self.device, self.dtype)
 
 
 def _text(text: str) -> np.ndarray:
