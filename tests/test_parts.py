@@ -3,7 +3,6 @@ an empty directory, restores them, runs the rest, and ends with the tables of th
 one go; a damaged or foreign record is caught as a resume catches a damaged trial."""
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 
@@ -12,6 +11,7 @@ import pytest
 
 from benchmarks import ablate
 from benchmarks.harness import publish, records
+from test_ablate import read_table, without_timing
 
 STUDY = """\
 trials = 2
@@ -24,10 +24,8 @@ tournament = 2
 
 
 def _table(path: Path) -> list:
-    """results.csv or stats.csv without the columns that time a run or name where it ran."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    return [{k: v for k, v in r.items() if k not in (*ablate.TIMING_COLUMNS, "dir")} for r in rows]
+    """results.csv or stats.csv without the columns that time a run."""
+    return without_timing(read_table(path))
 
 
 def _run(tmp_path: Path, out: str, *extra: str) -> int:
