@@ -21,13 +21,13 @@ import io
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from benchmarks.analysis import stats
 from benchmarks.harness.machine import describe as describe_machine
+from benchmarks.harness.paths import git_commit
 from dynamics.state import SOLVER_REVISION
 from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, StudyError, Trial, load_study, read_toml
 from dynamics.simulator import BACKENDS
@@ -157,11 +157,7 @@ def _manifest(study, args, argv, wall: dict) -> dict:
             extra[module] = __import__(module).__version__
         except ImportError:
             extra[module] = None
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
-                                cwd=Path(__file__).resolve().parent).stdout.strip() or None
-    except OSError:
-        commit = None
+    commit = git_commit()
     return {"study": study.to_dict(), "seed": study.seed, "robot_sha256": _robot_sha256(study.settings["robot"]), "command": [sys.executable, "-m", "benchmarks.ablate", *argv],
             "execution": {"ray": args.ray, "workers": args.workers or os.cpu_count()},
             "versions": versions() | extra, "git_commit": commit, "host": platform.node(),

@@ -5,9 +5,10 @@ says nothing to a reader of another checkout; `urdf/mantis.urdf` does.
 """
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
-__all__ = ["REPOSITORY", "portable_path"]
+__all__ = ["REPOSITORY", "git_commit", "portable_path"]
 
 REPOSITORY = Path(__file__).resolve().parents[2]
 
@@ -19,3 +20,12 @@ def portable_path(path) -> str:
     if resolved.is_relative_to(REPOSITORY):
         return resolved.relative_to(REPOSITORY).as_posix()
     return resolved.name
+
+
+def git_commit() -> str | None:
+    """The checkout's commit (None outside a git checkout or without git)."""
+    try:
+        run = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, cwd=REPOSITORY)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return run.stdout.strip() or None

@@ -61,7 +61,7 @@ def _publish_records(run: Path, target: Path, already: int) -> int:
     """Record each finished trial of the study in run that target has not; returns the bytes of
     the published folder afterwards (StudyError over RECORDS_LIMIT_BYTES)."""
     from benchmarks.harness.study import load_study
-    from evolution.trial import TrialError
+    from evolution.trial import TrialError, check_finished
 
     try:
         tasks = load_study(config=run / "study.toml").tasks(run)
@@ -72,7 +72,7 @@ def _publish_records(run: Path, target: Path, already: int) -> int:
         folder = target / task.out.relative_to(run)
         if (task.out / "result.json").is_file() and not records.recorded(folder):
             try:
-                records.check_trial(task.config, task.out)
+                check_finished(task.config, task.out)
             except TrialError as e:
                 raise StudyError(f"not published: {e}") from None
             already += records.record(task.out, folder)

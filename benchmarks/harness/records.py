@@ -16,17 +16,17 @@ from __future__ import annotations
 
 import lzma
 import json
-import subprocess
 import tempfile
 import time
 from pathlib import Path
 
 from benchmarks.harness.machine import describe
+from benchmarks.harness.paths import git_commit
 from evolution.files import read_regular, write_bytes, write_json
 from evolution.trial import TrialError, check_finished
 from evolution.trialdir import STEPS
 
-__all__ = ["FILES", "OPTIONAL", "LOG", "PACKED_LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "check_trial", "parts", "record",
+__all__ = ["FILES", "OPTIONAL", "LOG", "PACKED_LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "parts", "record",
            "recorded", "restore", "restore_all"]
 
 FILES = ("result.json", "manifest.json", "best.npz")
@@ -88,12 +88,6 @@ def check(folder: Path, config) -> None:
             raise TrialError(f"{folder}: {str(e).replace(str(Path(scratch) / 'trial'), str(folder))}") from None
 
 
-def check_trial(config, trial_dir: Path) -> None:
-    """TrialError unless trial_dir holds a whole, finished trial of `config` (checked as a
-    resume checks one; nothing is moved)."""
-    check_finished(config, trial_dir)
-
-
 def parts(folder: Path) -> list:
     """The parts that published records into folder, oldest first ([] before any)."""
     try:
@@ -104,20 +98,11 @@ def parts(folder: Path) -> list:
         raise TrialError(f"{Path(folder) / PARTS}: unreadable ({e})") from None
 
 
-def _commit() -> str | None:
-    try:
-        run = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
-                             cwd=Path(__file__).resolve().parent)
-    except OSError:
-        return None
-    return run.stdout.strip() or None
-
-
 def add_part(folder: Path, trials: list) -> None:
     """Note in folder/parts.json that this checkout and machine published `trials` (relative
     trial directories); nothing is noted for none."""
     if trials:
-        entry = {"commit": _commit(), "machine": describe(), "published": time.strftime("%Y-%m-%d"),
+        entry = {"commit": git_commit(), "machine": describe(), "published": time.strftime("%Y-%m-%d"),
                  "trials": sorted(trials)}
         write_json(Path(folder) / PARTS, {"parts": parts(folder) + [entry]})
 
