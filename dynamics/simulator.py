@@ -29,7 +29,7 @@ BACKENDS = ("native", "torch")
 
 
 def _backend(name: str):
-    if name in ("native", "pinocchio"):    # "pinocchio": the native backend's former name
+    if name == "native":
         from .native_backend import NativeBackend
         return NativeBackend
     if name == "torch":

@@ -228,6 +228,9 @@ def test_bad_input_is_a_python_error(mantis):
     sim.step(bad, check=False)
     with pytest.raises(dynamics.SimulationDiverged, match=r"robot 1: non-finite state"):
         sim.check()
+    # one name per backend: the native backend's former name is no longer taken
+    with pytest.raises(ValueError, match=r"^unknown backend 'pinocchio'; choose one of native, torch$"):
+        dynamics.Simulator(mantis, backend="pinocchio")
 
 
 def test_threads_give_the_same_frames(mantis):
