@@ -96,34 +96,29 @@ def stats_rows(rows: list, seed: int = 0) -> list:
     return out
 
 
-def _robot_sha256(robot):
-    """sha256 of the robot's URDF (a list of them where the robot is a grid axis)."""
-    from evolution.config import robot_hash
-
-    return [robot_hash(r) for r in robot] if isinstance(robot, (list, tuple)) else robot_hash(robot)
-
-
 def check_published(study, folder: Path, subset: bool = False) -> None:
     """StudyError unless folder/study.toml is the study as resolved now (subset: the same but
-    for its arms and trial count, as a partial rerun is). The robot is compared by content
-    (manifest.json's robot_sha256), not by where this checkout keeps it."""
+    for its arms and trial count and, of a grid axis, some of its values, as a partial rerun is).
+    The robot is compared by content (manifest.json's robot_sha256), not by where this checkout
+    keeps it."""
+    from evolution.config import diff
+
     published, _ = read_toml(folder / "study.toml")
     now = study.to_dict()
-    differ = [k for k in (("seed",) if subset else ("seed", "trials", "arms")) if published.get(k) != now[k]]
-    settings = published.get("settings", {})
-    def same(asked, saved):   # a partial rerun may take some of a grid axis' values
-        if subset and isinstance(saved, list):
-            return all(a in saved for a in (asked if isinstance(asked, list) else [asked]))
-        return asked == saved
-
-    differ += [f"settings.{k}" for k, v in now["settings"].items()
-               if k != "robot" and not same(v, settings.get(k, SETTING_DEFAULTS.get(k)))]
     try:
         recorded = json.loads((folder / "manifest.json").read_text()).get("robot_sha256")
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, AttributeError) as e:
         raise StudyError(f"{folder / 'manifest.json'}: cannot read it ({e})") from None
-    if recorded != _robot_sha256(now["settings"]["robot"]):
-        differ.append("settings.robot (its URDF's sha256 is not the one manifest.json records)")
+    if recorded is None:
+        raise StudyError(f"{folder / 'manifest.json'}: it records no robot_sha256 to compare the robot by")
+    top = ("seed",) if subset else ("seed", "trials", "arms")
+    try:
+        differ = list(diff(published, {k: now[k] for k in top}, defaults={}))
+        differ += [f"settings.{k}" + (" (its URDF's sha256 is not the one manifest.json records)" if k == "robot" else "")
+                   for k in diff(published.get("settings", {}), now["settings"], SETTING_DEFAULTS,
+                                 robot_sha256=recorded, partial=subset)]
+    except ValueError as e:   # a stored setting under both its name and its former one
+        raise StudyError(f"{folder / 'study.toml'}: {e}") from None
     if differ:
         raise StudyError(f"{folder / 'study.toml'}: the published study differs from preset {study.name!r} "
                          f"in {', '.join(differ)}")
@@ -149,6 +144,7 @@ def _invocations(out: Path, n_tasks: int) -> list:
 
 
 def _manifest(study, args, argv, wall: dict) -> dict:
+    from evolution.config import robot_hashes
     from evolution.files import versions
 
     extra = {}
@@ -158,7 +154,7 @@ def _manifest(study, args, argv, wall: dict) -> dict:
         except ImportError:
             extra[module] = None
     commit = git_commit()
-    return {"study": study.to_dict(), "seed": study.seed, "robot_sha256": _robot_sha256(study.settings["robot"]), "command": [sys.executable, "-m", "benchmarks.ablate", *argv],
+    return {"study": study.to_dict(), "seed": study.seed, "robot_sha256": robot_hashes(study.settings["robot"]), "command": [sys.executable, "-m", "benchmarks.ablate", *argv],
             "execution": {"ray": args.ray, "workers": args.workers or os.cpu_count()},
             "versions": versions() | extra, "git_commit": commit, "host": platform.node(),
             "cpu_count": os.cpu_count(), "solver_revision": SOLVER_REVISION, **wall}
@@ -173,7 +169,7 @@ def _check_same_study(out: Path, study) -> None:
 
     old, _ = read_toml(previous)
     new = study.to_dict()
-    differ = [k for k in ("seed",) if old.get(k) != new[k]]
+    differ = list(diff(old, {"seed": new["seed"]}, defaults={}))
     # The robot by content where the earlier run's manifest recorded it: a moved checkout or
     # another worktree still continues its --out. A setting added since has its default.
     try:

@@ -202,31 +202,36 @@ def robot_hash(path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _robot_hashes(robot):
+def robot_hashes(robot):
     """sha256 of a robot's file, or a list of them where robot is a list (a study's grid axis)."""
     return [robot_hash(r) for r in robot] if isinstance(robot, (list, tuple)) else robot_hash(robot)
 
 
 def diff(saved: Mapping, asked: Mapping, defaults: Mapping = DEFAULTS, free: Iterable[str] = (),
-         robot_sha256=None) -> dict[str, str]:
+         robot_sha256=None, partial: bool = False) -> dict[str, str]:
     """{field: why} for every setting of `asked` that the saved run had otherwise, in asked's order.
 
     A field `saved` lacks has its default (`defaults`: one added since the run was saved); saved is
     read in today's names (stored()). `free` fields may differ. The robot is compared by content
     (even where it is free) where robot_sha256 is given (what the saved run's file hashed to: one hash, or a list for a
     list of robots), so a moved checkout or another worktree still matches; else by path.
+    partial: a saved list (a study's grid axis) also matches an asked value among its values, or
+    an asked list of some of them, as a partial rerun of the study asks.
     """
     saved, free = stored(saved), set(free)
     out = {}
     for k, v in asked.items():
         if k == "robot" and robot_sha256 is not None:   # by content, free or not by path
-            if robot_sha256 != _robot_hashes(v):
+            if robot_sha256 != robot_hashes(v):
                 out[k] = f"robot file {v} is not the one the run used (its sha256 differs)"
             continue
         if k in free:
             continue
         was = saved.get(k, defaults.get(k))
-        if was != v:
+        if partial and isinstance(was, list):
+            if not all(a in was for a in (v if isinstance(v, list) else [v])):
+                out[k] = f"{k} {v!r} (asked) is not among {was!r} (saved)"
+        elif was != v:
             out[k] = f"{k} {was!r} (saved) != {v!r} (asked)"
     return out
 

@@ -38,6 +38,25 @@ def test_a_published_study_that_differs_is_refused(tmp_path):
         check_published(load_study("medium"), copy)
 
 
+def test_a_partial_rerun_is_the_published_study_and_a_whole_one_must_match_it(tmp_path):
+    # one value of the published grid axis sensor_noise and fewer trials: a partial rerun's study
+    part = load_study("medium", overrides={"trials": (2, "--trials"), "settings.sensor_noise": (0.035, "--sensor-noise")})
+    check_published(part, MEDIUM, subset=True)
+    with pytest.raises(StudyError, match=r"differs from preset 'medium' in trials, settings\.sensor_noise$"):
+        check_published(part, MEDIUM)
+    other = load_study("medium", overrides={"settings.sensor_noise": (0.02, "--sensor-noise")})
+    with pytest.raises(StudyError, match=r"in settings\.sensor_noise$"):
+        check_published(other, MEDIUM, subset=True)
+    # the robot by content: a copy elsewhere is the published robot, an edited copy is not
+    robot = tmp_path / "mantis.urdf"
+    shutil.copy(part.settings["robot"], robot)
+    check_published(load_study("medium", overrides={"settings.robot": (str(robot), "--robot")}), MEDIUM)
+    robot.write_bytes(robot.read_bytes() + b"\n<!-- edited -->\n")
+    edited = load_study("medium", overrides={"settings.robot": (str(robot), "--robot")})
+    with pytest.raises(StudyError, match=r"in settings\.robot \(its URDF's sha256 is not the one manifest.json records\)$"):
+        check_published(edited, MEDIUM)
+
+
 def test_stats_csv_is_regenerated_from_results_csv():
     rows = _rows(MEDIUM / "results.csv")
     study = load_study("medium")

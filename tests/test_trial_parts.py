@@ -148,6 +148,15 @@ def test_diff_names_exactly_the_settings_that_differ(tmp_path):
     assert set(diff(saved, {**saved, "robot": [str(robot), str(moved)]}, robot_sha256=[sha, sha])) == {"robot"}
 
 
+def test_diff_of_a_partial_rerun_takes_some_values_of_a_grid_axis():
+    saved = {"sensor_noise": [0.0, 0.035], "generations": 200}
+    assert diff(saved, {"sensor_noise": 0.035, "generations": 200}, partial=True) == {}
+    assert diff(saved, {"sensor_noise": [0.035, 0.0]}, partial=True) == {}
+    assert set(diff(saved, {"sensor_noise": [0.0, 0.02]}, partial=True)) == {"sensor_noise"}
+    assert set(diff(saved, {"sensor_noise": 0.035})) == {"sensor_noise"}           # a whole rerun: the axis
+    assert set(diff(saved, {"generations": [200]}, partial=True)) == {"generations"}  # a saved value is no axis
+
+
 def test_stored_configurations_read_in_todays_names():
     old = TrialConfig.from_dict({"preset": "paper", "backend": "pinocchio", "population": 7})
     assert (old.protocol, old.backend, old.optimizer, old.population) == ("paper", "native", "ssga", 7)
