@@ -4,6 +4,7 @@ one go; a damaged or foreign record is caught as a resume catches a damaged tria
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 
 from benchmarks import ablate
 from benchmarks.harness import publish, records
+from dynamics import MANTIS_URDF
 from test_ablate import read_table, without_timing
 
 STUDY = """\
@@ -84,6 +86,39 @@ def test_records_of_another_study_are_refused_in_one_line(parts, tmp_path, capsy
     assert _run(tmp_path, "other", "--records", str(parts / "published")) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "settings.generations" in err and "Traceback" not in err
+
+
+# Part 1's --out continued as it is (every trial finished), or with one more trial to run (a
+# trial's worth of physics, about 7 CPU seconds: slow).
+@pytest.mark.parametrize("ask, ran, skipped, rows", [
+    pytest.param(("--trials", "1"), 0, 2, lambda r: r["trial"] == "0", id="finished"),
+    pytest.param(("--arms", "first54"), 1, 1, lambda r: r["arm"] == "first54", marks=pytest.mark.slow,
+                 id="one-more-trial")])
+def test_a_moved_checkout_continues_its_out_and_refuses_an_edited_robot(parts, tmp_path, monkeypatch, capsys,
+                                                                         ask, ran, skipped, rows):
+    """An --out written from one checkout (part 1's) continues from another, whose study file
+    names a copy of the robot beside it, run from another directory: the finished trials are
+    kept, not rerun, and the study gives the whole run's rows. An edited robot is refused in one
+    line."""
+    out = tmp_path / "out"
+    shutil.copytree(parts / "part1", out)
+    kept = out / "trials/first54/trial-0/result.json"
+    before = kept.read_bytes(), kept.stat().st_mtime_ns
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    shutil.copy(MANTIS_URDF, moved / "mantis.urdf")
+    (moved / "study.toml").write_text(STUDY + 'robot = "mantis.urdf"\n')   # beside the study file
+    monkeypatch.chdir(tmp_path)
+    assert _run(moved, str(out), *ask) == 0
+    assert (kept.read_bytes(), kept.stat().st_mtime_ns) == before
+    last = json.loads((out / "manifest.json").read_text())["invocations"][-1]
+    assert (last["ran"], last["skipped"]) == (ran, skipped)
+    assert _table(out / "results.csv") == [r for r in _table(parts / "whole" / "results.csv") if rows(r)]
+    capsys.readouterr()
+    (moved / "mantis.urdf").write_bytes((moved / "mantis.urdf").read_bytes() + b"\n<!-- edited -->\n")
+    assert _run(moved, str(out), *ask) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds a study with other settings.robot" in err and "Traceback" not in err
 
 
 def test_publishing_a_damaged_trial_as_a_record_is_refused(parts, tmp_path, capsys):
