@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks.analysis import stats
+from benchmarks.analysis import findings, stats
 from benchmarks.harness.machine import describe as describe_machine
 from benchmarks.harness.paths import git_commit
 from dynamics.state import SOLVER_REVISION
@@ -42,8 +42,8 @@ __all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "PUBLISHED", "results_row", "stat
 PUBLISHED = Path(__file__).resolve().parent.parent / "docs" / "results"
 
 TIMING_COLUMNS = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")  # vary by run
-RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial", "seed", "preset",
-                  "generations", "population", "sensor_noise", "backend", "final_best",
+RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial", "seed", "protocol",
+                  "generations", "population", "sensor_noise", "optimizer", "backend", "final_best",
                   "best_fitness", "evaluations", "falls", *TIMING_COLUMNS, "dir")
 STATS_COLUMNS = ("setting", "arm", "baseline", "alternative", "n_arm", "n_baseline", "median_arm", "median_baseline",
                  "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high", "note")
@@ -64,8 +64,8 @@ def results_row(task: Trial, result: dict, out: Path) -> dict:
         "setting": task.setting, "arm": c.arm, "kind": arm.kind,
         "keep": f"{arm.keep[0]}x{arm.keep[1]}" if arm.keep else "",
         "sparsity": arm.sparsity if arm.kind == "scope" else "", "dense": arm.dense,
-        "trial": c.trial, "seed": c.seed, "preset": c.protocol, "generations": c.generations,
-        "population": c.population, "sensor_noise": c.sensor_noise, "backend": c.backend,
+        "trial": c.trial, "seed": c.seed, "protocol": c.protocol, "generations": c.generations,
+        "population": c.population, "sensor_noise": c.sensor_noise, "optimizer": c.optimizer, "backend": c.backend,
         **{k: result[k] for k in ("final_best", "best_fitness", "evaluations", *TIMING_COLUMNS[:2])},
         "falls": "" if result.get("falls") is None else result["falls"],   # "": not recorded (an older trial)
         "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or "",
@@ -76,8 +76,10 @@ def results_row(task: Trial, result: dict, out: Path) -> dict:
 def stats_rows(rows: list, seed: int = 0) -> list:
     """Per setting: every SCOPE arm against every baseline (stats.compare, one-sided: SCOPE
     greater, the paper's claim), then every other SCOPE arm against the study's first one (its
-    reference keep, two-sided: does the keep or the sparsity matter, either way); Holm's
-    correction across every comparison of the study."""
+    reference keep, two-sided: does the keep or the sparsity matter, either way). Where the
+    optimizer is a grid axis, each SCOPE arm's optimizers against each other (two-sided: which
+    one the arm prefers; findings.across_rows). Holm's correction across every comparison of the
+    study."""
     out = []
     for setting in dict.fromkeys(r["setting"] for r in rows):
         arms = {}
@@ -92,7 +94,28 @@ def stats_rows(rows: list, seed: int = 0) -> list:
             within = {a: arms[a] for a in scope}
             out += [{"setting": setting, **row}
                     for row in stats.compare(within, scope[:1], seed=seed, alternative="two-sided")]
+    out += _across_optimizers(rows, seed)
     stats.holm_tested(out)
+    return out
+
+
+def _across_optimizers(rows: list, seed: int) -> list:
+    """Each SCOPE arm under every optimizer against itself under each earlier one (two-sided),
+    within each combination of the other grid axes; none where the study ran one optimizer."""
+    cells: dict = {}   # (other axes' label, arm) -> optimizer -> final bests
+    for r in rows:
+        axes = dict(part.split("=", 1) for part in r["setting"].split(",") if part)   # Study.grid's labels
+        if "optimizer" in axes and parse_arm(r["arm"]).kind == "scope":
+            rest = ",".join(f"{k}={v}" for k, v in axes.items() if k != "optimizer")
+            cells.setdefault((rest, r["arm"]), {}).setdefault(axes["optimizer"], []).append(float(r["final_best"]))
+    out = []
+    for (rest, arm), by_optimizer in cells.items():
+        names = list(by_optimizer)
+        setting = findings.across_setting(rest)
+        for i in range(len(names) - 1):
+            later = {findings.by_optimizer(arm, o): by_optimizer[o] for o in names[i:]}
+            for row in stats.compare(later, [findings.by_optimizer(arm, names[i])], seed=seed, alternative="two-sided"):
+                out.append({"setting": setting, **row})
     return out
 
 

@@ -211,7 +211,8 @@ def versions() -> dict:
     import platform
 
     out = {"python": platform.python_version()}
-    for dist in ("scope-hexapod", "numpy", "scipy", "torch", "pin", "pytorch-kinematics", "yourdfpy"):
+    for dist in ("scope-hexapod", "numpy", "scipy", "torch", "pin", "pytorch-kinematics", "yourdfpy",
+                 "cmaes", "ribs"):
         try:
             out[dist] = md.version(dist)
         except md.PackageNotFoundError:

@@ -4,6 +4,8 @@ so that the report (benchmarks.analysis.report) only reads and draws:
 - curves.npz: each finished trial's best-so-far distance per generation, with an index (JSON)
   of its setting, arm and directory;
 - plausibility.json: the evaluations that went farther than the authors' farthest Webots run;
+- steps.json: the last row of each trial's steps log (steps.csv: MAP-Elites' archive coverage
+  and QD score), with its setting, arm and directory; empty where no trial has one;
 - best.npz: the study's best plausible trial, its best genome replayed from a fresh start for
   long enough to fill the pose history (base pose, joints, ground forces and the history
   matrix, as evolution.replay records them), and what it is (JSON);
@@ -24,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.validation import reference
-from evolution import logs
+from evolution import logs, trialdir
 from evolution.files import read_npz, write_json, write_npz
 from evolution.protocols import get_protocol
 
@@ -44,6 +46,7 @@ class FigureData:
     replays: list           # per arm, alike
     dct: dict | None        # the best plausible SCOPE trial's replay, alike ("meta" with "keep"); None: no SCOPE arm
     redone: list = ()       # frames the runaway guard redid, one count per trial (result.json's refined_frames)
+    steps: list = ()        # [{"setting", "arm", "dir", "Generation", "Coverage", "QDScore", ...}]: final steps rows
 
 
 def _replayed(task, row: dict, seconds: float) -> dict:
@@ -84,6 +87,15 @@ def compute(out: Path, tasks: list, table: list) -> None:
     redone = [int(json.loads((out / row["dir"] / "result.json").read_text()).get("refined_frames", 0)) for row in table]
     write_json(folder / "plausibility.json", {"farthest": farthest, "evaluations": evaluations, "far": far,
                                               "redone": redone})
+
+    final_steps = []
+    for row in table:
+        path = out / row["dir"] / trialdir.STEPS
+        if path.is_file():
+            last = logs.read_steps(path)[-1]
+            final_steps.append({key: row[key] for key in ("setting", "arm", "dir")}
+                               | {name: last[name].item() for name in last.dtype.names})
+    write_json(folder / "steps.json", final_steps)
 
     # the figures show gaits: a trial whose best is a simulator failure is left out of them
     shown = [r for r in table if float(r["final_best"]) <= farthest] or table
@@ -129,6 +141,7 @@ def read(out: Path) -> FigureData:
         for i, entry in enumerate(index):
             curves.setdefault(entry["setting"], {}).setdefault(entry["arm"], []).append(saved[f"curve_{i}"])
         plausibility = json.loads((folder / "plausibility.json").read_text())
+        steps = json.loads((folder / "steps.json").read_text()) if (folder / "steps.json").is_file() else []
         best = _recording(folder / "best.npz")
         dct = _recording(folder / "dct.npz") if (folder / "dct.npz").is_file() else None
         replays = [_recording(folder / f"replay-{arm}.npz")
@@ -138,4 +151,4 @@ def read(out: Path) -> FigureData:
         raise ValueError(f"{folder}: the report's data files are missing or damaged ({err}); "
                          "rerun the study's command to compute them") from None
     return FigureData(curves, plausibility["far"], plausibility["farthest"], plausibility["evaluations"],
-                      best, replays, dct, plausibility.get("redone", []))
+                      best, replays, dct, plausibility.get("redone", []), steps)

@@ -2,8 +2,10 @@
 
 The rows are those of benchmarks.ablate.stats_rows: per setting, every SCOPE arm against every
 baseline (one-sided, SCOPE greater) and every other SCOPE arm against the study's first one
-(two-sided), with Holm's correction across all of them. A difference is called significant
-when its Holm-adjusted p is below ALPHA.
+(two-sided); where the optimizer is a grid axis, also each SCOPE arm under one optimizer against
+itself under another (two-sided; their setting is across_setting's, their arms by_optimizer's);
+Holm's correction across all of them. A difference is called significant when its
+Holm-adjusted p is below ALPHA.
 """
 
 from __future__ import annotations
@@ -18,9 +20,31 @@ from evolution.bounds import BOUNDS
 from evolution.cli import Parser, nonempty_path, summary
 from evolution.files import read_regular
 
-__all__ = ["ALPHA", "best_arms", "significant", "headline", "findings", "main"]
+__all__ = ["ALPHA", "ACROSS", "across_setting", "by_optimizer", "is_across", "best_arms", "significant", "headline",
+           "findings", "main"]
 
 ALPHA = 0.05
+ACROSS = "across optimizers"   # the setting of the rows that compare optimizers
+
+
+def across_setting(rest: str) -> str:
+    """The setting of the rows comparing optimizers, within `rest` (the other grid axes' label)."""
+    return f"{rest},{ACROSS}" if rest else ACROSS
+
+
+def is_across(row) -> bool:
+    return row["setting"].split(",")[-1] == ACROSS
+
+
+def by_optimizer(arm: str, optimizer: str) -> str:
+    """What an across-optimizers row calls an arm run by an optimizer: 'scope-6x9 with cmaes'."""
+    return f"{arm} with {optimizer}"
+
+
+def _arm_and_optimizer(name: str) -> tuple:
+    """by_optimizer's arm and optimizer back."""
+    arm, _, optimizer = name.partition(" with ")
+    return arm, optimizer
 
 
 def _float(x) -> float:
@@ -35,11 +59,12 @@ def _tested(row) -> bool:
 
 
 def _settings(rows) -> list:
-    return list(dict.fromkeys(r["setting"] for r in rows))
+    """The grid's settings, in table order (not the across-optimizers comparisons')."""
+    return list(dict.fromkeys(r["setting"] for r in rows if not is_across(r)))
 
 
 def _label(setting: str) -> str:
-    return setting.replace("sensor_noise=", "sensor noise ").replace("=", " ") or "all trials"
+    return setting.replace("sensor_noise=", "sensor noise ").replace("=", " ").replace(",", ", ") or "all trials"
 
 
 def _with(setting: str) -> str:
@@ -95,7 +120,7 @@ def _verdict(arm: str, against: list) -> str:
     if not against:
         return f"`{arm}` was compared with no baseline"
     if not lost:
-        return f"`{arm}` beats all {len(against)} baselines"
+        return f"`{arm}` beats `{won[0]}`" if len(won) == 1 else f"`{arm}` beats all {len(against)} baselines"
     if not won:
         return f"`{arm}` beats none of the baselines"
     return (f"`{arm}` beats {', '.join(f'`{b}`' for b in won)} but not {', '.join(f'`{b}`' for b in lost)}, "
@@ -107,6 +132,8 @@ def headline(rows, generations: int) -> list:
     settings = _settings(rows)
     if not settings:
         return ["This study has no comparison: it needs at least one SCOPE arm and one baseline."]
+    if any(is_across(r) for r in rows):
+        return _optimizers_headline(rows, settings, generations)
     clean, sentences = settings[0], []
     versus, within, reference = _split(rows, clean)
     if reference and versus:
@@ -141,6 +168,41 @@ def headline(rows, generations: int) -> list:
                             "sparsification gives no significant help") + ", and ")
         sentences.append(sentence + _verdict(reference, mine) + " (median differences "
                          + ", ".join(f"{_float(r['median_diff']):+.2f} m from `{r['baseline']}`" for r in mine) + ").")
+    return sentences
+
+
+def _optimizers_headline(rows, settings: list, generations: int) -> list:
+    """A sentence per optimizer (its reference SCOPE arm against the baselines), then one per
+    SCOPE arm across the optimizers (which one it prefers)."""
+    sentences = [f"Every optimizer had the SSGA's budget of {generations} generations (the same evaluations)."]
+    for setting in settings:
+        versus, _, reference = _split(rows, setting)
+        mine = [r for r in versus if r["arm"] == reference]
+        if mine:
+            sentences.append(
+                f"With {_label(setting)}, `{reference}` reaches a median best distance of "
+                f"{_medians(rows, setting)[reference]:.2f} m; its median difference is "
+                + ", ".join(f"{_diff(r)} from `{r['baseline']}`" for r in mine) + f": {_verdict(reference, mine)}.")
+    across = [r for r in rows if is_across(r)]
+    optimizers = list(dict.fromkeys(part.split("=", 1)[1] for s in settings for part in s.split(",")
+                                    if part.startswith("optimizer=")))   # in the grid's order
+    for setting, arm in dict.fromkeys((r["setting"], _arm_and_optimizer(r["arm"])[0]) for r in across):
+        mine = [r for r in across if r["setting"] == setting and _arm_and_optimizer(r["arm"])[0] == arm]
+        found = _medians(mine, setting)
+        medians = {by_optimizer(arm, o): found[by_optimizer(arm, o)] for o in optimizers if by_optimizer(arm, o) in found}
+        best = max(medians, key=medians.get)
+        favourite = _arm_and_optimizer(best)[1]
+        wins = all(_tested(r) and _float(r["p_holm"]) < ALPHA for r in mine if best in (r["arm"], r["baseline"]))
+        differ = [r for r in mine if _tested(r) and _float(r["p_holm"]) < ALPHA]
+        where = ",".join(setting.split(",")[:-1])
+        reached = ", ".join(f"{m:.2f} m with `{_arm_and_optimizer(name)[1]}`" for name, m in medians.items())
+        pairs = ", ".join(f"`{_arm_and_optimizer(r['arm'])[1]}` against `{_arm_and_optimizer(r['baseline'])[1]}` "
+                          f"{_diff(r)}" for r in differ)
+        sentences.append(
+            f"Across the optimizers{f' ({_label(where)})' if where else ''}, `{arm}` reaches {reached}; it does "
+            f"best with `{favourite}`, " + ("significantly against each other optimizer after Holm" if wins else
+                                            "not significantly against every other optimizer after Holm")
+            + (f" ({pairs})." if differ else " (no two optimizers differ significantly)."))
     return sentences
 
 

@@ -305,6 +305,24 @@ def _results_section(table: list, tasks: list, data) -> list:
     return md
 
 
+def _quality_diversity_section(data) -> list:
+    """MAP-Elites' archives at their trials' end (steps.csv's last row): coverage, QD score."""
+    if not data.steps:
+        return []
+    groups = {}
+    for row in data.steps:
+        groups.setdefault((row["setting"], row["arm"]), []).append(row)
+    figures = [name for name in data.steps[0] if name not in ("setting", "arm", "dir", "Generation")]
+    return ["## Quality diversity", "",
+            "The archive of each trial whose optimizer keeps one (MAP-Elites), after its last step "
+            "(each trial's steps.csv): median and range over the trials.", "",
+            _table(("setting", "arm", "n", "steps", *figures),
+                   [(k[0] or "-", f"`{k[1]}`", len(rows), _num(np.median([r["Generation"] for r in rows])),
+                     *(f"{_num(np.median(v))} [{_num(min(v))}, {_num(max(v))}]"
+                       for v in ([r[name] for r in rows] for name in figures)))
+                    for k, rows in groups.items()]), ""]
+
+
 def _falls(trials: list) -> str:
     """'F of N' fallen evaluations over a group's trials; trials that did not record falls
     (written before trials logged them) are named as unknown, never counted as 0."""
@@ -321,7 +339,9 @@ def _statistics_section(comparisons: list) -> list:
                      "(`first54`, `sum` or `current`). [stats.csv](stats.csv) holds the header only.", ""]
     return md + ["Every arm against every baseline ([stats.csv](stats.csv)): one-sided Mann-Whitney U "
                  "(arm greater; scipy), Cliff's delta, a bootstrap 95 % interval of the median "
-                 "difference, and Holm-corrected p-values across the whole grid.", "",
+                 "difference, and Holm-corrected p-values across the whole grid. Rows whose alternative "
+                 "is two-sided compare SCOPE arms with the first (keep and sparsity) or, in the setting "
+                 f"`{findings.ACROSS}`, a SCOPE arm under one optimizer with itself under another.", "",
                  _table(("setting", "arm", "baseline", "U", "p", "p (Holm)", "Cliff's delta",
                          "median diff (m)", "95 % CI"),
                         [(r["setting"] or "-", f"`{r['arm']}`", f"`{r['baseline']}`", _num(r["U"], 6),
@@ -454,7 +474,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     protocol_baseline = get_protocol(s["protocol"]).baseline if isinstance(s["protocol"], str) else None
     md = [*_header(study, s), *_findings_section(study, comparisons, generations),
           *_configuration_section(study, s, tasks, robot, info["command"]), *_reproduction_section(info.get("cpu")),
-          *_results_section(table, tasks, data), *_statistics_section(comparisons),
+          *_results_section(table, tasks, data), *_statistics_section(comparisons), *_quality_diversity_section(data),
           *_shape_section(first_setting, ours, theirs, generations,
                           (scope_arms[0] if scope_arms else None, protocol_baseline)),
           *_advantage_section(data.curves, webots, generations, scope_arms[0] if scope_arms else None,

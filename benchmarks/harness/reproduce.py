@@ -15,6 +15,7 @@ from pathlib import Path
 from scipy import stats as sps
 
 from benchmarks.analysis.stats import holm
+from evolution.config import stored
 
 __all__ = ["ALPHA", "STATEMENT", "compare_results", "format_comparison"]
 
@@ -35,7 +36,8 @@ STATEMENT = (
 
 # What a results row says of its trial's configuration: a cell is matched on these, not on the
 # setting's label, which names only the grid axes of the study that ran it.
-_CONFIG_COLUMNS = ("arm", "seed", "preset", "generations", "population", "sensor_noise", "backend")
+_CONFIG_COLUMNS = ("arm", "seed", "protocol", "generations", "population", "sensor_noise", "optimizer", "backend")
+_OLD_TABLES = {"optimizer": "ssga"}   # a column that tables written before it lack, and what those trials ran
 
 
 def _read(path: Path) -> dict:
@@ -48,7 +50,8 @@ def _read(path: Path) -> dict:
     cells: dict = {}
     try:
         for row in rows:
-            config = tuple(row.get(c, "") for c in _CONFIG_COLUMNS)
+            row = stored(row)   # a table written before the rename calls the protocol `preset`
+            config = tuple(row.get(c) or _OLD_TABLES.get(c, "") for c in _CONFIG_COLUMNS)
             cells.setdefault(config, (row["setting"] or "-", {}))[1][int(row["trial"])] = float(row["final_best"])
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{path}: not a study's results.csv ({e!r})") from None
