@@ -137,6 +137,24 @@ def test_the_rerun_check_tells_identical_from_agreeing_from_differing(tmp_path):
     assert "DIFFERS" in format_comparison(rows)
 
 
+def test_a_table_that_names_the_protocol_matches_the_published_one_that_called_it_preset(tmp_path):
+    """results.csv's column `protocol` was `preset` when the medium study was published: a rerun's
+    table, written with today's name, still meets the published cells, matched on its value."""
+    from benchmarks.ablate import RESULT_COLUMNS
+    from benchmarks.harness.reproduce import compare_results
+
+    published = ROOT / "docs" / "results" / "medium" / "results.csv"
+    header, body = published.read_text().split("\n", 1)
+    assert "protocol" in RESULT_COLUMNS and "preset" not in RESULT_COLUMNS and ",preset," in f",{header},"
+    renamed = tmp_path / "results.csv"
+    renamed.write_text(",".join("protocol" if c == "preset" else c for c in header.split(",")) + "\n" + body)
+    rows = compare_results(renamed, published)
+    assert len(rows) == 18 and all(r["verdict"] == "identical" and r["trials"] == 30 for r in rows)
+    other = tmp_path / "paper.csv"   # the same trials under the other protocol are other cells
+    other.write_text(renamed.read_text().replace(",reference,", ",paper,"))
+    assert compare_results(other, published) == []
+
+
 def _published_revision(study: str) -> int:
     """The solver revision a published study ran on (its manifest's; the medium study, published
     at commit 1bbafa5 before manifests recorded it, ran on revision 3)."""
