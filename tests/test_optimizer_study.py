@@ -13,7 +13,7 @@ from benchmarks import ablate
 from benchmarks.analysis import findings, stats
 from evolution import logs
 
-from tests.test_ablate import read_table, run_ablate
+from test_ablate import read_table, run_ablate
 
 # Final bests by optimizer: SCOPE ahead of the baseline under each, and far ahead with cmaes.
 FINAL_BESTS = {

@@ -134,6 +134,20 @@ def test_publishing_a_damaged_trial_as_a_record_is_refused(parts, tmp_path, caps
     assert "trials/scope-6x9/trial-0" in err and "Traceback" not in err
 
 
+def test_a_study_stopped_part_way_publishes_its_records_not_its_tables(parts, tmp_path):
+    """The tables and report of a run stopped before its end are of some trials only: the part
+    publishes the finished trials' records, study.toml and manifest.json, and no table."""
+    run = tmp_path / "run"
+    shutil.copytree(parts / "whole", run)
+    (run / "trials/first54/trial-1/result.json").unlink()     # a trial that had not finished
+    assert publish.main([str(run), "--to", str(tmp_path / "pub"), "--records"]) == 0
+    published = tmp_path / "pub"
+    assert sorted(p["trials"] for p in records.parts(published))[0] == [
+        "trials/first54/trial-0", "trials/scope-6x9/trial-0", "trials/scope-6x9/trial-1"]
+    assert (published / "study.toml").is_file() and (published / "manifest.json").is_file()
+    assert not any((published / name).exists() for name in ("results.csv", "stats.csv", "report.md"))
+
+
 def test_the_advantage_table_reads_the_authors_ratios_and_ours():
     """The long study's table of SCOPE over the baseline: the authors' ratios are those their
     mean curves give (1.16 at generation 200, 1.25 at 500 and 1,000, 1.21 at 2,000, 1.17 at

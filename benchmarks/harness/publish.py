@@ -13,7 +13,9 @@ machine keeps them.
 
 --records also publishes each finished trial as a compact record under trials/
 (benchmarks.harness.records), for a study that runs in parts: it needs no report, adds only the
-trials not yet published, and notes the part (commit, CPU, trials) in parts.json. A later
+trials not yet published, and notes the part (commit, CPU, trials) in parts.json. Of a study
+stopped before its end it publishes the records, study.toml and manifest.json, not the tables
+of some of its trials. A later
 `python -m benchmarks.ablate` of the same study, on any machine, restores those trials and runs
 the rest.
 """
@@ -57,9 +59,10 @@ def _files(run: Path, partial: bool = False) -> list:
     return names
 
 
-def _publish_records(run: Path, target: Path, already: int) -> int:
-    """Record each finished trial of the study in run that target has not; returns the bytes of
-    the published folder afterwards (StudyError over RECORDS_LIMIT_BYTES)."""
+def _publish_records(run: Path, target: Path, already: int) -> bool:
+    """Record each finished trial of the study in run that target has not (StudyError where the
+    published folder would pass RECORDS_LIMIT_BYTES); returns whether every trial of the study
+    has finished."""
     from benchmarks.harness.study import load_study
     from evolution.trial import TrialError, check_finished
 
@@ -80,7 +83,7 @@ def _publish_records(run: Path, target: Path, already: int) -> int:
         if already > RECORDS_LIMIT_BYTES:
             raise StudyError(f"{target}: over {RECORDS_LIMIT_BYTES / 1e6:.0f} MB with the records of {run}")
     records.add_part(target, new)
-    return already
+    return all((task.out / "result.json").is_file() for task in tasks)
 
 
 def _portable_study(run: Path, target: Path) -> str:
@@ -140,7 +143,11 @@ def publish(run: Path, target: Path | None = None, with_records: bool = False) -
     target.mkdir(parents=True, exist_ok=True)
     if with_records:
         held = sum(f.stat().st_size for f in target.rglob("*") if f.is_file())
-        _publish_records(run, target, held + size)
+        if not _publish_records(run, target, held + size):
+            # A study stopped part-way: its tables and report are of some trials only, written by
+            # whichever version ran it. The records are what a later part continues from, and the
+            # part that finishes the study publishes the tables of all of them.
+            names = [n for n in names if n == "manifest.json"]
     for n in names:
         write_bytes(target / n, (run / n).read_bytes())
     write_text(target / "study.toml", _portable_study(run, target))
