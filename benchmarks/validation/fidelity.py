@@ -3,9 +3,10 @@
 Every trial starts with `population` genomes drawn from U(-1, 1) and evaluates each once, on
 a robot that is never reset (generation 0). The same holds in the authors' logs, so their
 generation-0 rows and ours are samples of one distribution if the physics agree. This runs
-our generation 0 (`evolution.trial.run_trials`, reference preset, `--generations 0`) for each
-physics variant and arm, and writes a markdown comparison with a two-sample
-Kolmogorov-Smirnov test on the distances (scipy.stats.ks_2samp).
+our generation 0 (reference protocol, `--generations 0`) for each physics variant and arm
+through the study runner (benchmarks.harness.execute: every trial in one call, compatible ones
+in lockstep batches on --workers processes), and writes a markdown comparison with a
+two-sample Kolmogorov-Smirnov test on the distances (scipy.stats.ks_2samp).
 
     python -m benchmarks.validation.fidelity                        # 3 seeds x 100 genomes, both arms, all variants
     python -m benchmarks.validation.fidelity --variant ours --variant ours-feet --variant webots --arm scope \
@@ -14,7 +15,8 @@ Kolmogorov-Smirnov test on the distances (scipy.stats.ks_2samp).
     python -m benchmarks.validation.fidelity --variant ours --contact stiffness=6.25e5 --contact damping=8e4
 
 Variants are named, documented parameter sets (VARIANTS); none is fitted to the logs. Finished
-trials are kept under --runs and reused by a later call with the same settings and robot file.
+trials are kept under --runs and reused by a later call with the same settings and robot file;
+so are diverged ones (their diverged.txt), which keep the evaluations they finished.
 The report goes to RUNS/report.md (RUNS/quick.md with --quick); the tracked docs/fidelity.md
 is written only when `--report docs/fidelity.md` asks for it.
 """
@@ -31,14 +33,17 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from benchmarks.validation import reference
+from benchmarks.harness.execute import execute
 from benchmarks.harness.paths import portable_path
+from benchmarks.harness.study import Trial
+from benchmarks.validation import reference
 from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged
 from dynamics.contact import WEBOTS_SOFT_CFM, WEBOTS_SOFT_ERP, WEBOTS_STEP
 from dynamics.servo import WEBOTS_CFM
 from evolution import logs
-from evolution.cli import Parser, nonempty_path, summary
 from evolution.bounds import BOUNDS
+from evolution.cli import Parser, nonempty_path, summary
+from evolution.config import TrialConfig
 from evolution.files import DirectoryBusy, check_output_dir, check_output_file, write_text
 
 # The authors' world (Webots R2025a, ODE): basic time step 32 ms (WorldInfo default), ERP 0.62
@@ -150,40 +155,73 @@ def sha8(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:8]
 
 
-def run_ours(variant: Variant, arm: str, seeds, population: int, robot: Path, runs: Path,
-             backend: str = "native", substep: float = 0.016) -> Sample:
-    """Our generation 0, one trial per seed. A trial whose simulation diverges keeps the
-    evaluations it finished before (its log), and the reason is noted in the sample. Trials kept
+DIVERGED = "diverged.txt"   # a diverged trial is not rerun: it would diverge again
+
+
+def trials(variant: Variant, arm: str, seeds, population: int, robot: Path, runs: Path,
+           backend: str = "native", substep: float = 0.016) -> list[Trial]:
+    """Our generation 0 of one variant and arm as study trials (benchmarks.harness.study.Trial),
+    one per seed, in RUNS/VARIANT-PHYSICS-ROBOT-BACKEND-SUBSTEP/ARM/populationP-seedS. Trials kept
     under the backend's former name (FORMER_BACKEND_NAMES) are reused."""
     from evolution.protocols import get_protocol
-    from evolution.trial import TrialConfig, run_trial
 
     name = ARMS[arm] or get_protocol(PROTOCOL).baseline
     contact, servo = variant.texts()
     physics_id = hashlib.sha256(repr((contact, servo, variant.contact.friction)).encode()).hexdigest()[:8]
+
     def folder(backend_name):
         return runs / f"{variant.name}-{physics_id}-{sha8(robot)}-{backend_name}-{substep:g}" / name
 
     where, former = folder(backend), FORMER_BACKEND_NAMES.get(backend)
     if former and not where.is_dir() and folder(former).is_dir():
         where = folder(former)   # their stored backend "pinocchio" reads as "native" (evolution.config)
-    sample = Sample(f"ours, {variant.name}, {name}, {substep * 1e3:g} ms")
-    for s in seeds:
-        config = TrialConfig(robot=str(robot), arm=name, protocol=PROTOCOL, generations=0, population=population,
-                             seed=s, backend=backend, substep=substep, friction=variant.contact.friction,
-                             contact=contact, servo=servo)
-        d = where / f"population{population}-seed{s}"
-        diverged = d / "diverged.txt"       # a diverged trial is not rerun: it would diverge again
-        if not diverged.exists():
-            try:
-                run_trial(config, d)
-            except SimulationDiverged as err:
-                diverged.write_text(str(err))
+    tasks = [Trial(TrialConfig(robot=str(robot), arm=name, protocol=PROTOCOL, generations=0, population=population,
+                               seed=s, backend=backend, substep=substep, friction=variant.contact.friction,
+                               contact=contact, servo=servo),
+                   where / f"population{population}-seed{s}",
+                   f"{variant.name}/{sha8(robot)}/{substep * 1e3:g} ms/seed {s}") for s in seeds]
+    if tasks:
+        tasks[0].config.validate()   # before any trial runs; the others differ only in their seed
+    return tasks
+
+
+def run(tasks: list[Trial], workers: int | None = None) -> None:
+    """Run the trials through the study runner (benchmarks.harness.execute), compatible ones in
+    parallel lockstep batches on `workers` processes (default: the cores); finished ones are
+    read, not rerun, and so are diverged ones (their DIVERGED marker). A trial shared by two
+    entries (a --before-robot with the same bytes) runs once."""
+    unique = {}
+    for task in tasks:
+        unique.setdefault(task.out, task)
+    todo = [task for task in unique.values() if not (task.out / DIVERGED).exists()]
+    if todo:
+        mark_diverged(todo, execute(todo, workers))
+
+
+def mark_diverged(tasks: list[Trial], results: list) -> None:
+    """Give each trial whose result is SimulationDiverged its DIVERGED marker (the reason); then
+    raise the first other failure, if any."""
+    for task, result in zip(tasks, results):
+        if isinstance(result, SimulationDiverged):
+            write_text(task.out / DIVERGED, str(result))
+    failed = [r for r in results if isinstance(r, BaseException) and not isinstance(r, SimulationDiverged)]
+    if failed:
+        raise failed[0]
+
+
+def sample(tasks: list[Trial], variant: Variant) -> Sample:
+    """The sample of one variant's and arm's trials, read from their directories. A trial whose
+    simulation diverged keeps the evaluations it finished before (its log), and the reason is
+    noted in the sample."""
+    config = tasks[0].config
+    sample = Sample(f"ours, {variant.name}, {config.arm}, {config.substep * 1e3:g} ms")
+    for task in tasks:
+        d = task.out
         rows = (d / "log.csv").read_text().count("\n") - 1
         log = logs.read_log(d / "log.csv") if rows > 0 else np.zeros(0, dtype=[("DistanceDifference", float)])
-        if diverged.exists():
-            sample.diverged.append(f"seed {s}: {diverged.read_text().split(';')[0]}, after {log.size} of "
-                                   f"{population} evaluations")
+        if (d / DIVERGED).exists():
+            sample.diverged.append(f"seed {task.config.seed}: {(d / DIVERGED).read_text().split(';')[0]}, "
+                                   f"after {log.size} of {config.population} evaluations")
         if log.size:
             sample.distances.append(log["DistanceDifference"])
             sample.ratios.append(log["StabilityRatio"])
@@ -350,6 +388,7 @@ def main(argv=None) -> int:
     p.add_argument("--population", type=int, help="genomes per trial (default: the authors' 100; --quick: 20)")
     p.add_argument("--backend", default="native", choices=("native", "torch"), help="physics backend")
     p.add_argument("--substep", type=float, nargs="+", default=[0.016], help="physics substep(s) (s)")
+    p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     p.add_argument("--quick", action="store_true", help="seed 0, 20 genomes, scope arm, 'ours' (a smoke run)")
     p.add_argument("--runs", type=nonempty_path, default=Path("runs/fidelity"), help="where trials are kept")
     p.add_argument("--report", type=nonempty_path, help="markdown output (default: RUNS/report.md; with --quick, "
@@ -370,6 +409,8 @@ def main(argv=None) -> int:
         if not 5 <= args.population <= BOUNDS["population"]:
             raise ValueError(f"--population {args.population}: need 5 (the tournament size) to "
                              f"{BOUNDS['population']:,}")
+        if args.workers is not None and not 1 <= args.workers <= BOUNDS["workers"]:
+            raise ValueError(f"--workers {args.workers}: need 1 to {BOUNDS['workers']:,}")
         if any(not (np.isfinite(h) and h > 0) for h in args.substep):
             raise ValueError(f"--substep {args.substep}: need positive seconds")
         check_output_file(args.report)
@@ -386,22 +427,26 @@ def main(argv=None) -> int:
             robots[Path(path)] = f"{Path(path).name} {sha8(path)}"
         arms = args.arm or list(ARMS)
         authors = {arm: authors_sample(arm) for arm in arms}
-        ours = []
         # The cross product of robots, substeps, variants and arms; a --before-robot only with the
         # first variant at the first substep.
         combos = [(robot, substep, variant) for robot in robots if robot != args.before_robot
                   for substep in args.substep for variant in variants.values()]
         if args.before_robot:
             combos.insert(0, (args.before_robot, args.substep[0], next(iter(variants.values()))))
+        grid = []
         for robot, substep, variant in combos:
             for arm in arms:
                 print(f"{variant.name} / {arm} / {robots[robot]} / {substep * 1e3:g} ms: "
                       f"{len(args.seeds)} x {args.population} evaluations", flush=True)
-                sample = run_ours(variant, arm, args.seeds, args.population, robot, args.runs,
-                                  args.backend, substep)
-                if robot == args.before_robot:
-                    sample.label = "before: " + sample.label
-                ours.append((arm, robot, variant, sample))
+                grid.append((arm, robot, variant, trials(variant, arm, args.seeds, args.population, robot,
+                                                         args.runs, args.backend, substep)))
+        run([task for *_, tasks in grid for task in tasks], args.workers)
+        ours = []
+        for arm, robot, variant, tasks in grid:
+            found = sample(tasks, variant)
+            if robot == args.before_robot:
+                found.label = "before: " + found.label
+            ours.append((arm, robot, variant, found))
     except (ValueError, OSError, DirectoryBusy) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
