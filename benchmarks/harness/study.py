@@ -109,7 +109,8 @@ DESIGNS = {
         "(baseline), 0.31 pooled (the medium study's pilot gave 0.30 at generation 200), so the paper's "
         "one-sided rank test at alpha 0.05 with 80 % power resolves a ratio of exp(0.31 sqrt(2 (1.645 + "
         "0.84)^2 / (0.955 n))) = 1.22. The authors' own ratio at generation 5,000 is 1.17 (their mean "
-        "best-so-far curves), which would take n = 50 per arm. 909,000 evaluations in all: more than one "
+        "best-so-far curves), which would take n = 50 per arm. 909,000 evaluations in all, 16 CPU hours at "
+        "the 63 ms per evaluation of the optimizers study's first part (2-core AMD EPYC): more than one "
         "sitting of a 2-core machine, so the study runs in parts that publish their finished trials as "
         "records (python -m benchmarks.harness.publish --records) and continue from them on any machine."),
     "optimizers": (
@@ -122,9 +123,12 @@ DESIGNS = {
         "initial genomes. n = 20 trials per arm and optimizer: with the log standard deviation of the "
         "best distance at 0.31 (the long study's pooled figure; the medium pilot's 0.30), a one-sided "
         "rank test with 80 % power resolves a ratio of exp(0.31 sqrt(2 (1.645 + 0.84)^2 / (0.955 n))) "
-        "= 1.28 at alpha 0.05, and 1.38 at Holm's strictest threshold of the six comparisons (SCOPE "
-        "against two baselines within each of three optimizers, z = 2.39). 378,000 evaluations, about "
-        "2.4 CPU hours at 23 ms each (the medium study's median): 1.2 hours on 2 cores."),
+        "= 1.28 at alpha 0.05, and 1.40 at Holm's strictest threshold of the nine comparisons (SCOPE "
+        "against two baselines within each of three optimizers, and scope-6x9's three pairs of optimizers, "
+        "two-sided; z = 2.54). 378,000 evaluations: at the "
+        "63 ms of CPU per evaluation that its first part measured (result.json's cpu_seconds_per_evaluation; "
+        "lockstep batches of 10 on a 2-core AMD EPYC), 6.6 CPU hours, so the study runs in parts that "
+        "publish their finished trials as records (python -m benchmarks.harness.publish --records)."),
 }
 # The study file's keys: top level (type, meaning) and [settings] (meaning; the type and the
 # default are TrialConfig's). The reader accepts exactly these keys and docs/study.md is made
