@@ -24,12 +24,21 @@ if _native.pinocchio_version != pin.__version__:
                       f"Pinocchio {pin.__version__} is installed: reinstall the package (`pip install -e .`)")
 
 
-def _contact_numbers(p: ContactParams) -> list:
-    return [p.stiffness, p.damping, p.tangential_stiffness, p.tangential_damping, p.friction]
+def _contact(p: ContactParams):
+    return _native.ContactParams(stiffness=p.stiffness, damping=p.damping, tangential_stiffness=p.tangential_stiffness,
+                                 tangential_damping=p.tangential_damping, friction=p.friction)
 
 
-def _servo_numbers(p: ServoParams) -> list:
-    return [p.position_gain, p.velocity_gain, p.max_velocity, p.stop_stiffness, p.stop_damping]
+def _servo(p: ServoParams):
+    return _native.ServoParams(position_gain=p.position_gain, velocity_gain=p.velocity_gain,
+                               max_velocity=p.max_velocity, stop_stiffness=p.stop_stiffness,
+                               stop_damping=p.stop_damping)
+
+
+def solver_params():
+    """The Newton solve's constants of dynamics.state, as the C++ solve takes them."""
+    return _native.SolverParams(iterations=contract.NEWTON_ITERATIONS, line_search=contract.LINE_SEARCH,
+                                tolerance=contract.NEWTON_TOLERANCE, secant_slack=contract.SECANT_SLACK)
 
 
 def _rows(*arrays, dtype=np.float64):
@@ -43,7 +52,7 @@ def contact_law(p: ContactParams, h: float, pos, vel, radius, anchor, touching) 
     pos, vel, radius, anchor = _rows(pos, vel, radius, anchor)
     (touching,) = _rows(touching, dtype=bool)
     force, gain, fn = np.empty_like(pos), np.empty_like(pos), np.empty_like(radius)
-    _native.contact_law(_contact_numbers(p), float(h), pos, vel, radius, anchor, touching, force, gain, fn)
+    _native.contact_law(_contact(p), float(h), pos, vel, radius, anchor, touching, force, gain, fn)
     return force, gain, fn, anchor, touching
 
 
@@ -51,7 +60,7 @@ def servo_law(p: ServoParams, h: float, target, q, qd) -> tuple:
     """(torque, implicit gain) of servo.servo_torques."""
     target, q, qd = _rows(target, q, qd)
     tau, gain = np.empty_like(q), np.empty_like(q)
-    _native.servo_law(_servo_numbers(p), float(h), target, q, qd, tau, gain)
+    _native.servo_law(_servo(p), float(h), target, q, qd, tau, gain)
     return tau, gain
 
 
@@ -59,7 +68,7 @@ def stop_law(p: ServoParams, h: float, q, qd, lower, upper) -> tuple:
     """(torque, implicit gain) of servo.stop_torques."""
     q, qd, lower, upper = _rows(q, qd, lower, upper)
     tau, gain = np.empty_like(q), np.empty_like(q)
-    _native.stop_law(_servo_numbers(p), float(h), q, qd, lower, upper, tau, gain)
+    _native.stop_law(_servo(p), float(h), q, qd, lower, upper, tau, gain)
     return tau, gain
 
 
@@ -75,8 +84,14 @@ def end_contact(p: ContactParams, force, gain, fn, du) -> tuple:
     """(force, stiffness, slipping) of contact.end_contact, as the substep's solve takes them."""
     force, gain, fn, du = _rows(force, gain, fn, du)
     out, stiffness, slipping = np.empty_like(force), np.empty((len(force), 3, 3)), np.empty(len(force), dtype=bool)
-    _native.end_contact_law(_contact_numbers(p), force, gain, fn, du, out, stiffness, slipping)
+    _native.end_contact_law(_contact(p), force, gain, fn, du, out, stiffness, slipping)
     return out, stiffness, slipping
+
+
+def line_search(s0: float, s1: float, slope) -> float:
+    """The Newton step's length along a direction on which phi has slope s0 at 0, s1 at 1 and
+    slope(t) (monotone) at t, as the substep's solve finds it (torch_backend._line_search)."""
+    return _native.line_search(solver_params(), float(s0), float(s1), slope)
 
 
 class NativeBackend:
@@ -90,15 +105,19 @@ class NativeBackend:
             raise ValueError(f"threads must be a positive integer, got {threads!r}")
         self.robot, self.batch, self.h, self.threads = robot, batch, substep, int(threads)
         self.points = contact_points(robot, contact.whole_body)
+        points = self.points
         self._model = _native.NativeModel(
-            robot.model.saveToString(), [int(j) for j in self.points.joint],
-            [float(x) for x in self.points.offset.ravel()], [float(r) for r in self.points.radius],
-            [int(f) for f in robot.foot_frames], [int(i) for i in robot.q_index],
-            [int(i) for i in robot.v_index], [float(x) for x in robot.lower], [float(x) for x in robot.upper],
-            [float(x) for x in robot.effort],
-            _contact_numbers(contact), _servo_numbers(servo),
-            contract.NEWTON_ITERATIONS, contract.LINE_SEARCH, contract.NEWTON_TOLERANCE, contract.SECANT_SLACK,
-            contract.REFINE, contract.SUSPECT_SPEED, contract.SUSPECT_DEPTH)
+            robot.model.saveToString(),
+            points=_native.PointSpec(joint=[int(j) for j in points.joint],
+                                     offset=[float(x) for x in points.offset.ravel()],
+                                     radius=[float(r) for r in points.radius],
+                                     foot_frames=[int(f) for f in robot.foot_frames]),
+            joints=_native.JointSpec(q_index=[int(i) for i in robot.q_index], v_index=[int(i) for i in robot.v_index],
+                                     lower=[float(x) for x in robot.lower], upper=[float(x) for x in robot.upper],
+                                     effort=[float(x) for x in robot.effort]),
+            contact=_contact(contact), servo=_servo(servo), solver=solver_params(),
+            guard=_native.GuardParams(refine=contract.REFINE, suspect_speed=contract.SUSPECT_SPEED,
+                                      suspect_depth=contract.SUSPECT_DEPTH))
 
     def initial_state(self, arrays: dict, time: float = 0.0, refined=None) -> State:
         """A State of this backend's arrays (copies) from arrays of any kind."""
@@ -163,3 +182,63 @@ class NativeBackend:
         out = np.empty_like(v)
         self._model.accelerations(q, v, tau, out)
         return out
+
+    # --- the substep's stages one by one (physics.cpp's namespace stage), for tests against the
+    # torch twin's (tests/test_law_parity.py); arrays with one row per robot, any number of rows.
+    def kinematics(self, q, v) -> tuple:
+        """(M (B, nv, nv), nle (B, nv)) at the substep's start: crba (armature included) and
+        nonLinearEffects."""
+        q, v = _rows(q, v)
+        M, nle = np.empty((len(v), v.shape[1], v.shape[1])), np.empty_like(v)
+        self._model.kinematics(q, v, M, nle)
+        return M, nle
+
+    def broadphase(self, q, v, h: float | None = None) -> tuple:
+        """(pos (B, P, 3), inside (B, P)): every sphere's centre, and whether it enters the solve at
+        the substep's start (in the ground, or carried in by its velocity within the substep)."""
+        q, v = _rows(q, v)
+        pos, inside = np.empty((len(q), len(self.points), 3)), np.empty((len(q), len(self.points)), dtype=bool)
+        self._model.broadphase(q, v, float(h or self.h), pos, inside)
+        return pos, inside
+
+    def contact_terms(self, q, v, anchor, touching, h: float | None = None) -> tuple:
+        """(jac (B, P, 3, nv), vel (B, P, 3), force, gain (B, P, 3), fn (B, P), anchor, touching):
+        every sphere's linear Jacobian, velocity and start-of-substep law, as it enters the solve."""
+        q, v, anchor = _rows(q, v, anchor)
+        (touching,) = _rows(touching, dtype=bool)
+        B, P, nv = len(q), len(self.points), v.shape[1]
+        jac, vel, force, gain, fn = (np.empty((B, P, 3, nv)), np.empty((B, P, 3)), np.empty((B, P, 3)),
+                                     np.empty((B, P, 3)), np.empty((B, P)))
+        self._model.contact_terms(q, v, float(h or self.h), anchor, touching, jac, vel, force, gain, fn)
+        return jac, vel, force, gain, fn, anchor, touching
+
+    def joint_terms(self, q, v, targets, base_force, h: float | None = None) -> tuple:
+        """(rhs0 (B, nv), lhs0 (B, nv, nv), tau, gain (B, n_joints)): the servos' laws and the
+        solve's terms without contact (phi's gradient at 0 is -rhs0, its Hessian lhs0 / h)."""
+        q, v, targets, base_force = _rows(q, v, targets, base_force)
+        B, nv = len(q), v.shape[1]
+        rhs0, lhs0, tau, gain = np.empty((B, nv)), np.empty((B, nv, nv)), np.empty_like(targets), np.empty_like(targets)
+        self._model.joint_terms(q, v, targets, base_force, float(h or self.h), rhs0, lhs0, tau, gain)
+        return rhs0, lhs0, tau, gain
+
+    def solve(self, state: State, targets, torque_pieces=None, h: float | None = None) -> dict:
+        """One substep's solve from `state` (its first Newton step continuing each servo torque from
+        torque_pieces (B, n_joints), default 0: a frame's start) and its end: the velocity change
+        x (B, nv), each sphere's end force last_force (B, P, 3), anchor, touching, whether it was in
+        the solve (inside, B x P) and each torque's piece at the end (torque_pieces)."""
+        q, v, anchor, base_force, targets = _rows(state.q, state.v, state.anchor, state.base_force, targets)
+        (touching,) = _rows(state.touching, dtype=bool)
+        B, P = len(q), len(self.points)
+        pieces = (np.zeros(targets.shape, np.int8) if torque_pieces is None
+                  else np.array(torque_pieces, dtype=np.int8, order="C"))
+        x, last_force, inside = np.empty_like(v), np.zeros((B, P, 3)), np.empty((B, P), dtype=bool)
+        self._model.solve(q, v, anchor, touching, base_force, targets, float(h or self.h), pieces, x, last_force,
+                          inside)
+        return {"x": x, "last_force": last_force, "anchor": anchor, "touching": touching, "inside": inside,
+                "torque_pieces": pieces}
+
+    def advance(self, q, v, v_next, h: float | None = None) -> tuple:
+        """(q, v) after semi-implicit Euler from (q, v) with the solved velocity v_next."""
+        q, v, v_next = _rows(q, v, v_next)
+        self._model.advance(q, v, v_next, float(h or self.h))
+        return q, v

@@ -122,7 +122,25 @@ class TorchBackend:
         pos, vel, jac = rb.point_kinematics(tree, kin)
         force, gain, fn, anchor, touching = contact_forces(contact, h, pos, vel, self.point_radius,
                                                            state.anchor, state.touching)
-        jac = jac.flatten(1, 2)                                              # (B, 3F, nv)
+        tau, servo_gain, rhs0, lhs0 = self.joint_terms(kin, M, nle, q, v, target, base_force, h)
+        guess = state.torque_pieces if state.torque_pieces is not None else torch.zeros_like(tau, dtype=torch.int8)
+        x, du, dqd = self.solve(h, lhs0, rhs0, jac, force, gain, fn, tau, servo_gain, guess)
+        last_force, _, slipping = end_contact(contact, force, gain, fn, du, stiffness=False)
+        anchor = dragged_anchors(contact, pos, last_force, slipping, anchor)
+        v_next = v + x
+        min_normal = last_force[:, :self.points.n_feet, 2].amin(-1)
+        if state.min_normal is not None:
+            min_normal = torch.minimum(state.min_normal, min_normal)
+        q_next, v_next = rb.advance(q, v, v_next, h)
+        return PhysicsState(q_next, v_next, anchor, touching, last_force, min_normal,
+                            (self.point_radius - pos[..., 2]).amax(-1),
+                            torque_pieces(tau, servo_gain, self.effort, dqd))
+
+    def joint_terms(self, kin: rb.Kinematics, M: torch.Tensor, nle: torch.Tensor, q: torch.Tensor, v: torch.Tensor,
+                    target: torch.Tensor, base_force: torch.Tensor, h: float) -> tuple:
+        """The servos' and stops' laws and the solve's terms without contact (phi's gradient at 0
+        is -rhs0, its Hessian lhs0 / h): (tau, servo_gain, rhs0, lhs0), as the native stage
+        joint_terms."""
         joints, qd = q.index_select(1, self.q_index), v.index_select(1, self.v_index)
         tau, servo_gain = servo_torques(self.servo, h, target, joints, qd)
         stop, stop_gain = stop_torques(self.servo, h, joints, qd, self.lower, self.upper)
@@ -132,7 +150,14 @@ class TorchBackend:
                             torch.zeros_like(v[:, 3:])], -1)
         rhs0 = pushed - nle + stop @ self.joint_to_dof
         lhs0 = M + torch.diag_embed(h * stop_gain @ self.joint_to_dof)
+        return tau, servo_gain, rhs0, lhs0
 
+    def solve(self, h: float, lhs0: torch.Tensor, rhs0: torch.Tensor, jac: torch.Tensor, force: torch.Tensor,
+              gain: torch.Tensor, fn: torch.Tensor, tau: torch.Tensor, servo_gain: torch.Tensor,
+              guess: torch.Tensor) -> tuple:
+        """The substep's solve over every sphere (jac (B, F, 3, nv) and its start-of-substep law
+        force, gain, fn), the first step continuing each servo torque from its piece `guess`:
+        (x, du, dqd), the velocity change and its points' and joints' parts."""
         # The end-of-substep forces and torques are minus the gradients of convex potentials
         # (torch_contact.end_contact, torch_servo.end_torques), so the velocity change x = v_next - v
         # minimises phi(x) = x' lhs0 x / 2h - rhs0' x + the potentials: Newton's method, each step
@@ -140,11 +165,9 @@ class TorchBackend:
         # the last substep's end (within the limit at a frame's start: with the servos' high gains
         # the pieces at x = 0 are mostly wrong). On a GPU or compiled, every iteration, so no
         # data-dependent branch or host sync.
-        jac = jac.unflatten(1, (-1, 3))                                      # (B, F, 3, nv)
-        S = self.joint_to_dof
-        x = torch.zeros_like(v)
-        du, dqd = torch.zeros_like(vel), torch.zeros_like(tau)
-        guess = state.torque_pieces if state.torque_pieces is not None else torch.zeros_like(tau, dtype=torch.int8)
+        S, contact = self.joint_to_dof, self.contact
+        x = torch.zeros_like(rhs0)
+        du, dqd = torch.zeros_like(force), torch.zeros_like(tau)
         for iteration in range(NEWTON_ITERATIONS):
             f, stiffness, _ = end_contact(contact, force, gain, fn, du)
             true_t, curvature = end_torques(tau, servo_gain, self.effort, dqd)
@@ -178,16 +201,7 @@ class TorchBackend:
                     and bool(((alpha[:, None] * d).abs().amax(1) < NEWTON_TOLERANCE).all())
                     and (guessed is None or not bool(guessed.any()))):
                 break
-        last_force, _, slipping = end_contact(contact, force, gain, fn, du, stiffness=False)
-        anchor = dragged_anchors(contact, pos, last_force, slipping, anchor)
-        v_next = v + x
-        min_normal = last_force[:, :self.points.n_feet, 2].amin(-1)
-        if state.min_normal is not None:
-            min_normal = torch.minimum(state.min_normal, min_normal)
-        q_next, v_next = rb.advance(q, v, v_next, h)
-        return PhysicsState(q_next, v_next, anchor, touching, last_force, min_normal,
-                            (self.point_radius - pos[..., 2]).amax(-1),
-                            torque_pieces(tau, servo_gain, self.effort, dqd))
+        return x, du, dqd
 
     def foot_positions(self, state: State) -> torch.Tensor:
         """(B, n_feet, 3): the frame's own, where the state came from a frame (not a copy: read only)."""

@@ -1,10 +1,14 @@
 """The native laws (the C++ functions each substep calls) against the torch twin's, law by law,
 on random inputs that visit every branch: spheres above and in the ground, pushing and not,
 new and old contacts; servos saturated and not; joints inside and past both stops; end torques
-inside and at their limits; points sticking and slipping, normal forces pushing and released. Then one whole substep from random states. float64 throughout;
-the laws are the same arithmetic, so they agree to rounding (1e-12 relative). The whole-substep
-test builds both Simulators directly: it compares the backends on one substep, not a trial's
-physics."""
+inside and at their limits; points sticking and slipping, normal forces pushing and released.
+Then the substep's stages (physics.cpp's namespace stage), each from the same random states
+(feet in the ground and above it, joints near and past their stops, far targets) against its
+torch twin's counterpart, so that a mismatch names its stage: kinematics (M, nle), broadphase,
+the spheres' Jacobians and laws, the joint terms, the solve, the line search, the integrator;
+then one whole substep. float64 throughout; the laws are the same arithmetic, so they agree to
+rounding (1e-12 relative). These tests build both Simulators directly: they compare the
+backends on one substep, not a trial's physics."""
 import numpy as np
 import pytest
 import torch
@@ -12,8 +16,11 @@ import torch
 from dynamics import ContactParams, Simulator
 from dynamics import native_backend as native
 from dynamics import torch_contact as twin
+from dynamics import torch_rigid_body as rb
 from dynamics import torch_servo as twin_servo
+from dynamics.parameters import contact_params
 from dynamics.servo import ServoParams
+from dynamics.torch_backend import _line_search
 
 N, H = 400, 0.016
 CONTACT, SERVO = ContactParams(), ServoParams()
@@ -155,15 +162,10 @@ def test_end_contact_law(rng):
         np.testing.assert_allclose(numeric, stiffness[:, :, axis], atol=1e-3 * np.abs(gain).max())
 
 
-def test_one_substep_from_random_states(mantis, rng, monkeypatch):
-    """Feet in the ground or lifted, moving, joints near and past their stops, far targets:
-    one 16 ms substep (the frame is one substep) in both backends. (Feet pressed 2 cm in
-    would have the runaway guard redo the frame: its depth test is off here.)"""
-    from dynamics import state as contract
-    monkeypatch.setattr(contract, "SUSPECT_DEPTH", float("inf"))
-    B = 16
-    sims = [Simulator(mantis, backend=name, batch=B, frame=H, substep=H) for name in ("native", "torch")]
-    state = sims[0].state_dict()
+def random_states(mantis, sim, rng, B):
+    """A state dict of B robots with feet lifted or pressed in, moving, joints near and past their
+    stops, and far targets (B, n_joints)."""
+    state = sim.state_dict()
     q = state["q"].numpy().copy()
     q[:, 2] -= rng.uniform(-0.01, 0.02, B)                  # feet lifted or pressed in
     joints = q[:, mantis.q_index] + rng.normal(0, 0.05, (B, mantis.n_joints))
@@ -172,6 +174,134 @@ def test_one_substep_from_random_states(mantis, rng, monkeypatch):
     v[:, 6:] = rng.normal(0, 3, (B, mantis.n_joints))
     state["q"], state["v"] = torch.as_tensor(q), torch.as_tensor(v)
     targets = rng.uniform(mantis.lower, mantis.upper, (B, mantis.n_joints))
+    state["base_force"] = torch.as_tensor(rng.normal(0, 20, (B, 3)))
+    return state, targets
+
+
+B = 16
+
+
+@pytest.fixture(scope="module")
+def stages(mantis):
+    """The two backends of one substep (the Mantis's contact set with a friction low enough that
+    some spheres slip), random states and the twin's kinematics of them."""
+    rng = np.random.default_rng(11)
+    contact = contact_params(mantis, friction=0.01)
+    sims = [Simulator(mantis, backend=name, batch=B, frame=H, substep=H, contact=contact) for name in ("native", "torch")]
+    state, targets = random_states(mantis, sims[0], rng, B)
+    # old contacts, their anchors a few mm from the spheres (stretched springs: some slip)
+    pos = sims[0].physics.point_positions(sims[0].physics.initial_state(state))
+    state["anchor"] = torch.as_tensor(pos[..., :2] + rng.normal(0, 0.005, pos[..., :2].shape))
+    state["touching"] = torch.as_tensor(rng.random(pos.shape[:2]) < 0.5)
+    a = {k: state[k].numpy() for k in ("q", "v", "anchor", "touching", "base_force", "last_force")}
+    t = sims[1].physics
+    kin = rb.kinematics(t.tree, state["q"], state["v"])
+    return sims[0].physics, t, a, targets, kin
+
+
+def test_kinematics_stage(stages):
+    native_b, t, a, _, kin = stages
+    M, nle = native_b.kinematics(a["q"], a["v"])
+    t_M, t_nle = rb.mass_matrix_and_bias(t.tree, kin)
+    close(M, t_M), close(nle, t_nle)
+    np.testing.assert_array_equal(M, M.transpose(0, 2, 1))
+
+
+def test_broadphase_stage(stages):
+    """The twin has no broadphase (it solves over every sphere): the native one against the rule
+    on the twin's sphere kinematics, in the ground at the start or carried in by the start
+    velocity within the substep."""
+    native_b, t, a, _, kin = stages
+    pos, inside = native_b.broadphase(a["q"], a["v"])
+    t_pos, t_vel, _ = rb.point_kinematics(t.tree, kin)
+    close(pos, t_pos)
+    depth = native_b.points.radius - t_pos[..., 2].numpy()
+    expected = (depth > 0) | (depth - H * t_vel[..., 2].numpy() > 0)
+    np.testing.assert_array_equal(inside, expected)
+    assert (inside & (depth <= 0)).any() and (~inside).any() and (depth > 0).any()
+
+
+def test_contact_terms_stage(stages):
+    """Every sphere's Jacobian, velocity and start-of-substep law as it enters the solve."""
+    native_b, t, a, _, kin = stages
+    jac, vel, force, gain, fn, anchor, touching = native_b.contact_terms(a["q"], a["v"], a["anchor"], a["touching"])
+    t_pos, t_vel, t_jac = rb.point_kinematics(t.tree, kin)
+    t_force, t_gain, t_fn, t_anchor, t_touching = twin.contact_forces(
+        t.contact, H, t_pos, t_vel, t.point_radius, T(a["anchor"]), T(a["touching"]))
+    for x, y in ((jac, t_jac), (vel, t_vel), (force, t_force), (gain, t_gain), (fn, t_fn), (anchor, t_anchor)):
+        close(x, y)
+    np.testing.assert_array_equal(touching, t_touching.numpy())
+    assert 0 < (fn > 0).sum() < fn.size
+
+
+def test_joint_terms_stage(stages):
+    native_b, t, a, targets, kin = stages
+    rhs0, lhs0, tau, gain = native_b.joint_terms(a["q"], a["v"], targets, a["base_force"])
+    M, nle = rb.mass_matrix_and_bias(t.tree, kin)
+    t_tau, t_gain, t_rhs0, t_lhs0 = t.joint_terms(kin, M, nle, T(a["q"]), T(a["v"]), T(targets), T(a["base_force"]), H)
+    for x, y in ((rhs0, t_rhs0), (lhs0, t_lhs0), (tau, t_tau), (gain, t_gain)):
+        close(x, y)
+
+
+def test_solve_stage(stages):
+    """The solve's velocity change and its end forces, anchors and torque pieces: the native
+    solve over the spheres its broadphase admits against the twin's over every sphere, the first
+    step continuing each torque from the same random pieces (a frame's start, all 0, is the
+    whole substep's test below). On 8 of the robots: the twin's solve over every sphere with
+    slipping points is slow."""
+    native_b, t, a, targets, kin = stages
+    n = 8
+    a, targets = {k: x[:n] for k, x in a.items()}, targets[:n]
+    kin = rb.kinematics(t.tree, T(a["q"]), T(a["v"]))
+    pieces = np.random.default_rng(3).integers(0, 3, targets.shape).astype(np.int8)
+    out = native_b.solve(native_b.initial_state(a), targets, pieces)
+    M, nle = rb.mass_matrix_and_bias(t.tree, kin)
+    q, v = T(a["q"]), T(a["v"])
+    pos, vel, jac = rb.point_kinematics(t.tree, kin)
+    force, gain, fn, anchor, touching = twin.contact_forces(t.contact, H, pos, vel, t.point_radius, T(a["anchor"]),
+                                                            T(a["touching"]))
+    tau, servo_gain, rhs0, lhs0 = t.joint_terms(kin, M, nle, q, v, T(targets), T(a["base_force"]), H)
+    x, du, dqd = t.solve(H, lhs0, rhs0, jac, force, gain, fn, tau, servo_gain, T(pieces))
+    last_force, _, slipping = twin.end_contact(t.contact, force, gain, fn, du, stiffness=False)
+    close(out["x"], x)
+    close(out["last_force"], last_force)
+    close(out["anchor"], twin.dragged_anchors(t.contact, pos, last_force, slipping, anchor))
+    assert np.array_equal(out["touching"], touching.numpy()) and not out["touching"][~out["inside"]].any()
+    assert np.array_equal(out["torque_pieces"], twin_servo.torque_pieces(tau, servo_gain, t.effort, dqd).numpy())
+    assert (out["last_force"][..., 2] > 0).any(-1).sum() >= n // 2 and slipping.any()
+
+
+def test_line_search_stage():
+    """The step along a Newton direction, on slopes linear with a kink (as phi's are, piecewise):
+    the root in (0, 1), 1 where the slope at 1 is still < 0, 0 where the slope at 0 is not
+    negative, and the last point below the root when the tries run out."""
+    start = np.array([-1.0, -2.0, -0.5, -20.0, 1.0, -1e3])
+    kink = np.array([0.1, 0.5, 0.9, 0.3, 0.3, 0.999])
+    bend = np.array([9.0, 9.0, 9.0, 9.0, 9.0, 1e9])
+    slope = lambda b, t: start[b] + t + bend[b] * max(t - kink[b], 0.0)
+    t_slope = lambda alphas: T(start)[:, None] + alphas + T(bend)[:, None] * (alphas - T(kink)[:, None]).clamp_min(0.0)
+    alpha = [native.line_search(start[b], slope(b, 1.0), lambda t, b=b: slope(b, t)) for b in range(len(start))]
+    close(alpha, _line_search(T(start), t_slope), rtol=0)
+    assert alpha[3] == 1.0 and alpha[4] == 0.0 and 0 < alpha[5] < 1
+
+
+def test_advance_stage(stages):
+    native_b, t, a, _, _ = stages
+    v_next = a["v"] + np.random.default_rng(5).normal(0, 0.5, a["v"].shape)
+    q, v = native_b.advance(a["q"], a["v"], v_next)
+    t_q, t_v = rb.advance(T(a["q"]), T(a["v"]), T(v_next), H)
+    close(q, t_q), close(v, t_v)
+
+
+def test_one_substep_from_random_states(mantis, rng, monkeypatch):
+    """Feet in the ground or lifted, moving, joints near and past their stops, far targets:
+    one 16 ms substep (the frame is one substep) in both backends. (Feet pressed 2 cm in
+    would have the runaway guard redo the frame: its depth test is off here.)"""
+    from dynamics import state as contract
+    monkeypatch.setattr(contract, "SUSPECT_DEPTH", float("inf"))
+    sims = [Simulator(mantis, backend=name, batch=B, frame=H, substep=H) for name in ("native", "torch")]
+    state, targets = random_states(mantis, sims[0], rng, B)
+    state["base_force"].zero_()
     for sim in sims:
         sim.load_state_dict(state)
         sim.step(torch.as_tensor(targets) if sim.physics.takes_tensors else targets)
