@@ -437,7 +437,7 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
     write_text(out / "study.toml", study.to_toml())
     # What the run is, before it runs: a run stopped before its end still leaves its study's
     # manifest (robot sha256, versions, commit) for publish --records.
-    early = {"started": started, "invocations": _invocations(out, len(tasks))}
+    early = {"started": started, "invocations": _invocations(out, len(tasks)), "cpu": describe_machine()}
     write_text(out / "manifest.json", json.dumps(_manifest(study, args, argv, early), indent=2) + "\n")
     parts = []
     if args.records:

@@ -157,6 +157,38 @@ def test_killed_study_resumes_to_the_same_results(pool_run, tiny, tmp_path):
     assert not list(out.glob("trials/*/trial-*/checkpoint.pt"))
 
 
+def test_an_interrupt_of_the_driver_alone_stops_its_workers(tmp_path):
+    """SIGINT to the driver only (`kill -INT`, a scheduler, `timeout -s INT`), not to its
+    workers as a terminal's Ctrl-C is: it says so in one line and exits at once, its workers
+    with it, instead of waiting for their batches to end."""
+    (tmp_path / "long.toml").write_text('trials = 2\narms = ["scope-6x9"]\n[settings]\ngenerations = 500\n'
+                                        'population = 6\n')
+    out = tmp_path / "out"
+    proc = subprocess.Popen(ablate_command("--config", tmp_path / "long.toml", "--out", out, "--workers", 2),
+                            cwd=ROOT, env=environment(), start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and not any(
+                log.read_text().count("\n") > 2 for log in out.glob("trials/*/trial-*/log.csv")):
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130 and "interrupted; rerun the same command" in err and "Traceback" not in err, err
+        time.sleep(1)
+        group = subprocess.run(["ps", "-o", "stat=,args=", "-g", str(proc.pid)], capture_output=True, text=True)
+        alive = [line for line in group.stdout.splitlines() if not line.strip().startswith("Z")]
+        assert not alive, alive      # no worker of its process group is left (zombies aside: reaped by init)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
 @pytest.mark.slow
 def test_quick_preset_end_to_end(tmp_path):
     out = tmp_path / "quick"

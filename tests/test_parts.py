@@ -140,8 +140,13 @@ def test_a_study_stopped_part_way_publishes_its_records_not_its_tables(parts, tm
     run = tmp_path / "run"
     shutil.copytree(parts / "whole", run)
     (run / "trials/first54/trial-1/result.json").unlink()     # a trial that had not finished
+    manifest = json.loads((run / "manifest.json").read_text())   # as if another commit and machine ran it
+    machine = {"cpu": "Another CPU", "machine": "x86_64", "kernel_features": ["fma"]}
+    (run / "manifest.json").write_text(json.dumps(manifest | {"git_commit": "f" * 40, "cpu": machine}))
     assert publish.main([str(run), "--to", str(tmp_path / "pub"), "--records"]) == 0
     published = tmp_path / "pub"
+    part = records.parts(published)[0]
+    assert part["commit"] == "f" * 40 and part["machine"] == machine and part["published_from"] != "f" * 40
     assert sorted(p["trials"] for p in records.parts(published))[0] == [
         "trials/first54/trial-0", "trials/scope-6x9/trial-0", "trials/scope-6x9/trial-1"]
     assert (published / "study.toml").is_file() and (published / "manifest.json").is_file()

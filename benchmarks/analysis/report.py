@@ -426,7 +426,7 @@ def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
     runs = [r for r in info.get("invocations", []) if r["ran"]]
     md = ["## Timing", ""]
     if info.get("parts"):   # trials restored from published records (benchmarks.harness.records)
-        md += ["- The study ran in parts; the trials restored from published records were published by: "
+        md += ["- The study ran in parts; the trials restored from published records ran in: "
                + "; ".join(f"part {k + 1}, {len(p['trials'])} trial(s), commit {(p.get('commit') or 'unknown')[:7]} "
                            f"on {p['machine']['cpu']} ({', '.join(p['machine']['kernel_features']) or 'no FMA/AVX2'}), "
                            f"published {p['published']}" for k, p in enumerate(info["parts"])) + "."]

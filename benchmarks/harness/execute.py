@@ -98,6 +98,10 @@ def _run_pool(jobs, workers: int, progress, finished, device=None) -> None:
                     finished(i, error if error is not None else future.result())
         except BaseException:
             pool.shutdown(wait=False, cancel_futures=True)
+            # A running batch would go on to its end (minutes) while this process waits for it at
+            # exit: stop the workers now. Their trials resume from their last checkpoints (atomic).
+            for worker in multiprocessing.active_children():
+                worker.terminate()
             raise
         _drain(messages, progress)
 

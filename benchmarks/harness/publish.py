@@ -82,7 +82,12 @@ def _publish_records(run: Path, target: Path, already: int) -> bool:
             new.append(task.out.relative_to(run).as_posix())
         if already > RECORDS_LIMIT_BYTES:
             raise StudyError(f"{target}: over {RECORDS_LIMIT_BYTES / 1e6:.0f} MB with the records of {run}")
-    records.add_part(target, new)
+    try:   # the commit and machine that ran them, as the run's manifest says
+        ran = json.loads((run / "manifest.json").read_text())
+    except (OSError, ValueError):
+        ran = {}
+    ran = ran if isinstance(ran, dict) else {}
+    records.add_part(target, new, ran.get("git_commit"), ran.get("cpu") if isinstance(ran.get("cpu"), dict) else None)
     return all((task.out / "result.json").is_file() for task in tasks)
 
 

@@ -98,12 +98,13 @@ def parts(folder: Path) -> list:
         raise TrialError(f"{Path(folder) / PARTS}: unreadable ({e})") from None
 
 
-def add_part(folder: Path, trials: list) -> None:
-    """Note in folder/parts.json that this checkout and machine published `trials` (relative
-    trial directories); nothing is noted for none."""
+def add_part(folder: Path, trials: list, commit: str | None = None, machine: dict | None = None) -> None:
+    """Note in folder/parts.json that `trials` (relative trial directories) ran on `commit` and
+    `machine` (default: this checkout's and this machine's) and were published from this checkout;
+    nothing is noted for none."""
     if trials:
-        entry = {"commit": git_commit(), "machine": describe(), "published": time.strftime("%Y-%m-%d"),
-                 "trials": sorted(trials)}
+        entry = {"commit": commit or git_commit(), "machine": machine or describe(),
+                 "published_from": git_commit(), "published": time.strftime("%Y-%m-%d"), "trials": sorted(trials)}
         write_json(Path(folder) / PARTS, {"parts": parts(folder) + [entry]})
 
 
