@@ -100,6 +100,7 @@ def optimizer_study(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow   # about 60 s: eight trials and the report with its figures and replays
 def test_a_study_across_optimizers_tables_and_reports_them(optimizer_study):
     out = optimizer_study
     results = read_table(out / "results.csv")
