@@ -51,9 +51,12 @@ def test_a_study_in_two_parts_ends_with_the_tables_of_one_run(parts, capsys):
     for table in ("results.csv", "stats.csv"):
         assert _table(parts / "part2" / table) == _table(parts / "whole" / table)
     for arm in ("scope-6x9", "first54"):   # the restored trials' files are the published ones
-        for name in ("log.csv", "best.npz", "result.json"):
+        for name in ("log.csv", "best.npz"):
             assert (parts / "part2/trials" / arm / "trial-0" / name).read_bytes() == \
                    (parts / "part1/trials" / arm / "trial-0" / name).read_bytes()
+        # result.json as recorded: the same but for the robot's path (records.PORTABLE)
+        assert (parts / "part2/trials" / arm / "trial-0/result.json").read_bytes() == \
+               (parts / "published/trials" / arm / "trial-0/result.json").read_bytes()
     logged = [p["trials"] for p in records.parts(parts / "published")]
     assert logged == [["trials/first54/trial-0", "trials/scope-6x9/trial-0"]]
     # part 2 publishes into the same folder: only its new trials form the second part
@@ -151,6 +154,9 @@ def test_a_study_stopped_part_way_publishes_its_records_not_its_tables(parts, tm
         "trials/first54/trial-0", "trials/scope-6x9/trial-0", "trials/scope-6x9/trial-1"]
     assert (published / "study.toml").is_file() and (published / "manifest.json").is_file()
     assert not any((published / name).exists() for name in ("results.csv", "stats.csv", "report.md"))
+    for name in records.PORTABLE:   # no path of the machine that ran it
+        saved = json.loads((published / "trials/scope-6x9/trial-0" / name).read_text())
+        assert not Path(saved["config"]["robot"]).is_absolute(), saved["config"]["robot"]
 
 
 def test_the_advantage_table_reads_the_authors_ratios_and_ours():

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from benchmarks.harness.machine import describe
-from benchmarks.harness.paths import git_commit
+from benchmarks.harness.paths import git_commit, portable_path
 from evolution.files import read_regular, write_bytes, write_json
 from evolution.trial import TrialError, check_finished
 from evolution.trialdir import STEPS
@@ -43,6 +43,20 @@ def recorded(folder: Path) -> bool:
     return all((Path(folder) / n).is_file() for n in (*FILES, PACKED_LOG))
 
 
+PORTABLE = ("result.json", "manifest.json")   # their config names the robot by a path of one machine
+
+
+def _portable(data: bytes) -> bytes:
+    """A trial's JSON with its config's robot as paths.portable_path names it. A resume compares
+    the robot by the sha256 the file records, not by where a machine keeps it."""
+    document = json.loads(data)
+    config = document.get("config") if isinstance(document, dict) else None
+    if not (isinstance(config, dict) and isinstance(config.get("robot"), str) and Path(config["robot"]).is_absolute()):
+        return data
+    config["robot"] = portable_path(config["robot"])
+    return (json.dumps(document, indent=2) + "\n").encode()
+
+
 def record(trial_dir: Path, target: Path) -> int:
     """Write the finished trial in trial_dir as a record in target; returns the bytes written."""
     trial_dir, target = Path(trial_dir), Path(target)
@@ -50,6 +64,8 @@ def record(trial_dir: Path, target: Path) -> int:
     written = 0
     for name in (*FILES, *(n for n in OPTIONAL if (trial_dir / n).is_file())):
         data = read_regular(trial_dir / name, LIMIT_BYTES)
+        if name in PORTABLE:
+            data = _portable(data)
         write_bytes(target / name, data)
         written += len(data)
     packed = lzma.compress(read_regular(trial_dir / LOG, LIMIT_BYTES), preset=9 | lzma.PRESET_EXTREME)
