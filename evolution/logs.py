@@ -24,7 +24,7 @@ import numpy as np
 from .files import read_regular
 
 __all__ = ["COLUMNS", "FELL", "HEADER", "format_row", "read_table", "read_log", "log_columns", "falls",
-           "best_so_far", "final_best", "offspring_mean", "step_header", "format_step_row", "read_steps"]
+           "best_so_far", "best_so_far_by_budget", "final_best", "offspring_mean", "step_header", "format_step_row", "read_steps"]
 
 # A log of the largest run evolution.bounds allows (1,000,000 generations, 2 rows each) is
 # about 130 MB; the longest of the authors' shipped logs is 0.7 MB.
@@ -147,6 +147,16 @@ def best_so_far(log: np.ndarray) -> np.ndarray:
     """Per generation 0..G, the best DistanceDifference seen so far (the paper's statistic)."""
     starts = _generation_starts(log)
     return np.maximum.accumulate(np.maximum.reduceat(log["DistanceDifference"], starts))
+
+
+def best_so_far_by_budget(log: np.ndarray, population: int) -> np.ndarray:
+    """Per SSGA generation g = 0..G of budget, the best DistanceDifference of the first
+    population + 2 g evaluations: one axis for every optimizer, whatever its own step (a CMA-ES
+    generation is 4 + 3 ln n evaluations). For an SSGA log this is `best_so_far`."""
+    spent = population + 2 * np.arange((log.size - population) // 2 + 1)
+    if log.size < population or spent[-1] != log.size:
+        raise ValueError(f"a log of {log.size} evaluations is not population {population} + 2 per generation")
+    return np.maximum.accumulate(log["DistanceDifference"])[spent - 1]
 
 
 def final_best(log: np.ndarray) -> float:

@@ -122,3 +122,17 @@ def test_a_study_across_optimizers_tables_and_reports_them(optimizer_study):
         finals = [logs.read_steps(d / "steps.csv")[-1] for d in (out / "trials" / "optimizer=map-elites" / arm).iterdir()]
         coverage = np.median([f["Coverage"] for f in finals])
         assert f"`{arm}`" in row and f"{coverage:.3g} [" in row
+
+
+def test_curves_put_every_optimizer_on_the_ssga_budget_axis():
+    # population 10 and 5 SSGA generations: 20 evaluations, whatever the optimizer's own step
+    distance = np.random.default_rng(3).normal(size=20)
+    log = np.zeros(20, dtype=[("Generation", np.int64), ("DistanceDifference", np.float64)])
+    log["DistanceDifference"] = distance
+    log["Generation"] = np.arange(20) // 7                               # CMA-ES-like steps of 7
+    curve = logs.best_so_far_by_budget(log, 10)
+    assert curve.tolist() == [distance[:10 + 2 * g].max() for g in range(6)]
+    log["Generation"] = np.r_[np.zeros(10, np.int64), 1 + np.arange(10) // 2]   # the SSGA's
+    np.testing.assert_array_equal(logs.best_so_far(log), curve)
+    with pytest.raises(ValueError, match="log of 21 evaluations is not population 10"):
+        logs.best_so_far_by_budget(np.resize(log, 21), 10)

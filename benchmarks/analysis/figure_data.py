@@ -1,8 +1,9 @@
 """What a study's report shows, computed from its trials and kept as data files in OUT/data/,
 so that the report (benchmarks.analysis.report) only reads and draws:
 
-- curves.npz: each finished trial's best-so-far distance per generation, with an index (JSON)
-  of its setting, arm and directory;
+- curves.npz: each finished trial's best-so-far distance per SSGA generation of budget
+  (`evolution.logs.best_so_far_by_budget`: the SSGA's own generations, and the same budget for
+  the other optimizers), with an index (JSON) of its setting, arm and directory;
 - plausibility.json: the evaluations that went farther than the authors' farthest Webots run;
 - steps.json: the last row of each trial's steps log (steps.csv: MAP-Elites' archive coverage
   and QD score), with its setting, arm and directory; empty where no trial has one;
@@ -38,7 +39,7 @@ RECORDED = ("times", "base_pose", "joint_positions", "contact_forces", "history"
 
 @dataclass(frozen=True)
 class FigureData:
-    curves: dict            # setting -> arm -> [best-so-far per generation, one per trial]
+    curves: dict            # setting -> arm -> [best-so-far per SSGA generation of budget, one per trial]
     far: list               # [{"dir", "evaluation", "distance", "final_best"}] past the authors' farthest
     farthest: float         # the authors' farthest final best (m)
     evaluations: int        # evaluations in all the trials
@@ -71,10 +72,14 @@ def compute(out: Path, tasks: list, table: list) -> None:
 
     folder = out / FOLDER
     folder.mkdir(exist_ok=True)
+    task_of = {t.out: t for t in tasks}
     trial_logs = {row["dir"]: logs.read_log(out / row["dir"] / "log.csv") for row in table}
     index = [{key: row[key] for key in ("setting", "arm", "dir")} for row in table]
+    # on the SSGA's generations of budget, so that optimizers whose own steps differ share one axis
     write_npz(folder / "curves.npz", compress=True, index=np.array(json.dumps(index)),
-              **{f"curve_{i}": logs.best_so_far(trial_logs[row["dir"]]) for i, row in enumerate(table)})
+              **{f"curve_{i}": logs.best_so_far_by_budget(trial_logs[row["dir"]],
+                                                          task_of[out / row["dir"]].config.population)
+                 for i, row in enumerate(table)})
 
     farthest = float(reference.read_summary(reference.SUMMARY)["final_best"].max())
     far, evaluations = [], 0
@@ -99,7 +104,6 @@ def compute(out: Path, tasks: list, table: list) -> None:
 
     # the figures show gaits: a trial whose best is a simulator failure is left out of them
     shown = [r for r in table if float(r["final_best"]) <= farthest] or table
-    task_of = {t.out: t for t in tasks}
 
     def filled(row: dict) -> dict:   # replayed for an evaluation, and long enough to fill the history
         preset = get_protocol(task_of[out / row["dir"]].config.protocol)

@@ -28,7 +28,9 @@ from evolution.protocols import get_protocol
 __all__ = ["ADVANTAGE_GENERATIONS", "FIGURES", "advantage", "estimates", "write_report", "for_publication"]
 
 FIGURES = {  # file -> caption (the report names each file beside its image)
-    "curves.png": "Mean best-so-far distance per generation over the trials of each arm, with 95 % "
+    "curves.png": "Mean best-so-far distance per generation over the trials of each arm (for CMA-ES and "
+                  "MAP-Elites, per the SSGA's generation of budget: the best of the first population + 2 x "
+                  "generation evaluations), with 95 % "
                   "bands (percentile bootstrap of the mean over trials, inside the trials' range; the paper's "
                   "Figure 3). Right: the authors' mean curves "
                   "over their 500 runs per arm, from Webots, a different simulator: compare shapes, not values.",
