@@ -29,7 +29,7 @@ from benchmarks.analysis import findings, stats
 from benchmarks.harness.machine import describe as describe_machine
 from benchmarks.harness.paths import git_commit
 from dynamics.state import SOLVER_REVISION
-from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, StudyError, Trial, load_study, read_toml
+from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, Study, StudyError, Trial, load_study, read_toml
 from dynamics.simulator import BACKENDS
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, RawHelpFormatter, nonempty_path
@@ -104,7 +104,7 @@ def _across_optimizers(rows: list, seed: int) -> list:
     within each combination of the other grid axes; none where the study ran one optimizer."""
     cells: dict = {}   # (other axes' label, arm) -> optimizer -> final bests
     for r in rows:
-        axes = dict(part.split("=", 1) for part in r["setting"].split(",") if part)   # Study.grid's labels
+        axes = Study.axes_of(r["setting"])
         if "optimizer" in axes and parse_arm(r["arm"]).kind == "scope":
             rest = ",".join(f"{k}={v}" for k, v in axes.items() if k != "optimizer")
             cells.setdefault((rest, r["arm"]), {}).setdefault(axes["optimizer"], []).append(float(r["final_best"]))

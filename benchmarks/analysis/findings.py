@@ -16,6 +16,7 @@ import math
 import sys
 from pathlib import Path
 
+from benchmarks.harness.study import Study
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, nonempty_path, summary
 from evolution.files import read_regular
@@ -184,8 +185,8 @@ def _optimizers_headline(rows, settings: list, generations: int) -> list:
                 f"{_medians(rows, setting)[reference]:.2f} m; its median difference is "
                 + ", ".join(f"{_diff(r)} from `{r['baseline']}`" for r in mine) + f": {_verdict(reference, mine)}.")
     across = [r for r in rows if is_across(r)]
-    optimizers = list(dict.fromkeys(part.split("=", 1)[1] for s in settings for part in s.split(",")
-                                    if part.startswith("optimizer=")))   # in the grid's order
+    optimizers = list(dict.fromkeys(Study.axes_of(s)["optimizer"] for s in settings
+                                    if "optimizer" in Study.axes_of(s)))   # in the grid's order
     for setting, arm in dict.fromkeys((r["setting"], _arm_and_optimizer(r["arm"])[0]) for r in across):
         mine = [r for r in across if r["setting"] == setting and _arm_and_optimizer(r["arm"])[0] == arm]
         found = _medians(mine, setting)

@@ -237,6 +237,11 @@ class Study:
             out.append((label, setting))
         return out
 
+    @staticmethod
+    def axes_of(label: str) -> dict:
+        """{axis: value text} of a `grid` label (results.csv's setting); {} for the label ""."""
+        return dict(part.split("=", 1) for part in label.split(",") if part)
+
     def tasks(self, out: Path) -> list:
         """Every trial, setting by setting, arm by arm; directories below out/trials."""
         tasks = []
