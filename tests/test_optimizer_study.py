@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from benchmarks import ablate
-from benchmarks.analysis import findings, stats
+from benchmarks.analysis import figure_data, findings, stats
 from evolution import logs
 
 from test_ablate import read_table, run_ablate
@@ -113,6 +113,10 @@ def test_a_study_across_optimizers_tables_and_reports_them(optimizer_study):
     assert [float(r["p_holm"]) for r in written] == [r["p_holm"] for r in expected]
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["versions"]["cmaes"] and manifest["versions"]["ribs"]
+    # every optimizer's curves on the SSGA's generations 0..2 of budget (5 + 2 g evaluations)
+    curves = figure_data.read(out).curves
+    assert sorted(curves) == ["optimizer=map-elites", "optimizer=ssga"]
+    assert {len(c) for by_arm in curves.values() for cs in by_arm.values() for c in cs} == {3}
 
     report = (out / "report.md").read_text()
     section = report.split("## Quality diversity", 1)[1].split("\n## ", 1)[0]
