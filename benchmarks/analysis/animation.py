@@ -11,10 +11,14 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+import io  # noqa: E402
+
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
-from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
+from PIL import Image  # noqa: E402
+
+from evolution.files import write_bytes  # noqa: E402
 
 __all__ = ["GIF_SIZE", "GIF_FPS", "stick_points", "walk_gif"]
 
@@ -85,7 +89,17 @@ def walk_gif(robot, recording: dict, path, seconds: float | None = None, title: 
                      fontsize="small")
         return [*legs, body, track]
 
-    animation = FuncAnimation(fig, draw, frames=len(picked), blit=False)
-    animation.save(path, writer=PillowWriter(fps=GIF_FPS), dpi=GIF_DPI)
+    # Each frame drawn once, as PillowWriter grabs it, and the frames handed to Pillow
+    # (FuncAnimation.save under Agg draws every frame twice: once to show it, once to grab it).
+    frames = []
+    for k in range(len(picked)):
+        draw(k)
+        rgba = io.BytesIO()
+        fig.savefig(rgba, format="rgba", dpi=GIF_DPI)
+        # opaque (a white figure): RGB quantises to the GIF's palette better than RGBA does
+        frames.append(Image.frombuffer("RGBA", GIF_SIZE, rgba.getbuffer(), "raw", "RGBA", 0, 1).convert("RGB"))
     plt.close(fig)
+    gif = io.BytesIO()
+    frames[0].save(gif, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / GIF_FPS), loop=0)
+    write_bytes(path, gif.getvalue())
     return len(picked)
