@@ -4,7 +4,7 @@ Compatible trials (every setting alike but seed and trial index) run B at a time
 as one task (evolution.trial.run_trials); a trial's logs do not depend on B. A trial whose directory holds result.json is finished and is read (and
 checked: a damaged one is moved aside and run again), not run; an unfinished one resumes from
 its checkpoint (evolution.trial does both). Pool workers die with this process, so a killed
-study leaves no process behind that could still write. Each trial's
+study leaves no process behind that could still write; one worker's batches run in this process. Each trial's
 random streams depend on (study seed, trial index) alone, so where it runs does not change
 its result.
 
@@ -104,6 +104,23 @@ def _run_pool(jobs, workers: int, progress, finished, device=None) -> None:
                 worker.terminate()
             raise
         _drain(messages, progress)
+
+
+def _run_here(jobs, progress, finished, device=None) -> None:
+    """The jobs one after another in this process: one worker needs no pool, and starting a
+    process that imports torch and Pinocchio again costs seconds."""
+    import torch
+
+    threads = torch.get_num_threads()   # run_batch sets one; this process gets its own back
+    try:
+        for i, configs, outs in jobs:
+            try:
+                outcome = run_batch(configs, outs, i, progress, device)
+            except Exception as error:  # noqa: BLE001 - as a pool task's exception is reported
+                outcome = error
+            finished(i, outcome)
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _drain(messages, progress) -> None:
@@ -251,6 +268,8 @@ def execute(tasks: list, workers: int | None = None, ray_address: str | None = N
             where = f" on {ran['nodes']} Ray node(s)" + (
                 f", {ran['resubmitted']} batch(es) resubmitted after their node or worker was lost"
                 if ran["resubmitted"] else "")
+        elif jobs and min(cores, len(jobs)) == 1:
+            _run_here(jobs, progress, batch_finished, device)
         elif jobs:
             _run_pool(jobs, min(cores, len(jobs)), progress, batch_finished, device)
     finally:
