@@ -25,8 +25,15 @@ from .contact import ContactParams
 from .robot import Robot
 from .servo import ServoParams
 from .state import KEYS, LINE_SEARCH, NEWTON_ITERATIONS, NEWTON_TOLERANCE, SECANT_SLACK, State
-from .torch_contact import contact_forces, dragged_anchors, end_contact
+from .torch_contact import contact_forces, dragged_anchors, end_contact, end_contact_power, end_contact_rows
 from .torch_servo import end_torques, servo_torques, stop_torques, torque_pieces, torques_on_pieces
+
+
+# Spheres per robot in a substep's solve (a fixed shape): those of largest reach (in or
+# nearest the ground, by depth and by depth less h times the sinking speed). The Mantis's tripod
+# and random gaits have at most 5 spheres by the native broadphase's rule (of 158, 16 robots x
+# 300 frames, /tmp measurement); more, as when the body lies on the ground, solve again wider.
+GATHER = 16
 
 
 class PhysicsState(NamedTuple):
@@ -62,6 +69,8 @@ class TorchBackend:
         self.effort, self.lower, self.upper = tensor(robot.effort), tensor(robot.lower), tensor(robot.upper)
         self.point_radius = tensor(self.points.radius)
         self.refine, self.suspect_speed, self.suspect_depth = contract.REFINE, contract.SUSPECT_SPEED, contract.SUSPECT_DEPTH
+        self.gather = min(GATHER, len(self.points.radius))
+        self.tolerance = newton_tolerance(self.dtype)
 
     # --- state -------------------------------------------------------------------------
     def initial_state(self, arrays: dict, time: float = 0.0, refined=None) -> State:
@@ -108,33 +117,92 @@ class TorchBackend:
             state = self.substep(state, targets, base_force, h)
             if k > 0:   # the frame's start was the last frame's end, checked then
                 deepest = state.depth if deepest is None else torch.maximum(deepest, state.depth)
-        pos = rb.point_kinematics(self.tree, rb.kinematics(self.tree, state.q, state.v))[0]
+        pos = rb.point_positions(self.tree, rb.kinematics(self.tree, state.q, state.v))
         end = (self.point_radius - pos[..., 2]).amax(-1)
         return state._replace(depth=end if deepest is None else torch.maximum(deepest, end),
                               feet=pos[:, :self.points.n_feet])
 
     def substep(self, state: PhysicsState, target: torch.Tensor, base_force: torch.Tensor,
                 h: float | None = None) -> PhysicsState:
-        h, tree, contact = h or self.h, self.tree, self.contact
+        h, tree = h or self.h, self.tree
         q, v = state.q, state.v
         kin = rb.kinematics(tree, q, v)
         M, nle = rb.mass_matrix_and_bias(tree, kin)
-        pos, vel, jac = rb.point_kinematics(tree, kin)
-        force, gain, fn, anchor, touching = contact_forces(contact, h, pos, vel, self.point_radius,
-                                                           state.anchor, state.touching)
         tau, servo_gain, rhs0, lhs0 = self.joint_terms(kin, M, nle, q, v, target, base_force, h)
         guess = state.torque_pieces if state.torque_pieces is not None else torch.zeros_like(tau, dtype=torch.int8)
-        x, du, dqd = self.solve(h, lhs0, rhs0, jac, force, gain, fn, tau, servo_gain, guess)
-        last_force, _, slipping = end_contact(contact, force, gain, fn, du, stiffness=False)
-        anchor = dragged_anchors(contact, pos, last_force, slipping, anchor)
-        v_next = v + x
+        depth = self.point_radius - rb.point_positions(tree, kin)[..., 2]
+        x, dqd, last_force, anchor, touching = self.contact_solve(
+            h, kin, v, depth, state.anchor, state.touching, lhs0, rhs0, tau, servo_gain, guess)
         min_normal = last_force[:, :self.points.n_feet, 2].amin(-1)
         if state.min_normal is not None:
             min_normal = torch.minimum(state.min_normal, min_normal)
-        q_next, v_next = rb.advance(q, v, v_next, h)
-        return PhysicsState(q_next, v_next, anchor, touching, last_force, min_normal,
-                            (self.point_radius - pos[..., 2]).amax(-1),
+        q_next, v_next = rb.advance(q, v, v + x, h)
+        return PhysicsState(q_next, v_next, anchor, touching, last_force, min_normal, depth.amax(-1),
                             torque_pieces(tau, servo_gain, self.effort, dqd))
+
+    def contact_solve(self, h: float, kin: rb.Kinematics, v: torch.Tensor, depth: torch.Tensor, anchor: torch.Tensor,
+                      touching: torch.Tensor, lhs0: torch.Tensor, rhs0: torch.Tensor, tau: torch.Tensor,
+                      servo_gain: torch.Tensor, guess: torch.Tensor) -> tuple:
+        """The substep's solve over the spheres in or near the ground: (x, dqd, last_force,
+        anchor, touching), the last three over every sphere (B, P, ...). Each robot solves over
+        a fixed number self.gather of its spheres (a fixed shape), those most likely to touch;
+        a sphere left out has no force at the solution unless it is in the ground at the start
+        or the solved velocity carries it in (its normal force is then max(0, (k + c/h) d_end),
+        d_end = d - h u_z). Where a robot's spheres by the native broadphase's rule do not fit,
+        or one left out would end in the ground, that robot solves again over twice as many
+        (at last over all of them), as the native backend admits them: the answer is the
+        minimum over every sphere either way. Where the step cannot synchronise with the host
+        (compiled, or captured in a CUDA graph) every sphere is in the solve."""
+        P = depth.shape[1]
+        width = P if self.gather >= P or not _may_sync(depth) else self.gather
+        vz = rb.point_vertical_velocities(self.tree, kin)
+        reach = torch.maximum(depth, depth - h * vz)     # > 0: in the native broadphase
+        terms = (lhs0, rhs0, tau, servo_gain, guess)
+        out = self.gathered_solve(h, kin, v, depth, reach, anchor, touching, *terms, width)
+        if width == P:
+            return out[:-1]
+        left_out = out[-1] | ((reach > 0).sum(1) > width)
+        rows = left_out.nonzero()[:, 0]
+        while len(rows):
+            # rank the spheres the first answer carries into the ground first
+            ahead = depth[rows] - h * rb.point_vertical_velocities(
+                self.tree, rb.Kinematics(kin.stack[rows], kin.placement[rows]), v[rows] + out[0][rows])
+            reach = reach.index_copy(0, rows, torch.maximum(reach[rows], ahead))
+            width = min(P, max(2 * width, int((reach[rows] > 0).sum(1).max())))
+            sub = self.gathered_solve(h, rb.Kinematics(kin.stack[rows], kin.placement[rows]), v[rows], depth[rows],
+                                      reach[rows], anchor[rows], touching[rows], *(t[rows] for t in terms), width)
+            out = tuple(a.index_copy(0, rows, b) for a, b in zip(out, sub))
+            rows = rows[sub[-1]] if width < P else rows[:0]
+        return out[:-1]
+
+    def gathered_solve(self, h: float, kin: rb.Kinematics, v: torch.Tensor, depth: torch.Tensor, reach: torch.Tensor,
+                       anchor: torch.Tensor, touching: torch.Tensor, lhs0: torch.Tensor, rhs0: torch.Tensor,
+                       tau: torch.Tensor, servo_gain: torch.Tensor, guess: torch.Tensor, width: int) -> tuple:
+        """The solve over each robot's `width` spheres of largest reach (in index order, as the
+        native backend enters them): (x, dqd, last_force, anchor, touching, left_out), the
+        spheres' parts scattered over every sphere; left_out (B,) bool: a sphere not in the solve
+        would end the substep in the ground."""
+        contact, P = self.contact, depth.shape[1]
+        index = reach.topk(width, 1, sorted=False).indices.sort(1).values if width < P else \
+            torch.arange(P, device=depth.device).expand(len(depth), P)
+        pick = lambda t: t.gather(1, index.view(*index.shape, *[1] * (t.dim() - 2)).expand(*index.shape, *t.shape[2:]))
+        put = lambda full, part: full.scatter(1, index.view(*index.shape, *[1] * (full.dim() - 2))
+                                              .expand(*index.shape, *full.shape[2:]), part)
+        pos, vel, jac = rb.point_kinematics(self.tree, kin, index if width < P else None)
+        force, gain, fn, anchor_in, touching_in = contact_forces(contact, h, pos, vel, self.point_radius[index],
+                                                                 pick(anchor), pick(touching))
+        x, du, dqd = self.solve(h, lhs0, rhs0, jac, force, gain, fn, tau, servo_gain, guess)
+        last_force, _, slipping = end_contact(contact, force, gain, fn, du, stiffness=False)
+        anchor_in = dragged_anchors(contact, pos, last_force, slipping, anchor_in)
+        last_force = put(torch.zeros(*depth.shape, 3, dtype=depth.dtype, device=depth.device), last_force)
+        touching = put(torch.zeros_like(touching), touching_in)
+        if width == P:
+            left_out = torch.zeros_like(touching[:, 0])
+        else:
+            outside = put(torch.ones_like(touching), torch.zeros_like(touching_in))
+            ahead = depth - h * rb.point_vertical_velocities(self.tree, kin, v + x.detach())
+            left_out = (outside & (ahead > 0.0)).any(1)
+        return x, dqd, last_force, put(anchor, anchor_in), touching, left_out
 
     def joint_terms(self, kin: rb.Kinematics, M: torch.Tensor, nle: torch.Tensor, q: torch.Tensor, v: torch.Tensor,
                     target: torch.Tensor, base_force: torch.Tensor, h: float) -> tuple:
@@ -155,53 +223,107 @@ class TorchBackend:
     def solve(self, h: float, lhs0: torch.Tensor, rhs0: torch.Tensor, jac: torch.Tensor, force: torch.Tensor,
               gain: torch.Tensor, fn: torch.Tensor, tau: torch.Tensor, servo_gain: torch.Tensor,
               guess: torch.Tensor) -> tuple:
-        """The substep's solve over every sphere (jac (B, F, 3, nv) and its start-of-substep law
-        force, gain, fn), the first step continuing each servo torque from its piece `guess`:
-        (x, du, dqd), the velocity change and its points' and joints' parts."""
-        # The end-of-substep forces and torques are minus the gradients of convex potentials
-        # (torch_contact.end_contact, torch_servo.end_torques), so the velocity change x = v_next - v
-        # minimises phi(x) = x' lhs0 x / 2h - rhs0' x + the potentials: Newton's method, each step
-        # to the minimum along it (_line_search), the first built on each servo torque's piece at
-        # the last substep's end (within the limit at a frame's start: with the servos' high gains
-        # the pieces at x = 0 are mostly wrong). On a GPU or compiled, every iteration, so no
-        # data-dependent branch or host sync.
+        """The substep's solve over the spheres given (jac (B, F, 3, nv) and their start-of-substep
+        law force, gain, fn), the first step continuing each servo torque from its piece `guess`:
+        (x, du, dqd), the velocity change and its points' and joints' parts. Differentiable by
+        the implicit function theorem at the answer (ConvexSolve), not through the iterations."""
+        return ConvexSolve.apply(self, h, guess, lhs0, rhs0, jac, force, gain, fn, tau, servo_gain)
+
+    def gradient(self, h: float, x: torch.Tensor, lhs0, rhs0, jac, force, gain, fn, tau, servo_gain) -> tuple:
+        """phi's gradient at x (B, nv) and its Hessian there times h (the Newton step's lhs)."""
+        S = self.joint_to_dof
+        du, dqd = (jac @ x[:, None, :, None])[..., 0], x @ S.mT
+        f, stiff_jac, _, _ = end_contact_rows(self.contact, force, gain, fn, du, jac)
+        t, curvature = end_torques(tau, servo_gain, self.effort, dqd)
+        grad = (lhs0 @ x[..., None])[..., 0] / h - rhs0 - (jac.flatten(1, 2).mT @ f.flatten(1)[..., None])[..., 0] - t @ S
+        lhs = lhs0 + h * jac.flatten(1, 2).mT @ stiff_jac.flatten(1, 2) + torch.diag_embed(h * curvature @ S)
+        return grad, lhs
+
+    def newton(self, h: float, lhs0: torch.Tensor, rhs0: torch.Tensor, jac: torch.Tensor, force: torch.Tensor,
+               gain: torch.Tensor, fn: torch.Tensor, tau: torch.Tensor, servo_gain: torch.Tensor,
+               guess: torch.Tensor) -> tuple:
+        """solve's answer by Newton's method: (x, du, dqd). A robot's solve ends, as the native
+        backend's, where a step is below self.tolerance (not taken; the first step's torque
+        pieces were its own), or where a full step landed on the pieces it was built on with no
+        curved slip (the objective there is the quadratic that step minimised: x solves it). On
+        a CPU, eager, the iterations go on over the robots left only; elsewhere every robot does
+        all NEWTON_ITERATIONS, those done with steps of 0 (no data-dependent shape or host sync)."""
         S, contact = self.joint_to_dof, self.contact
+        compact = _may_sync(rhs0) and rhs0.device.type == "cpu"
         x = torch.zeros_like(rhs0)
         du, dqd = torch.zeros_like(force), torch.zeros_like(tau)
+        terms = [lhs0, rhs0, jac, force, gain, fn, tau, servo_gain]
+        out, live = [x.clone(), du.clone(), dqd.clone()], torch.arange(len(x), device=x.device)
+        done = torch.zeros_like(x[:, 0], dtype=torch.bool)
+        built = None     # where the last step was full and met no curved slip: the pieces it was built on
+
+        def keep(rows):  # compact: the robots left, rows of the current ones
+            nonlocal terms, x, du, dqd, live, done
+            for a, b in zip(out, (x, du, dqd)):
+                a.index_copy_(0, live[~rows], b[~rows])
+            terms, live, done = [t[rows] for t in terms], live[rows], done[rows]
+            x, du, dqd = x[rows], du[rows], dqd[rows]
+
         for iteration in range(NEWTON_ITERATIONS):
-            f, stiffness, _ = end_contact(contact, force, gain, fn, du)
+            lhs0, rhs0, jac, force, gain, fn, tau, servo_gain = terms
+            f, stiff_jac, pieces, curved = end_contact_rows(contact, force, gain, fn, du, jac)
             true_t, curvature = end_torques(tau, servo_gain, self.effort, dqd)
+            own = torque_pieces(tau, servo_gain, self.effort, dqd)
+            if built is not None:
+                full, contact_pieces, joint_pieces = built
+                done = done | (full & (pieces == contact_pieces).all(1) & (own == joint_pieces).all(1))
+                if compact and bool(done.any()):
+                    rows = ~done
+                    f, stiff_jac, pieces, curved, true_t, curvature, own = (
+                        t[rows] for t in (f, stiff_jac, pieces, curved, true_t, curvature, own))
+                    keep(rows)
+                    if not len(x):
+                        break
+                    lhs0, rhs0, jac, force, gain, fn, tau, servo_gain = terms
             t, guessed = true_t, None
             if iteration == 0:
                 t, curvature = torques_on_pieces(tau, servo_gain, self.effort, dqd, guess)
-                guessed = guess != torque_pieces(tau, servo_gain, self.effort, dqd)
+                guessed = (guess != own).any(1)
             lx = (lhs0 @ x[..., None])[..., 0]
-            grad = lx / h - rhs0 - (jac.flatten(1, 2).mT @ f.flatten(1)[..., None])[..., 0] - t @ S
-            lhs = lhs0 + h * jac.flatten(1, 2).mT @ (stiffness @ jac).flatten(1, 2) + torch.diag_embed(h * curvature @ S)
+            # J' [K J | f] in one product
+            both = jac.flatten(1, 2).mT @ torch.cat([stiff_jac.flatten(1, 2), f.flatten(1)[..., None]], -1)
+            grad = lx / h - rhs0 - both[..., -1] - t @ S
+            lhs = lhs0 + h * both[..., :-1] + torch.diag_embed(h * curvature @ S)
             d = -h * rb.cholesky_solve(lhs, grad)
+            small = d.abs().amax(1) < self.tolerance
+            done = done | (small if guessed is None else small & ~guessed)
+            if compact and bool(done.any()):
+                rows = ~done
+                f, t, true_t, pieces, curved, d, lx, grad = (t_[rows] for t_ in (f, t, true_t, pieces, curved, d, lx, grad))
+                own = (guess[live[rows]] if iteration == 0 else own[rows])
+                keep(rows)
+                if not len(x):
+                    break
+                lhs0, rhs0, jac, force, gain, fn, tau, servo_gain = terms
+            elif iteration == 0:
+                own = guess
             du_d, dqd_d = (jac @ d[:, None, :, None])[..., 0], d @ S.mT
             ld = (lhs0 @ d[..., None])[..., 0]
 
             def slope_along(alphas):   # phi's slope along d at steps alphas (B, K)
-                f, _, _ = end_contact(contact, force[:, None], gain[:, None], fn[:, None],
-                                      du[:, None] + alphas[..., None, None] * du_d[:, None], stiffness=False)
+                power = end_contact_power(contact, force[:, None], gain[:, None], fn[:, None],
+                                          du[:, None] + alphas[..., None, None] * du_d[:, None], du_d[:, None])
                 t, _ = end_torques(tau[:, None], servo_gain[:, None], self.effort,
                                    dqd[:, None] + alphas[..., None] * dqd_d[:, None])
                 return ((lx * d).sum(-1, keepdim=True) + alphas * (ld * d).sum(-1, keepdim=True)) / h \
-                    - (rhs0 * d).sum(-1, keepdim=True) - (f * du_d[:, None]).sum((-1, -2)) - (t * dqd_d[:, None]).sum(-1)
+                    - (rhs0 * d).sum(-1, keepdim=True) - power - (t * dqd_d[:, None]).sum(-1)
 
             # phi's own slope at 0 (the model's gradient differs where a torque was continued)
             slope0 = ((grad + (t - true_t) @ S) * d).sum(-1)
-            alpha = _line_search(slope0, slope_along)
+            alpha = torch.where(done, 0.0, _line_search(slope0, slope_along))
             x = x + alpha[:, None] * d
             du, dqd = du + alpha[:, None, None] * du_d, dqd + alpha[:, None] * dqd_d
-            # On a CPU, eager, a host sync is cheap: stop once every robot's step is below
-            # rounding, as the native backend does (the further steps would change nothing).
-            if (x.device.type == "cpu" and not torch.compiler.is_compiling()
-                    and bool(((alpha[:, None] * d).abs().amax(1) < NEWTON_TOLERANCE).all())
-                    and (guessed is None or not bool(guessed.any()))):
-                break
-        return x, du, dqd
+            built = ((alpha == 1.0) & ~curved.any(1), pieces, own)
+        if not compact:
+            return x, du, dqd
+        for a, b in zip(out, (x, du, dqd)):
+            a.index_copy_(0, live, b)
+        return tuple(out)
 
     def foot_positions(self, state: State) -> torch.Tensor:
         """(B, n_feet, 3): the frame's own, where the state came from a frame (not a copy: read only)."""
@@ -213,6 +335,57 @@ class TorchBackend:
         """Free dynamics (no contact, no servo), tau over all dofs: (B, nv)."""
         as_tensor = lambda x: torch.as_tensor(x, dtype=self.dtype, device=self.device)
         return rb.accelerations(self.tree, as_tensor(q), as_tensor(v), as_tensor(tau))
+
+
+class ConvexSolve(torch.autograd.Function):
+    """TorchBackend.solve: its forward is TorchBackend.newton; its backward differentiates the
+    answer x*, where phi's gradient g(x*, inputs) is 0, by the implicit function theorem:
+    dx* = -H^-1 dg with H = lhs / h, phi's Hessian at x* (the branches taken there), so a
+    gradient w.r.t. x* costs one more solve, however many Newton steps found it. du = jac x*
+    and dqd = S x* add their own terms (jac is an input too)."""
+
+    @staticmethod
+    def forward(ctx, backend, h, guess, *inputs):
+        x, du, dqd = backend.newton(h, *inputs, guess)
+        ctx.backend, ctx.h = backend, h
+        ctx.save_for_backward(x, *inputs)
+        return x, du, dqd
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_x, grad_du, grad_dqd):
+        backend, h, (x, *inputs) = ctx.backend, ctx.h, ctx.saved_tensors
+        jac, S = inputs[2], backend.joint_to_dof
+        grad_x = torch.zeros_like(x) if grad_x is None else grad_x
+        if grad_du is not None:
+            grad_x = grad_x + (jac.flatten(1, 2).mT @ grad_du.flatten(1)[..., None])[..., 0]
+        if grad_dqd is not None:
+            grad_x = grad_x + grad_dqd @ S
+        with torch.enable_grad():
+            leaves = [t.detach().requires_grad_(t.dtype.is_floating_point) for t in inputs]
+            g, lhs = backend.gradient(h, x, *leaves)
+            w = h * rb.cholesky_solve(lhs.detach(), grad_x)     # H^-1 grad_x
+            total = -(g * w).sum()
+            if grad_du is not None:     # du = jac x* through jac
+                total = total + (grad_du * (leaves[2] @ x[:, None, :, None])[..., 0]).sum()
+            needed = [t for t, n in zip(leaves, ctx.needs_input_grad[3:]) if n]
+            grads = iter(torch.autograd.grad(total, needed, allow_unused=True))
+        return (None, None, None) + tuple(next(grads) if n else None for n in ctx.needs_input_grad[3:])
+
+
+def newton_tolerance(dtype: torch.dtype) -> float:
+    """The Newton step (m/s, rad/s) below which the solve stops: NEWTON_TOLERANCE in float64, as
+    the native backend; scaled by the unit roundoff in another dtype, where steps that small
+    are below rounding and never come (float32: 5.4e-4; see TOLERANCE_NOTE)."""
+    return NEWTON_TOLERANCE * torch.finfo(dtype).eps / torch.finfo(torch.float64).eps
+
+
+def _may_sync(t: torch.Tensor) -> bool:
+    """Whether a step on t's device may read a value back to the host: not where compiled or
+    captured in a CUDA graph."""
+    if torch.compiler.is_compiling():
+        return False
+    return not (t.device.type == "cuda" and torch.cuda.is_current_stream_capturing())
 
 
 def _line_search(slope0, slope_along):

@@ -38,6 +38,47 @@ def end_contact(p: ContactParams, force, gain, fn, du, stiffness: bool = True):
     Normal: max(0, f_z - g_z du_z), the implicit spring-damper that never pulls. Tangential: the
     implicit anchor spring f_t - g_t du_t projected onto the friction disc of radius mu fn (fn:
     the normal force at the substep's start), i.e. Coulomb's law with the largest dissipation."""
+    (planar, normal), slipping, pieces = _end_pieces(p, force, gain, fn, du)
+    end = torch.cat([planar, normal[..., None]], -1)
+    if not stiffness:
+        return end, None, slipping
+    tangential, n, slip, normal = pieces
+    eye = torch.eye(2, dtype=n.dtype, device=n.device)
+    tangential = tangential[..., None, None] * (eye - slip[..., None, None] * n[..., :, None] * n[..., None, :])
+    zero = torch.zeros_like(tangential[..., :1])
+    hessian = torch.cat([torch.cat([tangential, zero], -1),
+                         torch.cat([zero.mT, normal[..., None, None]], -1)], -2)
+    return end, hessian, slipping
+
+
+def end_contact_rows(p: ContactParams, force, gain, fn, du, jac):
+    """end_contact's force (..., F, 3) and its Hessian times the points' Jacobians jac
+    (..., F, 3, n) (..., F, 3, n), from the Hessian's structure (a scaled projection in the
+    plane, a gain on z) instead of F 3x3 matrix products (which cost the torch twin's Newton
+    step more than all the rest on a CPU); with each point's piece (..., F) int8 (1: the normal
+    force pushes, + 2: it slips) and whether its slip force is curved (..., F) bool (slipping
+    with a force of positive size, which turns with the velocity), as the native solve's."""
+    (end_t, end_z), slipping, (tangential, n, slip, normal) = _end_pieces(p, force, gain, fn, du)
+    end = torch.cat([end_t, end_z[..., None]], -1)
+    planar = jac[..., :2, :]
+    along = (n[..., :, None] * planar).sum(-2, keepdim=True)      # n' J_t
+    planar = tangential[..., None, None] * (planar - (slip[..., None] * n)[..., None] * along)
+    piece = (normal > 0.0).to(torch.int8) + 2 * slipping.to(torch.int8)
+    curved = slipping & ((end_t * end_t).sum(-1) > 0.0)
+    return end, torch.cat([planar, normal[..., None, None] * jac[..., 2:, :]], -2), piece, curved
+
+
+def end_contact_power(p: ContactParams, force, gain, fn, du, rate):
+    """(...): the sum over the points of end_contact's force (at du) dotted with rate (..., F, 3)."""
+    (planar, normal), _, _ = _end_pieces(p, force, gain, fn, du)
+    return (planar * rate[..., :2]).sum((-1, -2)) + (normal * rate[..., 2]).sum(-1)
+
+
+def _end_pieces(p: ContactParams, force, gain, fn, du):
+    """end_contact's force (its planar (..., F, 2) and normal (..., F) parts), slipping points
+    and its Hessian's parts: the tangential gain (...,
+    F), the slip direction n (..., F, 2), which points slip as 0 or 1 (..., F) and the normal
+    gain (..., F); the Hessian is tangential (I - slip n n') in the plane and normal on z."""
     gt, gz = gain[..., 0], gain[..., 2]
     pz = force[..., 2] - gz * du[..., 2]
     pt = force[..., :2] - gain[..., :2] * du[..., :2]
@@ -48,16 +89,8 @@ def end_contact(p: ContactParams, force, gain, fn, du, stiffness: bool = True):
     radius = p.friction * fn
     slipping = size > radius
     scale = torch.where(slipping, radius / size, torch.ones_like(size))
-    end = torch.cat([pt * scale[..., None], pz.clamp_min(0.0)[..., None]], -1)
-    if not stiffness:
-        return end, None, slipping & (gt > 0.0)
-    n = pt / size[..., None]
-    eye = torch.eye(2, dtype=pt.dtype, device=pt.device)
-    tangential = (gt * scale)[..., None, None] * (eye - slipping[..., None, None] * n[..., :, None] * n[..., None, :])
-    zero = torch.zeros_like(tangential[..., :1])
-    hessian = torch.cat([torch.cat([tangential, zero], -1),
-                         torch.cat([zero.mT, (gz * (pz > 0.0))[..., None, None]], -1)], -2)
-    return end, hessian, slipping & (gt > 0.0)
+    pieces = (gt * scale, pt / size[..., None], slipping.to(pt.dtype), gz * (pz > 0.0))
+    return (pt * scale[..., None], pz.clamp_min(0.0)), slipping & (gt > 0.0), pieces
 
 
 def dragged_anchors(p: ContactParams, pos, force, slipping, anchor):

@@ -215,15 +215,42 @@ def foot_kinematics(tree: RigidBodyTree, kin: Kinematics):
     return _point_kinematics(tree, kin, tree.foot_link, tree.foot_p, tree.foot_p_skew)
 
 
-def point_kinematics(tree: RigidBodyTree, kin: Kinematics):
-    """As foot_kinematics, for every contact sphere centre (B, P, ...)."""
-    return _point_kinematics(tree, kin, tree.point_link, tree.point_p, tree.point_p_skew)
+def point_kinematics(tree: RigidBodyTree, kin: Kinematics, index: torch.Tensor | None = None):
+    """As foot_kinematics, for every contact sphere centre (B, P, ...), or for the spheres
+    index (B, K) of each robot (B, K, ...)."""
+    if index is None:
+        return _point_kinematics(tree, kin, tree.point_link, tree.point_p, tree.point_p_skew)
+    nv, link_index = tree.nv, tree.point_link[index]
+    link = kin.stack.gather(1, link_index[..., None, None].expand(-1, -1, 6, nv + 2))
+    placement = kin.placement.gather(1, link_index[..., None, None].expand(-1, -1, 4, 4))
+    return _point_motion(nv, link, placement, tree.point_p[index], tree.point_p_skew[index])
+
+
+def point_positions(tree: RigidBodyTree, kin: Kinematics) -> torch.Tensor:
+    """Every contact sphere centre in the world (B, P, 3), as point_kinematics, without its Jacobian."""
+    placement = kin.placement[..., :3, :].index_select(1, tree.point_link)
+    return placement[..., 3] + (placement[..., :3] @ tree.point_p[..., None])[..., 0]
+
+
+def point_vertical_velocities(tree: RigidBodyTree, kin: Kinematics, v: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, P): the world z of every contact sphere centre's velocity, at the kinematics' own
+    velocity or at v (B, nv) (the same configuration): R's last row . (v_lin + w x p) of its link."""
+    nv = tree.nv
+    twist = kin.stack[..., nv] if v is None else (kin.stack[..., :nv] @ v[:, None, :, None])[..., 0]
+    twist = twist.index_select(1, tree.point_link)
+    up = kin.placement[..., 2, :3].index_select(1, tree.point_link)
+    p = tree.point_p.expand_as(up)
+    return (up * (twist[..., :3] + torch.linalg.cross(twist[..., 3:], p))).sum(-1)
 
 
 def _point_kinematics(tree, kin, link_index, p, p_skew):
     nv = tree.nv
-    link = kin.stack.index_select(1, link_index)[..., :nv + 1]    # [J | v] of each point's link
-    placement = kin.placement.index_select(1, link_index)
+    link = kin.stack.index_select(1, link_index)
+    return _point_motion(nv, link, kin.placement.index_select(1, link_index), p, p_skew)
+
+
+def _point_motion(nv, link, placement, p, p_skew):
+    link = link[..., :nv + 1]    # [J | v] of each point's link
     R = placement[..., :3, :3]
     # velocity of a point p on the link: v_lin + w x p = v_lin - skew(p) w, then to world axes
     world = R @ (link[..., :3, :] - p_skew @ link[..., 3:, :])
