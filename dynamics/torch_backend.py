@@ -1,15 +1,17 @@
 """The torch backend: the physics of the native backend, batched over B robots in tensors.
 
 Same model (read from the `Robot`'s pinocchio model), contact, servo and integrator, step for
-step: per substep kinematics, M and nle, stacked foot Jacobians, penalty contact, servos and
-joint stops with implicit damping, the bounded forces solved as a convex minimisation (Newton
-steps, each to the minimum along it: all NEWTON_ITERATIONS on a GPU or compiled, on a CPU until
-they stop changing anything), semi-implicit Euler;
-the runaway guard of state.py (one host sync per frame in `step`).
+step: per substep kinematics, M and nle, the Jacobians of the spheres in or near the ground (a
+fixed number per robot, GATHER), penalty contact, servos and joint stops with implicit damping,
+the bounded forces solved as a convex minimisation (Newton steps, each to the minimum along it:
+all NEWTON_ITERATIONS on a GPU or compiled, on a CPU each robot until its steps stop changing
+anything), semi-implicit Euler; the runaway guard of state.py (one host sync per frame in `step`).
 Differentiable end to end (contact, slip and limit switches are piecewise: gradients are those
-of the branch taken); no host synchronisation and fixed shapes inside a frame, so `frame` can
-be compiled (fullgraph) or captured in a CUDA graph. On a CPU one torch thread per process is
-as fast as two for these small tensors (benchmarks/speed/torch_throughput.py): use processes.
+of the branch taken), the solve by the implicit function theorem at its answer (ConvexSolve).
+Eager, a substep reads back whether every robot's spheres fit its gather (one host sync);
+compiled (fullgraph) or captured in a CUDA graph, a frame has no host synchronisation and fixed
+shapes, every sphere in the solve. On a CPU one torch thread per process is as fast as two for
+these small tensors (benchmarks/speed/torch_throughput.py): use processes.
 """
 from __future__ import annotations
 
@@ -30,9 +32,9 @@ from .torch_servo import end_torques, servo_torques, stop_torques, torque_pieces
 
 
 # Spheres per robot in a substep's solve (a fixed shape): those of largest reach (in or
-# nearest the ground, by depth and by depth less h times the sinking speed). The Mantis's tripod
-# and random gaits have at most 5 spheres by the native broadphase's rule (of 158, 16 robots x
-# 300 frames, /tmp measurement); more, as when the body lies on the ground, solve again wider.
+# nearest the ground, by depth and by depth less h times the sinking speed). A walking Mantis
+# has its feet there (6 of its 158 spheres); robots with more (a body on the ground) solve again
+# wider (TorchBackend.contact_solve).
 GATHER = 16
 
 
@@ -56,7 +58,7 @@ class TorchBackend:
     takes_tensors = True
 
     def __init__(self, robot: Robot, batch: int, contact: ContactParams, servo: ServoParams,
-                 substep: float, device=None, dtype=None, threads: int = 1):
+                 substep: float, device=None, dtype=None, threads: int = 1, gather: int = GATHER):
         self.robot, self.batch, self.contact, self.servo, self.h = robot, batch, contact, servo, substep
         self.dtype = dtype or torch.float64
         self.device = torch.device(device or "cpu")
@@ -69,7 +71,7 @@ class TorchBackend:
         self.effort, self.lower, self.upper = tensor(robot.effort), tensor(robot.lower), tensor(robot.upper)
         self.point_radius = tensor(self.points.radius)
         self.refine, self.suspect_speed, self.suspect_depth = contract.REFINE, contract.SUSPECT_SPEED, contract.SUSPECT_DEPTH
-        self.gather = min(GATHER, len(self.points.radius))
+        self.gather = min(gather, len(self.points.radius))   # spheres per robot in the first solve
         self.tolerance = newton_tolerance(self.dtype)
 
     # --- state -------------------------------------------------------------------------
@@ -374,10 +376,12 @@ class ConvexSolve(torch.autograd.Function):
 
 
 def newton_tolerance(dtype: torch.dtype) -> float:
-    """The Newton step (m/s, rad/s) below which the solve stops: NEWTON_TOLERANCE in float64, as
-    the native backend; scaled by the unit roundoff in another dtype, where steps that small
-    are below rounding and never come (float32: 5.4e-4; see TOLERANCE_NOTE)."""
-    return NEWTON_TOLERANCE * torch.finfo(dtype).eps / torch.finfo(torch.float64).eps
+    """The Newton step (m/s, rad/s) below which a robot's solve ends: NEWTON_TOLERANCE in
+    float64, as the native backend's, and no less than 32 units of roundoff of 1 m/s in the
+    dtype, where smaller steps are rounding (float32: 3.8e-6). From the random states of
+    tests/test_law_parity.py in float32 every robot's steps reach 1e-6, not all reach 1e-7
+    (tests/test_torch_backend.py holds that none runs all NEWTON_ITERATIONS)."""
+    return max(NEWTON_TOLERANCE, 32 * torch.finfo(dtype).eps)
 
 
 def _may_sync(t: torch.Tensor) -> bool:

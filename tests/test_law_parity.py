@@ -271,6 +271,33 @@ def test_solve_stage(stages):
     assert (out["last_force"][..., 2] > 0).any(-1).sum() >= n // 2 and slipping.any()
 
 
+def test_gathered_solve_widens_as_the_native_admits(mantis, stages):
+    """The twin solves over each robot's `gather` spheres of largest reach. With 4 here, fewer
+    than some robots' spheres by the broadphase's rule (up to 5), and some robots whose spheres
+    fit have one left out that the answer carries into the ground (which the native solve
+    admits): those robots solve again wider, and the answer is the native solve's."""
+    from dynamics.torch_backend import TorchBackend
+    native_b, t, a, targets, kin = stages
+    narrow = TorchBackend(mantis, B, t.contact, t.servo, H, gather=4)
+    q, v = T(a["q"]), T(a["v"])
+    M, nle = rb.mass_matrix_and_bias(t.tree, kin)
+    tau, servo_gain, rhs0, lhs0 = t.joint_terms(kin, M, nle, q, v, T(targets), T(a["base_force"]), H)
+    pieces = np.random.default_rng(3).integers(0, 3, targets.shape).astype(np.int8)
+    depth = t.point_radius - rb.point_positions(t.tree, kin)[..., 2]
+    reach = torch.maximum(depth, depth - H * rb.point_vertical_velocities(t.tree, kin))
+    terms = (lhs0, rhs0, tau, servo_gain, T(pieces))
+    left_out = narrow.gathered_solve(H, kin, v, depth, reach, T(a["anchor"]), T(a["touching"]), *terms, 4)[-1]
+    fits = (reach > 0).sum(1) <= 4
+    assert (~fits).any() and (left_out & fits).any()           # the premise: both cases
+    x, dqd, last_force, anchor, touching = narrow.contact_solve(H, kin, v, depth, T(a["anchor"]), T(a["touching"]),
+                                                                *terms)
+    out = native_b.solve(native_b.initial_state(a), targets, pieces)
+    close(out["x"], x)
+    close(out["last_force"], last_force, rtol=1e-11)
+    close(out["anchor"], anchor)
+    assert np.array_equal(out["touching"], touching.numpy())
+
+
 def test_line_search_stage():
     """The step along a Newton direction, on slopes linear with a kink (as phi's are, piecewise):
     the root in (0, 1), 1 where the slope at 1 is still < 0, 0 where the slope at 0 is not

@@ -337,3 +337,86 @@ def test_both_backends_refuse_non_finite_targets_and_forces_alike(mantis, backen
     assert torch.equal(sim.joint_positions(), before) and sim.time == 0.0   # nothing was stepped
     sim.step(convert(np.tile(mantis.stance, (2, 1))))
     assert torch.isfinite(sim.joint_positions()).all() and sim.time > 0
+
+
+@pytest.fixture(scope="module")
+def moving(mantis):
+    """Eight Mantis states a few frames after standing at mid-range, joints set moving at up
+    to 3 rad/s, with targets around mid-range: feet pressing in and sliding."""
+    sim = dynamics.Simulator(mantis, backend="torch", batch=8, substep=0.016)
+    for _ in range(4):
+        sim.step(mantis.middle_configuration())
+    rng = np.random.default_rng(12)
+    state = sim.state
+    v = state.v.clone()
+    v[:, 6:] += torch.as_tensor(rng.uniform(-3, 3, (8, mantis.n_joints)))
+    targets = torch.as_tensor(mantis.middle_configuration() + rng.normal(0, 0.2, (8, mantis.n_joints)))
+    return PhysicsState(state.q, v, state.anchor, state.touching, state.last_force), targets
+
+
+def test_solve_gradient_matches_finite_differences(mantis, moving):
+    """d(v and the feet's forces after one substep)/d(targets, v, base position and joint
+    angles) by autograd, the solve differentiated at its answer by the implicit function
+    theorem (ConvexSolve), against central differences (step 1e-6) of the converged solve in
+    float64: within 1e-8 relative (measured 1.5e-10 on v, 2.2e-10 on the forces)."""
+    start, targets = moving
+    start, targets = PhysicsState(*(x[:1] for x in start[:5])), targets[:1]
+    be, n, nv, feet = backend(mantis), mantis.n_joints, mantis.model.nv, len(mantis.foot_frames)
+    moved = torch.as_tensor([0, 1, 2] + list(mantis.q_index))    # not the quaternion
+    force = torch.zeros(1, 3, dtype=torch.float64)
+
+    def run(inputs):   # (N, targets | v | q[moved]) -> v_next, the feet's forces (N, nv + 3 feet)
+        rows = len(inputs)
+        q = start.q.expand(rows, -1).index_copy(1, moved, inputs[:, n + nv:])
+        state = PhysicsState(q, inputs[:, n:n + nv], *(x.expand(rows, *x.shape[1:]) for x in start[2:5]))
+        out = be.substep(state, inputs[:, :n], force.expand(rows, -1))
+        return torch.cat([out.v, out.last_force[:, :feet].flatten(1)], 1)
+
+    x0 = torch.cat([targets, start.v, start.q[:, moved]], 1)
+    assert (run(x0)[0, :nv] - start.v).abs().max() > 0.1      # the solve moves it
+    assert (run(x0)[0, nv + 2::3] > 0).sum() >= 3               # on its feet
+    ours = torch.autograd.functional.jacobian(run, x0)[0, :, 0]            # (outputs, inputs)
+    eps, eye = 1e-6, torch.eye(x0.shape[1], dtype=torch.float64)
+    theirs = ((run(x0 + eps * eye) - run(x0 - eps * eye)) / (2 * eps)).T
+    assert theirs[:nv, :n].abs().max() > 1.0                  # targets move the joints
+    for part in (slice(0, nv), slice(nv, None)):
+        error = float((ours[part] - theirs[part]).norm() / theirs[part].norm())
+        assert error < 1e-8, error
+
+
+def test_float32_solve_ends_before_the_last_iteration(mantis, moving, monkeypatch):
+    """In float32 every robot's Newton steps come below newton_tolerance(float32) (3.8e-6 m/s)
+    or land exactly on their pieces before NEWTON_ITERATIONS (measured: 10 iterations). The
+    substep agrees with float64's to float32's rounding, grown by the stiff contact (measured
+    2.8e-5 m/s)."""
+    from dynamics.state import NEWTON_ITERATIONS
+    from dynamics.torch_backend import newton_tolerance
+    solves, runs = [], []
+
+    def counting(lhs, rhs):
+        solves.append(len(lhs))
+        return cholesky_solve(lhs, rhs)
+
+    cholesky_solve = rb.cholesky_solve
+    monkeypatch.setattr(rb, "cholesky_solve", counting)
+    newton = TorchBackend.newton
+
+    def counted(self, *args):
+        solves.clear()
+        out = newton(self, *args)
+        runs.append(len(solves))
+        return out
+
+    monkeypatch.setattr(TorchBackend, "newton", counted)
+    assert newton_tolerance(torch.float32) == pytest.approx(3.8e-6, rel=0.01)
+    assert newton_tolerance(torch.float64) == 1e-12
+    start, targets = moving
+    force = torch.zeros(len(targets), 3, dtype=torch.float64)
+    ends = []
+    for dtype in (torch.float32, torch.float64):
+        cast = lambda x: x.to(dtype) if x.dtype.is_floating_point else x
+        state = PhysicsState(*(cast(x) for x in start[:5]))
+        ends.append(backend(mantis, dtype=dtype).substep(state, cast(targets), cast(force)).v.double())
+        if dtype == torch.float32:
+            assert runs and max(runs) < NEWTON_ITERATIONS, runs
+    assert (ends[0] - ends[1]).abs().max() < 1e-4
