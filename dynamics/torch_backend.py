@@ -119,10 +119,10 @@ class TorchBackend:
             state = self.substep(state, targets, base_force, h)
             if k > 0:   # the frame's start was the last frame's end, checked then
                 deepest = state.depth if deepest is None else torch.maximum(deepest, state.depth)
-        pos = rb.point_positions(self.tree, rb.kinematics(self.tree, state.q, state.v))
-        end = (self.point_radius - pos[..., 2]).amax(-1)
+        placement = rb.placements(self.tree, state.q)
+        end = (self.point_radius - rb.point_heights(self.tree, placement)).amax(-1)
         return state._replace(depth=end if deepest is None else torch.maximum(deepest, end),
-                              feet=pos[:, :self.points.n_feet])
+                              feet=rb.point_positions(self.tree, placement, self.points.n_feet))
 
     def substep(self, state: PhysicsState, target: torch.Tensor, base_force: torch.Tensor,
                 h: float | None = None) -> PhysicsState:
@@ -132,7 +132,7 @@ class TorchBackend:
         M, nle = rb.mass_matrix_and_bias(tree, kin)
         tau, servo_gain, rhs0, lhs0 = self.joint_terms(kin, M, nle, q, v, target, base_force, h)
         guess = state.torque_pieces if state.torque_pieces is not None else torch.zeros_like(tau, dtype=torch.int8)
-        depth = self.point_radius - rb.point_positions(tree, kin)[..., 2]
+        depth = self.point_radius - rb.point_heights(tree, kin.placement)
         x, dqd, last_force, anchor, touching = self.contact_solve(
             h, kin, v, depth, state.anchor, state.touching, lhs0, rhs0, tau, servo_gain, guess)
         min_normal = last_force[:, :self.points.n_feet, 2].amin(-1)

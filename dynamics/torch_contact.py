@@ -69,18 +69,26 @@ def end_contact_rows(p: ContactParams, force, gain, fn, du, jac):
 
 
 def end_contact_power(p: ContactParams, force, gain, fn, du, rate):
-    """(...): the sum over the points of end_contact's force (at du) dotted with rate (..., F, 3)."""
-    (planar, normal), _, _ = _end_pieces(p, force, gain, fn, du)
+    """(...): the sum over the points of end_contact's force (at du) dotted with rate (..., F, 3)
+    (the Newton line search's slope, where only this is needed)."""
+    (planar, normal), _, _, _ = _end_force(p, force, gain, fn, du)
     return (planar * rate[..., :2]).sum((-1, -2)) + (normal * rate[..., 2]).sum(-1)
 
 
 def _end_pieces(p: ContactParams, force, gain, fn, du):
     """end_contact's force (its planar (..., F, 2) and normal (..., F) parts), slipping points
-    and its Hessian's parts: the tangential gain (...,
-    F), the slip direction n (..., F, 2), which points slip as 0 or 1 (..., F) and the normal
-    gain (..., F); the Hessian is tangential (I - slip n n') in the plane and normal on z."""
-    gt, gz = gain[..., 0], gain[..., 2]
-    pz = force[..., 2] - gz * du[..., 2]
+    and its Hessian's parts: the tangential gain (..., F), the slip direction n (..., F, 2),
+    which points slip as 0 or 1 (..., F) and the normal gain (..., F); the Hessian is
+    tangential (I - slip n n') in the plane and normal on z."""
+    end, slipping, (pt, pz, size, scale), raw = _end_force(p, force, gain, fn, du)
+    pieces = (gain[..., 0] * scale, pt / size[..., None], raw.to(pt.dtype), gain[..., 2] * (pz > 0.0))
+    return end, slipping, pieces
+
+
+def _end_force(p: ContactParams, force, gain, fn, du):
+    """end_contact's force parts, its slipping points, the terms (pt, pz, size, scale) its
+    Hessian is built from, and where the spring exceeds the disc (gain or none)."""
+    pz = force[..., 2] - gain[..., 2] * du[..., 2]
     pt = force[..., :2] - gain[..., :2] * du[..., :2]
     squared = (pt * pt).sum(-1)
     # The floor keeps the gradients of sqrt and of the division finite where the force is
@@ -89,8 +97,7 @@ def _end_pieces(p: ContactParams, force, gain, fn, du):
     radius = p.friction * fn
     slipping = size > radius
     scale = torch.where(slipping, radius / size, torch.ones_like(size))
-    pieces = (gt * scale, pt / size[..., None], slipping.to(pt.dtype), gz * (pz > 0.0))
-    return (pt * scale[..., None], pz.clamp_min(0.0)), slipping & (gt > 0.0), pieces
+    return (pt * scale[..., None], pz.clamp_min(0.0)), slipping & (gain[..., 0] > 0.0), (pt, pz, size, scale), slipping
 
 
 def dragged_anchors(p: ContactParams, pos, force, slipping, anchor):

@@ -226,21 +226,43 @@ def point_kinematics(tree: RigidBodyTree, kin: Kinematics, index: torch.Tensor |
     return _point_motion(nv, link, placement, tree.point_p[index], tree.point_p_skew[index])
 
 
-def point_positions(tree: RigidBodyTree, kin: Kinematics) -> torch.Tensor:
-    """Every contact sphere centre in the world (B, P, 3), as point_kinematics, without its Jacobian."""
-    placement = kin.placement[..., :3, :].index_select(1, tree.point_link)
-    return placement[..., 3] + (placement[..., :3] @ tree.point_p[..., None])[..., 0]
+def point_positions(tree: RigidBodyTree, placement: torch.Tensor, count: int | None = None) -> torch.Tensor:
+    """The first `count` (default all) contact sphere centres in the world (B, count, 3), as
+    point_kinematics, without their Jacobians; placement: the links' (Kinematics.placement)."""
+    link, p = tree.point_link[:count], tree.point_p[:count]
+    placement = placement[..., :3, :].index_select(1, link)
+    return placement[..., 3] + (placement[..., :3] @ p[..., None])[..., 0]
+
+
+def point_heights(tree: RigidBodyTree, placement: torch.Tensor) -> torch.Tensor:
+    """(B, P): the world z of every contact sphere centre (as point_positions, summed in
+    another order); placement: the links' (Kinematics.placement)."""
+    row = placement[..., 2, :].index_select(1, tree.point_link)      # R's last row and z
+    return (row[..., :3] * tree.point_p).sum(-1) + row[..., 3]
 
 
 def point_vertical_velocities(tree: RigidBodyTree, kin: Kinematics, v: torch.Tensor | None = None) -> torch.Tensor:
     """(B, P): the world z of every contact sphere centre's velocity, at the kinematics' own
-    velocity or at v (B, nv) (the same configuration): R's last row . (v_lin + w x p) of its link."""
+    velocity or at v (B, nv) (the same configuration). With u = R' e_z, the world's up in the
+    link frame, it is u . (v_lin + w x p) = u . v_lin + p . (u x w): two terms per link, one
+    dot product per sphere."""
     nv = tree.nv
     twist = kin.stack[..., nv] if v is None else (kin.stack[..., :nv] @ v[:, None, :, None])[..., 0]
-    twist = twist.index_select(1, tree.point_link)
-    up = kin.placement[..., 2, :3].index_select(1, tree.point_link)
-    p = tree.point_p.expand_as(up)
-    return (up * (twist[..., :3] + torch.linalg.cross(twist[..., 3:], p))).sum(-1)
+    up = kin.placement[..., 2, :3]
+    along = torch.cat([(up * twist[..., :3]).sum(-1, keepdim=True), torch.linalg.cross(up, twist[..., 3:])], -1)
+    along = along.index_select(1, tree.point_link)
+    return along[..., 0] + (tree.point_p * along[..., 1:]).sum(-1)
+
+
+def placements(tree: RigidBodyTree, q: torch.Tensor) -> torch.Tensor:
+    """Kinematics.placement alone (B, N, 4, 4): the links' placements in the world at q."""
+    motion = torch.cat([quaternion_matrix(q[:, 3:7]), q[:, :3, None]], -1)
+    placement = tree.base_placement @ torch.cat([motion, tree.base_placement[3:].expand(len(q), 1, 4)], -2)
+    out = [placement[:, None]]
+    for level in tree.levels:
+        angle = q.index_select(1, level.q_index)[..., None, None]
+        out.append(out[-1].index_select(1, level.parent) @ affine_in_trig(level.placement, torch.cos(angle), torch.sin(angle)))
+    return torch.cat(out, 1)
 
 
 def _point_kinematics(tree, kin, link_index, p, p_skew):
@@ -252,8 +274,8 @@ def _point_kinematics(tree, kin, link_index, p, p_skew):
 def _point_motion(nv, link, placement, p, p_skew):
     link = link[..., :nv + 1]    # [J | v] of each point's link
     R = placement[..., :3, :3]
-    # velocity of a point p on the link: v_lin + w x p = v_lin - skew(p) w, then to world axes
-    world = R @ (link[..., :3, :] - p_skew @ link[..., 3:, :])
+    # velocity of a point p on the link: v_lin + w x p (a cross product per column), then to world axes
+    world = R @ (link[..., :3, :] + torch.linalg.cross(link[..., 3:, :], p[..., :, None].expand_as(link[..., 3:, :]), dim=-2))
     position = placement[..., :3, 3] + (R @ p[..., None])[..., 0]
     return position, world[..., nv], world[..., :nv]
 

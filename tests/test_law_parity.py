@@ -283,7 +283,7 @@ def test_gathered_solve_widens_as_the_native_admits(mantis, stages):
     M, nle = rb.mass_matrix_and_bias(t.tree, kin)
     tau, servo_gain, rhs0, lhs0 = t.joint_terms(kin, M, nle, q, v, T(targets), T(a["base_force"]), H)
     pieces = np.random.default_rng(3).integers(0, 3, targets.shape).astype(np.int8)
-    depth = t.point_radius - rb.point_positions(t.tree, kin)[..., 2]
+    depth = t.point_radius - rb.point_heights(t.tree, kin.placement)
     reach = torch.maximum(depth, depth - H * rb.point_vertical_velocities(t.tree, kin))
     terms = (lhs0, rhs0, tau, servo_gain, T(pieces))
     left_out = narrow.gathered_solve(H, kin, v, depth, reach, T(a["anchor"]), T(a["touching"]), *terms, 4)[-1]
