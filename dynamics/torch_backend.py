@@ -34,8 +34,10 @@ from .torch_servo import end_torques, servo_torques, stop_torques, torque_pieces
 # Spheres per robot in a substep's solve (a fixed shape): those of largest reach (in or
 # nearest the ground, by depth and by depth less h times the sinking speed). A walking Mantis
 # has its feet there (6 of its 158 spheres); robots with more (a body on the ground) solve again
-# wider (TorchBackend.contact_solve).
-GATHER = 16
+# wider (TorchBackend.contact_solve). 8, not 16: 936 against 721 robot-frames per CPU second
+# (batch 256, float64, one thread, the tripod walk of benchmarks.speed.torch_throughput, on a
+# loaded 2-core machine).
+GATHER = 8
 
 
 class PhysicsState(NamedTuple):

@@ -132,6 +132,11 @@ class RigidBodyTree:
         self.point_link = index([self.link_order.index(int(j)) for j in joints])
         self.point_p = t(np.reshape(offsets, (-1, 3)))
         self.point_p_skew = skew(self.point_p)
+        # (N 4, P): a link's 4-vector (r, s) times it is r . p + s at each of its spheres' offsets p
+        lift = np.zeros((len(self.link_order), 4, len(self.point_p)))
+        for i, (link, offset) in enumerate(zip(self.point_link.tolist(), np.reshape(offsets, (-1, 3)))):
+            lift[link, :3, i], lift[link, 3, i] = offset, 1.0
+        self.point_lift = t(lift.reshape(4 * len(self.link_order), len(self.point_p)))
 
 
 @dataclass
@@ -220,9 +225,11 @@ def point_kinematics(tree: RigidBodyTree, kin: Kinematics, index: torch.Tensor |
     index (B, K) of each robot (B, K, ...)."""
     if index is None:
         return _point_kinematics(tree, kin, tree.point_link, tree.point_p, tree.point_p_skew)
-    nv, link_index = tree.nv, tree.point_link[index]
-    link = kin.stack.gather(1, link_index[..., None, None].expand(-1, -1, 6, nv + 2))
-    placement = kin.placement.gather(1, link_index[..., None, None].expand(-1, -1, 4, 4))
+    nv, (batch, links) = tree.nv, kin.placement.shape[:2]
+    # each robot's rows of the links of its spheres, as rows of the batch's (B N) links
+    rows = (tree.point_link[index] + links * torch.arange(batch, device=index.device)[:, None]).flatten()
+    link = kin.stack.flatten(0, 1).index_select(0, rows).unflatten(0, index.shape)
+    placement = kin.placement.flatten(0, 1).index_select(0, rows).unflatten(0, index.shape)
     return _point_motion(nv, link, placement, tree.point_p[index], tree.point_p_skew[index])
 
 
@@ -236,22 +243,20 @@ def point_positions(tree: RigidBodyTree, placement: torch.Tensor, count: int | N
 
 def point_heights(tree: RigidBodyTree, placement: torch.Tensor) -> torch.Tensor:
     """(B, P): the world z of every contact sphere centre (as point_positions, summed in
-    another order); placement: the links' (Kinematics.placement)."""
-    row = placement[..., 2, :].index_select(1, tree.point_link)      # R's last row and z
-    return (row[..., :3] * tree.point_p).sum(-1) + row[..., 3]
+    another order: one product for all); placement: the links' (Kinematics.placement)."""
+    return placement[..., 2, :].flatten(1) @ tree.point_lift        # R's last row . p + z
 
 
 def point_vertical_velocities(tree: RigidBodyTree, kin: Kinematics, v: torch.Tensor | None = None) -> torch.Tensor:
     """(B, P): the world z of every contact sphere centre's velocity, at the kinematics' own
     velocity or at v (B, nv) (the same configuration). With u = R' e_z, the world's up in the
-    link frame, it is u . (v_lin + w x p) = u . v_lin + p . (u x w): two terms per link, one
-    dot product per sphere."""
+    link frame, it is u . (v_lin + w x p) = u . v_lin + p . (u x w): two terms per link, then
+    one product for all spheres."""
     nv = tree.nv
     twist = kin.stack[..., nv] if v is None else (kin.stack[..., :nv] @ v[:, None, :, None])[..., 0]
     up = kin.placement[..., 2, :3]
-    along = torch.cat([(up * twist[..., :3]).sum(-1, keepdim=True), torch.linalg.cross(up, twist[..., 3:])], -1)
-    along = along.index_select(1, tree.point_link)
-    return along[..., 0] + (tree.point_p * along[..., 1:]).sum(-1)
+    along = torch.cat([torch.linalg.cross(up, twist[..., 3:]), (up * twist[..., :3]).sum(-1, keepdim=True)], -1)
+    return along.flatten(1) @ tree.point_lift
 
 
 def placements(tree: RigidBodyTree, q: torch.Tensor) -> torch.Tensor:
