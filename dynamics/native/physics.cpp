@@ -298,14 +298,39 @@ inline double point_vz(const Model &m, const pin::Data &data, size_t i) {
   return data.oMi[m.joint[i]].rotation().row(2).dot(mo.linear() + mo.angular().cross(m.offset[i]));
 }
 
+// The joint placements data.oMi from the placements relative to the parents data.liMi, as
+// pinocchio::computeJointJacobians(model, data, q) composes them, but without its pass over the
+// joints' own placements at q (their sines and cosines): nonLinearEffects has just made data.liMi
+// by the same arithmetic, so the placements and the Jacobians are the same to the last bit.
+void placements(const Model &m, pin::Data &data) {
+  for (pin::JointIndex i = 1; i < static_cast<pin::JointIndex>(m.pin.njoints); ++i) {
+    const pin::JointIndex parent = m.pin.parents[i];
+    data.oMi[i] = parent > 0 ? data.oMi[parent] * data.liMi[i] : data.liMi[i];
+  }
+}
+
 // Kinematics at the substep's start: the bias nle (and the joints' velocities data.v), the mass
 // matrix M (made symmetric), the joint Jacobians and placements data.oMi.
 void kinematics(const Model &m, Workspace &ws, const VecMap &q, const VecMap &v) {
   pin::Data &data = ws.data;
-  pin::nonLinearEffects(m.pin, data, q, v);  // and the joints' velocities data.v
+  pin::nonLinearEffects(m.pin, data, q, v);  // and the joints' velocities data.v, placements data.liMi
   pin::crba(m.pin, data, q);
-  pin::computeJointJacobians(m.pin, data, q);  // and the joint placements data.oMi
+  placements(m, data);
+  pin::computeJointJacobians(m.pin, data);  // from data.oMi
   data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
+}
+
+// The joints' spatial velocities data.v at the joint velocities v, with the placements data.liMi
+// of the substep's start: pinocchio::forwardKinematics(model, data, q, v)'s velocity pass alone
+// (each joint's motion S v_j plus its parent's brought into its frame, summed as it sums them),
+// without recomputing the placements, which the solve does not change.
+void joint_velocities(const Model &m, pin::Data &data, const Vec &v) {
+  for (pin::JointIndex i = 1; i < static_cast<pin::JointIndex>(m.pin.njoints); ++i) {
+    const auto &joint = m.pin.joints[i];
+    data.v[i] = pin::Motion(Eigen::Matrix<double, 6, 1>(data.joints[i].S().matrix() * v.segment(joint.idx_v(), joint.nv())));
+    const pin::JointIndex parent = m.pin.parents[i];
+    if (parent > 0) data.v[i] += data.liMi[i].actInv(data.v[parent]);
+  }
 }
 
 // Broadphase (speculative): every sphere's centre (ws.pos); a sphere enters the solve (ws.active,
@@ -546,12 +571,12 @@ void newton(const Model &m, Workspace &ws, double h, bool first) {
 // down within the substep) would have a force there: it enters, and the solve goes on from its
 // answer, until none is left out that would push. The answer is then the minimum over every
 // sphere (the torch twin's, which solves over all of them). Leaves ws.v_next = v + x.
-void admit(const Model &m, Workspace &ws, RobotState &s, double h, const VecMap &q, const VecMap &v) {
+void admit(const Model &m, Workspace &ws, RobotState &s, double h, const VecMap &v) {
   pin::Data &data = ws.data;
   Eigen::Map<const Vec> vc(s.v, m.pin.nv);
   for (;;) {
     ws.v_next = vc + ws.x;
-    pin::forwardKinematics(m.pin, data, q, ws.v_next);  // data.v at v_next (data.oMi unchanged)
+    joint_velocities(m, data, ws.v_next);  // data.v at v_next
     const size_t before = ws.active.size();
     for (size_t i = 0; i < m.n_points(); ++i)
       if (!ws.inside[i] && m.radius[i] - ws.pos[i].z() - h * point_vz(m, data, i) > 0.0) {
@@ -622,7 +647,7 @@ void solve(const Model &m, Workspace &ws, RobotState &s, double h, double &deepe
   const size_t nj = m.n_joints();
   ws.dqd.setZero(nj), ws.dqd_d.resize(nj), ws.guess_error.resize(nj);
   newton(m, ws, h, true);
-  admit(m, ws, s, h, q, v);
+  admit(m, ws, s, h, v);
 }
 
 // One substep of s's robot, in place.
