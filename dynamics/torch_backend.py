@@ -28,7 +28,7 @@ from .robot import Robot
 from .servo import ServoParams
 from .state import KEYS, LINE_SEARCH, NEWTON_ITERATIONS, NEWTON_TOLERANCE, SECANT_SLACK, State
 from .torch_contact import contact_forces, dragged_anchors, end_contact, end_contact_power, end_contact_rows
-from .torch_servo import end_torques, servo_torques, stop_torques, torque_pieces, torques_on_pieces
+from .torch_servo import end_torques, held_torques, servo_torques, stop_torques, torque_pieces, torques_on_pieces
 
 
 # Spheres per robot in a substep's solve (a fixed shape): those of largest reach (in or
@@ -309,13 +309,18 @@ class TorchBackend:
             du_d, dqd_d = (jac @ d[:, None, :, None])[..., 0], d @ S.mT
             ld = (lhs0 @ d[..., None])[..., 0]
 
-            def slope_along(alphas):   # phi's slope along d at steps alphas (B, K)
-                power = end_contact_power(contact, force[:, None], gain[:, None], fn[:, None],
-                                          du[:, None] + alphas[..., None, None] * du_d[:, None], du_d[:, None])
-                t, _ = end_torques(tau[:, None], servo_gain[:, None], self.effort,
-                                   dqd[:, None] + alphas[..., None] * dqd_d[:, None])
-                return ((lx * d).sum(-1, keepdim=True) + alphas * (ld * d).sum(-1, keepdim=True)) / h \
-                    - (rhs0 * d).sum(-1, keepdim=True) - power - (t * dqd_d[:, None]).sum(-1)
+            # what phi's slope along d takes from x, d and the laws' constant parts, once per step
+            xd, dd, rd = ((a * d).sum(-1, keepdim=True) for a in (lx, ld, rhs0))
+            along = (force[:, None], gain[:, None], fn[:, None], du[:, None], du_d[:, None])
+            joint_along = (tau[:, None], servo_gain[:, None], dqd[:, None], dqd_d[:, None])
+
+            def slope_along(alphas, along=along, joint_along=joint_along, xd=xd, dd=dd, rd=rd):
+                """phi's slope along d at steps alphas (B, K)."""
+                force, gain, fn, du, du_d = along
+                tau, servo_gain, dqd, dqd_d = joint_along
+                power = end_contact_power(contact, force, gain, fn, du + alphas[..., None, None] * du_d, du_d)
+                t = held_torques(tau, servo_gain, self.effort, dqd + alphas[..., None] * dqd_d)
+                return (xd + alphas * dd) / h - rd - power - (t * dqd_d).sum(-1)
 
             # phi's own slope at 0 (the model's gradient differs where a torque was continued)
             slope0 = ((grad + (t - true_t) @ S) * d).sum(-1)
@@ -410,14 +415,14 @@ def _line_search(slope0, slope_along):
         t = lo + (hi - lo) * (-s_lo) / torch.where(searching, s_hi - s_lo, one)
         st = slope_along(t[:, None])[:, 0]
         found = searching & (st.abs() <= close)
-        below, above = searching & ~found & (st < 0.0), searching & ~found & (st > 0.0)
+        searching = searching & ~found
+        below, above = searching & (st < 0.0), searching & (st > 0.0)
         alpha = torch.where(found, t, alpha)
         s_hi = torch.where(below & (side < 0), 0.5 * s_hi, s_hi)    # Illinois: the same end moved twice
         s_lo = torch.where(above & (side > 0), 0.5 * s_lo, s_lo)
         lo, s_lo = torch.where(below, t, lo), torch.where(below, st, s_lo)
         hi, s_hi = torch.where(above, t, hi), torch.where(above, st, s_hi)
         side = torch.where(below, -one, torch.where(above, one, side))
-        searching = searching & ~found
         if t.device.type == "cpu" and not torch.compiler.is_compiling() and not bool(searching.any()):
             break
     return torch.where(searching, lo, alpha)

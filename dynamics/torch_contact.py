@@ -70,9 +70,14 @@ def end_contact_rows(p: ContactParams, force, gain, fn, du, jac):
 
 def end_contact_power(p: ContactParams, force, gain, fn, du, rate):
     """(...): the sum over the points of end_contact's force (at du) dotted with rate (..., F, 3)
-    (the Newton line search's slope, where only this is needed)."""
-    (planar, normal), _, _, _ = _end_force(p, force, gain, fn, du)
-    return (planar * rate[..., :2]).sum((-1, -2)) + (normal * rate[..., 2]).sum(-1)
+    (the Newton line search's slope, where only this is needed: _end_force's arithmetic, less
+    what the Hessian and the slipping points take)."""
+    pz = force[..., 2] - gain[..., 2] * du[..., 2]
+    pt = force[..., :2] - gain[..., :2] * du[..., :2]
+    size = torch.sqrt((pt * pt).sum(-1).clamp_min(torch.finfo(pt.dtype).tiny))
+    radius = p.friction * fn
+    scale = torch.where(size > radius, radius / size, torch.ones_like(size))
+    return (pt * scale[..., None] * rate[..., :2]).sum((-1, -2)) + (pz.clamp_min(0.0) * rate[..., 2]).sum(-1)
 
 
 def _end_pieces(p: ContactParams, force, gain, fn, du):

@@ -36,6 +36,11 @@ def end_torques(tau, gain, effort, dqd):
     return torch.minimum(torch.maximum(predicted, -effort), effort), torch.where(held, 0.0, gain)
 
 
+def held_torques(tau, gain, effort, dqd):
+    """end_torques's torque alone (the line search's slope needs no curvature)."""
+    return torch.minimum(torch.maximum(tau - gain * dqd, -effort), effort)
+
+
 def torque_pieces(tau, gain, effort, dqd):
     """Which piece of end_torques each joint is on (int8): 0 within the limit, 1 at +effort,
     2 at -effort."""
