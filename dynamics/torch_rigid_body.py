@@ -205,7 +205,8 @@ def link_forces(velocity, momentum, inertia_times_acceleration):
 def mass_matrix_and_bias(tree: RigidBodyTree, kin: Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
     """M (B, nv, nv) as crba (armature included) and nle (B, nv) as nonLinearEffects."""
     nv, stack = tree.nv, kin.stack
-    inertia_stack = tree.inertia @ stack                       # [I J | I v | I a]
+    # [I J | I v | I a]; as an einsum, one product per link over the batch (faster than a broadcast matmul on a CPU)
+    inertia_stack = torch.einsum("nij,bnjk->bnik", tree.inertia, stack)
     force = link_forces(stack[..., nv], inertia_stack[..., nv], inertia_stack[..., nv + 1])
     batch = len(stack)
     jacobian = stack[..., :nv].reshape(batch, -1, nv)
