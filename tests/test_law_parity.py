@@ -208,9 +208,9 @@ def test_kinematics_stage(stages):
 
 
 def test_broadphase_stage(stages):
-    """The twin has no broadphase (it solves over every sphere): the native one against the rule
-    on the twin's sphere kinematics, in the ground at the start or carried in by the start
-    velocity within the substep."""
+    """The native broadphase against its rule on the twin's sphere kinematics, in the ground at
+    the start or carried in by the start velocity within the substep (the twin ranks its
+    gather by the same reach: test_gathered_solve_widens_as_the_native_admits)."""
     native_b, t, a, _, kin = stages
     pos, inside = native_b.broadphase(a["q"], a["v"])
     t_pos, t_vel, _ = rb.point_kinematics(t.tree, kin)
@@ -247,8 +247,8 @@ def test_solve_stage(stages):
     """The solve's velocity change and its end forces, anchors and torque pieces: the native
     solve over the spheres its broadphase admits against the twin's over every sphere, the first
     step continuing each torque from the same random pieces (a frame's start, all 0, is the
-    whole substep's test below). On 8 of the robots: the twin's solve over every sphere with
-    slipping points is slow."""
+    whole substep's test below). The twin's solve here is over every sphere (its jac), as it
+    is where compiled. On 8 of the robots: that solve with slipping points is slow."""
     native_b, t, a, targets, kin = stages
     n = 8
     a, targets = {k: x[:n] for k, x in a.items()}, targets[:n]
