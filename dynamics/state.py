@@ -36,8 +36,8 @@ SUSPECT_DEPTH = 0.015  # m
 # halvings from x = 0's pieces, 3.2 now, random gaits). The native backend stops once a Newton step
 # is below NEWTON_TOLERANCE m/s or rad/s (Newton's quadratic range: the next would be below
 # rounding), or lands on the pieces it was built on with no slip force turning with the velocity
-# (it then solved the objective there exactly); the torch one does them all on a GPU or
-# compiled (no host sync), on a CPU until every robot's step is below NEWTON_TOLERANCE. 30: the
+# (it then solved the objective there exactly); the torch twin stops each robot by the same two
+# rules on a CPU, and does them all on a GPU or compiled (no host sync). 30: the
 # speculative spheres' kinks cost solves; from random states with feet in and above the ground
 # and joints at 3 rad/s (tests/test_law_parity.py) some robots need 21 to 30 (none more, of 48).
 NEWTON_ITERATIONS = 30

@@ -11,7 +11,8 @@
 // spheres of every link's collision shapes) sit on joints. Broadphase (speculative): a sphere
 // enters the solve if it is in the ground at the substep's start or would be at its end (by its
 // velocity at the start, then by the solved velocity); the law gives any other no force, so it is
-// exactly absent, and the solve's answer is the torch twin's over every sphere.
+// exactly absent, and the solve's answer is the one over every sphere (the torch twin's, which
+// solves over the spheres of largest reach and widens where one left out would push).
 //
 // Layout (as MJX and Pinocchio lay out theirs): a constant Model (the robot, its contact spheres
 // and joints, and named parameter sets), a Workspace per thread that the stages write into, and
@@ -534,8 +535,8 @@ double line_search(const SolverParams &p, double s0, double s1, Slope &&slope) {
 // The end-of-substep forces and torques are minus the gradients of convex potentials, so the
 // velocity change x = v_next - v minimises phi(x) = x' lhs0 x / 2h - rhs0' x + the potentials
 // (contact.py): Newton's method from ws.x over the points in the solve, each step to the minimum
-// of phi along it (as torch_backend.substep, which always does every iteration; here it stops
-// once a step is below the tolerance or solves phi exactly). first: the substep's first round,
+// of phi along it (as torch_backend's newton), ending once a step is below the tolerance or
+// solves phi exactly. first: the substep's first round,
 // whose first step continues each servo torque from its piece at the last substep's end; a later
 // round (points entered) goes on from its x.
 void newton(const Model &m, Workspace &ws, double h, bool first) {
@@ -570,7 +571,7 @@ void newton(const Model &m, Workspace &ws, double h, bool first) {
 // A sphere left out that the solved velocity carries below the ground (a foot the servos turn
 // down within the substep) would have a force there: it enters, and the solve goes on from its
 // answer, until none is left out that would push. The answer is then the minimum over every
-// sphere (the torch twin's, which solves over all of them). Leaves ws.v_next = v + x.
+// sphere, as the torch twin's gathered solve gives it. Leaves ws.v_next = v + x.
 void admit(const Model &m, Workspace &ws, RobotState &s, double h, const VecMap &v) {
   pin::Data &data = ws.data;
   Eigen::Map<const Vec> vc(s.v, m.pin.nv);
