@@ -87,7 +87,6 @@ def walk_gif(robot, recording: dict, path, seconds: float | None = None, title: 
         moved = np.linalg.norm(c[:2] - base[0, :2])
         ax.set_title(f"{title}t = {times[picked[k]] - times[0]:5.1f} s, {moved:.2f} m from the start",
                      fontsize="small")
-        return [*legs, body, track]
 
     # Each frame drawn once, as PillowWriter grabs it, and the frames handed to Pillow
     # (FuncAnimation.save under Agg draws every frame twice: once to show it, once to grab it).
