@@ -64,8 +64,8 @@ def results_row(task: Trial, result: dict, out: Path) -> dict:
         "setting": task.setting, "arm": c.arm, "kind": arm.kind,
         "keep": f"{arm.keep[0]}x{arm.keep[1]}" if arm.keep else "",
         "sparsity": arm.sparsity if arm.kind == "scope" else "", "dense": arm.dense,
-        "trial": c.trial, "seed": c.seed, "protocol": c.protocol, "generations": c.generations,
-        "population": c.population, "sensor_noise": c.sensor_noise, "optimizer": c.optimizer, "backend": c.backend,
+        "trial": c.trial, "seed": c.seed, "protocol": c.protocol.name, "generations": c.ga.generations,
+        "population": c.ga.population, "sensor_noise": c.protocol.sensor_noise, "optimizer": c.ga.optimizer, "backend": c.physics.backend,
         **{k: result[k] for k in ("final_best", "best_fitness", "evaluations", *TIMING_COLUMNS[:2])},
         "falls": "" if result.get("falls") is None else result["falls"],   # "": not recorded (an older trial)
         "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or "",
@@ -318,7 +318,7 @@ def _check_device(device: str | None, tasks: list) -> None:
     """--device: only for the torch backend, and a device torch can use (StudyError otherwise)."""
     if device is None:
         return
-    if any(t.config.backend != "torch" for t in tasks):
+    if any(t.config.physics.backend != "torch" for t in tasks):
         raise StudyError(f"--device {device}: only the torch backend takes a device (add --backend torch)")
     import torch
 
@@ -337,7 +337,7 @@ def _warn_robots(tasks: list) -> None:
     has loaded every robot, so none fails here."""
     from dynamics.robot import warn
 
-    for config in {(t.config.robot, t.config.feet, t.config.joint_limits, t.config.effort): t.config
+    for config in {(t.config.physics.robot, t.config.physics.feet, t.config.physics.joint_limits, t.config.physics.effort): t.config
                    for t in tasks}.values():
         warn(config.load_robot())
 
@@ -492,7 +492,7 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
 
         figure_data.compute(out, tasks, table)    # what the figures show; the report only reads
 
-        where += (f", {tasks[0].config.backend} backend on {args.device or 'cpu'}, lockstep batches of up to "
+        where += (f", {tasks[0].config.physics.backend} backend on {args.device or 'cpu'}, lockstep batches of up to "
                   f"{batch} trials (batch size from {batch_how})")
         command = " ".join(["python -m benchmarks.ablate", *argv])
         write_report(out, study, tasks, table, comparisons, wall | {"command": command, "where": where})

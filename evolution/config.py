@@ -1,16 +1,23 @@
-"""A trial's configuration: the settings, validated once where they are read, and the one
-comparison of a saved run's settings against the asked ones (`diff`).
+"""A trial's configuration, as one tree: a TrialConfig holds the trial's own fields (arm, seed,
+trial index, checkpoint interval) and three parts, each the settings of one component:
+`PhysicsConfig` (what the Simulator runs), `ProtocolConfig` (how evaluations run and score) and
+`GAConfig` (the optimizer and its budget). Each part checks its own fields when it is made, so
+a configuration that exists is well formed; `TrialConfig.validate` adds the checks that need
+the robot (it loads, the arm fits it, the contact and servo text means parameters for it) and
+runs once where a configuration is read (the command line, a study file). Components take
+their part and check nothing again. `diff` is the one comparison of saved against asked.
 
-Stored configurations (manifest.json, result.json, best.npz of any trial written so far) read
-through `TrialConfig.from_dict`, which takes the keys of earlier versions in today's names:
-`preset` is now `protocol` (a study is what `preset` names), a directory without `optimizer`
-ran the SSGA, and the backend `pinocchio` is now called `native`.
+The stored form (manifest.json, result.json, best.npz) is flat: one key per setting, in
+STORED_KEYS' order (`to_dict`, `TrialConfig.of`). Stored configurations of any trial written so
+far read through `TrialConfig.from_dict`, which takes the keys of earlier versions in today's
+names: `preset` is now `protocol` (a study is what `preset` names), a directory without
+`optimizer` ran the SSGA, and the backend `pinocchio` is now called `native`.
 """
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
@@ -48,51 +55,58 @@ class ConfigError(ValueError):
         self.field = field
 
 
+def _check(owner, checks) -> None:
+    """ConfigError for the first failed (ok, stored key, attribute, reason) of `checks`."""
+    for ok, key, attribute, reason in checks:
+        if not ok:
+            raise ConfigError(key, f"trial config: {key}={getattr(owner, attribute)!r} {reason}")
+
+
+def _integer(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
 @dataclass(frozen=True)
-class TrialConfig:
+class PhysicsConfig:
+    """What a trial's Simulator runs: the robot as read, the backend, the substep, and the
+    contact and servo sets (dynamics.parameters) with the friction."""
     robot: str = str(MANTIS_URDF)
-    arm: str = "scope-6x9"
-    protocol: str = "reference"   # evolution.protocols (method section 8)
-    generations: int = 5000
-    population: int = 100
-    seed: int = 0                 # study seed
-    trial: int = 0                # trial index
-    sensor_noise: float = 0.0     # std (rad) of Gaussian noise on the joint readings
     backend: str = "native"
     substep: float = 0.016
     friction: float = 12.0
-    fitness: str = "distance"
-    checkpoint_every: int = 10    # generations
-    tournament: int = 5
-    mutation_rate: float = 0.003
-    mutation_scale: float = 0.5
     feet: str = ""                # comma-separated foot links, when the robot's cannot be told apart
     joint_limits: str = ""        # limits for joints without any: R (rad) or a TOML file
     effort: str = ""              # efforts for leg joints without any: N (N m or N) or a TOML file
     contact: str = ""             # contact parameters: "" (the robot's default set), "project", "webots", NAME=VALUE,...
     servo: str = ""               # servo parameters, likewise (dynamics.parameters)
-    fall_scores_zero: bool = False  # a fallen evaluation (docs/method.md, section 5) scores 0 distance and fitness
-    optimizer: str = "ssga"       # evolution.optimizers
 
-    @property
-    def evaluations(self) -> int:
-        """Evaluations of the whole trial: the initial population, then two per generation."""
-        return self.population + 2 * self.generations
+    def __post_init__(self):
+        backend = (f"is now called {FORMER_BACKENDS[self.backend]!r}" if self.backend in FORMER_BACKENDS
+                   else f"must be one of {', '.join(map(repr, BACKENDS))}")
+        _check(self, [
+            (self.backend in BACKENDS, "backend", "backend", backend),
+            (_finite(self.friction) and self.friction >= 0, "friction", "friction", "must be >= 0"),
+            (_finite(self.substep) and self.substep > 0, "substep", "substep", "must be > 0 seconds"),
+        ])
+        try:
+            substeps_per_frame(self.substep)
+        except ValueError as err:
+            raise ConfigError("substep", str(err)) from None
 
     def load_robot(self):
         """The robot as this configuration reads it (feet, joint limits and efforts included)."""
         return load_robot(self.robot, feet=parse_feet(self.feet), joint_limits=parse_joint_limits(self.joint_limits),
                           effort=parse_effort(self.effort))
 
-    def physics(self, robot) -> dict:
+    def params(self, robot) -> dict:
         """The Simulator's contact and servo parameters for `robot` (ConfigError for bad text)."""
         out = {}
-        for field, build in (("contact", lambda: contact_params(robot, self.contact, self.friction)),
-                             ("servo", lambda: servo_params(robot, self.servo))):
+        for key, build in (("contact", lambda: contact_params(robot, self.contact, self.friction)),
+                           ("servo", lambda: servo_params(robot, self.servo))):
             try:
-                out[field] = build()
+                out[key] = build()
             except ValueError as err:
-                raise ConfigError(field, f"trial config: {err}") from None
+                raise ConfigError(key, f"trial config: {err}") from None
         return out
 
     def simulator(self, batch: int = 1, device="cpu", dtype=torch.float64, robot=None, threads: int = 1) -> Simulator:
@@ -104,76 +118,162 @@ class TrialConfig:
         on_torch = self.backend == "torch"
         if not on_torch and (torch.device(device).type != "cpu" or dtype != torch.float64):
             raise ValueError(f"the {self.backend} backend runs on the CPU in float64, not on {device} in {dtype}")
-        return Simulator(robot, backend=self.backend, batch=batch, substep=self.substep, **self.physics(robot),
+        return Simulator(robot, backend=self.backend, batch=batch, substep=self.substep, **self.params(robot),
                          device=device if on_torch else None, dtype=dtype if on_torch else None, threads=threads)
 
-    def validate(self) -> None:
-        """Refuse a bad configuration before any simulation starts: ConfigError naming the field."""
-        try:
-            get_protocol(self.protocol)
-        except ValueError as err:
-            raise ConfigError("protocol", f"trial config: protocol={self.protocol!r}: {err}") from None
-        backend = (f"is now called {FORMER_BACKENDS[self.backend]!r}" if self.backend in FORMER_BACKENDS
-                   else f"must be one of {', '.join(map(repr, BACKENDS))}")
-        checks = [
-            (isinstance(self.generations, int) and 0 <= self.generations <= BOUNDS["generations"], "generations",
-             f"must be an integer in [0, {BOUNDS['generations']:,}]"),
-            (isinstance(self.tournament, int) and self.tournament >= 2, "tournament",
-             "must be an integer >= 2 (two parents are drawn)"),
-            (isinstance(self.population, int) and self.tournament <= self.population <= BOUNDS["population"],
-             "population", f"must be an integer from the tournament size {self.tournament} to "
-             f"{BOUNDS['population']:,}"),
-            (isinstance(self.seed, int) and 0 <= self.seed <= BOUNDS["seed"], "seed",
-             f"must be an integer in [0, {BOUNDS['seed']:,}]"),
-            (isinstance(self.trial, int) and 0 <= self.trial <= BOUNDS["seed"], "trial",
-             f"must be an integer in [0, {BOUNDS['seed']:,}]"),
-            (np.isfinite(self.sensor_noise) and self.sensor_noise >= 0, "sensor_noise", "must be >= 0"),
-            (self.backend in BACKENDS, "backend", backend),
-            (np.isfinite(self.friction) and self.friction >= 0, "friction", "must be >= 0"),
-            (self.fitness in FITNESS_MODES, "fitness", f"must be one of {FITNESS_MODES}"),
-            (self.optimizer in OPTIMIZERS, "optimizer", f"must be one of {', '.join(OPTIMIZERS)}"),
-            (isinstance(self.checkpoint_every, int) and self.checkpoint_every >= 1, "checkpoint_every",
-             "must be an integer >= 1"),
-            (0 <= self.mutation_rate <= 1, "mutation_rate", "must lie in [0, 1]"),
-            (np.isfinite(self.substep) and self.substep > 0, "substep", "must be > 0 seconds"),
-            (np.isfinite(self.mutation_scale) and self.mutation_scale >= 0, "mutation_scale", "must be >= 0"),
-            (isinstance(self.fall_scores_zero, bool), "fall_scores_zero", "must be true or false"),
-        ]
-        for ok, name, reason in checks:
-            if not ok:
-                raise ConfigError(name, f"trial config: {name}={getattr(self, name)!r} {reason}")
-        stage = "robot"
-        try:
-            try:
-                robot = self.load_robot()
-                legs, joints = robot.n_legs, robot.joints_per_leg   # one joint count on every leg
-            except (OSError, ValueError) as err:
-                raise ConfigError("robot", f"robot {self.robot}: {err}") from None
-            stage = "arm"
-            try:
-                build_policy(self.arm, legs, joints, HISTORY_LENGTH, get_protocol(self.protocol).vec_order)
-            except ValueError as err:
-                raise ConfigError("arm", f"{err} (robot {Path(self.robot).name}: {legs} legs x {joints} joints)") from None
-            self.physics(robot)
-            stage = "substep"
-            substeps_per_frame(self.substep)
-        except ConfigError:
-            raise
-        except ValueError as err:
-            raise ConfigError(stage, str(err)) from None
 
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """How a trial's evaluations run and score: the protocol (evolution.protocols, method
+    section 8), the noise on the joint readings, the fitness, and what a fall scores."""
+    name: str = "reference"       # stored as `protocol`
+    sensor_noise: float = 0.0     # std (rad) of Gaussian noise on the joint readings
+    fitness: str = "distance"
+    fall_scores_zero: bool = False  # a fallen evaluation (docs/method.md, section 5) scores 0 distance and fitness
+
+    def __post_init__(self):
+        try:
+            get_protocol(self.name)
+        except ValueError as err:
+            raise ConfigError("protocol", f"trial config: protocol={self.name!r}: {err}") from None
+        _check(self, [
+            (_finite(self.sensor_noise) and self.sensor_noise >= 0, "sensor_noise", "sensor_noise", "must be >= 0"),
+            (self.fitness in FITNESS_MODES, "fitness", "fitness", f"must be one of {FITNESS_MODES}"),
+            (isinstance(self.fall_scores_zero, bool), "fall_scores_zero", "fall_scores_zero", "must be true or false"),
+        ])
+
+    def rules(self):
+        """The protocol itself (evolution.protocols.Protocol)."""
+        return get_protocol(self.name)
+
+
+@dataclass(frozen=True)
+class GAConfig:
+    """The optimizer (evolution.optimizers) and its budget: the initial population, then two
+    evaluations per generation. Tournament and mutation are the SSGA's (method section 6)."""
+    optimizer: str = "ssga"
+    generations: int = 5000
+    population: int = 100
+    tournament: int = 5
+    mutation_rate: float = 0.003
+    mutation_scale: float = 0.5
+
+    def __post_init__(self):
+        _check(self, [
+            (self.optimizer in OPTIMIZERS, "optimizer", "optimizer", f"must be one of {', '.join(OPTIMIZERS)}"),
+            (_integer(self.generations) and 0 <= self.generations <= BOUNDS["generations"], "generations",
+             "generations", f"must be an integer in [0, {BOUNDS['generations']:,}]"),
+            (_integer(self.tournament) and self.tournament >= 2, "tournament", "tournament",
+             "must be an integer >= 2 (two parents are drawn)"),
+            (_integer(self.population) and self.tournament <= self.population <= BOUNDS["population"],
+             "population", "population", f"must be an integer from the tournament size {self.tournament} to "
+             f"{BOUNDS['population']:,}"),
+            (_finite(self.mutation_rate) and 0 <= self.mutation_rate <= 1, "mutation_rate", "mutation_rate",
+             "must lie in [0, 1]"),
+            (_finite(self.mutation_scale) and self.mutation_scale >= 0, "mutation_scale", "mutation_scale",
+             "must be >= 0"),
+        ])
+
+    @property
+    def evaluations(self) -> int:
+        """Evaluations of the whole trial: the initial population, then two per generation."""
+        return self.population + 2 * self.generations
+
+
+def _finite(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and bool(np.isfinite(value))
+
+
+# Stored key -> (part, attribute): where each flat setting lives in the tree (None: TrialConfig's own).
+_PLACES = {
+    "robot": ("physics", "robot"), "arm": (None, "arm"), "protocol": ("protocol", "name"),
+    "generations": ("ga", "generations"), "population": ("ga", "population"), "seed": (None, "seed"),
+    "trial": (None, "trial"), "sensor_noise": ("protocol", "sensor_noise"), "backend": ("physics", "backend"),
+    "substep": ("physics", "substep"), "friction": ("physics", "friction"), "fitness": ("protocol", "fitness"),
+    "checkpoint_every": (None, "checkpoint_every"), "tournament": ("ga", "tournament"),
+    "mutation_rate": ("ga", "mutation_rate"), "mutation_scale": ("ga", "mutation_scale"),
+    "feet": ("physics", "feet"), "joint_limits": ("physics", "joint_limits"), "effort": ("physics", "effort"),
+    "contact": ("physics", "contact"), "servo": ("physics", "servo"),
+    "fall_scores_zero": ("protocol", "fall_scores_zero"), "optimizer": ("ga", "optimizer"),
+}
+STORED_KEYS = tuple(_PLACES)   # the stored form's keys, in its order
+_PARTS = {"physics": PhysicsConfig, "protocol": ProtocolConfig, "ga": GAConfig}
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    """One trial: its arm, the study seed and its index (which fix its random streams), how
+    often it checkpoints, and its physics, protocol and GA. `TrialConfig.of(**settings)` makes
+    one from flat settings (the stored keys), as a study file or the command line names them."""
+    arm: str = "scope-6x9"
+    seed: int = 0                 # study seed
+    trial: int = 0                # trial index
+    checkpoint_every: int = 10    # generations
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
+    ga: GAConfig = field(default_factory=GAConfig)
+
+    def __post_init__(self):
+        _check(self, [
+            (isinstance(self.arm, str), "arm", "arm", "must be a string"),
+            (_integer(self.seed) and 0 <= self.seed <= BOUNDS["seed"], "seed", "seed",
+             f"must be an integer in [0, {BOUNDS['seed']:,}]"),
+            (_integer(self.trial) and 0 <= self.trial <= BOUNDS["seed"], "trial", "trial",
+             f"must be an integer in [0, {BOUNDS['seed']:,}]"),
+            (_integer(self.checkpoint_every) and self.checkpoint_every >= 1, "checkpoint_every", "checkpoint_every",
+             "must be an integer >= 1"),
+        ])
 
     @classmethod
-    def from_dict(cls, data: dict) -> "TrialConfig":
-        """A configuration from its dict, stored ones of earlier versions included (their keys and
-        backend names read in today's: module docstring); ValueError for unknown keys."""
-        data = stored(data)
-        unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
+    def of(cls, **settings) -> "TrialConfig":
+        """A configuration from flat settings (any of STORED_KEYS; the rest default); ValueError
+        for an unknown key, ConfigError for a bad value."""
+        unknown = set(settings) - set(_PLACES)
         if unknown:
             raise ValueError(f"trial config: unknown keys {sorted(unknown)}")
-        return cls(**data)
+        own, parts = {}, {name: {} for name in _PARTS}
+        for key, value in settings.items():
+            part, attribute = _PLACES[key]
+            (own if part is None else parts[part])[attribute] = value
+        return cls(**own, **{name: _PARTS[name](**kw) for name, kw in parts.items()})
+
+    def replace(self, **settings) -> "TrialConfig":
+        """This configuration with some flat settings changed."""
+        return TrialConfig.of(**{**self.to_dict(), **settings})
+
+    @property
+    def evaluations(self) -> int:
+        return self.ga.evaluations
+
+    def load_robot(self):
+        """The trial's robot (PhysicsConfig.load_robot)."""
+        return self.physics.load_robot()
+
+    def simulator(self, batch: int = 1, device="cpu", dtype=torch.float64, robot=None, threads: int = 1) -> Simulator:
+        """The one way to build a Simulator with a trial's physics (PhysicsConfig.simulator)."""
+        return self.physics.simulator(batch, device, dtype, robot, threads)
+
+    def validate(self) -> None:
+        """The checks that need the robot, before any simulation starts: it loads, the arm fits
+        it, the contact and servo text means parameters for it. ConfigError naming the field.
+        Each physics, arm and protocol is checked once per process (its trials differ only in
+        seed and index), so a second call, as run_trials makes after a reader's, costs nothing."""
+        try:
+            sha = robot_hash(self.physics.robot)
+        except OSError:
+            sha = None   # unreadable: load_robot says why
+        _validate(self.physics, sha, self.arm, self.protocol.name)
+
+    def to_dict(self) -> dict:
+        """The stored form: {key: value} in STORED_KEYS' order."""
+        return {key: getattr(self if part is None else getattr(self, part), attribute)
+                for key, (part, attribute) in _PLACES.items()}
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> "TrialConfig":
+        """A configuration from its stored form, stored ones of earlier versions included (their
+        keys and backend names read in today's: module docstring); ValueError for unknown keys."""
+        return cls.of(**stored(data))
 
     def streams(self) -> tuple[int, int]:
         """(GA seed, sensor-noise seed): a function of (study seed, trial index) alone."""
@@ -251,16 +351,26 @@ def physics_record(config: TrialConfig) -> dict:
     constants, as its manifest and result keep them: a resume must continue the same physics even
     where the settings' text is the same but means other numbers (contact "" is the robot's
     default set, which code may move), or the solve changed."""
-    return _physics_record(config.robot, robot_hash(config.robot), config.feet, config.joint_limits,
-                           config.contact, config.servo, config.friction, config.effort)
+    return _physics_record(config.physics, robot_hash(config.physics.robot))
+
+
+@lru_cache(maxsize=64)   # successes only: a refusal raises again at the next call
+def _validate(physics: PhysicsConfig, sha: str, arm: str, protocol: str) -> None:
+    try:
+        robot = physics.load_robot()
+        legs, joints = robot.n_legs, robot.joints_per_leg   # one joint count on every leg
+    except (OSError, ValueError) as err:
+        raise ConfigError("robot", f"robot {physics.robot}: {err}") from None
+    try:
+        build_policy(arm, legs, joints, HISTORY_LENGTH, get_protocol(protocol).vec_order)
+    except ValueError as err:
+        raise ConfigError("arm", f"{err} (robot {Path(physics.robot).name}: {legs} legs x {joints} joints)") from None
+    physics.params(robot)
 
 
 @lru_cache(maxsize=16)   # a study checks hundreds of trials of one robot: load it once
-def _physics_record(robot: str, sha: str, feet: str, joint_limits: str, contact: str, servo: str,
-                    friction: float, effort: str) -> dict:
-    config = TrialConfig(robot=robot, feet=feet, joint_limits=joint_limits, contact=contact, servo=servo,
-                         friction=friction, effort=effort)
-    record = {part: dataclasses.asdict(params) for part, params in config.physics(config.load_robot()).items()}
+def _physics_record(physics: PhysicsConfig, sha: str) -> dict:
+    record = {part: dataclasses.asdict(params) for part, params in physics.params(physics.load_robot()).items()}
     return {**record, "solver": solver_record()}
 
 

@@ -26,7 +26,6 @@ from .config import TrialConfig, shared
 from .controller import GaitController
 from .evaluation import Evaluation
 from .files import fsync_file
-from .protocols import get_protocol
 from .trialdir import TrialError, read_checkpoint
 
 GENE_RANGE = (-1.0, 1.0)   # the initial individuals' genes are uniform in it (method section 6)
@@ -86,7 +85,7 @@ class Batch:
         self.configs, self.dirs = list(configs), [Path(d) for d in dirs]
         self.observers = list(observers)
         cfg = shared(self.configs)
-        self.protocol = get_protocol(cfg.protocol)
+        self.protocol = cfg.protocol.rules()
         self.robot = cfg.load_robot()
         B = len(self.configs)
         self.sim = cfg.simulator(B, device or "cpu", dtype or torch.float64, robot=self.robot)
@@ -94,13 +93,13 @@ class Batch:
         self.device = torch.device("cpu") if on_numpy else self.sim.device
         self._step = self.timed("physics", self.sim.step)
         seeds = [c.streams() for c in self.configs]
-        self.controller = GaitController(self.robot, cfg.arm, self.protocol, B, cfg.sensor_noise,
+        self.controller = GaitController(self.robot, cfg.arm, self.protocol, B, cfg.protocol.sensor_noise,
                                          [s[1] for s in seeds], device=self.device, timed=self.timed)
-        self.optimizer = optimizers.make(cfg.optimizer, self.controller.policy.genome_size, seeds=[s[0] for s in seeds],
-                                         population=cfg.population, tournament=cfg.tournament,
-                                         mutation_rate=cfg.mutation_rate, mutation_scale=cfg.mutation_scale,
+        self.optimizer = optimizers.make(cfg.ga.optimizer, self.controller.policy.genome_size, seeds=[s[0] for s in seeds],
+                                         population=cfg.ga.population, tournament=cfg.ga.tournament,
+                                         mutation_rate=cfg.ga.mutation_rate, mutation_scale=cfg.ga.mutation_scale,
                                          init=GENE_RANGE, device=self.device)
-        self.evaluation = Evaluation(self.sim, self.robot, self.protocol, cfg.fitness, cfg.fall_scores_zero,
+        self.evaluation = Evaluation(self.sim, self.robot, self.protocol, cfg.protocol.fitness, cfg.protocol.fall_scores_zero,
                                      timed=self.timed)
         self._fell_column = [True] * B   # the log has the Fell column (a log begun before it had none)
         self._step_figures = list(self.optimizer.step_figures())   # the steps log's figures (none: no log)
@@ -232,7 +231,7 @@ class Batch:
             if loop.frame % E == 0:
                 if loop.frame > 0 and not loop.resumed:  # a checkpoint is taken after the tell
                     self._finish_evaluation(progress)
-                    gen_done = loop.done - self.cfg.population
+                    gen_done = loop.done - self.cfg.ga.population
                     if loop.done == self.total:
                         break
                     if gen_done >= 0 and gen_done % (2 * every) == 0:
@@ -262,7 +261,7 @@ class Batch:
         loop, B = self.loop, len(self.dirs)
         return trialdir.finish(self.dirs[b], self.configs[b], {
             "final_best": float(loop.best_distance[b]), "best_fitness": float(best_fitness[b]),
-            "evaluations": loop.done, "generations": self.cfg.generations, "wall_seconds": loop.wall,
+            "evaluations": loop.done, "generations": self.cfg.ga.generations, "wall_seconds": loop.wall,
             "seconds_per_evaluation": loop.wall / max(loop.done, 1) / B,
             "cpu_seconds_per_evaluation": loop.cpu / max(loop.done, 1) / B, "batch": B,
             "refined_frames": int(self.sim.refined_frames[b]), "step_name": self.optimizer.step_name})

@@ -19,7 +19,6 @@ from .bounds import BOUNDS
 from .cli import Parser, nonempty_path, summary
 from .controller import GaitController
 from .files import check_output_file, read_npz
-from .protocols import get_protocol
 from .trial import TrialConfig
 
 
@@ -27,9 +26,9 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0) -> di
     """Run one genome from a standing start, recording the trajectory frame by frame."""
     if not (np.isfinite(seconds) and 0 < seconds <= BOUNDS["seconds"]):
         raise ValueError(f"seconds must be in (0, {BOUNDS['seconds']:g}], got {seconds!r}")
-    robot, protocol = config.load_robot(), get_protocol(config.protocol)
+    robot, protocol = config.load_robot(), config.protocol.rules()
     sim = config.simulator(robot=robot)
-    controller = GaitController(robot, config.arm, protocol, 1, config.sensor_noise, [config.streams()[1]])
+    controller = GaitController(robot, config.arm, protocol, 1, config.protocol.sensor_noise, [config.streams()[1]])
     genome = torch.as_tensor(np.asarray(genome, dtype=np.float64)).reshape(1, -1)
     if genome.shape[1] != controller.policy.genome_size:
         raise ValueError(f"genome has {genome.shape[1]} genes, arm {config.arm!r} needs "

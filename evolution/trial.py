@@ -34,12 +34,12 @@ from dynamics.simulator import BACKENDS
 from scope.arms import default_arm
 
 from .cli import Parser, nonempty_path, summary
-from .config import (FITNESS_MODES, FREE_ON_RESUME, ConfigError, TrialConfig, diff, physics_record,  # noqa: F401
+from .config import (DEFAULTS, FITNESS_MODES, FREE_ON_RESUME, ConfigError, TrialConfig, diff, physics_record,  # noqa: F401
                      robot_hash)
 from .files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries
 from .loop import Batch, LoopObserver, LoopState  # noqa: F401
 from .optimizers import NAMES as OPTIMIZERS
-from .protocols import PROTOCOLS, get_protocol
+from .protocols import PROTOCOLS
 from .recording import EvaluationRecorder
 from .trialdir import (TRIAL_FILES, CorruptTrial, TrialError, check_finished, check_manifest,  # noqa: F401
                        finished_result, preflight, read_checkpoint, resume_frame)
@@ -56,11 +56,13 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
     (evolution.recording). device, dtype: the torch backend's device (e.g. "cuda") and
     physics dtype (default float64); the native backend runs on the CPU in float64.
     observer: a LoopObserver that times the loop's stages (each batch reports to it).
+    Each configuration is validated first (TrialConfig.validate: free where a reader, such as
+    the command line, already did in this process).
     """
     if len(configs) != len(out_dirs) or not configs:
         raise ValueError(f"need one output directory per trial, got {len(configs)} configs, {len(out_dirs)} dirs")
-    for c in configs:
-        c.validate()
+    for config in configs:
+        config.validate()
     dirs = [Path(d) for d in out_dirs]
     with ExitStack() as locks:
         for d in dirs:
@@ -94,43 +96,42 @@ def run_trial(config: TrialConfig, out_dir: Path, resume: bool = True,
 
 
 def main(argv=None) -> int:
-    defaults = TrialConfig()
     p = Parser(prog="python -m evolution.trial", description=summary(__doc__))
-    p.add_argument("--robot", default=defaults.robot, help="URDF of a legged robot")
+    p.add_argument("--robot", default=DEFAULTS["robot"], help="URDF of a legged robot")
     p.add_argument("--arm", help="scope-K1xK2[-pP][-dense], first54, sum or current (default: the robot's "
                    "scope-LEGSx(3 x joints per leg), scope-6x9 on the Mantis)")
-    p.add_argument("--protocol", default=defaults.protocol, choices=sorted(PROTOCOLS),
+    p.add_argument("--protocol", default=DEFAULTS["protocol"], choices=sorted(PROTOCOLS),
                    help="protocol of method section 8")
-    p.add_argument("--optimizer", default=defaults.optimizer, choices=OPTIMIZERS,
+    p.add_argument("--optimizer", default=DEFAULTS["optimizer"], choices=OPTIMIZERS,
                    help="the optimizer (evolution.optimizers): the steady-state GA of method section 6, "
                    "or another with its budget of evaluations")
-    p.add_argument("--generations", type=int, default=defaults.generations,
+    p.add_argument("--generations", type=int, default=DEFAULTS["generations"],
                    help="generations after the initial population, two evaluations each (the paper's 5000: "
                    "10,100 evaluations with a population of 100)")
-    p.add_argument("--population", type=int, default=defaults.population, help="the GA's population")
-    p.add_argument("--seed", type=int, default=defaults.seed, help="study seed")
-    p.add_argument("--trial", type=int, default=defaults.trial, help="trial index (with --seed fixes the streams)")
-    p.add_argument("--sensor-noise", type=float, default=defaults.sensor_noise, help="std (rad) on joint readings")
-    p.add_argument("--backend", default=defaults.backend, choices=BACKENDS, help="physics backend")
-    p.add_argument("--substep", type=float, default=defaults.substep, help="physics substep (s)")
-    p.add_argument("--friction", type=float, default=defaults.friction, help="Coulomb friction coefficient")
-    p.add_argument("--fitness", default=defaults.fitness, choices=FITNESS_MODES,
+    p.add_argument("--population", type=int, default=DEFAULTS["population"], help="the GA's population")
+    p.add_argument("--seed", type=int, default=DEFAULTS["seed"], help="study seed")
+    p.add_argument("--trial", type=int, default=DEFAULTS["trial"], help="trial index (with --seed fixes the streams)")
+    p.add_argument("--sensor-noise", type=float, default=DEFAULTS["sensor_noise"], help="std (rad) on joint readings")
+    p.add_argument("--backend", default=DEFAULTS["backend"], choices=BACKENDS, help="physics backend")
+    p.add_argument("--substep", type=float, default=DEFAULTS["substep"], help="physics substep (s)")
+    p.add_argument("--friction", type=float, default=DEFAULTS["friction"], help="Coulomb friction coefficient")
+    p.add_argument("--fitness", default=DEFAULTS["fitness"], choices=FITNESS_MODES,
                    help="distance walked per evaluation, or times the share of frames above the support polygon")
-    p.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every, help="generations between checkpoints")
-    p.add_argument("--tournament", type=int, default=defaults.tournament, help="tournament size of the GA")
-    p.add_argument("--mutation-rate", type=float, default=defaults.mutation_rate,
+    p.add_argument("--checkpoint-every", type=int, default=DEFAULTS["checkpoint_every"], help="generations between checkpoints")
+    p.add_argument("--tournament", type=int, default=DEFAULTS["tournament"], help="tournament size of the GA")
+    p.add_argument("--mutation-rate", type=float, default=DEFAULTS["mutation_rate"],
                    help="probability that a gene of a child mutates")
-    p.add_argument("--mutation-scale", type=float, default=defaults.mutation_scale,
+    p.add_argument("--mutation-scale", type=float, default=DEFAULTS["mutation_scale"],
                    help="standard deviation of a mutation's Gaussian step")
-    p.add_argument("--feet", default=defaults.feet, help="comma-separated foot links (python -m dynamics.robot "
+    p.add_argument("--feet", default=DEFAULTS["feet"], help="comma-separated foot links (python -m dynamics.robot "
                    "URDF lists what is found)")
-    p.add_argument("--joint-limits", default=defaults.joint_limits,
+    p.add_argument("--joint-limits", default=DEFAULTS["joint_limits"],
                    help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
-    p.add_argument("--effort", default=defaults.effort, help="efforts for leg joints that have none: N "
+    p.add_argument("--effort", default=DEFAULTS["effort"], help="efforts for leg joints that have none: N "
                    "(every one gets N, in N m or N) or a TOML file (default = N, [joints] name = N)")
-    p.add_argument("--contact", default=defaults.contact, help="contact parameters: webots, or NAME=VALUE,... "
+    p.add_argument("--contact", default=DEFAULTS["contact"], help="contact parameters: webots, or NAME=VALUE,... "
                    "changes of the robot's defaults (dynamics.parameters)")
-    p.add_argument("--servo", default=defaults.servo, help="servo parameters, likewise")
+    p.add_argument("--servo", default=DEFAULTS["servo"], help="servo parameters, likewise")
     p.add_argument("--fall-scores-zero", action="store_true", help="an evaluation in which the robot fell "
                    "(its base upside down, or its body on the ground most of the time: docs/method.md, "
                    "section 5) scores distance and fitness 0; falls are logged either way (log.csv's Fell)")
@@ -144,8 +145,8 @@ def main(argv=None) -> int:
     record = args.pop("record")
     out, resume, check = args.pop("out"), args.pop("resume"), args.pop("check")
     arm = args.pop("arm")
-    config = TrialConfig(**args)
     try:
+        config = TrialConfig.of(**args)
         if arm is None:
             robot = config.load_robot()
             arm = default_arm(robot.n_legs, robot.joints_per_leg)
@@ -159,7 +160,7 @@ def main(argv=None) -> int:
             print(f"ok: {config.arm} trial {config.trial} into {out}")
             return 0
         total = config.evaluations
-        done = resume_frame(config, out) // get_protocol(config.protocol).evaluation_frames if resume else 0
+        done = resume_frame(config, out) // config.protocol.rules().evaluation_frames if resume else 0
         # A trial of the default 5,000 generations runs for hours: a terminal sees it move
         # (disable=None: no bar where stderr is not a terminal, as in the study's workers' logs).
         with tqdm(total=total, initial=min(done, total), unit="eval", desc=f"{config.arm} trial {config.trial}",

@@ -156,8 +156,8 @@ def read_checkpoint(config: TrialConfig, d: Path) -> dict:
         _check_counted(d, path, STEPS, int(state["steps_bytes"]), state.get("steps_tail"))
     done, total = int(state["done"]), config.evaluations
     if done > total:
-        ran = max(0, done - config.population) // 2
-        raise TrialError(f"generations={config.generations}: {d} has already run {ran} generations "
+        ran = max(0, done - config.ga.population) // 2
+        raise TrialError(f"generations={config.ga.generations}: {d} has already run {ran} generations "
                          f"({done} evaluations); ask for at least {ran}")
     return state
 
@@ -233,7 +233,7 @@ def start(d: Path, config: TrialConfig, protocol, genome_size: int, steps_header
         (d / STEPS).unlink(missing_ok=True)
     else:
         write_text(d / STEPS, steps_header)
-    write_json(d / "manifest.json", {"config": config.to_dict(), "robot_sha256": robot_hash(config.robot),
+    write_json(d / "manifest.json", {"config": config.to_dict(), "robot_sha256": robot_hash(config.physics.robot),
                                      "physics": physics_record(config), "protocol": protocol.to_dict(),
                                      "streams": config.streams(), "versions": versions(),
                                      "genome_size": genome_size})
@@ -265,7 +265,7 @@ def finish(d: Path, config: TrialConfig, figures: dict) -> dict:
     checkpoint: the trial is finished. Returns the result."""
     first = ("final_best", "best_fitness", "evaluations", "generations", "wall_seconds", "seconds_per_evaluation",
              "cpu_seconds_per_evaluation", "batch")
-    result = {k: figures[k] for k in first} | {"robot_sha256": robot_hash(config.robot)} | \
+    result = {k: figures[k] for k in first} | {"robot_sha256": robot_hash(config.physics.robot)} | \
         {k: v for k, v in figures.items() if k not in first} | \
         {"arm": config.arm, "trial": config.trial, "seed": config.seed, "config": config.to_dict(),
          "physics": physics_record(config)}

@@ -36,8 +36,8 @@ from evolution.trial import TrialConfig, run_trial
 COMMANDS = {"trial": trial.main, "replay": replay.main, "ablate": ablate.main, "findings": findings.main,
             "reference": reference.main, "fidelity": fidelity.main, "publish": publish.main}
 SMALL = dict(population=4, tournament=2, checkpoint_every=1)
-FINISHED = TrialConfig(generations=1, **SMALL)     # 6 evaluations
-UNFINISHED = TrialConfig(generations=3, **SMALL)   # 10 evaluations, stopped after 7: checkpoint at 6
+FINISHED = TrialConfig.of(generations=1, **SMALL)     # 6 evaluations
+UNFINISHED = TrialConfig.of(generations=3, **SMALL)   # 10 evaluations, stopped after 7: checkpoint at 6
 ARGS = ["--population", "4", "--tournament", "2", "--checkpoint-every", "1"]
 STUDY = """\
 trials = 1

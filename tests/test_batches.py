@@ -27,10 +27,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _torch_frames(genomes: torch.Tensor, frames: int, backend: str = "torch", dtype=torch.float64) -> torch.Tensor:
     """q after `frames` frames of the trial loop's controller and a backend, on a trial's physics."""
-    config = TrialConfig(backend=backend)
+    config = TrialConfig.of(backend=backend)
     robot = config.load_robot()
     sim = config.simulator(len(genomes), dtype=dtype, robot=robot)
-    ctrl = GaitController(robot, config.arm, get_protocol(config.protocol), len(genomes))
+    ctrl = GaitController(robot, config.arm, get_protocol(config.protocol.name), len(genomes))
     for k in range(frames):
         sim.step(ctrl.control(sim, k, genomes), check=False)
     return torch.as_tensor(sim.state.q).double()

@@ -105,7 +105,7 @@ def test_mark_diverged_keeps_the_reason_and_raises_any_other_failure(tmp_path):
     from dynamics import SimulationDiverged
     from evolution.config import TrialConfig
     from evolution.trialdir import TrialError
-    tasks = [Trial(TrialConfig(seed=s), tmp_path / f"seed{s}", "") for s in range(3)]
+    tasks = [Trial(TrialConfig.of(seed=s), tmp_path / f"seed{s}", "") for s in range(3)]
     for task in tasks:
         task.out.mkdir()
     reason = "robot 0 diverged: non-finite state; base force held"

@@ -153,7 +153,7 @@ def test_ground_never_pulls_over_100_random_genome_evaluations(mantis, sets):
     preset = get_protocol("reference")
     controller = GaitController(mantis, "scope-6x9", preset, 100)
     genomes = SSGA(controller.policy.genome_size, 100, seeds=range(100), batch=100).ask()   # first individuals
-    sim = TrialConfig(contact=sets, servo=sets).simulator(100, robot=mantis)
+    sim = TrialConfig.of(contact=sets, servo=sets).simulator(100, robot=mantis)
     lowest, lowest_end, fastest, carried = np.inf, np.inf, 0.0, 0.0
     for frame in range(preset.evaluation_frames):
         sim.step(controller.control(sim, frame, genomes))
@@ -175,7 +175,7 @@ def test_random_sinusoidal_gaits_redo_almost_no_frame(mantis):
     128 and 213 per 1,000 before the speculative broadphase)."""
     frames = 312
     for substep in (0.016, 0.032):
-        sim = TrialConfig(substep=substep).simulator(20, robot=mantis)
+        sim = TrialConfig.of(substep=substep).simulator(20, robot=mantis)
         gaits = dynamics.RandomSinusoids(mantis, 20, seed=0)
         for _ in range(frames):
             sim.step(gaits.targets(sim.time))

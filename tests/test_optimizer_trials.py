@@ -70,7 +70,7 @@ def _check_steps(d: Path) -> np.ndarray:
 
 def test_a_map_elites_trial_logs_coverage_and_qd_score_per_step(tmp_path):
     # 5 evaluations: the initial genomes (MAP-Elites' step 0, then a checkpoint), 2 of step 1
-    config = TrialConfig(optimizer="map-elites", population=3, tournament=2, generations=1, checkpoint_every=1,
+    config = TrialConfig.of(optimizer="map-elites", population=3, tournament=2, generations=1, checkpoint_every=1,
                          seed=5)
     d = tmp_path / "trial"
     with pytest.raises(KeyboardInterrupt):
@@ -113,7 +113,7 @@ def test_a_map_elites_trial_logs_coverage_and_qd_score_per_step(tmp_path):
     ("map-elites", [0] * 4 + [1] * 64 + [2] * 4, {"generations": 34, "checkpoint_every": 3}, 69)])
 def test_a_killed_batch_resumes_to_the_bytes_of_an_uninterrupted_one(optimizer, steps, settings, killed_at, tmp_path):
     settings = SMALL | settings
-    configs = [TrialConfig(trial=k, optimizer=optimizer, **settings) for k in range(2)]
+    configs = [TrialConfig.of(trial=k, optimizer=optimizer, **settings) for k in range(2)]
     whole = [tmp_path / f"whole{k}" for k in range(2)]
     run_trials(configs, whole)
     killed = [tmp_path / f"killed{k}" for k in range(2)]

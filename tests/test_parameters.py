@@ -34,7 +34,7 @@ def test_bad_texts_are_refused_naming_the_part(mantis, text, message):
     with pytest.raises(ValueError, match=message):
         contact_params(mantis, text, 12.0)
     with pytest.raises(ValueError, match=f"trial config: .*{message}"):
-        TrialConfig(contact=text, generations=0, population=5).validate()
+        TrialConfig.of(contact=text, generations=0, population=5).validate()
 
 
 def test_fidelity_variants_are_trial_settings(mantis):
@@ -47,8 +47,8 @@ def test_fidelity_variants_are_trial_settings(mantis):
 
 def test_a_trial_runs_with_the_contact_it_names(tmp_path):
     base = dict(generations=0, population=5, checkpoint_every=1)
-    run_trial(TrialConfig(**base), tmp_path / "default")
-    run_trial(TrialConfig(contact="", **base), tmp_path / "same")
-    run_trial(TrialConfig(contact="stiffness=5e4", **base), tmp_path / "soft")
+    run_trial(TrialConfig.of(**base), tmp_path / "default")
+    run_trial(TrialConfig.of(contact="", **base), tmp_path / "same")
+    run_trial(TrialConfig.of(contact="stiffness=5e4", **base), tmp_path / "soft")
     default, same, soft = (read_log(tmp_path / d / "log.csv")["DistanceDifference"] for d in ("default", "same", "soft"))
     assert list(same) == list(default) and list(soft) != list(default)

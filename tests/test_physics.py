@@ -129,7 +129,7 @@ def test_friction_slides_above_the_cone(mantis, ratio):
 
 def tripod_walk(robot, substep=0.016, friction=12.0, frames=470):
     """Hand-set tripod for one evaluation (15.04 s): horizontal distance, lowest up-axis z."""
-    sim = TrialConfig(substep=substep, friction=friction).simulator(robot=robot)
+    sim = TrialConfig.of(substep=substep, friction=friction).simulator(robot=robot)
     cpg, gait = PatternGenerator(robot), torch.as_tensor(tripod_gait(robot))[None]
     start, lowest = sim.base_pose()[0, :2].clone(), 1.0
     for _ in range(frames):

@@ -28,7 +28,7 @@ def _record_control(monkeypatch):
 @pytest.mark.parametrize("preset, takeover, pushes", [("reference", 490, 5), ("paper", 470, 470)])
 def test_individuals_take_over_at_a_subepisode_start(preset, takeover, pushes, monkeypatch, tmp_path):
     seen = _record_control(monkeypatch)
-    run_trial(TrialConfig(protocol=preset, population=5, generations=0), tmp_path)
+    run_trial(TrialConfig.of(protocol=preset, population=5, generations=0), tmp_path)
     frames, first_gene, pushed = map(np.array, zip(*seen))
     assert len(frames) == 5 * 470 and np.array_equal(frames, np.arange(5 * 470))
     genomes = read_npz(tmp_path / "best.npz")  # any saved genome: only the switch frame matters
@@ -41,7 +41,7 @@ def test_individuals_take_over_at_a_subepisode_start(preset, takeover, pushes, m
 
 
 def test_replay_walks_the_saved_genome(tmp_path):
-    run_trial(TrialConfig(population=5, generations=0), tmp_path)
+    run_trial(TrialConfig.of(population=5, generations=0), tmp_path)
     saved = read_npz(tmp_path / "best.npz")
     config = TrialConfig.from_dict(json.loads(str(saved["config"])))
     result = replay(config, saved["genome"], seconds=3.2)

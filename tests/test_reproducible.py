@@ -76,7 +76,7 @@ out = {}
 with tempfile.TemporaryDirectory() as tmp:
     for arm in %r:
         dirs = [Path(tmp) / arm / str(k) for k in (3, 4)]
-        run_trials([TrialConfig(arm=arm, trial=k, sensor_noise=0.035, population=6, generations=2,
+        run_trials([TrialConfig.of(arm=arm, trial=k, sensor_noise=0.035, population=6, generations=2,
                                 checkpoint_every=1) for k in (3, 4)], dirs)
         out[arm] = [hashlib.sha256((d / "log.csv").read_bytes()).hexdigest() for d in dirs]
 print(json.dumps(out))

@@ -52,7 +52,7 @@ def test_file_grid_of_keeps_sparsities_and_settings(tmp_path):
     assert len(tasks) == 2 * 5 * 2
     last = tasks[-1]
     assert last.out == tmp_path / "out" / "trials" / "sensor_noise=0.05" / "scope-6x3-p50-dense" / "trial-1"
-    assert (last.config.seed, last.config.trial, last.config.sensor_noise) == (7, 1, 0.05)
+    assert (last.config.seed, last.config.trial, last.config.protocol.sensor_noise) == (7, 1, 0.05)
     assert last.evaluations == 6 + 2 * 3
     assert len({t.out for t in tasks}) == len(tasks)
 

@@ -104,7 +104,7 @@ def test_leg_joints_without_effort_take_the_option(tmp_path):
     robot = load_robot(path, effort=table)
     assert robot.effort[robot.joint_names.index("FL_KFE")] == 3.0 and robot.effort[0] == 2.0
     assert command("dynamics.robot", str(path), "--effort", "2.5").returncode == 0
-    config = TrialConfig(robot=str(path), arm="scope-4x9", effort="2.5")
+    config = TrialConfig.of(robot=str(path), arm="scope-4x9", effort="2.5")
     config.validate()
     from benchmarks.harness.study import StudyError, load_study
     with pytest.raises(StudyError, match="has no effort"):
@@ -155,7 +155,7 @@ class Steer(LoopObserver):
 
 
 def trial(tmp_path, name, how=None, **settings):
-    config = TrialConfig(robot=str(GO1), arm="scope-4x9", population=5, generations=1, **settings)
+    config = TrialConfig.of(robot=str(GO1), arm="scope-4x9", population=5, generations=1, **settings)
     out = tmp_path / name
     result = run_trials([config], [out], observer=Steer(how) if how else None)[0]
     return result, logs.read_log(out / "log.csv")
@@ -185,7 +185,7 @@ def test_falls_option_and_log_column_leave_the_mantis_trial_as_it_was(tmp_path):
     # Fell is a column after the authors' five, which are written exactly as before; a log
     # without it reads, with falls unknown (not 0).
     out = tmp_path / "mantis"
-    result = run_trials([TrialConfig(population=5, generations=0)], [out])[0]
+    result = run_trials([TrialConfig.of(population=5, generations=0)], [out])[0]
     lines = (out / "log.csv").read_text().splitlines()
     assert lines[0] == ",".join(logs.COLUMNS) + ",Fell" and all(line.endswith(",0") for line in lines[1:])
     assert result["falls"] == 0

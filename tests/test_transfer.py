@@ -12,7 +12,7 @@ from evolution.transfer import Outbox, receive_checkpoint, receive_finished, sna
 from evolution.trial import TrialConfig, TrialError, run_trials
 
 # 6 + 2 x 2 evaluations; checkpoints after the population and after the first generation.
-CONFIG = TrialConfig(population=6, generations=2, checkpoint_every=1)
+CONFIG = TrialConfig.of(population=6, generations=2, checkpoint_every=1)
 TIMING = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")
 
 
@@ -88,7 +88,7 @@ def test_what_does_not_fit_the_owners_copy_is_refused(remote, tmp_path):
 
 def test_the_steps_log_travels_cut_to_what_the_checkpoint_counts(tmp_path):
     # MAP-Elites writes steps.csv: its step 0 ends with the 6 initial genomes, checkpointed with them
-    config = TrialConfig(optimizer="map-elites", population=6, tournament=2, generations=2, checkpoint_every=1)
+    config = TrialConfig.of(optimizer="map-elites", population=6, tournament=2, generations=2, checkpoint_every=1)
     sent, done = run_elsewhere({}, tmp_path / "remote", config)
     whole = (tmp_path / "remote" / "steps.csv").read_bytes()
     assert whole.count(b"\n") == 2 and all("steps.csv" in p["files"] for p in sent)

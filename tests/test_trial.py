@@ -25,7 +25,7 @@ def alone(tmp_path_factory):
     out = tmp_path_factory.mktemp("alone")
     dirs = [out / f"t{k}" for k in range(2)]
     for k, d in enumerate(dirs):
-        run_trial(TrialConfig(trial=k, **TINY), d)
+        run_trial(TrialConfig.of(trial=k, **TINY), d)
     return dirs
 
 
@@ -34,7 +34,7 @@ def test_log_format_and_seeds(alone, tmp_path):
     assert (log["Generation"] == 0).sum() == 6 and len(log) == 6 + 2 * 3
     assert sorted(log["Individual"][:6]) == list(range(1, 7))
     again = tmp_path / "again"
-    run_trial(TrialConfig(trial=0, **TINY), again)
+    run_trial(TrialConfig.of(trial=0, **TINY), again)
     assert _log(again) == _log(alone[0])          # same seed: byte-identical
     assert _log(alone[1]) != _log(alone[0])       # another trial index: another stream
 
@@ -49,10 +49,10 @@ def test_the_first_evaluation_walks_the_first_genome_from_the_standing_start(alo
     from evolution.replay import replay
     from evolution.ssga import SSGA
 
-    config = TrialConfig(trial=0, **TINY)
+    config = TrialConfig.of(trial=0, **TINY)
     log = read_log(alone[0] / "log.csv")
     genes = json.loads((alone[0] / "manifest.json").read_text())["genome_size"]
-    first = SSGA(genes, config.population, config.tournament, config.mutation_rate, config.mutation_scale,
+    first = SSGA(genes, config.ga.population, config.ga.tournament, config.ga.mutation_rate, config.ga.mutation_scale,
                  seeds=[config.streams()[0]]).ask()[0].numpy()
     walked = replay(config, first, seconds=470 * 0.032)["distance"]
     assert log["Individual"][0] == 1 and log["DistanceDifference"][0] == pytest.approx(walked, rel=1e-12, abs=0)
@@ -76,7 +76,7 @@ class _Counter(LoopObserver):
 def test_an_observer_sees_every_stage_and_changes_nothing(alone, tmp_path):
     observer = _Counter()
     started = time.perf_counter()
-    [result] = run_trials([TrialConfig(trial=0, **TINY)], [tmp_path / "observed"], observer=observer)
+    [result] = run_trials([TrialConfig.of(trial=0, **TINY)], [tmp_path / "observed"], observer=observer)
     elapsed = time.perf_counter() - started
     frames = (6 + 2 * 3) * 470                        # reference protocol: 470 frames per evaluation
     subepisodes = -(-frames // 98)                    # the policy runs once per 98-frame sub-episode
@@ -93,7 +93,7 @@ def test_an_observer_sees_every_stage_and_changes_nothing(alone, tmp_path):
 
 def test_batch_of_eight_matches_alone(alone, tmp_path):
     dirs = [tmp_path / f"b{k}" for k in range(8)]
-    results = run_trials([TrialConfig(trial=k, **TINY) for k in range(8)], dirs)
+    results = run_trials([TrialConfig.of(trial=k, **TINY) for k in range(8)], dirs)
     assert _log(dirs[0]) == _log(alone[0]) and _log(dirs[1]) == _log(alone[1])
     assert (dirs[0] / "best.npz").read_bytes() == (alone[0] / "best.npz").read_bytes()
     assert len({_log(d) for d in dirs}) == 8 and {r["batch"] for r in results} == {8}
@@ -117,21 +117,21 @@ def test_batch_resumes_trials_checkpointed_at_different_frames(alone, tmp_path):
     dirs = [tmp_path / f"b{k}" for k in range(2)]
     for k, stop in ((0, 9), (1, 11)):   # checkpoints after 8 and after 10 evaluations
         with pytest.raises(Stop):
-            run_trial(TrialConfig(trial=k, **TINY), dirs[k], progress=stop_at(stop))
-    run_trials([TrialConfig(trial=k, **TINY) for k in range(2)], dirs)
+            run_trial(TrialConfig.of(trial=k, **TINY), dirs[k], progress=stop_at(stop))
+    run_trials([TrialConfig.of(trial=k, **TINY) for k in range(2)], dirs)
     assert _log(dirs[0]) == _log(alone[0]) and _log(dirs[1]) == _log(alone[1])
 
 
 def test_progress_and_finished_trials_are_not_rerun(alone):
     calls = []
-    result = run_trial(TrialConfig(trial=0, **TINY), alone[0], progress=calls.append)
+    result = run_trial(TrialConfig.of(trial=0, **TINY), alone[0], progress=calls.append)
     assert calls == [] and result["evaluations"] == 6 + 2 * 3   # finished: read back, not rerun
 
 
 @pytest.mark.slow
 def test_killed_trial_resumes_to_identical_logs(tmp_path):
     whole = tmp_path / "whole"
-    run_trial(TrialConfig(**{**TINY, "generations": 40}), whole)
+    run_trial(TrialConfig.of(**{**TINY, "generations": 40}), whole)
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "evolution.trial", "--population", "6", "--generations", "40",
            "--checkpoint-every", "1", "--out", str(out)]
@@ -154,7 +154,7 @@ def test_evolution_improves_on_the_initial_population(tmp_path):
     a single best is noisy; a mean of 20 is not. Measured over seeds 0 to 5: 1.9 to 8 times the
     initial mean (0.32 -> 2.56 m for seed 0)."""
     dirs = [tmp_path / f"s{k}" for k in range(4)]
-    run_trials([TrialConfig(population=10, generations=30, seed=k, checkpoint_every=100) for k in range(4)], dirs)
+    run_trials([TrialConfig.of(population=10, generations=30, seed=k, checkpoint_every=100) for k in range(4)], dirs)
     for d in dirs:
         log = read_log(d / "log.csv")
         distance, children = log["DistanceDifference"], log["Generation"] > 0
@@ -172,7 +172,7 @@ def test_evolution_improves_on_the_initial_population(tmp_path):
 ])
 def test_bad_configuration_is_refused_before_running(change, message, tmp_path):
     with pytest.raises(ValueError, match=message):
-        run_trial(TrialConfig(**{**TINY, **change}), tmp_path / "never")
+        run_trial(TrialConfig.of(**{**TINY, **change}), tmp_path / "never")
     assert not (tmp_path / "never").exists()
 
 
@@ -183,7 +183,7 @@ def test_a_foot_is_down_when_it_touches_not_when_it_pushes(backend, tmp_path):
     import torch
     from evolution.loop import Batch
 
-    batch = Batch([TrialConfig(population=5, generations=0, backend=backend)], [tmp_path / "t"], resume=False)
+    batch = Batch([TrialConfig.of(population=5, generations=0, backend=backend)], [tmp_path / "t"], resume=False)
     sim, F = batch.sim, batch.evaluation.n_feet
     for _ in range(30):            # settle on the ground under the robot's weight
         sim.step(batch.robot.stance)
@@ -206,7 +206,7 @@ def test_a_resume_refuses_a_trial_run_on_other_physics(finished, tmp_path):
     the manifest and result record the parameters the simulator ran, and a resume compares them."""
     import json
     from evolution.trial import TrialError
-    config = TrialConfig(**{**TINY, "generations": 1 if finished else 3})
+    config = TrialConfig.of(**{**TINY, "generations": 1 if finished else 3})
     d = tmp_path / "t"
     run_trial(config, d)
     if not finished:

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import torch
 
-from dynamics import PatternGenerator
+from dynamics import MANTIS_URDF, PatternGenerator
 from evolution import checkpoint
-from evolution.config import ConfigError, TrialConfig, diff, robot_hash
+from evolution.config import DEFAULTS, STORED_KEYS, ConfigError, PhysicsConfig, TrialConfig, diff, robot_hash
 from evolution.controller import GaitController
 from evolution.files import read_npz, read_torch
 from evolution.loop import Batch, LoopObserver
@@ -77,7 +77,7 @@ def _old_format(d: Path) -> None:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("parts")
-    configs = [TrialConfig(trial=k, **SMALL) for k in range(2)]
+    configs = [TrialConfig.of(trial=k, **SMALL) for k in range(2)]
     whole = [out / f"whole{k}" for k in range(2)]
     run_trials(configs, whole, record=True)
     killed = [out / f"killed{k}" for k in range(2)]
@@ -123,8 +123,8 @@ def test_a_directory_of_the_earlier_format_resumes_and_reads_as_finished(runs):
 
 
 def test_diff_names_exactly_the_settings_that_differ(tmp_path):
-    asked = TrialConfig(arm="first54", population=7, sensor_noise=0.02).to_dict()
-    saved = TrialConfig(arm="scope-6x9", population=7, sensor_noise=0.0, generations=9).to_dict()
+    asked = TrialConfig.of(arm="first54", population=7, sensor_noise=0.02).to_dict()
+    saved = TrialConfig.of(arm="scope-6x9", population=7, sensor_noise=0.0, generations=9).to_dict()
     assert set(diff(saved, asked)) == {"arm", "sensor_noise", "generations"}
     assert set(diff(saved, asked, free=("generations",))) == {"arm", "sensor_noise"}
     assert diff(saved, saved) == {}
@@ -159,11 +159,64 @@ def test_diff_of_a_partial_rerun_takes_some_values_of_a_grid_axis():
 
 def test_stored_configurations_read_in_todays_names():
     old = TrialConfig.from_dict({"preset": "paper", "backend": "pinocchio", "population": 7})
-    assert (old.protocol, old.backend, old.optimizer, old.population) == ("paper", "native", "ssga", 7)
+    assert (old.protocol.name, old.physics.backend, old.ga.optimizer, old.ga.population) == ("paper", "native", "ssga", 7)
     with pytest.raises(ConfigError, match="backend='pinocchio' is now called 'native'"):
-        TrialConfig(backend="pinocchio").validate()
+        TrialConfig.of(backend="pinocchio")
     with pytest.raises(ConfigError, match="optimizer='bogus' must be one of ssga"):
-        TrialConfig(optimizer="bogus").validate()
+        TrialConfig.of(optimizer="bogus")
+
+
+def test_the_config_tree_stores_flat_in_the_stored_order():
+    """Each flat setting lands in the part that owns it, and the stored form is the flat dict of
+    every setting in STORED_KEYS' order (so manifest.json, result.json and best.npz are the bytes
+    they were before the tree), read back to an equal configuration."""
+    settings = {"arm": "first54", "protocol": "paper", "substep": 0.008, "population": 7, "tournament": 3,
+                "sensor_noise": 0.035, "optimizer": "cmaes", "contact": "webots", "checkpoint_every": 4}
+    config = TrialConfig.of(**settings)
+    assert (config.arm, config.checkpoint_every) == ("first54", 4)
+    assert (config.physics.substep, config.physics.contact) == (0.008, "webots")
+    assert (config.protocol.name, config.protocol.sensor_noise) == ("paper", 0.035)
+    assert (config.ga.optimizer, config.ga.population, config.ga.tournament) == ("cmaes", 7, 3)
+    stored = config.to_dict()
+    assert tuple(stored) == STORED_KEYS and stored == {**DEFAULTS, **settings}
+    assert TrialConfig.from_dict(stored) == config and config.replace(arm="sum").to_dict() == {**stored, "arm": "sum"}
+    assert STORED_KEYS[:8] == ("robot", "arm", "protocol", "generations", "population", "seed", "trial", "sensor_noise")
+    with pytest.raises(ValueError, match="unknown keys \\['bogus'\\]"):
+        TrialConfig.of(bogus=1)
+
+
+@pytest.mark.parametrize("settings, field", [
+    (dict(substep=0.007), "substep"), (dict(friction=-1.0), "friction"), (dict(protocol="fast"), "protocol"),
+    (dict(fitness="speed"), "fitness"), (dict(population=3), "population"), (dict(generations=1.5), "generations"),
+    (dict(mutation_rate=float("nan")), "mutation_rate"), (dict(trial=-1), "trial"), (dict(checkpoint_every=0), "checkpoint_every"),
+])
+def test_each_part_refuses_its_bad_fields_when_made(settings, field):
+    with pytest.raises(ConfigError) as caught:
+        TrialConfig.of(**settings)
+    assert caught.value.field == field and field in str(caught.value)
+
+
+def test_the_robot_checks_run_once_per_physics_arm_and_protocol(tmp_path, monkeypatch):
+    """validate's robot checks are cached on success: another trial of the same physics, arm and
+    protocol (another seed or index) loads nothing again; another arm, or a changed robot file,
+    is checked anew, and a refusal is not cached."""
+    loads = []
+    load = PhysicsConfig.load_robot
+    monkeypatch.setattr(PhysicsConfig, "load_robot", lambda self: loads.append(self.robot) or load(self))
+    robot = tmp_path / "mantis.urdf"
+    robot.write_bytes(MANTIS_URDF.read_bytes())
+    for k in range(3):
+        TrialConfig.of(robot=str(robot), trial=k, seed=k).validate()
+    assert len(loads) == 1
+    TrialConfig.of(robot=str(robot), arm="first54").validate()
+    assert len(loads) == 2
+    robot.write_text(MANTIS_URDF.read_text().replace('name="', 'name="x', 1))   # same robot, other bytes
+    TrialConfig.of(robot=str(robot)).validate()
+    assert len(loads) == 3
+    with pytest.raises(ConfigError, match="unknown arm"):
+        TrialConfig.of(robot=str(robot), arm="bogus").validate()
+    with pytest.raises(ConfigError, match="unknown arm"):
+        TrialConfig.of(robot=str(robot), arm="bogus").validate()
 
 
 def test_the_checkpoint_gives_each_part_back_what_it_gave():
@@ -265,7 +318,7 @@ def test_a_torch_batch_measures_an_evaluation_as_the_native_one(tmp_path):
 
 def _measure_a_few_frames(figures: dict, tmp_path: Path) -> None:
     for backend in ("native", "torch"):
-        configs = [TrialConfig(trial=k, backend=backend, population=5, generations=0) for k in range(2)]
+        configs = [TrialConfig.of(trial=k, backend=backend, population=5, generations=0) for k in range(2)]
         batch = Batch(configs, [tmp_path / backend / f"t{k}" for k in range(2)], resume=False)
         genomes = batch.optimizer.ask()
         batch.evaluation.start()

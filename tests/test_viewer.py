@@ -55,7 +55,7 @@ def recorded(tmp_path_factory):
     """A short real trial with --record, and its best evaluation written as a page."""
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("trial")
-    run_trial(TrialConfig(population=5, generations=0), out, record=True)
+    run_trial(TrialConfig.of(population=5, generations=0), out, record=True)
     page = out / "replay.html"
     assert replay_main([str(out), "--recorded", "--html", str(page)]) == 0
     with np.load(out / RECORDING, allow_pickle=False) as saved:

@@ -57,7 +57,7 @@ def random_genome_refinements(robot, substep, n=50):
     preset = get_protocol("reference")
     controller = GaitController(robot, "scope-6x9", preset, n)
     genomes = SSGA(controller.policy.genome_size, n, seeds=range(n), batch=n).ask()
-    sim = TrialConfig(substep=substep).simulator(n, robot=robot)   # a trial's: the Webots sets on the Mantis
+    sim = TrialConfig.of(substep=substep).simulator(n, robot=robot)   # a trial's: the Webots sets on the Mantis
     for frame in range(preset.evaluation_frames):
         sim.step(controller.control(sim, frame, genomes))
     return int(sim.refined_frames.sum()), n * preset.evaluation_frames

@@ -29,7 +29,6 @@ import numpy as np
 from benchmarks.validation import reference
 from evolution import logs, trialdir
 from evolution.files import read_npz, write_json, write_npz
-from evolution.protocols import get_protocol
 
 __all__ = ["FigureData", "compute", "read"]
 
@@ -78,7 +77,7 @@ def compute(out: Path, tasks: list, table: list) -> None:
     # on the SSGA's generations of budget, so that optimizers whose own steps differ share one axis
     write_npz(folder / "curves.npz", compress=True, index=np.array(json.dumps(index)),
               **{f"curve_{i}": logs.best_so_far_by_budget(trial_logs[row["dir"]],
-                                                          task_of[out / row["dir"]].config.population)
+                                                          task_of[out / row["dir"]].config.ga.population)
                  for i, row in enumerate(table)})
 
     farthest = float(reference.read_summary(reference.SUMMARY)["final_best"].max())
@@ -106,13 +105,13 @@ def compute(out: Path, tasks: list, table: list) -> None:
     shown = [r for r in table if float(r["final_best"]) <= farthest] or table
 
     def filled(row: dict) -> dict:   # replayed for an evaluation, and long enough to fill the history
-        preset = get_protocol(task_of[out / row["dir"]].config.protocol)
+        preset = task_of[out / row["dir"]].config.protocol.rules()
         fill = HISTORY_LENGTH * (1 if preset.push_every_frame else preset.subepisode_frames)
         return _replayed(task_of[out / row["dir"]], row, max(preset.evaluation_frames, fill) * FRAME)
 
     best = max(shown, key=lambda r: float(r["final_best"]))
     recording = filled(best)
-    evaluation = get_protocol(task_of[out / best["dir"]].config.protocol).evaluation_frames * FRAME
+    evaluation = task_of[out / best["dir"]].config.protocol.rules().evaluation_frames * FRAME
     _write_recording(folder / "best.npz", recording, evaluation_seconds=evaluation)
     scope_rows = [r for r in shown if r["kind"] == "scope"]
     if scope_rows:
@@ -127,7 +126,7 @@ def compute(out: Path, tasks: list, table: list) -> None:
     for arm in dict.fromkeys(r["arm"] for r in shown):
         row = max((r for r in shown if r["arm"] == arm), key=lambda r: float(r["final_best"]))
         task = task_of[out / row["dir"]]
-        seconds = get_protocol(task.config.protocol).evaluation_frames * FRAME
+        seconds = task.config.protocol.rules().evaluation_frames * FRAME
         _write_recording(folder / f"replay-{arm}.npz", _replayed(task, row, seconds), evaluation_seconds=seconds)
 
 

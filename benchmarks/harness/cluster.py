@@ -85,7 +85,7 @@ def differences(ours: dict, theirs: dict) -> list:
 
 def _files(configs) -> list:
     """The files a study's trials read, at the driver's paths: robots, and TOML limits or efforts."""
-    named = {c.robot for c in configs} | {v for c in configs for v in (c.joint_limits, c.effort)
+    named = {c.physics.robot for c in configs} | {v for c in configs for v in (c.physics.joint_limits, c.physics.effort)
                                           if v and Path(v).is_file()}
     return sorted(str(Path(f).resolve()) for f in named)
 

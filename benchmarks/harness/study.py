@@ -27,7 +27,6 @@ the reader itself uses.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import difflib
 import itertools
 import json
@@ -42,7 +41,7 @@ from evolution.cli import Parser
 from evolution.bounds import BOUNDS
 from evolution.files import read_regular, write_text
 from evolution.protocols import PROTOCOLS
-from evolution.config import FORMER_KEYS, ConfigError, TrialConfig
+from evolution.config import DEFAULTS, FORMER_KEYS, ConfigError, TrialConfig
 from evolution.optimizers import NAMES as OPTIMIZERS
 from scope.arms import default_arm, parse_arm
 
@@ -154,7 +153,7 @@ TOP_KEY_HELP = {
 }
 TOP_KEYS = tuple(TOP_KEY_HELP)
 _PER_TRIAL = ("arm", "seed", "trial")
-SETTING_DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrialConfig) if f.name not in _PER_TRIAL}
+SETTING_DEFAULTS = {k: v for k, v in DEFAULTS.items() if k not in _PER_TRIAL}
 SETTING_HELP = {
     "robot": "URDF of a legged robot; a relative path is relative to the study file. The preset's arms "
              "adapt to its legs (6x9 on the Mantis, 4x9 on a 3-joint quadruped).",
@@ -211,7 +210,7 @@ class Trial:
 
     @property
     def evaluations(self) -> int:
-        return self.config.population + 2 * self.config.generations
+        return self.config.evaluations
 
 
 @dataclass(frozen=True)
@@ -249,7 +248,7 @@ class Study:
             base = Path(out) / "trials" / label if label else Path(out) / "trials"
             for arm in self.arms:
                 for k in range(self.trials):
-                    config = TrialConfig(arm=arm, seed=self.seed, trial=k, **setting)
+                    config = TrialConfig.of(arm=arm, seed=self.seed, trial=k, **setting)
                     tasks.append(Trial(config, base / arm / f"trial-{k}", label))
         return tasks
 
@@ -412,7 +411,7 @@ def load_study(preset: str | None = None, config=None, overrides: dict | None = 
 
 
 def _robot(setting: dict):
-    return TrialConfig(robot=setting["robot"], feet=setting["feet"], joint_limits=setting["joint_limits"],
+    return TrialConfig.of(robot=setting["robot"], feet=setting["feet"], joint_limits=setting["joint_limits"],
                        effort=setting["effort"]).load_robot()
 
 
@@ -532,7 +531,7 @@ def _check_runnable(study: Study) -> None:
     for _, setting in study.grid():
         for arm in study.arms:
             try:
-                TrialConfig(arm=arm, seed=study.seed, **setting).validate()
+                TrialConfig.of(arm=arm, seed=study.seed, **setting).validate()
             except ConfigError as e:
                 place = where[arm] if e.field == "arm" else where.get(f"settings.{e.field}", where.get(e.field, "settings"))
                 raise StudyError(f"{place}: {e}") from None

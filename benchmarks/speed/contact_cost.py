@@ -36,7 +36,7 @@ def tripod_targets(robot) -> np.ndarray:
 
 def replay(robot, whole_body: bool, targets: np.ndarray) -> float:
     """CPU seconds per robot-frame replaying targets (FRAMES, B, n_joints)."""
-    config = TrialConfig(contact="" if whole_body else "whole_body=false")
+    config = TrialConfig.of(contact="" if whole_body else "whole_body=false")
     sim = config.simulator(targets.shape[1], robot=robot)
     start = time.process_time()
     for frame in targets:

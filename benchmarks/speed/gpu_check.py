@@ -43,7 +43,7 @@ def _sync(device: torch.device) -> None:
 
 
 def _trajectory(backend: str, device, dtype, batch: int = 4, frames: int = FRAMES) -> np.ndarray:
-    preset, config = get_protocol("reference"), TrialConfig(backend=backend)
+    preset, config = get_protocol("reference"), TrialConfig.of(backend=backend)
     robot = config.load_robot()
     sim = config.simulator(batch, device or "cpu", dtype or torch.float64, robot=robot)
     ctrl = GaitController(robot, config.arm, preset, batch, device=sim.device if backend == "torch" else None)
@@ -57,7 +57,7 @@ def _trajectory(backend: str, device, dtype, batch: int = 4, frames: int = FRAME
 
 def _distances(out: Path, device: str, dtype, trials: int) -> np.ndarray:
     dirs = [out / f"t{k}" for k in range(trials)]
-    run_trials([TrialConfig(trial=k, **CHECK) for k in range(trials)], dirs, resume=False,
+    run_trials([TrialConfig.of(trial=k, **CHECK) for k in range(trials)], dirs, resume=False,
                device=device, dtype=dtype)
     return np.array([read_log(d / "log.csv")["DistanceDifference"] for d in dirs])
 
@@ -84,7 +84,7 @@ def check_equal(device: str, trials: int = 2) -> bool:
 def throughput(device: str, batch: int, frames: int, arm: str = "scope-6x9", dtype=torch.float32) -> dict:
     """The frame loop of evolution.trial at one batch size: robot-frames/s after a warm-up."""
     preset = get_protocol("reference")
-    config = TrialConfig(arm=arm, backend="torch")
+    config = TrialConfig.of(arm=arm, backend="torch")
     robot = config.load_robot()
     sim = config.simulator(batch, device, dtype, robot=robot)
     ctrl = GaitController(robot, arm, preset, batch, device=sim.device)

@@ -23,7 +23,6 @@ from dynamics import RandomSinusoids
 from dynamics import state as contract
 from dynamics import torch_rigid_body as rb
 from dynamics.state import KEYS
-from dynamics.simulator import substeps_per_frame
 from dynamics.torch_backend import PhysicsState
 from evolution.cli import Parser, summary
 from evolution.trial import TrialConfig
@@ -36,7 +35,7 @@ WHY = ("from above", "in, pushing", "in, leaving")
 def run(substep: float, gaits: int, seconds: float, seed: int, robot=None) -> dict:
     """Drive `gaits` random gaits for `seconds` on a trial's physics at `substep`: the frames, the
     frames redone and the redone frames' starts (state arrays, targets) for the diagnosis."""
-    sim = TrialConfig(substep=substep).simulator(gaits, robot=robot)
+    sim = TrialConfig.of(substep=substep).simulator(gaits, robot=robot)
     params = RandomSinusoids(sim.robot, gaits, seed)
     frames = int(round(seconds / sim.frame))
     counts = getattr(sim.physics, "solver_counts", dict)
@@ -57,7 +56,7 @@ def diagnose(sim, starts: list, chunk: int = 64) -> Counter:
     """Replay each redone frame from its start on the torch twin, unguarded, substep by substep:
     per frame the guards it trips and, for the depth guard, the kind of the deepest sphere at the
     first substep end past SUSPECT_DEPTH and where that sphere was at that substep's start."""
-    twin = TrialConfig(backend="torch", substep=sim.substep).simulator(min(chunk, len(starts)), robot=sim.robot).physics
+    twin = TrialConfig.of(backend="torch", substep=sim.substep).simulator(min(chunk, len(starts)), robot=sim.robot).physics
     c, n_feet, radius = twin.contact, twin.points.n_feet, twin.point_radius
     out = Counter()
     for begin in range(0, len(starts), chunk):
@@ -106,9 +105,8 @@ def main(argv=None) -> int:
         parser.error(f"--seed must be >= 0, got {args.seed}")
     for h in args.substep:
         try:
-            TrialConfig(substep=h).validate()
-            substeps_per_frame(h)
-        except Exception as err:  # noqa: BLE001 - any refusal is the user's bad value
+            TrialConfig.of(substep=h)   # a trial's substep: > 0 and dividing the control frame
+        except ValueError as err:
             parser.error(f"--substep {h!r}: {err}")
     torch.set_num_threads(1)
     print(f"CPU: {cpu_model()}; {args.gaits} random sinusoidal gaits x {args.seconds:g} s, seed {args.seed}, "

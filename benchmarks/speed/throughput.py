@@ -23,6 +23,7 @@ from benchmarks.harness.machine import cpu_model
 from dynamics import FRAME, ContactParams, PatternGenerator, ServoParams, SimulationDiverged, tripod_gait
 from dynamics.validation import mujoco_address, mujoco_spec, mujoco_state
 from evolution.cli import Parser, summary
+from evolution.config import PhysicsConfig
 from evolution.trial import TrialConfig
 
 FRAMES = 470                                    # one evaluation, 15.04 s (method section 5)
@@ -46,7 +47,7 @@ class MujocoWalker:
 
     def __init__(self, robot, timestep: float, contact: ContactParams | None = None,
                  servo: ServoParams | None = None):
-        trial = TrialConfig().physics(robot)
+        trial = TrialConfig().physics.params(robot)
         contact, servo = contact or trial["contact"], servo or trial["servo"]
         spec = mujoco_spec(robot.path)
         spec.option.timestep = timestep
@@ -97,9 +98,9 @@ class MujocoWalker:
 
 # --- measuring -----------------------------------------------------------------------------------
 
-def native(robot, substep: float = TrialConfig.substep, batch: int = 1, threads: int = 1):
+def native(robot, substep: float = PhysicsConfig.substep, batch: int = 1, threads: int = 1):
     """The native backend with a trial's physics (TrialConfig.simulator) at `substep`."""
-    return TrialConfig(substep=substep).simulator(batch, robot=robot, threads=threads)
+    return TrialConfig.of(substep=substep).simulator(batch, robot=robot, threads=threads)
 
 
 @contextmanager

@@ -36,7 +36,7 @@ def _sync(device) -> None:
 
 def _walker(robot, batch, backend="torch", device="cpu", dtype=torch.float64):
     """A simulator with a trial's physics (TrialConfig.simulator, 16 ms substeps) and the tripod's targets."""
-    sim = TrialConfig(backend=backend).simulator(batch, device, dtype, robot=robot)
+    sim = TrialConfig.of(backend=backend).simulator(batch, device, dtype, robot=robot)
     dtype, device = sim.dtype, sim.device
     cpg = PatternGenerator(robot)
     gait = torch.as_tensor(tripod_gait(robot), dtype=dtype, device=device).expand(batch, -1, -1)

@@ -23,7 +23,7 @@ from evolution.loop import LoopObserver
 from evolution.trial import TrialConfig, run_trials
 
 # The smallest trial: a population of the default tournament size (5), no generation.
-MIN_EVALUATIONS = TrialConfig().tournament
+MIN_EVALUATIONS = TrialConfig().ga.tournament
 
 
 class _Timed:
@@ -64,7 +64,7 @@ def measure(arm: str, evaluations: int, protocol: str = "reference", batch: int 
         raise ValueError(f"evaluations={evaluations}: need at least {MIN_EVALUATIONS}")
     population = max(MIN_EVALUATIONS, evaluations - 2 * ((evaluations - MIN_EVALUATIONS) // 2))
     generations = (evaluations - population) // 2
-    configs = [TrialConfig(arm=arm, protocol=protocol, population=population, generations=generations,
+    configs = [TrialConfig.of(arm=arm, protocol=protocol, population=population, generations=generations,
                            checkpoint_every=10**6, trial=k, backend=backend) for k in range(batch)]
 
     def run(time_stages: bool) -> StageTimer:

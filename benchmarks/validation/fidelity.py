@@ -175,7 +175,7 @@ def trials(variant: Variant, arm: str, seeds, population: int, robot: Path, runs
     where, former = folder(backend), FORMER_BACKEND_NAMES.get(backend)
     if former and not where.is_dir() and folder(former).is_dir():
         where = folder(former)   # their stored backend "pinocchio" reads as "native" (evolution.config)
-    tasks = [Trial(TrialConfig(robot=str(robot), arm=name, protocol=PROTOCOL, generations=0, population=population,
+    tasks = [Trial(TrialConfig.of(robot=str(robot), arm=name, protocol=PROTOCOL, generations=0, population=population,
                                seed=s, backend=backend, substep=substep, friction=variant.contact.friction,
                                contact=contact, servo=servo),
                    where / f"population{population}-seed{s}",
@@ -214,14 +214,14 @@ def sample(tasks: list[Trial], variant: Variant) -> Sample:
     simulation diverged keeps the evaluations it finished before (its log), and the reason is
     noted in the sample."""
     config = tasks[0].config
-    sample = Sample(f"ours, {variant.name}, {config.arm}, {config.substep * 1e3:g} ms")
+    sample = Sample(f"ours, {variant.name}, {config.arm}, {config.physics.substep * 1e3:g} ms")
     for task in tasks:
         d = task.out
         rows = (d / "log.csv").read_text().count("\n") - 1
         log = logs.read_log(d / "log.csv") if rows > 0 else np.zeros(0, dtype=[("DistanceDifference", float)])
         if (d / DIVERGED).exists():
             sample.diverged.append(f"seed {task.config.seed}: {(d / DIVERGED).read_text().split(';')[0]}, "
-                                   f"after {log.size} of {config.population} evaluations")
+                                   f"after {log.size} of {config.ga.population} evaluations")
         if log.size:
             sample.distances.append(log["DistanceDifference"])
             sample.ratios.append(log["StabilityRatio"])
