@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import base64
 import json
+import uuid
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -156,18 +157,26 @@ def _scene_commands(parts, names, ground) -> list[str]:
     import umsgpack
     mg, SetObject, SetTransform = _meshcat().geometry, _meshcat().commands.SetObject, _meshcat().commands.SetTransform
 
+    def set_object(shape, material, path):
+        # meshcat names each element by uuid1 (the clock and the host); named by its path instead,
+        # the same replay is the same bytes
+        command = SetObject(shape, material, path)
+        for role, element in (("object", command.object), ("geometry", command.object.geometry),
+                              ("material", command.object.material)):
+            element.uuid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"{path}#{role}"))
+        return command.lower()
+
     commands = []
     centre, size = ground
     slab = 0.02
-    commands.append(SetObject(mg.Box([size, size, slab]), mg.MeshLambertMaterial(color=0xb7c4a8),
-                              "/replay/ground").lower())
+    commands.append(set_object(mg.Box([size, size, slab]), mg.MeshLambertMaterial(color=0xb7c4a8), "/replay/ground"))
     commands.append(SetTransform(pin.SE3(np.eye(3), np.array([*centre, -slab / 2 - 0.003])).homogeneous,
                                  "/replay/ground").lower())
     for k, part in enumerate(parts):
         link = names.index(part.link)   # meshcat lower-cases paths: links go by their index
         path = f"/replay/robot/link{link}/{k}"
         colour = ROOT_COLOUR if link == 0 else LINK_COLOUR
-        commands.append(SetObject(part.shape, mg.MeshLambertMaterial(color=colour), path).lower())
+        commands.append(set_object(part.shape, mg.MeshLambertMaterial(color=colour), path))
         commands.append(SetTransform(part.placement.homogeneous, path).lower())
     # meshcat's own wire format (msgpack, arrays as binary), as its viewer reads from its server
     return [base64.b64encode(umsgpack.packb(c)).decode() for c in commands]

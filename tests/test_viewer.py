@@ -77,6 +77,15 @@ def test_recording_is_one_evaluation(recorded):
     assert not re.search(r"<(script|link|img|iframe)\b[^>]*\b(src|href)\s*=", html, re.IGNORECASE)
 
 
+def test_the_same_replay_is_the_same_bytes(recorded, tmp_path):
+    """A replay page depends on the recording alone (meshcat would name each shape by the clock),
+    so a study's report is the same bytes when its trials are."""
+    out, page, _ = recorded
+    again = tmp_path / "again.html"
+    assert replay_main([str(out), "--recorded", "--html", str(again)]) == 0
+    assert again.read_bytes() == page.read_bytes()
+
+
 def _chromium(url: str, *how: str) -> subprocess.CompletedProcess:
     """Headless Chromium with every address outside the machine unreachable."""
     return subprocess.run(
