@@ -176,3 +176,28 @@ def test_the_advantage_table_reads_the_authors_ratios_and_ours():
     assert rows["scope-6x9/first54"] == pytest.approx([(4 + 3 * x / 1000) / (2 + 2 * x / 1000) for x in columns])
     assert "scope-6x9/current" not in rows        # an arm the study did not run
     assert advantage(ours, "scope-6x9", ["first54"], webots, 199) == ([], {})
+
+
+def test_the_timing_of_a_study_in_parts_counts_only_the_trials_run_here():
+    """A study finished from records times only the trials its own invocations ran; the others'
+    CPU figures are their own parts' (the optimizers study's report once said its 180 trials took
+    the 41 minutes that its last 60 did)."""
+    from types import SimpleNamespace
+
+    from benchmarks.analysis.report import _timing_section
+
+    tasks = [SimpleNamespace(evaluations=2100)] * 6
+    table = [{"seconds_per_evaluation": "0.07", "cpu_seconds_per_evaluation": "0.06"}] * 6
+    part = {"trials": ["a", "b", "c", "d"], "commit": "46aca1e", "published": "2026-12-18",
+            "machine": {"cpu": "AMD EPYC", "kernel_features": ["fma", "avx2"]}}
+    info = {"started": 0.0, "load_average": (1.0, 1.0, 1.0), "execution_seconds": 120.0, "skipped": 4,
+            "where": "2 local worker(s)", "batch": 2, "parts": [part],
+            "invocations": [{"ran": 2, "execution_seconds": 120.0, "where": "2 local worker(s), 2 cores"}]}
+    text = "\n".join(_timing_section(table, tasks, {"backend": "native"}, info))
+    assert "The 2 of the study's 6 trials that ran in this output directory" in text
+    assert "study's 6 trials (12,600 evaluations) took" not in text
+    assert "over 6 trials (each as its own run timed it" in text
+    whole = "\n".join(_timing_section(table, tasks, {"backend": "native"},
+                                      info | {"parts": [], "skipped": 0, "invocations": [
+                                          {"ran": 6, "execution_seconds": 300.0, "where": "2 local worker(s)"}]}))
+    assert "The study's 6 trials (12,600 evaluations) took 300 s wall" in whole and "trials run here" in whole

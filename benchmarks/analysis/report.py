@@ -433,7 +433,12 @@ def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
                            f"on {p['machine']['cpu']} ({', '.join(p['machine']['kernel_features']) or 'no FMA/AVX2'}), "
                            f"published {p['published']}" for k, p in enumerate(info["parts"])) + "."]
     if runs:
-        md += [f"- The study's {len(tasks)} trials ({sum(t.evaluations for t in tasks):,} evaluations) took "
+        ran = sum(r["ran"] for r in runs)
+        which = (f"The study's {len(tasks)} trials ({sum(t.evaluations for t in tasks):,} evaluations)"
+                 if ran >= len(tasks) else
+                 f"The {ran} of the study's {len(tasks)} trials that ran in this output directory (the others "
+                 "came from the records above)")
+        md += [f"- {which} took "
                f"{sum(r['execution_seconds'] for r in runs):.0f} s wall ({_duration(sum(r['execution_seconds'] for r in runs))}) "
                f"over {len(runs)} invocation(s) that ran trials, from manifest.json's invocations: "
                + "; ".join(f"{r['ran']} trial(s) in {r['execution_seconds']:.0f} s on {r['where']}"
@@ -446,7 +451,7 @@ def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
         f"- Measured cost of one evaluation ({s['backend']} backend, lockstep batches of up to {batch} "
         "trials per core): "
         f"CPU time median {np.median(cpus) if cpus.size else float('nan'):.3f} s over {cpus.size} "
-        f"trials run here; wall time (as each trial timed itself, others' load included) median "
+        f"trials{' (each as its own run timed it, on the machine of its part)' if info.get('parts') else ' run here'}; wall time (as each trial timed itself, others' load included) median "
         f"{np.median(walls):.3f} s, range {walls.min():.3f} to {walls.max():.3f} s over {walls.size} trials.",
         "", f"Estimated wall time of the `reference` preset ({est['trials']:,} trials of "
         f"{est['evaluations_per_trial']:,} evaluations, {est['evaluations']:,} evaluations in all) on "
