@@ -1,5 +1,6 @@
-"""The published medium study (docs/results/medium): its file is the preset, its statistics
-follow from its results, and the README's headline is what benchmarks.analysis.findings says of them."""
+"""The published studies (docs/results/medium, docs/results/optimizers): their files are the
+presets, their statistics follow from their results, and the README's headlines are what
+benchmarks.analysis.findings says of them."""
 
 import csv
 import io
@@ -16,6 +17,7 @@ from benchmarks.ablate import PUBLISHED, STATS_COLUMNS, check_published, stats_r
 from benchmarks.harness.study import StudyError, load_study
 
 MEDIUM = PUBLISHED / "medium"
+OPTIMIZERS = PUBLISHED / "optimizers"
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 
@@ -76,6 +78,27 @@ def test_the_readme_headline_is_generated_from_stats_csv():
     assert " ".join(block[1].split()) == " ".join(" ".join(findings.headline(stats, generations)).split())
     report = (MEDIUM / "report.md").read_text()
     assert " ".join(findings.headline(stats, generations)) in report
+
+
+def test_the_optimizers_study_is_whole_and_its_readme_block_is_its_stats():
+    """All 180 trials of the optimizers preset are published (records and results.csv), stats.csv
+    is regenerated from results.csv, and the README's optimizers block is its findings' headline."""
+    study = load_study("optimizers")
+    rows = _rows(OPTIMIZERS / "results.csv")
+    assert len(rows) == len(study.tasks(Path("x"))) == 180
+    assert len(list((OPTIMIZERS / "trials").glob("optimizer=*/*/trial-*"))) == 180
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, STATS_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(stats_rows(rows, study.seed))
+    assert buffer.getvalue() == (OPTIMIZERS / "stats.csv").read_text()
+    block = re.search(r"<!-- optimizers headline: start -->\n(.*?)\n<!-- optimizers headline: end -->",
+                      README.read_text(), re.S)
+    assert block, "README.md has no optimizers headline block"
+    stats = _rows(OPTIMIZERS / "stats.csv")
+    headline = " ".join(findings.headline(stats, study.settings["generations"]))
+    assert " ".join(block[1].split()) == " ".join(headline.split())
+    assert headline in (OPTIMIZERS / "report.md").read_text()
 
 
 def _row(setting, arm, baseline, diff, p_holm, alternative="greater"):
