@@ -59,13 +59,13 @@ def write_csv(path: Path, columns, rows) -> None:
 
 def results_row(task: Trial, result: dict, out: Path) -> dict:
     """The results-table row of a finished trial (from its result.json alone)."""
-    arm, c = parse_arm(task.config.arm), task.config
+    arm, stored = parse_arm(task.config.arm), task.config.to_dict()
     return {
-        "setting": task.setting, "arm": c.arm, "kind": arm.kind,
+        "setting": task.setting, "arm": task.config.arm, "kind": arm.kind,
         "keep": f"{arm.keep[0]}x{arm.keep[1]}" if arm.keep else "",
         "sparsity": arm.sparsity if arm.kind == "scope" else "", "dense": arm.dense,
-        "trial": c.trial, "seed": c.seed, "protocol": c.protocol.name, "generations": c.ga.generations,
-        "population": c.ga.population, "sensor_noise": c.protocol.sensor_noise, "optimizer": c.ga.optimizer, "backend": c.physics.backend,
+        **{k: stored[k] for k in ("trial", "seed", "protocol", "generations", "population", "sensor_noise",
+                                  "optimizer", "backend")},
         **{k: result[k] for k in ("final_best", "best_fitness", "evaluations", *TIMING_COLUMNS[:2])},
         "falls": "" if result.get("falls") is None else result["falls"],   # "": not recorded (an older trial)
         "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or "",
@@ -337,8 +337,8 @@ def _warn_robots(tasks: list) -> None:
     has loaded every robot, so none fails here."""
     from dynamics.robot import warn
 
-    for config in {(t.config.physics.robot, t.config.physics.feet, t.config.physics.joint_limits, t.config.physics.effort): t.config
-                   for t in tasks}.values():
+    read_as = lambda physics: (physics.robot, physics.feet, physics.joint_limits, physics.effort)   # what load_robot reads
+    for config in {read_as(t.config.physics): t.config for t in tasks}.values():
         warn(config.load_robot())
 
 
