@@ -1,6 +1,6 @@
-"""The published studies (docs/results/medium, docs/results/optimizers): their files are the
-presets, their statistics follow from their results, and the README's headlines are what
-benchmarks.analysis.findings says of them."""
+"""The published studies (docs/results/medium, docs/results/optimizers, docs/results/long): their
+files are the presets, their statistics follow from their results, their records are their
+trials, and the README's headlines are what benchmarks.analysis.findings says of them."""
 
 import csv
 import io
@@ -14,10 +14,12 @@ from benchmarks import ablate
 
 from benchmarks.analysis import findings
 from benchmarks.ablate import PUBLISHED, STATS_COLUMNS, check_published, stats_rows
+from benchmarks.harness import records
 from benchmarks.harness.study import StudyError, load_study
 
 MEDIUM = PUBLISHED / "medium"
 OPTIMIZERS = PUBLISHED / "optimizers"
+LONG = PUBLISHED / "long"
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 
@@ -99,6 +101,23 @@ def test_the_optimizers_study_is_whole_and_its_readme_block_is_its_stats():
     headline = " ".join(findings.headline(stats, study.settings["generations"]))
     assert " ".join(block[1].split()) == " ".join(headline.split())
     assert headline in (OPTIMIZERS / "report.md").read_text()
+
+
+
+def test_the_long_studys_records_are_its_trials_each_whole_and_the_readme_counts_them(capsys):
+    """Every record under docs/results/long is a trial of the long preset that parts.json lists
+    once, and passes the checks a resume makes of a finished trial (configuration, robot sha256,
+    physics record, log rows against result.json and the best genome); the README's account of
+    the study in progress counts them."""
+    assert ablate.main(["--preset", "long", "--check"]) == 0
+    assert "the published study" in capsys.readouterr().out
+    tasks = {str(t.out.relative_to("run")): t for t in load_study("long").tasks(Path("run"))}
+    listed = [trial for part in records.parts(LONG) for trial in part["trials"]]
+    on_disk = [str(p.parent.relative_to(LONG)) for p in (LONG / records.TRIALS).glob("*/trial-*/result.json")]
+    assert len(listed) == len(set(listed)) and sorted(listed) == sorted(on_disk)
+    for trial in listed:
+        records.check(LONG / trial, tasks[trial].config)
+    assert f"{len(listed)} of its {len(tasks)} trials are published" in " ".join(README.read_text().split())
 
 
 def _row(setting, arm, baseline, diff, p_holm, alternative="greater"):
