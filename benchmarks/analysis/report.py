@@ -57,10 +57,10 @@ def _duration(seconds: float) -> str:
 
 # Measured elsewhere than in the study at hand (the report marks where): evaluations per second
 # per core of the native backend's trial loop at a batch size, from `python -m benchmarks.speed.trial_speed`
-# (reference preset, scope-6x9 arm) on the 2-core development machine. No GPU figure has been
+# (reference preset, scope-6x9 arm) on a 2-core AMD EPYC (the trials' 16 ms substep). No GPU figure has been
 # measured yet: `python -m benchmarks.speed.gpu_check` on a GPU gives one.
-TRIAL_SPEED = {"where": "benchmarks.speed.trial_speed, native backend, one core of the 2-core development machine",
-               "batch": 8, "seconds_per_evaluation": 1 / 52.8}
+TRIAL_SPEED = {"where": "benchmarks.speed.trial_speed, native backend, one core of a 2-core AMD EPYC, 2026-12-18",
+               "batch": 8, "seconds_per_evaluation": 1 / 35.3}
 GPU_MEASURED = None   # {"where": ..., "evaluations_per_s": ...} once gpu_check has run on a GPU
 
 
@@ -137,9 +137,10 @@ def _shape_section(setting: str, ours: dict, theirs: dict, generations: int, mat
         w = {arm: r[generations] for arm, r in theirs.items()}
         label = dict(zip(ours, named_ours))
         steepest, flattest = max(end, key=end.get), min(end, key=end.get)
+        ours_rose = (f"{end[flattest]:.2f} (`{label[flattest]}`) to {end[steepest]:.2f} (`{label[steepest]}`)"
+                     if len(end) > 1 else f"{end[steepest]:.2f} (`{label[steepest]}`)")
         md += [f"By generation {generations} the authors' curves have risen by a factor of "
-               + " and ".join(f"{v:.2f} ({arm})" for arm, v in w.items())
-               + f"; ours by {end[flattest]:.2f} (`{label[flattest]}`) to {end[steepest]:.2f} (`{label[steepest]}`)."]
+               + " and ".join(f"{v:.2f} ({arm})" for arm, v in w.items()) + f"; ours by {ours_rose}."]
         pairs = [(mine, arm) for mine, arm in zip(matched, theirs) if mine in end]
         if pairs:
             md[-1] += " Arm for arm: " + "; ".join(
