@@ -103,7 +103,6 @@ def test_the_optimizers_study_is_whole_and_its_readme_block_is_its_stats():
     assert headline in (OPTIMIZERS / "report.md").read_text()
 
 
-
 def test_the_long_studys_records_are_its_trials_each_whole_and_the_readme_counts_them(capsys):
     """Every record under docs/results/long is a trial of the long preset that parts.json lists
     once, and passes the checks a resume makes of a finished trial (configuration, robot sha256,
