@@ -61,62 +61,57 @@ def test_a_partial_rerun_is_the_published_study_and_a_whole_one_must_match_it(tm
         check_published(edited, MEDIUM)
 
 
-def test_stats_csv_is_regenerated_from_results_csv():
-    rows = _rows(MEDIUM / "results.csv")
-    study = load_study("medium")
-    assert len(rows) == len(study.tasks(Path("x")))           # every trial finished and is in the table
+def _assert_stats_and_readme_block(published: Path, study, block: str):
+    """stats.csv is regenerated from results.csv byte for byte, and the README's block between
+    `<!-- {block}: start -->` and `<!-- {block}: end -->` is its findings' headline, which its
+    report states too."""
+    rows = _rows(published / "results.csv")
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, STATS_COLUMNS, lineterminator="\n")
     writer.writeheader()
     writer.writerows(stats_rows(rows, study.seed))
-    assert buffer.getvalue() == (MEDIUM / "stats.csv").read_text()
+    assert buffer.getvalue() == (published / "stats.csv").read_text()
+    text = re.search(rf"<!-- {block}: start -->\n(.*?)\n<!-- {block}: end -->", README.read_text(), re.S)
+    assert text, f"README.md has no {block} block"
+    stats = _rows(published / "stats.csv")
+    headline = " ".join(findings.headline(stats, study.settings["generations"]))
+    assert " ".join(text[1].split()) == " ".join(headline.split())
+    assert headline in (published / "report.md").read_text()
 
 
-def test_the_readme_headline_is_generated_from_stats_csv():
-    block = re.search(r"<!-- headline: start -->\n(.*?)\n<!-- headline: end -->", README.read_text(), re.S)
-    assert block, "README.md has no headline block"
-    stats = _rows(MEDIUM / "stats.csv")
-    generations = load_study("medium").settings["generations"]
-    assert " ".join(block[1].split()) == " ".join(" ".join(findings.headline(stats, generations)).split())
-    report = (MEDIUM / "report.md").read_text()
-    assert " ".join(findings.headline(stats, generations)) in report
+def test_the_medium_study_is_whole_and_the_readme_headline_is_its_stats():
+    """Every trial of the medium preset is in results.csv, stats.csv is regenerated from it, and
+    the README's headline is its findings' headline."""
+    study = load_study("medium")
+    assert len(_rows(MEDIUM / "results.csv")) == len(study.tasks(Path("x")))
+    _assert_stats_and_readme_block(MEDIUM, study, "headline")
 
 
 def test_the_optimizers_study_is_whole_and_its_readme_block_is_its_stats():
     """All 180 trials of the optimizers preset are published (records and results.csv), stats.csv
     is regenerated from results.csv, and the README's optimizers block is its findings' headline."""
     study = load_study("optimizers")
-    rows = _rows(OPTIMIZERS / "results.csv")
-    assert len(rows) == len(study.tasks(Path("x"))) == 180
+    assert len(_rows(OPTIMIZERS / "results.csv")) == len(study.tasks(Path("x"))) == 180
     assert len(list((OPTIMIZERS / "trials").glob("optimizer=*/*/trial-*"))) == 180
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, STATS_COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(stats_rows(rows, study.seed))
-    assert buffer.getvalue() == (OPTIMIZERS / "stats.csv").read_text()
-    block = re.search(r"<!-- optimizers headline: start -->\n(.*?)\n<!-- optimizers headline: end -->",
-                      README.read_text(), re.S)
-    assert block, "README.md has no optimizers headline block"
-    stats = _rows(OPTIMIZERS / "stats.csv")
-    headline = " ".join(findings.headline(stats, study.settings["generations"]))
-    assert " ".join(block[1].split()) == " ".join(headline.split())
-    assert headline in (OPTIMIZERS / "report.md").read_text()
+    _assert_stats_and_readme_block(OPTIMIZERS, study, "optimizers headline")
 
 
-def test_the_long_studys_records_are_its_trials_each_whole_and_the_readme_counts_them(capsys):
-    """Every record under docs/results/long is a trial of the long preset that parts.json lists
-    once, and passes the checks a resume makes of a finished trial (configuration, robot sha256,
-    physics record, log rows against result.json and the best genome); the README's account of
-    the study in progress counts them."""
+def test_the_long_study_is_whole_its_records_are_its_trials_and_its_readme_block_is_its_stats(capsys):
+    """All 90 trials of the long preset are published: every record is a trial that parts.json
+    lists once and passes the checks a resume makes of a finished trial (configuration, robot
+    sha256, physics record, log rows against result.json and the best genome); results.csv has a
+    row for each, stats.csv is regenerated from it, and the README's long block is its headline."""
     assert ablate.main(["--preset", "long", "--check"]) == 0
     assert "the published study" in capsys.readouterr().out
-    tasks = {str(t.out.relative_to("run")): t for t in load_study("long").tasks(Path("run"))}
+    study = load_study("long")
+    tasks = {str(t.out.relative_to("run")): t for t in study.tasks(Path("run"))}
     listed = [trial for part in records.parts(LONG) for trial in part["trials"]]
     on_disk = [str(p.parent.relative_to(LONG)) for p in (LONG / records.TRIALS).glob("*/trial-*/result.json")]
-    assert len(listed) == len(set(listed)) and sorted(listed) == sorted(on_disk)
+    assert len(listed) == len(set(listed)) and sorted(listed) == sorted(on_disk) == sorted(tasks)
     for trial in listed:
         records.check(LONG / trial, tasks[trial].config)
-    assert f"{len(listed)} of its {len(tasks)} trials are published" in " ".join(README.read_text().split())
+    assert len(_rows(LONG / "results.csv")) == len(tasks) == 90
+    _assert_stats_and_readme_block(LONG, study, "long headline")
 
 
 def _row(setting, arm, baseline, diff, p_holm, alternative="greater"):
