@@ -19,6 +19,7 @@ import numpy as np
 from benchmarks.analysis import figure_data, findings, plots
 
 from benchmarks.validation import reference
+from benchmarks.harness.execute import BATCH_COST
 from benchmarks.harness.paths import portable_path
 from benchmarks.harness.reproduce import STATEMENT
 from benchmarks.harness.study import DESIGNS, PRESETS
@@ -55,12 +56,12 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 86400:.1f} days"
 
 
-# Measured elsewhere than in the study at hand (the report marks where): evaluations per second
-# per core of the native backend's trial loop at a batch size, from `python -m benchmarks.speed.trial_speed`
-# (reference preset, scope-6x9 arm) on a 2-core AMD EPYC (the trials' 16 ms substep). No GPU figure has been
-# measured yet: `python -m benchmarks.speed.gpu_check` on a GPU gives one.
+# Measured elsewhere than in the study at hand (the report marks where): the cost per evaluation per
+# core of the native backend's trial loop at batch 8, the point of execute's cost model that
+# `python -m benchmarks.speed.trial_speed` measured. No GPU figure has been measured yet:
+# `python -m benchmarks.speed.gpu_check` on a GPU gives one.
 TRIAL_SPEED = {"where": "benchmarks.speed.trial_speed, native backend, one core of a 2-core AMD EPYC, 2026-12-18",
-               "batch": 8, "seconds_per_evaluation": 1 / 35.3}
+               "batch": 8, "seconds_per_evaluation": BATCH_COST[8]}
 GPU_MEASURED = None   # {"where": ..., "evaluations_per_s": ...} once gpu_check has run on a GPU
 
 

@@ -25,7 +25,7 @@ from typing import Callable
 
 from tqdm import tqdm
 
-__all__ = ["execute", "run_batch", "ExecutionError", "default_batch", "batches", "study_batch"]
+__all__ = ["execute", "run_batch", "ExecutionError", "default_batch", "batches", "study_batch", "BATCH_COST"]
 
 
 class ExecutionError(RuntimeError):
