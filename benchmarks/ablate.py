@@ -246,6 +246,10 @@ def _parser() -> argparse.ArgumentParser:
                         "(python -m benchmarks.harness.publish --records): they are restored, checked as a "
                         "resume checks a trial, and not run again (default: docs/results/NAME when the "
                         "preset's published study has records and is this study)")
+    p.add_argument("--log", help="experiment trackers, comma-separated: tensorboard, mlflow (every trial's "
+                   "figures per generation, the study's tables, figures and report; docs/tracking.md; "
+                   "log in a study file)")
+    p.add_argument("--tracking-uri", help="MLflow's tracking URI (default: the file store ./mlruns)")
     p.add_argument("--check", action="store_true", help="validate the study, print it, run nothing")
     p.add_argument("--no-report", action="store_true", help="trials, results.csv and stats.csv only")
     return p
@@ -288,7 +292,21 @@ def _overrides(args, parser) -> dict:
     if args.optimizer is not None:
         names = [v.strip() for v in args.optimizer.split(",")]
         o["settings.optimizer"] = (names if len(names) > 1 else names[0], "--optimizer")
+    if args.log is not None:
+        o["log"] = ([v.strip() for v in args.log.split(",") if v.strip()], "--log")
+    if args.tracking_uri is not None:
+        o["tracking_uri"] = (args.tracking_uri, "--tracking-uri")
     return o
+
+
+def _destination(study):
+    """Where the study logs (evolution.tracking.Destination), its trackers' libraries checked."""
+    from evolution.tracking import Destination, TrackingError, check_trackers
+
+    try:
+        return Destination(check_trackers(study.log), study.tracking_uri, experiment=study.name)
+    except TrackingError as e:
+        raise StudyError(str(e)) from None
 
 
 def _check_trials(tasks: list, ray: str | None) -> None:
@@ -390,6 +408,7 @@ def main(argv=None) -> int:
         tasks = study.tasks(out)
         _check_device(args.device, tasks)
         args.records = _records_folder(study, args)
+        args.destination = _destination(study)
         if args.check:
             _check_trials(tasks, args.ray)
     except StudyError as e:
@@ -424,12 +443,24 @@ def main(argv=None) -> int:
         return _fail(f"--out: {e}")
     with lock:
         try:
-            return _run(study, tasks, out, args, argv, started, parser)
+            with _tracker(out, study, args.destination) as tracker:
+                return _run(study, tasks, out, args, argv, started, tracker)
         except StudyError as e:  # what changed in --out before the lock was taken
             return _fail(e)
 
 
-def _run(study, tasks, out, args, argv, started, parser) -> int:
+def _tracker(out: Path, study, destination):
+    """The study's experiment tracking (benchmarks.harness.tracking), or a stand-in that does nothing."""
+    from contextlib import nullcontext
+
+    if not destination.trackers:
+        return nullcontext()
+    from benchmarks.harness.tracking import StudyTracker
+
+    return StudyTracker(out, study, destination)
+
+
+def _run(study, tasks, out, args, argv, started, tracker) -> int:
     from benchmarks.harness.execute import ExecutionError, execute, study_batch
 
     remove_temporaries(out)
@@ -455,6 +486,8 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
     def on_result(i, result):
         if not isinstance(result, BaseException):
             rows[i] = results_row(tasks[i], result, out)
+            if tracker is not None:   # from the files this process wrote, wherever the trial ran
+                tracker.trial_finished(tasks[i])
             if scanned[0]:  # not before every finished trial is in: the table never shrinks
                 write_table()
 
@@ -499,6 +532,11 @@ def _run(study, tasks, out, args, argv, started, parser) -> int:
         print(f"report: {out / 'report.md'}")
     wall["wall_seconds"] = time.time() - started
     write_text(out / "manifest.json", json.dumps(_manifest(study, args, argv, wall), indent=2) + "\n")
+    if tracker is not None:
+        from benchmarks.analysis.report import FIGURES
+
+        tracker.finished([out / name for name in ("study.toml", "results.csv", "stats.csv", "report.md",
+                                                   "manifest.json", *FIGURES)])
     if failed:  # each is listed above (FAILED ...); one line here
         task, error = failed[0]
         more = f" (and {len(failed) - 1} more, listed above)" if len(failed) > 1 else ""

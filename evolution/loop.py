@@ -40,6 +40,11 @@ class LoopObserver:
     evaluation_done(improved, distance, genomes, where): a window ended, before the optimizer is
     told; improved (B,) bool: the distance beat the trial's best so far; genomes (B, G) numpy;
     where: {"generation": [...], "individual": [...]} per trial, as the log writes them.
+    run_started(generation, resumed): the loop begins, its logs cut to the checkpoint it resumes
+    from (resumed); generation: the optimizer's step it evaluates first. evaluation_logged(
+    generation, measures, ended, step): the log rows of a window are written; measures:
+    {"distance", "stability_ratio", "fitness", "fell"} (B,) numpy; ended: the tell ended the
+    optimizer's step `generation`; step: its step figures, {name: (B,)} ({} if none or not ended).
     loop_done(wall, cpu): the frame loop's own wall and CPU seconds (the setup left out)."""
 
     def timed(self, stage: str, fn: Callable) -> Callable:
@@ -52,6 +57,12 @@ class LoopObserver:
         pass
 
     def evaluation_done(self, improved, distance, genomes, where: dict) -> None:
+        pass
+
+    def run_started(self, generation: int, resumed: bool) -> None:
+        pass
+
+    def evaluation_logged(self, generation: int, measures: dict, ended: bool, step: dict) -> None:
         pass
 
     def loop_done(self, wall: float, cpu: float) -> None:
@@ -210,12 +221,17 @@ class Batch:
             row = logs.format_row(generation, slot, dist, rat, fit, down if self._fell_column[b] else None)
             trialdir.append_row(d, row)
             self.loop.log_tail[b] = row.encode()
-        if self._step_figures and self.optimizer.generation != generation:   # a step ended with this tell
+        ended, figures = self.optimizer.generation != generation, {}   # a step ended with this tell
+        if self._step_figures and ended:
             figures = self.optimizer.step_figures()
             for b, d in enumerate(self.dirs):
                 row = logs.format_step_row(generation, [figures[name][b] for name in self._step_figures])
                 trialdir.append_step(d, row)
                 self.loop.steps_tail[b] = row.encode()
+        measures = {"distance": distance, "stability_ratio": ratio, "fitness": fitness, "fell": fell}
+        for observer in self.observers:
+            observer.evaluation_logged(generation, measures, ended,
+                                       {name: np.asarray(figures[name]) for name in self._step_figures if figures})
         self.loop.best_distance = np.maximum(self.loop.best_distance, distance)
         self.loop.done += 1
         if progress:
@@ -227,6 +243,8 @@ class Batch:
         loop.started, loop.cpu_started = time.perf_counter(), time.process_time()
         E, S = self.protocol.evaluation_frames, self.protocol.subepisode_frames
         every = self.cfg.checkpoint_every
+        for observer in self.observers:
+            observer.run_started(self.optimizer.generation, loop.resumed)
         while loop.done < self.total:   # (a resume asking for exactly what is done stops at once)
             if loop.frame % E == 0:
                 if loop.frame > 0 and not loop.resumed:  # a checkpoint is taken after the tell

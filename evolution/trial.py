@@ -41,13 +41,14 @@ from .loop import Batch, LoopObserver, LoopState  # noqa: F401
 from .optimizers import NAMES as OPTIMIZERS
 from .protocols import PROTOCOLS
 from .recording import EvaluationRecorder
+from .tracking import TRACKERS, Destination, TrialObserver, check_trackers
 from .trialdir import (TRIAL_FILES, CorruptTrial, TrialError, check_finished, check_manifest,  # noqa: F401
                        finished_result, preflight, read_checkpoint, resume_frame)
 
 
 def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume: bool = True,
                progress: Callable[[int], None] | None = None, record: bool = False, device=None,
-               dtype=None, observer: LoopObserver | None = None) -> list[dict]:
+               dtype=None, observer: LoopObserver | None = None, log: Destination | None = None) -> list[dict]:
     """Run compatible trials in lockstep; finished ones (result.json present) are not rerun.
 
     Each directory is locked for the run (DirectoryBusy if another process holds it) and
@@ -55,7 +56,9 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
     first (TrialError). record: keep each trial's best evaluation frame by frame
     (evolution.recording). device, dtype: the torch backend's device (e.g. "cuda") and
     physics dtype (default float64); the native backend runs on the CPU in float64.
-    observer: a LoopObserver that times the loop's stages (each batch reports to it).
+    observer: a LoopObserver that times the loop's stages (each batch reports to it). log: the
+    experiment trackers each generation goes to (evolution.tracking; one run per trial, which a
+    resume continues).
     Each configuration is validated first (TrialConfig.validate: free where a reader, such as
     the command line, already did in this process).
     """
@@ -84,15 +87,19 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
             group_dirs = [dirs[i] for i in group]
             observers = [EvaluationRecorder(group_dirs, [configs[i] for i in group])] if record else []
             observers += [observer] if observer is not None else []
-            batch = Batch([configs[i] for i in group], group_dirs, resume, device, dtype, observers)
-            for i, r in zip(group, batch.run(progress)):
-                results[i] = r
+            with ExitStack() as tracked:
+                if log is not None and log.trackers:
+                    observers.append(tracked.enter_context(TrialObserver(group_dirs, [configs[i] for i in group], log)))
+                batch = Batch([configs[i] for i in group], group_dirs, resume, device, dtype, observers)
+                for i, r in zip(group, batch.run(progress)):
+                    results[i] = r
     return results
 
 
 def run_trial(config: TrialConfig, out_dir: Path, resume: bool = True,
-              progress: Callable[[int], None] | None = None, record: bool = False) -> dict:
-    return run_trials([config], [out_dir], resume, progress, record)[0]
+              progress: Callable[[int], None] | None = None, record: bool = False,
+              log: Destination | None = None) -> dict:
+    return run_trials([config], [out_dir], resume, progress, record, log=log)[0]
 
 
 def main(argv=None) -> int:
@@ -141,8 +148,12 @@ def main(argv=None) -> int:
     p.add_argument("--check", action="store_true", help="check the configuration and --out, run nothing")
     p.add_argument("--record", action="store_true", help="keep the best evaluation frame by frame "
                    "(best_evaluation.npz; evolution.replay DIR --recorded --html OUT.html shows it)")
+    p.add_argument("--log", help="experiment trackers, comma-separated: " + ", ".join(TRACKERS) + " (each "
+                   "generation's figures; TensorBoard into OUT/tensorboard; docs/tracking.md)")
+    p.add_argument("--tracking-uri", default="", help="MLflow's tracking URI (default: the file store ./mlruns)")
     args = vars(p.parse_args(argv))
     record = args.pop("record")
+    trackers, uri = args.pop("log"), args.pop("tracking_uri")
     out, resume, check = args.pop("out"), args.pop("resume"), args.pop("check")
     arm = args.pop("arm")
     try:
@@ -156,6 +167,7 @@ def main(argv=None) -> int:
         if not resume and (out / "log.csv").exists():
             raise TrialError(f"{out} already holds a trial; pass --resume to continue it or choose another --out")
         preflight(config, out, resume)
+        log = Destination(check_trackers(t.strip() for t in trackers.split(",") if t.strip()) if trackers else (), uri)
         if check:
             print(f"ok: {config.arm} trial {config.trial} into {out}")
             return 0
@@ -165,7 +177,7 @@ def main(argv=None) -> int:
         # (disable=None: no bar where stderr is not a terminal, as in the study's workers' logs).
         with tqdm(total=total, initial=min(done, total), unit="eval", desc=f"{config.arm} trial {config.trial}",
                   disable=None, file=sys.stderr, dynamic_ncols=True, smoothing=0.05) as bar:
-            result = run_trial(config, out, resume=resume, record=record, progress=bar.update)
+            result = run_trial(config, out, resume=resume, record=record, progress=bar.update, log=log)
     except (ValueError, DirectoryBusy, OSError, SimulationDiverged) as err:  # bad input, busy or unusable --out
         p.error(str(err))
     print(f"{config.arm} trial {config.trial}: best distance {result['final_best']:.3f} m "

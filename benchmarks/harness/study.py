@@ -43,6 +43,7 @@ from evolution.files import read_regular, write_text
 from evolution.protocols import PROTOCOLS
 from evolution.config import DEFAULTS, FORMER_KEYS, ConfigError, TrialConfig
 from evolution.optimizers import NAMES as OPTIMIZERS
+from evolution.tracking import TRACKERS
 from scope.arms import default_arm, parse_arm
 
 __all__ = ["PRESETS", "DESIGNS", "Study", "StudyError", "Trial", "load_study", "read_toml", "reference_page"]
@@ -150,6 +151,11 @@ TOP_KEY_HELP = {
                    f"sparsification); `{json.dumps(DEFAULT_SPARSITIES)}` where only `keeps` is set."),
     "settings": ("table", "The trials' settings, the keys of the next table; a list of values is a grid "
                  "axis (every combination of the lists is a setting, each run with every arm)."),
+    "log": ("list of strings", "Experiment trackers the study logs to: " + ", ".join(f"`{t}`" for t in TRACKERS)
+            + " (docs/tracking.md; `--log` overrides it). How a study is reported, not what it runs: a "
+            "rerun may change it."),
+    "tracking_uri": ("string", "MLflow's tracking URI (\"\": the file store `./mlruns`); `--tracking-uri` "
+                     "overrides it."),
 }
 TOP_KEYS = tuple(TOP_KEY_HELP)
 _PER_TRIAL = ("arm", "seed", "trial")
@@ -220,6 +226,8 @@ class Study:
     trials: int
     arms: tuple
     settings: dict                 # key -> value, or a tuple of values (a grid axis)
+    log: tuple = ()                # experiment trackers (evolution.tracking), and MLflow's URI
+    tracking_uri: str = ""
     origin: dict = field(default_factory=dict, compare=False, repr=False)  # key -> where from
 
     @property
@@ -260,15 +268,17 @@ class Study:
 
     def to_dict(self) -> dict:
         settings = {k: list(v) if isinstance(v, tuple) else v for k, v in self.settings.items()}
+        tracking = {"log": list(self.log)} if self.log else {}
+        tracking |= {"tracking_uri": self.tracking_uri} if self.tracking_uri else {}
         return {"name": self.name, "seed": self.seed, "trials": self.trials,
-                "arms": list(self.arms), "settings": settings}
+                "arms": list(self.arms), **tracking, "settings": settings}
 
     def to_toml(self) -> str:
         """The resolved study as a study file: `--config` reads it back to the same trials."""
         d = self.to_dict()
         # JSON strings, numbers, booleans and flat arrays are valid TOML values.
         lines = [f"# study {self.name}, every value explicit"]
-        lines += [f"{k} = {json.dumps(d[k])}" for k in ("seed", "trials", "arms")]
+        lines += [f"{k} = {json.dumps(d[k])}" for k in ("seed", "trials", "arms", "log", "tracking_uri") if k in d]
         lines += ["", "[settings]"] + [f"{k} = {json.dumps(v)}" for k, v in d["settings"].items()]
         return "\n".join(lines) + "\n"
 
@@ -509,7 +519,15 @@ def _resolve(name: str, d: dict, where: dict) -> Study:
             raise StudyError(f"{at}: settings.{key} lists a value twice: {value!r}")
         settings[key] = checked if len(checked) > 1 else checked[0]
         origin[f"settings.{key}"] = at
-    return Study(name, seed, trials, tuple(arms), settings, origin)
+    log = tuple(_list(d["log"], where.get("log", "log"), "log")) if "log" in d else ()
+    for i, tracker in enumerate(log):
+        if tracker not in TRACKERS:
+            raise StudyError(f"{where.get(f'log[{i}]', where.get('log', 'log'))}: unknown tracker {tracker!r}; "
+                             f"choose {', '.join(TRACKERS)}")
+    uri = d.get("tracking_uri", "")
+    if not isinstance(uri, str):
+        raise StudyError(f"{where.get('tracking_uri', 'tracking_uri')}: a tracking URI is a string, got {uri!r}")
+    return Study(name, seed, trials, tuple(arms), settings, log=log, tracking_uri=uri, origin=origin)
 
 
 def _setting(key: str, value, default, at: str):
