@@ -20,19 +20,20 @@ from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from benchmarks.analysis import stats  # noqa: E402
 
-__all__ = ["DPI", "SIZES", "pixel_size", "curves", "ratios", "heatmap", "dct_heatmaps"]
+__all__ = ["DPI", "SIZES", "pixel_size", "curves", "ratios", "heatmap", "dct_heatmaps", "profiles"]
 
 DPI = 100
 # inches; curves and heatmap per panel
-SIZES = {"curves": (6.5, 4.8), "ratios": (7.5, 4.8), "heatmap": (5.5, 4.5), "dct": (13.0, 4.2)}
+SIZES = {"curves": (6.5, 4.8), "ratios": (7.5, 4.8), "heatmap": (5.5, 4.5), "dct": (13.0, 4.2),
+         "profiles": (6.5, 4.8)}
 WEBOTS_LABEL = "Webots (authors), different simulator"
 
 
 def pixel_size(name: str, panels: int = 1) -> tuple:
     """(width, height) in pixels of figure `name`; `panels` multiplies the width of the
-    heatmap and of the curves (one panel per setting, and one for the authors' curves)."""
+    heatmap, the profiles and the curves (one panel per setting, and one for the authors' curves)."""
     w, h = SIZES[name]
-    return round(w * (panels if name in ("heatmap", "curves") else 1) * DPI), round(h * DPI)
+    return round(w * (panels if name in ("heatmap", "curves", "profiles") else 1) * DPI), round(h * DPI)
 
 
 def _save(fig, path) -> None:
@@ -157,4 +158,21 @@ def dct_heatmaps(history, keep: tuple, path, title: str = "") -> None:
     for axis in (full.xaxis, full.yaxis, kept.xaxis, kept.yaxis):
         axis.set_major_locator(MaxNLocator(integer=True))  # coefficients sit at whole indices
     fig.colorbar(image, ax=[full, kept], label="|coefficient|")
+    _save(fig, path)
+
+
+def profiles(by_setting: dict, path) -> None:
+    """Performance profiles (benchmarks.analysis.rliable_stats.profiles), a panel per setting:
+    each arm's share of trials above tau, with its band."""
+    w, h = SIZES["profiles"]
+    fig, axes = plt.subplots(1, len(by_setting), figsize=(w * len(by_setting), h), squeeze=False, sharey=True)
+    for ax, (setting, (taus, arms)) in zip(axes[0], by_setting.items()):
+        for arm, (profile, low, high) in arms.items():
+            line, = ax.plot(taus, profile, label=arm)
+            ax.fill_between(taus, low, high, color=line.get_color(), alpha=0.12, linewidth=0)
+        ax.set(xlabel="tau: final best distance (m)", title=setting or "all trials", ylim=(0, 1.02))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small")
+    axes[0][0].set_ylabel("share of trials with final best > tau")
+    fig.tight_layout()
     _save(fig, path)

@@ -1,4 +1,4 @@
-"""report.md of a study: configuration, results, statistics, figures, timing and estimates.
+"""report.md of a study: configuration, results, statistics (rliable's too), figures, timing and estimates.
 
 The report only reads: the results table, the statistics and the data files that
 benchmarks.analysis.figure_data computed from the trials (best-so-far curves, the plausibility count and
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.analysis import figure_data, findings, plots
+from benchmarks.analysis import figure_data, findings, plots, rliable_stats
 
 from benchmarks.validation import reference
 from benchmarks.harness.execute import BATCH_COST
@@ -483,7 +483,8 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     protocol_baseline = get_protocol(s["protocol"]).baseline if isinstance(s["protocol"], str) else None
     md = [*_header(study, s), *_findings_section(study, comparisons, generations),
           *_configuration_section(study, s, tasks, robot, info["command"]), *_reproduction_section(info.get("cpu")),
-          *_results_section(table, tasks, data), *_statistics_section(comparisons), *_quality_diversity_section(data),
+          *_results_section(table, tasks, data), *_statistics_section(comparisons),
+          *rliable_stats.write(out, table, study.seed), *_quality_diversity_section(data),
           *_shape_section(first_setting, ours, theirs, generations,
                           (scope_arms[0] if scope_arms else None, protocol_baseline)),
           *_advantage_section(data.curves, webots, generations, scope_arms[0] if scope_arms else None,

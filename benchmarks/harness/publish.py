@@ -31,6 +31,7 @@ from pathlib import Path
 from benchmarks.ablate import PUBLISHED
 from benchmarks.harness import records
 from benchmarks.harness.paths import portable_path
+from benchmarks.analysis import rliable_stats
 from benchmarks.analysis.report import FIGURES, for_publication
 from benchmarks.harness.study import NAME, NAME_RULE, StudyError, read_toml
 from evolution.cli import Parser, nonempty_path, summary
@@ -40,7 +41,7 @@ __all__ = ["LIMIT_BYTES", "RECORDS_LIMIT_BYTES", "publish", "main"]
 
 LIMIT_BYTES = 5_000_000
 RECORDS_LIMIT_BYTES = 25_000_000   # a published folder with its trials' records
-TABLES = ("report.md", "results.csv", "stats.csv", "manifest.json")
+TABLES = ("report.md", "results.csv", "stats.csv", "manifest.json", *rliable_stats.FILES)
 LEFT_OUT = ("walk.gif",)   # 2 MB of animation: it stays in the study's output directory
 
 
