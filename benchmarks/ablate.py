@@ -534,9 +534,10 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
     write_text(out / "manifest.json", json.dumps(_manifest(study, args, argv, wall), indent=2) + "\n")
     if tracker is not None:
         from benchmarks.analysis.report import FIGURES
+        from benchmarks.analysis.rliable_stats import FILES
 
         tracker.finished([out / name for name in ("study.toml", "results.csv", "stats.csv", "report.md",
-                                                   "manifest.json", *FIGURES)])
+                                                   "manifest.json", *FILES, *FIGURES)])
     if failed:  # each is listed above (FAILED ...); one line here
         task, error = failed[0]
         more = f" (and {len(failed) - 1} more, listed above)" if len(failed) > 1 else ""
