@@ -363,10 +363,11 @@ def _latin1_robot(tmp: Path) -> Path:
 def _publishable(tmp: Path, first_line: str) -> Path:
     """A finished study's output with every file publish copies, and study.toml's first line."""
     from benchmarks.analysis.report import FIGURES
+    from benchmarks.analysis.rliable_stats import FILES
 
     run = tmp / "run"
     run.mkdir()
-    for name in ("results.csv", "stats.csv", *FIGURES):
+    for name in ("results.csv", "stats.csv", *FILES, *FIGURES):
         _write(run / name, b"x\n")
     _write(run / "report.md", b"# report\n")
     _write(run / "manifest.json", b"{}\n")
