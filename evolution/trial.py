@@ -41,7 +41,7 @@ from .loop import Batch, LoopObserver, LoopState  # noqa: F401
 from .optimizers import NAMES as OPTIMIZERS
 from .protocols import PROTOCOLS
 from .recording import EvaluationRecorder
-from .tracking import TRACKERS, Destination, TrialObserver, check_trackers
+from .tracking import TRACKERS, Destination, TrialObserver, check_trackers, log_trial_files
 from .trialdir import (TRIAL_FILES, CorruptTrial, TrialError, check_finished, check_manifest,  # noqa: F401
                        finished_result, preflight, read_checkpoint, resume_frame)
 
@@ -58,7 +58,7 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
     physics dtype (default float64); the native backend runs on the CPU in float64.
     observer: a LoopObserver that times the loop's stages (each batch reports to it). log: the
     experiment trackers each generation goes to (evolution.tracking; one run per trial, which a
-    resume continues).
+    resume continues; a finished trial's runs get what they lack from its files).
     Each configuration is validated first (TrialConfig.validate: free where a reader, such as
     the command line, already did in this process).
     """
@@ -75,6 +75,9 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
             remove_temporaries(d)
         results = [finished_result(c, d) if resume else None for c, d in zip(configs, dirs)]
         todo = [i for i, r in enumerate(results) if r is None]
+        if log is not None and log.trackers:   # a finished trial's runs get what they lack from its files
+            for i in (i for i, r in enumerate(results) if r is not None):
+                log_trial_files(dirs[i], configs[i].to_dict(), log, f"{configs[i].arm} trial {configs[i].trial}")
         for i in todo:
             if resume:
                 check_manifest(dirs[i], configs[i])

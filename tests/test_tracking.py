@@ -105,6 +105,7 @@ def test_a_killed_trial_resumes_its_runs_and_logs_each_generation_once(tmp_path)
     assert [s for s, _ in _mlflow(client, first, ["distance/best_so_far"])["distance/best_so_far"]] == [0, 1, 2, 3, 4, 5]
     assert client.get_run(first).info.status == "FAILED"
     run_trials([config], [d], log=dest)
+    run_trials([config], [d], log=dest)   # finished: nothing more to log
     assert _run_id(d, uri) == first
     [experiment] = [e for e in client.search_experiments() if e.name == "trials"]
     assert [r.info.run_id for r in client.search_runs([experiment.experiment_id])] == [first]
@@ -118,6 +119,8 @@ def test_map_elites_logs_its_coverage_and_qd_score(tmp_path):
     uri = (tmp_path / "mlruns").as_uri()
     config = TrialConfig.of(optimizer="map-elites", population=3, tournament=2, generations=1, checkpoint_every=1)
     d = tmp_path / "m"
+    run_trials([config], [d])     # run without a tracker: logged from its files once finished
+    assert not (d / "tensorboard").exists()
     run_trials([config], [d], log=Destination(("tensorboard", "mlflow"), uri))
     assert "optimizer/coverage" in set().union(*_expected(d).values())
     keys = set().union(*_expected(d).values())
