@@ -1,4 +1,5 @@
-"""A home stance computed from the kinematics when no SRDF or user stance is given.
+"""The home stance: an SRDF's standing group_state, else the user's angles, else one computed
+from the kinematics.
 
 The middle of the joint ranges is kept when the robot stands there statically: every foot on
 the ground and the centre of mass well inside the feet's support polygon (the Mantis does).
@@ -7,12 +8,18 @@ Pinocchio's frame Jacobians, within the joint limits.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pinocchio as pin
 from scipy.spatial import ConvexHull, QhullError
 
+from .urdf import URDFError, captured_stderr, read_urdf
+
 DEPTH = 0.75        # default foot depth below the hips, as a fraction of the shortest leg's reach
 MARGIN = 0.3        # centre of mass this far into the support polygon (fraction of its centroid's depth)
+# The SRDF group_state read as the home stance: these, else the first named standing_...
+STANCE_NAMES = ("standing", "half_sitting")
 TOUCH = 0.02        # feet count as on the ground within this fraction of the stance height
 
 
@@ -77,3 +84,49 @@ def computed_stance(robot, depth: float | None = None):
         return middle, "mid-range (stands statically there)"
     joints, depth = feet_below_hips(robot, depth)
     return joints, f"computed: feet {depth:.3f} m below the hips"
+
+
+def srdf_beside(path: Path) -> Path | None:
+    """An SRDF next to the URDF, or in the ../srdf folder of a ROS description package (of the
+    same name, or the only one there)."""
+    folder = path.parent.parent / "srdf"
+    for candidate in (path.with_suffix(".srdf"), folder / f"{path.stem}.srdf"):
+        if candidate.is_file():
+            return candidate
+    only = sorted(folder.glob("*.srdf")) if folder.is_dir() else []
+    return only[0] if len(only) == 1 else None
+
+
+def srdf_stance(path: Path, srdf: Path, model: pin.Model):
+    if not srdf.is_file():
+        raise FileNotFoundError(f"SRDF not found: {srdf}")
+    states = [g.get("name") for g in read_urdf(srdf, root_tag="robot").iter("group_state")]  # same safety rules
+    with captured_stderr() as err_text:
+        try:
+            pin.loadReferenceConfigurations(model, str(srdf), False)
+            failure = None
+        except Exception as err:  # Pinocchio raises plain RuntimeError/ValueError
+            failure = err
+    if failure is not None:
+        raise URDFError(srdf, f"Pinocchio cannot read its reference configurations ({failure}"
+                              f"{'; ' + err_text.text if err_text.text else ''})")
+    wanted = [n for n in STANCE_NAMES if n in states] + [n for n in states if n and n.startswith("standing")]
+    for name in wanted:
+        if name in model.referenceConfigurations:
+            return np.array(model.referenceConfigurations[name]), name
+    return None, None
+
+
+def user_stance(path, names, stance, lower, upper) -> np.ndarray:
+    if isinstance(stance, dict):
+        unknown = sorted(set(stance) - set(names))
+        if unknown or set(stance) != set(names):
+            raise ValueError(f"stance: give an angle for each of {list(names)} (unknown: {unknown})")
+        stance = [stance[n] for n in names]
+    angles = np.asarray(stance, dtype=float)
+    if angles.shape != (len(names),) or not np.all(np.isfinite(angles)):
+        raise ValueError(f"stance: expected {len(names)} finite joint angles, got {np.shape(stance)}")
+    outside = [n for n, a, lo, hi in zip(names, angles, lower, upper) if not lo <= a <= hi]
+    if outside:
+        raise ValueError(f"stance: angles of {outside} lie outside their joint limits")
+    return angles
