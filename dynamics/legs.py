@@ -189,18 +189,65 @@ def find_legs(path: Path, tree: Tree, feet=None) -> Legs:
 
 def _lowest_feet(tree: Tree, candidates: list[str]) -> list[str]:
     """Feet touch something (when any candidate does) and are the lowest points at the zero
-    pose: this keeps the hands and head of a humanoid out."""
+    pose: this keeps the hands and head of a humanoid out. A chain congruent to a foot's (the
+    same joint count and segment lengths: a mirror image, or a leg built turned over, whose
+    foot points up at the zero pose) ends in a foot too."""
     touching = [c for c in candidates if _contact_rank(tree.links[c]) > 0] or candidates
     heights = {c: _zero_pose_height(c, tree) for c in touching}
     if not heights:
         return []
     top, bottom = _zero_pose_height(tree.root, tree), min(heights.values())
     reach = max(top - bottom, 0.0)
-    return [c for c in touching if heights[c] <= bottom + LOWEST * reach]
+    lowest = [c for c in touching if heights[c] <= bottom + LOWEST * reach]
+    poses = _zero_poses(tree)
+    shapes = [_segments(tree, poses, c) for c in lowest]
+    return [c for c in touching if c in lowest or any(_congruent(_segments(tree, poses, c), s) for s in shapes)]
 
 
-def leg_names(legs: Legs) -> list[str]:
-    return [_common_prefix(tuple(j.get("name") for j in leg)) for leg in legs.joints]
+def _zero_poses(tree: Tree) -> dict[str, pin.SE3]:
+    """Each link's placement in the root link's frame with every joint at zero."""
+    poses = {tree.root: pin.SE3.Identity()}
+    for name in tree.order[1:]:
+        j = tree.parent[name]
+        poses[name] = poses[parent_link(j)] * fixed_placement([j])
+    return poses
+
+
+def _segments(tree: Tree, poses, foot: str) -> np.ndarray:
+    """Distances from joint to joint to the foot's contact point along the foot's chain."""
+    ball = sphere(tree.links[foot])
+    points = [poses[child_link(j)].translation for j in tree.chains[foot]]
+    points.append((poses[foot] * pin.SE3(np.eye(3), ball[0] if ball else np.zeros(3))).translation)
+    return np.linalg.norm(np.diff(points, axis=0), axis=1)
+
+
+def _congruent(a: np.ndarray, b: np.ndarray) -> bool:
+    return len(a) == len(b) and bool(np.allclose(a, b, rtol=1e-3, atol=1e-6))
+
+
+def chain_start(tree: Tree, leg: tuple[ET.Element, ...]) -> str:
+    """Where the leg's chain starts: the link its first joint hangs from, and the fixed joints
+    between that link and the root (or the actuated joint above it)."""
+    start = parent_link(leg[0])
+    fixed, name = [], start
+    while name != tree.root and tree.parent[name].get("type") == "fixed":
+        fixed.append(tree.parent[name])
+        name = parent_link(tree.parent[name])
+    if not fixed:
+        return f"on link '{start}'" + (" (the root)" if start == tree.root else f" (below joint '{tree.parent[start].get('name')}')")
+    massless = [child_link(j) for j in fixed if tree.links[child_link(j)].find("inertial") is None]
+    behind = ", ".join(f"'{j.get('name')}'" for j in reversed(fixed))
+    return (f"on link '{start}', behind fixed joint{'s' if len(fixed) > 1 else ''} {behind} from link '{name}'"
+            + (f" (massless: {', '.join(massless)})" if massless else ""))
+
+
+def leg_names(legs: Legs) -> tuple[list[str], str]:
+    """Each leg's name and the rule that gave it: the common prefix of its joints' names (the
+    first joint's name where they share none) when those are unique, else its foot link's name."""
+    prefixes = [_common_prefix(tuple(j.get("name") for j in leg)) for leg in legs.joints]
+    if len(set(prefixes)) == len(prefixes):
+        return prefixes, "the common prefix of its joints' names, else its first joint's"
+    return list(legs.feet), f"its foot link (its joints' common prefixes {sorted(set(prefixes))} are not unique)"
 
 
 def _common_prefix(names: tuple[str, ...]) -> str:

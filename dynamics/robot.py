@@ -20,7 +20,7 @@ import numpy as np
 import pinocchio as pin
 
 from .collision import mesh_file
-from .legs import Legs, Tree, child_link, find_legs, foot_point, leg_names, read_tree
+from .legs import Legs, Tree, chain_start, child_link, find_legs, foot_point, leg_names, read_tree
 from .limits import parse_effort, parse_joint_limits, set_effort, set_limits
 from .stance import computed_stance, srdf_beside, srdf_stance, user_stance
 from .urdf import URDFError, body_problems, captured_stderr, check_urdf, drop_bad_visuals, read_urdf
@@ -59,6 +59,9 @@ class Robot:
     locked: tuple[str, ...] = ()        # actuated joints outside the legs, held at the stance
     given_effort: tuple[tuple[str, str], ...] = ()  # (joint, where its effort came from)
     notes: tuple[str, ...] = ()         # what of the file is left out (never what the physics needs)
+    leg_starts: tuple[str, ...] = ()    # per leg, where its chain starts (legs.chain_start)
+    leg_naming: str = ""                # the rule that named the legs
+    warnings: tuple[str, ...] = ()      # values a person would question (stance.stance_warnings)
 
     @property
     def n_joints(self) -> int:
@@ -174,7 +177,8 @@ def _robot(path: Path, root: ET.Element, tree: Tree, legs: Legs, model: pin.Mode
     """The Robot of the built model, with a contact frame added at each foot (no stance yet)."""
     names = legs.names
     joints = [model.joints[model.getJointId(n)] for n in names]
-    frames, radii, named = [], [], leg_names(legs)
+    frames, radii = [], []
+    named, naming = leg_names(legs)
     for leg, foot, name in zip(legs.joints, legs.feet, named):
         offset, radius = foot_point(tree, leg, foot)
         frames.append(model.addFrame(pin.Frame(f"{name}_contact", model.getJointId(leg[-1].get("name")),
@@ -190,7 +194,8 @@ def _robot(path: Path, root: ET.Element, tree: Tree, legs: Legs, model: pin.Mode
         velocity=np.array([model.velocityLimit[j.idx_v] for j in joints]),
         mass=float(sum(inertia.mass for inertia in model.inertias)),
         q_index=np.array([j.idx_q for j in joints]), v_index=np.array([j.idx_v for j in joints]),
-        foot_frames=tuple(frames), foot_radius=np.array(radii), feet=legs.feet, **fields)
+        foot_frames=tuple(frames), foot_radius=np.array(radii), feet=legs.feet,
+        leg_starts=tuple(chain_start(tree, leg) for leg in legs.joints), leg_naming=naming, **fields)
 
 
 def _build(path: Path, xml: str) -> pin.Model:
