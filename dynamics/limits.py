@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .urdf import URDFError
+from .urdf import URDFError, some_names
 
 LIMITS_HELP = ("give limits with joint_limits=R (every unlimited joint gets [-R, R] rad; "
                "--joint-limits R on the command line) or a TOML file (default = [lo, hi] and/or "
@@ -109,7 +109,7 @@ def set_limits(path, legs, joint_limits):
     if missing:
         raise URDFError(path, f"joint limits given for {missing}, which are not leg joints "
                               f"(leg joints: {sorted(leg_names)})")
-    given, problems = [], []
+    given, problems, unlimited_joints = [], [], []
     for j in (j for leg in legs for j in leg):
         name, limit = j.get("name"), j.find("limit")
         unlimited = (j.get("type") == "continuous" or limit is None
@@ -124,7 +124,7 @@ def set_limits(path, legs, joint_limits):
                 j.set("type", "revolute")
             given.append((name, f"{where}" + (" (the URDF has none)" if unlimited else "")))
         elif unlimited:
-            problems.append(f"joint '{name}' has no position limits ({j.get('type')}); {LIMITS_HELP}")
+            unlimited_joints.append(j)
             continue
         lo, hi = float(limit.get("lower")), float(limit.get("upper"))
         if not lo < hi:
@@ -137,6 +137,11 @@ def set_limits(path, legs, joint_limits):
         velocity = limit.get("velocity")
         if velocity is None or not float(velocity) > 0:
             problems.append(f"joint '{name}' <limit>: velocity={velocity!r} must be > 0 (an actuated leg joint)")
+    if unlimited_joints:
+        kinds = ", ".join(sorted({j.get("type") for j in unlimited_joints}))
+        names = [j.get("name") for j in unlimited_joints]
+        problems.insert(0, f"joint '{names[0]}' has no position limits ({kinds}); {LIMITS_HELP}" if len(names) == 1 else
+                        f"{len(names)} joints have no position limits ({some_names(names)}; {kinds}); {LIMITS_HELP}")
     if problems:
         raise URDFError(path, problems)
     return tuple(given), bool(given)

@@ -22,7 +22,7 @@ import pinocchio as pin
 from .collision import mesh_file
 from .legs import Legs, Tree, chain_start, child_link, find_legs, foot_point, leg_names, read_tree
 from .limits import parse_effort, parse_joint_limits, set_effort, set_limits
-from .stance import computed_stance, srdf_beside, srdf_stance, user_stance
+from .stance import computed_stance, margins, srdf_beside, srdf_stance, stance_warnings, user_stance
 from .urdf import URDFError, body_problems, captured_stderr, check_urdf, drop_bad_visuals, read_urdf
 
 __all__ = ["MANTIS_URDF", "Robot", "load_robot", "main", "parse_effort", "parse_feet", "parse_joint_limits", "warn"]
@@ -84,23 +84,30 @@ class Robot:
         return 0.5 * (self.lower + self.upper)
 
     def summary(self) -> str:
+        """What was read and decided, and why: legs, where each chain starts, joint ranges,
+        the stance with its source and margins, and the warnings."""
+        margin = margins(self)
         lines = [f"robot {self.name} ({self.path})",
                  f"  mass {self.mass:.3f} kg, {self.n_legs} legs, {self.n_joints} joints",
-                 f"  stance: {self.stance_source}"]
-        for leg, name, foot, radius in zip(self.legs, self.leg_names, self.feet, self.foot_radius):
+                 f"  stance: {self.stance_source}; nearest a limit: {margin.min():.0%} of a range",
+                 f"  legs named after {self.leg_naming}" if self.leg_naming else ""]
+        for k, (leg, name, foot, radius) in enumerate(zip(self.legs, self.leg_names, self.feet, self.foot_radius)):
             shape = f"sphere r = {radius:g} m" if radius > 0 else "point"
             lines.append(f"  leg {name}: foot on link {foot} ({shape})")
+            if k < len(self.leg_starts):
+                lines.append(f"    chain starts {self.leg_starts[k]}")
             for joint in leg:
                 i = self.joint_names.index(joint)
                 lines.append(f"    {joint:24s} [{self.lower[i]:+.4f}, {self.upper[i]:+.4f}] rad  "
-                             f"effort {self.effort[i]:g}  stance {self.stance[i]:+.4f}")
+                             f"effort {self.effort[i]:g}  stance {self.stance[i]:+.4f}  margin {margin[i]:.0%}")
         for joint, where in self.given_limits:
             lines.append(f"  limits of {joint} given by {where}")
         for joint, where in self.given_effort:
             lines.append(f"  effort of {joint} given by {where}")
         if self.locked:
             lines.append(f"  locked at the stance: {', '.join(self.locked)}")
-        return "\n".join(lines)
+        lines += [f"  warning: {w}" for w in self.warnings]
+        return "\n".join(line for line in lines if line)
 
 
 def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=None,
@@ -144,6 +151,7 @@ def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=N
         angles, source = computed_stance(robot, stance_height)
     object.__setattr__(robot, "stance", np.asarray(angles, dtype=float))
     object.__setattr__(robot, "stance_source", source)
+    object.__setattr__(robot, "warnings", tuple(stance_warnings(robot)))
     return robot
 
 
@@ -162,7 +170,22 @@ def _reduced(model: pin.Model, leg_joints: list[str], q_full) -> tuple[pin.Model
     locked = [j.id for j in model.joints[1:] if model.names[j.id] not in leg_joints and j.nv > 0
               and model.names[j.id] != "root_joint"]
     names = tuple(model.names[i] for i in locked)
-    return (pin.buildReducedModel(model, locked, reference) if locked else model), names
+    if not locked:
+        return model, names
+    # buildReducedModel finds frames by name alone, and a link named as a joint matches two:
+    # such links' frames are renamed for the reduction and given their names back after it.
+    clashing = {f.name for f in model.frames if f.type == pin.FrameType.BODY} & set(model.names)
+    model = _renamed_bodies(model.copy(), {n: f"{n} (link)" for n in clashing})
+    reduced = pin.buildReducedModel(model, locked, reference)
+    return _renamed_bodies(reduced, {f"{n} (link)": n for n in clashing}), names
+
+
+def _renamed_bodies(model: pin.Model, names: dict[str, str]) -> pin.Model:
+    for i, frame in enumerate(model.frames):
+        if frame.type == pin.FrameType.BODY and frame.name in names:
+            frame.name = names[frame.name]
+            model.frames[i] = frame
+    return model
 
 
 def _check_bodies(path: Path, root: ET.Element, tree: Tree, model: pin.Model) -> None:

@@ -61,6 +61,13 @@ class URDFError(ValueError):
         super().__init__("; ".join(f"{self.path}: {p}" for p in self.problems))
 
 
+def some_names(names, shown: int = 3) -> str:
+    """'a', 'b', 'c' and N more: a few names of a long list, for a message of one short line."""
+    names = [str(n) for n in names]
+    listed = ", ".join(f"'{n}'" for n in names[:shown])
+    return listed + (f" and {len(names) - shown} more" if len(names) > shown else "")
+
+
 def read_urdf(path: Path, root_tag: str = "robot") -> ET.Element:
     """The root element of a well-formed URDF (or SRDF): a regular file of UTF-8 text within the
     size and XML bounds above; DTDs refused."""

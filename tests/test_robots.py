@@ -143,7 +143,7 @@ def continuous_solo(tmp_path):
 
 def test_continuous_joints_need_the_option_and_then_run(tmp_path):
     path = continuous_solo(tmp_path)
-    with pytest.raises(URDFError, match="FL_KFE' has no position limits.*joint_limits=R") as err:
+    with pytest.raises(URDFError, match="4 joints have no position limits \\('FL_KFE'.*joint_limits=R") as err:
         load_robot(path)
     assert str(path) in str(err.value)
     robot = load_robot(path, joint_limits=3.0)
