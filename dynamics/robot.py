@@ -244,14 +244,20 @@ def _missing_collision_meshes(path: Path, root: ET.Element) -> list[str]:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m dynamics.robot",
-                                description="Print what is read from a legged robot's URDF.")
+                                description="Print what is read from a legged robot's URDF and what was decided, and why.")
     p.add_argument("urdf", type=Path, nargs="?", help="a legged robot's URDF (default: the Mantis, urdf/mantis.urdf)")
     p.add_argument("--srdf", type=Path, help="SRDF with a 'standing' group_state (default: one beside the URDF)")
     p.add_argument("--feet", help="comma-separated link names of the feet, when the heuristic cannot tell")
     p.add_argument("--joint-limits", help="R (rad) or a TOML file: limits for joints that have none")
     p.add_argument("--effort", help="N or a TOML file: the effort of leg joints that have none")
+    p.add_argument("--hold", type=float, metavar="S", help="hold the stance S seconds in the simulator and say how the base moved")
+    p.add_argument("--png", type=Path, metavar="FILE", help="draw the stance from the side and from above into FILE")
     args = p.parse_args(argv)
     try:
+        if args.hold is not None and not (np.isfinite(args.hold) and 0 < args.hold <= 60):
+            raise ValueError(f"--hold {args.hold!r}: give a number of seconds in (0, 60]")
+        if args.png is not None and not args.png.parent.is_dir():
+            raise FileNotFoundError(f"--png {args.png}: folder {args.png.parent} not found")
         robot = load_robot(args.urdf or MANTIS_URDF, srdf=args.srdf, feet=parse_feet(args.feet),
                            joint_limits=parse_joint_limits(args.joint_limits), effort=parse_effort(args.effort))
     except (URDFError, FileNotFoundError, ValueError) as err:
@@ -260,6 +266,15 @@ def main(argv=None) -> int:
     warn(robot)
     try:
         print(robot.summary())
+        if args.hold is not None or args.png is not None:
+            from .stance_view import draw, hold   # the simulator, only when asked for
+            if args.hold is not None:
+                sink, share, tilt = hold(robot, args.hold)
+                print(f"  held in its stance for {args.hold:g} s (native simulator): the base sinks {1000 * sink:.1f} mm "
+                      f"({share:.1%} of the centre of mass's height) and tilts {tilt:.2f} deg")
+            if args.png is not None:
+                draw(robot, args.png)
+                print(f"  stance drawn in {args.png}")
     except BrokenPipeError:   # piped into head: fine
         sys.stderr.close()
     return 0

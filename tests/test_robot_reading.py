@@ -140,3 +140,23 @@ def test_many_joints_without_limits_are_named_in_one_short_line(tmp_path):
     assert "\n" not in message and len(message) < 400 and message.count("joint_limits=R") == 1
     bad = subprocess.run([sys.executable, "-m", "dynamics.robot", str(path)], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and len(bad.stderr.splitlines()) == 1 and "Traceback" not in bad.stderr
+
+
+def test_the_command_says_what_it_decided_and_why(tmp_path):
+    path = hexapod(tmp_path, femur=(-1.05, 4.19), tibia=(-0.3, 2.6))
+    png = tmp_path / "stance.png"
+    ok = subprocess.run([sys.executable, "-m", "dynamics.robot", str(path), "--hold", "2", "--png", str(png)],
+                        cwd=ROOT, capture_output=True, text=True)
+    assert ok.returncode == 0 and ok.stderr == "", ok.stderr
+    out = ok.stdout
+    assert "legs named after its foot link (its joints' common prefixes ['servo', 'servo_1'] are not unique)" in out
+    assert "  leg foot_3: foot on link foot_3 (sphere r = 0.01 m)\n    chain starts on link 'servo_body_3', behind" in out
+    assert "stance: computed: feet " in out and "nearest a limit: " in out
+    margin_of = {line.split()[0]: float(line.rsplit("margin ", 1)[1].rstrip("%")) for line in out.splitlines()
+                 if line.startswith("    servo_")}
+    robot = load_robot(path)
+    np.testing.assert_allclose([margin_of[n] for n in robot.joint_names], 100 * margins(robot), atol=0.5)
+    assert "warning: 'servo_1', 'servo_4', 'servo_7' and 3 more span more than half a turn" in out
+    sink = float(out.split("the base sinks ")[1].split(" mm")[0])
+    assert 0 <= sink < 5   # mm, on a body 0.16 m up
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
