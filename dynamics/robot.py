@@ -119,7 +119,8 @@ def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=N
         False: none).
     stance: joint angles (in joint order, or {joint: angle}) when there is no SRDF stance.
     joint_limits: for joints without limits: R (every one gets [-R, R] rad) or a TOML file.
-    stance_height: foot depth below the hips for a computed stance (default 0.75 of the reach).
+    stance_height: foot depth below the hips for a computed stance (default: 0.75, 0.6 or 0.45 of
+        the shortest leg's reach, the first that stands; stance.computed_stance).
     effort: for leg joints without an effort: N (N m or N) or a TOML file (limits.EFFORT_HELP).
 
     What is left out of the file is in `notes`: <visual> elements with bad numbers (only drawn)

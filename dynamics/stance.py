@@ -1,11 +1,13 @@
 """The home stance: an SRDF's standing group_state, else the user's angles, else one computed
 from the kinematics.
 
-The middle of the joint ranges is kept when the robot stands there statically: every foot on
-the ground and the centre of mass well inside the feet's support polygon (the Mantis does).
-Otherwise the feet are placed in one horizontal plane below the hips, out from them, by least
-squares on Pinocchio's frame Jacobians (scipy), every joint kept a tenth of its range inside its
-limits.
+The middle of the joint ranges is kept when the robot stands there statically (every foot on
+the ground, the rest of the robot clear of it, the centre of mass well inside the feet's support
+polygon; the Mantis does) and no joint spans more than half a turn. Otherwise the feet are
+placed in one horizontal plane below the hips and out from them, symmetric for mirror-image
+legs, by least squares on Pinocchio's frame Jacobians (scipy), every joint kept a tenth of its
+range inside its limits. The checks here (margins, mirror pairs, asymmetry, warnings) say how
+any stance, the SRDF's and the user's too, sits in the joint ranges.
 """
 from __future__ import annotations
 
