@@ -172,7 +172,8 @@ def margins(robot, joints=None) -> np.ndarray:
 
 def mirror_pairs(robot) -> list[tuple[int, int]]:
     """Legs (k, m) whose first joints mirror each other across the vertical plane through the
-    hips' centre along x, with the same number of joints."""
+    hips' centre along x (within a thousandth of the hips' spread: numbers rounded in a URDF),
+    with the same number of joints."""
     _, data = _kinematics(robot, robot.middle_configuration())
     hips = np.array([data.oMi[robot.model.getJointId(leg[0])].translation for leg in robot.legs])
     centre, size = hips[:, 1].mean(), np.ptp(hips, axis=0).max()
@@ -180,7 +181,7 @@ def mirror_pairs(robot) -> list[tuple[int, int]]:
     for k in range(robot.n_legs):
         for m in range(k + 1, robot.n_legs):
             mirrored = hips[k] * [1, -1, 1] + [0, 2 * centre, 0]
-            if len(robot.legs[k]) == len(robot.legs[m]) and np.linalg.norm(mirrored - hips[m]) <= 1e-6 * size:
+            if len(robot.legs[k]) == len(robot.legs[m]) and np.linalg.norm(mirrored - hips[m]) <= 1e-3 * size:
                 pairs.append((k, m))
     return pairs
 
