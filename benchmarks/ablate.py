@@ -33,13 +33,11 @@ from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, Study, StudyErro
 from dynamics.simulator import BACKENDS
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, RawHelpFormatter, nonempty_path
-from evolution.files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
+from evolution.files import PUBLISHED, DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
 from scope.arms import parse_arm
 
 __all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "PUBLISHED", "results_row", "stats_rows", "check_published", "main"]
 
-# Studies whose outputs are published with the project (report, tables, figures, study.toml).
-PUBLISHED = Path(__file__).resolve().parent.parent / "docs" / "results"
 
 TIMING_COLUMNS = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")  # vary by run
 RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial", "seed", "protocol",
@@ -474,7 +472,10 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
     if args.records:
         from benchmarks.harness import records
 
-        restored = records.restore_all(args.records, tasks, out)
+        try:
+            restored = records.restore_all(args.records, tasks, out)
+        except ValueError as e:   # a record that is not one (records.TrialError)
+            return _fail(e)
         parts = records.parts(args.records)
         print(f"restored {restored} finished trial(s) from the records in {args.records}; they are checked, not rerun")
     rows = [None] * len(tasks)

@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from .urdf import read_robot_file
+
 RIM_POINTS = 12
 _DTD = re.compile(rb"<!DOCTYPE|<!ENTITY", re.IGNORECASE)
 
@@ -136,7 +138,7 @@ def read_collision(path, rim_points: int = RIM_POINTS) -> tuple[dict[str, LinkPr
     path = Path(path)
     if not isinstance(rim_points, (int, np.integer)) or rim_points < 3:
         raise CollisionError(f"rim_points must be an integer >= 3, got {rim_points!r}")
-    raw = path.read_bytes()
+    raw = read_robot_file(path)
     if _DTD.search(raw):
         raise CollisionError(f"{path}: declares a DOCTYPE or entities, which are not resolved; remove them")
     try:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .urdf import URDFError, some_names
+from .urdf import URDFError, read_robot_file, some_names
 
 LIMITS_HELP = ("give limits with joint_limits=R (every unlimited joint gets [-R, R] rad; "
                "--joint-limits R on the command line) or a TOML file (default = [lo, hi] and/or "
@@ -33,7 +33,7 @@ def effort_option(effort):
         return n, {}, f"the default effort {n:g}"
     file = Path(effort)
     try:
-        data = tomllib.loads(file.read_text(encoding="utf-8"))
+        data = tomllib.loads(read_robot_file(file, "TOML file of joint efforts").decode("utf-8"))
     except FileNotFoundError:
         raise FileNotFoundError(f"effort file not found: {file}") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
@@ -74,10 +74,8 @@ def limit_option(joint_limits):
             raise ValueError(f"joint_limits={joint_limits!r}: a default span must be a finite angle > 0 rad")
         return (-r, r), {}, f"the default span [-{r:g}, {r:g}] rad"
     file = Path(joint_limits)
-    if file.exists() and not file.is_file():   # a pipe would block the read
-        raise ValueError(f"{file}: not a regular file, so not a TOML file of joint limits")
     try:
-        data = tomllib.loads(file.read_text(encoding="utf-8"))
+        data = tomllib.loads(read_robot_file(file, "TOML file of joint limits").decode("utf-8"))
     except FileNotFoundError:
         raise FileNotFoundError(f"joint limits file not found: {file}") from None
     except RecursionError:   # tomllib reads nested tables recursively

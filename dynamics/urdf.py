@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import re
+import stat
 import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -68,17 +69,36 @@ def some_names(names, shown: int = 3) -> str:
     return listed + (f" and {len(names) - shown} more" if len(names) > shown else "")
 
 
+def read_robot_file(path, what: str = "URDF", limit: int | None = None) -> bytes:
+    """The bytes of a file that describes a robot (a URDF, an SRDF, a TOML of limits or efforts):
+    a regular file of at most `limit` bytes (default MAX_BYTES). It is opened without blocking
+    and looked at before anything is read, so a pipe, a device or a directory is refused (URDFError)
+    instead of waited on or read without end; FileNotFoundError where there is none. Every
+    reader of a robot's files (loading, hashing, checking a cluster's copies) reads through it."""
+    path, limit = Path(path), MAX_BYTES if limit is None else limit
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{what} not found: {path}") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise URDFError(path, f"not a regular file (a {what} is read from a file, not a pipe, device or directory)")
+        if info.st_size > limit:
+            raise URDFError(path, f"file is {info.st_size} bytes, above the {limit}-byte limit for a {what}")
+        with os.fdopen(fd, "rb", closefd=False) as handle:
+            data = handle.read(limit + 1)
+    finally:
+        os.close(fd)
+    if len(data) > limit:   # it grew while being read
+        raise URDFError(path, f"more than the {limit}-byte limit for a {what}")
+    return data
+
+
 def read_urdf(path: Path, root_tag: str = "robot") -> ET.Element:
     """The root element of a well-formed URDF (or SRDF): a regular file of UTF-8 text within the
     size and XML bounds above; DTDs refused."""
-    if path.exists() and not path.is_file():
-        raise URDFError(path, "not a regular file (a URDF is read from a file, not a pipe or device)")
-    if not path.is_file():
-        raise FileNotFoundError(f"URDF not found: {path}")
-    size = path.stat().st_size
-    if size > MAX_BYTES:
-        raise URDFError(path, f"file is {size} bytes, above the {MAX_BYTES}-byte limit for a URDF")
-    raw = path.read_bytes()
+    raw = read_robot_file(path)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as err:

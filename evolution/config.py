@@ -30,6 +30,7 @@ from dynamics.parameters import contact_params, servo_params
 from dynamics.robot import parse_effort, parse_feet, parse_joint_limits
 from dynamics.simulator import BACKENDS, substeps_per_frame
 from dynamics.state import solver_record
+from dynamics.urdf import read_robot_file
 from scope.arms import build_policy
 
 from .bounds import BOUNDS
@@ -262,6 +263,8 @@ class TrialConfig:
             sha = robot_hash(self.physics.robot)
         except OSError:
             sha = None   # unreadable: load_robot says why
+        except ValueError as err:   # a pipe, a device, a directory or too large: never read
+            raise ConfigError("robot", f"trial config: robot: {err}") from None
         _validate(self.physics, sha, self.arm, self.protocol.name)
 
     def to_dict(self) -> dict:
@@ -299,7 +302,8 @@ def stored(data: Mapping) -> dict:
 
 
 def robot_hash(path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    """sha256 of a robot's file (dynamics.urdf.read_robot_file: a regular file of bounded size)."""
+    return hashlib.sha256(read_robot_file(path)).hexdigest()
 
 
 def robot_hashes(robot):

@@ -10,6 +10,7 @@ import errno
 import fcntl
 import json
 import os
+import re
 import signal
 import stat
 import tempfile
@@ -57,9 +58,29 @@ class DirectoryLock:
         self.release()
 
 
-def check_output_dir(path: Path) -> None:
-    """ValueError unless path is a directory, or one can be made there, that this process may write."""
+# The studies published with the project: benchmarks.harness.publish alone writes there.
+PUBLISHED = Path(__file__).resolve().parents[1] / "docs" / "results"
+
+
+def check_output_dir(path: Path, published: bool = False) -> None:
+    """ValueError unless path is a directory, or one can be made there, that this process may
+    write, holding no symbolic link (check_no_links), and (unless `published`: the publisher)
+    not inside PUBLISHED."""
     path = Path(path)
+    if not published:
+        _check_unpublished(path, "output directory")
+    check_no_links(path)
+    _check_writable(path)
+
+
+def _check_unpublished(path: Path, what: str) -> None:
+    resolved, inside = path.resolve(), PUBLISHED.resolve()
+    if resolved == inside or inside in resolved.parents:
+        raise ValueError(f"{what} {path} lies inside {PUBLISHED}, which holds the published studies; "
+                         "write elsewhere and publish from there (python -m benchmarks.harness.publish)")
+
+
+def _check_writable(path: Path) -> None:
     if path.exists() and not path.is_dir():
         raise ValueError(f"output directory {path} is a file")
     existing = path
@@ -82,12 +103,36 @@ def check_output_file(path: Path) -> None:
         raise ValueError(f"output file {path} is a directory")
     if path.exists() and not path.is_file():
         raise ValueError(f"output file {path} is not a regular file")
-    check_output_dir(path.parent)
+    _check_unpublished(path, "output file")
+    _check_writable(path.parent)   # its folder may hold links: the file is all that is written
+
+
+def check_no_links(directory: Path) -> None:
+    """ValueError naming the first symbolic link found inside directory (itself not included):
+    a command reads and writes the files of its folders, never where a link inside them points."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return
+    pending = [directory]
+    while pending:
+        with os.scandir(pending.pop()) as entries:
+            for entry in sorted(entries, key=lambda e: e.name):
+                if entry.is_symlink():
+                    raise ValueError(f"{entry.path} is a symbolic link (to {os.readlink(entry.path)}); files are "
+                                     f"read and written only inside {directory}: put the file or folder itself there")
+                if entry.is_dir(follow_symlinks=False):
+                    pending.append(Path(entry.path))
+
+
+# What _atomic names its temporary files: ".NAME." + mkstemp's 8 characters + TEMPORARY_SUFFIX.
+TEMPORARY_SUFFIX = ".scope.tmp"
+_TEMPORARY = re.compile(r"\..+\.[a-z0-9_]{8}" + re.escape(TEMPORARY_SUFFIX))
 
 
 def remove_temporaries(directory: Path) -> list:
-    """Delete the temporary files a killed writer left in directory (call it holding the lock)."""
-    stale = sorted(Path(directory).glob(".*.tmp"))
+    """Delete the temporary files a killed writer left in directory (call it holding the lock):
+    those _atomic names, and no other file (a user's own `.notes.tmp` stays)."""
+    stale = sorted(p for p in Path(directory).glob(".*" + TEMPORARY_SUFFIX) if _TEMPORARY.fullmatch(p.name))
     for path in stale:
         path.unlink(missing_ok=True)
     return stale
@@ -138,7 +183,7 @@ def _atomic(path: Path, write) -> None:
     _check_parent()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TEMPORARY_SUFFIX)
     try:
         os.fchmod(fd, _FILE_MODE)   # mkstemp makes 0600; results are for others to read too
         with os.fdopen(fd, "wb") as handle:

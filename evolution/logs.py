@@ -23,7 +23,7 @@ import numpy as np
 
 from .files import read_regular
 
-__all__ = ["COLUMNS", "FELL", "HEADER", "format_row", "read_table", "read_log", "log_columns", "falls",
+__all__ = ["COLUMNS", "FELL", "HEADER", "ROW_BYTES", "log_bytes", "format_row", "read_table", "read_log", "log_columns", "falls",
            "best_so_far", "best_so_far_by_budget", "final_best", "offspring_mean", "step_header", "format_step_row", "read_steps"]
 
 # A log of the largest run evolution.bounds allows (1,000,000 generations, 2 rows each) is
@@ -32,6 +32,16 @@ TABLE_BYTES = 256 * 2**20
 COLUMNS = ("Generation", "Individual", "DistanceDifference", "StabilityRatio", "Fitness")   # the authors'
 FELL = "Fell"
 HEADER = ",".join((*COLUMNS, FELL)) + "\n"
+# The longest row format_row writes: generation and slot of at most 7 digits each (evolution.bounds:
+# 1,000,000 generations, a population of 100,000), three floats in repr (at most 24 characters,
+# as "-2.2250738585072014e-308"), the Fell flag, five commas and the newline.
+ROW_BYTES = 2 * 7 + 3 * 24 + 1 + 5 + 1
+
+
+def log_bytes(evaluations: int) -> int:
+    """The most bytes our log of `evaluations` rows holds, its header included."""
+    return len(HEADER) + int(evaluations) * ROW_BYTES
+
 
 
 def format_row(generation: int, individual: int, distance: float, ratio: float, fitness: float,

@@ -116,6 +116,7 @@ class Batch:
         self._step_figures = list(self.optimizer.step_figures())   # the steps log's figures (none: no log)
         self.total = cfg.evaluations
         self.cfg = cfg
+        self._identities = [trialdir.identity_bytes(c) for c in self.configs]   # each checkpoint carries its trial's
         if resume and all((d / "checkpoint.pt").exists() for d in self.dirs):
             self.loop = self._load()
         else:
@@ -160,7 +161,8 @@ class Batch:
                       "active": loop.active[b:b + 1].cpu().clone(),
                       "window_start": torch.zeros(1, 2, dtype=torch.float64),   # a window starts here
                       "stable": torch.zeros(1, dtype=torch.float64),
-                      "best_distance": torch.as_tensor(loop.best_distance[b:b + 1])}
+                      "best_distance": torch.as_tensor(loop.best_distance[b:b + 1]),
+                      "identity": torch.tensor(list(self._identities[b]), dtype=torch.uint8)}
             if self._step_figures:
                 fsync_file(d / trialdir.STEPS)
                 fields |= {"steps_bytes": torch.tensor((d / trialdir.STEPS).stat().st_size),

@@ -87,6 +87,10 @@ def load_source(source: Path, arm: str | None = None, recorded: bool = False) ->
         raise ValueError(f"{source} is not a genome or recording written by evolution.trial ({err})") from None
     if "genome" not in saved:
         raise ValueError(f"{source} holds no genome")
+    try:   # checked as a trial's is: its robot loads, its arm is one and fits it (the page shows them)
+        config.validate()
+    except ValueError as err:
+        raise ValueError(f"{source}: its configuration is not one a trial runs: {err}") from None
     if arm is not None and config.arm != arm:
         raise ValueError(f"{source} is a genome of arm {config.arm!r}, not {arm!r}")
     return config, saved

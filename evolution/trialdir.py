@@ -13,6 +13,7 @@ DIR/corrupt-N/ and run again.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sys
@@ -144,13 +145,59 @@ def finished_result(config: TrialConfig, d: Path) -> dict | None:
         return None
 
 
+def identity(config: TrialConfig) -> dict:
+    """What makes a trial the one it is, as its checkpoint carries it: seed, trial index, arm,
+    random streams, the robot file's sha256, and every setting but those free on a resume, with
+    the sha256 of those settings (so that a checkpoint's own record of them is whole)."""
+    settings = {k: v for k, v in config.to_dict().items() if k not in FREE_ON_RESUME}
+    return {"seed": config.seed, "trial": config.trial, "arm": config.arm, "streams": list(config.streams()),
+            "robot_sha256": robot_hash(config.physics.robot), "config": settings,
+            "config_sha256": _settings_hash(settings)}
+
+
+def identity_bytes(config: TrialConfig) -> bytes:
+    """identity(config) as a checkpoint keeps it (JSON text; _check_identity reads it)."""
+    return json.dumps(identity(config), sort_keys=True).encode()
+
+
+def _settings_hash(settings: dict) -> str:
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
+
+
+def _check_identity(path: Path, state: dict, config: TrialConfig) -> None:
+    """TrialError unless the checkpoint in `state` is of the trial `config` runs. A checkpoint
+    written before checkpoints carried their trial's identity is checked by its manifest alone."""
+    if "identity" not in state:
+        return
+    try:
+        saved = json.loads(bytes(state["identity"].tolist()))
+        settings = saved["config"]
+        whole = isinstance(settings, dict) and saved["config_sha256"] == _settings_hash(settings)
+    except (AttributeError, TypeError, ValueError, KeyError):
+        whole = False
+    if not whole:
+        raise TrialError(f"{path}: its record of the trial it belongs to is damaged; cannot resume "
+                         f"(delete {path.parent} to run the trial again)")
+    now = identity(config)
+    differ = [f"{k} {saved.get(k)!r} (checkpoint) != {now[k]!r} (this trial)"
+              for k in ("seed", "trial", "arm", "streams") if saved.get(k) != now[k]]
+    if saved.get("robot_sha256") != now["robot_sha256"]:
+        differ.append("its robot file's sha256 is not this trial's")
+    differ += list(diff(settings, now["config"]).values())
+    if differ:
+        raise TrialError(f"{path} is the checkpoint of another trial: {'; '.join(differ)}; cannot resume "
+                         f"(delete {path.parent} to run the trial again)")
+
+
 def read_checkpoint(config: TrialConfig, d: Path) -> dict:
-    """The checkpoint of an unfinished trial, once it and the log are checked to belong together."""
+    """The checkpoint of an unfinished trial, once it is checked to be this trial's (its identity)
+    and it and the log are checked to belong together."""
     d, path = Path(d), Path(d) / "checkpoint.pt"
     try:
         state = checkpoint.read(path)
     except checkpoint.CheckpointError as err:
         raise TrialError(f"{path}: {err}; delete {d} to run the trial again") from None
+    _check_identity(path, state, config)
     _check_counted(d, path, "log.csv", int(state["log_bytes"]), state.get("log_tail"))
     if "steps_bytes" in state:
         _check_counted(d, path, STEPS, int(state["steps_bytes"]), state.get("steps_tail"))
@@ -190,7 +237,12 @@ def resume_frame(config: TrialConfig, d: Path) -> int:
 def check_manifest(d: Path, config: TrialConfig) -> None:
     """An unfinished trial resumes only as the trial its manifest records (TrialError)."""
     if (d / "manifest.json").exists():
-        _check_same_trial(d, _read_json(d / "manifest.json", "manifest.json"), config)
+        manifest = _read_json(d / "manifest.json", "manifest.json")
+        _check_same_trial(d, manifest, config)
+        if "streams" in manifest and manifest["streams"] != list(config.streams()):
+            raise TrialError(f"{d / 'manifest.json'}: its streams {manifest['streams']!r} are not those of seed "
+                             f"{config.seed} trial {config.trial} {list(config.streams())!r}; cannot resume "
+                             f"(delete {d} to run the trial again)")
     elif (d / "checkpoint.pt").exists():
         raise TrialError(f"{d / 'checkpoint.pt'}: no manifest.json says which trial it belongs to; cannot "
                          f"resume (delete {d} to run the trial again)")

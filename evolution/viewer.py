@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 import uuid
 import warnings
 from dataclasses import dataclass
@@ -221,15 +222,23 @@ def replay_html(robot, recording: dict, title: str = "") -> str:
     bundle = (Path(_meshcat().viewer_assets_path()) / "dist" / "main.min.js").read_text()
     if "</script" in bundle.lower():
         raise RuntimeError("meshcat's bundle contains '</script' and cannot be inlined")
-    payload = json.dumps(data, separators=(",", ":")).replace("</", "<\\/")
-    return (_PAGE.replace("@TITLE@", _escape(title or "replay"))
-            .replace("@BUNDLE@", bundle).replace("@DATA@", payload).replace("@PLAYER@", _PLAYER))
+    fills = {"TITLE": _escape(title or "replay"), "BUNDLE": bundle, "DATA": _script_json(data), "PLAYER": _PLAYER}
+    # one pass: what one fill brings in (a title or link name such as "@DATA@") is never filled again
+    return _SLOT.sub(lambda slot: fills[slot[1]], _PAGE)
 
 
+_SLOT = re.compile(r"@(TITLE|BUNDLE|DATA|PLAYER)@")
 
 
 def _escape(text: str) -> str:
     return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+
+
+def _script_json(data) -> str:
+    """data as JSON that cannot end or change the <script> element holding it: every <, > and &
+    (found only inside JSON strings) written as its \\u escape, which JSON.parse reads back."""
+    text = json.dumps(data, separators=(",", ":"))
+    return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 
 def write_html(path, robot, recording: dict, title: str = "") -> int:

@@ -579,7 +579,7 @@ def test_stop_at_once_gives_the_result_of_the_generations_done(fixtures, tmp_pat
 def test_damaged_finished_trial_is_moved_aside_and_rerun(fixtures, tmp_path):
     d = _copy(fixtures["finished"], tmp_path / "d")
     (d / "result.json").write_text("{bad")
-    (d / ".checkpoint.pt.abc.tmp").write_bytes(b"half")   # a killed writer's leftover
+    (d / ".checkpoint.pt.k3x9q0ab.scope.tmp").write_bytes(b"half")   # a killed writer's leftover
     code, _, stderr, crash = invoke("trial", ["--generations", "1", *ARGS, "--out", str(d), "--resume"])
     assert crash is None and code in (0, None) and "damaged finished trial" in stderr
     assert (d / "corrupt-1" / "result.json").read_text() == "{bad"

@@ -30,6 +30,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Callable
 
+from dynamics.urdf import read_robot_file
+
 from .execute import ExecutionError, run_batch
 
 __all__ = ["RETRIES", "installation", "differences", "connect", "check_ray", "check_nodes", "run"]
@@ -71,7 +73,15 @@ def installation(files: list) -> dict:
     """What this process's results depend on: the project's version, a hash of its Python
     sources (the four packages' .py files by relative path) and of its native module, the versions
     evolution.files.versions() records, and the sha256 of each of `files` (None where missing)."""
-    return _project() | {f"file {f}": _sha256(f) for f in files}
+    return _project() | {f"file {f}": _file_sha256(f) for f in files}
+
+
+def _file_sha256(path) -> str | None:
+    """sha256 of one of a study's robot files, read as every reader of them reads (bounded)."""
+    try:
+        return hashlib.sha256(read_robot_file(path)).hexdigest()
+    except (OSError, ValueError):
+        return None
 
 
 def differences(ours: dict, theirs: dict) -> list:

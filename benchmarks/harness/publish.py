@@ -35,7 +35,7 @@ from benchmarks.analysis import rliable_stats
 from benchmarks.analysis.report import FIGURES, for_publication
 from benchmarks.harness.study import NAME, NAME_RULE, StudyError, read_toml
 from evolution.cli import Parser, nonempty_path, summary
-from evolution.files import check_output_dir, write_bytes, write_text
+from evolution.files import check_no_links, check_output_dir, write_bytes, write_text
 
 __all__ = ["LIMIT_BYTES", "RECORDS_LIMIT_BYTES", "publish", "main"]
 
@@ -139,7 +139,8 @@ def publish(run: Path, target: Path | None = None, with_records: bool = False) -
     if target == run.resolve() or run.resolve() in target.parents:
         raise StudyError(f"--to {target}: inside the study it publishes ({run}); choose a folder outside it")
     try:
-        check_output_dir(target)
+        check_no_links(run)   # what it reads, as check_output_dir does for what it writes
+        check_output_dir(target, published=True)
     except ValueError as e:
         raise StudyError(str(e)) from None
     names = _files(run, partial=with_records)

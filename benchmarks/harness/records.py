@@ -22,6 +22,7 @@ from pathlib import Path
 
 from benchmarks.harness.machine import describe
 from benchmarks.harness.paths import git_commit, portable_path
+from evolution import logs
 from evolution.files import read_regular, write_bytes, write_json
 from evolution.trial import TrialError, check_finished
 from evolution.trialdir import STEPS
@@ -73,15 +74,31 @@ def record(trial_dir: Path, target: Path) -> int:
     return written + len(packed)
 
 
-def restore(folder: Path, trial_dir: Path) -> None:
-    """Write the record in folder into trial_dir as the finished trial it records, in place of
-    whatever part of it ran there (its checkpoint is removed: the record is further along)."""
-    folder, trial_dir = Path(folder), Path(trial_dir)
-    trial_dir.mkdir(parents=True, exist_ok=True)
+def _unpacked_log(path: Path, evaluations: int | None) -> bytes:
+    """The log packed in path, unpacked to at most the bytes a log of `evaluations` rows holds
+    (logs.log_bytes; None: the most a log reader reads, logs.TABLE_BYTES): TrialError for more,
+    so a small file that unpacks to gigabytes is refused after the bound, not written."""
+    limit = logs.TABLE_BYTES if evaluations is None else logs.log_bytes(evaluations)
+    unpacker = lzma.LZMADecompressor(format=lzma.FORMAT_XZ)
     try:
-        log = lzma.decompress(read_regular(folder / PACKED_LOG, LIMIT_BYTES), format=lzma.FORMAT_XZ)
-    except (OSError, EOFError, lzma.LZMAError) as e:
-        raise TrialError(f"{folder / PACKED_LOG}: not an xz-compressed log ({e})") from None
+        log = unpacker.decompress(read_regular(path, LIMIT_BYTES), max_length=limit + 1)
+    except (OSError, ValueError, EOFError, lzma.LZMAError) as e:
+        raise TrialError(f"{path}: not an xz-compressed log ({e})") from None
+    if len(log) > limit:
+        rows = "" if evaluations is None else f" (a log of {evaluations:,} evaluations)"
+        raise TrialError(f"{path}: unpacks to more than {limit:,} bytes, the most its trial's log holds{rows}")
+    if not unpacker.eof or unpacker.unused_data:
+        raise TrialError(f"{path}: not one whole xz-compressed log (cut short, or followed by other data)")
+    return log
+
+
+def restore(folder: Path, trial_dir: Path, evaluations: int | None = None) -> None:
+    """Write the record in folder into trial_dir as the finished trial it records, in place of
+    whatever part of it ran there (its checkpoint is removed: the record is further along).
+    evaluations: the trial's, which bound its log (_unpacked_log)."""
+    folder, trial_dir = Path(folder), Path(trial_dir)
+    log = _unpacked_log(folder / PACKED_LOG, evaluations)
+    trial_dir.mkdir(parents=True, exist_ok=True)
     (trial_dir / "checkpoint.pt").unlink(missing_ok=True)   # first: it never meets the record's log
     write_bytes(trial_dir / LOG, log)
     for name in OPTIONAL:   # the record's, or none (not one left from a run of the trial there)
@@ -97,7 +114,7 @@ def check(folder: Path, config) -> None:
     """TrialError unless the record in folder is a whole, finished trial of `config`, checked
     as a resume checks one (in a scratch directory: nothing is moved or written beside it)."""
     with tempfile.TemporaryDirectory() as scratch:
-        restore(folder, Path(scratch) / "trial")
+        restore(folder, Path(scratch) / "trial", config.evaluations)
         try:
             check_finished(config, Path(scratch) / "trial")
         except TrialError as e:   # named by the record, not by the scratch copy
@@ -133,6 +150,6 @@ def restore_all(records: Path, tasks, out: Path) -> int:
     for task in tasks:
         folder = records / task.out.relative_to(out)   # out/trials/... <- records/trials/...
         if recorded(folder) and not (task.out / "result.json").exists():
-            restore(folder, task.out)
+            restore(folder, task.out, task.config.evaluations)
             restored += 1
     return restored

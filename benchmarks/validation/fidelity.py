@@ -40,6 +40,7 @@ from benchmarks.validation import reference
 from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged
 from dynamics.contact import WEBOTS_SOFT_CFM, WEBOTS_SOFT_ERP, WEBOTS_STEP
 from dynamics.servo import WEBOTS_CFM
+from dynamics.urdf import read_robot_file
 from evolution import logs
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, nonempty_path, summary
@@ -152,7 +153,7 @@ class Sample:
 
 
 def sha8(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:8]
+    return hashlib.sha256(read_robot_file(path)).hexdigest()[:8]
 
 
 DIVERGED = "diverged.txt"   # a diverged trial is not rerun: it would diverge again
