@@ -472,10 +472,7 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
     if args.records:
         from benchmarks.harness import records
 
-        try:
-            restored = records.restore_all(args.records, tasks, out)
-        except ValueError as e:   # a record that is not one (records.TrialError)
-            return _fail(e)
+        restored = records.restore_all(args.records, tasks, out)
         parts = records.parts(args.records)
         print(f"restored {restored} finished trial(s) from the records in {args.records}; they are checked, not rerun")
     rows = [None] * len(tasks)

@@ -11,6 +11,7 @@ import hashlib
 import json
 import lzma
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -29,6 +30,7 @@ from evolution.files import PUBLISHED, check_output_dir, check_output_file, remo
 from evolution.trial import TrialError, run_trial
 from evolution.viewer import replay_html
 from test_bad_input import ARGS, SMALL, invoke, refused_clearly
+from test_viewer import CHROMIUM, _chromium, _status
 
 STUDY = """\
 trials = 1
@@ -212,21 +214,28 @@ class _Page(HTMLParser):
             self.title_div.append(data)
 
 
-HOSTILE_LINKS = ("RP_coxa<img src=x onerror=document.title='ran'>", "RP_coxa<!--<script>", "RP_coxa@DATA@</script>")
+HOSTILE_LINKS = ("RP_coxa<img src=x onerror=document.body.setAttribute('data-ran','yes')>", "RP_coxa<!--<script>",
+                 "RP_coxa@DATA@</script>")
+HOSTILE_TITLE = "@DATA@ <b>title</b> @PLAYER@"
 
 
-@pytest.mark.parametrize("name", HOSTILE_LINKS)
-def test_hostile_link_names_stay_data(name, tmp_path):
+def _hostile_page(name: str, tmp: Path) -> str:
+    """The replay page of a short walk of the Mantis whose link RP_coxa is called `name`."""
     escaped = name.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace('"', "&quot;")
-    path = tmp_path / "robot.urdf"
+    path = tmp / "robot.urdf"
     path.write_text(MANTIS_URDF.read_text().replace('"RP_coxa"', f'"{escaped}"'))
     robot = load_robot(path)
     assert name in [f.name for f in robot.model.frames]
     T = 3
     recording = {"times": np.arange(T) * 0.032, "base_pose": np.tile([0, 0, 1.0, 0, 0, 0, 1], (T, 1)),
                  "joint_positions": np.tile(robot.middle_configuration(), (T, 1))}
-    title = "@DATA@ <b>title</b> @PLAYER@"
-    page = _Page(replay_html(robot, recording, title))
+    return replay_html(robot, recording, HOSTILE_TITLE)
+
+
+@pytest.mark.parametrize("name", HOSTILE_LINKS)
+def test_hostile_link_names_stay_data(name, tmp_path):
+    title = HOSTILE_TITLE
+    page = _Page(_hostile_page(name, tmp_path))
     # The page's own elements, nothing from the robot or the title: four scripts (error catcher,
     # meshcat's bundle, the data, the player) and no <img>, <b> or second title.
     assert page.tags.count("script") == 4 and "img" not in page.tags and "b" not in page.tags
@@ -235,6 +244,19 @@ def test_hostile_link_names_stay_data(name, tmp_path):
     assert not set("<>&") & set(data)   # nothing in it can end or change its <script>
     parsed = json.loads(data)
     assert name in parsed["links"] and parsed["title"] == title
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (apt-get install chromium); "
+                                             ".ci/run installs it")
+@pytest.mark.parametrize("name", HOSTILE_LINKS)
+def test_hostile_link_names_run_no_script_in_a_browser(name, tmp_path):
+    page = tmp_path / "page.html"
+    page.write_text(_hostile_page(name, tmp_path))
+    done = _chromium(page.as_uri() + "#t=0", "--dump-dom")
+    body = re.search(r"<body[^>]*>", done.stdout)
+    assert body and "data-ran" not in body[0]   # the <img>'s onerror never ran
+    status = _status(page.as_uri() + "#t=0")   # and the player ran to its end, with no error
+    assert status["errors"] == [] and status["frame"] == 0 and status["frames"] == 3
 
 
 def test_a_recording_is_checked_as_a_trial_config_is(made, tmp_path, mantis):
@@ -279,6 +301,17 @@ def test_a_study_does_not_write_through_a_linked_arm_folder(made, tmp_path):
         _refused("ablate", ["--config", str(made["study"]), "--out", str(out), "--no-report", *extra],
                  "is a symbolic link")
     assert not list(elsewhere.iterdir())
+
+
+def test_records_are_not_read_through_a_link(made, tmp_path):
+    rec = _copy(made["records"], tmp_path / "rec")
+    log = rec / "trials" / "first54" / "trial-0" / records.PACKED_LOG
+    os.replace(log, tmp_path / "private.xz")
+    log.symlink_to(tmp_path / "private.xz")
+    out = tmp_path / "out"
+    _refused("ablate", ["--config", str(made["study"]), "--records", str(rec), "--out", str(out), "--no-report"],
+             "is a symbolic link")
+    assert not list(out.rglob("log.csv*"))
 
 
 def test_a_trial_does_not_write_through_a_linked_file(made, tmp_path):

@@ -22,8 +22,9 @@ from pathlib import Path
 
 from benchmarks.harness.machine import describe
 from benchmarks.harness.paths import git_commit, portable_path
+from benchmarks.harness.study import StudyError
 from evolution import logs
-from evolution.files import read_regular, write_bytes, write_json
+from evolution.files import check_no_links, read_regular, write_bytes, write_json
 from evolution.trial import TrialError, check_finished
 from evolution.trialdir import STEPS
 
@@ -145,11 +146,18 @@ def restore_all(records: Path, tasks, out: Path) -> int:
     """Restore into out every task's record found in the published folder `records` (the
     study's layout, trials/ within both) whose
     trial out does not already hold finished; returns how many were restored. The trial loop
-    checks each one when it reaches it."""
+    checks each one when it reaches it; StudyError for a record that cannot be restored."""
     records, out, restored = Path(records), Path(out), 0
+    try:
+        check_no_links(records)   # a record is read from the folder, not from where a link points
+    except ValueError as e:
+        raise StudyError(f"--records: {e}") from None
     for task in tasks:
         folder = records / task.out.relative_to(out)   # out/trials/... <- records/trials/...
         if recorded(folder) and not (task.out / "result.json").exists():
-            restore(folder, task.out, task.config.evaluations)
+            try:
+                restore(folder, task.out, task.config.evaluations)
+            except TrialError as e:
+                raise StudyError(f"--records: {e}") from None
             restored += 1
     return restored
