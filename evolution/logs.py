@@ -23,8 +23,9 @@ import numpy as np
 
 from .files import read_regular
 
-__all__ = ["COLUMNS", "FELL", "HEADER", "ROW_BYTES", "log_bytes", "format_row", "read_table", "read_log", "log_columns", "falls",
-           "best_so_far", "best_so_far_by_budget", "final_best", "offspring_mean", "step_header", "format_step_row", "read_steps"]
+__all__ = ["COLUMNS", "FELL", "HEADER", "ROW_BYTES", "log_bytes", "format_row", "read_table", "read_log",
+           "log_columns", "falls", "best_so_far", "best_so_far_by_budget", "final_best", "offspring_mean",
+           "step_header", "format_step_row", "read_steps"]
 
 # A log of the largest run evolution.bounds allows (1,000,000 generations, 2 rows each) is
 # about 130 MB; the longest of the authors' shipped logs is 0.7 MB.
@@ -41,7 +42,6 @@ ROW_BYTES = 2 * 7 + 3 * 24 + 1 + 5 + 1
 def log_bytes(evaluations: int) -> int:
     """The most bytes our log of `evaluations` rows holds, its header included."""
     return len(HEADER) + int(evaluations) * ROW_BYTES
-
 
 
 def format_row(generation: int, individual: int, distance: float, ratio: float, fitness: float,

@@ -7,9 +7,9 @@ figures per step (MAP-Elites), also steps.csv (evolution.logs: one row per optim
 which a checkpoint counts and a resume cuts exactly as it does the log.
 
 Resuming checks what it resumes: the saved configuration field by field (config.diff), the
-physics, the checkpoint and the log's length and last row; any mismatch is a TrialError naming
-the reason. A finished trial whose files disagree with each other is reported, moved to
-DIR/corrupt-N/ and run again.
+physics, the checkpoint (the trial it carries: seed, index, arm, streams, robot and settings) and
+the log's length and last row; any mismatch is a TrialError naming the reason. A finished
+trial whose files disagree with each other is reported, moved to DIR/corrupt-N/ and run again.
 """
 from __future__ import annotations
 
