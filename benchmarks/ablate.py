@@ -20,15 +20,14 @@ import csv
 import io
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 from benchmarks.analysis import findings, stats
+from benchmarks.harness.checking import check_device, check_published, check_trials
+from benchmarks.harness.manifest import invocations, study_manifest
 from benchmarks.harness.machine import describe as describe_machine
-from benchmarks.harness.paths import git_commit
-from dynamics.state import SOLVER_REVISION
 from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, Study, StudyError, Trial, load_study, read_toml
 from dynamics.simulator import BACKENDS
 from evolution.bounds import BOUNDS
@@ -116,70 +115,6 @@ def _across_optimizers(rows: list, seed: int) -> list:
     return out
 
 
-def check_published(study, folder: Path, subset: bool = False) -> None:
-    """StudyError unless folder/study.toml is the study as resolved now (subset: the same but
-    for its arms and trial count and, of a grid axis, some of its values, as a partial rerun is).
-    The robot is compared by content (manifest.json's robot_sha256), not by where this checkout
-    keeps it."""
-    from evolution.config import diff
-
-    published, _ = read_toml(folder / "study.toml")
-    now = study.to_dict()
-    try:
-        recorded = json.loads((folder / "manifest.json").read_text()).get("robot_sha256")
-    except (OSError, ValueError, AttributeError) as e:
-        raise StudyError(f"{folder / 'manifest.json'}: cannot read it ({e})") from None
-    if recorded is None:
-        raise StudyError(f"{folder / 'manifest.json'}: it records no robot_sha256 to compare the robot by")
-    top = ("seed",) if subset else ("seed", "trials", "arms")
-    try:
-        differ = list(diff(published, {k: now[k] for k in top}, defaults={}))
-        differ += [f"settings.{k}" + (" (its URDF's sha256 is not the one manifest.json records)" if k == "robot" else "")
-                   for k in diff(published.get("settings", {}), now["settings"], SETTING_DEFAULTS,
-                                 robot_sha256=recorded, partial=subset)]
-    except ValueError as e:   # a stored setting under both its name and its former one
-        raise StudyError(f"{folder / 'study.toml'}: {e}") from None
-    if differ:
-        raise StudyError(f"{folder / 'study.toml'}: the published study differs from preset {study.name!r} "
-                         f"in {', '.join(differ)}")
-
-
-def _invocations(out: Path, n_tasks: int) -> list:
-    """The earlier invocations into `out` that manifest.json records: what each ran and how long
-    it took, so that a study resumed over several runs still states its wall time."""
-    try:
-        old = json.loads((out / "manifest.json").read_text())
-    except (OSError, ValueError):
-        return []
-    if not isinstance(old, dict):
-        return []
-    if isinstance(old.get("invocations"), list):
-        return old["invocations"]
-    if "execution_seconds" in old:   # written before manifests listed invocations
-        workers = (old.get("execution") or {}).get("workers")
-        return [{"started": old.get("started"), "execution_seconds": old["execution_seconds"],
-                 "ran": n_tasks - int(old.get("skipped", 0)), "skipped": old.get("skipped", 0),
-                 "where": f"{workers} local worker(s), {old.get('cpu_count')} cores"}]
-    return []
-
-
-def _manifest(study, args, argv, wall: dict) -> dict:
-    from evolution.config import robot_hashes
-    from evolution.files import versions
-
-    extra = {}
-    for module in ("matplotlib", "tqdm", "ray", "PIL"):
-        try:
-            extra[module] = __import__(module).__version__
-        except ImportError:
-            extra[module] = None
-    commit = git_commit()
-    return {"study": study.to_dict(), "seed": study.seed, "robot_sha256": robot_hashes(study.settings["robot"]), "command": [sys.executable, "-m", "benchmarks.ablate", *argv],
-            "execution": {"ray": args.ray, "workers": args.workers or os.cpu_count()},
-            "versions": versions() | extra, "git_commit": commit, "host": platform.node(),
-            "cpu_count": os.cpu_count(), "solver_revision": SOLVER_REVISION, **wall}
-
-
 def _check_same_study(out: Path, study) -> None:
     """A rerun into the same --out must not reuse trials run under other settings."""
     previous = out / "study.toml"
@@ -209,14 +144,17 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=list(PRESETS), help="study preset (default: the file's extends, else quick)")
     p.add_argument("--config", type=nonempty_path, help="study file (TOML); its keys: docs/study.md")
     p.add_argument("--out", type=nonempty_path, help="output directory (default runs/ablate-NAME)")
-    p.add_argument("--trials", type=int, help="trials per arm and setting")
-    p.add_argument("--arms", help="comma-separated arms, e.g. scope-6x9,scope-6x9-p50,first54")
+    p.add_argument("--trials", type=int, help="trials per arm and setting (default: the preset's; quick: "
+                   f"{PRESETS['quick']['trials']})")
+    p.add_argument("--arms", help="comma-separated arms, e.g. scope-6x9,scope-6x9-p50,first54 (default: the "
+                   f"preset's; quick: {','.join(PRESETS['quick']['arms'])})")
     p.add_argument("--generations", type=int, help="generations per trial (default: the preset's; quick: "
                    f"{PRESETS['quick']['settings']['generations']})")
     p.add_argument("--population", type=int, help="the GA's population (default: the preset's; quick: "
                    f"{PRESETS['quick']['settings']['population']})")
-    p.add_argument("--seed", type=int, help="study seed")
-    p.add_argument("--sensor-noise", help="std (rad) of noise on joint readings; a comma list is a grid axis")
+    p.add_argument("--seed", type=int, help=f"study seed (default: the preset's; quick: {PRESETS['quick']['seed']})")
+    p.add_argument("--sensor-noise", help="std (rad) of noise on joint readings; a comma list is a grid axis "
+                   f"(default: the preset's; quick: {SETTING_DEFAULTS['sensor_noise']})")
     p.add_argument("--optimizer", help="the optimizer: ssga, cmaes or map-elites (evolution.optimizers); a comma "
                    "list is a grid axis")
     p.add_argument("--protocol", "--trial-preset", dest="protocol", choices=("reference", "paper"),
@@ -230,8 +168,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--joint-limits", help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
     p.add_argument("--effort", help="efforts for leg joints that have none: N (every one gets N, in N m or N) "
                    "or a TOML file (default = N, [joints] name = N)")
-    p.add_argument("--contact", help="contact parameters: webots, or NAME=VALUE,... changes (dynamics.parameters)")
-    p.add_argument("--servo", help="servo parameters: webots, or NAME=VALUE,... changes")
+    p.add_argument("--contact", help="contact parameters: webots or project (the base set), or NAME=VALUE,... "
+                   "changes of the robot's default set (dynamics.parameters; default: webots on the Mantis, "
+                   "project on any other robot)")
+    p.add_argument("--servo", help="servo parameters, likewise")
     p.add_argument("--fall-scores-zero", action="store_true", default=None,
                    help="evaluations in which the robot fell score 0 (docs/method.md, section 5; "
                         "settings.fall_scores_zero in a study file)")
@@ -241,14 +181,20 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--records", type=nonempty_path, metavar="FOLDER",
                    help="a published folder whose trials/ holds finished trials of this study as records "
                         "(python -m benchmarks.harness.publish --records): they are restored, checked as a "
-                        "resume checks a trial, and not run again (default: docs/results/NAME when the "
-                        "preset's published study has records and is this study)")
+                        "resume checks a trial, and not run again; none: restore nothing, run every trial "
+                        "(a real rerun of a published study) (default: docs/results/NAME when the "
+                        "preset's published study has records and is this study, whole or in part)")
     p.add_argument("--log", help="experiment trackers, comma-separated: tensorboard, mlflow (every trial's "
                    "figures per generation, the study's tables, figures and report; docs/tracking.md; "
                    "log in a study file)")
     p.add_argument("--tracking-uri", help="MLflow's tracking URI (default: the file store ./mlruns)")
-    p.add_argument("--check", action="store_true", help="validate the study, print it, run nothing")
+    p.add_argument("--check", action="store_true", help="validate the study, print it, say what it is checked "
+                   "against, what would be restored and how long the rest should take; run nothing (after a "
+                   "rerun into --out: compare it with the published tables)")
     p.add_argument("--no-report", action="store_true", help="trials, results.csv and stats.csv only")
+    p.add_argument("--report-only", action="store_true", help="redraw the tables, figures and report of the "
+                   "finished study in --out from its files (its study.toml unless --config or --preset "
+                   "says otherwise); runs no trial")
     return p
 
 
@@ -306,47 +252,6 @@ def _destination(study):
         raise StudyError(str(e)) from None
 
 
-def _check_trials(tasks: list, ray: str | None) -> None:
-    """Everything a run would refuse that needs no simulation: StudyError with the first problem."""
-    from evolution.trial import preflight
-
-    problems = []
-    for task in tasks:
-        try:
-            preflight(task.config, task.out)
-        except ValueError as e:
-            problems.append(str(e))
-    if problems:
-        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-        raise StudyError(f"{len(problems)} trial(s) cannot resume: {problems[0]}{more}")
-    if ray:
-        from benchmarks.harness.cluster import check_ray
-        from benchmarks.harness.execute import ExecutionError
-
-        try:
-            check_ray(ray, [t.config for t in tasks])
-        except ExecutionError as e:
-            raise StudyError(str(e)) from None
-
-
-def _check_device(device: str | None, tasks: list) -> None:
-    """--device: only for the torch backend, and a device torch can use (StudyError otherwise)."""
-    if device is None:
-        return
-    if any(t.config.physics.backend != "torch" for t in tasks):
-        raise StudyError(f"--device {device}: only the torch backend takes a device (add --backend torch)")
-    import torch
-
-    try:
-        kind = torch.device(device).type
-    except (RuntimeError, ValueError):
-        raise StudyError(f"--device {device!r}: not a torch device (cpu, cuda, cuda:N)") from None
-    if kind == "cuda" and not torch.cuda.is_available():
-        raise StudyError(f"--device {device}: no CUDA device is available here")
-    if kind not in ("cpu", "cuda"):
-        raise StudyError(f"--device {device!r}: use cpu or cuda")
-
-
 def _warn_robots(tasks: list) -> None:
     """Each robot's notes (what of its file is left out) once, before anything runs; load_study
     has loaded every robot, so none fails here."""
@@ -363,6 +268,8 @@ def _records_folder(study, args) -> Path | None:
     and is this study (a partial rerun's arms and trials included), else None."""
     from benchmarks.harness.records import TRIALS
 
+    if args.records is not None and str(args.records) == "none":
+        return None
     if args.records is not None:
         folder = Path(args.records)
         if not (folder / TRIALS).is_dir() or not (folder / "study.toml").is_file():
@@ -394,6 +301,10 @@ def main(argv=None) -> int:
         if value is not None and not 1 <= value <= BOUNDS[key]:
             parser.error(f"--{key} must be in [1, {BOUNDS[key]:,}], got {value}")
     started = time.time()
+    if args.report_only and not (args.out and (args.out / "study.toml").is_file()):
+        return _fail(f"--report-only: --out {args.out} is not a study's output directory (it has no study.toml)")
+    if args.report_only and not (args.config or args.preset):
+        args.config = args.out / "study.toml"
     try:
         study = load_study(args.preset, args.config, _overrides(args, parser))
         out = (args.out or Path("runs") / f"ablate-{study.name}").resolve()
@@ -403,36 +314,22 @@ def main(argv=None) -> int:
             raise StudyError(f"--out: {e}") from None
         _check_same_study(out, study)
         tasks = study.tasks(out)
-        _check_device(args.device, tasks)
-        args.records = _records_folder(study, args)
+        check_device(args.device, tasks)
+        args.records = None if args.report_only else _records_folder(study, args)
         args.destination = _destination(study)
+        unfinished = [t for t in tasks if not (t.out / "result.json").is_file()]
+        if args.report_only and unfinished:
+            raise StudyError(f"--report-only: {len(unfinished)} of the {len(tasks)} trials in {out} are unfinished "
+                             f"(first {unfinished[0].out.relative_to(out)}); run the study to finish them")
         if args.check:
-            _check_trials(tasks, args.ray)
+            check_trials(tasks, args.ray)
     except StudyError as e:
         return _fail(e)
     _warn_robots(tasks)
     print(f"study {study.name}: {len(study.arms)} arm(s) x {len(study.grid())} setting(s) x {study.trials} "
           f"trial(s) = {len(tasks)} trials, {sum(t.evaluations for t in tasks)} evaluations -> {out}")
     if args.check:
-        print(study.to_toml(), end="")
-        published = PUBLISHED / study.name
-        if args.preset and not args.config and (published / "study.toml").exists():
-            rerun = out / "results.csv"
-            try:
-                check_published(study, published, subset=rerun.exists())
-            except StudyError as e:
-                return _fail(e)
-            print(f"# the published study {published / 'study.toml'} is this study")
-            if rerun.exists():   # a rerun, whole or partial: does it reproduce the published tables?
-                from benchmarks.harness.reproduce import compare_results, format_comparison
-
-                try:
-                    rows = compare_results(rerun, published / "results.csv")
-                except ValueError as e:
-                    return _fail(e)
-                print(format_comparison(rows))
-                return 1 if any(r["verdict"] == "differ" for r in rows) else 0
-        return 0
+        return _report_check(study, tasks, out, args)
     try:
         out.mkdir(parents=True, exist_ok=True)
         lock = DirectoryLock(out)
@@ -457,6 +354,36 @@ def _tracker(out: Path, study, destination):
     return StudyTracker(out, study, destination)
 
 
+def _report_check(study, tasks, out, args) -> int:
+    """--check: the study, what it is checked against, what the records restore and how long the
+    rest should take; after a rerun into --out, its comparison with the published tables."""
+    from benchmarks.harness.checking import estimate_line, published_part, records_to_restore
+
+    print(study.to_toml(), end="")
+    published = PUBLISHED / study.name
+    if args.preset and not args.config and (published / "study.toml").exists():
+        try:
+            check_published(study, published, subset=True)
+        except StudyError as e:
+            return _fail(e)
+        print(published_part(study, published))
+    if args.records is not None:
+        print(f"# restores {records_to_restore(tasks, out, args.records)} finished trial(s) from the records in "
+              f"{args.records} (checked, not rerun; --records none runs every trial)")
+    print(estimate_line(tasks, out, args.records, args.workers, args.batch))
+    rerun = out / "results.csv"
+    if published.joinpath("study.toml").exists() and args.preset and not args.config and rerun.exists():
+        from benchmarks.harness.reproduce import compare_results, format_comparison
+
+        try:   # a rerun, whole or partial: does it reproduce the published tables?
+            rows = compare_results(rerun, published / "results.csv")
+        except ValueError as e:
+            return _fail(e)
+        print(format_comparison(rows))
+        return 1 if any(r["verdict"] == "differ" for r in rows) else 0
+    return 0
+
+
 def _run(study, tasks, out, args, argv, started, tracker) -> int:
     from benchmarks.harness.execute import ExecutionError, execute, study_batch
 
@@ -465,8 +392,8 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
     write_text(out / "study.toml", study.to_toml())
     # What the run is, before it runs: a run stopped before its end still leaves its study's
     # manifest (robot sha256, versions, commit) for publish --records.
-    early = {"started": started, "invocations": _invocations(out, len(tasks)), "cpu": describe_machine()}
-    write_text(out / "manifest.json", json.dumps(_manifest(study, args, argv, early), indent=2) + "\n")
+    early = {"started": started, "invocations": invocations(out, len(tasks)), "cpu": describe_machine()}
+    write_text(out / "manifest.json", json.dumps(study_manifest(study, args, argv, early), indent=2) + "\n")
     parts = []
     if args.records:
         from benchmarks.harness import records
@@ -508,7 +435,7 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
             "load_average": os.getloadavg(), "batch": batch, "batch_how": batch_how,
             "device": args.device or "cpu", "cpu": describe_machine(), "parts": parts}
     where = f"Ray ({args.ray})" if args.ray else f"{args.workers or os.cpu_count()} local worker(s)"
-    wall["invocations"] = _invocations(out, len(tasks)) + [
+    wall["invocations"] = invocations(out, len(tasks)) + [
         {"started": started, "execution_seconds": wall["execution_seconds"], "ran": len(tasks) - skipped,
          "skipped": skipped, "where": f"{where}, {os.cpu_count()} cores"}]
     table = [r for r in rows if r is not None]
@@ -528,7 +455,7 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
         write_report(out, study, tasks, table, comparisons, wall | {"command": command, "where": where})
         print(f"report: {out / 'report.md'}")
     wall["wall_seconds"] = time.time() - started
-    write_text(out / "manifest.json", json.dumps(_manifest(study, args, argv, wall), indent=2) + "\n")
+    write_text(out / "manifest.json", json.dumps(study_manifest(study, args, argv, wall), indent=2) + "\n")
     if tracker is not None:
         from benchmarks.analysis.report import FIGURES
         from benchmarks.analysis.rliable_stats import FILES

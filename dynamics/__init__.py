@@ -1,5 +1,12 @@
 """Physics: the robot from URDF (Pinocchio), penalty ground contact, servos, the integrator,
 the simulator backends, and the pattern generator that turns gait parameters into targets."""
+from importlib import metadata as _metadata
+
+try:   # pyproject.toml's version, as installed
+    __version__ = _metadata.version("scope-hexapod")
+except _metadata.PackageNotFoundError:   # sources on sys.path without an install
+    __version__ = "unknown"
+
 import warnings
 
 # `python -m dynamics.robot` runs a module this package has imported already; that is fine here.
@@ -13,5 +20,5 @@ from .urdf import URDFError
 from .servo import ServoParams
 from .simulator import FRAME, SimulationDiverged, Simulator
 
-__all__ = ["ContactParams", "FRAME", "MANTIS_URDF", "PatternGenerator", "Robot", "ServoParams",
+__all__ = ["__version__", "ContactParams", "FRAME", "MANTIS_URDF", "PatternGenerator", "Robot", "ServoParams",
            "RandomSinusoids", "SimulationDiverged", "Simulator", "URDFError", "load_robot", "tripod_gait"]

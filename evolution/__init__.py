@@ -1,8 +1,15 @@
 """Online evolution: the steady-state GA and the never-reset trial loop, with logs and resume."""
+from importlib import metadata as _metadata
+
+try:   # pyproject.toml's version, as installed
+    __version__ = _metadata.version("scope-hexapod")
+except _metadata.PackageNotFoundError:   # sources on sys.path without an install
+    __version__ = "unknown"
+
 from .protocols import PROTOCOLS, Protocol, get_protocol
 from .ssga import SSGA
 
-__all__ = ["PROTOCOLS", "Protocol", "SSGA", "TrialConfig", "get_protocol", "run_trial", "run_trials"]
+__all__ = ["__version__", "PROTOCOLS", "Protocol", "SSGA", "TrialConfig", "get_protocol", "run_trial", "run_trials"]
 
 
 def __getattr__(name):

@@ -39,6 +39,14 @@ class Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def given(parser: argparse.ArgumentParser, argv) -> set:
+    """The destinations of the options that argv names (not those left at their defaults):
+    argparse fills in a default only where the namespace lacks the attribute."""
+    unset = object()
+    namespace = argparse.Namespace(**{a.dest: unset for a in parser._actions if a.dest != argparse.SUPPRESS})
+    return {k for k, v in vars(parser.parse_args(argv, namespace)).items() if v is not unset}
+
+
 def nonempty_path(text: str):
     """An option's path: a non-empty one (Path('') would be the current directory)."""
     from pathlib import Path

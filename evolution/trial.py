@@ -21,6 +21,7 @@ evolution.evaluation (what a window measures); this module is the command line a
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 from contextlib import ExitStack
 from pathlib import Path
@@ -33,7 +34,7 @@ from dynamics.robot import warn
 from dynamics.simulator import BACKENDS
 from scope.arms import default_arm
 
-from .cli import Parser, nonempty_path, summary
+from .cli import Parser, given, nonempty_path, summary
 from .config import (DEFAULTS, FITNESS_MODES, FREE_ON_RESUME, ConfigError, TrialConfig, diff, physics_record,  # noqa: F401
                      robot_hash)
 from .files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries
@@ -105,6 +106,26 @@ def run_trial(config: TrialConfig, out_dir: Path, resume: bool = True,
     return run_trials([config], [out_dir], resume, progress, record, log=log)[0]
 
 
+def _saved(config: TrialConfig, out: Path, named: dict) -> TrialConfig:
+    """The configuration a resume runs: the one out/manifest.json saved, with the options the
+    command line named (`named`, flat settings) in place of its values; `config` where out holds
+    no manifest yet."""
+    try:
+        saved = json.loads((out / "manifest.json").read_text())["config"]
+    except FileNotFoundError:
+        return config
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise TrialError(f"{out / 'manifest.json'}: cannot read the saved configuration ({err}); "
+                         f"delete {out} to run the trial again") from None
+    config = TrialConfig.from_dict(saved).replace(**named)
+    was = saved.get("generations")
+    if (out / "result.json").exists() and was is not None and config.ga.generations != was:
+        raise TrialError(f"--generations {config.ga.generations}: {out} holds a finished trial of {was} "
+                         "generations, which is final (--generations may grow only while a trial is "
+                         "unfinished); use another --out")
+    return config
+
+
 def main(argv=None) -> int:
     p = Parser(prog="python -m evolution.trial", description=summary(__doc__))
     p.add_argument("--robot", default=DEFAULTS["robot"], help="URDF of a legged robot")
@@ -145,9 +166,12 @@ def main(argv=None) -> int:
     p.add_argument("--fall-scores-zero", action="store_true", help="an evaluation in which the robot fell "
                    "(its base upside down, or its body on the ground most of the time: docs/method.md, "
                    "section 5) scores distance and fitness 0; falls are logged either way (log.csv's Fell)")
-    p.add_argument("--out", type=nonempty_path, required=True, help="output directory of the trial")
-    p.add_argument("--resume", action="store_true", help="continue a killed trial from its checkpoint "
-                   "(refused if the directory holds another configuration; --generations may grow)")
+    p.add_argument("--out", type=nonempty_path, help="output directory of the trial (default: "
+                   "runs/ARM-seedSEED-trialTRIAL)")
+    p.add_argument("--resume", action="store_true", help="continue a killed trial from its checkpoint, with "
+                   "the configuration its manifest.json saved (options given change it: refused where the "
+                   "trial would be another one; --generations may grow while the trial is unfinished, a "
+                   "finished trial is final)")
     p.add_argument("--check", action="store_true", help="check the configuration and --out, run nothing")
     p.add_argument("--record", action="store_true", help="keep the best evaluation frame by frame "
                    "(best_evaluation.npz; evolution.replay DIR --recorded --html OUT.html shows it)")
@@ -155,6 +179,7 @@ def main(argv=None) -> int:
                    "generation's figures; TensorBoard into OUT/tensorboard; docs/tracking.md)")
     p.add_argument("--tracking-uri", default="", help="MLflow's tracking URI (default: the file store ./mlruns)")
     args = vars(p.parse_args(argv))
+    named = given(p, argv)
     record = args.pop("record")
     trackers, uri = args.pop("log"), args.pop("tracking_uri")
     out, resume, check = args.pop("out"), args.pop("resume"), args.pop("check")
@@ -165,10 +190,18 @@ def main(argv=None) -> int:
             robot = config.load_robot()
             arm = default_arm(robot.n_legs, robot.joints_per_leg)
         config = dataclasses.replace(config, arm=arm)
+        out = out or Path("runs") / f"{config.arm}-seed{config.seed}-trial{config.trial}"
+        if resume:
+            config = _saved(config, out, {k: v for k, v in args.items() if k in named} | (
+                {"arm": arm} if "arm" in named else {}))
         config.validate()
         warn(config.load_robot())
         if not resume and (out / "log.csv").exists():
             raise TrialError(f"{out} already holds a trial; pass --resume to continue it or choose another --out")
+        if record and (out / "result.json").exists():
+            raise TrialError(f"--record: {out} holds a finished trial; its best evaluation's motion can only be "
+                             "recorded while the trial runs (it depends on where the never-reset robot stood); "
+                             f"python -m evolution.replay {out} replays its best genome from a standing start")
         preflight(config, out, resume)
         log = Destination(check_trackers(t.strip() for t in trackers.split(",") if t.strip()) if trackers else (), uri)
         if check:

@@ -38,7 +38,7 @@ def test_a_published_study_that_differs_is_refused(tmp_path):
     shutil.copytree(MEDIUM, copy)
     text = (copy / "study.toml").read_text()
     (copy / "study.toml").write_text(re.sub(r"(?m)^trials = \d+", "trials = 7", text))
-    with pytest.raises(StudyError, match="differs from preset 'medium' in trials"):
+    with pytest.raises(StudyError, match="not the published study, which differs from preset 'medium' as asked in trials"):
         check_published(load_study("medium"), copy)
 
 
@@ -46,7 +46,7 @@ def test_a_partial_rerun_is_the_published_study_and_a_whole_one_must_match_it(tm
     # one value of the published grid axis sensor_noise and fewer trials: a partial rerun's study
     part = load_study("medium", overrides={"trials": (2, "--trials"), "settings.sensor_noise": (0.035, "--sensor-noise")})
     check_published(part, MEDIUM, subset=True)
-    with pytest.raises(StudyError, match=r"differs from preset 'medium' in trials, settings\.sensor_noise$"):
+    with pytest.raises(StudyError, match=r"differs from preset 'medium' as asked in trials, settings\.sensor_noise$"):
         check_published(part, MEDIUM)
     other = load_study("medium", overrides={"settings.sensor_noise": (0.02, "--sensor-noise")})
     with pytest.raises(StudyError, match=r"in settings\.sensor_noise$"):

@@ -41,8 +41,9 @@ FIGURES = {  # file -> caption (the report names each file beside its image)
     "dct.png": "|DCT-II| of a real recorded pose history (the replay of the best individual of a SCOPE "
                "arm) at full size and the top-left block its arm keeps (the paper's Figure 2); log colour "
                "scale. Drawn only where the study has a SCOPE arm: the baselines see no DCT.",
-    "walk.gif": "The best individual of the study walking (replayed from a fresh start), a 3-D stick "
-                "figure from the recorded base pose and joint angles.",
+    "walk.gif": "The replay that walks farthest of the arms' replays below (each arm's best trial, its "
+                "best genome replayed from a standing start for one evaluation), a 3-D stick figure from "
+                "the recorded base pose and joint angles.",
 }
 
 
@@ -214,15 +215,15 @@ def _draw(out: Path, data, webots, table: list, generations: int, robot_of) -> t
     first_setting, ours, theirs = _shape(data.curves, webots, generations)
     plots.ratios(*_shape_labels(first_setting, ours, theirs), out / "ratios.png")
     plots.heatmap(_medians(table), out / "heatmap.png")
-    best, meta = data.best, data.best["meta"]
-    label = f"{meta['arm']} trial {meta['trial']}"
     if data.dct is not None:
         d = data.dct["meta"]
         plots.dct_heatmaps(data.dct["history"], tuple(d["keep"]), out / "dct.png",
                            f" ({d['arm']} trial {d['trial']}, t = {data.dct['times'][-1]:.0f} s)")
     else:
         (out / "dct.png").unlink(missing_ok=True)   # an earlier report's, of other arms
-    walk_gif(robot_of(meta["dir"]), best, out / "walk.gif", seconds=meta["evaluation_seconds"], title=f"{label}: ")
+    walked = farthest_replay(data)
+    walk_gif(robot_of(walked["meta"]["dir"]), walked, out / "walk.gif", seconds=walked["meta"]["evaluation_seconds"],
+             title=f"{walked['meta']['arm']} trial {walked['meta']['trial']}: ")
     for replay in data.replays:
         m = replay["meta"]
         write_html(out / f"replay-{m['arm']}.html", robot_of(m["dir"]), replay,
@@ -230,14 +231,25 @@ def _draw(out: Path, data, webots, table: list, generations: int, robot_of) -> t
     return first_setting, ours, theirs
 
 
+PUBLISHED_PRESETS = ("medium", "long", "optimizers")   # the studies in docs/results/
+
+
+def _span(names, key: str) -> str:
+    """'20 to 30': the range of a preset value (trials, or settings.generations) over presets."""
+    values = sorted({PRESETS[n][key] if key in PRESETS[n] else PRESETS[n]["settings"][key] for n in names})
+    return f"{values[0]:,}" if len(values) == 1 else f"{values[0]:,} to {values[-1]:,}"
+
+
 def _header(study, s: dict) -> list:
     md = [f"# SCOPE ablation study `{study.name}`", ""]
     if study.smoke:
         md += [f"> **Smoke-scale study, too small for conclusions.** {study.trials} trials per arm and "
                f"{s['generations']} generations (population {s['population']}) check that every part of "
-               f"the pipeline runs; the published scale is {PRESETS['reference']['trials']} trials per arm "
-               f"and {PRESETS['reference']['settings']['generations']:,} generations "
-               "(`--preset reference` or `--preset paper`).", ""]
+               f"the pipeline runs. The published studies (docs/results/) have {_span(PUBLISHED_PRESETS, 'trials')} "
+               f"trials per arm and {_span(PUBLISHED_PRESETS, 'generations')} generations (`--preset "
+               f"{'`, `'.join(PUBLISHED_PRESETS)}`); the authors' own "
+               f"experiment had {PRESETS['reference']['trials']} trials per arm of "
+               f"{PRESETS['reference']['settings']['generations']:,} generations (`--preset reference`).", ""]
     return md
 
 
@@ -357,15 +369,19 @@ def _statistics_section(comparisons: list) -> list:
                          for r in comparisons]), ""]
 
 
+def farthest_replay(data) -> dict:
+    """The arm replay (figure_data's replay-ARM) that walks farthest from its standing start:
+    what walk.gif shows, so that the picture and the replay table agree."""
+    return max(data.replays, key=lambda r: r["meta"]["distance"])
+
+
 def _figures_section(data) -> list:
-    best, meta = data.best, data.best["meta"]
-    label, evaluation = f"{meta['arm']} trial {meta['trial']}", meta["evaluation_seconds"]
-    times, base = np.asarray(best["times"]), np.asarray(best["base_pose"])
-    end = min(int(np.searchsorted(times, times[0] + evaluation, "right")), len(times)) - 1
-    shown = float(np.linalg.norm(base[end, :2] - base[0, :2]))
+    meta = farthest_replay(data)["meta"]
     notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{reference.MEAN_CURVES.name}`.",
-             "walk.gif": f" {label}, the first {evaluation:.2f} s (one evaluation), in which it "
-                         f"moves {shown:.2f} m (its trial's best evaluation: {meta['final_best']:.2f} m)."}
+             "walk.gif": f" {meta['arm']} trial {meta['trial']}, {meta['evaluation_seconds']:.2f} s from a "
+                         f"standing start, in which it walks {meta['distance']:.2f} m; its trial's best "
+                         f"evaluation, {meta['final_best']:.2f} m, was walked from wherever the never-reset "
+                         "robot stood at the time."}
     if data.dct is not None:
         d, seconds = data.dct["meta"], float(np.asarray(data.dct["times"])[-1])
         notes["dct.png"] = (f" History of {d['arm']} trial {d['trial']}, replayed for {seconds:.1f} s; "
@@ -389,8 +405,10 @@ def _replays_section(data) -> list:
     return ["### Replays in 3-D", "",
             f"{REPLAYS_INTRO} (opens offline in a browser: drag to turn the camera, "
             "play, pause and scrub time): the best trial of the arm, its best genome replayed from a "
-            f"fresh start for one evaluation ({evaluation:.2f} s), with the feet's ground forces as "
-            "arrows and the body's path on the ground.", "",
+            f"standing start (the robot at rest in its home stance) for one evaluation ({evaluation:.2f} s), "
+            "with the feet's ground forces as arrows and the body's path on the ground. The trial's best "
+            "evaluation was walked from wherever the never-reset robot stood when it ran, mid-stride, so "
+            "the two distances differ: a gait can walk farther or less far from rest.", "",
             _table(("arm", "trial", "replay", "walked in the replay (m)", "trial's best evaluation (m)"), rows), ""]
 
 

@@ -157,8 +157,7 @@ def mean_curve_band(curves, confidence: float = 0.95, resamples: int = 2000,
     if bad.size:
         run, gen = bad[0]
         raise ValueError(f"curves[{run}, {gen}] (run {run}, generation {gen}) is {c[run, gen]}")
-    # Batches of about 2e7 resampled values bound the memory (160 MB); 500 runs x 5,001
-    # generations take 20 s on one core of the 2-core development machine (30 x 201: 0.2 s).
+    # Batches of about 2e7 resampled values bound the memory (160 MB).
     batch = max(1, int(2e7 // c.size))
     result = stats.bootstrap((c,), np.mean, axis=0, vectorized=True, method="percentile",
                              confidence_level=confidence, n_resamples=resamples, batch=batch,

@@ -25,7 +25,7 @@ from typing import Callable
 
 from tqdm import tqdm
 
-__all__ = ["execute", "run_batch", "ExecutionError", "default_batch", "batches", "study_batch", "BATCH_COST"]
+__all__ = ["execute", "run_batch", "ExecutionError", "default_batch", "batches", "study_batch", "BATCH_COST", "batch_cost", "modelled_seconds"]
 
 
 class ExecutionError(RuntimeError):
@@ -160,17 +160,21 @@ def batch_cost(batch: int) -> float:
     return float(np.interp(math.log(batch), [math.log(b) for b in sizes], [BATCH_COST[b] for b in sizes]))
 
 
+def modelled_seconds(jobs: list, workers: int) -> float:
+    """Modelled wall time of batches, (trials, evaluations per trial) each, on `workers` cores:
+    longest first onto the least loaded core, a batch of s trials costing s * chain * c(s)."""
+    load = [0.0] * max(1, workers)
+    for cost in sorted((s * chain * batch_cost(s) for s, chain in jobs), reverse=True):
+        load[load.index(min(load))] += cost
+    return max(load)
+
+
 def default_batch(groups: list, workers: int, largest: int = 32) -> int:
     """The batch size with the least modelled wall time for groups of compatible trials,
     (trials, evaluations per trial) each, on `workers` cores: bigger batches cost less per
     evaluation, but fewer batches than cores leave cores idle. Ties go to the smaller batch."""
     def wall(b):
-        jobs = [(min(b, n - k), chain) for n, chain in groups for k in range(0, n, b)]
-        # Longest first onto the least loaded core: a batch of s trials costs s * chain * c(s).
-        load = [0.0] * max(1, workers)
-        for cost in sorted((s * chain * batch_cost(s) for s, chain in jobs), reverse=True):
-            load[load.index(min(load))] += cost
-        return max(load)
+        return modelled_seconds([(min(b, n - k), chain) for n, chain in groups for k in range(0, n, b)], workers)
 
     return min(range(1, largest + 1), key=lambda b: (round(wall(b), 12), b))
 

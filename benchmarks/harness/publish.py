@@ -117,6 +117,7 @@ def _portable_manifest(run: Path) -> str:
         shown = [portable_path(v) if isinstance(v, str) and Path(v).is_absolute() else v for v in values]
         if value is not None:
             settings[key] = shown if isinstance(value, list) else shown[0]
+    manifest.pop("host", None)   # a machine's name (manifests written before they left it out)
     if manifest.get("command"):
         manifest["command"][0] = "python"
     return json.dumps(manifest, indent=2) + "\n"

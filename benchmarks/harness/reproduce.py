@@ -5,7 +5,8 @@ Each cell (one arm under one configuration) present in both tables is compared o
 both ran (same configuration and trial index, so the same seeds): "identical" when every such trial's final best distance
 is the same float, else a two-sample Kolmogorov-Smirnov test of the cell's final best distances
 (rerun against published), Holm-corrected across the cells: "agree" unless the corrected p is
-below ALPHA, then "differ".
+below ALPHA, then "differ". A cell of too few trials for the test to reach ALPHA at all (under 4
+against 4) is "too few to test", not "agree".
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from scipy import stats as sps
 from benchmarks.analysis.stats import holm
 from evolution.config import stored
 
-__all__ = ["ALPHA", "STATEMENT", "compare_results", "format_comparison"]
+__all__ = ["ALPHA", "STATEMENT", "compare_results", "format_comparison", "testable"]
 
 ALPHA = 0.05
 
@@ -58,6 +59,12 @@ def _read(path: Path) -> dict:
     return cells
 
 
+def testable(n: int) -> bool:
+    """Whether a two-sample KS test of n against n values can reach ALPHA at all (its smallest
+    p-value, of two samples that do not overlap, is below it)."""
+    return n > 0 and float(sps.ks_2samp(range(n), range(n, 2 * n)).pvalue) < ALPHA
+
+
 def compare_results(rerun: Path, published: Path) -> list[dict]:
     """One row per cell (trials of one arm and configuration) that both tables hold, in the
     published table's order, named by the published setting's label."""
@@ -77,6 +84,7 @@ def compare_results(rerun: Path, published: Path) -> list[dict]:
         for row, p_holm in zip(rows, holm([r["p"] for r in rows])):
             row["p_holm"] = float(p_holm)
             row["verdict"] = ("identical" if row["identical"] == row["trials"]
+                              else "too few to test" if not testable(row["trials"])
                               else "agree" if p_holm >= ALPHA else "differ")
     return rows
 
@@ -93,6 +101,10 @@ def format_comparison(rows: list[dict]) -> str:
     elif "differ" in verdicts:
         lines.append(f"the rerun DIFFERS from the published distributions (Holm p < {ALPHA} in "
                      f"{sum(r['verdict'] == 'differ' for r in rows)} cell(s))")
+    elif "too few to test" in verdicts:
+        lines.append(f"{sum(r['verdict'] == 'too few to test' for r in rows)} cell(s) have too few trials for the "
+                     f"KS test to tell their distributions apart (it needs at least 4 trials a cell at alpha {ALPHA}); "
+                     f"{sum(r['identical'] for r in rows)} of {sum(r['trials'] for r in rows)} trials identical")
     else:
         lines.append(f"the rerun's distributions agree with the published ones (no cell with Holm p < {ALPHA}); "
                      f"{sum(r['identical'] for r in rows)} of {sum(r['trials'] for r in rows)} trials identical")
