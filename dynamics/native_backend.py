@@ -138,7 +138,7 @@ class NativeBackend:
         min_normal, refined = np.empty(self.batch), np.empty(self.batch, dtype=bool)
         feet = np.empty((self.batch, self.points.n_feet, 3))
         # a copy only where needed (np.require's own checks took 4.8 us a call, these 1.2 us: timeit
-        # on a (1, 18) float64 array, the development machine)
+        # on a (1, 18) float64 array)
         if not (type(targets) is np.ndarray and targets.dtype == np.float64 and targets.flags.c_contiguous
                 and targets.flags.writeable):
             targets = np.array(targets, dtype=np.float64, order="C")

@@ -36,7 +36,7 @@ from .torch_servo import end_torques, held_torques, servo_torques, stop_torques,
 # has its feet there (6 of its 158 spheres); robots with more (a body on the ground) solve again
 # wider (TorchBackend.contact_solve). 8, not 16: 936 against 721 robot-frames per CPU second
 # (batch 256, float64, one thread, the tripod walk of benchmarks.speed.torch_throughput, on a
-# loaded 2-core machine).
+# 2-core x86-64 machine (AMD EPYC) under other load).
 GATHER = 8
 
 

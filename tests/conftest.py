@@ -10,10 +10,9 @@ import pytest
 import dynamics
 
 
-# Whole files, each under about 20 s on one core of the 2-core development machine (pytest
-# --durations): the DCT and SCOPE, the heads and arms, the GA, reading a URDF, contact and servo
-# sets (with one short trial), the support polygon, the study file, statistics, the commands'
-# help, defaults and refusals. Left out: physics parities, whole trials and studies, the browser.
+# Whole files, each taking seconds rather than minutes (pytest --durations): the DCT and SCOPE,
+# the heads and arms, the GA, reading a URDF, contact and servo sets (with one short trial), the
+# support polygon, the study file, statistics, the commands' help, defaults and refusals. Left out: physics parities, whole trials and studies, the browser.
 QUICK = ("test_dct.py", "test_arms.py", "test_heads.py", "test_compress.py", "test_history.py", "test_ssga.py",
          "test_cpg.py", "test_robot.py", "test_mantis_urdf.py", "test_kinematics.py", "test_collision.py",
          "test_parameters.py", "test_stability.py", "test_study.py", "test_stats.py", "test_help.py",

@@ -1,4 +1,4 @@
-"""Every bad command-line input of issue 13, in every command: a one-line error on stderr, a
+"""Every bad command-line input, in every command: a one-line error on stderr, a
 non-zero exit status and no traceback; valid inputs beside them are accepted.
 
 The commands run in this process (their `main(argv)`, stdout and stderr captured), so that torch
@@ -320,7 +320,7 @@ def _study_with_toml(tmp: Path, fx: dict, text: bytes | None = None) -> Path:
     return out
 
 
-# --- issue 29: the second round (traversal, hangs, huge counts, FIFOs, two readings) -----------
+# --- hostile input (traversal, hangs, huge counts, FIFOs, two readings) ------------------------
 HUGE = str(2**70)
 
 
@@ -335,7 +335,7 @@ def _mantis_with(tmp: Path, old: str, new: str, encoding: str = "utf-8") -> Path
     return _write(tmp / "r.urdf", text.replace(old, new, 1).encode(encoding))
 
 
-ROBOT_MUTANTS = {   # issue 29's URDFs: each refused by the screen before Pinocchio reads it
+ROBOT_MUTANTS = {   # hostile URDFs: each refused by the screen before Pinocchio reads it
     "600,000 attributes on one element": ('<robot name="mantis">', '<robot name="mantis" '
                                           + " ".join(f'a{i}="1"' for i in range(600_000)) + ">"),
     "a joint origin of 0 0 -9e8": ('<origin xyz="0.3 0 0" rpy="0 0 0"/>', '<origin xyz="0 0 -9e8" rpy="0 0 0"/>'),
@@ -695,7 +695,7 @@ if __name__ == "__main__":   # the table's figures
 
 
 def test_publish_writes_nothing_outside_its_folder_nor_over_its_study(tmp_path):
-    """Issue 29: study.toml's first line named the published folder, so
+    """study.toml's first line named the published folder, so
     '# study ../../../../tmp/x, every value explicit' wrote outside docs/results/; and
     --to the study itself rewrote its own report.md."""
     run = _publishable(tmp_path, f"# study {_escape(tmp_path)}, every value explicit")
@@ -711,7 +711,7 @@ def test_publish_writes_nothing_outside_its_folder_nor_over_its_study(tmp_path):
 
 
 def test_a_finished_trial_whose_records_disagree_is_moved_aside_and_rerun(fixtures, tmp_path):
-    """Issue 29: a finished trial whose manifest.json said mutation_rate 0.5 (its result.json and
+    """A finished trial whose manifest.json said mutation_rate 0.5 (its result.json and
     the command 0.003) passed --resume with no word."""
     for name, edit in (("manifest.json", lambda b: b.replace(b'"mutation_rate": 0.003', b'"mutation_rate": 0.5')),
                        ("manifest.json", lambda b: b.replace(b'"robot_sha256": "', b'"robot_sha256": "0')),

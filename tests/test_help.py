@@ -51,6 +51,6 @@ def test_help_shows_a_whole_sentence_and_every_default(module, monkeypatch, caps
 
 
 def test_trial_help_names_the_generations_and_population_defaults(monkeypatch, capsys):
-    """The issue's case: `python -m evolution.trial --help` hid the 5,000 generations."""
+    """`python -m evolution.trial --help` names the 5,000 generations and the population of 100."""
     text, _, _ = _help("evolution.trial", monkeypatch, capsys)
     assert "(default: 5000)" in " ".join(text.split()) and "(default: 100)" in " ".join(text.split())

@@ -1,4 +1,4 @@
-"""A study with the optimizer as a grid axis (issue 27): SCOPE against the baselines within each
+"""A study with the optimizer as a grid axis: SCOPE against the baselines within each
 optimizer, each SCOPE arm's optimizers against each other, Holm across all of it, the sentences
 said of them, and the report's quality-diversity table from MAP-Elites' steps logs."""
 

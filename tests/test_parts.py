@@ -162,7 +162,7 @@ def test_a_study_stopped_part_way_publishes_its_records_not_its_tables(parts, tm
 def test_the_advantage_table_reads_the_authors_ratios_and_ours():
     """The long study's table of SCOPE over the baseline: the authors' ratios are those their
     mean curves give (1.16 at generation 200, 1.25 at 500 and 1,000, 1.21 at 2,000, 1.17 at
-    5,000, as the long-study issue reads them), ours the ratio of our arms' mean curves."""
+    5,000, read off their mean curves to two decimals), ours the ratio of our arms' mean curves."""
     from benchmarks.analysis.report import advantage
     from benchmarks.validation import reference
 
@@ -171,7 +171,7 @@ def test_the_advantage_table_reads_the_authors_ratios_and_ours():
     ours = {"scope-6x9": [2 + g / 1000, 2 + g / 500], "first54": [1 + g / 1000, 1 + g / 1000]}
     columns, rows = advantage(ours, "scope-6x9", ["first54", "current"], webots, 5000)
     assert columns == [200, 500, 1000, 2000, 3000, 5000]
-    # (the issue's two decimals; 3,000 is not among its generations)
+    # (two decimals; 3,000 is not among those read)
     assert rows["authors"][:4] + rows["authors"][5:] == pytest.approx([1.16, 1.25, 1.25, 1.21, 1.17], abs=0.008)
     assert rows["scope-6x9/first54"] == pytest.approx([(4 + 3 * x / 1000) / (2 + 2 * x / 1000) for x in columns])
     assert "scope-6x9/current" not in rows        # an arm the study did not run

@@ -1,4 +1,4 @@
-"""Leg discovery and home stance on the legged robots of example-robot-data (issue 9)."""
+"""Leg discovery and home stance on the legged robots of example-robot-data."""
 import importlib.metadata
 import json
 import subprocess

@@ -108,7 +108,7 @@ def test_mean_curve_band_two_runs_hand_computed():
 
 
 def test_mean_curve_band_stays_within_the_runs_at_n_3():
-    """The issue's case: three best-so-far curves near 0 m, where mean - t * SEM goes below 0."""
+    """Three best-so-far curves near 0 m, where mean - t * SEM goes below 0."""
     rng = np.random.default_rng(3)
     curves = np.maximum.accumulate(rng.exponential(0.05, (3, 201)) * [[1.0], [1.0], [8.0]], axis=1)
     t_low = curves.mean(0) - scipy.stats.t.ppf(0.975, 2) * scipy.stats.sem(curves, axis=0)

@@ -1,4 +1,4 @@
-"""Swapping in another robot (issue 23, part 3): falls are detected, logged, counted and can score
+"""Swapping in another robot: falls are detected, logged, counted and can score
 zero; a robot's file is refused only for what the physics needs (visuals and missing meshes are
 notes), efforts can be given like limits, and a closed linkage is refused in one line."""
 import importlib.metadata

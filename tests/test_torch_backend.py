@@ -319,7 +319,7 @@ def test_compiled_frame_matches_eager(mantis, standing, monkeypatch):
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 @pytest.mark.parametrize("as_tensor", [False, True], ids=["array", "tensor"])
 def test_both_backends_refuse_non_finite_targets_and_forces_alike(mantis, backend, bad, as_tensor):
-    """Issue 29: on c0bdcbe the torch backend stepped NaN targets given as a tensor into non-finite
+    """The torch backend once stepped NaN targets given as a tensor into non-finite
     joint positions, where the native backend refused them."""
     sim = dynamics.Simulator(mantis, backend=backend, batch=2)
     targets = np.tile(mantis.stance, (2, 1))

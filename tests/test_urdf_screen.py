@@ -1,4 +1,4 @@
-"""Issue 29: the URDF screen (dynamics/urdf.py) reads a file one way, the way Pinocchio does, and
+"""The URDF screen (dynamics/urdf.py) reads a file one way, the way Pinocchio does, and
 refuses in time what would hang, crash or be read another way by Pinocchio."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Whole-body ground contact (issue 12): every URDF collision primitive touches the ground with
+"""Whole-body ground contact: every URDF collision primitive touches the ground with
 the feet's law, in both backends; no part sinks, a falling biped lands, a body at rest is held.
 Random gaits run on a trial's physics (TrialConfig.simulator); the other tests build a Simulator
 of the robot's default sets, or of foot-only contact, to test the contact itself."""

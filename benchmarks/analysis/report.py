@@ -61,7 +61,7 @@ def _duration(seconds: float) -> str:
 # core of the native backend's trial loop at batch 8, the point of execute's cost model that
 # `python -m benchmarks.speed.trial_speed` measured. No GPU figure has been measured yet:
 # `python -m benchmarks.speed.gpu_check` on a GPU gives one.
-TRIAL_SPEED = {"where": "benchmarks.speed.trial_speed, native backend, one core of a 2-core AMD EPYC, 2026-12-18",
+TRIAL_SPEED = {"where": "benchmarks.speed.trial_speed, native backend, one core of a 2-core x86-64 machine (AMD EPYC), 2026-12-18",
                "batch": 8, "seconds_per_evaluation": BATCH_COST[8]}
 GPU_MEASURED = None   # {"where": ..., "evaluations_per_s": ...} once gpu_check has run on a GPU
 
@@ -94,7 +94,7 @@ def _num(x, digits=3) -> str:
 
 # --- figures ---------------------------------------------------------------------------------
 RATIO_GENERATIONS = (10, 25, 50, 100, 150, 200, 500, 1000, 2000, 5000)  # the shape table's columns
-ADVANTAGE_GENERATIONS = (200, 500, 1000, 2000, 3000, 5000)   # the advantage table's (issue of the long study)
+ADVANTAGE_GENERATIONS = (200, 500, 1000, 2000, 3000, 5000)   # the advantage table's columns
 
 
 def _ratio(runs) -> np.ndarray:

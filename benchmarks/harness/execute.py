@@ -149,7 +149,7 @@ def _finished(task):
 # Measured seconds per evaluation on one core against the batch size (native backend, the
 # reference preset's scope-6x9 arm; `python -m benchmarks.speed.trial_speed`): the cost model of the
 # default batch size. Between the points the cost is interpolated in log B.
-BATCH_COST = {1: 1 / 18.6, 8: 1 / 35.3, 32: 1 / 38.9}   # 2026-12-18, 2-core AMD EPYC, the trials' 16 ms substep
+BATCH_COST = {1: 1 / 18.6, 8: 1 / 35.3, 32: 1 / 38.9}   # 2026-12-18, one core of a 2-core x86-64 machine (AMD EPYC), the trials' 16 ms substep
 
 
 def batch_cost(batch: int) -> float:

@@ -48,14 +48,15 @@ from scope.arms import default_arm, parse_arm
 
 __all__ = ["PRESETS", "DESIGNS", "Study", "StudyError", "Trial", "load_study", "read_toml", "reference_page"]
 
-# The published scale (method section 7) and a smoke run that fits in minutes on 2 cores.
+# The authors' scale (method section 7: `reference`, `paper`), the published studies (docs/results/)
+# and a smoke run (`quick`) that checks the pipeline.
 PRESETS = {
     "quick": {
         "seed": 0, "trials": 3,
         "arms": ["scope-6x9", "scope-6x9-p50", "scope-3x18", "scope-3x18-p50", "first54", "sum", "current"],
         "settings": {"protocol": "reference", "generations": 6, "population": 10},
     },
-    # The first real answer, sized for 60 minutes on 2 cores (docs/results/medium/report.md):
+    # The first real answer, sized to run in about an hour (docs/results/medium/report.md):
     # the keeps at sparsity 0 and the sparsities at 6x9, against the three baselines, without
     # and with sensor noise. Noise 0.035 rad is half the median spread (standard deviation over
     # an evaluation, 0.069 rad) of an evolved gait's joint readings: a signal-to-noise ratio of
@@ -91,15 +92,15 @@ DESIGNS = {
     "medium": (
         "Nine arms: the keeps 6x9, 3x18, 2x27 and 6x18-dense at sparsity 0, and 6x9 at sparsities 50 "
         "and 90 (one factor at a time around the paper's arm: crossing all twelve would leave 18 trials "
-        "per arm in the hour), against the three baselines; sensor noise 0 and 0.035 rad, half the median "
+        "per arm in the same budget), against the three baselines; sensor noise 0 and 0.035 rad, half the median "
         "standard deviation (0.069 rad) of an evolved gait's joint readings over an evaluation, a "
         "signal-to-noise ratio of 2 on each raw reading. 200 generations of population 100 (the authors' "
         "population; their mean curves part after about 150 generations). n = 30 trials per arm and "
         "setting: in a pilot (8 trials each of scope-6x9, first54, sum and current) the best distance at "
         "generation 200 had a log standard deviation of 0.30 (pooled; 0.16 to 0.40 by arm), so a rank "
         "test at alpha 0.05 with 80 % power resolves a ratio of exp(0.30 sqrt(2 (1.96 + 0.84)^2 / "
-        "(0.955 n))) = 1.25, a 25 % difference. Resolving 15 % would take n = 76, 2.5 times this study "
-        "(about 2.5 hours on 2 cores): the hour does not buy it at this simulator's speed."),
+        "(0.955 n))) = 1.25, a 25 % difference. Resolving 15 % would take n = 76, 2.5 times this study's "
+        "270,000 evaluations."),
     "long": (
         "The paper's run length: 5,000 generations of population 100 (10,100 evaluations per trial), "
         "the reference protocol, no sensor noise. Three arms: scope-6x9, first54 (the authors' baseline "
@@ -110,11 +111,10 @@ DESIGNS = {
         "one-sided rank test at alpha 0.05 with 80 % power resolves a ratio of exp(0.31 sqrt(2 (1.645 + "
         "0.84)^2 / (0.955 n))) = 1.22. The authors' own ratio at generation 5,000 is 1.17 (their mean "
         "best-so-far curves), which would take n = 50 per arm. 909,000 evaluations in all, 16 CPU hours at "
-        "the 63 ms per evaluation of the optimizers study's first part (2-core AMD EPYC): more than one "
-        "sitting of a 2-core machine, so the study runs in parts that publish their finished trials as "
-        "records (python -m benchmarks.harness.publish --records) and continue from them on any machine."),
+        "the 63 ms per evaluation that the optimizers study's first part measured, so the study runs in "
+        "parts that publish their finished trials as records (python -m benchmarks.harness.publish --records) and continue from them on any machine."),
     "optimizers": (
-        "Does SCOPE's benefit carry over to other optimizers (issue 27)? scope-6x9, first54 and current, "
+        "Does SCOPE's benefit carry over to other optimizers? scope-6x9, first54 and current, "
         "each run by the SSGA, CMA-ES (cmaes; full CMA on the 108 genes of scope-6x9 and current, the "
         "separable variant on first54's 5,400) and MAP-Elites (pyribs, over the stability ratio), "
         "the reference protocol, no sensor noise. Every optimizer gets the SSGA's budget of 1,000 "
@@ -127,7 +127,7 @@ DESIGNS = {
         "against two baselines within each of three optimizers, and scope-6x9's three pairs of optimizers, "
         "two-sided; z = 2.54). 378,000 evaluations: at the "
         "63 ms of CPU per evaluation that its first part measured (result.json's cpu_seconds_per_evaluation; "
-        "lockstep batches of 10 on a 2-core AMD EPYC), 6.6 CPU hours, so the study runs in parts that "
+        "lockstep batches of 10), 6.6 CPU hours, so the study runs in parts that "
         "publish their finished trials as records (python -m benchmarks.harness.publish --records)."),
 }
 # The study file's keys: top level (type, meaning) and [settings] (meaning; the type and the

@@ -5,7 +5,7 @@ physics (TrialConfig.simulator: the Webots sets, whole-body contact with every U
 primitive, dynamics.collision.contact_points) against the same with foot-only contact, on the
 tripod and on 16 random genomes of the trial loop (which drop the body or drag a leg now and
 then). The two are timed alternately in one process and the best of the repeats
-kept; the ratio is the figure (issue 12: within 1.5x).
+kept; the ratio is the figure (the target: within 1.5x).
 """
 from __future__ import annotations
 

@@ -243,7 +243,7 @@ def main(argv=None) -> None:
     print(f"  MuJoCo at {mj['step']:g} s: {why_chosen(mj_rows, mj)}")
     print(f"\nat the chosen steps (native {nat['step']:g} s, MuJoCo {mj['step']:g} s):\n"
           f"  physics: native {nat['physics']:.1f} x RT, MuJoCo {mj['physics']:.1f} x RT, "
-          f"ratio {nat['physics'] / mj['physics']:.2f} (issue 24's target >= 3)\n"
+          f"ratio {nat['physics'] / mj['physics']:.2f} (the target: at least 3)\n"
           f"  loop:    native {nat['loop']:.1f} x RT, MuJoCo {mj['loop']:.1f} x RT, "
           f"ratio {nat['loop'] / mj['loop']:.2f}")
     frame_us = FRAME / nat["physics"] * 1e6

@@ -4,7 +4,7 @@ bookkeeping. `python -m benchmarks.speed.trial_speed [--arms scope-6x9 sum] [--b
 
 Beside them, MuJoCo's physics-only evaluation rate from the same run (benchmarks.speed.throughput:
 its real-time factor on the tripod at its chosen step, on one core, divided by an evaluation's
-simulated seconds) and each row's evaluations per CPU second against it (issue 24's target: 5x)."""
+simulated seconds) and each row's evaluations per CPU second against it (the target: 5x)."""
 from __future__ import annotations
 
 import tempfile

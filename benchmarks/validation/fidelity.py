@@ -107,7 +107,7 @@ VARIANTS = {
         ContactParams(stiffness=_K_SOFT, damping=_C_SOFT)),
     "webots-erp": Variant(
         "webots-erp", "whole-body contact, normal spring-damper from the world's ERP 0.62 and "
-        "softCFM 1e-5 at 32 ms (the issue's reading)",
+        "softCFM 1e-5 at 32 ms (the world's ERP in place of the contact's softERP)",
         ContactParams(stiffness=_K_WORLD, damping=_C_WORLD)),
     "webots": Variant(
         "webots", "the Mantis's default: ContactParams.webots() and ServoParams.webots(), whole-body contact, softERP 0.2 "

@@ -42,8 +42,8 @@ BAD_NUMBERS = ("abc", "nan", "inf", "-inf", "", "1 2", "x", "-1", "0", "-0.5", "
 REMOVABLE = ("parent", "child", "limit", "inertial", "mass", "inertia", "origin", "axis", "geometry",
              "sphere", "collision")
 JOINT_TYPES = ("continuous", "prismatic", "fixed", "floating", "planar", "bogus", "")
-# Issue 29's families: hostile files, not just broken ones.
-ISSUE_29 = ("many-attributes", "magnitude", "number-text", "encoding", "whitespace", "xml-bounds", "not-a-file")
+# The hostile families: files made to hurt a reader, not just broken ones.
+HOSTILE_KINDS = ("many-attributes", "magnitude", "number-text", "encoding", "whitespace", "xml-bounds", "not-a-file")
 NUMBER_TEXTS = (" 1 ", "1 ", " 1", "\u0661", "\u0663.\u0665", "\uff11", "\U0001d7cf", "\u00b9", "1\u00a0", "1e",
                 "1.2.3", "--1", ".", "+", "1_000", "0x1p3", "1\t", "\t1", "1,5", "1d2", "+.5e-3", "5.", "-0")
 BOUND = {"rpy": urdf.ANGLE, "value": urdf.MASS, "effort": urdf.EFFORT, "velocity": urdf.VELOCITY,
@@ -59,7 +59,7 @@ def _write_utf8(path: Path, text: str) -> None:
 
 
 def hostile(root: ET.Element, rng, kind: str):
-    """Issue 29's families: change `root` in place, or say how to write its text; (what, write)."""
+    """The hostile families: change `root` in place, or say how to write its text; (what, write)."""
     sites = [(e, a) for e in root.iter() if e.tag in NUMERIC for a in NUMERIC[e.tag] if e.get(a) is not None]
     element, attribute = _pick(rng, sites)
     if kind == "many-attributes":   # tinyxml2 looks attributes up in quadratic time
@@ -130,14 +130,14 @@ def mutate(root: ET.Element, rng, kinds=None) -> tuple[str, str, object]:
     (kind, what, write) of the change, write(path, text) writing the file."""
     links, joints = root.findall("link"), root.findall("joint")
     kind = _pick(rng, kinds or ("number", "number", "number", "remove-attribute", "remove-element",
-                                "joint-type", "reparent", "duplicate", "rename-link", "deep-chain") + ISSUE_29)
-    if kind in ISSUE_29:
+                                "joint-type", "reparent", "duplicate", "rename-link", "deep-chain") + HOSTILE_KINDS)
+    if kind in HOSTILE_KINDS:
         return (kind, *hostile(root, rng, kind))
     return (*_broken(root, rng, kind, links, joints), _write_utf8)
 
 
 def _broken(root: ET.Element, rng, kind: str, links, joints) -> tuple[str, str]:
-    """The first round's changes (issue 13): a broken file, not a hostile one."""
+    """The broken families' changes: a broken file, not a hostile one."""
     if kind in ("number", "remove-attribute"):
         sites = [(e, a) for e in root.iter() if e.tag in NUMERIC for a in NUMERIC[e.tag] if e.get(a) is not None]
         element, attribute = _pick(rng, sites)

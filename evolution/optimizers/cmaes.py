@@ -28,7 +28,7 @@ __all__ = ["CMAES", "FULL_MAX_GENES", "library_optimizer"]
 
 # Full CMA costs O(n^3) per candidate in cmaes 0.13.1 (it forms B diag(D), n x n, for every
 # draw) and per generation (its eigendecomposition); SepCMA O(n). CPU per evaluation measured by
-# `python -m benchmarks.speed.cma_cost` on the project's 2-core AMD EPYC: 0.68 ms at 108 genes,
+# `python -m benchmarks.speed.cma_cost` on a 2-core x86-64 machine (AMD EPYC): 0.68 ms at 108 genes,
 # 1.7 ms at 160, 8.8 ms at 256, 125 ms at 512 (SepCMA: 0.08 to 0.4 ms), against the 23 ms CPU
 # of a reference-protocol evaluation (median of docs/results/medium/results.csv). Up to 160
 # genes full CMA adds under a tenth to an evaluation; at 256 it would add over a third.
