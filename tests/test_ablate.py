@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -229,6 +230,12 @@ def test_quick_preset_end_to_end(tmp_path):
     for arm in study.arms:
         assert f"`{arm}`" in report
     assert "64 cores through Ray" in report and "one GPU, batched backend" in report
+    # walk.gif is the replay table's farthest standing-start replay, its trial's best beside it
+    replays = re.findall(r"^\| `([^`]+)` \| (\d+)[^|]* \| \[replay-[^|]*\| ([-\d.]+) \| ([-\d.]+) \|$", report, re.M)
+    assert len(replays) == len(study.arms) and "standing start" in report
+    arm, trial, walked, best = max(replays, key=lambda r: float(r[2]))
+    assert re.search(rf"\*walk\.gif\*: .* {arm} trial {trial}, [\d.]+ s from a standing start, in which it walks "
+                     rf"[\d.]+ m; its trial's best evaluation, {float(best):.2f} m", report)
 
     assert "## Findings" in report and " ".join(findings.headline(read_table(out / "stats.csv"), 6)) in report
     # where it ran and what a rerun gives: the machine from manifest.json, the project's statement
