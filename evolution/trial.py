@@ -107,22 +107,25 @@ def run_trial(config: TrialConfig, out_dir: Path, resume: bool = True,
 
 
 def _saved(config: TrialConfig, out: Path, named: dict) -> TrialConfig:
-    """The configuration a resume runs: the one out/manifest.json saved, with the options the
-    command line named (`named`, flat settings) in place of its values; `config` where out holds
-    no manifest yet."""
-    try:
-        saved = json.loads((out / "manifest.json").read_text())["config"]
-    except FileNotFoundError:
+    """The configuration a resume runs: the one the trial saved (a finished trial's result.json,
+    else its manifest.json), with the options the command line named (`named`, flat settings) in
+    place of its values; `config` where out holds neither readable. The run then checks the
+    trial's files against it, as every resume does (damaged ones are reported there)."""
+    for name in ("result.json", "manifest.json"):
+        try:
+            saved = json.loads((out / name).read_text())["config"]
+            base = TrialConfig.from_dict(saved)
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if "robot" not in named and not Path(base.physics.robot).is_file():
+            named = named | {"robot": config.physics.robot}   # a moved checkout: compared by content
+        config = base.replace(**named)
+        was = saved.get("generations")
+        if name == "result.json" and was is not None and config.ga.generations != was:
+            raise TrialError(f"--generations {config.ga.generations}: {out} holds a finished trial of {was} "
+                             "generations, which is final (--generations may grow only while a trial is "
+                             "unfinished); use another --out")
         return config
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise TrialError(f"{out / 'manifest.json'}: cannot read the saved configuration ({err}); "
-                         f"delete {out} to run the trial again") from None
-    config = TrialConfig.from_dict(saved).replace(**named)
-    was = saved.get("generations")
-    if (out / "result.json").exists() and was is not None and config.ga.generations != was:
-        raise TrialError(f"--generations {config.ga.generations}: {out} holds a finished trial of {was} "
-                         "generations, which is final (--generations may grow only while a trial is "
-                         "unfinished); use another --out")
     return config
 
 
@@ -160,8 +163,9 @@ def main(argv=None) -> int:
                    help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
     p.add_argument("--effort", default=DEFAULTS["effort"], help="efforts for leg joints that have none: N "
                    "(every one gets N, in N m or N) or a TOML file (default = N, [joints] name = N)")
-    p.add_argument("--contact", default=DEFAULTS["contact"], help="contact parameters: webots, or NAME=VALUE,... "
-                   "changes of the robot's defaults (dynamics.parameters)")
+    p.add_argument("--contact", default=DEFAULTS["contact"], help="contact parameters: webots or project (a base "
+                   "set), or NAME=VALUE,... changes of the robot's default set (dynamics.parameters; empty: "
+                   "webots on the Mantis, project on any other robot)")
     p.add_argument("--servo", default=DEFAULTS["servo"], help="servo parameters, likewise")
     p.add_argument("--fall-scores-zero", action="store_true", help="an evaluation in which the robot fell "
                    "(its base upside down, or its body on the ground most of the time: docs/method.md, "

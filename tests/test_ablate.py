@@ -220,6 +220,7 @@ def test_quick_preset_end_to_end(tmp_path):
 
     report = (out / "report.md").read_text()
     assert "smoke-scale study, too small for conclusions" in report.lower()
+    assert "The published studies (docs/results/) have 20 to 30 trials per arm" in report
     redone = [json.loads(f.read_text())["refined_frames"] for f in out.glob("trials/**/result.json")]
     assert f"at most {max(redone)} (" in report and f"{sum(redone):,} in all the trials" in report
     # The robot as the study read it: legs, feet and where its stance came from.

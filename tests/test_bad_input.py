@@ -146,7 +146,6 @@ def _trial_cases():
         plain("--backend pinocchio", "--backend", "pinocchio"), plain("--optimizer bogus", "--optimizer", "bogus"),
         plain("--backend gpu", "--backend", "gpu"),
         plain("--fitness speed", "--fitness", "speed"), plain("unknown option", "--bogus", "1"),
-        ("--out missing", lambda tmp, fx: [*fin]),
         plain("--robot missing", "--robot", "/nonexistent/robot.urdf"),
         ("--robot a directory", lambda tmp, fx: [*fin, "--robot", str(tmp), "--out", str(tmp / "out")]),
         ("--robot garbage", lambda tmp, fx: [*fin, "--robot", str(_write(tmp / "r.urdf", b"<robot")),

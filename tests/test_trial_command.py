@@ -75,3 +75,9 @@ def test_trials_command_plots_and_sums_up_trial_directories(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         plot_trials.main([str(tmp_path / "missing")])
     assert stop.value.code == 2
+
+
+def test_trial_help_lists_the_contact_sets(capsys):
+    with pytest.raises(SystemExit):
+        trial.main(["--help"])
+    assert "webots or project" in " ".join(capsys.readouterr().out.split())
