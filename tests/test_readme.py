@@ -44,7 +44,7 @@ def test_the_python_block_runs_and_prints(tmp_path):
 
 
 def test_the_times_are_the_newcomer_scripts_lines(tmp_path):
-    from benchmarks.speed.newcomer import BLOCK, write_line
+    from benchmarks.newcomer import BLOCK, write_line
 
     block = BLOCK.search(README)
     assert block, "README.md has no newcomer-times block"

@@ -1,10 +1,10 @@
 """The newcomer's path, timed: a fresh clone of this checkout's commit in an empty folder, a new
 virtual environment, the README's install, its quick study and its tests.
 
-    python -m benchmarks.speed.newcomer                     # pip cache filled (pip's own cache)
-    python -m benchmarks.speed.newcomer --cache empty       # a new, empty pip cache
-    python -m benchmarks.speed.newcomer --write README.md   # also put the line into README.md's block
-    python -m benchmarks.speed.newcomer --torch-index ""    # torch as pip finds it (e.g. a GPU build)
+    python -m benchmarks.newcomer                     # pip cache filled (pip's own cache)
+    python -m benchmarks.newcomer --cache empty       # a new, empty pip cache
+    python -m benchmarks.newcomer --write README.md   # also put the line into README.md's block
+    python -m benchmarks.newcomer --torch-index ""    # torch as pip finds it (e.g. a GPU build)
 
 It prints one line, "on a N-core MACHINE machine (CPU), pip cache empty|filled: install ... s,
 quick study ... s, tests ... s (pytest's summary)"; --write replaces that cache state's line in
@@ -27,7 +27,7 @@ from evolution.cli import Parser, RawHelpFormatter, summary
 
 __all__ = ["BLOCK", "machine_words", "timed_path", "write_line", "main"]
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 CPU_INDEX = "https://download.pytorch.org/whl/cpu"
 BLOCK = re.compile(r"(<!-- newcomer times: start -->\n)(.*?)(<!-- newcomer times: end -->)", re.S)
 
@@ -85,7 +85,7 @@ def write_line(path: Path, line: str, cache: str) -> None:
 
 
 def main(argv=None) -> int:
-    p = Parser(prog="python -m benchmarks.speed.newcomer", description=summary(__doc__),
+    p = Parser(prog="python -m benchmarks.newcomer", description=summary(__doc__),
                formatter_class=RawHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("--cache", choices=("filled", "empty"), default="filled", help="pip's download cache")
     p.add_argument("--torch-index", default=CPU_INDEX, help="the index torch is installed from first "
