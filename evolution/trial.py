@@ -173,7 +173,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=nonempty_path, help="output directory of the trial (default: "
                    "runs/ARM-seedSEED-trialTRIAL)")
     p.add_argument("--resume", action="store_true", help="continue a killed trial from its checkpoint, with "
-                   "the configuration its manifest.json saved (options given change it: refused where the "
+                   "the configuration it saved (options given change it: refused where the "
                    "trial would be another one; --generations may grow while the trial is unfinished, a "
                    "finished trial is final)")
     p.add_argument("--check", action="store_true", help="check the configuration and --out, run nothing")
