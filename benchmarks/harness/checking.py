@@ -12,7 +12,7 @@ from benchmarks.harness.execute import batch_cost, batches, modelled_seconds, st
 from benchmarks.harness.study import SETTING_DEFAULTS, StudyError, read_toml
 from evolution.files import PUBLISHED
 
-__all__ = ["PUBLISHED", "check_device", "check_published", "check_trials", "published_part", "records_to_restore", "estimate_line"]
+__all__ = ["check_device", "check_published", "check_trials", "published_part", "records_to_restore", "estimate_line"]
 
 
 
