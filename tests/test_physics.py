@@ -128,14 +128,20 @@ def test_friction_slides_above_the_cone(mantis, ratio):
 # --- walking -------------------------------------------------------------------------------------
 
 def tripod_walk(robot, substep=0.016, friction=12.0, frames=470):
-    """Hand-set tripod for one evaluation (15.04 s): horizontal distance, lowest up-axis z."""
+    """Hand-set tripod for one evaluation (15.04 s): horizontal distance, lowest up-axis z, and
+    the feet's mean horizontal path relative to the body (how far each foot swept, in metres)."""
     sim = TrialConfig.of(substep=substep, friction=friction).simulator(robot=robot)
     cpg, gait = PatternGenerator(robot), torch.as_tensor(tripod_gait(robot))[None]
-    start, lowest = sim.base_pose()[0, :2].clone(), 1.0
+    start, lowest, swept = sim.base_pose()[0, :2].clone(), 1.0, 0.0
+    relative = lambda: sim.foot_positions()[0, :, :2] - sim.base_pose()[0, :2]
+    feet = relative()
     for _ in range(frames):
         sim.step(cpg(gait, sim.time, sim.joint_positions()))
         lowest = min(lowest, up_z(sim.base_pose()[0]).item())
-    return (sim.base_pose()[0, :2] - start).norm().item(), lowest
+        now = relative()
+        swept += (now - feet).norm(dim=-1).mean().item()
+        feet = now
+    return (sim.base_pose()[0, :2] - start).norm().item(), lowest, swept
 
 
 @pytest.fixture(scope="module")
@@ -144,21 +150,23 @@ def walk(mantis):
 
 
 def test_tripod_walks(walk):
-    distance, lowest = walk
+    distance, lowest, _ = walk
     # Measured 12.00 m (12.11 at 8 ms, 12.23 at 4 ms), the up axis never below 0.99990 (0.8 deg).
     assert distance == pytest.approx(12.0, rel=0.02) and lowest > 0.9995
 
 
 def test_tripod_distance_converges_in_the_substep(mantis, walk):
-    half, lowest = tripod_walk(mantis, substep=0.008)
+    half, lowest, _ = tripod_walk(mantis, substep=0.008)
     # Measured 12.00 m at 0.016 s, 12.11 m at 0.008 s (0.9 %).
     assert half == pytest.approx(walk[0], rel=0.02) and lowest > 0.9995
 
 
 def test_tripod_needs_friction(mantis, walk):
-    distance, _ = tripod_walk(mantis, friction=0.0)
-    # Measured 0.006 m: the feet slide under the body, which only rocks.
+    distance, _, swept = tripod_walk(mantis, friction=0.0)
+    # Measured 0.003 m: the feet slide under the body, which only rocks; the legs still swing as
+    # with friction (each foot sweeps 11.9 m relative to the body, against 12.2 m with friction).
     assert distance < 0.02
+    assert swept == pytest.approx(walk[2], rel=0.1)
 
 
 @pytest.mark.parametrize("suspect_speed", [None, float("inf")])

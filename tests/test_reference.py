@@ -97,7 +97,11 @@ def test_raw_log_curves(logs):
     assert best.shape == mean.shape == (5001,)
     assert best[0] == x[:100].max() and mean[0] == pytest.approx(x[:100].mean())
     assert mean[7] == pytest.approx(x[g == 7].mean())
-    assert np.all(np.diff(best) >= 0) and np.all(best >= mean)
+    # Its definition, row by row: at every 250th generation, the largest distance of the rows
+    # up to and including that generation.
+    for generation in range(0, 5001, 250):
+        assert best[generation] == x[g <= generation].max()
+    assert np.all(best >= mean)
     assert best[-1] == x.max() == ref.final_best(log)
     # Best so far is not just the running maximum of the means.
     assert np.any(best > np.maximum.accumulate(mean))
