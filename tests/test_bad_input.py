@@ -546,10 +546,43 @@ def test_bad_input_is_one_line_and_a_non_zero_exit(command, name, make, fixtures
     assert refused_clearly(code, stderr, crash), (code, stderr)
 
 
+def _checked(out: str) -> bool:
+    return out.startswith("ok: scope-6x9 trial 0 into ")
+
+
+def _study_checked(out: str) -> bool:
+    return "= 2 trials, 20 evaluations" in out and "# study study, every value explicit" in out
+
+
+# What each valid input must have done, beyond exiting 0: (command, name) -> test of (tmp, stdout).
+DID = {
+    **{("trial", name): lambda tmp, out: _checked(out) for name in (
+        "--check, valid", "--check, --tournament 2 = population", "--check, mutation rate 0",
+        "--check, mutation rate 1", "--resume more generations (--check)",
+        "--resume moved robot file, same contents (--check)")},
+    ("trial", "--resume exactly the generations done: stops at once"): lambda tmp, out: (
+        "best distance" in out and json.loads((tmp / "d" / "result.json").read_text())["evaluations"] == 6),
+    ("replay", "a trial's best.npz, --seconds 0.5"): lambda tmp, out: "walked" in out and "in 0.5 s" in out,
+    ("ablate", "garbage results.csv: rebuilt from the trials"): lambda tmp, out: (
+        "skipped 1 finished trial(s)" in out
+        and [row["arm"] for row in csv.DictReader(io.StringIO((tmp / "finished-study" / "results.csv").read_text()))]
+        == ["scope-6x9"]),
+    **{("ablate", name): lambda tmp, out: _study_checked(out) for name in (
+        "--check, valid", "--check, resumable trial", "--check, --trials 1", "--check, --batch and --workers at their bounds")},
+    ("publish", "--to a folder beside the study"): lambda tmp, out: (
+        (tmp / "pub" / "report.md").is_file() and (tmp / "pub" / "results.csv").is_file()),
+    ("findings", "the medium study's stats.csv"): lambda tmp, out: "reaches a median best distance of 7.11 m" in out,
+    ("reference", "-n 500"): lambda tmp, out: "scope     n =  500" in out and "baseline  n =  500" in out,
+    ("replay", "--seconds 0.1, --html beside it"): lambda tmp, out: (
+        "in 0.1 s" in out and "<html" in (tmp / "w.html").read_text()),
+}
+
+
 @pytest.mark.parametrize("command, name, make", ACCEPTED, ids=[f"{c[0]}: {c[1]}" for c in ACCEPTED])
 def test_valid_input_beside_them_is_accepted(command, name, make, fixtures, tmp_path):
-    code, _, stderr, crash = invoke(command, make(tmp_path, fixtures))
+    code, stdout, stderr, crash = invoke(command, make(tmp_path, fixtures))
     assert crash is None and code in (0, None), (code, stderr, crash)
+    assert DID[command, name](tmp_path, stdout), stdout[-2000:]
 
 
 def test_locked_directory_error_names_the_holder(fixtures, tmp_path):
