@@ -156,24 +156,24 @@ def test_a_table_that_names_the_protocol_matches_the_published_one_that_called_i
 
 
 def _published_revision(study: str) -> int:
-    """The solver revision a published study ran on (its manifest's; the medium study, published
-    at commit 1bbafa5 before manifests recorded it, ran on revision 3)."""
+    """The solver revision a published study ran on, as its manifest records it."""
     manifest = json.loads((ROOT / "docs" / "results" / study / "manifest.json").read_text())
-    return int(manifest.get("solver_revision", 3))
+    return int(manifest["solver_revision"])
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(_published_revision("medium") != SOLVER_REVISION,
-                    reason="docs/results/medium ran on an earlier solver revision: rerun and republish it")
+@pytest.mark.skipif(_published_revision("optimizers") != SOLVER_REVISION,
+                    reason="docs/results/optimizers ran on another solver revision: rerun and republish it")
 def test_published_baseline_trials_rerun_bit_for_bit(tmp_path):
-    """Two trials of the published medium study's first54 arm, rerun here, end as published
-    (the published run used another CPU), and --check says so."""
+    """Two SSGA trials of the published optimizers study's first54 arm, rerun here (--records
+    none: nothing restored from its records), end as published, and --check says so."""
     out = tmp_path / "rerun"
-    command = [sys.executable, "-m", "benchmarks.ablate", "--preset", "medium", "--arms", "first54",
-               "--trials", "2", "--sensor-noise", "0", "--out", str(out)]
+    command = [sys.executable, "-m", "benchmarks.ablate", "--preset", "optimizers", "--records", "none",
+               "--arms", "first54", "--optimizer", "ssga", "--trials", "2", "--out", str(out)]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    ran = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    ran = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=2400)
     assert ran.returncode == 0, ran.stderr[-2000:]
+    assert "restored" not in ran.stdout, ran.stdout[-2000:]
     checked = subprocess.run(command + ["--check"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert checked.returncode == 0, checked.stderr[-2000:]
     assert "2 of   2 trials identical" in checked.stdout and "bit for bit" in checked.stdout
