@@ -61,6 +61,17 @@ def test_the_times_are_the_newcomer_scripts_lines(tmp_path):
     assert copy.read_text().split("<!-- newcomer times: start -->")[0] == README.split("<!-- newcomer times: start -->")[0]
 
 
+def test_the_newcomer_script_names_the_machine_as_the_readme_does():
+    import os
+
+    from benchmarks.harness.machine import cpu_model
+    from benchmarks.newcomer import machine_words
+
+    words = machine_words()
+    assert re.fullmatch(r"\d+-core [\w-]+ machine \(.+\)", words), words
+    assert words.startswith(f"{os.cpu_count()}-core ") and cpu_model().split()[0] in words
+
+
 def test_one_version_everywhere():
     import benchmarks
     import dynamics
