@@ -8,7 +8,6 @@ function per part of report.md.
 
 from __future__ import annotations
 
-import math
 import os
 import re
 import time
@@ -17,16 +16,16 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.analysis import figure_data, findings, plots, rliable_stats
+from benchmarks.analysis.cost import cost_rows, duration
 
 from benchmarks.validation import reference
-from benchmarks.harness.execute import BATCH_COST
 from benchmarks.harness.paths import portable_path
 from benchmarks.harness.reproduce import STATEMENT
 from benchmarks.harness.study import DESIGNS, PRESETS
 from evolution.files import write_text
 from evolution.protocols import get_protocol
 
-__all__ = ["ADVANTAGE_GENERATIONS", "FIGURES", "advantage", "estimates", "write_report", "for_publication"]
+__all__ = ["ADVANTAGE_GENERATIONS", "FIGURES", "advantage", "write_report", "for_publication"]
 
 FIGURES = {  # file -> caption (the report names each file beside its image)
     "curves.png": "Mean best-so-far distance per generation over the trials of each arm (for CMA-ES and "
@@ -45,41 +44,6 @@ FIGURES = {  # file -> caption (the report names each file beside its image)
                 "best genome replayed from a standing start for one evaluation), a 3-D stick figure from "
                 "the recorded base pose and joint angles.",
 }
-
-
-def _duration(seconds: float) -> str:
-    if seconds < 120:
-        return f"{seconds:.0f} s"
-    if seconds < 2 * 3600:
-        return f"{seconds / 60:.0f} min"
-    if seconds < 3 * 86400:
-        return f"{seconds / 3600:.1f} h"
-    return f"{seconds / 86400:.1f} days"
-
-
-# Measured elsewhere than in the study at hand (the report marks where): the cost per evaluation per
-# core of the native backend's trial loop at batch 8, the point of execute's cost model that
-# `python -m benchmarks.speed.trial_speed` measured. No GPU figure has been measured yet:
-# `python -m benchmarks.speed.gpu_check` on a GPU gives one.
-TRIAL_SPEED = {"where": "benchmarks.speed.trial_speed, native backend, one core of a 2-core x86-64 machine (AMD EPYC), 2026-12-18",
-               "batch": 8, "seconds_per_evaluation": BATCH_COST[8]}
-GPU_MEASURED = None   # {"where": ..., "evaluations_per_s": ...} once gpu_check has run on a GPU
-
-
-def estimates(seconds_per_evaluation: float, preset: str = "reference", batch: int = 1) -> dict:
-    """Wall-time estimates of a study preset from a cost per evaluation per core at a batch size.
-
-    Trials are indivisible chains of evaluations (one robot, never reset); a worker steps B of
-    them in lockstep, so a pool of W cores runs ceil(ceil(trials / B) / W) rounds of one batch
-    each, a round costing chain x B x the cost per evaluation.
-    """
-    p = PRESETS[preset]
-    trials = len(p["arms"]) * p["trials"]
-    chain = p["settings"]["population"] + 2 * p["settings"]["generations"]
-    c, batches = seconds_per_evaluation, math.ceil(trials / batch)
-    return {"trials": trials, "evaluations_per_trial": chain, "evaluations": trials * chain, "batch": batch,
-            "two_cores": math.ceil(batches / 2) * chain * batch * c,
-            "ray_64": math.ceil(batches / 64) * chain * batch * c}
 
 
 def _table(header, rows) -> str:
@@ -412,37 +376,13 @@ def _replays_section(data) -> list:
             _table(("arm", "trial", "replay", "walked in the replay (m)", "trial's best evaluation (m)"), rows), ""]
 
 
-def _cost_rows(c: float, basis: str, batch: int) -> tuple:
-    """(estimates at the measured cost, the cost table's rows)."""
-    est = estimates(c, batch=batch)
-    model = estimates(TRIAL_SPEED["seconds_per_evaluation"], batch=TRIAL_SPEED["batch"])
-    here = f"measured here: this study's median {basis} time, batches of up to {batch}"
-    elsewhere = f"measured by {TRIAL_SPEED['where']}, batch {TRIAL_SPEED['batch']}"
-    rounds = lambda e, w: f"ceil(ceil({e['trials']} / {e['batch']}) / {w}) rounds x {e['evaluations_per_trial']:,} x {e['batch']}"
-    rows = [("one 2-core machine (process pool)", _duration(est["two_cores"]), f"{c:.4f} s ({here})",
-             rounds(est, 2)),
-            ("one 2-core machine (process pool)", _duration(model["two_cores"]),
-             f"{TRIAL_SPEED['seconds_per_evaluation']:.4f} s ({elsewhere})", rounds(model, 2)),
-            ("64 cores through Ray", _duration(est["ray_64"]), f"{c:.4f} s ({here}; estimate: no cluster measured)",
-             rounds(est, 64))]
-    if GPU_MEASURED:
-        gpu = est["evaluations"] / GPU_MEASURED["evaluations_per_s"]
-        rows.append(("one GPU, batched backend (`torch`)", _duration(gpu),
-                     f"{1 / GPU_MEASURED['evaluations_per_s']:.2e} s (measured by {GPU_MEASURED['where']})",
-                     "all trials in lockstep batches on the device"))
-    else:
-        rows.append(("one GPU, batched backend (`torch`)", "not measured",
-                     "not measured (`python -m benchmarks.speed.gpu_check` on a GPU measures it)", "-"))
-    return est, rows
-
-
 def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
     walls = np.array([float(r["seconds_per_evaluation"]) for r in table])
     cpus = np.array([float(r["cpu_seconds_per_evaluation"]) for r in table if r["cpu_seconds_per_evaluation"]])
     # CPU time is what a dedicated core would take; wall time also counts others' load.
     costs, basis = (cpus, "CPU") if cpus.size else (walls, "wall")
     batch = int(info.get("batch") or 1)
-    est, rows = _cost_rows(float(np.median(costs)), basis, batch)
+    est, rows = cost_rows(float(np.median(costs)), basis, batch)
     elapsed = time.time() - info["started"]
     load = ", ".join(f"{x:.1f}" for x in info["load_average"])
     runs = [r for r in info.get("invocations", []) if r["ran"]]
@@ -459,7 +399,7 @@ def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
                  f"The {ran} of the study's {len(tasks)} trials that ran in this output directory (the others "
                  "came from the records above)")
         md += [f"- {which} took "
-               f"{sum(r['execution_seconds'] for r in runs):.0f} s wall ({_duration(sum(r['execution_seconds'] for r in runs))}) "
+               f"{sum(r['execution_seconds'] for r in runs):.0f} s wall ({duration(sum(r['execution_seconds'] for r in runs))}) "
                f"over {len(runs)} invocation(s) that ran trials, from manifest.json's invocations: "
                + "; ".join(f"{r['ran']} trial(s) in {r['execution_seconds']:.0f} s on {r['where']}"
                            + (f" ({r['note']})" if r.get("note") else "") for r in runs) + "."]

@@ -8,6 +8,7 @@ import json
 import os
 from pathlib import Path
 
+from benchmarks.analysis.cost import duration
 from benchmarks.harness.execute import batch_cost, batches, modelled_seconds, study_batch
 from benchmarks.harness.study import SETTING_DEFAULTS, StudyError, read_toml
 from evolution.files import PUBLISHED
@@ -89,17 +90,9 @@ def estimate_line(tasks: list, out: Path, records: Path | None, workers: int | N
     evaluations = sum(tasks[i].evaluations for i in todo)
     backend = tasks[todo[0]].config.physics.backend
     model = "" if backend == "native" else " (modelled for the native backend; the torch backend differs)"
-    return (f"# to run: {len(todo)} trial(s), {evaluations:,} evaluations: about {_words(seconds)} on {workers} "
+    return (f"# to run: {len(todo)} trial(s), {evaluations:,} evaluations: about {duration(seconds)} on {workers} "
             f"worker(s){model}, at the cost model's {batch_cost(min(size, 32)):.3f} s per evaluation per core "
             "(benchmarks.harness.execute.BATCH_COST; a loaded or slower machine takes longer)")
-
-
-def _words(seconds: float) -> str:
-    if seconds < 120:
-        return f"{seconds:.0f} s"
-    if seconds < 2 * 3600:
-        return f"{seconds / 60:.0f} min"
-    return f"{seconds / 3600:.1f} h"
 
 
 def check_trials(tasks: list, ray: str | None) -> None:
