@@ -19,7 +19,7 @@ from PIL import Image
 
 from benchmarks import ablate
 
-from benchmarks.analysis import findings, plots, stats
+from benchmarks.analysis import findings, plots, rliable_stats, stats
 from benchmarks.analysis.animation import GIF_SIZE
 from benchmarks.harness.publish import publish
 from benchmarks.analysis.report import FIGURES
@@ -246,7 +246,8 @@ def test_quick_preset_end_to_end(tmp_path):
 
     published = publish(out, tmp_path / "published")   # without trials or replay pages, portable
     assert sorted(p.name for p in published.iterdir()) == sorted(
-        ["report.md", "results.csv", "stats.csv", "manifest.json", "study.toml", *(set(FIGURES) - {"walk.gif"})])
+        ["report.md", "results.csv", "stats.csv", "manifest.json", "study.toml", *rliable_stats.FILES,
+         *(set(FIGURES) - {"walk.gif"})])
     assert "](replay-" not in (published / "report.md").read_text()
     assert "](walk.gif)" not in (published / "report.md").read_text()
     assert run_ablate("--config", published / "study.toml", "--check").returncode == 0
