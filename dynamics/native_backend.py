@@ -9,6 +9,7 @@ import pinocchio as pin
 from . import state as contract
 from .collision import contact_points
 from .contact import ContactParams
+from .damage import out_of_reach
 from .robot import Robot
 from .servo import ServoParams
 from .state import State
@@ -100,11 +101,12 @@ class NativeBackend:
     takes_tensors = False      # targets go in as float64 arrays (the Simulator checks them)
 
     def __init__(self, robot: Robot, batch: int, contact: ContactParams, servo: ServoParams,
-                 substep: float, device=None, dtype=None, threads: int = 1):
+                 substep: float, device=None, dtype=None, threads: int = 1, lost=None):
+        """lost: (P,) bool, the contact spheres a damage took from the ground (dynamics.damage)."""
         if not isinstance(threads, (int, np.integer)) or threads < 1:
             raise ValueError(f"threads must be a positive integer, got {threads!r}")
         self.robot, self.batch, self.h, self.threads = robot, batch, substep, int(threads)
-        self.points = contact_points(robot, contact.whole_body)
+        self.points = out_of_reach(contact_points(robot, contact.whole_body), lost)
         points = self.points
         self._model = _native.NativeModel(
             robot.model.saveToString(),

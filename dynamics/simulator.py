@@ -7,6 +7,8 @@ Readings come out as torch tensors; targets and forces go in as tensors or array
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 import torch
@@ -62,8 +64,8 @@ class Simulator:
         # else the project's, scaled to the robot's mass and motors
         self.contact = contact or contact_params(robot)
         self.servo = servo or servo_params(robot)
-        self.physics = _backend(backend)(robot, self.batch, self.contact, self.servo, substep,
-                                         device=device, dtype=dtype, threads=threads)
+        self._options = dict(device=device, dtype=dtype, threads=threads)
+        self.physics = _backend(backend)(robot, self.batch, self.contact, self.servo, substep, **self._options)
         self.dtype = dtype or torch.float64
         self.device = torch.device(device or "cpu")
         self.reset()
@@ -115,6 +117,17 @@ class Simulator:
             "q": np.tile(q, (self.batch, 1)), "v": np.zeros((self.batch, nv)),
             "anchor": np.zeros((self.batch, nf, 2)), "touching": np.zeros((self.batch, nf), bool),
             "base_force": np.zeros((self.batch, 3)), "last_force": np.zeros((self.batch, nf, 3))})
+
+    def impair(self, effort, lost=None) -> None:
+        """From now on the motors' torque limits are `effort` (n_joints,) and the contact spheres
+        `lost` (P,) bool no longer reach the ground (dynamics.damage); the state goes on as it is.
+        The same for every robot of the batch; the model's masses and the servo gains stay."""
+        effort = np.asarray(effort, dtype=float)
+        if effort.shape != (self.robot.n_joints,) or not np.all(np.isfinite(effort) & (effort >= 0)):
+            raise ValueError(f"torque limits must be {self.robot.n_joints} finite numbers >= 0, got {effort.tolist()!r}")
+        robot = dataclasses.replace(self.robot, effort=effort)
+        self.physics = _backend(self.backend_name)(robot, self.batch, self.contact, self.servo, self.substep,
+                                                   lost=lost, **self._options)
 
     # --- stepping ------------------------------------------------------------------------
     def _batched(self, value, width: int, what: str) -> np.ndarray:

@@ -24,6 +24,7 @@ from . import torch_rigid_body as rb
 from . import state as contract
 from .collision import contact_points
 from .contact import ContactParams
+from .damage import out_of_reach
 from .robot import Robot
 from .servo import ServoParams
 from .state import KEYS, LINE_SEARCH, NEWTON_ITERATIONS, NEWTON_TOLERANCE, SECANT_SLACK, State
@@ -60,11 +61,12 @@ class TorchBackend:
     takes_tensors = True
 
     def __init__(self, robot: Robot, batch: int, contact: ContactParams, servo: ServoParams,
-                 substep: float, device=None, dtype=None, threads: int = 1, gather: int = GATHER):
+                 substep: float, device=None, dtype=None, threads: int = 1, gather: int = GATHER, lost=None):
+        """lost: (P,) bool, the contact spheres a damage took from the ground (dynamics.damage)."""
         self.robot, self.batch, self.contact, self.servo, self.h = robot, batch, contact, servo, substep
         self.dtype = dtype or torch.float64
         self.device = torch.device(device or "cpu")
-        self.points = contact_points(robot, contact.whole_body)
+        self.points = out_of_reach(contact_points(robot, contact.whole_body), lost)
         self.tree = rb.RigidBodyTree(robot.model, robot.foot_frames, self.device, self.dtype, self.points)
         tensor = lambda x: torch.as_tensor(np.asarray(x), dtype=self.dtype, device=self.device)
         self.q_index = torch.as_tensor(robot.q_index, device=self.device)

@@ -26,6 +26,8 @@ import numpy as np
 import torch
 
 from dynamics import MANTIS_URDF, Simulator, load_robot
+from dynamics.collision import contact_points
+from dynamics.damage import parse as parse_damage, resolve as resolve_damage
 from dynamics.parameters import contact_params, servo_params
 from dynamics.robot import parse_effort, parse_feet, parse_joint_limits
 from dynamics.simulator import BACKENDS, substeps_per_frame
@@ -196,7 +198,11 @@ _PLACES = {
     "feet": ("physics", "feet"), "joint_limits": ("physics", "joint_limits"), "effort": ("physics", "effort"),
     "contact": ("physics", "contact"), "servo": ("physics", "servo"),
     "fall_scores_zero": ("protocol", "fall_scores_zero"), "optimizer": ("ga", "optimizer"),
+    "damage": (None, "damage"),
 }
+# Keys stored only where set otherwise than here, so that a trial without them stores what it
+# stored before they existed (and a stored configuration without them reads as these values).
+OPTIONAL = {"damage": ""}
 STORED_KEYS = tuple(_PLACES)   # the stored form's keys, in its order
 _PARTS = {"physics": PhysicsConfig, "protocol": ProtocolConfig, "ga": GAConfig}
 
@@ -210,6 +216,7 @@ class TrialConfig:
     seed: int = 0                 # study seed
     trial: int = 0                # trial index
     checkpoint_every: int = 10    # generations
+    damage: str = ""              # what breaks and when (dynamics.damage), "" none
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     ga: GAConfig = field(default_factory=GAConfig)
@@ -224,6 +231,10 @@ class TrialConfig:
             (_integer(self.checkpoint_every) and self.checkpoint_every >= 1, "checkpoint_every", "checkpoint_every",
              "must be an integer >= 1"),
         ])
+        try:
+            parse_damage(self.damage)
+        except ValueError as err:
+            raise ConfigError("damage", f"trial config: {err}") from None
 
     @classmethod
     def of(cls, **settings) -> "TrialConfig":
@@ -265,12 +276,18 @@ class TrialConfig:
             sha = None   # unreadable: load_robot says why
         except ValueError as err:   # a pipe, a device, a directory or too large: never read
             raise ConfigError("robot", f"trial config: robot: {err}") from None
-        _validate(self.physics, sha, self.arm, self.protocol.name)
+        _validate(self.physics, sha, self.arm, self.protocol.name, self.damage)
+
+    @property
+    def injury(self):
+        """The trial's damage (dynamics.damage.Damage), or None."""
+        return parse_damage(self.damage)
 
     def to_dict(self) -> dict:
-        """The stored form: {key: value} in STORED_KEYS' order."""
-        return {key: getattr(self if part is None else getattr(self, part), attribute)
-                for key, (part, attribute) in _PLACES.items()}
+        """The stored form: {key: value} in STORED_KEYS' order (OPTIONAL keys where set)."""
+        out = {key: getattr(self if part is None else getattr(self, part), attribute)
+               for key, (part, attribute) in _PLACES.items()}
+        return {k: v for k, v in out.items() if not (k in OPTIONAL and v == OPTIONAL[k])}
 
     @classmethod
     def from_dict(cls, data: Mapping) -> "TrialConfig":
@@ -284,7 +301,7 @@ class TrialConfig:
         return int(ga), int(noise)
 
 
-DEFAULTS = TrialConfig().to_dict()
+DEFAULTS = TrialConfig().to_dict() | OPTIONAL
 
 
 def stored(data: Mapping) -> dict:
@@ -324,6 +341,8 @@ def diff(saved: Mapping, asked: Mapping, defaults: Mapping = DEFAULTS, free: Ite
     """
     saved, free = stored(saved), set(free)
     out = {}
+    # an OPTIONAL key the saved run set is compared even where the asked form leaves it out
+    asked = dict(asked) | {k: asked.get(k, default) for k, default in OPTIONAL.items() if k in saved}
     for k, v in asked.items():
         if k == "robot" and robot_sha256 is not None:   # by content, free or not by path
             if robot_sha256 != robot_hashes(v):
@@ -359,7 +378,7 @@ def physics_record(config: TrialConfig) -> dict:
 
 
 @lru_cache(maxsize=64)   # successes only: a refusal raises again at the next call
-def _validate(physics: PhysicsConfig, sha: str, arm: str, protocol: str) -> None:
+def _validate(physics: PhysicsConfig, sha: str, arm: str, protocol: str, damage: str = "") -> None:
     try:
         robot = physics.load_robot()
         legs, joints = robot.n_legs, robot.joints_per_leg   # one joint count on every leg
@@ -369,7 +388,12 @@ def _validate(physics: PhysicsConfig, sha: str, arm: str, protocol: str) -> None
         build_policy(arm, legs, joints, HISTORY_LENGTH, get_protocol(protocol).vec_order)
     except ValueError as err:
         raise ConfigError("arm", f"{err} (robot {Path(physics.robot).name}: {legs} legs x {joints} joints)") from None
-    physics.params(robot)
+    params = physics.params(robot)
+    if damage:
+        try:
+            resolve_damage(parse_damage(damage), robot, contact_points(robot, params["contact"].whole_body))
+        except ValueError as err:
+            raise ConfigError("damage", f"trial config: {err}") from None
 
 
 @lru_cache(maxsize=16)   # a study checks hundreds of trials of one robot: load it once

@@ -52,6 +52,13 @@ class Evaluation:
         self.record = timed("stability", self._record)
         self.stable_frames = timed("stability", self._stable_frames)
 
+    def follow_contact(self) -> None:
+        """Read the feet's radii again, after a damage took some from the ground (dynamics.damage):
+        a lost foot is never down."""
+        radius = self.sim.contact_points().radius[:self.n_feet]
+        self.foot_radius = radius.copy() if self.on_numpy else torch.as_tensor(radius, dtype=self.sim.dtype,
+                                                                                device=self.sim.device)
+
     def base_xy(self):
         """(B, 2) base position: a numpy copy, or a tensor on the device."""
         q = self.sim.state.q

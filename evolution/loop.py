@@ -21,11 +21,12 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from . import checkpoint, logs, optimizers, trialdir
+from . import checkpoint, logs, optimizers, recovery, trialdir
 from .config import TrialConfig, shared
 from .controller import GaitController
 from .evaluation import Evaluation
 from .files import fsync_file
+from .injury import Injury
 from .trialdir import TrialError, read_checkpoint
 
 GENE_RANGE = (-1.0, 1.0)   # the initial individuals' genes are uniform in it (method section 6)
@@ -117,6 +118,7 @@ class Batch:
         self.total = cfg.evaluations
         self.cfg = cfg
         self._identities = [trialdir.identity_bytes(c) for c in self.configs]   # each checkpoint carries its trial's
+        self.injury = Injury(cfg, self.robot, self.protocol, self.sim) if cfg.damage else None
         if resume and all((d / "checkpoint.pt").exists() for d in self.dirs):
             self.loop = self._load()
         else:
@@ -167,6 +169,8 @@ class Batch:
                 fsync_file(d / trialdir.STEPS)
                 fields |= {"steps_bytes": torch.tensor((d / trialdir.STEPS).stat().st_size),
                            "steps_tail": torch.tensor(list(loop.steps_tail[b]), dtype=torch.uint8)}
+            if self.injury is not None:
+                fields |= self.injury.fields(b)
             checkpoint.write(d / "checkpoint.pt", fields, {name: s[b] for name, s in states.items()})
             self._write_best(b, best_genome, best_fitness)
 
@@ -177,6 +181,8 @@ class Batch:
             raise RuntimeError(f"checkpoints of this batch are at different frames {sorted(frames)}")
         try:
             fields = self._restore(states)
+            if self.injury is not None:
+                self.injury.load(self, fields, min(frames))
         except (KeyError, RuntimeError, ValueError, IndexError) as err:
             raise TrialError(f"{self.dirs[0] / 'checkpoint.pt'}: does not fit this trial ({err}); "
                              f"delete the directory to run the trial again") from None
@@ -263,7 +269,12 @@ class Batch:
                     observer.evaluation_started(self.sim)
             if loop.frame % S == 0:
                 loop.active = loop.pending   # the controller takes a new individual at a sub-episode start
-            self._step(self.controller.control(self.sim, loop.frame, loop.active), check=False)
+            if self.injury is not None and loop.frame == self.injury.frame and not self.injury.struck:
+                self.injury.strike(self)
+            targets = self.controller.control(self.sim, loop.frame, loop.active)
+            if self.injury is not None:
+                targets = self.injury.targets(targets)
+            self._step(targets, check=False)
             loop.frame += 1
             self.evaluation.record()
             for observer in self.observers:
@@ -284,4 +295,13 @@ class Batch:
             "evaluations": loop.done, "generations": self.cfg.ga.generations, "wall_seconds": loop.wall,
             "seconds_per_evaluation": loop.wall / max(loop.done, 1) / B,
             "cpu_seconds_per_evaluation": loop.cpu / max(loop.done, 1) / B, "batch": B,
-            "refined_frames": int(self.sim.refined_frames[b]), "step_name": self.optimizer.step_name})
+            "refined_frames": int(self.sim.refined_frames[b]), "step_name": self.optimizer.step_name}
+            | ({"damage": self._damage_figures(b)} if self.injury is not None else {}))
+
+    def _damage_figures(self, b: int) -> dict:
+        """Trial b's damage figures (docs/method.md, "Damage"): where it struck, recovery, reactivity."""
+        injury, E = self.injury, self.protocol.evaluation_frames
+        log = trialdir.read_log(self.dirs[b] / "log.csv")
+        return {"strike_frame": injury.frame, "strike_evaluation": recovery.strike_evaluation(injury.frame, E),
+                "struck": injury.struck, "legs": list(injury.impairment.legs), "joints": list(injury.impairment.joints),
+                **recovery.figures(log["DistanceDifference"], injury.frame, E, self.sim.frame), **injury.result(b)}

@@ -170,6 +170,9 @@ def main(argv=None) -> int:
     p.add_argument("--fall-scores-zero", action="store_true", help="an evaluation in which the robot fell "
                    "(its base upside down, or its body on the ground most of the time: docs/method.md, "
                    "section 5) scores distance and fitness 0; falls are logged either way (log.csv's Fell)")
+    p.add_argument("--damage", default=DEFAULTS["damage"], help="what breaks and when: KIND:PART[:FACTOR]@gen=N "
+                   "or @t=SECONDS, KIND limp, locked, weak or lost, PART a leg or joint as python -m dynamics.robot "
+                   "names them, e.g. lost:LM@gen=1000 or weak:RA:0.3@t=300 (dynamics.damage; docs/method.md)")
     p.add_argument("--out", type=nonempty_path, help="output directory of the trial (default: "
                    "runs/ARM-seedSEED-trialTRIAL)")
     p.add_argument("--resume", action="store_true", help="continue a killed trial from its checkpoint, with "
