@@ -79,6 +79,8 @@ def parse(text: str) -> Damage | None:
         if not when.isdigit():
             raise ValueError(f"damage {text!r}: gen={when} must be a whole number of generations")
         return Damage(kind, m["part"], value, generation=int(when), text=text)
+    if float(when) < 0:
+        raise ValueError(f"damage {text!r}: t={when} must be >= 0 seconds")
     return Damage(kind, m["part"], value, seconds=float(when), text=text)
 
 
