@@ -33,6 +33,7 @@ from dynamics.simulator import BACKENDS
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, RawHelpFormatter, nonempty_path
 from evolution.files import PUBLISHED, DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
+from evolution.recovery import FIGURES as RECOVERY_FIGURES
 from scope.arms import parse_arm
 
 __all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "PUBLISHED", "results_row", "stats_rows", "check_published", "main"]
@@ -41,6 +42,9 @@ TIMING_COLUMNS = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_eva
 RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial", "seed", "protocol",
                   "generations", "population", "sensor_noise", "optimizer", "backend", "final_best",
                   "best_fitness", "evaluations", "falls", *TIMING_COLUMNS, "dir")
+# A damaged study's rows also carry the damage and its figures (result.json's "damage";
+# docs/method.md, "Damage"); "" where a trial has none, or cannot give one.
+DAMAGE_COLUMNS = ("damage", *RECOVERY_FIGURES, "reactivity_intact", "reactivity_damaged", "reactivity")
 STATS_COLUMNS = ("setting", "arm", "baseline", "alternative", "n_arm", "n_baseline", "median_arm", "median_baseline",
                  "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high", "note")
 
@@ -66,7 +70,18 @@ def results_row(task: Trial, result: dict, out: Path) -> dict:
         "falls": "" if result.get("falls") is None else result["falls"],   # "": not recorded (an older trial)
         "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or "",
         "dir": task.out.relative_to(out).as_posix(),
-    }
+    } | (_damage_cells(task, result) if task.config.damage else {})
+
+
+def _damage_cells(task: Trial, result: dict) -> dict:
+    figures = result.get("damage") or {}
+    return {"damage": task.config.damage} | {k: "" if figures.get(k) is None else figures[k] for k in DAMAGE_COLUMNS[1:]}
+
+
+def result_columns(study) -> tuple:
+    """results.csv's columns: RESULT_COLUMNS, then DAMAGE_COLUMNS where a setting has a damage."""
+    damaged = any(setting.get("damage") for _, setting in study.grid())
+    return RESULT_COLUMNS + (DAMAGE_COLUMNS if damaged else ())
 
 
 def stats_rows(rows: list, seed: int = 0) -> list:
@@ -175,6 +190,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fall-scores-zero", action="store_true", default=None,
                    help="evaluations in which the robot fell score 0 (docs/method.md, section 5; "
                         "settings.fall_scores_zero in a study file)")
+    p.add_argument("--damage", help="what breaks and when, e.g. lost:LM@gen=1000 (dynamics.damage); a comma list "
+                   "is a grid axis, none in it an undamaged setting")
     p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster: its address, or auto; this "
                    "machine keeps --out, every node needs its installation (README: On a Ray cluster)")
@@ -232,6 +249,9 @@ def _overrides(args, parser) -> dict:
         except ValueError:
             parser.error(f"--sensor-noise: expected numbers separated by commas, got {args.sensor_noise!r}")
         o["settings.sensor_noise"] = (noise if len(noise) > 1 else noise[0], "--sensor-noise")
+    if args.damage is not None:
+        damages = ["" if v.strip() == "none" else v.strip() for v in args.damage.split(",")]
+        o["settings.damage"] = (damages if len(damages) > 1 else damages[0], "--damage")
     if args.optimizer is not None:
         names = [v.strip() for v in args.optimizer.split(",")]
         o["settings.optimizer"] = (names if len(names) > 1 else names[0], "--optimizer")
@@ -402,10 +422,10 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
         parts = records.parts(args.records)
         print(f"restored {restored} finished trial(s) from the records in {args.records}; they are checked, not rerun")
     rows = [None] * len(tasks)
-    scanned = [False]
+    scanned, columns = [False], result_columns(study)
 
     def write_table():
-        write_csv(out / "results.csv", RESULT_COLUMNS, [r for r in rows if r is not None])
+        write_csv(out / "results.csv", columns, [{k: r.get(k, "") for k in columns} for r in rows if r is not None])
 
     def on_result(i, result):
         if not isinstance(result, BaseException):

@@ -41,7 +41,7 @@ from evolution.cli import Parser
 from evolution.bounds import BOUNDS
 from evolution.files import read_regular, write_text
 from evolution.protocols import PROTOCOLS
-from evolution.config import DEFAULTS, FORMER_KEYS, ConfigError, TrialConfig
+from evolution.config import DEFAULTS, FORMER_KEYS, OPTIONAL, ConfigError, TrialConfig
 from evolution.optimizers import NAMES as OPTIMIZERS
 from evolution.tracking import TRACKERS
 from scope.arms import default_arm, parse_arm
@@ -85,6 +85,13 @@ PRESETS = {
         "seed": 0, "trials": 500, "arms": ["scope-6x9", PROTOCOLS["paper"].baseline],
         "settings": {"protocol": "paper", "generations": 5000, "population": 100},
     },
+    # A robot that breaks and keeps walking: undamaged, a middle leg lost, a front leg at 30 % of
+    # its torque, each struck after 1,000 of 2,000 generations (docs/method.md, "Damage").
+    "damage": {
+        "seed": 0, "trials": 20, "arms": ["scope-6x9", "first54", "current"],
+        "settings": {"protocol": "reference", "generations": 2000, "population": 100, "sensor_noise": 0.0,
+                     "damage": ["", "lost:LM@gen=1000", "weak:RA:0.3@gen=1000"]},
+    },
 }
 DEFAULT_PRESET = "quick"
 # Why a preset is as large as it is: the report prints it.
@@ -113,6 +120,15 @@ DESIGNS = {
         "best-so-far curves), which would take n = 50 per arm. 909,000 evaluations in all, 16 CPU hours at "
         "the 63 ms per evaluation that the optimizers study's first part measured, so the study runs in "
         "parts that publish their finished trials as records (python -m benchmarks.harness.publish --records) and continue from them on any machine."),
+    "damage": (
+        "Does a controller that reads its own pose history walk on when a leg fails, and does evolution "
+        "on a robot that is never reset recover? scope-6x9, first54 and current, the SSGA, the reference "
+        "protocol, no sensor noise, 2,000 generations of population 100 (4,100 evaluations, 17 hours of "
+        "the robot's life), each arm undamaged, with its middle left leg LM lost and with its front right "
+        "leg RA at 30 % of its torque, the damage striking after generation 1,000. n = 20 per cell, as the "
+        "optimizers study: at its log standard deviation of 0.31 a one-sided rank test with 80 % power "
+        "resolves a ratio of 1.28 at alpha 0.05. 738,000 evaluations: about 13 CPU hours at the 63 ms "
+        "per evaluation of the optimizers study, so it runs in parts published as records."),
     "optimizers": (
         "Does SCOPE's benefit carry over to other optimizers? scope-6x9, first54 and current, "
         "each run by the SSGA, CMA-ES (cmaes; full CMA on the 108 genes of scope-6x9 and current, the "
@@ -189,6 +205,10 @@ SETTING_HELP = {
     "servo": "Servo parameters, likewise.",
     "optimizer": "The optimizer (evolution.optimizers): " + ", ".join(f"`{name}`" for name in OPTIMIZERS)
                  + "; `ssga` is the steady-state GA of method section 6.",
+    "damage": "What breaks and when, `KIND:PART[:FACTOR]@gen=N` or `@t=SECONDS` (dynamics.damage; "
+              "docs/method.md, \"Damage\"): `limp` (motors off), `locked` (joint held), `weak` (torque "
+              "limits times FACTOR) or `lost` (the leg below a joint no longer touches the ground), PART a "
+              "leg or joint as `python -m dynamics.robot` names them; \"\" none.",
     "fall_scores_zero": "An evaluation in which the robot fell (docs/method.md, section 5) scores 0 distance "
                         "and fitness; false: its distance counts as it is.",
 }
@@ -267,7 +287,8 @@ class Study:
         return self.trials < SMOKE_TRIALS or fewest < SMOKE_GENERATIONS
 
     def to_dict(self) -> dict:
-        settings = {k: list(v) if isinstance(v, tuple) else v for k, v in self.settings.items()}
+        settings = {k: list(v) if isinstance(v, tuple) else v for k, v in self.settings.items()
+                    if not (k in OPTIONAL and v == OPTIONAL[k])}   # as a study stored them before these keys
         tracking = {"log": list(self.log)} if self.log else {}
         tracking |= {"tracking_uri": self.tracking_uri} if self.tracking_uri else {}
         return {"name": self.name, "seed": self.seed, "trials": self.trials,
@@ -284,7 +305,7 @@ class Study:
 
 
 def _short(key: str, value) -> str:
-    text = Path(value).stem if key == "robot" else str(value)
+    text = Path(value).stem if key == "robot" else "none" if key == "damage" and value == "" else str(value)
     return re.sub(r"[^\w.+-]", "_", text)
 
 
