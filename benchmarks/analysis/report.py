@@ -17,6 +17,7 @@ import numpy as np
 
 from benchmarks.analysis import figure_data, findings, plots, rliable_stats
 from benchmarks.analysis.cost import cost_rows, duration
+from benchmarks.analysis.damage import damage_section
 
 from benchmarks.validation import reference
 from benchmarks.harness.paths import portable_path
@@ -441,7 +442,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     protocol_baseline = get_protocol(s["protocol"]).baseline if isinstance(s["protocol"], str) else None
     md = [*_header(study, s), *_findings_section(study, comparisons, generations),
           *_configuration_section(study, s, tasks, robot, info["command"]), *_reproduction_section(info.get("cpu")),
-          *_results_section(table, tasks, data), *_statistics_section(comparisons),
+          *_results_section(table, tasks, data), *damage_section(table), *_statistics_section(comparisons),
           *rliable_stats.write(out, table, study.seed), *_quality_diversity_section(data),
           *_shape_section(first_setting, ours, theirs, generations,
                           (scope_arms[0] if scope_arms else None, protocol_baseline)),
