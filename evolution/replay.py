@@ -15,6 +15,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dynamics.collision import contact_points
+from dynamics.damage import resolve
+
 from .bounds import BOUNDS
 from .cli import Parser, nonempty_path, summary
 from .controller import GaitController
@@ -22,8 +25,9 @@ from .files import check_output_file, read_npz
 from .trial import TrialConfig
 
 
-def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0) -> dict:
-    """Run one genome from a standing start, recording the trajectory frame by frame."""
+def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0, damaged: bool = False) -> dict:
+    """Run one genome from a standing start, recording the trajectory frame by frame. damaged: on the
+    robot as the trial's damage leaves it (dynamics.damage), in force from the start."""
     if not (np.isfinite(seconds) and 0 < seconds <= BOUNDS["seconds"]):
         raise ValueError(f"seconds must be in (0, {BOUNDS['seconds']:g}], got {seconds!r}")
     robot, protocol = config.load_robot(), config.protocol.rules()
@@ -35,6 +39,13 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0) -> di
                          f"{controller.policy.genome_size}")
     frames = int(round(seconds / sim.frame))
     times, poses, joints, forces = [], [], [], []
+    locked, held = np.zeros(0, dtype=int), None
+    if damaged:
+        if not config.damage:
+            raise ValueError("--damaged: the trial has no damage")
+        impairment = resolve(config.injury, robot, sim.contact_points())
+        sim.impair(impairment.effort, impairment.lost)
+        locked, held = np.flatnonzero(impairment.locked), sim.joint_positions().numpy().copy()
 
     def keep():
         times.append(sim.time)
@@ -44,7 +55,11 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0) -> di
 
     keep()
     for n in range(frames):
-        sim.step(controller.control(sim, n, genome))
+        targets = controller.control(sim, n, genome)
+        if len(locked):
+            targets = np.array(targets, dtype=np.float64)
+            targets[:, locked] = held[:, locked]
+        sim.step(targets)
         keep()
     poses = np.array(poses)
     return {"distance": float(np.linalg.norm(poses[-1, :2] - poses[0, :2])), "times": np.array(times),
@@ -96,12 +111,21 @@ def load_source(source: Path, arm: str | None = None, recorded: bool = False) ->
     return config, saved
 
 
+def damaged_joints(config: TrialConfig, robot) -> tuple:
+    """The joints a trial's damage strikes (the viewer colours the links below them); () for none."""
+    if not config.damage:
+        return ()
+    return resolve(config.injury, robot, contact_points(robot, False)).joints
+
+
 def main(argv=None) -> int:
     p = Parser(prog="python -m evolution.replay", description=summary(__doc__))
     p.add_argument("source", type=nonempty_path, help="best.npz, a recording, a trial directory or a study's output")
     p.add_argument("--seconds", type=float, default=15.0, help="how long to replay a genome (s)")
     p.add_argument("--html", type=nonempty_path, help="write the walk as a self-contained 3-D page here")
     p.add_argument("--arm", help="the arm of the genome (a study: the best trial of this arm)")
+    p.add_argument("--damaged", action="store_true", help="replay the genome on the robot as the trial's damage "
+                   "leaves it, in force from the start (the viewer marks the damaged leg either way)")
     p.add_argument("--recorded", action="store_true",
                    help=f"show the trial's recorded best evaluation ({RECORDING}, from --record) as it ran")
     args = p.parse_args(argv)
@@ -115,12 +139,14 @@ def main(argv=None) -> int:
             recording = saved
             what = f"walked {float(saved['distance']):.3f} m in its recorded evaluation"
         else:
-            recording = replay(config, saved["genome"], args.seconds)
+            recording = replay(config, saved["genome"], args.seconds, args.damaged)
             what = f"walked {recording['distance']:.3f} m in {args.seconds:g} s"
         if args.html is not None:
             from .viewer import write_html
-            size = write_html(args.html, config.load_robot(), recording,
-                              f"{config.arm} trial {config.trial} (seed {config.seed})")
+            robot = config.load_robot()
+            damage = config.damage and f", damage {config.damage}, " + ("in force" if args.damaged else "not in force")
+            size = write_html(args.html, robot, recording, f"{config.arm} trial {config.trial} (seed {config.seed}"
+                              f"{damage or ''})", damaged=damaged_joints(config, robot))
             what += f"; {args.html} ({size / 1e6:.1f} MB)"
     except (ValueError, OSError) as err:
         p.error(str(err))

@@ -30,11 +30,12 @@ import pinocchio as pin
 from dynamics.collision import mesh_file
 from dynamics.urdf import captured_stderr, drop_bad_visuals, read_urdf
 
-__all__ = ["Part", "robot_parts", "link_poses", "replay_html", "write_html"]
+__all__ = ["Part", "robot_parts", "link_poses", "damaged_frames", "replay_html", "write_html"]
 
 GRAVITY = 9.81
 FORCE_ARROW = 0.4   # arrow length of a foot force equal to the robot's weight, in units of its reach
 ROOT_COLOUR, LINK_COLOUR = 0x3d5a80, 0xc8ccd4
+DAMAGED_COLOUR = 0xd62828   # the links below the joints a trial's damage strikes
 
 
 @dataclass(frozen=True)
@@ -154,7 +155,7 @@ def _packed(array) -> str:
     return base64.b64encode(np.ascontiguousarray(array, dtype="<f8").tobytes()).decode()
 
 
-def _scene_commands(parts, names, ground) -> list[str]:
+def _scene_commands(parts, names, ground, damaged=frozenset()) -> list[str]:
     import umsgpack
     mg, SetObject, SetTransform = _meshcat().geometry, _meshcat().commands.SetObject, _meshcat().commands.SetTransform
 
@@ -176,16 +177,17 @@ def _scene_commands(parts, names, ground) -> list[str]:
     for k, part in enumerate(parts):
         link = names.index(part.link)   # meshcat lower-cases paths: links go by their index
         path = f"/replay/robot/link{link}/{k}"
-        colour = ROOT_COLOUR if link == 0 else LINK_COLOUR
+        colour = ROOT_COLOUR if link == 0 else DAMAGED_COLOUR if part.frame in damaged else LINK_COLOUR
         commands.append(set_object(part.shape, mg.MeshLambertMaterial(color=colour), path))
         commands.append(SetTransform(part.placement.homogeneous, path).lower())
     # meshcat's own wire format (msgpack, arrays as binary), as its viewer reads from its server
     return [base64.b64encode(umsgpack.packb(c)).decode() for c in commands]
 
 
-def replay_html(robot, recording: dict, title: str = "") -> str:
+def replay_html(robot, recording: dict, title: str = "", damaged=()) -> str:
     """The page for `recording`: times (T,), base_pose (T, 7), joint_positions (T, n_joints) and,
-    where recorded, contact_forces (T, n_feet, 3)."""
+    where recorded, contact_forces (T, n_feet, 3). damaged: joint names whose links, and every link
+    below them, are drawn in DAMAGED_COLOUR (a trial's damage: dynamics.damage)."""
     times = np.asarray(recording["times"], float)
     base_pose = np.asarray(recording["base_pose"], float)
     joints = np.asarray(recording["joint_positions"], float)
@@ -217,7 +219,7 @@ def replay_html(robot, recording: dict, title: str = "") -> str:
         "links": names, "poses": _packed(poses), "feet": _packed(feet), "forces": _packed(forces),
         "reach": reach, "force_length": FORCE_ARROW * reach / (robot.mass * GRAVITY),
         "grid": {"centre": list(centre), "size": float(size), "cell": float(cell)},
-        "scene": _scene_commands(parts, names, (centre, size)),
+        "scene": _scene_commands(parts, names, (centre, size), damaged_frames(robot, damaged)),
     }
     bundle = (Path(_meshcat().viewer_assets_path()) / "dist" / "main.min.js").read_text()
     if "</script" in bundle.lower():
@@ -228,6 +230,13 @@ def replay_html(robot, recording: dict, title: str = "") -> str:
 
 
 _SLOT = re.compile(r"@(TITLE|BUNDLE|DATA|PLAYER)@")
+
+
+def damaged_frames(robot, joints) -> frozenset:
+    """The model's frames carried by the joints named, or by any joint below them."""
+    model = robot.model
+    below = {j for name in joints for j in model.subtrees[model.getJointId(name)]}
+    return frozenset(f for f, frame in enumerate(model.frames) if frame.parentJoint in below)
 
 
 def _escape(text: str) -> str:
@@ -241,11 +250,11 @@ def _script_json(data) -> str:
     return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 
-def write_html(path, robot, recording: dict, title: str = "") -> int:
-    """Write the replay page to `path`; returns its size in bytes."""
+def write_html(path, robot, recording: dict, title: str = "", damaged=()) -> int:
+    """Write the replay page to `path` (damaged: as replay_html); returns its size in bytes."""
     from .files import write_text
 
-    page = replay_html(robot, recording, title)
+    page = replay_html(robot, recording, title, damaged)
     write_text(Path(path), page)
     return len(page.encode())
 

@@ -237,3 +237,31 @@ def test_recovery_figures_on_a_hand_made_log():
     never = figures(np.r_[before, np.full(40, 0.5)], len(before) * E, E, 0.032)
     assert never["recovery_evaluations"] is None and never["recovery_minutes"] is None
     assert figures(before, len(before) * E, E, 0.032)["best_after"] is None   # not reached
+
+
+# --- the replay ---------------------------------------------------------------------------------
+
+def test_the_viewer_marks_the_damaged_leg(mantis):
+    from evolution.viewer import damaged_frames, replay_html
+
+    frames = damaged_frames(mantis, ("LMC",))
+    names = {mantis.model.frames[f].name for f in frames}
+    assert names and all(n.startswith("LM") for n in names)
+    assert {"LM_foot"} <= names and not any(n.startswith("RM") for n in names)
+    recording = {"times": np.zeros(1), "base_pose": np.array([[0, 0, 1.0, 0, 0, 0, 1]]),
+                 "joint_positions": mantis.stance[None]}
+    assert replay_html(mantis, recording, damaged=("LMC",)) != replay_html(mantis, recording)
+
+
+def test_a_damaged_replay_runs_the_damaged_robot(damaged):
+    from evolution.replay import replay
+
+    config, d, _ = damaged
+    genome = np.load(d / "best.npz")["genome"]
+    intact, hurt = replay(config, genome, 3.0), replay(config, genome, 3.0, damaged=True)
+    assert not np.array_equal(intact["base_pose"], hurt["base_pose"])
+    if config.injury.kind == "locked":   # RAF held at its standing angle
+        j = config.load_robot().joint_names.index("RAF")
+        assert np.abs(hurt["joint_positions"][:, j] - hurt["joint_positions"][0, j]).max() < 0.02
+    else:                                # LM's foot pushes no more
+        assert (hurt["contact_forces"][:, config.load_robot().leg_names.index("LM")] == 0).all()
