@@ -43,7 +43,7 @@ RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial"
                   "generations", "population", "sensor_noise", "optimizer", "backend", "final_best",
                   "best_fitness", "evaluations", "falls", *TIMING_COLUMNS, "dir")
 # A damaged study's rows also carry the damage and its figures (result.json's "damage";
-# docs/method.md, "Damage"); "" where a trial has none, or cannot give one.
+# method section 9); "" where a trial has none, or cannot give one.
 DAMAGE_COLUMNS = ("damage", *RECOVERY_FIGURES, "reactivity_intact", "reactivity_damaged", "reactivity")
 STATS_COLUMNS = ("setting", "arm", "baseline", "alternative", "n_arm", "n_baseline", "median_arm", "median_baseline",
                  "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high", "note")

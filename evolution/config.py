@@ -11,7 +11,9 @@ The stored form (manifest.json, result.json, best.npz) is flat: one key per sett
 STORED_KEYS' order (`to_dict`, `TrialConfig.of`). Stored configurations of any trial written so
 far read through `TrialConfig.from_dict`, which takes the keys of earlier versions in today's
 names: `preset` is now `protocol` (a study is what `preset` names), a directory without
-`optimizer` ran the SSGA, and the backend `pinocchio` is now called `native`.
+`optimizer` ran the SSGA, and the backend `pinocchio` is now called `native`. OPTIONAL keys
+(`damage`) are stored only where set, so a trial without them stores what it stored before they
+existed.
 """
 from __future__ import annotations
 

@@ -299,7 +299,7 @@ class Batch:
             | ({"damage": self._damage_figures(b)} if self.injury is not None else {}))
 
     def _damage_figures(self, b: int) -> dict:
-        """Trial b's damage figures (docs/method.md, "Damage"): where it struck, recovery, reactivity."""
+        """Trial b's damage figures (method section 9): where it struck, recovery, reactivity."""
         injury, E = self.injury, self.protocol.evaluation_frames
         log = trialdir.read_log(self.dirs[b] / "log.csv")
         return {"strike_frame": injury.frame, "strike_evaluation": recovery.strike_evaluation(injury.frame, E),

@@ -1,4 +1,4 @@
-"""What a damaged trial measures (docs/method.md, "Damage"): its walking before the damage, the
+"""What a damaged trial measures (method section 9): its walking before the damage, the
 drop, the recovery, and the best after it, from the log's distances alone.
 
 The evaluation the damage falls in is `strike_evaluation` (the damage strikes before its first

@@ -1,4 +1,4 @@
-"""The report's section on damaged trials (docs/method.md, "Damage"): per damaged setting and
+"""The report's section on damaged trials (docs/method.md, section 9): per damaged setting and
 arm, the medians of the recovery and reactivity figures of results.csv, and how many recovered."""
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def damage_section(table: list) -> list:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     return ["## Damage", "",
-            f"Medians over each cell's trials (docs/method.md, \"Damage\"): the level before is the median "
+            f"Medians over each cell's trials (docs/method.md, section 9): the level before is the median "
             f"distance of the {LEVEL} evaluations before the damage; first after, the median of the first "
             f"{WINDOW} after it; a trial has recovered once the median of its last {WINDOW} evaluations "
             f"reaches {SHARE:.0%} of its level before (evaluations and the robot's own minutes from the "

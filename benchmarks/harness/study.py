@@ -86,7 +86,7 @@ PRESETS = {
         "settings": {"protocol": "paper", "generations": 5000, "population": 100},
     },
     # A robot that breaks and keeps walking: undamaged, a middle leg lost, a front leg at 30 % of
-    # its torque, each struck after 1,000 of 2,000 generations (docs/method.md, "Damage").
+    # its torque, each struck after 1,000 of 2,000 generations (method section 9).
     "damage": {
         "seed": 0, "trials": 20, "arms": ["scope-6x9", "first54", "current"],
         "settings": {"protocol": "reference", "generations": 2000, "population": 100, "sensor_noise": 0.0,
@@ -206,7 +206,7 @@ SETTING_HELP = {
     "optimizer": "The optimizer (evolution.optimizers): " + ", ".join(f"`{name}`" for name in OPTIMIZERS)
                  + "; `ssga` is the steady-state GA of method section 6.",
     "damage": "What breaks and when, `KIND:PART[:FACTOR]@gen=N` or `@t=SECONDS` (dynamics.damage; "
-              "docs/method.md, \"Damage\"): `limp` (motors off), `locked` (joint held), `weak` (torque "
+              "docs/method.md, section 9): `limp` (motors off), `locked` (joint held), `weak` (torque "
               "limits times FACTOR) or `lost` (the leg below a joint no longer touches the ground), PART a "
               "leg or joint as `python -m dynamics.robot` names them; \"\" none.",
     "fall_scores_zero": "An evaluation in which the robot fell (docs/method.md, section 5) scores 0 distance "
