@@ -13,6 +13,7 @@ import torch
 
 import dynamics
 from dynamics.damage import LOST_RADIUS, parse, resolve
+from benchmarks import ablate
 from evolution import trial
 from evolution.config import DEFAULTS, ConfigError, TrialConfig, diff
 from evolution.logs import read_log
@@ -66,6 +67,11 @@ def test_a_damage_naming_no_leg_or_joint_is_refused_in_one_line(tmp_path):
         trial.main(["--damage", "lost:L2@gen=1000", "--check", "--out", str(tmp_path / "t")])
     lines = [line for line in errors.getvalue().splitlines() if line.strip()]
     assert code.value.code not in (0, None) and len(lines) == 1 and "'L2' is no leg or joint" in lines[0]
+    errors = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(errors), pytest.raises(SystemExit) as code:
+        ablate.main(["--preset", "damage", "--damage", "none,weak:FL:0.5@gen=3", "--check"])
+    lines = [line for line in errors.getvalue().splitlines() if line.strip()]
+    assert code.value.code not in (0, None) and len(lines) == 1 and "'FL' is no leg or joint" in lines[0]
 
 
 def test_an_undamaged_configuration_stores_what_it_stored_before():
