@@ -27,13 +27,13 @@ from pathlib import Path
 from benchmarks.analysis import findings, stats
 from benchmarks.harness.checking import check_device, check_published, check_trials
 from benchmarks.harness.manifest import invocations, study_manifest
+from benchmarks.analysis.damage import damage_cells, damage_columns
 from benchmarks.harness.machine import describe as describe_machine
 from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, Study, StudyError, Trial, load_study, read_toml
 from dynamics.simulator import BACKENDS
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, RawHelpFormatter, nonempty_path
 from evolution.files import PUBLISHED, DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
-from evolution.recovery import FIGURES as RECOVERY_FIGURES
 from scope.arms import parse_arm
 
 __all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "PUBLISHED", "results_row", "stats_rows", "check_published", "main"]
@@ -42,9 +42,6 @@ TIMING_COLUMNS = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_eva
 RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial", "seed", "protocol",
                   "generations", "population", "sensor_noise", "optimizer", "backend", "final_best",
                   "best_fitness", "evaluations", "falls", *TIMING_COLUMNS, "dir")
-# A damaged study's rows also carry the damage and its figures (result.json's "damage";
-# method section 9); "" where a trial has none, or cannot give one.
-DAMAGE_COLUMNS = ("damage", *RECOVERY_FIGURES, "reactivity_intact", "reactivity_damaged", "reactivity")
 STATS_COLUMNS = ("setting", "arm", "baseline", "alternative", "n_arm", "n_baseline", "median_arm", "median_baseline",
                  "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high", "note")
 
@@ -70,18 +67,7 @@ def results_row(task: Trial, result: dict, out: Path) -> dict:
         "falls": "" if result.get("falls") is None else result["falls"],   # "": not recorded (an older trial)
         "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or "",
         "dir": task.out.relative_to(out).as_posix(),
-    } | (_damage_cells(task, result) if task.config.damage else {})
-
-
-def _damage_cells(task: Trial, result: dict) -> dict:
-    figures = result.get("damage") or {}
-    return {"damage": task.config.damage} | {k: "" if figures.get(k) is None else figures[k] for k in DAMAGE_COLUMNS[1:]}
-
-
-def result_columns(study) -> tuple:
-    """results.csv's columns: RESULT_COLUMNS, then DAMAGE_COLUMNS where a setting has a damage."""
-    damaged = any(setting.get("damage") for _, setting in study.grid())
-    return RESULT_COLUMNS + (DAMAGE_COLUMNS if damaged else ())
+    } | (damage_cells(task.config.damage, result) if task.config.damage else {})
 
 
 def stats_rows(rows: list, seed: int = 0) -> list:
@@ -422,7 +408,7 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
         parts = records.parts(args.records)
         print(f"restored {restored} finished trial(s) from the records in {args.records}; they are checked, not rerun")
     rows = [None] * len(tasks)
-    scanned, columns = [False], result_columns(study)
+    scanned, columns = [False], RESULT_COLUMNS + damage_columns(study)
 
     def write_table():
         write_csv(out / "results.csv", columns, [{k: r.get(k, "") for k in columns} for r in rows if r is not None])

@@ -62,16 +62,22 @@ def test_a_damage_naming_no_leg_or_joint_is_refused_in_one_line(tmp_path):
     with pytest.raises(ConfigError, match="'L2' is no leg or joint of robot mantis") as err:
         TrialConfig.of(damage="lost:L2@gen=1000").validate()
     assert "legs RP, RM, RA, LP, LM, LA" in str(err.value) and "\n" not in str(err.value)
-    out, errors = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(errors), pytest.raises(SystemExit) as code:
-        trial.main(["--damage", "lost:L2@gen=1000", "--check", "--out", str(tmp_path / "t")])
-    lines = [line for line in errors.getvalue().splitlines() if line.strip()]
-    assert code.value.code not in (0, None) and len(lines) == 1 and "'L2' is no leg or joint" in lines[0]
+    for main, argv, part in ((trial.main, ["--damage", "lost:L2@gen=1000", "--check", "--out", str(tmp_path / "t")], "L2"),
+                             (ablate.main, ["--preset", "damage", "--damage", "none,weak:FL:0.5@gen=3", "--check"], "FL")):
+        code, stderr = command(main, argv)
+        lines = [line for line in stderr.splitlines() if line.strip()]
+        assert code not in (0, None) and len(lines) == 1 and f"'{part}' is no leg or joint" in lines[0], stderr
+
+
+def command(main, argv) -> tuple:
+    """(exit status, stderr) of a command's main(argv), run in this process."""
     errors = io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(errors), pytest.raises(SystemExit) as code:
-        ablate.main(["--preset", "damage", "--damage", "none,weak:FL:0.5@gen=3", "--check"])
-    lines = [line for line in errors.getvalue().splitlines() if line.strip()]
-    assert code.value.code not in (0, None) and len(lines) == 1 and "'FL' is no leg or joint" in lines[0]
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(errors):
+        try:
+            code = main(argv)
+        except SystemExit as exit_:
+            code = exit_.code
+    return code, errors.getvalue()
 
 
 def test_an_undamaged_configuration_stores_what_it_stored_before():

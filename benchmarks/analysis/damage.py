@@ -1,15 +1,31 @@
-"""The report's section on damaged trials (docs/method.md, section 9): per damaged setting and
-arm, the medians of the recovery and reactivity figures of results.csv, and how many recovered."""
+"""Damaged trials in a study's tables (docs/method.md, section 9): results.csv's damage columns,
+and the report's section on them (per damaged setting and arm, the medians of the recovery and
+reactivity figures, and how many recovered)."""
 from __future__ import annotations
 
 import numpy as np
 
 from evolution.injury import REACTIVITY
-from evolution.recovery import LEVEL, SHARE, WINDOW
+from evolution.recovery import FIGURES, LEVEL, SHARE, WINDOW
+
+# A damaged study's rows also carry the damage and its figures (result.json's "damage"), after
+# RESULT_COLUMNS; "" where a trial has none, or cannot give one.
+DAMAGE_COLUMNS = ("damage", *FIGURES, "reactivity_intact", "reactivity_damaged", "reactivity")
 
 SHOWN = (("level_before", "level before (m)"), ("first_after", "first after (m)"), ("best_after", "best after (m)"),
          ("recovery_evaluations", "evaluations to recover"), ("recovery_minutes", "robot minutes to recover"),
          ("reactivity", "reactivity"))
+
+
+def damage_columns(study) -> tuple:
+    """DAMAGE_COLUMNS where a setting of the study has a damage, else ()."""
+    return DAMAGE_COLUMNS if any(setting.get("damage") for _, setting in study.grid()) else ()
+
+
+def damage_cells(damage: str, result: dict) -> dict:
+    """A damaged trial's DAMAGE_COLUMNS, from its result.json."""
+    figures = result.get("damage") or {}
+    return {"damage": damage} | {k: "" if figures.get(k) is None else figures[k] for k in DAMAGE_COLUMNS[1:]}
 
 
 def _median(rows: list, key: str) -> str:
