@@ -16,7 +16,7 @@ import torch
 
 from dynamics import MANTIS_URDF, PatternGenerator
 from evolution import checkpoint
-from evolution.config import DEFAULTS, STORED_KEYS, ConfigError, PhysicsConfig, TrialConfig, diff, robot_hash
+from evolution.config import DEFAULTS, OPTIONAL, STORED_KEYS, ConfigError, PhysicsConfig, TrialConfig, diff, robot_hash
 from evolution.controller import GaitController
 from evolution.files import read_npz, read_torch
 from evolution.loop import Batch, LoopObserver
@@ -178,7 +178,9 @@ def test_the_config_tree_stores_flat_in_the_stored_order():
     assert (config.protocol.name, config.protocol.sensor_noise) == ("paper", 0.035)
     assert (config.ga.optimizer, config.ga.population, config.ga.tournament) == ("cmaes", 7, 3)
     stored = config.to_dict()
-    assert tuple(stored) == STORED_KEYS and stored == {**DEFAULTS, **settings}
+    # an OPTIONAL setting (damage) at its default is left out: the bytes of a trial without it
+    assert tuple(stored) == tuple(k for k in STORED_KEYS if k not in OPTIONAL)
+    assert stored == {k: v for k, v in {**DEFAULTS, **settings}.items() if k not in OPTIONAL}
     assert TrialConfig.from_dict(stored) == config and config.replace(arm="sum").to_dict() == {**stored, "arm": "sum"}
     assert STORED_KEYS[:8] == ("robot", "arm", "protocol", "generations", "population", "seed", "trial", "sensor_noise")
     with pytest.raises(ValueError, match="unknown keys \\['bogus'\\]"):
