@@ -14,7 +14,7 @@ evaluations of a population of P, are done: before the next evaluation starts) o
 first control frame that starts at or after S seconds of the robot's life). FACTOR (weak only) is
 a number in [0, 1], written as the URDF reader reads numbers (dynamics.urdf.NUMBER).
 
-What each kind does to the physics, in both backends (docs/method.md, "Damage"): limp, weak and
+What each kind does to the physics, in both backends (method section 9): limp, weak and
 lost change the motors' torque limits (a limit of 0 leaves only the joint stops, which are not
 motors); lost also takes the links' contact spheres out of reach of the ground (their radius
 becomes LOST_RADIUS, so no sphere centre is ever that far inside the ground), while the links keep
