@@ -25,9 +25,9 @@ import time
 from pathlib import Path
 
 from benchmarks.analysis import findings, stats
+from benchmarks.analysis.damage import damage_cells, damage_columns
 from benchmarks.harness.checking import check_device, check_published, check_trials
 from benchmarks.harness.manifest import invocations, study_manifest
-from benchmarks.analysis.damage import damage_cells, damage_columns
 from benchmarks.harness.machine import describe as describe_machine
 from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, Study, StudyError, Trial, load_study, read_toml
 from dynamics.simulator import BACKENDS

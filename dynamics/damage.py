@@ -124,6 +124,13 @@ def resolve(damage: Damage, robot, points) -> Impairment:
     return Impairment(effort, locked, lost, (robot.leg_names[leg],), tuple(joints))
 
 
+def frames_below(robot, joints) -> frozenset:
+    """The robot's model frames carried by the joints named, or by any joint below them."""
+    model = robot.model
+    below = {j for name in joints for j in model.subtrees[model.getJointId(name)]}
+    return frozenset(f for f, frame in enumerate(model.frames) if frame.parentJoint in below)
+
+
 def out_of_reach(points, lost):
     """The contact spheres with the `lost` ones (P,) bool out of the ground's reach (None: as they are)."""
     if lost is None or not np.any(lost):

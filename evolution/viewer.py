@@ -28,14 +28,14 @@ import numpy as np
 import pinocchio as pin
 
 from dynamics.collision import mesh_file
+from dynamics.damage import frames_below
 from dynamics.urdf import captured_stderr, drop_bad_visuals, read_urdf
 
-__all__ = ["Part", "robot_parts", "link_poses", "damaged_frames", "replay_html", "write_html"]
+__all__ = ["Part", "robot_parts", "link_poses", "replay_html", "write_html"]
 
 GRAVITY = 9.81
 FORCE_ARROW = 0.4   # arrow length of a foot force equal to the robot's weight, in units of its reach
-ROOT_COLOUR, LINK_COLOUR = 0x3d5a80, 0xc8ccd4
-DAMAGED_COLOUR = 0xd62828   # the links below the joints a trial's damage strikes
+ROOT_COLOUR, LINK_COLOUR, DAMAGED_COLOUR = 0x3d5a80, 0xc8ccd4, 0xd62828   # damaged: below a damaged joint
 
 
 @dataclass(frozen=True)
@@ -186,8 +186,7 @@ def _scene_commands(parts, names, ground, damaged=frozenset()) -> list[str]:
 
 def replay_html(robot, recording: dict, title: str = "", damaged=()) -> str:
     """The page for `recording`: times (T,), base_pose (T, 7), joint_positions (T, n_joints) and,
-    where recorded, contact_forces (T, n_feet, 3). damaged: joint names whose links, and every link
-    below them, are drawn in DAMAGED_COLOUR (a trial's damage: dynamics.damage)."""
+    where recorded, contact_forces (T, n_feet, 3); the links below the joints `damaged` in red."""
     times = np.asarray(recording["times"], float)
     base_pose = np.asarray(recording["base_pose"], float)
     joints = np.asarray(recording["joint_positions"], float)
@@ -219,7 +218,7 @@ def replay_html(robot, recording: dict, title: str = "", damaged=()) -> str:
         "links": names, "poses": _packed(poses), "feet": _packed(feet), "forces": _packed(forces),
         "reach": reach, "force_length": FORCE_ARROW * reach / (robot.mass * GRAVITY),
         "grid": {"centre": list(centre), "size": float(size), "cell": float(cell)},
-        "scene": _scene_commands(parts, names, (centre, size), damaged_frames(robot, damaged)),
+        "scene": _scene_commands(parts, names, (centre, size), frames_below(robot, damaged)),
     }
     bundle = (Path(_meshcat().viewer_assets_path()) / "dist" / "main.min.js").read_text()
     if "</script" in bundle.lower():
@@ -230,13 +229,6 @@ def replay_html(robot, recording: dict, title: str = "", damaged=()) -> str:
 
 
 _SLOT = re.compile(r"@(TITLE|BUNDLE|DATA|PLAYER)@")
-
-
-def damaged_frames(robot, joints) -> frozenset:
-    """The model's frames carried by the joints named, or by any joint below them."""
-    model = robot.model
-    below = {j for name in joints for j in model.subtrees[model.getJointId(name)]}
-    return frozenset(f for f, frame in enumerate(model.frames) if frame.parentJoint in below)
 
 
 def _escape(text: str) -> str:

@@ -254,9 +254,10 @@ def test_recovery_figures_on_a_hand_made_log():
 # --- the replay ---------------------------------------------------------------------------------
 
 def test_the_viewer_marks_the_damaged_leg(mantis):
-    from evolution.viewer import damaged_frames, replay_html
+    from dynamics.damage import frames_below
+    from evolution.viewer import replay_html
 
-    frames = damaged_frames(mantis, ("LMC",))
+    frames = frames_below(mantis, ("LMC",))
     names = {mantis.model.frames[f].name for f in frames}
     assert names and all(n.startswith("LM") for n in names)
     assert {"LM_foot"} <= names and not any(n.startswith("RM") for n in names)
