@@ -272,7 +272,7 @@ def _records_folder(study, args) -> Path | None:
     """The folder of published records this run continues from: --records (StudyError unless
     it holds records of this study), else the preset's published folder where it has records
     and is this study (a partial rerun's arms and trials included), else None."""
-    from benchmarks.harness.records import TRIALS
+    from benchmarks.harness.records import TRIALS, parts
 
     if args.records is not None and str(args.records) == "none":
         return None
@@ -281,6 +281,10 @@ def _records_folder(study, args) -> Path | None:
         if not (folder / TRIALS).is_dir() or not (folder / "study.toml").is_file():
             raise StudyError(f"--records {folder}: no published records there (no {TRIALS}/ and study.toml)")
         check_published(study, folder, subset=True)
+        try:
+            parts(folder)   # read again when the run notes them in its manifest
+        except ValueError as e:
+            raise StudyError(f"--records: {e}") from None
         return folder
     folder = PUBLISHED / study.name
     if args.preset and not args.config and (folder / TRIALS).is_dir():
@@ -370,7 +374,10 @@ def _report_check(study, tasks, out, args) -> int:
     if args.preset and not args.config and (published / "study.toml").exists():
         try:
             check_published(study, published, subset=True)
-        except StudyError as e:
+            if not (out / "results.csv").exists():   # not a rerun: the published tables are its records'
+                from benchmarks.harness.records import check_tables
+                check_tables(study, published)
+        except (StudyError, ValueError) as e:
             return _fail(e)
         print(published_part(study, published))
     if args.records is not None:

@@ -67,16 +67,19 @@ def _origin(element, where: str) -> pin.SE3:
 
 def mesh_file(filename: str, urdf: Path) -> Path | None:
     """A mesh's file: package://NAME/rest under the nearest ancestor folder NAME of the URDF,
-    file:// paths, or paths relative to the URDF's folder."""
+    file:// paths, or paths relative to the URDF's folder; None for one not found, and for one
+    outside that folder (the package's, else the URDF's): a robot file reads no other file, and
+    says nothing of whether one exists."""
     if filename.startswith("package://"):
         package, _, rest = filename[len("package://"):].partition("/")
         for folder in urdf.resolve().parents:
             if folder.name == package and (folder / rest).is_file():
-                return folder / rest
+                return folder / rest if (folder / rest).resolve().is_relative_to(folder) else None
         return None
     path = Path(filename[len("file://"):] if filename.startswith("file://") else filename)
     path = path if path.is_absolute() else urdf.parent / path
-    return path if path.is_file() else None
+    inside = path.resolve().is_relative_to(urdf.resolve().parent)
+    return path if inside and path.is_file() else None
 
 
 def _mesh_corners(shape, urdf: Path, where: str) -> tuple[np.ndarray | None, str]:

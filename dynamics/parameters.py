@@ -16,6 +16,7 @@ import dataclasses
 
 from .contact import ContactParams
 from .servo import ServoParams
+from .urdf import NUMBER
 
 __all__ = ["contact_params", "servo_params", "parse", "default_set"]
 
@@ -41,6 +42,8 @@ def parse(text: str, cls, what: str) -> tuple[str, dict]:
             base = item
             continue
         name, value = (s.strip() for s in item.split("=", 1))
+        if name in changes:
+            raise ValueError(f"{what} parameters {text!r}: {name} is given twice")
         if name not in fields or (cls is ContactParams and name == "friction"):
             hint = " (friction is the trial's own setting)" if name == "friction" else ""
             raise ValueError(f"{what} parameters {text!r}: unknown field {name!r}{hint}; fields: "
@@ -50,10 +53,9 @@ def parse(text: str, cls, what: str) -> tuple[str, dict]:
                 raise ValueError(f"{what} parameters {text!r}: {name}={value!r} is not true or false")
             changes[name] = _BOOLEANS[value.lower()]
         else:
-            try:
-                changes[name] = float(value)
-            except ValueError:
-                raise ValueError(f"{what} parameters {text!r}: {name}={value!r} is not a number") from None
+            if not NUMBER.fullmatch(value):   # the URDF's grammar: no '1_0', no digits of other scripts
+                raise ValueError(f"{what} parameters {text!r}: {name}={value!r} is not a number")
+            changes[name] = float(value)
     return base, changes
 
 

@@ -40,10 +40,19 @@ def _backend(name: str):
     raise ValueError(f"unknown backend {name!r}; choose one of {', '.join(BACKENDS)}")
 
 
+# The most substeps a control frame takes: 1,000 is 32 us substeps, 8 times finer than the finest
+# that docs/fidelity.md compares (4 ms); beyond it a frame is a typo, and a run would not end.
+MAX_SUBSTEPS = 1_000
+
+
 def substeps_per_frame(substep: float, frame: float = FRAME) -> int:
-    """How many substeps make a control frame; ValueError unless `substep` divides it."""
-    if not (np.isfinite(substep) and substep > 0):
+    """How many substeps make a control frame; ValueError unless `substep` divides it into at
+    most MAX_SUBSTEPS."""
+    if not (isinstance(substep, (int, float, np.floating)) and np.isfinite(substep) and substep > 0):
         raise ValueError(f"substep must be > 0 seconds, got {substep!r}")
+    if frame / substep > MAX_SUBSTEPS + 0.5:
+        raise ValueError(f"substep {substep!r} s makes {frame / substep:.3g} substeps per control frame of "
+                         f"{frame} s, above the limit of {MAX_SUBSTEPS:,}")
     substeps = int(round(frame / substep))
     if substeps < 1 or abs(substeps * substep - frame) > 1e-12:
         raise ValueError(f"substep {substep!r} s must divide the control frame {frame} s")
@@ -131,7 +140,10 @@ class Simulator:
 
     # --- stepping ------------------------------------------------------------------------
     def _batched(self, value, width: int, what: str) -> np.ndarray:
-        array = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value, float)
+        array = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
+        if array.dtype.kind not in "biuf":   # a complex value would lose its imaginary part
+            raise ValueError(f"{what} must be real numbers, got {array.dtype} values")
+        array = array.astype(float, copy=False)
         if array.shape == (width,):
             array = np.broadcast_to(array, (self.batch, width))
         if array.shape != (self.batch, width):
@@ -143,6 +155,8 @@ class Simulator:
 
     def _check_tensor(self, value: torch.Tensor, width: int, what: str) -> None:
         """_batched's refusals, for a tensor left where it is (on its device, in its graph)."""
+        if value.is_complex() or not (value.is_floating_point() or value.dtype in (torch.int64, torch.int32)):
+            raise ValueError(f"{what} must be real numbers, got {value.dtype} values")
         if value.shape not in ((width,), (self.batch, width)):
             raise ValueError(f"{what} must have shape ({self.batch}, {width}), got {tuple(value.shape)}")
         bad = ~torch.isfinite(value.detach())

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 BOUNDS = {
     "trials": 10_000,           # per arm and setting; the paper runs 500, the medium study 30
-    "study trials": 1_000_000,  # arms x settings x trials of one study
+    "study trials": 100_000,    # arms x settings x trials of one study; the largest preset has 1,000
+    "arms": 1_000,              # of one study; the medium study has 9
     "generations": 1_000_000,   # the paper runs 5,000
     "population": 100_000,      # the authors' 100; a genome is 54 numbers
     "seed": 2**32 - 1,          # a study seed or a trial index: NumPy's seeds are 32-bit words

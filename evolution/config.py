@@ -278,7 +278,12 @@ class TrialConfig:
             sha = None   # unreadable: load_robot says why
         except ValueError as err:   # a pipe, a device, a directory or too large: never read
             raise ConfigError("robot", f"trial config: robot: {err}") from None
-        _validate(self.physics, sha, self.arm, self.protocol.name, self.damage)
+        genes = _validate(self.physics, sha, self.arm, self.protocol.name, self.damage)
+        held = self.ga.population * genes * 8 * POPULATION_COPIES
+        if held > POPULATION_BYTES:   # before the optimizer allocates it
+            raise ConfigError("population", f"population {self.ga.population:,} x {genes:,} genes of arm {self.arm!r} "
+                                            f"needs about {held / 1e9:,.0f} GB, above the limit of "
+                                            f"{POPULATION_BYTES / 1e9:.0f} GB")
 
     @property
     def injury(self):
@@ -379,15 +384,22 @@ def physics_record(config: TrialConfig) -> dict:
     return _physics_record(config.physics, robot_hash(config.physics.robot))
 
 
+# What an optimizer's population may hold: the SSGA keeps it as float64 and a step makes a second
+# copy (evolution.ssga.tell); 16 GB is 100,000 individuals of 10,000 genes.
+POPULATION_COPIES, POPULATION_BYTES = 2, 16e9
+
+
 @lru_cache(maxsize=64)   # successes only: a refusal raises again at the next call
-def _validate(physics: PhysicsConfig, sha: str, arm: str, protocol: str, damage: str = "") -> None:
+def _validate(physics: PhysicsConfig, sha: str, arm: str, protocol: str, damage: str = "") -> int:
+    """The arm's genome size on the physics' robot, once the robot loads, the arm fits it and the
+    damage names its parts."""
     try:
         robot = physics.load_robot()
         legs, joints = robot.n_legs, robot.joints_per_leg   # one joint count on every leg
     except (OSError, ValueError) as err:
         raise ConfigError("robot", f"robot {physics.robot}: {err}") from None
     try:
-        build_policy(arm, legs, joints, HISTORY_LENGTH, get_protocol(protocol).vec_order)
+        policy = build_policy(arm, legs, joints, HISTORY_LENGTH, get_protocol(protocol).vec_order)
     except ValueError as err:
         raise ConfigError("arm", f"{err} (robot {Path(physics.robot).name}: {legs} legs x {joints} joints)") from None
     params = physics.params(robot)
@@ -396,6 +408,7 @@ def _validate(physics: PhysicsConfig, sha: str, arm: str, protocol: str, damage:
             resolve_damage(parse_damage(damage), robot, contact_points(robot, params["contact"].whole_body))
         except ValueError as err:
             raise ConfigError("damage", f"trial config: {err}") from None
+    return policy.genome_size
 
 
 @lru_cache(maxsize=16)   # a study checks hundreds of trials of one robot: load it once

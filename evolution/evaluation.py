@@ -15,6 +15,11 @@ import torch
 from .stability import inside_support
 
 
+def score(distance, ratio, fitness: str):
+    """The fitness of evaluations (arrays alike) by the rule `fitness` (TrialConfig's)."""
+    return distance * ratio if fitness == "distance_x_stability" else distance
+
+
 class Evaluation:
     def __init__(self, sim, robot, protocol, fitness: str = "distance", fall_scores_zero: bool = False,
                  timed=None):
@@ -130,5 +135,4 @@ class Evaluation:
             distance, ratio, fell = packed[0], packed[1], packed[3] > 0
         if self.fall_scores_zero:
             distance = np.where(fell, 0.0, distance)
-        fitness = distance * ratio if self.fitness == "distance_x_stability" else distance
-        return distance, ratio, fitness, fell
+        return distance, ratio, score(distance, ratio, self.fitness), fell

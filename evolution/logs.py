@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dynamics.urdf import NUMBER
+
 from .files import read_regular
 
 __all__ = ["COLUMNS", "FELL", "HEADER", "ROW_BYTES", "log_bytes", "format_row", "read_table", "read_log",
@@ -52,8 +54,20 @@ def format_row(generation: int, individual: int, distance: float, ratio: float, 
     return row + ("" if fell is None else f",{int(bool(fell))}") + "\n"
 
 
+def _number(text: str) -> str:
+    """text once it is a number of the one grammar (dynamics.urdf.NUMBER: ASCII digits, no '_')."""
+    if not NUMBER.fullmatch(text):
+        raise ValueError(f"{text!r} is not a number")
+    return text
+
+
+def integer(text: str) -> int:
+    """A whole number of the one grammar ('0_0', '٠' and '1.0' are not)."""
+    return int(_number(text))
+
+
 def finite(text: str) -> float:
-    value = float(text)
+    value = float(_number(text))
     if not math.isfinite(value):
         raise ValueError(f"{text!r} is not a finite number")
     return value
@@ -124,7 +138,7 @@ def read_log(path) -> np.ndarray:
     (100 in the authors' runs), each later generation the children (2). Raises ValueError
     naming file and line on malformed input.
     """
-    columns = {name: (int, np.int64) for name in COLUMNS[:2]}
+    columns = {name: (integer, np.int64) for name in COLUMNS[:2]}
     columns.update({name: (finite, np.float64) for name in COLUMNS[2:]})
     log, lines = read_table(path, columns, whole=True, optional={FELL: (_flag, np.int8)})
     _check_generations(path, log["Generation"], lines)
@@ -137,10 +151,15 @@ def _flag(text: str) -> int:
     return int(text)
 
 
+def read_text(path) -> str:
+    """A log's whole text (a pipe or device refused, not waited on; at most TABLE_BYTES)."""
+    return read_regular(Path(path), TABLE_BYTES).decode()
+
+
 def log_columns(path) -> list[str]:
     """The column names of a log's header line."""
-    with open(path, newline="") as f:
-        return [name.strip() for name in next(csv.reader([f.readline()]), [])]
+    first = read_text(path).partition("\n")[0]
+    return [name.strip() for name in next(csv.reader([first]), [])]
 
 
 def falls(log: np.ndarray) -> int | None:
@@ -200,7 +219,7 @@ def format_step_row(generation: int, values) -> str:
 def read_steps(path) -> np.ndarray:
     """A steps log: Generation (int) and every other column of its header (float), the
     generations 0, 1, 2, ... in order. ValueError naming file and line on malformed input."""
-    columns = {"Generation": (int, np.int64)} | {name: (finite, np.float64) for name in log_columns(path)
+    columns = {"Generation": (integer, np.int64)} | {name: (finite, np.float64) for name in log_columns(path)
                                                  if name != "Generation"}
     steps, lines = read_table(path, columns, whole=True)
     _check_generations(path, steps["Generation"], lines)

@@ -27,9 +27,13 @@ from .controller import GaitController
 from .evaluation import Evaluation
 from .files import fsync_file
 from .injury import Injury
+from .optimizers import GENE_RANGE
 from .trialdir import TrialError, read_checkpoint
 
-GENE_RANGE = (-1.0, 1.0)   # the initial individuals' genes are uniform in it (method section 6)
+
+def _sha(d: Path, name: str) -> torch.Tensor:
+    """The sha256 of d/name as a checkpoint keeps it (a resume checks that no row changed since)."""
+    return torch.tensor(list(trialdir.digest(d, name, (d / name).stat().st_size)), dtype=torch.uint8)
 
 
 class LoopObserver:
@@ -160,6 +164,7 @@ class Batch:
                       "cpu": torch.tensor(loop.cpu + time.process_time() - loop.cpu_started),
                       "log_bytes": torch.tensor((d / "log.csv").stat().st_size),
                       "log_tail": torch.tensor(list(loop.log_tail[b]), dtype=torch.uint8),
+                      "log_sha256": _sha(d, "log.csv"),
                       "active": loop.active[b:b + 1].cpu().clone(),
                       "window_start": torch.zeros(1, 2, dtype=torch.float64),   # a window starts here
                       "stable": torch.zeros(1, dtype=torch.float64),
@@ -168,7 +173,8 @@ class Batch:
             if self._step_figures:
                 fsync_file(d / trialdir.STEPS)
                 fields |= {"steps_bytes": torch.tensor((d / trialdir.STEPS).stat().st_size),
-                           "steps_tail": torch.tensor(list(loop.steps_tail[b]), dtype=torch.uint8)}
+                           "steps_tail": torch.tensor(list(loop.steps_tail[b]), dtype=torch.uint8),
+                           "steps_sha256": _sha(d, trialdir.STEPS)}
             if self.injury is not None:
                 fields |= self.injury.fields(b)
             checkpoint.write(d / "checkpoint.pt", fields, {name: s[b] for name, s in states.items()})

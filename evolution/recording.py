@@ -50,3 +50,36 @@ class EvaluationRecorder(LoopObserver):
                       "config": np.array(json.dumps(self.configs[b].to_dict())),
                       **{k: np.int64(v[b]) for k, v in where.items()}}
             write_npz(self.dirs[b] / FILE, compress=True, **arrays)
+
+
+_SHAPES = {"distance": "()", "times": "(T,)", "base_pose": "(T, 7)", "joint_positions": "(T, n_joints)",
+           "contact_forces": "(T, ...)"}
+LARGEST = 1e6   # |m|, |rad|, |N| and |s| of a recorded frame; a walk of 15 s spans metres
+
+
+def check(saved: dict) -> None:
+    """ValueError, naming the array, unless `saved` (a recording's arrays) holds a distance, times
+    (T,) in order, base_pose (T, 7), joint_positions (T, n) and, where kept, contact_forces (T, ...),
+    every number finite and at most LARGEST in size."""
+    missing = [k for k in ("distance", "times", "base_pose", "joint_positions") if k not in saved]
+    if missing:
+        raise ValueError(f"the recording lacks {', '.join(missing)}")
+    arrays = {k: np.asarray(saved[k]) for k in ("distance", "times", "base_pose", "joint_positions", "contact_forces")
+              if k in saved}
+    T = arrays["times"].shape[0] if arrays["times"].ndim == 1 else -1
+    shapes = {"distance": arrays["distance"].shape == (), "times": T >= 1,
+              "base_pose": arrays["base_pose"].shape == (T, 7),
+              "joint_positions": arrays["joint_positions"].ndim == 2 and arrays["joint_positions"].shape[0] == T,
+              "contact_forces": "contact_forces" not in arrays or arrays["contact_forces"].shape[:1] == (T,)}
+    for name, array in arrays.items():
+        if not shapes[name]:
+            raise ValueError(f"the recording's {name} has shape {array.shape}; expected {_SHAPES[name]} "
+                             f"(T = {T} frames)")
+        if array.dtype.kind not in "iuf":
+            raise ValueError(f"the recording's {name} holds {array.dtype} values, not real numbers")
+        bad = ~np.isfinite(array) | (np.abs(array) > LARGEST)
+        if bad.any():
+            raise ValueError(f"the recording's {name} holds {array[bad].flat[0]!r}, not a finite number of at "
+                             f"most {LARGEST:g} in size")
+    if np.any(np.diff(arrays["times"]) < 0):
+        raise ValueError("the recording's times are not in order")

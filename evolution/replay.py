@@ -22,6 +22,7 @@ from .bounds import BOUNDS
 from .cli import Parser, nonempty_path, summary
 from .controller import GaitController
 from .files import check_output_file, read_npz
+from .recording import check as check_recording
 from .trial import TrialConfig
 
 
@@ -80,6 +81,8 @@ def best_trial(study: Path, arm: str | None = None) -> Path:
         raise ValueError(f"{study}/results.csv is not a study's results table ({type(err).__name__}: {err})") from None
     if best is None:
         raise ValueError(f"{study}/results.csv has no finished trial" + (f" of arm {arm!r}" if arm else ""))
+    if not best.resolve().is_relative_to(study.resolve()):
+        raise ValueError(f"{study}/results.csv: its best trial's dir {str(best.relative_to(study))!r} is outside the study")
     return best
 
 
@@ -136,6 +139,7 @@ def main(argv=None) -> int:
             check_output_file(args.html)
         config, saved = load_source(args.source, args.arm, args.recorded)
         if "base_pose" in saved:   # a recording: shown as it was run
+            check_recording(saved)
             recording = saved
             what = f"walked {float(saved['distance']):.3f} m in its recorded evaluation"
         else:

@@ -16,14 +16,15 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from . import checkpoint, logs
+from . import checkpoint, consistency, logs
 from .config import FREE_ON_RESUME, TrialConfig, diff, physics_diff, physics_record, robot_hash
-from .files import append_text, check_output_dir, read_npz, versions, write_json, write_npz, write_text
+from .files import append_text, check_output_dir, read_npz, read_regular, versions, write_json, write_npz, write_text
 
 STEPS = "steps.csv"   # the steps log, where the optimizer has step figures
 TRIAL_FILES = ("result.json", "log.csv", STEPS, "best.npz", "manifest.json", "checkpoint.pt")
@@ -39,10 +40,13 @@ class CorruptTrial(TrialError):
 
 # --- reading and checking -------------------------------------------------------------------
 
+JSON_BYTES = 16 * 2**20   # a trial's result.json or manifest.json is a few kB
+
+
 def _read_json(path: Path, what: str) -> dict:
     try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        data = json.loads(read_regular(path, JSON_BYTES))
+    except (OSError, UnicodeDecodeError, ValueError) as err:
         raise CorruptTrial(f"{path}: {what} is unreadable ({err})") from None
     if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
         raise CorruptTrial(f"{path}: {what} holds no trial configuration")
@@ -68,10 +72,16 @@ def read_log(path: Path) -> np.ndarray:
 
 def _read_finished(d: Path, config: TrialConfig) -> dict:
     """result.json once the trial's files agree with it; TrialError for another trial's files."""
+    whole = _read_whole(d, config)
+    _check_consistent([whole])
+    return whole[2]
+
+
+def _read_whole(d: Path, config: TrialConfig) -> tuple:
+    """(d, config, result, log, best.npz, manifest) of a finished trial once each file is whole
+    and records this trial, before they are checked against each other (_check_consistent)."""
     result = _read_json(d / "result.json", "result.json")
-    missing = [k for k in ("final_best", "best_fitness", "evaluations", "wall_seconds") if k not in result]
-    if missing:
-        raise CorruptTrial(f"{d / 'result.json'}: lacks {missing}")
+    _check_figures(d / "result.json", result, config)
     _check_same_trial(d, result, config, free=("robot", "checkpoint_every"))
     log = read_log(d / "log.csv")
     expected = config.evaluations
@@ -80,8 +90,11 @@ def _read_finished(d: Path, config: TrialConfig) -> dict:
                            f"the trial has {expected} evaluations")
     if logs.final_best(log) != result["final_best"]:
         raise CorruptTrial(f"{d / 'result.json'}: final_best {result['final_best']!r} is not the log's best distance")
+    if result.get("falls", None) != logs.falls(log):
+        raise CorruptTrial(f"{d / 'result.json'}: falls {result.get('falls')!r} is not the log's {logs.falls(log)!r}")
     try:
-        genome = read_npz(d / "best.npz")["genome"]
+        best = read_npz(d / "best.npz")
+        genome = best["genome"]
     except (OSError, ValueError, KeyError, EOFError) as err:
         raise CorruptTrial(f"{d / 'best.npz'}: unreadable ({err})") from None
     if not np.all(np.isfinite(genome)):
@@ -91,14 +104,69 @@ def _read_finished(d: Path, config: TrialConfig) -> dict:
             logs.read_steps(d / STEPS)
         except (OSError, UnicodeDecodeError, ValueError) as err:
             raise CorruptTrial(f"not a whole steps log: {err}") from None
-    _check_records(d, result)
-    return result
+    manifest = _check_records(d, result)
+    genome_size = manifest.get("genome_size")
+    if not (isinstance(genome_size, int) and genome_size == np.asarray(genome).size):
+        raise CorruptTrial(f"{d / 'manifest.json'}: genome_size {genome_size!r} is not best.npz's {genome.size} genes")
+    try:
+        consistency.check_rows(config, log, d / "log.csv")
+    except consistency.Inconsistent as err:
+        raise CorruptTrial(str(err)) from None
+    return d, config, result, log, best, manifest
 
 
-def _check_records(d: Path, result: dict) -> None:
+# result.json's figures: (type, whether it may be missing (a trial of an earlier version), least value)
+_FIGURES = {"final_best": (float, False, 0.0), "best_fitness": (float, False, None), "evaluations": (int, False, 1),
+            "generations": (int, True, 0), "wall_seconds": (float, False, 0.0),
+            "seconds_per_evaluation": (float, True, 0.0), "cpu_seconds_per_evaluation": (float, True, 0.0),
+            "batch": (int, True, 1), "refined_frames": (int, True, 0)}
+
+
+def _check_figures(path: Path, result: dict, config: TrialConfig) -> None:
+    """CorruptTrial unless result.json's figures are numbers of their kind in their range, and it
+    names the trial's arm, index and seed."""
+    for key, (kind, optional, least) in _FIGURES.items():
+        value = result.get(key)
+        if value is None and optional:
+            continue
+        number = isinstance(value, (int, float) if kind is float else int) and not isinstance(value, bool)
+        if not (number and np.isfinite(value) and (least is None or value >= least)):
+            raise CorruptTrial(f"{path}: {key} {value!r} is not a finite {kind.__name__}"
+                               + ("" if least is None else f" of at least {least:g}"))
+    falls = result.get("falls")
+    if falls is not None and not (isinstance(falls, int) and not isinstance(falls, bool) and falls >= 0):
+        raise CorruptTrial(f"{path}: falls {falls!r} is not a count")
+    for key in ("arm", "trial", "seed"):
+        if key in result and result[key] != getattr(config, key):
+            raise CorruptTrial(f"{path}: {key} {result[key]!r} is not the trial's {getattr(config, key)!r}")
+
+
+def _check_consistent(trials: list) -> None:
+    """CorruptTrial unless each trial's log (_read_whole's tuples), told to a fresh optimizer of the
+    trial, gives its best genome, best fitness and steps log (evolution.consistency). Trials alike
+    but for seed and index are replayed in one batch."""
+    groups: dict = {}
+    for whole in trials:
+        d, config, result, log, best, manifest = whole
+        like = (config.replace(seed=0, trial=0).to_dict().items(), manifest["genome_size"], len(log), log.dtype)
+        groups.setdefault(repr(like), []).append(whole)
+    for group in groups.values():
+        replayed = consistency.replay([w[1] for w in group], [w[3] for w in group], group[0][5]["genome_size"])
+        for (d, _, result, _, best, _), one in zip(group, replayed):
+            try:
+                consistency.check_replay(d, one, result, best, STEPS)
+            except consistency.Inconsistent as err:
+                raise CorruptTrial(str(err)) from None
+
+
+_VERSION = re.compile(r"[0-9]+(?:\.[0-9A-Za-z]+)*(?:[-+.][0-9A-Za-z.+-]*)?", re.ASCII)
+
+
+def _check_records(d: Path, result: dict) -> dict:
     """CorruptTrial unless manifest.json and best.npz record the trial that result.json records:
     every setting but those free on a resume, the robot file's hash and the physics."""
-    ran = TrialConfig.from_dict(result["config"]).to_dict()
+    trial = TrialConfig.from_dict(result["config"])
+    ran = trial.to_dict()
     manifest = _read_json(d / "manifest.json", "manifest.json")
     try:
         best = json.loads(str(read_npz(d / "best.npz")["config"]))
@@ -112,12 +180,29 @@ def _check_records(d: Path, result: dict) -> None:
             differ += [f"{k} differs" for k in ("robot_sha256", "physics") if manifest.get(k) != result.get(k)]
         if differ:
             raise CorruptTrial(f"{d / name} records another trial than result.json: {'; '.join(differ)}")
+    expected = {"streams": list(trial.streams()), "protocol": trial.protocol.rules().to_dict()}
+    for key, value in expected.items():
+        if key in manifest and manifest[key] != value:
+            raise CorruptTrial(f"{d / 'manifest.json'}: {key} {manifest[key]!r} is not the trial's {value!r}")
+    recorded = manifest.get("versions", {})
+    if not (isinstance(recorded, dict) and all(isinstance(k, str) and (v is None or isinstance(v, str) and
+                                                                        _VERSION.fullmatch(v)) for k, v in recorded.items())):
+        raise CorruptTrial(f"{d / 'manifest.json'}: versions {recorded!r} is not a table of package versions")
+    return manifest
 
 
 def check_finished(config: TrialConfig, d: Path) -> dict:
     """result.json of the finished trial in d once its files are checked as a resume checks them;
     CorruptTrial for damaged files, TrialError for another trial's. Nothing is moved or written."""
     return _read_finished(Path(d), config)
+
+
+def check_all_finished(configs, dirs, replay: bool = True) -> None:
+    """check_finished of every trial, the replays of trials alike in one batch; without `replay`,
+    every check but the log's replay through the optimizer (a few seconds per 10,000 rows)."""
+    wholes = [_read_whole(Path(d), c) for c, d in zip(configs, dirs)]
+    if replay:
+        _check_consistent(wholes)
 
 
 def finished_result(config: TrialConfig, d: Path) -> dict | None:
@@ -198,9 +283,9 @@ def read_checkpoint(config: TrialConfig, d: Path) -> dict:
     except checkpoint.CheckpointError as err:
         raise TrialError(f"{path}: {err}; delete {d} to run the trial again") from None
     _check_identity(path, state, config)
-    _check_counted(d, path, "log.csv", int(state["log_bytes"]), state.get("log_tail"))
+    _check_counted(d, path, "log.csv", int(state["log_bytes"]), state.get("log_tail"), state.get("log_sha256"))
     if "steps_bytes" in state:
-        _check_counted(d, path, STEPS, int(state["steps_bytes"]), state.get("steps_tail"))
+        _check_counted(d, path, STEPS, int(state["steps_bytes"]), state.get("steps_tail"), state.get("steps_sha256"))
     done, total = int(state["done"]), config.evaluations
     if done > total:
         ran = max(0, done - config.ga.population) // 2
@@ -209,9 +294,23 @@ def read_checkpoint(config: TrialConfig, d: Path) -> dict:
     return state
 
 
-def _check_counted(d: Path, path: Path, name: str, counted: int, tail) -> None:
+def digest(d: Path, name: str, size: int) -> bytes:
+    """The sha256 of the first `size` bytes of d/name (what a checkpoint records of a log)."""
+    sha = hashlib.sha256()
+    with open(d / name, "rb") as log:
+        while size > 0:
+            chunk = log.read(min(size, 2**20))
+            if not chunk:
+                break
+            sha.update(chunk)
+            size -= len(chunk)
+    return sha.digest()
+
+
+def _check_counted(d: Path, path: Path, name: str, counted: int, tail, sha=None) -> None:
     """TrialError unless d/name holds at least the `counted` bytes that the checkpoint at path
-    counts, the last of them `tail` (the row it saw last; None: not recorded)."""
+    counts, the last of them `tail` (the row it saw last; None: not recorded), all of them of
+    the sha256 `sha` (None: not recorded, a checkpoint of an earlier version)."""
     log = d / name
     if not log.is_file():
         raise TrialError(f"{log}: missing, but {path.name} counts {counted} bytes of it; cannot resume")
@@ -225,6 +324,9 @@ def _check_counted(d: Path, path: Path, name: str, counted: int, tail) -> None:
             f.seek(counted - len(tail))
             if f.read(len(tail)) != tail:
                 raise TrialError(f"{log}: its row at byte {counted} is not the one {path.name} saw; cannot resume")
+    if sha is not None and digest(d, name, counted) != bytes(sha.tolist()):
+        raise TrialError(f"{log}: its first {counted} bytes are not the ones {path.name} saw (an earlier row "
+                         f"changed); cannot resume (delete {d} to run the trial again)")
 
 
 def resume_frame(config: TrialConfig, d: Path) -> int:
@@ -266,6 +368,26 @@ def preflight(config: TrialConfig, d: Path, resume: bool = True) -> None:
     check_manifest(d, config)
     if (d / "checkpoint.pt").exists():
         read_checkpoint(config, d)
+
+
+def preflight_all(configs, dirs) -> list[str]:
+    """preflight of each trial (resuming), the problems' messages in order; a directory not yet
+    made is checked once per nearest existing folder (the study's trials share a few)."""
+    problems, probed = [], set()
+    for config, d in zip(configs, dirs):
+        d = Path(d)
+        if not d.exists():
+            existing = d
+            while not existing.exists() and existing != existing.parent:
+                existing = existing.parent
+            if existing in probed:
+                continue
+            probed.add(existing)
+        try:
+            preflight(config, d)
+        except ValueError as e:
+            problems.append(str(e))
+    return problems
 
 
 def has_fell_column(d: Path) -> bool:

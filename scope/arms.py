@@ -3,13 +3,14 @@
 import dataclasses
 import re
 
+import numpy as np
 import torch
 
 from .compress import SCOPE, fitting_keeps
 from .dct import check_keep
 from .heads import Current, Dense, Elementwise, FirstOutputs, SumOverFrames, check_order
 
-__all__ = ["Arm", "Policy", "parse_arm", "build_policy", "default_arm", "ARM_FORMS"]
+__all__ = ["Arm", "Policy", "parse_arm", "arm_name", "build_policy", "default_arm", "ARM_FORMS"]
 
 ARM_FORMS = (
     "scope-K1xK2 (e.g. scope-6x9), scope-K1xK2-pP (sparsity percentile P in [0, 100), e.g. scope-6x9-p50), "
@@ -20,7 +21,7 @@ _BASELINES = {  # (legs, joints_per_leg, history_length) -> head
     "sum": SumOverFrames,
     "current": lambda legs, joints_per_leg, _length: Current(legs, joints_per_leg),
 }
-_SCOPE_ARM = re.compile(r"scope-(\d+)x(\d+)(?:-p(\d+(?:\.\d+)?))?(-dense)?")
+_SCOPE_ARM = re.compile(r"scope-(\d+)x(\d+)(?:-p(\d+(?:\.\d+)?))?(-dense)?", re.ASCII)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +47,17 @@ def parse_arm(name: str) -> Arm:
         SCOPE(keep, sparsity)  # the one place that knows what keep and sparsity may be
     except ValueError as error:
         raise ValueError(f"arm {name!r}: {error}; valid forms: {ARM_FORMS}") from None
+    canonical = arm_name(keep, sparsity, bool(match[4]))
+    if name != canonical:   # one arm, one name: its trials' folder, its rows, its statistics
+        raise ValueError(f"arm {name!r} is the arm {canonical!r}; name it so (an arm has one name)")
     return Arm(name, "scope", keep, sparsity, bool(match[4]))
+
+
+def arm_name(keep: tuple, sparsity: float = 0.0, dense: bool = False) -> str:
+    """The one name of a SCOPE arm: no leading zeros, the sparsity as its shortest decimal and
+    none at 0 (scope-6x9, scope-6x9-p50, scope-6x9-p12.5-dense)."""
+    p = f"-p{np.format_float_positional(float(sparsity), trim='-')}" if sparsity else ""
+    return f"scope-{int(keep[0])}x{int(keep[1])}{p}{'-dense' if dense else ''}"
 
 
 def default_arm(legs: int, joints_per_leg: int, suffix: str = "") -> str:

@@ -108,8 +108,9 @@ def test_the_long_study_is_whole_its_records_are_its_trials_and_its_readme_block
     listed = [trial for part in records.parts(LONG) for trial in part["trials"]]
     on_disk = [str(p.parent.relative_to(LONG)) for p in (LONG / records.TRIALS).glob("*/trial-*/result.json")]
     assert len(listed) == len(set(listed)) and sorted(listed) == sorted(on_disk) == sorted(tasks)
-    for trial in listed:
-        records.check(LONG / trial, tasks[trial].config)
+    records.check_all([LONG / trial for trial in listed], [tasks[trial].config for trial in listed], replay=False)
+    for trial in ("trials/scope-6x9/trial-0", "trials/first54/trial-29", "trials/current/trial-17"):
+        records.check(LONG / trial, tasks[trial].config)   # and the log replays into it (a few s each)
     assert len(_rows(LONG / "results.csv")) == len(tasks) == 90
     _assert_stats_and_readme_block(LONG, study, "long headline")
 

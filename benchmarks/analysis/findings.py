@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from benchmarks.harness.study import Study
+from dynamics.urdf import NUMBER
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, nonempty_path, summary
 from evolution.files import read_regular
@@ -228,6 +229,9 @@ def findings(rows, generations: int) -> list:
 STATS_BYTES = 10_000_000   # the medium study's stats.csv is 4 kB
 # Every row's figures that the sentences print, and those of a tested row (no note).
 FIGURES = ("median_arm", "median_baseline", "median_diff")
+ALTERNATIVES = ("greater", "less", "two-sided")   # scipy.stats' names of a test's alternative
+LARGEST = 1e6   # metres: a distance beyond it is no walk's (an evaluation lasts 15 s)
+RANGES = {"p_holm": (0.0, 1.0), "p": (0.0, 1.0), "cliffs_delta": (-1.0, 1.0)}
 TESTED_FIGURES = ("p_holm", "ci_low", "ci_high", "cliffs_delta")
 
 
@@ -246,9 +250,12 @@ def read_stats(path: Path) -> list:
                    if row.get(k) is None]
         if missing:
             raise ValueError(f"{path}:{line}: no {', '.join(missing)} (not a stats.csv of benchmarks.ablate)")
+        if row["alternative"] not in ALTERNATIVES:
+            raise ValueError(f"{path}:{line}: alternative {row['alternative']!r} is none of {', '.join(ALTERNATIVES)}")
         for key in FIGURES + (() if row["note"] else TESTED_FIGURES):
-            if not math.isfinite(_float(row[key])):
-                raise ValueError(f"{path}:{line}: {key} {row[key]!r} is not a finite number")
+            low, high = RANGES.get(key, (-LARGEST, LARGEST))
+            if not (NUMBER.fullmatch(row[key].strip()) and low <= _float(row[key]) <= high):
+                raise ValueError(f"{path}:{line}: {key} {row[key]!r} is not a number in [{low:g}, {high:g}]")
     return rows
 
 

@@ -232,12 +232,27 @@ def _portable(value):
     return portable_path(value) if isinstance(value, str) and Path(value).is_absolute() else value
 
 
+def _plain(text) -> str:
+    """Text of a robot's file as report.md shows it: as text, never as markup, a link or a cell break."""
+    text = " ".join(str(text).split())
+    for raw, shown in (("&", "&amp;"), ("<", "&lt;"), (">", "&gt;"), ("|", "\\|"), ("`", "&#96;"),
+                       ("[", "\\["), ("]", "\\]")):
+        text = text.replace(raw, shown)
+    return text
+
+
+def _name(text) -> str:
+    """A link's or a joint's name: in code where it is a plain identifier, else as _plain text."""
+    return f"`{text}`" if re.fullmatch(r"[\w.+-]+", str(text), re.ASCII) else _plain(text)
+
+
 def _configuration_section(study, s: dict, tasks: list, robot, command: str) -> list:
     return ["## Configuration", "",
             _table(("", "value"), [
-                ("robot", f"{robot.name}: {robot.n_legs} legs x {robot.joints_per_leg} joints, {robot.mass:.1f} kg; "
-                          f"feet {', '.join(f'`{f}`' for f in robot.feet)}; stance: {robot.stance_source}"),
-                *(("left out of the robot's file", note) for note in robot.notes),
+                ("robot", f"{_plain(robot.name)}: {robot.n_legs} legs x {robot.joints_per_leg} joints, "
+                          f"{robot.mass:.1f} kg; feet {', '.join(_name(f) for f in robot.feet)}; "
+                          f"stance: {_plain(robot.stance_source)}"),
+                *(("left out of the robot's file", _plain(note)) for note in robot.notes),
                 ("arms", ", ".join(f"`{a}`" for a in study.arms)),
                 ("baselines", ", ".join(f"`{a}`" for a in study.baselines) or "none"),
                 ("trials per arm and setting", study.trials), ("study seed", study.seed),

@@ -97,14 +97,9 @@ def estimate_line(tasks: list, out: Path, records: Path | None, workers: int | N
 
 def check_trials(tasks: list, ray: str | None) -> None:
     """Everything a run would refuse that needs no simulation: StudyError with the first problem."""
-    from evolution.trial import preflight
+    from evolution.trialdir import preflight_all
 
-    problems = []
-    for task in tasks:
-        try:
-            preflight(task.config, task.out)
-        except ValueError as e:
-            problems.append(str(e))
+    problems = preflight_all([t.config for t in tasks], [t.out for t in tasks])
     if problems:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         raise StudyError(f"{len(problems)} trial(s) cannot resume: {problems[0]}{more}")

@@ -101,16 +101,36 @@ def _files(configs) -> list:
 
 
 # --- connecting -----------------------------------------------------------------------------
+CONNECT_SECONDS = 10   # for the cluster's address to answer as a gRPC server does (a GCS answers in ms)
+_HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])   # + empty SETTINGS
+
+
 def _reachable(address: str) -> None:
-    """ExecutionError unless something listens at a HOST:PORT address (ray.init would wait for
-    minutes); 'auto' and other forms are left to ray.init."""
+    """ExecutionError unless a HOST:PORT address answers, within CONNECT_SECONDS, as the gRPC
+    server that a Ray cluster's GCS is: an HTTP/2 SETTINGS frame in reply to the connection
+    preface (ray.init, given a port that holds, closes or speaks HTTP/1, waits for minutes);
+    'auto' and other forms are left to ray.init."""
     host, sep, port = address.rpartition(":")
     if not sep or not port.isdigit() or "/" in address:
         return
     try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_SECONDS) as s:
+            s.settimeout(CONNECT_SECONDS)
+            s.sendall(_HTTP2_PREFACE)
+            header = b""
+            deadline = time.monotonic() + CONNECT_SECONDS
+            while len(header) < 9 and time.monotonic() < deadline:
+                chunk = s.recv(9 - len(header))
+                if not chunk:
+                    break
+                header += chunk
+    except socket.timeout:
+        raise ExecutionError(f"--ray {address}: no answer in {CONNECT_SECONDS} s; not a Ray cluster's address") from None
     except OSError as err:
         raise ExecutionError(f"--ray {address}: nothing answers there ({err.strerror or err})") from None
+    if len(header) < 9 or header[3] != 4:   # frame type 4: SETTINGS
+        raise ExecutionError(f"--ray {address}: what answers there is not a Ray cluster (no gRPC reply in "
+                             f"{CONNECT_SECONDS} s: {header[:16]!r})")
 
 
 def connect(address: str) -> None:

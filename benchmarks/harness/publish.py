@@ -60,17 +60,12 @@ def _files(run: Path, partial: bool = False) -> list:
     return names
 
 
-def _publish_records(run: Path, target: Path, already: int) -> bool:
-    """Record each finished trial of the study in run that target has not (StudyError where the
-    published folder would pass RECORDS_LIMIT_BYTES); returns whether every trial of the study
-    has finished."""
-    from benchmarks.harness.study import load_study
+def _publish_records(run: Path, target: Path, already: int, tasks: list) -> bool:
+    """Record each finished trial of the study in run (its `tasks`) that target has not, once
+    every one of them is checked (StudyError, nothing recorded, where one fails or the published
+    folder would pass RECORDS_LIMIT_BYTES); returns whether every trial of the study has finished."""
     from evolution.trial import TrialError, check_finished
 
-    try:
-        tasks = load_study(config=run / "study.toml").tasks(run)
-    except StudyError as e:
-        raise StudyError(f"{run / 'study.toml'}: {e}") from None
     new = []
     for task in tasks:
         folder = target / task.out.relative_to(run)
@@ -79,24 +74,55 @@ def _publish_records(run: Path, target: Path, already: int) -> bool:
                 check_finished(task.config, task.out)
             except TrialError as e:
                 raise StudyError(f"not published: {e}") from None
-            already += records.record(task.out, folder)
-            new.append(task.out.relative_to(run).as_posix())
+            new.append(task)
+    for task in new:
+        already += records.record(task.out, target / task.out.relative_to(run))
         if already > RECORDS_LIMIT_BYTES:
             raise StudyError(f"{target}: over {RECORDS_LIMIT_BYTES / 1e6:.0f} MB with the records of {run}")
-    try:   # the commit and machine that ran them, as the run's manifest says
-        ran = json.loads((run / "manifest.json").read_text())
-    except (OSError, ValueError):
-        ran = {}
-    ran = ran if isinstance(ran, dict) else {}
-    records.add_part(target, new, ran.get("git_commit"), ran.get("cpu") if isinstance(ran.get("cpu"), dict) else None)
+    ran = _manifest(run)   # the commit and machine that ran them, as the run's manifest says
+    records.add_part(target, [t.out.relative_to(run).as_posix() for t in new], ran.get("git_commit"),
+                     ran.get("cpu") if isinstance(ran.get("cpu"), dict) else None)
     return all((task.out / "result.json").is_file() for task in tasks)
+
+
+def _study_tasks(run: Path) -> list:
+    """The trials of the study in run, once its study.toml is a whole study (StudyError)."""
+    from benchmarks.harness.study import load_study
+
+    try:
+        return load_study(config=run / "study.toml").tasks(run)
+    except StudyError as e:
+        raise StudyError(f"{run / 'study.toml'}: {e}") from None
+
+
+def _manifest(run: Path) -> dict:
+    """run/manifest.json, once it is the table a study writes ({} where there is none)."""
+    if not (run / "manifest.json").exists():
+        return {}
+    try:
+        manifest = json.loads((run / "manifest.json").read_text())
+    except ValueError as e:
+        raise StudyError(f"{run / 'manifest.json'}: not JSON ({e})") from None
+    study = manifest.get("study", {}) if isinstance(manifest, dict) else None
+    checks = ((isinstance(manifest, dict), "is not a table"),
+              (isinstance(study, dict) and isinstance(study.get("settings", {}), dict), "its study is not a table of settings"),
+              (isinstance(manifest, dict) and (manifest.get("command") is None or isinstance(manifest["command"], list)
+                                               and all(isinstance(c, str) for c in manifest["command"])),
+               "its command is not a list of words"))
+    for ok, why in checks:
+        if not ok:
+            raise StudyError(f"{run / 'manifest.json'}: {why}, so not a study's manifest")
+    return manifest
 
 
 def _portable_study(run: Path, target: Path) -> str:
     """run/study.toml with the robot's path relative to the published folder."""
     text = (run / "study.toml").read_text()
     raw, _ = read_toml(run / "study.toml")
-    robots = raw["settings"]["robot"]
+    settings = raw.get("settings")
+    robots = settings.get("robot") if isinstance(settings, dict) else None
+    if not (isinstance(robots, str) or isinstance(robots, list) and robots and all(isinstance(r, str) for r in robots)):
+        raise StudyError(f"{run / 'study.toml'}: [settings] names no robot file, so it is not a study's every value")
     for robot in robots if isinstance(robots, list) else [robots]:
         relative = Path(os.path.relpath(robot, target.resolve())).as_posix()
         text = text.replace(f'"{robot}"', f'"{relative}"')
@@ -106,10 +132,7 @@ def _portable_study(run: Path, target: Path) -> str:
 def _portable_manifest(run: Path) -> str:
     """run/manifest.json with the robot (and a joint-limits file) relative to the repository and
     the command's interpreter as `python`."""
-    try:
-        manifest = json.loads((run / "manifest.json").read_text())
-    except ValueError as e:
-        raise StudyError(f"{run / 'manifest.json'}: not JSON ({e})") from None
+    manifest = _manifest(run)
     settings = manifest.get("study", {}).get("settings", {})
     for key in ("robot", "joint_limits"):
         value = settings.get(key)
@@ -148,21 +171,23 @@ def publish(run: Path, target: Path | None = None, with_records: bool = False) -
     size = sum((run / n).stat().st_size for n in names)
     if size > LIMIT_BYTES:
         raise StudyError(f"{run}: {size / 1e6:.1f} MB to publish, over the limit of {LIMIT_BYTES / 1e6:.0f} MB")
+    # Everything is read and checked before anything is written: all or nothing.
+    tasks = _study_tasks(run)
+    texts = {n: (run / n).read_bytes() for n in names} | {"study.toml": _portable_study(run, target).encode()}
+    if "manifest.json" in names:
+        texts["manifest.json"] = _portable_manifest(run).encode()
+    if "report.md" in names:
+        texts["report.md"] = for_publication((run / "report.md").read_text(), LEFT_OUT).encode()
     target.mkdir(parents=True, exist_ok=True)
     if with_records:
         held = sum(f.stat().st_size for f in target.rglob("*") if f.is_file())
-        if not _publish_records(run, target, held + size):
+        if not _publish_records(run, target, held + size, tasks):
             # A study stopped part-way: its tables and report are of some trials only, written by
             # whichever version ran it. The records are what a later part continues from, and the
             # part that finishes the study publishes the tables of all of them.
-            names = [n for n in names if n == "manifest.json"]
-    for n in names:
-        write_bytes(target / n, (run / n).read_bytes())
-    write_text(target / "study.toml", _portable_study(run, target))
-    if "manifest.json" in names:
-        write_text(target / "manifest.json", _portable_manifest(run))
-    if "report.md" in names:
-        write_text(target / "report.md", for_publication((run / "report.md").read_text(), LEFT_OUT))
+            texts = {n: v for n, v in texts.items() if n in ("manifest.json", "study.toml")}
+    for n, data in texts.items():
+        write_bytes(target / n, data)
     return target
 
 
@@ -175,8 +200,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         target = publish(args.run, args.to, args.records)
-    except (StudyError, OSError, UnicodeDecodeError) as e:
-        print(f"python -m benchmarks.harness.publish: error: {e}", file=sys.stderr)
+    except (ValueError, OSError) as e:   # StudyError, a record's TrialError, an undecodable file
+        print(f"python -m benchmarks.harness.publish: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     print(f"published {args.run} -> {target}")
     return 0

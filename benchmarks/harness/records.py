@@ -14,6 +14,8 @@ log's rows against result.json and the best genome. So only the trials not yet r
 """
 from __future__ import annotations
 
+import csv
+import io
 import lzma
 import json
 import tempfile
@@ -25,10 +27,11 @@ from benchmarks.harness.paths import git_commit, portable_path
 from benchmarks.harness.study import StudyError
 from evolution import logs
 from evolution.files import check_no_links, read_regular, write_bytes, write_json
-from evolution.trial import TrialError, check_finished
+from evolution.trial import TrialError
+from evolution.trialdir import check_all_finished
 from evolution.trialdir import STEPS
 
-__all__ = ["FILES", "OPTIONAL", "LOG", "PACKED_LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "parts", "record",
+__all__ = ["FILES", "OPTIONAL", "LOG", "PACKED_LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "check_all", "check_tables", "parts", "record",
            "recorded", "restore", "restore_all"]
 
 FILES = ("result.json", "manifest.json", "best.npz")
@@ -114,22 +117,68 @@ def restore(folder: Path, trial_dir: Path, evaluations: int | None = None) -> No
 def check(folder: Path, config) -> None:
     """TrialError unless the record in folder is a whole, finished trial of `config`, checked
     as a resume checks one (in a scratch directory: nothing is moved or written beside it)."""
+    check_all([folder], [config])
+
+
+def check_all(folders: list, configs: list, replay: bool = True) -> None:
+    """check of every record (folders[i] of configs[i]); the logs of trials alike are replayed
+    in one batch, or, without `replay`, not (evolution.trialdir.check_all_finished)."""
     with tempfile.TemporaryDirectory() as scratch:
-        restore(folder, Path(scratch) / "trial", config.evaluations)
+        copies = {Path(scratch) / f"trial-{i}": Path(folder) for i, folder in enumerate(folders)}
+        for (copy, folder), config in zip(copies.items(), configs):
+            restore(folder, copy, config.evaluations)
         try:
-            check_finished(config, Path(scratch) / "trial")
+            check_all_finished(configs, list(copies), replay)
         except TrialError as e:   # named by the record, not by the scratch copy
-            raise TrialError(f"{folder}: {str(e).replace(str(Path(scratch) / 'trial'), str(folder))}") from None
+            message = str(e)
+            for copy, folder in sorted(copies.items(), key=lambda c: -len(str(c[0]))):
+                message = message.replace(str(copy), str(folder))
+            raise TrialError(message) from None
+
+
+def check_tables(study, folder: Path) -> None:
+    """TrialError unless the published folder's results.csv and stats.csv are, byte for byte,
+    the tables of its records (each row from its record's result.json, as the run wrote it),
+    where it publishes tables and a record of each trial."""
+    from benchmarks.ablate import RESULT_COLUMNS, STATS_COLUMNS, results_row, stats_rows
+
+    folder = Path(folder)
+    tasks = study.tasks(folder)
+    if not (folder / "results.csv").is_file() or not all(recorded(t.out) for t in tasks):
+        return
+    rows = []
+    for task in tasks:
+        try:
+            result = json.loads(read_regular(task.out / "result.json", LIMIT_BYTES))
+            rows.append(results_row(task, result, folder))
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise TrialError(f"{task.out / 'result.json'}: not a trial's result ({e})") from None
+    for name, columns, table in (("results.csv", RESULT_COLUMNS, rows),
+                                 ("stats.csv", STATS_COLUMNS, stats_rows(rows, study.seed))):
+        text = io.StringIO()
+        writer = csv.DictWriter(text, columns, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(table)
+        published = read_regular(folder / name, LIMIT_BYTES).decode(errors="replace")
+        if published != text.getvalue():
+            ours, theirs = text.getvalue().splitlines(), published.splitlines()
+            line = next((i for i, (a, b) in enumerate(zip(ours, theirs)) if a != b), min(len(ours), len(theirs)))
+            raise TrialError(f"{folder / name}:{line + 1}: not the table of the study's records (they give "
+                             f"{(ours[line] if line < len(ours) else 'no line')[:120]!r})")
 
 
 def parts(folder: Path) -> list:
     """The parts that published records into folder, oldest first ([] before any)."""
     try:
-        return json.loads(read_regular(Path(folder) / PARTS, LIMIT_BYTES))["parts"]
+        found = json.loads(read_regular(Path(folder) / PARTS, LIMIT_BYTES))["parts"]
     except FileNotFoundError:
         return []
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise TrialError(f"{Path(folder) / PARTS}: unreadable ({e})") from None
+    if not (isinstance(found, list) and all(isinstance(p, dict) and isinstance(p.get("trials"), list) and
+                                            all(isinstance(t, str) for t in p["trials"]) for p in found)):
+        raise TrialError(f"{Path(folder) / PARTS}: its parts are not a list of tables that name their trials")
+    return found
 
 
 def add_part(folder: Path, trials: list, commit: str | None = None, machine: dict | None = None) -> None:

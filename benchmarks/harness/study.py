@@ -27,6 +27,7 @@ the reader itself uses.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import difflib
 import itertools
 import json
@@ -44,7 +45,7 @@ from evolution.protocols import PROTOCOLS
 from evolution.config import DEFAULTS, FORMER_KEYS, OPTIONAL, ConfigError, TrialConfig
 from evolution.optimizers import NAMES as OPTIMIZERS
 from evolution.tracking import TRACKERS
-from scope.arms import default_arm, parse_arm
+from scope.arms import arm_name, default_arm, parse_arm
 
 __all__ = ["PRESETS", "DESIGNS", "Study", "StudyError", "Trial", "load_study", "read_toml", "reference_page"]
 
@@ -215,7 +216,7 @@ SETTING_HELP = {
 # Below these, rank tests have little power and the arms have not yet parted (the authors' mean
 # curves part after about 150 generations): the report says the study is a smoke test.
 SMOKE_TRIALS, SMOKE_GENERATIONS = 20, 150
-_KEEP = re.compile(r"(\d+)x(\d+)(-dense)?")
+_KEEP = re.compile(r"([1-9][0-9]*)x([1-9][0-9]*)(-dense)?")
 # A study's name names its output and published folders, and is read back from its study.toml.
 NAME = re.compile(r"[A-Za-z0-9_-]+")
 NAME_RULE = "must be letters, digits, '-' and '_' only"
@@ -275,9 +276,9 @@ class Study:
         for label, setting in self.grid():
             base = Path(out) / "trials" / label if label else Path(out) / "trials"
             for arm in self.arms:
-                for k in range(self.trials):
-                    config = TrialConfig.of(arm=arm, seed=self.seed, trial=k, **setting)
-                    tasks.append(Trial(config, base / arm / f"trial-{k}", label))
+                first = TrialConfig.of(arm=arm, seed=self.seed, trial=0, **setting)
+                for k in range(self.trials):   # the trials share their physics, protocol and GA
+                    tasks.append(Trial(dataclasses.replace(first, trial=k), base / arm / f"trial-{k}", label))
         return tasks
 
     @property
@@ -437,6 +438,11 @@ def load_study(preset: str | None = None, config=None, overrides: dict | None = 
     if total > BOUNDS["study trials"]:
         raise StudyError(f"{where.get('trials', 'trials')}: {total:,} trials (arms x settings x trials), above "
                          f"the limit of {BOUNDS['study trials']:,}")
+    labels = [label for label, _ in study.grid()]
+    if len(set(labels)) != len(labels):   # two robots named alike: two settings, one trials/ folder
+        twice = next(label for label in labels if labels.count(label) > 1)
+        raise StudyError(f"{where.get('settings.robot', 'settings')}: two settings share the folder trials/{twice}/ "
+                         "(robot files of one name, or values that read alike); rename one")
     _check_runnable(study)
     return study
 
@@ -510,6 +516,12 @@ def _resolve(name: str, d: dict, where: dict) -> Study:
         arms.append(arm)
         origin[arm] = at
 
+    size = lambda key, default: len(d[key]) if isinstance(d.get(key), list) else default
+    many = size("keeps", 1) * size("sparsities", 1) if "keeps" in d or "sparsities" in d else 0
+    many += size("arms", 0)
+    if many > BOUNDS["arms"]:   # before any is built: a list of a thousand keeps by a thousand sparsities
+        raise StudyError(f"{where.get('arms', where.get('keeps', 'arms'))}: {many:,} arms, above the limit of "
+                         f"{BOUNDS['arms']:,}")
     if "arms" in d:
         for i, arm in enumerate(_list(d["arms"], where.get("arms", "arms"), "arms")):
             add(arm, where.get(f"arms[{i}]", where.get("arms", "arms")))
@@ -525,8 +537,7 @@ def _resolve(name: str, d: dict, where: dict) -> Study:
                 at_p = where.get(f"sparsities[{j}]", where.get("sparsities", "sparsities"))
                 if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0 <= p < 100:
                     raise StudyError(f"{at_p}: a sparsity is a percentile in [0, 100), got {p!r}")
-                suffix = f"-p{p:g}" if p else ""
-                add(f"scope-{m[1]}x{m[2]}{suffix}{m[3] or ''}", at)
+                add(arm_name((int(m[1]), int(m[2])), p, bool(m[3])), at)
     if not arms:
         raise StudyError(f"{where.get('arms', 'arms')}: the study has no arms")
 

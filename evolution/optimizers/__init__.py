@@ -16,9 +16,10 @@ import torch
 
 from ..ssga import SSGA
 
-__all__ = ["NAMES", "Optimizer", "make"]
+__all__ = ["GENE_RANGE", "NAMES", "Optimizer", "make"]
 
 NAMES = ("ssga", "cmaes", "map-elites")
+GENE_RANGE = (-1.0, 1.0)   # the initial individuals' genes are uniform in it (method section 6)
 
 
 class Optimizer(Protocol):
