@@ -81,8 +81,11 @@ def _read_whole(d: Path, config: TrialConfig) -> tuple:
     """(d, config, result, log, best.npz, manifest) of a finished trial once each file is whole
     and records this trial, before they are checked against each other (_check_consistent)."""
     result = _read_json(d / "result.json", "result.json")
-    _check_figures(d / "result.json", result, config)
+    missing = [k for k in ("final_best", "best_fitness", "evaluations", "wall_seconds") if k not in result]
+    if missing:
+        raise CorruptTrial(f"{d / 'result.json'}: lacks {missing}")
     _check_same_trial(d, result, config, free=("robot", "checkpoint_every"))
+    _check_figures(d / "result.json", result, config)
     log = read_log(d / "log.csv")
     expected = config.evaluations
     if not (len(log) == result["evaluations"] == expected):
@@ -124,7 +127,7 @@ _FIGURES = {"final_best": (float, False, 0.0), "best_fitness": (float, False, No
 
 def _check_figures(path: Path, result: dict, config: TrialConfig) -> None:
     """CorruptTrial unless result.json's figures are numbers of their kind in their range, and it
-    names the trial's arm, index and seed."""
+    names the trial's arm, index, seed and generations."""
     for key, (kind, optional, least) in _FIGURES.items():
         value = result.get(key)
         if value is None and optional:
@@ -136,9 +139,10 @@ def _check_figures(path: Path, result: dict, config: TrialConfig) -> None:
     falls = result.get("falls")
     if falls is not None and not (isinstance(falls, int) and not isinstance(falls, bool) and falls >= 0):
         raise CorruptTrial(f"{path}: falls {falls!r} is not a count")
-    for key in ("arm", "trial", "seed"):
-        if key in result and result[key] != getattr(config, key):
-            raise CorruptTrial(f"{path}: {key} {result[key]!r} is not the trial's {getattr(config, key)!r}")
+    own = {"arm": config.arm, "trial": config.trial, "seed": config.seed, "generations": config.ga.generations}
+    for key, value in own.items():
+        if key in result and result[key] != value:
+            raise CorruptTrial(f"{path}: {key} {result[key]!r} is not the trial's {value!r}")
 
 
 def _check_consistent(trials: list) -> None:
@@ -361,7 +365,7 @@ def preflight(config: TrialConfig, d: Path, resume: bool = True) -> None:
         return
     if (d / "result.json").exists():
         try:
-            _read_finished(d, config)
+            _read_whole(d, config)   # the log's replay (seconds) is left to the run: it only finds damage
         except CorruptTrial:
             pass  # repaired when it runs
         return

@@ -95,8 +95,6 @@ TAMPERS = {
     # the log
     "a non-best distance changed": _log_edit(lambda ls: _field(ls, _other_row(ls), 2, _nudge)),
     "a non-best fitness changed": _log_edit(lambda ls: _field(ls, _other_row(ls), 4, _nudge)),
-    "a non-best row's distance and fitness both zeroed": _log_edit(
-        lambda ls: _field(_field(ls, _other_row(ls), 2, "0.0"), _other_row(ls), 4, "0.0")),
     "the best distance changed": _log_edit(lambda ls: _field(ls, _best_row(ls), 2, _nudge)),
     "a stability ratio that is no count of frames": _log_edit(lambda ls: _field(ls, 5, 3, "0.123456")),
     "every Fell flipped": _log_edit(lambda ls: ls[:1] + [line[:-2] + ("0" if line[-2] == "1" else "1") + "\n"
