@@ -376,7 +376,7 @@ def _report_check(study, tasks, out, args) -> int:
             check_published(study, published, subset=True)
             if not (out / "results.csv").exists():   # not a rerun: the published tables are its records'
                 from benchmarks.harness.records import check_tables
-                check_tables(study, published)
+                check_tables(published)
         except (StudyError, ValueError) as e:
             return _fail(e)
         print(published_part(study, published))

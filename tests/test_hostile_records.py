@@ -222,8 +222,10 @@ def test_an_earlier_row_of_an_unfinished_trial_edited_is_refused_on_resume(tmp_p
 
 
 def test_the_long_check_recomputes_the_published_tables_from_the_records(tmp_path, monkeypatch, capsys):
-    published = tmp_path / "results"
+    published = tmp_path / "docs" / "results"   # its study.toml names the robot ../../../urdf/mantis.urdf
     shutil.copytree(LONG, published / "long")
+    (tmp_path / "urdf").mkdir()
+    shutil.copy(MANTIS_URDF, tmp_path / "urdf" / "mantis.urdf")
     monkeypatch.setattr(ablate, "PUBLISHED", published)
     assert ablate.main(["--preset", "long", "--check", "--out", str(tmp_path / "out")]) == 0
     capsys.readouterr()

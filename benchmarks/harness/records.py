@@ -136,13 +136,15 @@ def check_all(folders: list, configs: list, replay: bool = True) -> None:
             raise TrialError(message) from None
 
 
-def check_tables(study, folder: Path) -> None:
+def check_tables(folder: Path) -> None:
     """TrialError unless the published folder's results.csv and stats.csv are, byte for byte,
     the tables of its records (each row from its record's result.json, as the run wrote it),
-    where it publishes tables and a record of each trial."""
+    where it publishes tables and a record of each trial of its study.toml."""
     from benchmarks.ablate import RESULT_COLUMNS, STATS_COLUMNS, results_row, stats_rows
+    from benchmarks.harness.study import load_study
 
     folder = Path(folder)
+    study = load_study(config=folder / "study.toml")   # the whole published study, whatever part reruns
     tasks = study.tasks(folder)
     if not (folder / "results.csv").is_file() or not all(recorded(t.out) for t in tasks):
         return
