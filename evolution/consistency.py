@@ -5,7 +5,8 @@ measures), and draws from its own seeded stream; so the log, told back to a fres
 the trial, gives again every individual asked, the best genome and its fitness, and the figures
 of every optimizer step. A trial is consistent when that replay gives its best.npz genome, its
 result.json's figures and its steps log byte for byte, and every row's fitness follows from the
-row's distance, stability ratio and fall as the trial's fitness rule scores them.
+row's distance, stability ratio and fall as the trial's fitness rule scores them; and its
+result.json's figures are numbers of their kind, in their range, of the trial it names.
 """
 from __future__ import annotations
 
@@ -20,6 +21,33 @@ from .evaluation import score
 
 class Inconsistent(ValueError):
     """The trial's files disagree; the message names the file and the first disagreement."""
+
+
+# result.json's figures: (type, whether it may be missing (a trial of an earlier version), least value)
+_FIGURES = {"final_best": (float, False, 0.0), "best_fitness": (float, False, None), "evaluations": (int, False, 1),
+            "generations": (int, True, 0), "wall_seconds": (float, False, 0.0),
+            "seconds_per_evaluation": (float, True, 0.0), "cpu_seconds_per_evaluation": (float, True, 0.0),
+            "batch": (int, True, 1), "refined_frames": (int, True, 0)}
+
+
+def check_result(path: Path, result: dict, config) -> None:
+    """Inconsistent unless result.json's figures are numbers of their kind in their range, and it
+    names the trial's arm, index, seed and generations."""
+    for key, (kind, optional, least) in _FIGURES.items():
+        value = result.get(key)
+        if value is None and optional:
+            continue
+        number = isinstance(value, (int, float) if kind is float else int) and not isinstance(value, bool)
+        if not (number and np.isfinite(value) and (least is None or value >= least)):
+            raise Inconsistent(f"{path}: {key} {value!r} is not a finite {kind.__name__}"
+                               + ("" if least is None else f" of at least {least:g}"))
+    falls = result.get("falls")
+    if falls is not None and not (isinstance(falls, int) and not isinstance(falls, bool) and falls >= 0):
+        raise Inconsistent(f"{path}: falls {falls!r} is not a count")
+    own = {"arm": config.arm, "trial": config.trial, "seed": config.seed, "generations": config.ga.generations}
+    for key, value in own.items():
+        if key in result and result[key] != value:
+            raise Inconsistent(f"{path}: {key} {result[key]!r} is not the trial's {value!r}")
 
 
 def check_rows(config, log: np.ndarray, path: Path) -> None:

@@ -85,7 +85,10 @@ def _read_whole(d: Path, config: TrialConfig) -> tuple:
     if missing:
         raise CorruptTrial(f"{d / 'result.json'}: lacks {missing}")
     _check_same_trial(d, result, config, free=("robot", "checkpoint_every"))
-    _check_figures(d / "result.json", result, config)
+    try:
+        consistency.check_result(d / "result.json", result, config)
+    except consistency.Inconsistent as err:
+        raise CorruptTrial(str(err)) from None
     log = read_log(d / "log.csv")
     expected = config.evaluations
     if not (len(log) == result["evaluations"] == expected):
@@ -116,33 +119,6 @@ def _read_whole(d: Path, config: TrialConfig) -> tuple:
     except consistency.Inconsistent as err:
         raise CorruptTrial(str(err)) from None
     return d, config, result, log, best, manifest
-
-
-# result.json's figures: (type, whether it may be missing (a trial of an earlier version), least value)
-_FIGURES = {"final_best": (float, False, 0.0), "best_fitness": (float, False, None), "evaluations": (int, False, 1),
-            "generations": (int, True, 0), "wall_seconds": (float, False, 0.0),
-            "seconds_per_evaluation": (float, True, 0.0), "cpu_seconds_per_evaluation": (float, True, 0.0),
-            "batch": (int, True, 1), "refined_frames": (int, True, 0)}
-
-
-def _check_figures(path: Path, result: dict, config: TrialConfig) -> None:
-    """CorruptTrial unless result.json's figures are numbers of their kind in their range, and it
-    names the trial's arm, index, seed and generations."""
-    for key, (kind, optional, least) in _FIGURES.items():
-        value = result.get(key)
-        if value is None and optional:
-            continue
-        number = isinstance(value, (int, float) if kind is float else int) and not isinstance(value, bool)
-        if not (number and np.isfinite(value) and (least is None or value >= least)):
-            raise CorruptTrial(f"{path}: {key} {value!r} is not a finite {kind.__name__}"
-                               + ("" if least is None else f" of at least {least:g}"))
-    falls = result.get("falls")
-    if falls is not None and not (isinstance(falls, int) and not isinstance(falls, bool) and falls >= 0):
-        raise CorruptTrial(f"{path}: falls {falls!r} is not a count")
-    own = {"arm": config.arm, "trial": config.trial, "seed": config.seed, "generations": config.ga.generations}
-    for key, value in own.items():
-        if key in result and result[key] != value:
-            raise CorruptTrial(f"{path}: {key} {result[key]!r} is not the trial's {value!r}")
 
 
 def _check_consistent(trials: list) -> None:
