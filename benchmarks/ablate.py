@@ -178,6 +178,12 @@ def _parser() -> argparse.ArgumentParser:
                         "settings.fall_scores_zero in a study file)")
     p.add_argument("--damage", help="what breaks and when, e.g. lost:LM@gen=1000 (dynamics.damage); a comma list "
                    "is a grid axis, none in it an undamaged setting")
+    p.add_argument("--gait-space", choices=("auto", "raw", "stance"), help="how the policy's outputs become "
+                   "joint targets (dynamics.gait_space; default auto: raw on the Mantis, stance elsewhere)")
+    p.add_argument("--cpg-frequency", type=float, help="the pattern generator's frequency in Hz (default 0: "
+                   "the gait space's own)")
+    p.add_argument("--on-fall", choices=("stay", "right"), help="stay: a fallen robot is never reset (the "
+                   "default, the authors' protocol); right: it is righted in place in its stance after the evaluation")
     p.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     p.add_argument("--ray", metavar="ADDRESS", help="run on a Ray cluster: its address, or auto; this "
                    "machine keeps --out, every node needs its installation (README: On a Ray cluster)")
@@ -226,7 +232,10 @@ def _overrides(args, parser) -> dict:
                              ("joint_limits", "--joint-limits", args.joint_limits and _limits(args.joint_limits)),
                              ("effort", "--effort", args.effort and _limits(args.effort)),
                              ("contact", "--contact", args.contact), ("servo", "--servo", args.servo),
-                             ("fall_scores_zero", "--fall-scores-zero", args.fall_scores_zero)):
+                             ("fall_scores_zero", "--fall-scores-zero", args.fall_scores_zero),
+                             ("gait_space", "--gait-space", args.gait_space),
+                             ("cpg_frequency", "--cpg-frequency", args.cpg_frequency),
+                             ("on_fall", "--on-fall", args.on_fall)):
         if value is not None:
             o[f"settings.{key}"] = (value, flag)
     if args.sensor_noise is not None:

@@ -138,6 +138,30 @@ class Simulator:
         self.physics = _backend(self.backend_name)(robot, self.batch, self.contact, self.servo, self.substep,
                                                    lost=lost, **self._options)
 
+    def right(self, robots) -> None:
+        """Right `robots` (indices into the batch) in place: each stands in the stance where it
+        is, with the same x, y and heading, the base level at the stance's height (as reset()
+        places it), every velocity zero and no contact remembered. The others, the time and any
+        held base force are untouched."""
+        rows = sorted({int(b) for b in robots})
+        if not rows:
+            return
+        if rows[0] < 0 or rows[-1] >= self.batch:
+            raise ValueError(f"robots to right must lie in [0, {self.batch}), got {rows}")
+        state = self.state_dict()
+        arrays = {k: (v.cpu().numpy().copy() if isinstance(v, torch.Tensor) else np.array(v)) for k, v in state.items()}
+        stand = self.standing_configuration()
+        x, y, z, w = (arrays["q"][rows, k] for k in range(3, 7))
+        half_yaw = 0.5 * np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        q = np.tile(stand, (len(rows), 1))
+        q[:, :2] = arrays["q"][rows, :2]
+        q[:, 3:7] = np.stack([np.zeros_like(half_yaw), np.zeros_like(half_yaw), np.sin(half_yaw), np.cos(half_yaw)], 1)
+        arrays["q"][rows] = q
+        for key in ("v", "anchor", "last_force"):
+            arrays[key][rows] = 0.0
+        arrays["touching"][rows] = False
+        self.load_state_dict(arrays)
+
     # --- stepping ------------------------------------------------------------------------
     def _batched(self, value, width: int, what: str) -> np.ndarray:
         array = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)

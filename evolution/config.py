@@ -12,8 +12,13 @@ STORED_KEYS' order (`to_dict`, `TrialConfig.of`). Stored configurations of any t
 far read through `TrialConfig.from_dict`, which takes the keys of earlier versions in today's
 names: `preset` is now `protocol` (a study is what `preset` names), a directory without
 `optimizer` ran the SSGA, and the backend `pinocchio` is now called `native`. OPTIONAL keys
-(`damage`) are stored only where set, so a trial without them stores what it stored before they
-existed.
+(`damage`, `gait_space`, `cpg_frequency`, `on_fall`) are stored only where set otherwise, so a
+trial without them stores what it stored before they existed; one without `gait_space` ran the
+raw mapping and never righted a fallen robot.
+
+The gait space `auto` is resolved where a configuration is made: `raw` (the authors' mapping)
+on the Mantis (its URDF by content), `stance` on any other robot; the stored form names the
+resolved one where it is not `raw`.
 """
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ import torch
 from dynamics import MANTIS_URDF, Simulator, load_robot
 from dynamics.collision import contact_points
 from dynamics.damage import parse as parse_damage, resolve as resolve_damage
+from dynamics.gait_space import SPACES, GaitSpace
 from dynamics.parameters import contact_params, servo_params
 from dynamics.robot import parse_effort, parse_feet, parse_joint_limits
 from dynamics.simulator import BACKENDS, substeps_per_frame
@@ -49,6 +55,9 @@ FREE_ON_RESUME = ("robot", "generations", "checkpoint_every")
 # Stored keys and values of earlier versions, in today's names.
 FORMER_KEYS = {"preset": "protocol"}
 FORMER_BACKENDS = {"pinocchio": "native"}
+GAIT_AUTO = "auto"            # the gait space by robot: raw on the Mantis, stance elsewhere
+GAIT_SPACE_BEFORE = "raw"     # what a stored configuration without `gait_space` ran
+FALL_POLICIES = ("stay", "right")   # never reset (the authors'), or right a fallen robot in place
 
 
 class ConfigError(ValueError):
@@ -135,6 +144,7 @@ class ProtocolConfig:
     sensor_noise: float = 0.0     # std (rad) of Gaussian noise on the joint readings
     fitness: str = "distance"
     fall_scores_zero: bool = False  # a fallen evaluation (docs/method.md, section 5) scores 0 distance and fitness
+    on_fall: str = "stay"         # stay: never reset; right: a robot that fell is righted in place after the evaluation
 
     def __post_init__(self):
         try:
@@ -145,11 +155,52 @@ class ProtocolConfig:
             (_finite(self.sensor_noise) and self.sensor_noise >= 0, "sensor_noise", "sensor_noise", "must be >= 0"),
             (self.fitness in FITNESS_MODES, "fitness", "fitness", f"must be one of {FITNESS_MODES}"),
             (isinstance(self.fall_scores_zero, bool), "fall_scores_zero", "fall_scores_zero", "must be true or false"),
+            (self.on_fall in FALL_POLICIES, "on_fall", "on_fall", f"must be one of {', '.join(FALL_POLICIES)}"),
         ])
 
     def rules(self):
         """The protocol itself (evolution.protocols.Protocol)."""
         return get_protocol(self.name)
+
+
+@dataclass(frozen=True)
+class GaitConfig:
+    """How the policy's outputs become joint targets (dynamics.gait_space): the gait space and
+    the pattern generator's frequency (0: the space's own)."""
+    space: str = GAIT_AUTO        # stored as `gait_space`: raw, stance, or auto (resolved by robot)
+    frequency: float = 0.0        # stored as `cpg_frequency` (Hz)
+
+    def __post_init__(self):
+        _check(self, [
+            (self.space in (GAIT_AUTO, *SPACES), "gait_space", "space",
+             f"must be one of {', '.join((GAIT_AUTO, *SPACES))}"),
+            (_finite(self.frequency) and self.frequency >= 0, "cpg_frequency", "frequency",
+             "must be >= 0 Hz (0: the gait space's own)"),
+        ])
+
+    def resolved(self, robot_path) -> "GaitConfig":
+        """`auto` made `raw` on the Mantis and `stance` on another robot (left as it is where
+        the robot file cannot be read: loading it reports why)."""
+        if self.space != GAIT_AUTO:
+            return self
+        try:
+            mantis = _is_mantis(str(robot_path))
+        except OSError:
+            return self
+        return dataclasses.replace(self, space="raw" if mantis else "stance")
+
+    def build(self, robot) -> GaitSpace:
+        return GaitSpace(robot, self.space, self.frequency)
+
+
+def robot_hash(path) -> str:
+    """sha256 of a robot's file (dynamics.urdf.read_robot_file: a regular file of bounded size)."""
+    return hashlib.sha256(read_robot_file(path)).hexdigest()
+
+
+@lru_cache(maxsize=64)
+def _is_mantis(path: str) -> bool:
+    return robot_hash(path) == robot_hash(MANTIS_URDF)
 
 
 @dataclass(frozen=True)
@@ -201,12 +252,13 @@ _PLACES = {
     "contact": ("physics", "contact"), "servo": ("physics", "servo"),
     "fall_scores_zero": ("protocol", "fall_scores_zero"), "optimizer": ("ga", "optimizer"),
     "damage": (None, "damage"),
+    "gait_space": ("gait", "space"), "cpg_frequency": ("gait", "frequency"), "on_fall": ("protocol", "on_fall"),
 }
 # Keys stored only where set otherwise than here, so that a trial without them stores what it
 # stored before they existed (and a stored configuration without them reads as these values).
-OPTIONAL = {"damage": ""}
+OPTIONAL = {"damage": "", "gait_space": GAIT_SPACE_BEFORE, "cpg_frequency": 0.0, "on_fall": "stay"}
 STORED_KEYS = tuple(_PLACES)   # the stored form's keys, in its order
-_PARTS = {"physics": PhysicsConfig, "protocol": ProtocolConfig, "ga": GAConfig}
+_PARTS = {"physics": PhysicsConfig, "protocol": ProtocolConfig, "ga": GAConfig, "gait": GaitConfig}
 
 
 @dataclass(frozen=True)
@@ -222,8 +274,10 @@ class TrialConfig:
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     ga: GAConfig = field(default_factory=GAConfig)
+    gait: GaitConfig = field(default_factory=GaitConfig)
 
     def __post_init__(self):
+        object.__setattr__(self, "gait", self.gait.resolved(self.physics.robot))
         _check(self, [
             (isinstance(self.arm, str), "arm", "arm", "must be a string"),
             (_integer(self.seed) and 0 <= self.seed <= BOUNDS["seed"], "seed", "seed",
@@ -252,8 +306,15 @@ class TrialConfig:
         return cls(**own, **{name: _PARTS[name](**kw) for name, kw in parts.items()})
 
     def replace(self, **settings) -> "TrialConfig":
-        """This configuration with some flat settings changed."""
+        """This configuration with some flat settings changed (another robot without a gait
+        space gets the `auto` one of that robot)."""
+        if "robot" in settings:
+            settings.setdefault("gait_space", GAIT_AUTO)
         return TrialConfig.of(**{**self.to_dict(), **settings})
+
+    def gait_space(self, robot=None) -> GaitSpace:
+        """The trial's gait space (dynamics.gait_space) on its robot (load_robot()'s, if given)."""
+        return self.gait.build(self.load_robot() if robot is None else robot)
 
     @property
     def evaluations(self) -> int:
@@ -278,7 +339,7 @@ class TrialConfig:
             sha = None   # unreadable: load_robot says why
         except ValueError as err:   # a pipe, a device, a directory or too large: never read
             raise ConfigError("robot", f"trial config: robot: {err}") from None
-        genes = _validate(self.physics, sha, self.arm, self.protocol.name, self.damage)
+        genes = _validate(self.physics, sha, self.arm, self.protocol.name, self.damage, self.gait)
         held = self.ga.population * genes * 8 * POPULATION_COPIES
         if held > POPULATION_BYTES:   # before the optimizer allocates it
             raise ConfigError("population", f"population {self.ga.population:,} x {genes:,} genes of arm {self.arm!r} "
@@ -300,7 +361,9 @@ class TrialConfig:
     def from_dict(cls, data: Mapping) -> "TrialConfig":
         """A configuration from its stored form, stored ones of earlier versions included (their
         keys and backend names read in today's: module docstring); ValueError for unknown keys."""
-        return cls.of(**stored(data))
+        data = stored(data)
+        data.setdefault("gait_space", GAIT_SPACE_BEFORE)
+        return cls.of(**data)
 
     def streams(self) -> tuple[int, int]:
         """(GA seed, sensor-noise seed): a function of (study seed, trial index) alone."""
@@ -323,11 +386,6 @@ def stored(data: Mapping) -> dict:
     if isinstance(out.get("backend"), str):
         out["backend"] = FORMER_BACKENDS.get(out["backend"], out["backend"])
     return out
-
-
-def robot_hash(path) -> str:
-    """sha256 of a robot's file (dynamics.urdf.read_robot_file: a regular file of bounded size)."""
-    return hashlib.sha256(read_robot_file(path)).hexdigest()
 
 
 def robot_hashes(robot):
@@ -390,9 +448,10 @@ POPULATION_COPIES, POPULATION_BYTES = 2, 16e9
 
 
 @lru_cache(maxsize=64)   # successes only: a refusal raises again at the next call
-def _validate(physics: PhysicsConfig, sha: str, arm: str, protocol: str, damage: str = "") -> int:
-    """The arm's genome size on the physics' robot, once the robot loads, the arm fits it and the
-    damage names its parts."""
+def _validate(physics: PhysicsConfig, sha: str, arm: str, protocol: str, damage: str = "",
+              gait: GaitConfig = GaitConfig("raw")) -> int:
+    """The arm's genome size on the physics' robot, once the robot loads, the arm fits it, the
+    damage names its parts and the gait space has what it needs of the robot."""
     try:
         robot = physics.load_robot()
         legs, joints = robot.n_legs, robot.joints_per_leg   # one joint count on every leg
@@ -408,6 +467,10 @@ def _validate(physics: PhysicsConfig, sha: str, arm: str, protocol: str, damage:
             resolve_damage(parse_damage(damage), robot, contact_points(robot, params["contact"].whole_body))
         except ValueError as err:
             raise ConfigError("damage", f"trial config: {err}") from None
+    try:
+        gait.build(robot).frequency(get_protocol(protocol).frequency)
+    except ValueError as err:
+        raise ConfigError("gait_space", f"trial config: gait_space={gait.space!r}: {err}") from None
     return policy.genome_size
 
 

@@ -1,7 +1,8 @@
 """The robot's controller (the authors' Webots controller, batched): pose history, policy, CPG.
 
 At the start of each sub-episode the policy reads the pose history and sets the gait for the
-whole sub-episode; every frame the pattern generator turns it into joint targets.
+whole sub-episode (through the trial's gait space, dynamics.gait_space); every frame the
+pattern generator turns it into joint targets.
 """
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import numpy as np
 import torch
 
 from dynamics import PatternGenerator, Robot
+from dynamics.gait_space import GaitSpace
 from scope import PoseHistory
 from scope.arms import build_policy
 
@@ -22,13 +24,16 @@ HISTORY_LENGTH = 50  # method section 2
 
 class GaitController:
     def __init__(self, robot: Robot, arm: str, protocol: Protocol, batch: int,
-                 sensor_noise: float = 0.0, noise_seeds=None, device=None, timed=None):
+                 sensor_noise: float = 0.0, noise_seeds=None, device=None, timed=None,
+                 gait_space: GaitSpace | None = None):
         """timed(stage, fn) -> callable: how a caller that measures the stages wraps the policy
-        and the pattern generator ("policy", "cpg"; evolution.loop.LoopObserver.timed)."""
+        and the pattern generator ("policy", "cpg"; evolution.loop.LoopObserver.timed).
+        gait_space: how the policy's outputs become the gait (default: raw, the protocol's frequency)."""
         self.robot, self.protocol, self.batch = robot, protocol, batch
         self.policy = build_policy(arm, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH,
                                    protocol.vec_order)
-        self.cpg = PatternGenerator(robot, protocol.frequency)
+        self.space = gait_space or GaitSpace(robot, "raw")
+        self.cpg = PatternGenerator(robot, self.space.frequency(protocol.frequency))
         self.history = PoseHistory(batch, robot.n_legs, robot.joints_per_leg, HISTORY_LENGTH, device=device)
         self.sensor_noise = float(sensor_noise)
         seeds = noise_seeds if noise_seeds is not None else range(batch)
@@ -80,8 +85,9 @@ class GaitController:
         return self.targets
 
     def use_gait(self, gait: torch.Tensor) -> None:
-        """Run `gait` (B, n_joints, 3: phase, amplitude, offset) from now on."""
-        self.gait = gait
+        """Run the policy's outputs `gait` (B, n_joints, 3: phase, amplitude, offset), mapped by
+        the gait space, from now on."""
+        self.gait = self.space.map(gait)
         self._split = None
 
     def cpg_numpy(self, time: float, measured: np.ndarray) -> np.ndarray:
@@ -101,6 +107,17 @@ class GaitController:
         rate = self.cpg.rate_limit   # clamps in the order of dynamics.cpg (np.clip costs more per call)
         np.minimum(np.maximum(target, measured - rate, out=target), measured + rate, out=target)
         return np.minimum(np.maximum(target, self._lower, out=target), self._upper, out=target)
+
+    def hold(self, robots, joints) -> None:
+        """The motors of `robots` (indices into the batch) hold `joints` (n_joints,) from now:
+        a robot righted in its stance does not jump back to the targets it had while down."""
+        if self.targets is None:
+            return
+        rows = list(robots)
+        if isinstance(self.targets, np.ndarray):
+            self.targets[rows] = np.asarray(joints, float)
+        else:
+            self.targets[rows] = torch.as_tensor(np.asarray(joints, float)).to(self.targets)
 
     def state_dict(self) -> dict:
         state = {f"history.{k}": v for k, v in self.history.state_dict().items()}

@@ -5,7 +5,9 @@ trials write it (evolution.trial); the authors' Webots logs (benchmarks.validati
 it. Distances are written with repr(), so a row reads back as exactly the number written.
 Our trials add a last column, Fell (1 where the robot fell during the evaluation, else 0:
 docs/method.md, section 5); a log without it (the authors', or ours begun before it was
-written) reads as one whose falls are unknown.
+written) reads as one whose falls are unknown. A trial that rights a fallen robot (on_fall
+"right") adds Reset after it: 1 where the robot was righted after the evaluation; a log
+without it is one of a robot that was never reset.
 
 An optimizer with figures of its own per step (evolution.optimizers: step_figures, e.g.
 MAP-Elites' archive coverage and QD score) also gets the steps log, steps.csv: one row per
@@ -25,9 +27,9 @@ from dynamics.urdf import NUMBER
 
 from .files import read_regular
 
-__all__ = ["COLUMNS", "FELL", "HEADER", "ROW_BYTES", "log_bytes", "format_row", "read_table", "read_log",
-           "log_columns", "falls", "best_so_far", "best_so_far_by_budget", "final_best", "offspring_mean",
-           "step_header", "format_step_row", "read_steps"]
+__all__ = ["COLUMNS", "FELL", "RESET", "HEADER", "ROW_BYTES", "header", "resets", "log_bytes", "format_row",
+           "read_table", "read_log", "log_columns", "falls", "best_so_far", "best_so_far_by_budget", "final_best",
+           "offspring_mean", "step_header", "format_step_row", "read_steps"]
 
 # A log of the largest run evolution.bounds allows (1,000,000 generations, 2 rows each) is
 # about 130 MB; the longest of the authors' shipped logs is 0.7 MB.
@@ -35,23 +37,31 @@ TABLE_BYTES = 256 * 2**20
 COLUMNS = ("Generation", "Individual", "DistanceDifference", "StabilityRatio", "Fitness")   # the authors'
 FELL = "Fell"
 HEADER = ",".join((*COLUMNS, FELL)) + "\n"
+RESET = "Reset"
 # The longest row format_row writes: generation and slot of at most 7 digits each (evolution.bounds:
 # 1,000,000 generations, a population of 100,000), three floats in repr (at most 24 characters,
-# as "-2.2250738585072014e-308"), the Fell flag, five commas and the newline.
-ROW_BYTES = 2 * 7 + 3 * 24 + 1 + 5 + 1
+# as "-2.2250738585072014e-308"), the Fell and Reset flags, six commas and the newline.
+ROW_BYTES = 2 * 7 + 3 * 24 + 2 + 6 + 1
+
+
+def header(resets: bool = False) -> str:
+    """The log's header line: with the Reset column where the trial rights fallen robots."""
+    return HEADER if not resets else ",".join((*COLUMNS, FELL, RESET)) + "\n"
 
 
 def log_bytes(evaluations: int) -> int:
     """The most bytes our log of `evaluations` rows holds, its header included."""
-    return len(HEADER) + int(evaluations) * ROW_BYTES
+    return len(header(True)) + int(evaluations) * ROW_BYTES
 
 
 def format_row(generation: int, individual: int, distance: float, ratio: float, fitness: float,
-               fell: bool | None = None) -> str:
+               fell: bool | None = None, reset: bool | None = None) -> str:
     """One evaluation: generation, 1-based population slot, distance (m), stability ratio, fitness
-    and, unless None (a log without the column), whether the robot fell."""
+    and, unless None (a log without the column), whether the robot fell and whether it was
+    righted after the evaluation."""
     row = f"{int(generation)},{int(individual)},{float(distance)!r},{float(ratio)!r},{float(fitness)!r}"
-    return row + ("" if fell is None else f",{int(bool(fell))}") + "\n"
+    row += "" if fell is None else f",{int(bool(fell))}"
+    return row + ("" if reset is None else f",{int(bool(reset))}") + "\n"
 
 
 def _number(text: str) -> str:
@@ -140,7 +150,7 @@ def read_log(path) -> np.ndarray:
     """
     columns = {name: (integer, np.int64) for name in COLUMNS[:2]}
     columns.update({name: (finite, np.float64) for name in COLUMNS[2:]})
-    log, lines = read_table(path, columns, whole=True, optional={FELL: (_flag, np.int8)})
+    log, lines = read_table(path, columns, whole=True, optional={FELL: (_flag, np.int8), RESET: (_flag, np.int8)})
     _check_generations(path, log["Generation"], lines)
     return log
 
@@ -165,6 +175,11 @@ def log_columns(path) -> list[str]:
 def falls(log: np.ndarray) -> int | None:
     """How many evaluations of `log` fell; None where the log does not record falls."""
     return int(log[FELL].sum()) if FELL in (log.dtype.names or ()) else None
+
+
+def resets(log: np.ndarray) -> int:
+    """How many times the robot of `log` was righted (0 where the log has no Reset column)."""
+    return int(log[RESET].sum()) if RESET in (log.dtype.names or ()) else 0
 
 
 def _generation_starts(log: np.ndarray) -> np.ndarray:

@@ -10,6 +10,11 @@ of LoopObserver, which the loop calls; nothing of the loop is rebound.
 An optimizer with figures per step (step_figures: MAP-Elites' coverage and QD score) gets a row
 of them in each trial's steps log (evolution.logs, trialdir.STEPS) whenever its generation
 advances; a checkpoint counts that log's bytes as it counts the log's.
+
+Under the fall policy "right" (TrialConfig on_fall) a robot that fell during an evaluation is
+righted in place in its stance once the evaluation ends (Simulator.right), before the next one
+starts, and the log's Reset column says so; the checkpoint after that evaluation holds the
+righted state, so a resume continues exactly.
 """
 from __future__ import annotations
 
@@ -110,7 +115,9 @@ class Batch:
         self._step = self.timed("physics", self.sim.step)
         seeds = [c.streams() for c in self.configs]
         self.controller = GaitController(self.robot, cfg.arm, self.protocol, B, cfg.protocol.sensor_noise,
-                                         [s[1] for s in seeds], device=self.device, timed=self.timed)
+                                         [s[1] for s in seeds], device=self.device, timed=self.timed,
+                                         gait_space=cfg.gait_space(self.robot))
+        self.rights = cfg.protocol.on_fall == "right"   # the log then has the Reset column
         self.optimizer = optimizers.make(cfg.ga.optimizer, self.controller.policy.genome_size, seeds=[s[0] for s in seeds],
                                          population=cfg.ga.population, tournament=cfg.ga.tournament,
                                          mutation_rate=cfg.ga.mutation_rate, mutation_scale=cfg.ga.mutation_scale,
@@ -143,7 +150,7 @@ class Batch:
     def _fresh(self) -> LoopState:
         B = len(self.configs)
         header = logs.step_header(self._step_figures) if self._step_figures else None
-        loop = LoopState(frame=0, done=0, wall=0.0, cpu=0.0, log_tail=[logs.HEADER.encode()] * B,
+        loop = LoopState(frame=0, done=0, wall=0.0, cpu=0.0, log_tail=[logs.header(self.rights).encode()] * B,
                          steps_tail=[header.encode() if header else b""] * B,
                          active=torch.zeros(B, self.controller.policy.genome_size, dtype=torch.float64,
                                             device=self.device),
@@ -230,9 +237,13 @@ class Batch:
                                      {"generation": [generation] * len(slots), "individual": slots})
         self.optimizer.tell(torch.from_numpy(fitness), measures={"distance": distance, "stability_ratio": ratio,
                                                                  "fell": fell})
+        if self.rights:
+            self.sim.right(np.flatnonzero(fell))
+            self.controller.hold(np.flatnonzero(fell), self.robot.stance)
         for b, (d, slot, dist, rat, fit, down) in enumerate(zip(self.dirs, slots, distance.tolist(), ratio.tolist(),
                                                                 fitness.tolist(), fell.tolist())):
-            row = logs.format_row(generation, slot, dist, rat, fit, down if self._fell_column[b] else None)
+            row = logs.format_row(generation, slot, dist, rat, fit, down if self._fell_column[b] else None,
+                                  down if self.rights else None)
             trialdir.append_row(d, row)
             self.loop.log_tail[b] = row.encode()
         ended, figures = self.optimizer.generation != generation, {}   # a step ended with this tell

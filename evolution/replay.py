@@ -33,7 +33,8 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0, damag
         raise ValueError(f"seconds must be in (0, {BOUNDS['seconds']:g}], got {seconds!r}")
     robot, protocol = config.load_robot(), config.protocol.rules()
     sim = config.simulator(robot=robot)
-    controller = GaitController(robot, config.arm, protocol, 1, config.protocol.sensor_noise, [config.streams()[1]])
+    controller = GaitController(robot, config.arm, protocol, 1, config.protocol.sensor_noise, [config.streams()[1]],
+                                gait_space=config.gait_space(robot))
     genome = torch.as_tensor(np.asarray(genome, dtype=np.float64)).reshape(1, -1)
     if genome.shape[1] != controller.policy.genome_size:
         raise ValueError(f"genome has {genome.shape[1]} genes, arm {config.arm!r} needs "

@@ -34,9 +34,11 @@ from dynamics.robot import warn
 from dynamics.simulator import BACKENDS
 from scope.arms import default_arm
 
+from dynamics.gait_space import SPACES
+
 from .cli import Parser, given, nonempty_path, summary
-from .config import (DEFAULTS, FITNESS_MODES, FREE_ON_RESUME, ConfigError, TrialConfig, diff, physics_record,  # noqa: F401
-                     robot_hash)
+from .config import (DEFAULTS, FALL_POLICIES, FITNESS_MODES, FREE_ON_RESUME, GAIT_AUTO, ConfigError,  # noqa: F401
+                     TrialConfig, diff, physics_record, robot_hash)
 from .files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries
 from .loop import Batch, LoopObserver, LoopState  # noqa: F401
 from .optimizers import NAMES as OPTIMIZERS
@@ -173,6 +175,14 @@ def main(argv=None) -> int:
     p.add_argument("--damage", default=DEFAULTS["damage"], help="what breaks and when: KIND:PART[:FACTOR]@gen=N "
                    "or @t=SECONDS, KIND limp, locked, weak or lost, PART a leg or joint as python -m dynamics.robot "
                    "names them, e.g. lost:LM@gen=1000 or weak:RA:0.3@t=300 (dynamics.damage; docs/method.md)")
+    p.add_argument("--gait-space", default=GAIT_AUTO, choices=(GAIT_AUTO, *SPACES), help="how the policy's "
+                   "outputs become joint targets (dynamics.gait_space): raw radians (the authors' mapping), "
+                   "or relative to the stance and the joint ranges; auto: raw on the Mantis, stance elsewhere")
+    p.add_argument("--cpg-frequency", type=float, default=DEFAULTS["cpg_frequency"], help="the pattern "
+                   "generator's frequency in Hz (0: the gait space's own; stance scales the protocol's with leg length)")
+    p.add_argument("--on-fall", default=DEFAULTS["on_fall"], choices=FALL_POLICIES, help="stay: a fallen robot "
+                   "is never reset (the authors' protocol); right: after an evaluation in which it fell it is "
+                   "righted in place in its stance (log.csv's Reset)")
     p.add_argument("--out", type=nonempty_path, help="output directory of the trial (default: "
                    "runs/ARM-seedSEED-trialTRIAL)")
     p.add_argument("--resume", action="store_true", help="continue a killed trial from its checkpoint, with "

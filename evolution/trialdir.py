@@ -382,7 +382,7 @@ def start(d: Path, config: TrialConfig, protocol, genome_size: int, steps_header
     steps log of it alone; else none), the manifest of what runs."""
     d.mkdir(parents=True, exist_ok=True)
     (d / "result.json").unlink(missing_ok=True)
-    write_text(d / "log.csv", logs.HEADER)
+    write_text(d / "log.csv", logs.header(config.protocol.on_fall == "right"))
     if steps_header is None:
         (d / STEPS).unlink(missing_ok=True)
     else:
@@ -424,7 +424,9 @@ def finish(d: Path, config: TrialConfig, figures: dict) -> dict:
         {"arm": config.arm, "trial": config.trial, "seed": config.seed, "config": config.to_dict(),
          "physics": physics_record(config)}
     # fallen evaluations; None where the log was begun before it recorded falls
-    result["falls"] = logs.falls(read_log(d / "log.csv"))
+    log = read_log(d / "log.csv")
+    result["falls"] = logs.falls(log)
+    result["resets"] = logs.resets(log)   # robots righted after a fall (on_fall "right")
     write_json(d / "result.json", result)
     (d / "checkpoint.pt").unlink(missing_ok=True)
     return result

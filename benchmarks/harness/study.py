@@ -42,7 +42,7 @@ from evolution.cli import Parser
 from evolution.bounds import BOUNDS
 from evolution.files import read_regular, write_text
 from evolution.protocols import PROTOCOLS
-from evolution.config import DEFAULTS, FORMER_KEYS, OPTIONAL, ConfigError, TrialConfig
+from evolution.config import DEFAULTS, FORMER_KEYS, GAIT_AUTO, OPTIONAL, ConfigError, TrialConfig
 from evolution.optimizers import NAMES as OPTIMIZERS
 from evolution.tracking import TRACKERS
 from scope.arms import arm_name, default_arm, parse_arm
@@ -176,7 +176,8 @@ TOP_KEY_HELP = {
 }
 TOP_KEYS = tuple(TOP_KEY_HELP)
 _PER_TRIAL = ("arm", "seed", "trial")
-SETTING_DEFAULTS = {k: v for k, v in DEFAULTS.items() if k not in _PER_TRIAL}
+# the gait space's default is `auto` (resolved per robot where a trial is made), not the Mantis' `raw`
+SETTING_DEFAULTS = {k: v for k, v in DEFAULTS.items() if k not in _PER_TRIAL} | {"gait_space": GAIT_AUTO}
 SETTING_HELP = {
     "robot": "URDF of a legged robot; a relative path is relative to the study file. The preset's arms "
              "adapt to its legs (6x9 on the Mantis, 4x9 on a 3-joint quadruped).",
@@ -212,6 +213,15 @@ SETTING_HELP = {
               "leg or joint as `python -m dynamics.robot` names them; \"\" none.",
     "fall_scores_zero": "An evaluation in which the robot fell (docs/method.md, section 5) scores 0 distance "
                         "and fitness; false: its distance counts as it is.",
+    "gait_space": "How the policy's outputs become joint targets (dynamics.gait_space): `raw` (radians as "
+                  "they come, the authors' mapping for the Mantis), `stance` (offsets relative to the stance, "
+                  "amplitudes scaled to the joint ranges, both within the limits, the frequency scaled with "
+                  "leg length at the Mantis' Froude number) or `auto` (`raw` on the Mantis, `stance` elsewhere).",
+    "cpg_frequency": "The pattern generator's frequency (Hz); 0: the gait space's own (the protocol's for "
+                     "`raw`, scaled with leg length for `stance`).",
+    "on_fall": "`stay`: a robot that fell is never reset (the authors' protocol); `right`: after an "
+               "evaluation in which it fell it is righted in place in its stance (same x, y and heading, "
+               "zero velocities) and goes on; log.csv's Reset column and results.csv's resets count it.",
 }
 # Below these, rank tests have little power and the arms have not yet parted (the authors' mean
 # curves part after about 150 generations): the report says the study is a smoke test.
@@ -289,7 +299,7 @@ class Study:
 
     def to_dict(self) -> dict:
         settings = {k: list(v) if isinstance(v, tuple) else v for k, v in self.settings.items()
-                    if not (k in OPTIONAL and v == OPTIONAL[k])}   # as a study stored them before these keys
+                    if not (k in OPTIONAL and v == SETTING_DEFAULTS[k])}   # as a study stored them before these keys
         tracking = {"log": list(self.log)} if self.log else {}
         tracking |= {"tracking_uri": self.tracking_uri} if self.tracking_uri else {}
         return {"name": self.name, "seed": self.seed, "trials": self.trials,
