@@ -41,7 +41,7 @@ __all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "PUBLISHED", "results_row", "stat
 TIMING_COLUMNS = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")  # vary by run
 RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial", "seed", "protocol",
                   "generations", "population", "sensor_noise", "optimizer", "backend", "final_best",
-                  "best_fitness", "evaluations", "falls", *TIMING_COLUMNS, "dir")
+                  "best_fitness", "evaluations", "falls", "resets", *TIMING_COLUMNS, "dir")
 STATS_COLUMNS = ("setting", "arm", "baseline", "alternative", "n_arm", "n_baseline", "median_arm", "median_baseline",
                  "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high", "note")
 
@@ -65,6 +65,7 @@ def results_row(task: Trial, result: dict, out: Path) -> dict:
                                   "optimizer", "backend")},
         **{k: result[k] for k in ("final_best", "best_fitness", "evaluations", *TIMING_COLUMNS[:2])},
         "falls": "" if result.get("falls") is None else result["falls"],   # "": not recorded (an older trial)
+        "resets": result.get("resets", 0),   # robots righted after a fall; none before trials could right them
         "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or "",
         "dir": task.out.relative_to(out).as_posix(),
     } | (damage_cells(task.config.damage, result) if task.config.damage else {})

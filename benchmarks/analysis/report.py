@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.analysis import figure_data, findings, plots, rliable_stats
+from benchmarks.analysis import bodies, figure_data, findings, plots, rliable_stats
 from benchmarks.analysis.cost import cost_rows, duration
 from benchmarks.analysis.damage import damage_section
 
@@ -218,8 +218,8 @@ def _header(study, s: dict) -> list:
     return md
 
 
-def _findings_section(study, comparisons: list, generations: int) -> list:
-    md = ["## Findings", "", *findings.findings(comparisons, generations)]
+def _findings_section(study, comparisons: list, generations: int, table: list = ()) -> list:
+    md = ["## Findings", "", *bodies.warning(list(table)), *findings.findings(comparisons, generations)]
     if study.name in DESIGNS:
         md += [f"**Design of the `{study.name}` preset.** {DESIGNS[study.name]}", ""]
     return md
@@ -355,18 +355,20 @@ def farthest_replay(data) -> dict:
     return max(data.replays, key=lambda r: r["meta"]["distance"])
 
 
-def _figures_section(data) -> list:
+def _figures_section(data, fell: bool = False) -> list:
     meta = farthest_replay(data)["meta"]
     notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{reference.MEAN_CURVES.name}`.",
              "walk.gif": f" {meta['arm']} trial {meta['trial']}, {meta['evaluation_seconds']:.2f} s from a "
-                         f"standing start, in which it walks {meta['distance']:.2f} m; its trial's best "
-                         f"evaluation, {meta['final_best']:.2f} m, was walked from wherever the never-reset "
-                         "robot stood at the time."}
+                         f"standing start, in which it {'moves' if fell else 'walks'} {meta['distance']:.2f} m; "
+                         f"its trial's best evaluation, {meta['final_best']:.2f} m, was "
+                         f"{'covered' if fell else 'walked'} from wherever the never-reset robot stood at the time."}
     if data.dct is not None:
         d, seconds = data.dct["meta"], float(np.asarray(data.dct["times"])[-1])
         notes["dct.png"] = (f" History of {d['arm']} trial {d['trial']}, replayed for {seconds:.1f} s; "
                             f"kept block {d['keep'][0]} x {d['keep'][1]}.")
     figures = {name: caption for name, caption in FIGURES.items() if name != "dct.png" or data.dct is not None}
+    if fell:   # a fallen robot's motion is not a walk
+        figures["walk.gif"] = bodies.FELL_WALK
     md = ["## Figures", ""]
     for k, (name, caption) in enumerate(figures.items(), 1):
         md += [f"### Figure {k}: {name}", "", f"![{name}]({name})", "",
@@ -374,7 +376,7 @@ def _figures_section(data) -> list:
     return md
 
 
-def _replays_section(data) -> list:
+def _replays_section(data, fell: bool = False) -> list:
     evaluation = data.best["meta"]["evaluation_seconds"]
     rows = []
     for replay in data.replays:
@@ -387,9 +389,10 @@ def _replays_section(data) -> list:
             "play, pause and scrub time): the best trial of the arm, its best genome replayed from a "
             f"standing start (the robot at rest in its home stance) for one evaluation ({evaluation:.2f} s), "
             "with the feet's ground forces as arrows and the body's path on the ground. The trial's best "
-            "evaluation was walked from wherever the never-reset robot stood when it ran, mid-stride, so "
-            "the two distances differ: a gait can walk farther or less far from rest.", "",
-            _table(("arm", "trial", "replay", "walked in the replay (m)", "trial's best evaluation (m)"), rows), ""]
+            f"evaluation was {'covered' if fell else 'walked'} from wherever the never-reset robot stood when "
+            "it ran, mid-stride, so the two distances differ: a gait can walk farther or less far from rest.", "",
+            _table(("arm", "trial", "replay", f"{'moved' if fell else 'walked'} in the replay (m)",
+                    "trial's best evaluation (m)"), rows), ""]
 
 
 def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
@@ -455,13 +458,15 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     first_setting, ours, theirs = _draw(out, data, webots, table, generations, robot_of)
     scope_arms = [a for a in study.arms if a not in study.baselines]
     protocol_baseline = get_protocol(s["protocol"]).baseline if isinstance(s["protocol"], str) else None
-    md = [*_header(study, s), *_findings_section(study, comparisons, generations),
+    fell = bodies.mostly_fell(table)
+    md = [*_header(study, s), *_findings_section(study, comparisons, generations, table),
           *_configuration_section(study, s, tasks, robot, info["command"]), *_reproduction_section(info.get("cpu")),
-          *_results_section(table, tasks, data), *damage_section(table), *_statistics_section(comparisons),
+          *_results_section(table, tasks, data), *bodies.distances_section(table, lambda d: config_of[out / d]),
+          *damage_section(table), *_statistics_section(comparisons),
           *rliable_stats.write(out, table, study.seed), *_quality_diversity_section(data),
           *_shape_section(first_setting, ours, theirs, generations,
                           (scope_arms[0] if scope_arms else None, protocol_baseline)),
           *_advantage_section(data.curves, webots, generations, scope_arms[0] if scope_arms else None,
                               list(study.baselines)),
-          *_figures_section(data), *_replays_section(data), *_timing_section(table, tasks, s, info)]
+          *_figures_section(data, fell), *_replays_section(data, fell), *_timing_section(table, tasks, s, info)]
     write_text(out / "report.md", "\n".join(md))

@@ -1,0 +1,153 @@
+"""Gait spaces, the fall policy and distances across bodies: the stance space keeps every
+offset and swing inside the joint limits of a non-Mantis robot, the Mantis keeps the authors'
+raw mapping, a righted robot stands in its stance where it fell, resets are counted and resume
+exactly after a kill, and a study whose robots mostly fell says so in its report."""
+import importlib.metadata
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dynamics import MANTIS_URDF, Simulator, load_robot
+from dynamics.body import body_length, leg_length
+from dynamics.gait_space import AMPLITUDE_FRACTION, OFFSET_FRACTION, GaitSpace, mantis_leg_length
+from evolution import logs
+from evolution.config import TrialConfig
+from evolution.trial import LoopObserver, run_trials
+
+ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \
+    / "cmeel.prefix/share/example-robot-data/robots"
+A1 = ROBOTS / "a1_description/urdf/a1.urdf"
+SOLO12 = ROBOTS / "solo_description/robots/solo12.urdf"
+
+
+@pytest.mark.parametrize("path", [A1, SOLO12], ids=["a1", "solo12"])
+def test_stance_space_keeps_random_gaits_inside_the_limits(path):
+    robot = load_robot(path)
+    space = GaitSpace(robot, "stance")
+    raw = torch.as_tensor(np.random.default_rng(0).normal(0.0, 3.0, (2000, robot.n_joints, 3)))
+    phase, amplitude, offset = space.map(raw).unbind(-1)
+    lower, upper = torch.as_tensor(robot.lower), torch.as_tensor(robot.upper)
+    assert torch.equal(phase, raw[..., 0])
+    assert bool((offset - amplitude.abs() >= lower - 1e-12).all() and (offset + amplitude.abs() <= upper + 1e-12).all())
+    stance = torch.as_tensor(robot.stance)
+    # a zero output is the stance, still; the offsets reach at most OFFSET_FRACTION of the room
+    assert torch.allclose(space.map(torch.zeros(1, robot.n_joints, 3, dtype=torch.float64))[0, :, 2], stance)
+    room = torch.minimum(torch.maximum(upper - stance, stance - lower), torch.tensor(math.pi / 2))
+    assert bool(((offset - stance).abs() <= OFFSET_FRACTION * room + 1e-12).all())
+    half = torch.minimum(0.5 * (upper - lower), torch.tensor(math.pi / 2))
+    assert bool((amplitude.abs() <= AMPLITUDE_FRACTION * half + 1e-12).all())
+    # and the mapping spans its range: the largest offsets come close to it
+    assert bool(((offset - stance).abs().amax(0) > 0.9 * OFFSET_FRACTION * torch.minimum(
+        torch.minimum(upper - stance, stance - lower), torch.tensor(math.pi / 2))).all())
+
+
+def test_the_mantis_keeps_the_raw_mapping_and_its_frequency():
+    mantis = TrialConfig()
+    assert mantis.gait.space == "raw" and mantis.to_dict()["gait_space"] == "raw"
+    space = mantis.gait_space()
+    gait = torch.randn(3, 18, 3, dtype=torch.float64)
+    assert space.map(gait) is gait and space.frequency(0.5) == 0.5 and space.frequency(1.0) == 1.0
+    # a stored configuration written before gait spaces ran the raw mapping, on any robot
+    assert TrialConfig.from_dict({"robot": str(A1)}).gait.space == "raw"
+    assert TrialConfig.of(robot=str(A1)).gait.space == "stance"
+    assert TrialConfig().replace(robot=str(A1)).gait.space == "stance"
+
+
+def test_stance_frequency_follows_leg_length_at_the_mantis_froude_number():
+    a1 = load_robot(A1)
+    f = GaitSpace(a1, "stance").frequency(0.5)
+    # the same Froude number f^2 L / g as the Mantis at 0.5 Hz
+    assert f ** 2 * leg_length(a1) == pytest.approx(0.5 ** 2 * mantis_leg_length(), rel=1e-12)
+    assert GaitSpace(load_robot(MANTIS_URDF), "stance").frequency(0.5) == pytest.approx(0.5, rel=1e-12)
+    assert GaitSpace(a1, "stance", frequency=1.25).frequency(0.5) == 1.25
+    # hip height and length of the standing a1 (its datasheet: about 0.3 m and 0.37 m standing)
+    assert 0.2 < leg_length(a1) < 0.35 and 0.3 < body_length(a1) < 0.45
+
+
+@pytest.mark.parametrize("backend", ["native", "torch"])
+def test_a_righted_robot_stands_in_its_stance_where_it_lay(backend):
+    robot = load_robot(A1)
+    sim = Simulator(robot, backend=backend, batch=2)
+    stand = sim.standing_configuration()
+    yaw = 0.7
+    for _ in range(3):    # tip robot 1 over onto its side, turned by yaw, and let it move
+        state = sim.state_dict()
+        q = state["q"].clone()
+        q[1, :3] = torch.tensor([0.4, -0.3, 0.15])
+        q[1, 3:7] = torch.tensor([math.sin(0.6), 0.0, 0.0, math.cos(0.6)])   # rolled 69 degrees
+        turn = torch.tensor([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)])
+        q[1, 3:7] = _multiply(turn, q[1, 3:7])
+        sim.load_state_dict({**state, "q": q})
+        sim.step(np.tile(robot.stance, (2, 1)))
+    before = sim.state_dict()
+    sim.right([1])
+    after = sim.state_dict()
+    assert torch.equal(after["q"][0], before["q"][0]) and torch.equal(after["v"][0], before["v"][0])
+    q = after["q"][1].numpy()
+    assert np.array_equal(q[:2], before["q"][1, :2].numpy())
+    x, y, z, w = before["q"][1, 3:7].tolist()
+    heading = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    assert np.allclose(q[3:7], [0, 0, math.sin(heading / 2), math.cos(heading / 2)], atol=1e-15)
+    assert q[2] == pytest.approx(stand[2], abs=1e-12) and np.array_equal(q[7:], stand[7:])
+    assert float(after["v"][1].abs().max()) == 0.0 and after["time"] == before["time"]
+    for _ in range(20):   # it stands there
+        sim.step(np.tile(robot.stance, (2, 1)))
+    assert abs(float(sim.base_pose()[1, 2]) - stand[2]) < 0.03
+
+
+def _multiply(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return torch.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                        aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+class Kill(LoopObserver):
+    """Stops the loop, as a kill would, before physics frame n."""
+
+    def __init__(self, n: int):
+        self.n = n
+
+    def timed(self, stage, fn):
+        if stage != "physics":
+            return fn
+
+        def step(*args, **kwargs):
+            self.n -= 1
+            if self.n < 0:
+                raise KeyboardInterrupt
+            return fn(*args, **kwargs)
+        return step
+
+
+def test_resets_are_counted_and_a_killed_trial_resumes_exactly(tmp_path):
+    # the a1 on the raw mapping falls in most evaluations (random radians tip it over)
+    config = TrialConfig.of(robot=str(A1), arm="scope-4x9", gait_space="raw", on_fall="right", population=4,
+                            tournament=2, generations=3, checkpoint_every=1, seed=1)
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    run_trials([config], [whole])
+    frames = config.protocol.rules().evaluation_frames
+    with pytest.raises(KeyboardInterrupt):   # after the checkpoint of evaluation 8, within evaluation 9
+        run_trials([config], [killed], observer=Kill(8 * frames + 200))
+    assert not (killed / "result.json").exists()
+    checkpointed = logs.read_log(killed / "log.csv")[:8]
+    run_trials([config], [killed])
+    assert (killed / "log.csv").read_bytes() == (whole / "log.csv").read_bytes()
+    log = logs.read_log(whole / "log.csv")
+    assert log["Reset"].tolist() == log["Fell"].tolist()
+    assert checkpointed["Reset"].sum() > 0 and log["Reset"][8:].sum() > 0   # resets on both sides of the kill
+    result = json.loads((whole / "result.json").read_text())
+    assert result["resets"] == int(log["Reset"].sum()) == result["falls"]
+
+
+def test_never_reset_stays_the_default_and_its_log_has_no_reset_column(tmp_path):
+    config = TrialConfig.of(robot=str(A1), arm="scope-4x9", gait_space="raw", population=2, tournament=2,
+                            generations=1, checkpoint_every=10)
+    assert config.protocol.on_fall == "stay"
+    run_trials([config], [tmp_path / "t"])
+    assert logs.log_columns(tmp_path / "t" / "log.csv")[-1] == "Fell"
+    assert json.loads((tmp_path / "t" / "result.json").read_text())["resets"] == 0
