@@ -151,3 +151,54 @@ def test_never_reset_stays_the_default_and_its_log_has_no_reset_column(tmp_path)
     run_trials([config], [tmp_path / "t"])
     assert logs.log_columns(tmp_path / "t" / "log.csv")[-1] == "Fell"
     assert json.loads((tmp_path / "t" / "result.json").read_text())["resets"] == 0
+
+
+def test_a_study_whose_robot_mostly_fell_says_so_in_its_report(tmp_path):
+    import subprocess
+    import sys
+
+    # the a1 on the raw mapping, never reset: it falls in its first evaluations and stays down
+    study = tmp_path / "fallen.toml"
+    study.write_text(f'trials = 1\narms = ["scope-4x9"]\n[settings]\nrobot = "{A1}"\ngait_space = "raw"\n'
+                     'generations = 2\npopulation = 4\ntournament = 2\n')
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, "-m", "benchmarks.ablate", "--config", str(study), "--out", str(out),
+                           "--workers", "1"], cwd=Path(__file__).resolve().parents[1], capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    log = logs.read_log(next(out.glob("trials/**/log.csv")))
+    assert log["Fell"].mean() > 0.5
+    report = (out / "report.md").read_text()
+    findings = report.split("## Findings", 1)[1].split("##", 1)[0]
+    assert findings.lstrip().startswith(f"> **Most evaluations fell: {int(log['Fell'].sum())} of {len(log)}")
+    figures = report.split("## Figures", 1)[1]
+    assert "walking" not in figures and "not a walk" in figures and "moved in the replay" in figures
+    distances = report.split("## Distances across bodies", 1)[1].split("##", 1)[0]
+    body = body_length(load_robot(A1))
+    best = float(json.loads(next(out.glob("trials/**/result.json")).read_text())["final_best"])
+    assert f"| a1 | `raw` at 0.5 Hz | {body:.3f} | {best:.3f} | {best / body:.2f} |" in distances
+
+
+def test_a_study_that_stands_is_not_flagged():
+    from benchmarks.analysis import bodies
+
+    table = [{"falls": "3", "evaluations": "100"}, {"falls": "", "evaluations": "100"}]
+    assert not bodies.mostly_fell(table) and bodies.warning(table) == []
+    assert bodies.mostly_fell([{"falls": "51", "evaluations": "100"}])
+
+
+def test_the_swap_in_benchmark_prints_its_figures_per_robot(capsys):
+    from benchmarks.validation import swapin
+
+    assert swapin.main([str(SOLO12), "--trials", "1", "--population", "2", "--generations", "1"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("CPU: ") and "solo: " in out and "legs found          4 x 3 (FL, FR, HL, HR)" in out
+    for figure in ("stance margin", "fallen evaluations", "body lengths per 15 s evaluation", "ms of CPU per evaluation"):
+        assert figure in out
+    robot = load_robot(SOLO12)
+    margin, joint = swapin.stance_margin(robot)
+    k = robot.joint_names.index(joint)
+    assert margin == pytest.approx(min(robot.stance[k] - robot.lower[k], robot.upper[k] - robot.stance[k])
+                                   / (robot.upper[k] - robot.lower[k]))
+    with pytest.raises(SystemExit):
+        swapin.main([str(SOLO12), "--trials", "0"])
