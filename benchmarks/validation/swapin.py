@@ -32,7 +32,8 @@ from scope.arms import default_arm
 TRIALS, POPULATION, GENERATIONS = 5, 20, 100
 TARGET_FALLEN, TARGET_LENGTHS = 0.05, 1.0
 SETTINGS = {"protocol": "reference", "on_fall": "right", "fall_scores_zero": True, "gait_space": "auto",
-            "tournament": 5, "checkpoint_every": 1000}
+            "checkpoint_every": 1000}
+TOURNAMENT = 5   # the SSGA's (method section 6), or the whole population where it is smaller
 
 
 def stance_margin(robot) -> tuple[float, str]:
@@ -49,7 +50,7 @@ def study(urdf: Path, out: Path, trials: int, population: int, generations: int)
     robot = probe.load_robot()
     arm = default_arm(robot.n_legs, robot.joints_per_leg)
     configs = [TrialConfig.of(robot=str(urdf), arm=arm, seed=0, trial=k, population=population,
-                              generations=generations, **SETTINGS) for k in range(trials)]
+                              generations=generations, tournament=min(TOURNAMENT, max(population, 2)), **SETTINGS) for k in range(trials)]
     dirs = [out / robot.name / f"trial-{k}" for k in range(trials)]
     results = run_trials(configs, dirs)
     log = [logs.read_log(d / "log.csv") for d in dirs]
@@ -91,9 +92,9 @@ def main(argv=None) -> int:
     p.add_argument("--generations", type=int, default=GENERATIONS, help=f"generations per trial (default {GENERATIONS})")
     p.add_argument("--out", type=nonempty_path, help="keep the trials here (default: a temporary directory)")
     args = p.parse_args(argv)
-    for flag, value in (("--trials", args.trials), ("--population", args.population)):
-        if value < 1:
-            p.error(f"{flag} must be >= 1, got {value}")
+    for flag, value, least in (("--trials", args.trials, 1), ("--population", args.population, 2)):
+        if value < least:
+            p.error(f"{flag} must be >= {least}, got {value}")
     if args.generations < 0:
         p.error(f"--generations must be >= 0, got {args.generations}")
     print(f"CPU: {cpu_model()}; {args.trials} trials x ({args.population} + 2 x {args.generations}) evaluations per robot")
