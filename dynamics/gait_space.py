@@ -13,8 +13,12 @@ stance and ranges, and the frequency follows its leg length:
 - frequency = the protocol's * sqrt(the Mantis' leg length / the robot's): dynamic similarity with
   the Mantis at its 0.5 Hz (the same Froude number, f^2 L / g).
 
-ROOM bounds what a joint without real limits (a continuous hip, +-10 rad) may swing: a stride
-of about one leg length needs about +-0.5 rad at the hip, and ROOM leaves three times that.
+ROOM bounds what a joint of a wide range (a thigh of [-1.05, 4.19] rad, a continuous knee of
++-9.4 rad) may move: at most +-0.2 rad of swing about an offset within 0.15 rad of the stance,
+a stride of about 0.4 leg lengths per cycle at the hip. The shares are what a random gait of
+the first generation stands with: on go1 and anymal_c, 2 x 30 random genomes each (righted
+after a fall) fell in 17 % and 15 % of their evaluations with shares of 0.25 and ROOM = pi / 2,
+in none with these (python -m benchmarks.validation.swapin gives the figures of a whole study).
 """
 from __future__ import annotations
 
@@ -28,9 +32,9 @@ from .body import leg_length
 from .robot import MANTIS_URDF, Robot, load_robot
 
 SPACES = ("raw", "stance")
-OFFSET_FRACTION = 0.25
-AMPLITUDE_FRACTION = 0.25
-ROOM = math.pi / 2            # rad
+OFFSET_FRACTION = 0.15
+AMPLITUDE_FRACTION = 0.2
+ROOM = 1.0                    # rad
 
 
 @lru_cache(maxsize=1)

@@ -1,5 +1,5 @@
 """One trial: an optimizer (the steady-state GA by default) evolving a gait online on one robot
-that is never reset.
+that is never reset (the authors' protocol; on_fall "right" rights it in place after a fall).
 
 B compatible trials (same robot, arm and settings; their own seeds) step in lockstep on one
 simulator of batch B. Each trial draws from its own generators, seeded from (study seed,
