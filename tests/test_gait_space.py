@@ -2,6 +2,7 @@
 offset and swing inside the joint limits of a non-Mantis robot, the Mantis keeps the authors'
 raw mapping, a righted robot stands in its stance where it fell, resets are counted and resume
 exactly after a kill, and a study whose robots mostly fell says so in its report."""
+import dataclasses
 import importlib.metadata
 import json
 import math
@@ -13,7 +14,7 @@ import torch
 
 from dynamics import MANTIS_URDF, Simulator, load_robot
 from dynamics.body import body_length, leg_length
-from dynamics.gait_space import AMPLITUDE_FRACTION, OFFSET_FRACTION, GaitSpace, mantis_leg_length
+from dynamics.gait_space import AMPLITUDE_FRACTION, OFFSET_FRACTION, ROOM, GaitSpace, mantis_leg_length
 from evolution import logs
 from evolution.config import TrialConfig
 from evolution.trial import LoopObserver, run_trials
@@ -24,9 +25,13 @@ A1 = ROBOTS / "a1_description/urdf/a1.urdf"
 SOLO12 = ROBOTS / "solo_description/robots/solo12.urdf"
 
 
-@pytest.mark.parametrize("path", [A1, SOLO12], ids=["a1", "solo12"])
-def test_stance_space_keeps_random_gaits_inside_the_limits(path):
+@pytest.mark.parametrize("path, near_limit", [(A1, False), (SOLO12, False), (A1, True)],
+                         ids=["a1", "solo12", "a1-stance-near-its-limits"])
+def test_stance_space_keeps_random_gaits_inside_the_limits(path, near_limit):
     robot = load_robot(path)
+    if near_limit:   # a stance 2 % of the range from a limit: the swing must be cut to fit
+        shift = np.where(np.arange(robot.n_joints) % 2, 0.02, 0.98)
+        robot = dataclasses.replace(robot, stance=robot.lower + shift * (robot.upper - robot.lower))
     space = GaitSpace(robot, "stance")
     raw = torch.as_tensor(np.random.default_rng(0).normal(0.0, 3.0, (2000, robot.n_joints, 3)))
     phase, amplitude, offset = space.map(raw).unbind(-1)
@@ -36,13 +41,13 @@ def test_stance_space_keeps_random_gaits_inside_the_limits(path):
     stance = torch.as_tensor(robot.stance)
     # a zero output is the stance, still; the offsets reach at most OFFSET_FRACTION of the room
     assert torch.allclose(space.map(torch.zeros(1, robot.n_joints, 3, dtype=torch.float64))[0, :, 2], stance)
-    room = torch.minimum(torch.maximum(upper - stance, stance - lower), torch.tensor(math.pi / 2))
+    room = torch.minimum(torch.maximum(upper - stance, stance - lower), torch.tensor(ROOM))
     assert bool(((offset - stance).abs() <= OFFSET_FRACTION * room + 1e-12).all())
-    half = torch.minimum(0.5 * (upper - lower), torch.tensor(math.pi / 2))
+    half = torch.minimum(0.5 * (upper - lower), torch.tensor(ROOM))
     assert bool((amplitude.abs() <= AMPLITUDE_FRACTION * half + 1e-12).all())
     # and the mapping spans its range: the largest offsets come close to it
     assert bool(((offset - stance).abs().amax(0) > 0.9 * OFFSET_FRACTION * torch.minimum(
-        torch.minimum(upper - stance, stance - lower), torch.tensor(math.pi / 2))).all())
+        torch.minimum(upper - stance, stance - lower), torch.tensor(ROOM))).all())
 
 
 def test_the_mantis_keeps_the_raw_mapping_and_its_frequency():
