@@ -207,3 +207,17 @@ def test_the_swap_in_benchmark_prints_its_figures_per_robot(capsys):
                                    / (robot.upper[k] - robot.lower[k]))
     with pytest.raises(SystemExit):
         swapin.main([str(SOLO12), "--trials", "0"])
+
+
+@pytest.mark.parametrize("on_numpy", [True, False], ids=["native", "torch"])
+def test_a_righted_robots_motors_hold_its_stance(on_numpy):
+    from evolution.controller import GaitController
+    from evolution.protocols import get_protocol
+
+    robot = load_robot(A1)
+    controller = GaitController(robot, "scope-4x9", get_protocol("reference"), 3)
+    before = np.full((3, robot.n_joints), 0.3)
+    controller.targets = before.copy() if on_numpy else torch.as_tensor(before)
+    controller.hold(np.array([2, 0]), robot.stance)
+    held = np.asarray(controller.targets)
+    assert np.array_equal(held[[0, 2]], np.tile(robot.stance, (2, 1))) and np.array_equal(held[1], before[1])
