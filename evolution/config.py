@@ -185,7 +185,7 @@ class GaitConfig:
             return self
         try:
             mantis = _is_mantis(str(robot_path))
-        except OSError:
+        except (OSError, ValueError):   # missing, or no regular file: validate() says so
             return self
         return dataclasses.replace(self, space="raw" if mantis else "stance")
 
