@@ -52,7 +52,9 @@ def test_stance_space_keeps_random_gaits_inside_the_limits(path, near_limit):
 
 def test_the_mantis_keeps_the_raw_mapping_and_its_frequency():
     mantis = TrialConfig()
-    assert mantis.gait.space == "raw" and mantis.to_dict()["gait_space"] == "raw"
+    # raw, and stored as before gait spaces existed (the key is left out at its stored default)
+    assert mantis.gait.space == "raw" and "gait_space" not in mantis.to_dict()
+    assert TrialConfig.from_dict(mantis.to_dict()) == mantis
     space = mantis.gait_space()
     gait = torch.randn(3, 18, 3, dtype=torch.float64)
     assert space.map(gait) is gait and space.frequency(0.5) == 0.5 and space.frequency(1.0) == 1.0
