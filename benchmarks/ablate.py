@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 from benchmarks.analysis import findings, stats
+from benchmarks.analysis.bodies import reset_columns
 from benchmarks.analysis.damage import damage_cells, damage_columns
 from benchmarks.harness.checking import check_device, check_published, check_trials
 from benchmarks.harness.manifest import invocations, study_manifest
@@ -41,7 +42,7 @@ __all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "PUBLISHED", "results_row", "stat
 TIMING_COLUMNS = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")  # vary by run
 RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial", "seed", "protocol",
                   "generations", "population", "sensor_noise", "optimizer", "backend", "final_best",
-                  "best_fitness", "evaluations", "falls", "resets", *TIMING_COLUMNS, "dir")
+                  "best_fitness", "evaluations", "falls", *TIMING_COLUMNS, "dir")
 STATS_COLUMNS = ("setting", "arm", "baseline", "alternative", "n_arm", "n_baseline", "median_arm", "median_baseline",
                  "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high", "note")
 
@@ -65,10 +66,10 @@ def results_row(task: Trial, result: dict, out: Path) -> dict:
                                   "optimizer", "backend")},
         **{k: result[k] for k in ("final_best", "best_fitness", "evaluations", *TIMING_COLUMNS[:2])},
         "falls": "" if result.get("falls") is None else result["falls"],   # "": not recorded (an older trial)
-        "resets": result.get("resets", 0),   # robots righted after a fall; none before trials could right them
         "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or "",
         "dir": task.out.relative_to(out).as_posix(),
-    } | (damage_cells(task.config.damage, result) if task.config.damage else {})
+    } | (damage_cells(task.config.damage, result) if task.config.damage else {}) \
+      | ({"resets": result.get("resets", 0)} if task.config.protocol.on_fall == "right" else {})
 
 
 def stats_rows(rows: list, seed: int = 0) -> list:
@@ -425,7 +426,7 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
         parts = records.parts(args.records)
         print(f"restored {restored} finished trial(s) from the records in {args.records}; they are checked, not rerun")
     rows = [None] * len(tasks)
-    scanned, columns = [False], RESULT_COLUMNS + damage_columns(study)
+    scanned, columns = [False], RESULT_COLUMNS + reset_columns(study) + damage_columns(study)
 
     def write_table():
         write_csv(out / "results.csv", columns, [{k: r.get(k, "") for k in columns} for r in rows if r is not None])

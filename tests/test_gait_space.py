@@ -223,3 +223,17 @@ def test_a_righted_robots_motors_hold_its_stance(on_numpy):
     controller.hold(np.array([2, 0]), robot.stance)
     held = np.asarray(controller.targets)
     assert np.array_equal(held[[0, 2]], np.tile(robot.stance, (2, 1))) and np.array_equal(held[1], before[1])
+
+
+def test_results_csv_counts_resets_where_the_study_rights_its_robots(tmp_path):
+    from benchmarks.ablate import results_row
+    from benchmarks.analysis.bodies import reset_columns
+    from benchmarks.harness.study import load_study
+
+    assert reset_columns(load_study("quick")) == ()    # the published tables keep their columns
+    study = load_study("quick", overrides={"settings.on_fall": ("right", "--on-fall")})
+    assert reset_columns(study) == ("resets",)
+    task = study.tasks(tmp_path)[0]
+    result = {"final_best": 1.0, "best_fitness": 1.0, "evaluations": 22, "wall_seconds": 1.0,
+              "seconds_per_evaluation": 0.1, "falls": 3, "resets": 3}
+    assert results_row(task, result, tmp_path)["resets"] == 3

@@ -14,7 +14,7 @@ import numpy as np
 
 from dynamics.body import body_length
 
-__all__ = ["MOSTLY_FELL", "FELL_WALK", "fallen_share", "mostly_fell", "warning", "distances_section"]
+__all__ = ["MOSTLY_FELL", "FELL_WALK", "reset_columns", "fallen_share", "mostly_fell", "warning", "distances_section"]
 
 MOSTLY_FELL = 0.5
 # walk.gif's caption where most evaluations fell
@@ -22,6 +22,11 @@ FELL_WALK = ("The replay that moves farthest of the arms' replays below (each ar
              "genome replayed from a standing start for one evaluation), a 3-D stick figure from the recorded "
              "base pose and joint angles. Most evaluations of this study fell: this is a fallen robot's "
              "motion, not a walk.")
+
+
+def reset_columns(study) -> tuple:
+    """results.csv's ("resets",) where a setting of the study rights fallen robots, else ()."""
+    return ("resets",) if any(setting.get("on_fall") == "right" for _, setting in study.grid()) else ()
 
 
 def fallen_share(table: list) -> float | None:
