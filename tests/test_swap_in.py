@@ -3,6 +3,7 @@ zero; a robot's file is refused only for what the physics needs (visuals and mis
 notes), efforts can be given like limits, and a closed linkage is refused in one line."""
 import importlib.metadata
 import json
+import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -26,15 +27,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def copy_of(urdf: Path, tmp_path: Path, edit) -> Path:
-    """A copy of an example-robot-data URDF changed by edit(root), its meshes named by absolute
-    path (the copy lies outside the package that package:// names) and its SRDF beside it."""
-    from dynamics.collision import mesh_file
-
+    """A copy of an example-robot-data URDF changed by edit(root), inside a copy of its package
+    (a robot reads meshes only under its package or its own folder) and its SRDF beside it."""
+    package, description = ROBOTS.parent, urdf.parents[1]   # package://example-robot-data/robots/NAME/...
+    shutil.copytree(description, tmp_path / package.name / description.relative_to(package))
     root = ET.fromstring(urdf.read_text())
-    for mesh in root.iter("mesh"):
-        mesh.set("filename", str(mesh_file(mesh.get("filename"), urdf)))
     edit(root)
-    path = tmp_path / urdf.name
+    path = tmp_path / package.name / urdf.relative_to(package)
     path.write_text(ET.tostring(root, encoding="unicode"))
     srdf = urdf.parent.parent / "srdf" / urdf.with_suffix(".srdf").name
     if srdf.is_file():
