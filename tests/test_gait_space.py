@@ -11,13 +11,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from dynamics import MANTIS_URDF, Simulator, load_robot
 from dynamics.body import body_length, leg_length
 from dynamics.gait_space import AMPLITUDE_FRACTION, OFFSET_FRACTION, ROOM, GaitSpace, mantis_leg_length
 from evolution import logs
 from evolution.config import TrialConfig
-from evolution.trial import LoopObserver, run_trials
+from evolution.trial import run_trials
+from test_trial_parts import Kill
 
 ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \
     / "cmeel.prefix/share/example-robot-data/robots"
@@ -87,7 +89,7 @@ def test_a_righted_robot_stands_in_its_stance_where_it_lay(backend):
         q[1, :3] = torch.tensor([0.4, -0.3, 0.15])
         q[1, 3:7] = torch.tensor([math.sin(0.6), 0.0, 0.0, math.cos(0.6)])   # rolled 69 degrees
         turn = torch.tensor([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)])
-        q[1, 3:7] = _multiply(turn, q[1, 3:7])
+        q[1, 3:7] = torch.as_tensor((Rotation.from_quat(turn.numpy()) * Rotation.from_quat(q[1, 3:7].numpy())).as_quat())
         sim.load_state_dict({**state, "q": q})
         sim.step(np.tile(robot.stance, (2, 1)))
     before = sim.state_dict()
@@ -104,31 +106,6 @@ def test_a_righted_robot_stands_in_its_stance_where_it_lay(backend):
     for _ in range(20):   # it stands there
         sim.step(np.tile(robot.stance, (2, 1)))
     assert abs(float(sim.base_pose()[1, 2]) - stand[2]) < 0.03
-
-
-def _multiply(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return torch.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-                        aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
-
-
-class Kill(LoopObserver):
-    """Stops the loop, as a kill would, before physics frame n."""
-
-    def __init__(self, n: int):
-        self.n = n
-
-    def timed(self, stage, fn):
-        if stage != "physics":
-            return fn
-
-        def step(*args, **kwargs):
-            self.n -= 1
-            if self.n < 0:
-                raise KeyboardInterrupt
-            return fn(*args, **kwargs)
-        return step
 
 
 def test_resets_are_counted_and_a_killed_trial_resumes_exactly(tmp_path):

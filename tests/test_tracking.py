@@ -18,9 +18,9 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from benchmarks import ablate  # noqa: E402
 from evolution import trial as trial_cli  # noqa: E402
-from evolution.loop import LoopObserver  # noqa: E402
 from evolution.tracking import STATE, Destination  # noqa: E402
 from evolution.trial import TrialConfig, run_trials  # noqa: E402
+from test_optimizer_trials import Kill  # noqa: E402
 
 TINY = dict(population=6, generations=8, checkpoint_every=2)
 
@@ -77,18 +77,6 @@ def _run_id(d: Path, uri: str) -> str:
     import json
 
     return json.loads((d / STATE).read_text())["mlflow"][uri]
-
-
-class Kill(LoopObserver):
-    """Stops the loop, as a kill would, when evaluation n ends."""
-
-    def __init__(self, n: int):
-        self.n = n
-
-    def evaluation_done(self, improved, distance, genomes, where):
-        self.n -= 1
-        if self.n == 0:
-            raise KeyboardInterrupt
 
 
 def test_a_killed_trial_resumes_its_runs_and_logs_each_generation_once(tmp_path):
