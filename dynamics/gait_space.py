@@ -7,18 +7,20 @@ stance and ranges, and the frequency follows its leg length:
 
 - offset = stance + tanh(o) * OFFSET_FRACTION * room, where room is the distance from the
   stance to the limit on that side (at most ROOM rad);
-- amplitude = tanh(a) * AMPLITUDE_FRACTION * half the range (at most ROOM rad), then cut to
-  the distance from the offset to the nearer limit: the whole sinusoid lies within the limits;
+- amplitude = tanh(a) * swing, swing = SWING_SHARE of half the range, at most SWING rad, then cut
+  to the distance from the offset to the nearer limit: the whole sinusoid lies within the limits;
 - phase as it comes (a sinusoid's phase is periodic);
 - frequency = the protocol's * sqrt(the Mantis' leg length / the robot's): dynamic similarity with
   the Mantis at its 0.5 Hz (the same Froude number, f^2 L / g).
 
-ROOM bounds what a joint of a wide range (a thigh of [-1.05, 4.19] rad, a continuous knee of
-+-9.4 rad) may move: at most +-0.2 rad of swing about an offset within 0.15 rad of the stance,
-a stride of about 0.4 leg lengths per cycle at the hip. The shares are what a random gait of
-the first generation stands with: on go1 and anymal_c, 2 x 30 random genomes each (righted
-after a fall) fell in 17 % and 15 % of their evaluations with shares of 0.25 and ROOM = pi / 2,
-in none with these (python -m benchmarks.validation.swapin gives the figures of a whole study).
+ROOM and SWING bound what a joint of a wide range (a thigh of [-1.05, 4.19] rad, a continuous
+knee of +-9.4 rad) may move: at most +-0.25 rad of swing about an offset within 0.15 rad of the
+stance, a stride of about half a leg length per cycle at the hip; a joint of a narrow range (a
+hip of +-0.46 rad) may swing over half of its half range. SWING trades reach against falls. In
+python -m benchmarks.validation.swapin (5 trials of 220 evaluations, righted after a fall), anymal_c
+walked 0.76 body lengths per evaluation at 0.2 rad (a fifth of half the range, at most 0.2 rad), 1.14
+at these values and 1.38 at 0.3 rad, where 8.2 % of its evaluations fell (4.5 % here, 0.2 % at
+0.2 rad); go1 fell in 4.4 % here.
 """
 from __future__ import annotations
 
@@ -33,8 +35,9 @@ from .robot import MANTIS_URDF, Robot, load_robot
 
 SPACES = ("raw", "stance")
 OFFSET_FRACTION = 0.15
-AMPLITUDE_FRACTION = 0.2
 ROOM = 1.0                    # rad
+SWING_SHARE = 0.5             # of half a joint's range
+SWING = 0.25                  # rad
 
 
 @lru_cache(maxsize=1)
@@ -59,7 +62,7 @@ class GaitSpace:
             self.stance = torch.as_tensor(stance)
             self.room_up = torch.as_tensor(OFFSET_FRACTION * np.minimum(upper - stance, ROOM))
             self.room_down = torch.as_tensor(OFFSET_FRACTION * np.minimum(stance - lower, ROOM))
-            self.swing = torch.as_tensor(AMPLITUDE_FRACTION * np.minimum(0.5 * (upper - lower), ROOM))
+            self.swing = torch.as_tensor(np.minimum(SWING_SHARE * 0.5 * (upper - lower), SWING))
             self.lower, self.upper = torch.as_tensor(lower), torch.as_tensor(upper)
 
     def frequency(self, protocol_frequency: float) -> float:
@@ -92,6 +95,6 @@ class GaitSpace:
         if self.name == "raw":
             return f"raw (the authors' mapping: outputs in radians) at {f:g} Hz"
         source = "given" if self.given_frequency > 0 else f"the Mantis' Froude number, leg length {leg_length(self.robot):.3f} m"
-        return (f"stance (offsets within {OFFSET_FRACTION:g} of the room from the stance to each limit, "
-                f"amplitudes within {AMPLITUDE_FRACTION:g} of half the range, at most {ROOM:.3g} rad) "
+        return (f"stance (offsets within {OFFSET_FRACTION:g} of the room from the stance to each limit, at most "
+                f"{ROOM:.3g} rad; amplitudes within {SWING_SHARE:g} of half the range, at most {SWING:g} rad) "
                 f"at {f:.3g} Hz ({source})")

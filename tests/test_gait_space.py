@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from dynamics import MANTIS_URDF, Simulator, load_robot
 from dynamics.body import body_length, leg_length
-from dynamics.gait_space import AMPLITUDE_FRACTION, OFFSET_FRACTION, ROOM, GaitSpace, mantis_leg_length
+from dynamics.gait_space import OFFSET_FRACTION, ROOM, SWING, SWING_SHARE, GaitSpace, mantis_leg_length
 from evolution import logs
 from evolution.config import TrialConfig
 from evolution.trial import run_trials
@@ -45,8 +45,11 @@ def test_stance_space_keeps_random_gaits_inside_the_limits(path, near_limit):
     assert torch.allclose(space.map(torch.zeros(1, robot.n_joints, 3, dtype=torch.float64))[0, :, 2], stance)
     room = torch.minimum(torch.maximum(upper - stance, stance - lower), torch.tensor(ROOM))
     assert bool(((offset - stance).abs() <= OFFSET_FRACTION * room + 1e-12).all())
-    half = torch.minimum(0.5 * (upper - lower), torch.tensor(ROOM))
-    assert bool((amplitude.abs() <= AMPLITUDE_FRACTION * half + 1e-12).all())
+    swing = torch.minimum(SWING_SHARE * 0.5 * (upper - lower), torch.tensor(SWING))
+    assert bool((amplitude.abs() <= swing + 1e-12).all())
+    if not near_limit:   # and the amplitudes span their range where the stance leaves the room
+        assert bool((amplitude.abs().amax(0) > 0.9 * torch.minimum(swing, torch.minimum(
+            offset - lower, upper - offset).amax(0))).all())
     # and the mapping spans its range: the largest offsets come close to it
     assert bool(((offset - stance).abs().amax(0) > 0.9 * OFFSET_FRACTION * torch.minimum(
         torch.minimum(upper - stance, stance - lower), torch.tensor(ROOM))).all())
