@@ -33,9 +33,9 @@ from benchmarks.harness.machine import describe as describe_machine
 from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, Study, StudyError, Trial, load_study, read_toml
 from dynamics.simulator import BACKENDS
 from evolution.bounds import BOUNDS
-from evolution.cli import Parser, RawHelpFormatter, nonempty_path
+from evolution.cli import Parser, RawHelpFormatter, nonempty_path, robot_name
 from evolution.files import PUBLISHED, DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
-from scope.arms import parse_arm
+from scope.arms import parse_arm, robot_keep
 
 __all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "PUBLISHED", "results_row", "stats_rows", "check_published", "main"]
 
@@ -55,12 +55,20 @@ def write_csv(path: Path, columns, rows) -> None:
     write_text(path, buffer.getvalue())
 
 
+def keep_on_robot(task: Trial, arm) -> tuple:
+    """The keep of a SCOPE arm on the task's robot (the arm `scope` takes the robot's own)."""
+    if arm.keep:
+        return arm.keep
+    robot = task.config.load_robot()
+    return robot_keep(arm, robot.n_legs, robot.joints_per_leg)
+
+
 def results_row(task: Trial, result: dict, out: Path) -> dict:
     """The results-table row of a finished trial (from its result.json alone)."""
     arm, stored = parse_arm(task.config.arm), task.config.to_dict()
     return {
         "setting": task.setting, "arm": task.config.arm, "kind": arm.kind,
-        "keep": f"{arm.keep[0]}x{arm.keep[1]}" if arm.keep else "",
+        "keep": "x".join(map(str, keep_on_robot(task, arm))) if arm.kind == "scope" else "",
         "sparsity": arm.sparsity if arm.kind == "scope" else "", "dense": arm.dense,
         **{k: stored[k] for k in ("trial", "seed", "protocol", "generations", "population", "sensor_noise",
                                   "optimizer", "backend")},
@@ -166,7 +174,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--device", help="the torch backend's device: cpu or cuda (default cpu)")
     p.add_argument("--batch", type=int, help="trials per lockstep batch in each worker (default: the "
                    "least modelled wall time, benchmarks.harness.execute.default_batch)")
-    p.add_argument("--robot", type=nonempty_path, help="URDF of a legged robot (the preset's arms adapt to its legs)")
+    p.add_argument("--robot", type=robot_name, help="URDF of a legged robot, or package://NAME/PATH (the preset's "
+                   "arms adapt to its legs)")
     p.add_argument("--feet", help="comma-separated foot links of --robot, when they cannot be told apart")
     p.add_argument("--joint-limits", help="limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file")
     p.add_argument("--effort", help="efforts for leg joints that have none: N (every one gets N, in N m or N) "
@@ -229,7 +238,7 @@ def _overrides(args, parser) -> dict:
                              ("population", "--population", args.population),
                              ("protocol", "--protocol", args.protocol),
                              ("backend", "--backend", args.backend),
-                             ("robot", "--robot", args.robot and str(args.robot.resolve())),
+                             ("robot", "--robot", args.robot),
                              ("feet", "--feet", args.feet),
                              ("joint_limits", "--joint-limits", args.joint_limits and _limits(args.joint_limits)),
                              ("effort", "--effort", args.effort and _limits(args.effort)),

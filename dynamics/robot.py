@@ -23,7 +23,7 @@ from .collision import mesh_file
 from .legs import Legs, Tree, chain_start, child_link, find_legs, foot_point, leg_names, read_tree
 from .limits import parse_effort, parse_joint_limits, set_effort, set_limits
 from .stance import computed_stance, margins, srdf_beside, srdf_stance, stance_warnings, user_stance
-from .urdf import URDFError, body_problems, captured_stderr, check_urdf, drop_bad_visuals, read_urdf
+from .urdf import URDFError, body_problems, captured_stderr, check_urdf, drop_bad_visuals, read_urdf, robot_file
 
 __all__ = ["MANTIS_URDF", "Robot", "load_robot", "main", "parse_effort", "parse_feet", "parse_joint_limits", "warn"]
 
@@ -112,7 +112,8 @@ class Robot:
 
 def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=None,
                joint_limits=None, stance_height: float | None = None, effort=None) -> Robot:
-    """Read a legged URDF; meshes are not needed (only inertias, joints and foot spheres).
+    """Read a legged URDF (a path, or package://NAME/PATH: dynamics.urdf.robot_file); meshes are
+    not needed (only inertias, joints and foot spheres).
 
     feet: link names of the feet when the heuristic cannot tell (the error lists candidates).
     srdf: an SRDF whose 'standing' group_state is the stance (default: one found beside the URDF;
@@ -126,7 +127,7 @@ def load_robot(path: str | Path = MANTIS_URDF, *, feet=None, srdf=None, stance=N
     What is left out of the file is in `notes`: <visual> elements with bad numbers (only drawn)
     and collision meshes that cannot be found (no ground contact there).
     """
-    path = Path(path)
+    path = robot_file(path)
     root, notes = _parse(path)
     tree = read_tree(path, root)
     legs = find_legs(path, tree, feet)

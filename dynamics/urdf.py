@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import re
 import stat
+import sysconfig
 import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -69,13 +70,50 @@ def some_names(names, shown: int = 3) -> str:
     return listed + (f" and {len(names) - shown} more" if len(names) > shown else "")
 
 
+PACKAGE = "package://"
+
+
+def package_folders() -> list[Path]:
+    """Where a robot named package://NAME/... is looked for, in order: each folder of
+    ROS_PACKAGE_PATH, then the share/ folder of this interpreter's cmeel packages (where
+    example-robot-data installs its robots)."""
+    ros = [Path(p) for p in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
+    return ros + [Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share"]
+
+
+def robot_file(name) -> Path:
+    """The file a robot's name means: a path as it is, or package://NAME/rest, which is NAME/rest
+    in the first of package_folders() that has it (FileNotFoundError naming the folders looked
+    in). A study file that names a robot so reruns on any machine that has the package."""
+    if not (isinstance(name, str) and name.startswith(PACKAGE)):
+        return Path(name)
+    package, _, rest = name[len(PACKAGE):].partition("/")
+    if package in ("", ".", "..") or not rest or ".." in Path(rest).parts or Path(rest).is_absolute():
+        raise FileNotFoundError(f"URDF not found: {name} (a package's file is package://NAME/PATH, PATH inside the package)")
+    folders = package_folders()
+    for folder in folders:
+        if (folder / package / rest).is_file():
+            return folder / package / rest
+    raise FileNotFoundError(f"URDF not found: {name} (no package {package!r} with {rest} in "
+                            f"{', '.join(map(str, folders))}: ROS_PACKAGE_PATH, then the installed cmeel packages)")
+
+
+def robot_exists(name) -> bool:
+    """Whether the robot's name (a path or package://...) means a file here."""
+    try:
+        return robot_file(name).is_file()
+    except FileNotFoundError:
+        return False
+
+
 def read_robot_file(path, what: str = "URDF", limit: int | None = None) -> bytes:
     """The bytes of a file that describes a robot (a URDF, an SRDF, a TOML of limits or efforts):
     a regular file of at most `limit` bytes (default MAX_BYTES). It is opened without blocking
     and looked at before anything is read, so a pipe, a device or a directory is refused (URDFError)
     instead of waited on or read without end; FileNotFoundError where there is none. Every
-    reader of a robot's files (loading, hashing, checking a cluster's copies) reads through it."""
-    path, limit = Path(path), MAX_BYTES if limit is None else limit
+    reader of a robot's files (loading, hashing, checking a cluster's copies) reads through it;
+    a package://NAME/... name is found as robot_file finds it."""
+    path, limit = robot_file(path), MAX_BYTES if limit is None else limit
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except FileNotFoundError:

@@ -47,6 +47,14 @@ def given(parser: argparse.ArgumentParser, argv) -> set:
     return {k for k, v in vars(parser.parse_args(argv, namespace)).items() if v is not unset}
 
 
+def robot_name(text: str) -> str:
+    """An option's robot: package://NAME/PATH as it is (dynamics.urdf.robot_file), else a
+    non-empty path, made absolute."""
+    from dynamics.urdf import PACKAGE
+
+    return text if text.startswith(PACKAGE) else str(nonempty_path(text).resolve())
+
+
 def nonempty_path(text: str):
     """An option's path: a non-empty one (Path('') would be the current directory)."""
     from pathlib import Path

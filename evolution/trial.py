@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from dynamics import SimulationDiverged
 from dynamics.robot import warn
+from dynamics.urdf import robot_exists
 from dynamics.simulator import BACKENDS
 from scope.arms import default_arm
 
@@ -119,7 +120,7 @@ def _saved(config: TrialConfig, out: Path, named: dict) -> TrialConfig:
             base = TrialConfig.from_dict(saved)
         except (OSError, ValueError, KeyError, TypeError):
             continue
-        if "robot" not in named and not Path(base.physics.robot).is_file():
+        if "robot" not in named and not robot_exists(base.physics.robot):
             named = named | {"robot": config.physics.robot}   # a moved checkout: compared by content
         config = base.replace(**named)
         was = saved.get("generations")

@@ -30,7 +30,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Callable
 
-from dynamics.urdf import read_robot_file
+from dynamics.urdf import read_robot_file, robot_file
 
 from .execute import ExecutionError, run_batch
 
@@ -95,8 +95,8 @@ def differences(ours: dict, theirs: dict) -> list:
 
 def _files(configs) -> list:
     """The files a study's trials read, at the driver's paths: robots, and TOML limits or efforts."""
-    named = {c.physics.robot for c in configs} | {v for c in configs for v in (c.physics.joint_limits, c.physics.effort)
-                                          if v and Path(v).is_file()}
+    named = {str(robot_file(c.physics.robot)) for c in configs} | {
+        v for c in configs for v in (c.physics.joint_limits, c.physics.effort) if v and Path(v).is_file()}
     return sorted(str(Path(f).resolve()) for f in named)
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 from benchmarks.ablate import PUBLISHED
 from benchmarks.harness import records
 from benchmarks.harness.paths import portable_path
+from dynamics.urdf import PACKAGE
 from benchmarks.analysis import rliable_stats
 from benchmarks.analysis.report import FIGURES, for_publication
 from benchmarks.harness.study import NAME, NAME_RULE, StudyError, read_toml
@@ -124,6 +125,8 @@ def _portable_study(run: Path, target: Path) -> str:
     if not (isinstance(robots, str) or isinstance(robots, list) and robots and all(isinstance(r, str) for r in robots)):
         raise StudyError(f"{run / 'study.toml'}: [settings] names no robot file, so it is not a study's every value")
     for robot in robots if isinstance(robots, list) else [robots]:
+        if robot.startswith(PACKAGE):   # found in its package on any machine
+            continue
         relative = Path(os.path.relpath(robot, target.resolve())).as_posix()
         text = text.replace(f'"{robot}"', f'"{relative}"')
     return text

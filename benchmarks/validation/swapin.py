@@ -24,7 +24,7 @@ import numpy as np
 from benchmarks.harness.machine import cpu_model
 from dynamics.body import body_length
 from evolution import logs
-from evolution.cli import Parser, nonempty_path
+from evolution.cli import Parser, nonempty_path, robot_name
 from evolution.config import TrialConfig
 from evolution.trial import run_trials
 from scope.arms import default_arm
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
         "robot on one core at 50-100 ms per evaluation) and print, per robot, the legs found, the stance's "
         "margin to the limits, the fallen share of the first generation and of the study, the median final "
         "best in body lengths per evaluation and the cost."))
-    p.add_argument("robots", nargs="+", type=nonempty_path, help="URDF files of legged robots")
+    p.add_argument("robots", nargs="+", type=robot_name, help="URDF files of legged robots (or package://NAME/PATH)")
     p.add_argument("--trials", type=int, default=TRIALS, help=f"trials per robot (default {TRIALS})")
     p.add_argument("--population", type=int, default=POPULATION, help=f"the GA's population (default {POPULATION})")
     p.add_argument("--generations", type=int, default=GENERATIONS, help=f"generations per trial (default {GENERATIONS})")
