@@ -10,10 +10,10 @@ from .compress import SCOPE, fitting_keeps
 from .dct import check_keep
 from .heads import Current, Dense, Elementwise, FirstOutputs, SumOverFrames, check_order
 
-__all__ = ["Arm", "Policy", "parse_arm", "arm_name", "build_policy", "default_arm", "ARM_FORMS"]
+__all__ = ["Arm", "Policy", "parse_arm", "arm_name", "build_policy", "default_arm", "robot_keep", "ARM_FORMS"]
 
 ARM_FORMS = (
-    "scope-K1xK2 (e.g. scope-6x9), scope-K1xK2-pP (sparsity percentile P in [0, 100), e.g. scope-6x9-p50), "
+    "scope (the robot's default keep: a row per leg, all of the leg's features), scope-K1xK2 (e.g. scope-6x9), scope-K1xK2-pP (sparsity percentile P in [0, 100), e.g. scope-6x9-p50), "
     "scope-K1xK2-dense, scope-K1xK2-pP-dense, first54, sum, current"
 )
 _BASELINES = {  # (legs, joints_per_leg, history_length) -> head
@@ -26,7 +26,8 @@ _SCOPE_ARM = re.compile(r"scope-(\d+)x(\d+)(?:-p(\d+(?:\.\d+)?))?(-dense)?", re.
 
 @dataclasses.dataclass(frozen=True)
 class Arm:
-    """A parsed arm name. kind is 'scope' or one of the baselines."""
+    """A parsed arm name. kind is 'scope' or one of the baselines; keep is None for the arm
+    `scope`, whose keep is the robot's own (robot_keep)."""
 
     name: str
     kind: str
@@ -39,6 +40,8 @@ def parse_arm(name: str) -> Arm:
     """'scope-6x9', 'scope-6x9-p50', 'scope-6x9-dense', 'first54', 'sum', 'current' -> Arm."""
     if isinstance(name, str) and name in _BASELINES:
         return Arm(name, name)
+    if name == "scope":   # one arm name for a study of several bodies: each robot's default keep
+        return Arm(name, "scope")
     match = _SCOPE_ARM.fullmatch(name) if isinstance(name, str) else None
     if match is None:
         raise ValueError(f"unknown arm {name!r}; valid forms: {ARM_FORMS}")
@@ -86,6 +89,13 @@ class Policy:
         return f"Policy(arm={self.arm!r}, genome_size={self.genome_size}, input_shape={self.input_shape})"
 
 
+def robot_keep(arm, legs: int, joints_per_leg: int) -> tuple:
+    """The keep of a SCOPE arm on a robot of legs x joints_per_leg joints: the arm's own, or for
+    `scope` the default one row per leg with all of the leg's 3 * joints_per_leg features."""
+    spec = arm if isinstance(arm, Arm) else parse_arm(arm)
+    return spec.keep or (legs, 3 * joints_per_leg)
+
+
 def build_policy(arm, legs: int, joints_per_leg: int, history_length: int = 50, order: str = "row") -> Policy:
     """The policy of an arm for a robot with legs x joints_per_leg joints.
 
@@ -100,14 +110,15 @@ def build_policy(arm, legs: int, joints_per_leg: int, history_length: int = 50, 
     if spec.kind != "scope":
         return Policy(spec.name, None, _BASELINES[spec.kind](legs, joints_per_leg, history_length), shape)
     n_out = 3 * n_joints
-    k1, k2 = spec.keep
+    keep = robot_keep(spec, legs, joints_per_leg)
+    k1, k2 = keep
     fits = ", ".join(f"{a}x{b}" for a, b in fitting_keeps(n_out, *shape)) or "none"
     hint = (
         f"keeps with k1 * k2 = 3 * n_joints = {n_out} that fit a {shape[0]} x {shape[1]} history "
         f"(k1 <= {shape[0]}, k2 <= {shape[1]}): {fits}; or any fitting keep with the '-dense' arm"
     )
     try:
-        check_keep(spec.keep, shape)
+        check_keep(keep, shape)
     except ValueError as error:
         raise ValueError(f"arm {spec.name!r}: {error}; {hint}") from None
     if not spec.dense and k1 * k2 != n_out:
@@ -116,4 +127,4 @@ def build_policy(arm, legs: int, joints_per_leg: int, history_length: int = 50, 
             f"({k1 * k2} features) cannot drive {n_out} gait parameters; {hint}, e.g. '{spec.name}-dense'"
         )
     head = (Dense if spec.dense else Elementwise)(k1 * k2, n_joints, order)
-    return Policy(spec.name, SCOPE(spec.keep, spec.sparsity), head, shape)
+    return Policy(spec.name, SCOPE(keep, spec.sparsity), head, shape)

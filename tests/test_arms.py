@@ -21,11 +21,23 @@ def test_parse_arm(name, kind, keep, sparsity, dense):
     assert scope.parse_arm(name) == scope.Arm(name, kind, keep, sparsity, dense)
 
 
-@pytest.mark.parametrize("name", ["scope", "scope-6x9-p100", "scope-6x9-dense-p50", "scope-0x9", "Scope-6x9", "first18"])
+@pytest.mark.parametrize("name", ["scopes", "scope-p50", "scope-6x9-p100", "scope-6x9-dense-p50", "scope-0x9", "Scope-6x9", "first18"])
 def test_bad_arm_names_raise_listing_the_valid_forms(name):
     with pytest.raises(ValueError) as error:
         scope.parse_arm(name)
     assert repr(name) in str(error.value) and "scope-K1xK2-pP" in str(error.value) and "first54" in str(error.value)
+
+
+@pytest.mark.parametrize("legs, joints_per_leg, named", [(6, 3, "scope-6x9"), (4, 3, "scope-4x9"), (4, 2, "scope-4x6")])
+def test_the_arm_scope_is_each_robots_default_keep(legs, joints_per_leg, named):
+    """`scope` names one arm across bodies: on each robot it is the keep of a row per leg with all
+    of the leg's features, the same genome and the same gait as that keep named."""
+    assert scope.parse_arm("scope") == scope.Arm("scope", "scope")
+    ours, theirs = (scope.build_policy(a, legs, joints_per_leg) for a in ("scope", named))
+    assert ours.genome_size == theirs.genome_size and ours.arm == "scope"
+    history = torch.randn(3, legs, 3 * joints_per_leg * 50, dtype=torch.float64)
+    genome = torch.randn(3, ours.genome_size, dtype=torch.float64)
+    assert torch.equal(ours(history, genome), theirs(history, genome))
 
 
 @pytest.mark.parametrize("arm, genes", [

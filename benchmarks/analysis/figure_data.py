@@ -67,7 +67,6 @@ def compute(out: Path, tasks: list, table: list) -> None:
     """Write OUT/data/ from the finished trials (`table`: results rows; `tasks`: the study's)."""
     from dynamics import FRAME
     from evolution.controller import HISTORY_LENGTH
-    from scope.arms import parse_arm
 
     folder = out / FOLDER
     folder.mkdir(exist_ok=True)
@@ -117,7 +116,7 @@ def compute(out: Path, tasks: list, table: list) -> None:
     if scope_rows:
         row = max(scope_rows, key=lambda r: float(r["final_best"]))
         _write_recording(folder / "dct.npz", recording if row is best else filled(row),
-                         keep=list(parse_arm(row["arm"]).keep))
+                         keep=[int(k) for k in row["keep"].split("x")])
     else:
         (folder / "dct.npz").unlink(missing_ok=True)
 

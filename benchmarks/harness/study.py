@@ -45,6 +45,8 @@ from evolution.protocols import PROTOCOLS
 from evolution.config import DEFAULTS, FORMER_KEYS, GAIT_AUTO, OPTIONAL, ConfigError, TrialConfig
 from evolution.optimizers import NAMES as OPTIMIZERS
 from evolution.tracking import TRACKERS
+from dynamics import MANTIS_URDF
+from dynamics.urdf import PACKAGE
 from scope.arms import arm_name, default_arm, parse_arm
 
 __all__ = ["PRESETS", "DESIGNS", "Study", "StudyError", "Trial", "load_study", "read_toml", "reference_page"]
@@ -93,6 +95,16 @@ PRESETS = {
         "settings": {"protocol": "reference", "generations": 2000, "population": 100, "sensor_noise": 0.0,
                      "damage": ["", "lost:LM@gen=1000", "weak:RA:0.3@gen=1000"]},
     },
+    # Does SCOPE's benefit carry over to other bodies? The Mantis and three quadrupeds of
+    # example-robot-data, each with its default keep (the arm `scope`), righted after a fall.
+    "robots": {
+        "seed": 0, "trials": 20, "arms": ["scope", "first54", "current"],
+        "settings": {"protocol": "reference", "generations": 1000, "population": 100, "sensor_noise": 0.0,
+                     "robot": [str(MANTIS_URDF), *(f"package://example-robot-data/robots/{p}" for p in (
+                         "solo_description/robots/solo12.urdf", "go1_description/urdf/go1.urdf",
+                         "a1_description/urdf/a1.urdf"))],
+                     "on_fall": "right", "fall_scores_zero": True},
+    },
 }
 DEFAULT_PRESET = "quick"
 # Why a preset is as large as it is: the report prints it.
@@ -130,6 +142,18 @@ DESIGNS = {
         "optimizers study: at its log standard deviation of 0.31 a one-sided rank test with 80 % power "
         "resolves a ratio of 1.28 at alpha 0.05. 738,000 evaluations: about 13 CPU hours at the 63 ms "
         "per evaluation of the optimizers study, so it runs in parts published as records."),
+    "robots": (
+        "Does SCOPE's benefit carry over to other bodies? The Mantis (6 legs x 3 joints, the authors' raw "
+        "gait space at 0.5 Hz) and three quadrupeds of example-robot-data (solo12, go1 and a1, 4 legs x 3 "
+        "joints, the stance gait space at the Mantis' Froude number), each run with `scope` (its default "
+        "keep: a row per leg, all of the leg's features; 6x9 on the Mantis, 4x9 on a quadruped), first54 "
+        "and current, by the SSGA, the reference protocol, no sensor noise. A robot that fell is righted in "
+        "its stance and the evaluation scores 0, the same rules for every body, so that a quadruped that "
+        "tips over goes on learning. 1,000 generations of population 100 (2,100 evaluations per trial), "
+        "n = 20 per cell, as the optimizers study: at its log standard deviation of 0.31 a one-sided rank "
+        "test with 80 % power resolves a ratio of 1.28 at alpha 0.05. 504,000 evaluations, run in parts "
+        "published as records. The quadrupeds come from the example-robot-data package (the test extra), "
+        "named package://example-robot-data/..., so the study file reruns on any machine that has it."),
     "optimizers": (
         "Does SCOPE's benefit carry over to other optimizers? scope-6x9, first54 and current, "
         "each run by the SSGA, CMA-ES (cmaes; full CMA on the 108 genes of scope-6x9 and current, the "
@@ -179,8 +203,10 @@ _PER_TRIAL = ("arm", "seed", "trial")
 # the gait space's default is `auto` (resolved per robot where a trial is made), not the Mantis' `raw`
 SETTING_DEFAULTS = {k: v for k, v in DEFAULTS.items() if k not in _PER_TRIAL} | {"gait_space": GAIT_AUTO}
 SETTING_HELP = {
-    "robot": "URDF of a legged robot; a relative path is relative to the study file. The preset's arms "
-             "adapt to its legs (6x9 on the Mantis, 4x9 on a 3-joint quadruped).",
+    "robot": "URDF of a legged robot; a relative path is relative to the study file, and package://NAME/PATH "
+             "is found in its package (ROS_PACKAGE_PATH, then the installed cmeel packages). The preset's arms "
+             "adapt to its legs (6x9 on the Mantis, 4x9 on a 3-joint quadruped); the arm `scope` is each "
+             "robot's own default keep.",
     "protocol": "The trials' protocol of method section 8: " + " or ".join(f"`{name}`" for name in PROTOCOLS)
                 + " (`reference`: what the authors' code does; `paper`: what the paper says). A study file "
                 "may still call it `preset`, its former name.",
@@ -396,8 +422,10 @@ def read_toml(path) -> tuple:
             for i, n in enumerate(_element_lines(text, lines.get(key, 1), raw[key])):
                 origin[f"{key}[{i}]"] = f"{path}:{n}"
 
-    def beside(robot):  # a relative robot path is relative to the study file
-        return str((path.parent / robot).resolve()) if isinstance(robot, str) else robot
+    def beside(robot):  # a relative robot path is relative to the study file; package://... is the package's
+        if not isinstance(robot, str) or robot.startswith(PACKAGE):
+            return robot
+        return str((path.parent / robot).resolve())
 
     if "robot" in settings:
         robot = settings["robot"]
@@ -481,7 +509,7 @@ def _adapt_preset_arms(merged: dict, where: dict) -> None:
     arms = []
     for arm in merged["arms"]:
         spec = parse_arm(arm)
-        if spec.kind != "scope" or spec.dense:
+        if spec.kind != "scope" or spec.dense or spec.keep is None:   # `scope` fits every robot
             arms.append(arm)
             continue
         legs_per_row = max(6 // spec.keep[0], 1)
@@ -602,8 +630,11 @@ _TYPE_NAMES = {str: "string", int: "integer", float: "number", bool: "boolean"}
 
 
 def _shown(key: str, value) -> str:
+    def robot(path):
+        return path if path.startswith(PACKAGE) else portable_path(path)
+
     if key == "robot":
-        value = portable_path(value)
+        value = [robot(v) for v in value] if isinstance(value, list) else robot(value)
     return f"`{json.dumps(value)}`"
 
 
