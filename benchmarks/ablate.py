@@ -26,7 +26,7 @@ from pathlib import Path
 
 from benchmarks.analysis import findings, stats
 from benchmarks.analysis.bodies import reset_columns
-from benchmarks.analysis.damage import damage_cells, damage_columns
+from benchmarks.analysis.damage import damage_cells, damage_columns, damage_stats, stat_columns
 from benchmarks.harness.checking import check_device, check_published, check_trials
 from benchmarks.harness.manifest import invocations, study_manifest
 from benchmarks.harness.machine import describe as describe_machine
@@ -85,8 +85,9 @@ def stats_rows(rows: list, seed: int = 0) -> list:
     greater, the paper's claim), then every other SCOPE arm against the study's first one (its
     reference keep, two-sided: does the keep or the sparsity matter, either way). Where the
     optimizer is a grid axis, each SCOPE arm's optimizers against each other (two-sided: which
-    one the arm prefers; findings.across_rows). Holm's correction across every comparison of the
-    study."""
+    one the arm prefers; findings.across_rows). Where a setting has a damage, the damage's own
+    measures (benchmarks.analysis.damage.damage_stats). Holm's correction across every comparison
+    of the study."""
     out = []
     for setting in dict.fromkeys(r["setting"] for r in rows):
         arms = {}
@@ -102,6 +103,7 @@ def stats_rows(rows: list, seed: int = 0) -> list:
             out += [{"setting": setting, **row}
                     for row in stats.compare(within, scope[:1], seed=seed, alternative="two-sided")]
     out += _across_optimizers(rows, seed)
+    out += damage_stats(rows, seed)
     stats.holm_tested(out)
     return out
 
@@ -474,7 +476,7 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
     table = [r for r in rows if r is not None]
     write_table()
     comparisons = stats_rows(table, study.seed) if table else []
-    write_csv(out / "stats.csv", STATS_COLUMNS, comparisons)
+    write_csv(out / "stats.csv", STATS_COLUMNS + stat_columns(study), comparisons)
     failed = [(t, r) for t, r in zip(tasks, results) if isinstance(r, BaseException)]
     if table and not args.no_report:
         from benchmarks.analysis import figure_data

@@ -4,8 +4,9 @@ The rows are those of benchmarks.ablate.stats_rows: per setting, every SCOPE arm
 baseline (one-sided, SCOPE greater) and every other SCOPE arm against the study's first one
 (two-sided); where the optimizer is a grid axis, also each SCOPE arm under one optimizer against
 itself under another (two-sided; their setting is across_setting's, their arms by_optimizer's);
-Holm's correction across all of them. A difference is called significant when its
-Holm-adjusted p is below ALPHA.
+where a setting has a damage, rows whose `measure` names a figure of the damage
+(benchmarks.analysis.damage.MEASURES) rather than the final best distance; Holm's correction
+across all of them. A difference is called significant when its Holm-adjusted p is below ALPHA.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from dynamics.urdf import NUMBER
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, nonempty_path, summary
 from evolution.files import read_regular
+from evolution.recovery import SHARE
 
 __all__ = ["ALPHA", "ACROSS", "across_setting", "by_optimizer", "is_across", "best_arms", "significant", "headline",
            "findings", "main"]
@@ -74,12 +76,19 @@ def _with(setting: str) -> str:
     return f"With {_label(setting)}, a" if setting else "A"
 
 
+UNITS = {"": " m", "retained": "", "reactivity": "", "recovery_evaluations": " evaluations", "best_after": " m"}
+
+
+def _unit(row) -> str:
+    return UNITS.get(row.get("measure") or "", "")
+
+
 def _diff(row) -> str:
     """'+0.84 m (95 % CI [0.1, 1.5]; Cliff's delta 0.31; Holm p = 0.02)'."""
     d, low, high = (_float(row[k]) for k in ("median_diff", "ci_low", "ci_high"))
     if not _tested(row):
-        return f"{d:+.2f} m ({row.get('note') or 'untested'})"
-    return (f"{d:+.2f} m (95 % CI [{low:+.2f}, {high:+.2f}]; Cliff's delta {_float(row['cliffs_delta']):+.2f}; "
+        return f"{d:+.2f}{_unit(row)} ({row.get('note') or 'untested'})"
+    return (f"{d:+.2f}{_unit(row)} (95 % CI [{low:+.2f}, {high:+.2f}]; Cliff's delta {_float(row['cliffs_delta']):+.2f}; "
             f"Holm p = {_float(row['p_holm']):.2g})")
 
 
@@ -130,12 +139,19 @@ def _verdict(arm: str, against: list) -> str:
 
 
 def headline(rows, generations: int) -> list:
-    """Up to three sentences: SCOPE against the baselines, the keeps and sparsities, and noise."""
+    """Up to three sentences: SCOPE against the baselines, the keeps and sparsities, and noise;
+    for a grid of other axes (robots, damage), a sentence per setting, and per damaged setting
+    one on what the damage did."""
+    measured = [r for r in rows if r.get("measure")]
+    rows = [r for r in rows if not r.get("measure")]
     settings = _settings(rows)
     if not settings:
         return ["This study has no comparison: it needs at least one SCOPE arm and one baseline."]
     if any(is_across(r) for r in rows):
         return _optimizers_headline(rows, settings, generations)
+    if {k for s in settings for k in Study.axes_of(s)} - {"sensor_noise"}:
+        return ([f"After {generations} generations:"] + _setting_sentences(rows, settings)
+                + _damage_sentences(measured))
     clean, sentences = settings[0], []
     versus, within, reference = _split(rows, clean)
     if reference and versus:
@@ -173,10 +189,9 @@ def headline(rows, generations: int) -> list:
     return sentences
 
 
-def _optimizers_headline(rows, settings: list, generations: int) -> list:
-    """A sentence per optimizer (its reference SCOPE arm against the baselines), then one per
-    SCOPE arm across the optimizers (which one it prefers)."""
-    sentences = [f"Every optimizer had the SSGA's budget of {generations} generations (the same evaluations)."]
+def _setting_sentences(rows, settings: list) -> list:
+    """A sentence per setting: its reference SCOPE arm against the baselines."""
+    sentences = []
     for setting in settings:
         versus, _, reference = _split(rows, setting)
         mine = [r for r in versus if r["arm"] == reference]
@@ -185,6 +200,43 @@ def _optimizers_headline(rows, settings: list, generations: int) -> list:
                 f"With {_label(setting)}, `{reference}` reaches a median best distance of "
                 f"{_medians(rows, setting)[reference]:.2f} m; its median difference is "
                 + ", ".join(f"{_diff(r)} from `{r['baseline']}`" for r in mine) + f": {_verdict(reference, mine)}.")
+    return sentences
+
+
+MEASURED = {"retained": "keeps a median {} of its level right after the damage",
+            "recovery_evaluations": f"takes a median {{}} evaluations to return to {SHARE:.0%} of it (a trial that "
+                                    "did not return counts as one more than it had left)",
+            "reactivity": "its best controller from before walks {} times as far on the damaged robot as on the "
+                          "intact one",
+            "best_after": "its best after the damage is a median {} m"}
+
+
+def _damage_sentences(rows) -> list:
+    """A sentence per damaged setting: its reference SCOPE arm's medians of each measure, the
+    baselines' beside them, and the measures whose differences are significant after Holm."""
+    sentences = []
+    for setting in dict.fromkeys(r["setting"] for r in rows):
+        mine = [r for r in rows if r["setting"] == setting]
+        arm = mine[0]["arm"]
+        parts = []
+        for measure, words in MEASURED.items():
+            these = [r for r in mine if r["measure"] == measure and r["arm"] == arm]
+            if these:
+                others = ", ".join(f"`{r['baseline']}` {_float(r['median_baseline']):.3g}" for r in these)
+                parts.append(words.format(f"{_float(these[0]['median_arm']):.3g}") + f" ({others})")
+        hits = [r for r in mine if r["arm"] == arm and _tested(r) and _float(r["p_holm"]) < ALPHA]
+        verdict = ("; significant after Holm: " + ", ".join(f"{r['measure']} against `{r['baseline']}` {_diff(r)}"
+                                                            for r in hits)) if hits else \
+            "; no difference from a baseline is significant after Holm"
+        sentences.append(f"With {_label(setting)}, `{arm}` " + "; ".join(parts) + verdict + ".")
+    return sentences
+
+
+def _optimizers_headline(rows, settings: list, generations: int) -> list:
+    """A sentence per optimizer (its reference SCOPE arm against the baselines), then one per
+    SCOPE arm across the optimizers (which one it prefers)."""
+    sentences = [f"Every optimizer had the SSGA's budget of {generations} generations (the same evaluations)."]
+    sentences += _setting_sentences(rows, settings)
     across = [r for r in rows if is_across(r)]
     optimizers = list(dict.fromkeys(Study.axes_of(s)["optimizer"] for s in settings
                                     if "optimizer" in Study.axes_of(s)))   # in the grid's order
@@ -214,14 +266,16 @@ def findings(rows, generations: int) -> list:
     md = [" ".join(headline(rows, generations)), ""]
     if not rows:
         return md
+    distances = [r for r in rows if not r.get("measure")]
     md += ["Best median final best distance per setting: "
-           + "; ".join(f"{_label(s)}: `{arm}` ({median:.2f} m)" for s, (arm, median) in best_arms(rows).items())
+           + "; ".join(f"{_label(s)}: `{arm}` ({median:.2f} m)" for s, (arm, median) in best_arms(distances).items())
            + ".", ""]
     hits = significant(rows)
     tested = sum(_tested(r) for r in rows)
     md.append(f"Significant after Holm's correction (p < {ALPHA}) across all {tested} tested comparisons: "
-              + ("; ".join(f"`{r['arm']}` vs `{r['baseline']}` ({_label(r['setting'])}, {r['alternative']}): "
-                           f"{_float(r['median_diff']):+.2f} m, Holm p = {_float(r['p_holm']):.2g}" for r in hits)
+              + ("; ".join(f"`{r['arm']}` vs `{r['baseline']}` ({_label(r['setting'])}"
+                           f"{', ' + r['measure'] if r.get('measure') else ''}, {r['alternative']}): "
+                           f"{_float(r['median_diff']):+.2f}{_unit(r)}, Holm p = {_float(r['p_holm']):.2g}" for r in hits)
                  if hits else "none") + ".")
     return md + [""]
 

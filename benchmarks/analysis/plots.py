@@ -20,12 +20,12 @@ from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from benchmarks.analysis import stats  # noqa: E402
 
-__all__ = ["DPI", "SIZES", "pixel_size", "curves", "ratios", "heatmap", "dct_heatmaps", "profiles"]
+__all__ = ["DPI", "SIZES", "pixel_size", "curves", "ratios", "heatmap", "dct_heatmaps", "profiles", "recovery"]
 
 DPI = 100
 # inches; curves and heatmap per panel
 SIZES = {"curves": (6.5, 4.8), "ratios": (7.5, 4.8), "heatmap": (5.5, 4.5), "dct": (13.0, 4.2),
-         "profiles": (6.5, 4.8)}
+         "profiles": (6.5, 4.8), "recovery": (6.5, 4.8)}
 WEBOTS_LABEL = "Webots (authors), different simulator"
 
 
@@ -33,7 +33,7 @@ def pixel_size(name: str, panels: int = 1) -> tuple:
     """(width, height) in pixels of figure `name`; `panels` multiplies the width of the
     heatmap, the profiles and the curves (one panel per setting, and one for the authors' curves)."""
     w, h = SIZES[name]
-    return round(w * (panels if name in ("heatmap", "curves", "profiles") else 1) * DPI), round(h * DPI)
+    return round(w * (panels if name in ("heatmap", "curves", "profiles", "recovery") else 1) * DPI), round(h * DPI)
 
 
 def _save(fig, path) -> None:
@@ -82,6 +82,28 @@ def curves(curves_by_setting: dict, webots, path) -> None:
         theirs.text(0.5, 0.5, "authors' mean curves not found", ha="center", va="center",
                     transform=theirs.transAxes)
     theirs.set(title=WEBOTS_LABEL, xlabel="generation", ylabel="best distance so far (m)")
+    _save(fig, path)
+
+
+def recovery(panels: dict, window: int, path) -> None:
+    """The drop and the recovery: one panel per damage, title -> (lines, strike evaluation), lines
+    (arm, "damaged" | "intact") -> the median over trials of the rolling median of `window`
+    evaluations' distances, from the window that ends at evaluation `window` on. Damaged solid,
+    the undamaged setting's dashed in the arm's colour; the strike a vertical line."""
+    w, h = SIZES["recovery"]
+    fig, axes = plt.subplots(1, len(panels), figsize=(w * len(panels), h), layout="constrained", squeeze=False,
+                             sharey=True)
+    arms = list(dict.fromkeys(arm for lines, _ in panels.values() for arm, _ in lines))
+    colours = dict(zip(arms, plt.cm.tab10(np.arange(len(arms)) % 10)))
+    for ax, (title, (lines, strike)) in zip(axes[0], panels.items()):
+        for (arm, kind), line in lines.items():
+            ax.plot(np.arange(len(line)) + window, line, "-" if kind == "damaged" else "--", color=colours[arm],
+                    linewidth=1.0 if kind == "damaged" else 0.8, label=f"{arm}, {kind}")
+        ax.axvline(strike, color="black", linewidth=0.8, linestyle=":", label="damage")
+        ax.set(title=title, xlabel="evaluation",
+               ylabel=f"median over trials of the rolling median of {window} distances (m)")
+        ax.set_ylim(bottom=0)
+        ax.legend(fontsize="x-small")
     _save(fig, path)
 
 

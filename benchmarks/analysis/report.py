@@ -328,6 +328,11 @@ def _falls(trials: list) -> str:
     return text + (f" ({unknown} trial(s) unknown)" if known and unknown else "")
 
 
+def _measured(row) -> str:
+    """A stats row's setting, and the damage measure it compares where it is not the final best."""
+    return (row["setting"] or "-") + (f" ({row['measure']})" if row.get("measure") else "")
+
+
 def _statistics_section(comparisons: list) -> list:
     md = ["## Statistics", ""]
     if not comparisons:
@@ -337,14 +342,15 @@ def _statistics_section(comparisons: list) -> list:
                  "(arm greater; scipy), Cliff's delta, a bootstrap 95 % interval of the median "
                  "difference, and Holm-corrected p-values across the whole grid. Rows whose alternative "
                  "is two-sided compare SCOPE arms with the first (keep and sparsity) or, in the setting "
-                 f"`{findings.ACROSS}`, a SCOPE arm under one optimizer with itself under another.", "",
+                 f"`{findings.ACROSS}`, a SCOPE arm under one optimizer with itself under another. A measure "
+                 "in brackets is one of the damage's (section Damage), not the final best distance.", "",
                  _table(("setting", "arm", "baseline", "U", "p", "p (Holm)", "Cliff's delta",
                          "median diff (m)", "95 % CI"),
-                        [(r["setting"] or "-", f"`{r['arm']}`", f"`{r['baseline']}`", _num(r["U"], 6),
+                        [(_measured(r), f"`{r['arm']}`", f"`{r['baseline']}`", _num(r["U"], 6),
                           _num(r["p"]), _num(r["p_holm"]), _num(r["cliffs_delta"]),
                           _num(r["median_diff"]), f"[{_num(r['ci_low'])}, {_num(r['ci_high'])}]")
                          if not r.get("note") else  # n < 2: no test, no interval
-                         (r["setting"] or "-", f"`{r['arm']}`", f"`{r['baseline']}`", r["note"],
+                         (_measured(r), f"`{r['arm']}`", f"`{r['baseline']}`", r["note"],
                           "-", "-", "-", _num(r["median_diff"]), "-")
                          for r in comparisons]), ""]
 
@@ -462,7 +468,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     md = [*_header(study, s), *_findings_section(study, comparisons, generations, table),
           *_configuration_section(study, s, tasks, robot, info["command"]), *_reproduction_section(info.get("cpu")),
           *_results_section(table, tasks, data), *bodies.distances_section(table, lambda d: config_of[out / d]),
-          *damage_section(table), *_statistics_section(comparisons),
+          *damage_section(table, out), *_statistics_section(comparisons),
           *rliable_stats.write(out, table, study.seed), *_quality_diversity_section(data),
           *_shape_section(first_setting, ours, theirs, generations,
                           (scope_arms[0] if scope_arms else None, protocol_baseline)),
