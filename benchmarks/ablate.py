@@ -281,8 +281,8 @@ def _destination(study):
 
 
 def _warn_robots(tasks: list) -> None:
-    """Each robot's notes (what of its file is left out) once, before anything runs; load_study
-    has loaded every robot, so none fails here."""
+    """Each robot's notes (what of its file is left out) and questioned values once, before
+    anything runs; load_study has loaded every robot, so none fails here."""
     from dynamics.robot import warn
 
     read_as = lambda physics: (physics.robot, physics.feet, physics.joint_limits, physics.effort)   # what load_robot reads

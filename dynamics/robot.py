@@ -265,7 +265,7 @@ def main(argv=None) -> int:
     except (URDFError, FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    warn(robot)
+    warn(robot, questions=False)   # the summary says them
     try:
         print(robot.summary())
         if args.hold is not None or args.png is not None:
@@ -282,10 +282,11 @@ def main(argv=None) -> int:
     return 0
 
 
-def warn(robot: Robot, file=None) -> None:
-    """The robot's notes (what of its file is left out), one line each on stderr: the command
-    lines that load a robot say them once."""
-    for note in robot.notes:
+def warn(robot: Robot, file=None, questions: bool = True) -> None:
+    """The robot's notes (what of its file is left out) and, with questions, its values a person
+    would question (stance.stance_warnings), one line each on stderr: the command lines that
+    load a robot say them once."""
+    for note in (*robot.notes, *(robot.warnings if questions else ())):
         print(f"warning: {robot.path}: {note}", file=file or sys.stderr)
 
 

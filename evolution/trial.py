@@ -218,7 +218,7 @@ def main(argv=None) -> int:
             raise TrialError(f"{out} already holds a trial; pass --resume to continue it or choose another --out")
         if record and (out / "result.json").exists():
             raise TrialError(f"--record: {out} holds a finished trial; its best evaluation's motion can only be "
-                             "recorded while the trial runs (it depends on where the never-reset robot stood); "
+                             "recorded while the trial runs (it depends on where the robot stood when it ran); "
                              f"python -m evolution.replay {out} replays its best genome from a standing start")
         preflight(config, out, resume)
         log = Destination(check_trackers(t.strip() for t in trackers.split(",") if t.strip()) if trackers else (), uri)

@@ -160,3 +160,14 @@ def test_the_command_says_what_it_decided_and_why(tmp_path):
     sink = float(out.split("the base sinks ")[1].split(" mm")[0])
     assert 0 <= sink < 5   # mm, on a body 0.16 m up
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_trial_says_the_values_to_question_once_on_stderr(tmp_path):
+    path = hexapod(tmp_path, femur=(-1.05, 4.19), tibia=(-0.3, 2.6))
+    run = subprocess.run([sys.executable, "-m", "evolution.trial", "--robot", str(path), "--generations", "0",
+                          "--population", "6", "--tournament", "3", "--out", str(tmp_path / "t")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    lines = run.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"warning: {path}: 'servo_1', 'servo_4', 'servo_7' and 3 more "
+                                                   "span more than half a turn")
