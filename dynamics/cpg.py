@@ -5,11 +5,16 @@ joint's measured position (the authors' controller does this every frame), then 
 limits. Batched torch, differentiable almost everywhere. Non-finite gait, time or joint
 readings raise ValueError; that check costs a host sync per call, so a caller whose inputs
 are already checked (the trial loop) passes check=False and then has no host sync.
+
+The trial loop runs it through a face of its simulator's array world (dynamics.arrays):
+`TorchPattern` calls the generator on tensors; `NumpyPattern` is the same formula and clamps,
+in the same order, on numpy float64 arrays (the native backend's), in a few numpy operations.
 """
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from .robot import Robot
@@ -24,6 +29,7 @@ class PatternGenerator:
         self.frequency, self.rate_limit = frequency, rate_limit
         self.lower = torch.as_tensor(robot.lower)
         self.upper = torch.as_tensor(robot.upper)
+        self.limits = np.asarray(robot.lower, float), np.asarray(robot.upper, float)   # the numpy face's
         self.n_joints = robot.n_joints
 
     def raw(self, gait: torch.Tensor, time, check: bool = True) -> torch.Tensor:
@@ -49,6 +55,50 @@ class PatternGenerator:
         lower = self.lower.to(target.device, target.dtype)
         upper = self.upper.to(target.device, target.dtype)
         return torch.minimum(torch.maximum(target, lower), upper)
+
+
+class TorchPattern:
+    """The generator on the torch world's tensors: `use(gait)` once per gait, then a call per
+    frame gives the targets (unchecked: the trial's gait comes from its optimizer, and its
+    simulator checks the state once per evaluation)."""
+
+    def __init__(self, generator: PatternGenerator):
+        self.generator, self.gait = generator, None
+
+    def use(self, gait: torch.Tensor) -> None:
+        self.gait = gait
+
+    def __call__(self, time: float, measured: torch.Tensor) -> torch.Tensor:
+        return self.generator(self.gait, time, measured, check=False)
+
+
+class NumpyPattern:
+    """The generator on numpy float64 joint readings (B, n_joints): its formula and clamps, in
+    that order, in a few numpy operations (at batch 1 torch's per-call overhead would cost more
+    than the arithmetic). tests/test_cpg.py holds it to the torch face."""
+
+    def __init__(self, generator: PatternGenerator):
+        self.generator, self.gait, self._split = generator, None, None
+        self._omega = 2.0 * math.pi * generator.frequency
+        self._lower, self._upper = generator.limits
+
+    def use(self, gait: torch.Tensor) -> None:
+        self.gait, self._split = gait, None
+
+    def __call__(self, time: float, measured: np.ndarray) -> np.ndarray:
+        if self._split is None:   # per gait (once per sub-episode): phase, amplitude, offset
+            gait = self.gait.detach().cpu().double().numpy()
+            self._split = tuple(np.ascontiguousarray(gait[..., k]) for k in range(3))
+        phase, amplitude, offset = self._split
+        # libm's sine, element by element: numpy's own float64 sine (its AVX-512 kernel) gives
+        # other bits than libm's on some CPUs, and a chaotic trial would then go elsewhere
+        angle = self._omega * time + phase
+        target = np.fromiter(map(math.sin, angle.ravel()), float, angle.size).reshape(angle.shape)
+        target *= amplitude
+        target += offset
+        rate = self.generator.rate_limit   # clamps in the torch face's order (np.clip costs more per call)
+        np.minimum(np.maximum(target, measured - rate, out=target), measured + rate, out=target)
+        return np.minimum(np.maximum(target, self._lower, out=target), self._upper, out=target)
 
 
 def _refuse_non_finite(x: torch.Tensor, what: str) -> None:

@@ -4,6 +4,9 @@ A backend is an immutable model (robot, contact, servo, substep) with
 `step(state, targets, substeps) -> State` (dynamics/state.py); the Simulator owns the State.
 Readings come out as torch tensors; targets and forces go in as tensors or arrays. Bad input
 (wrong shape, NaN) is refused with an error, and a diverging state is raised, never passed on.
+A loop that reads the state every frame reads it in the state's own arrays instead
+(`joint_positions(as_tensor=False)`, `foot_positions(as_tensor=False)`, `state`), and makes and
+fetches its arrays through `arrays`, the simulator's array world (dynamics.arrays).
 """
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ import numpy as np
 import pinocchio as pin
 import torch
 
+from .arrays import NumpyArrays, TorchArrays
 from .contact import ContactParams
 from .parameters import contact_params, servo_params
 from .robot import Robot
@@ -77,6 +81,8 @@ class Simulator:
         self.physics = _backend(backend)(robot, self.batch, self.contact, self.servo, substep, **self._options)
         self.dtype = dtype or torch.float64
         self.device = torch.device(device or "cpu")
+        # the kind of array the state lives in, and what a loop over it makes its own arrays with
+        self.arrays = (TorchArrays(self.device, self.dtype) if self.physics.takes_tensors else NumpyArrays())
         self.reset()
         # Index arrays where the state lives, so reading joints copies nothing to a GPU.
         q = self.state.q
@@ -250,8 +256,11 @@ class Simulator:
             return array
         return torch.as_tensor(np.array(array), dtype=self.dtype, device=self.device)
 
-    def joint_positions(self) -> torch.Tensor:
-        return self._out(self.state.q[:, self._q_index])
+    def joint_positions(self, as_tensor: bool = True):
+        """(B, n_joints). as_tensor=False: in the state's own arrays (`arrays`), for a loop that
+        reads them every frame."""
+        joints = self.state.q[:, self._q_index]
+        return self._out(joints) if as_tensor else joints
 
     def joint_velocities(self) -> torch.Tensor:
         return self._out(self.state.v[:, self._v_index])

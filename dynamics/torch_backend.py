@@ -308,25 +308,7 @@ class TorchBackend:
                 lhs0, rhs0, jac, force, gain, fn, tau, servo_gain = terms
             elif iteration == 0:
                 own = guess
-            du_d, dqd_d = (jac @ d[:, None, :, None])[..., 0], d @ S.mT
-            ld = (lhs0 @ d[..., None])[..., 0]
-
-            # what phi's slope along d takes from x, d and the laws' constant parts, once per step
-            xd, dd, rd = ((a * d).sum(-1, keepdim=True) for a in (lx, ld, rhs0))
-            along = (force[:, None], gain[:, None], fn[:, None], du[:, None], du_d[:, None])
-            joint_along = (tau[:, None], servo_gain[:, None], dqd[:, None], dqd_d[:, None])
-
-            def slope_along(alphas, along=along, joint_along=joint_along, xd=xd, dd=dd, rd=rd):
-                """phi's slope along d at steps alphas (B, K)."""
-                force, gain, fn, du, du_d = along
-                tau, servo_gain, dqd, dqd_d = joint_along
-                power = end_contact_power(contact, force, gain, fn, du + alphas[..., None, None] * du_d, du_d)
-                t = held_torques(tau, servo_gain, self.effort, dqd + alphas[..., None] * dqd_d)
-                return (xd + alphas * dd) / h - rd - power - (t * dqd_d).sum(-1)
-
-            # phi's own slope at 0 (the model's gradient differs where a torque was continued)
-            slope0 = ((grad + (t - true_t) @ S) * d).sum(-1)
-            alpha = torch.where(done, 0.0, _line_search(slope0, slope_along))
+            alpha, du_d, dqd_d = self._step_length(h, terms, d, lx, grad, t, true_t, du, dqd, done)
             x = x + alpha[:, None] * d
             du, dqd = du + alpha[:, None, None] * du_d, dqd + alpha[:, None] * dqd_d
             built = ((alpha == 1.0) & ~curved.any(1), pieces, own)
@@ -335,6 +317,33 @@ class TorchBackend:
         for a, b in zip(out, (x, du, dqd)):
             a.index_copy_(0, live, b)
         return tuple(out)
+
+    def _step_length(self, h: float, terms: list, d, lx, grad, t, true_t, du, dqd, done) -> tuple:
+        """(alpha (B,), du_d, dqd_d): the Newton step d's length by the line search along it (0
+        where a robot's solve is done), and the step's points' and joints' parts. terms: the
+        solve's terms (lhs0, rhs0, jac, force, gain, fn, tau, servo_gain) of the robots left; lx
+        = lhs0 x; t, true_t: the torques the step was built on and the laws' own at x."""
+        S, contact = self.joint_to_dof, self.contact
+        lhs0, rhs0, jac, force, gain, fn, tau, servo_gain = terms
+        du_d, dqd_d = (jac @ d[:, None, :, None])[..., 0], d @ S.mT
+        ld = (lhs0 @ d[..., None])[..., 0]
+
+        # what phi's slope along d takes from x, d and the laws' constant parts, once per step
+        xd, dd, rd = ((a * d).sum(-1, keepdim=True) for a in (lx, ld, rhs0))
+        along = (force[:, None], gain[:, None], fn[:, None], du[:, None], du_d[:, None])
+        joint_along = (tau[:, None], servo_gain[:, None], dqd[:, None], dqd_d[:, None])
+
+        def slope_along(alphas, along=along, joint_along=joint_along, xd=xd, dd=dd, rd=rd):
+            """phi's slope along d at steps alphas (B, K)."""
+            force, gain, fn, du, du_d = along
+            tau, servo_gain, dqd, dqd_d = joint_along
+            power = end_contact_power(contact, force, gain, fn, du + alphas[..., None, None] * du_d, du_d)
+            t = held_torques(tau, servo_gain, self.effort, dqd + alphas[..., None] * dqd_d)
+            return (xd + alphas * dd) / h - rd - power - (t * dqd_d).sum(-1)
+
+        # phi's own slope at 0 (the model's gradient differs where a torque was continued)
+        slope0 = ((grad + (t - true_t) @ S) * d).sum(-1)
+        return torch.where(done, 0.0, _line_search(slope0, slope_along)), du_d, dqd_d
 
     def foot_positions(self, state: State) -> torch.Tensor:
         """(B, n_feet, 3): the frame's own, where the state came from a frame (not a copy: read only)."""

@@ -21,8 +21,9 @@ import torch
 
 from .files import read_torch, write_torch
 
-# The loop's fields every checkpoint holds ("window_start" and "stable" are zeros: a checkpoint
-# is taken between two evaluation windows; kept so that older readers read newer files).
+# The fields every checkpoint holds: the loop's, and the evaluation's "window_start" and "stable"
+# (Evaluation.checkpoint_fields: zeros, as a checkpoint is taken between two evaluation windows;
+# kept so that older readers read newer files).
 FIELDS = ("frame", "done", "wall", "log_bytes", "active", "window_start", "stable", "best_distance")
 # The parts, and whether a part's state is tensors (kept as they are) or arrays and numbers.
 PARTS = {"sim": "tensors", "controller": "tensors", "ga": "arrays"}

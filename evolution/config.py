@@ -23,7 +23,6 @@ resolved one where it is not `raw`.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -39,13 +38,13 @@ from dynamics.gait_space import SPACES, GaitSpace
 from dynamics.parameters import contact_params, servo_params
 from dynamics.robot import parse_effort, parse_feet, parse_joint_limits
 from dynamics.simulator import BACKENDS, substeps_per_frame
-from dynamics.state import solver_record
-from dynamics.urdf import read_robot_file
 from scope.arms import build_policy
 
 from .bounds import BOUNDS
 from .controller import HISTORY_LENGTH
 from .optimizers import NAMES as OPTIMIZERS
+from .optimizers.rules import finite_number, ga_rules, whole_number
+from .physics_record import robot_hash
 from .protocols import get_protocol
 
 FITNESS_MODES = ("distance", "distance_x_stability")
@@ -76,10 +75,6 @@ def _check(owner, checks) -> None:
             raise ConfigError(key, f"trial config: {key}={getattr(owner, attribute)!r} {reason}")
 
 
-def _integer(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
 @dataclass(frozen=True)
 class PhysicsConfig:
     """What a trial's Simulator runs: the robot as read, the backend, the substep, and the
@@ -99,8 +94,8 @@ class PhysicsConfig:
                    else f"must be one of {', '.join(map(repr, BACKENDS))}")
         _check(self, [
             (self.backend in BACKENDS, "backend", "backend", backend),
-            (_finite(self.friction) and self.friction >= 0, "friction", "friction", "must be >= 0"),
-            (_finite(self.substep) and self.substep > 0, "substep", "substep", "must be > 0 seconds"),
+            (finite_number(self.friction) and self.friction >= 0, "friction", "friction", "must be >= 0"),
+            (finite_number(self.substep) and self.substep > 0, "substep", "substep", "must be > 0 seconds"),
         ])
         try:
             substeps_per_frame(self.substep)
@@ -152,7 +147,7 @@ class ProtocolConfig:
         except ValueError as err:
             raise ConfigError("protocol", f"trial config: protocol={self.name!r}: {err}") from None
         _check(self, [
-            (_finite(self.sensor_noise) and self.sensor_noise >= 0, "sensor_noise", "sensor_noise", "must be >= 0"),
+            (finite_number(self.sensor_noise) and self.sensor_noise >= 0, "sensor_noise", "sensor_noise", "must be >= 0"),
             (self.fitness in FITNESS_MODES, "fitness", "fitness", f"must be one of {FITNESS_MODES}"),
             (isinstance(self.fall_scores_zero, bool), "fall_scores_zero", "fall_scores_zero", "must be true or false"),
             (self.on_fall in FALL_POLICIES, "on_fall", "on_fall", f"must be one of {', '.join(FALL_POLICIES)}"),
@@ -174,7 +169,7 @@ class GaitConfig:
         _check(self, [
             (self.space in (GAIT_AUTO, *SPACES), "gait_space", "space",
              f"must be one of {', '.join((GAIT_AUTO, *SPACES))}"),
-            (_finite(self.frequency) and self.frequency >= 0, "cpg_frequency", "frequency",
+            (finite_number(self.frequency) and self.frequency >= 0, "cpg_frequency", "frequency",
              "must be >= 0 Hz (0: the gait space's own)"),
         ])
 
@@ -193,11 +188,6 @@ class GaitConfig:
         return GaitSpace(robot, self.space, self.frequency)
 
 
-def robot_hash(path) -> str:
-    """sha256 of a robot's file (dynamics.urdf.read_robot_file: a regular file of bounded size)."""
-    return hashlib.sha256(read_robot_file(path)).hexdigest()
-
-
 @lru_cache(maxsize=64)
 def _is_mantis(path: str) -> bool:
     return robot_hash(path) == robot_hash(MANTIS_URDF)
@@ -206,7 +196,8 @@ def _is_mantis(path: str) -> bool:
 @dataclass(frozen=True)
 class GAConfig:
     """The optimizer (evolution.optimizers) and its budget: the initial population, then two
-    evaluations per generation. Tournament and mutation are the SSGA's (method section 6)."""
+    evaluations per generation. Tournament and mutation are the SSGA's (method section 6); the
+    GA's rules are evolution.optimizers.rules', and the optimizers are built from this part."""
     optimizer: str = "ssga"
     generations: int = 5000
     population: int = 100
@@ -217,27 +208,15 @@ class GAConfig:
     def __post_init__(self):
         _check(self, [
             (self.optimizer in OPTIMIZERS, "optimizer", "optimizer", f"must be one of {', '.join(OPTIMIZERS)}"),
-            (_integer(self.generations) and 0 <= self.generations <= BOUNDS["generations"], "generations",
+            (whole_number(self.generations) and 0 <= self.generations <= BOUNDS["generations"], "generations",
              "generations", f"must be an integer in [0, {BOUNDS['generations']:,}]"),
-            (_integer(self.tournament) and self.tournament >= 2, "tournament", "tournament",
-             "must be an integer >= 2 (two parents are drawn)"),
-            (_integer(self.population) and self.tournament <= self.population <= BOUNDS["population"],
-             "population", "population", f"must be an integer from the tournament size {self.tournament} to "
-             f"{BOUNDS['population']:,}"),
-            (_finite(self.mutation_rate) and 0 <= self.mutation_rate <= 1, "mutation_rate", "mutation_rate",
-             "must lie in [0, 1]"),
-            (_finite(self.mutation_scale) and self.mutation_scale >= 0, "mutation_scale", "mutation_scale",
-             "must be >= 0"),
-        ])
+        ] + [(ok, setting, setting, why) for ok, setting, _, why in
+             ga_rules(self.population, self.tournament, self.mutation_rate, self.mutation_scale)])
 
     @property
     def evaluations(self) -> int:
         """Evaluations of the whole trial: the initial population, then two per generation."""
         return self.population + 2 * self.generations
-
-
-def _finite(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and bool(np.isfinite(value))
 
 
 # Stored key -> (part, attribute): where each flat setting lives in the tree (None: TrialConfig's own).
@@ -280,11 +259,11 @@ class TrialConfig:
         object.__setattr__(self, "gait", self.gait.resolved(self.physics.robot))
         _check(self, [
             (isinstance(self.arm, str), "arm", "arm", "must be a string"),
-            (_integer(self.seed) and 0 <= self.seed <= BOUNDS["seed"], "seed", "seed",
+            (whole_number(self.seed) and 0 <= self.seed <= BOUNDS["seed"], "seed", "seed",
              f"must be an integer in [0, {BOUNDS['seed']:,}]"),
-            (_integer(self.trial) and 0 <= self.trial <= BOUNDS["seed"], "trial", "trial",
+            (whole_number(self.trial) and 0 <= self.trial <= BOUNDS["seed"], "trial", "trial",
              f"must be an integer in [0, {BOUNDS['seed']:,}]"),
-            (_integer(self.checkpoint_every) and self.checkpoint_every >= 1, "checkpoint_every", "checkpoint_every",
+            (whole_number(self.checkpoint_every) and self.checkpoint_every >= 1, "checkpoint_every", "checkpoint_every",
              "must be an integer >= 1"),
         ])
         try:
@@ -434,14 +413,6 @@ def shared(configs: Sequence[TrialConfig]) -> TrialConfig:
     return first
 
 
-def physics_record(config: TrialConfig) -> dict:
-    """The contact and servo parameters the trial's simulator runs and the solve's revision and
-    constants, as its manifest and result keep them: a resume must continue the same physics even
-    where the settings' text is the same but means other numbers (contact "" is the robot's
-    default set, which code may move), or the solve changed."""
-    return _physics_record(config.physics, robot_hash(config.physics.robot))
-
-
 # What an optimizer's population may hold: the SSGA keeps it as float64 and a step makes a second
 # copy (evolution.ssga.tell); 16 GB is 100,000 individuals of 10,000 genes.
 POPULATION_COPIES, POPULATION_BYTES = 2, 16e9
@@ -472,19 +443,3 @@ def _validate(physics: PhysicsConfig, sha: str, arm: str, protocol: str, damage:
     except ValueError as err:
         raise ConfigError("gait_space", f"trial config: gait_space={gait.space!r}: {err}") from None
     return policy.genome_size
-
-
-@lru_cache(maxsize=16)   # a study checks hundreds of trials of one robot: load it once
-def _physics_record(physics: PhysicsConfig, sha: str) -> dict:
-    record = {part: dataclasses.asdict(params) for part, params in physics.params(physics.load_robot()).items()}
-    return {**record, "solver": solver_record()}
-
-
-def physics_diff(saved: dict | None, config: TrialConfig) -> list:
-    """Why the physics a run recorded (physics_record) is not what `config` runs now ([] if it is)."""
-    now = physics_record(config)
-    if saved is None:
-        return ["it was written before trials recorded their physics, so it may have run other "
-                "contact or servo parameters"]
-    return [f"{part} {k} {saved.get(part, {}).get(k)!r} (saved) != {v!r} (now)"
-            for part, params in now.items() for k, v in params.items() if saved.get(part, {}).get(k) != v]

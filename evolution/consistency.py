@@ -77,9 +77,7 @@ def replay(configs: list, trial_logs: list, genome_size: int) -> list[dict]:
     all in one batch; per trial: the best genome and fitness, the generation reached, whether
     each row's Generation and Individual are the optimizer's, and its steps log's text."""
     cfg, B = configs[0], len(configs)
-    optimizer = optimizers.make(cfg.ga.optimizer, genome_size, seeds=[c.streams()[0] for c in configs],
-                                population=cfg.ga.population, tournament=cfg.ga.tournament,
-                                mutation_rate=cfg.ga.mutation_rate, mutation_scale=cfg.ga.mutation_scale,
+    optimizer = optimizers.make(cfg.ga, genome_size, seeds=[c.streams()[0] for c in configs],
                                 init=optimizers.GENE_RANGE)
     figures = list(optimizer.step_figures())
     steps = [logs.step_header(figures) if figures else None for _ in range(B)]

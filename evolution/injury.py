@@ -28,7 +28,7 @@ class Injury:
     """The damage of a batch's trials (they share it, and strike together: they run in lockstep)."""
 
     def __init__(self, cfg, robot, protocol, sim):
-        self.cfg, self.robot, self.protocol = cfg, robot, protocol
+        self.cfg, self.robot, self.protocol, self.arrays = cfg, robot, protocol, sim.arrays
         self.damage = cfg.injury
         self.frame = self.damage.strike_frame(cfg.ga.population, protocol.evaluation_frames, sim.frame)
         self.impairment = resolve(self.damage, robot, sim.contact_points())
@@ -56,17 +56,16 @@ class Injury:
 
     def targets(self, targets):
         """The controller's targets with the locked joints held where they were when it struck."""
-        return _hold(targets, self.locked, self.held)
+        return hold(self.arrays, targets, self.locked, self.held)
 
     def _evaluate(self, batch, genomes: torch.Tensor, held) -> np.ndarray:
         """(B,) median distance of REACTIVITY evaluations of `genomes` on copies of the batch's
         robots and controllers; held: the damage's joint angles (None: the robots intact)."""
         cfg, B = self.cfg, len(batch.configs)
-        sim = cfg.simulator(B, batch.device if batch.sim.physics.takes_tensors else "cpu", batch.sim.dtype,
-                            robot=self.robot)
+        sim = cfg.simulator(B, batch.device, batch.sim.dtype, robot=self.robot)
         sim.load_state_dict(batch.sim.state_dict())
         controller = GaitController(self.robot, cfg.arm, self.protocol, B, cfg.protocol.sensor_noise,
-                                    device=batch.device)
+                                    arrays=sim.arrays)
         controller.load_trial_state_dicts(batch.controller.trial_state_dicts())
         evaluation = Evaluation(sim, self.robot, self.protocol, cfg.protocol.fitness, cfg.protocol.fall_scores_zero)
         if held is not None:
@@ -76,7 +75,7 @@ class Injury:
         for _ in range(REACTIVITY):
             evaluation.start()
             for _ in range(self.protocol.evaluation_frames):
-                sim.step(_hold(controller.control(sim, frame, genomes), self.locked, held), check=False)
+                sim.step(hold(sim.arrays, controller.control(sim, frame, genomes), self.locked, held), check=False)
                 frame += 1
                 evaluation.record()
             distances.append(evaluation.figures()[0])
@@ -109,14 +108,11 @@ class Injury:
                 "reactivity": damaged / intact if intact > 0 else None}
 
 
-def _hold(targets, locked: np.ndarray, held):
-    """targets (B, n_joints) with the joints `locked` at their angles in held (None: as they are)."""
+def hold(arrays, targets, locked: np.ndarray, held):
+    """targets (B, n_joints) of the array world `arrays` (dynamics.arrays), with the joints
+    `locked` at their angles in held (numpy; None: as they are)."""
     if held is None or not len(locked):
         return targets
-    if isinstance(targets, torch.Tensor):
-        targets = targets.clone()
-        targets[:, locked] = torch.as_tensor(held[:, locked]).to(targets)
-    else:
-        targets = np.array(targets, dtype=np.float64)
-        targets[:, locked] = held[:, locked]
+    targets = arrays.copy(targets)
+    targets[:, locked] = arrays.like(held[:, locked], targets)
     return targets

@@ -97,49 +97,78 @@ class LoopState:
     cpu_started: float = 0.0
 
 
+@dataclass
+class Parts:
+    """The collaborators of a batch of B trials, made by `assemble`: each keeps its own state
+    (and its own checkpoint fields), the loop drives them."""
+    robot: object
+    protocol: object             # evolution.protocols.Protocol
+    sim: object                  # dynamics.Simulator of B robots
+    controller: GaitController
+    optimizer: object            # evolution.optimizers.Optimizer
+    evaluation: Evaluation
+    injury: Injury | None        # the trials' damage, or None
+
+
+def assemble(cfg: TrialConfig, streams: Sequence[tuple[int, int]], device=None, dtype=None,
+             timed: Callable[[str, Callable], Callable] | None = None) -> Parts:
+    """The parts of a batch of trials of the settings `cfg` shares, one per (GA seed, noise seed)
+    of `streams` (TrialConfig.streams). device, dtype: the torch backend's. timed(stage, fn): how
+    the observers wrap each stage (LoopObserver.timed)."""
+    protocol, robot = cfg.protocol.rules(), cfg.load_robot()
+    B = len(streams)
+    sim = cfg.simulator(B, device or "cpu", dtype or torch.float64, robot=robot)
+    controller = GaitController(robot, cfg.arm, protocol, B, cfg.protocol.sensor_noise, [s[1] for s in streams],
+                                arrays=sim.arrays, timed=timed, gait_space=cfg.gait_space(robot))
+    optimizer = optimizers.make(cfg.ga, controller.policy.genome_size, seeds=[s[0] for s in streams],
+                                init=GENE_RANGE, device=sim.arrays.device)
+    evaluation = Evaluation(sim, robot, protocol, cfg.protocol.fitness, cfg.protocol.fall_scores_zero, timed=timed)
+    injury = Injury(cfg, robot, protocol, sim) if cfg.damage else None
+    return Parts(robot, protocol, sim, controller, optimizer, evaluation, injury)
+
+
+def _timed(observers: Sequence[LoopObserver]) -> Callable[[str, Callable], Callable]:
+    """timed(stage, fn): fn as the observers wrap it for `stage` (each in turn)."""
+    def timed(stage: str, fn: Callable) -> Callable:
+        for observer in observers:
+            fn = observer.timed(stage, fn)
+        return fn
+    return timed
+
+
 class Batch:
     """B trials in lockstep, from a fresh start or from their checkpoints (resume, where every
-    directory has one)."""
+    directory has one), driving the parts it is given (`Batch.build` assembles them)."""
 
-    def __init__(self, configs: Sequence[TrialConfig], dirs: Sequence[Path], resume: bool, device=None,
-                 dtype=None, observers: Sequence[LoopObserver] = ()):
+    def __init__(self, configs: Sequence[TrialConfig], dirs: Sequence[Path], parts: Parts, resume: bool,
+                 observers: Sequence[LoopObserver] = ()):
         self.configs, self.dirs = list(configs), [Path(d) for d in dirs]
         self.observers = list(observers)
-        cfg = shared(self.configs)
-        self.protocol = cfg.protocol.rules()
-        self.robot = cfg.load_robot()
-        B = len(self.configs)
-        self.sim = cfg.simulator(B, device or "cpu", dtype or torch.float64, robot=self.robot)
-        on_numpy = isinstance(self.sim.state.q, np.ndarray)
-        self.device = torch.device("cpu") if on_numpy else self.sim.device
+        self.cfg = cfg = shared(self.configs)
+        self.robot, self.protocol, self.sim = parts.robot, parts.protocol, parts.sim
+        self.controller, self.optimizer, self.evaluation = parts.controller, parts.optimizer, parts.evaluation
+        self.injury = parts.injury
+        self.device = self.sim.arrays.device   # where the genomes and the policy's tensors live
+        self.timed = _timed(self.observers)
         self._step = self.timed("physics", self.sim.step)
-        seeds = [c.streams() for c in self.configs]
-        self.controller = GaitController(self.robot, cfg.arm, self.protocol, B, cfg.protocol.sensor_noise,
-                                         [s[1] for s in seeds], device=self.device, timed=self.timed,
-                                         gait_space=cfg.gait_space(self.robot))
         self.rights = cfg.protocol.on_fall == "right"   # the log then has the Reset column
-        self.optimizer = optimizers.make(cfg.ga.optimizer, self.controller.policy.genome_size, seeds=[s[0] for s in seeds],
-                                         population=cfg.ga.population, tournament=cfg.ga.tournament,
-                                         mutation_rate=cfg.ga.mutation_rate, mutation_scale=cfg.ga.mutation_scale,
-                                         init=GENE_RANGE, device=self.device)
-        self.evaluation = Evaluation(self.sim, self.robot, self.protocol, cfg.protocol.fitness, cfg.protocol.fall_scores_zero,
-                                     timed=self.timed)
+        B = len(self.configs)
         self._fell_column = [True] * B   # the log has the Fell column (a log begun before it had none)
         self._step_figures = list(self.optimizer.step_figures())   # the steps log's figures (none: no log)
         self.total = cfg.evaluations
-        self.cfg = cfg
         self._identities = [trialdir.identity_bytes(c) for c in self.configs]   # each checkpoint carries its trial's
-        self.injury = Injury(cfg, self.robot, self.protocol, self.sim) if cfg.damage else None
         if resume and all((d / "checkpoint.pt").exists() for d in self.dirs):
             self.loop = self._load()
         else:
             self.loop = self._fresh()
 
-    def timed(self, stage: str, fn: Callable) -> Callable:
-        """fn as the observers wrap it for `stage` (each in turn)."""
-        for observer in self.observers:
-            fn = observer.timed(stage, fn)
-        return fn
+    @classmethod
+    def build(cls, configs: Sequence[TrialConfig], dirs: Sequence[Path], resume: bool, device=None, dtype=None,
+              observers: Sequence[LoopObserver] = ()) -> "Batch":
+        """The batch of `configs` (alike but for seed and trial) with its parts assembled, their
+        stages wrapped by the observers."""
+        parts = assemble(shared(configs), [c.streams() for c in configs], device, dtype, _timed(list(observers)))
+        return cls(configs, dirs, parts, resume, observers)
 
     def _parts(self) -> dict:
         """The parts whose states a checkpoint keeps, each giving one state dict per trial."""
@@ -172,9 +201,7 @@ class Batch:
                       "log_bytes": torch.tensor((d / "log.csv").stat().st_size),
                       "log_tail": torch.tensor(list(loop.log_tail[b]), dtype=torch.uint8),
                       "log_sha256": _sha(d, "log.csv"),
-                      "active": loop.active[b:b + 1].cpu().clone(),
-                      "window_start": torch.zeros(1, 2, dtype=torch.float64),   # a window starts here
-                      "stable": torch.zeros(1, dtype=torch.float64),
+                      "active": loop.active[b:b + 1].cpu().clone(), **self.evaluation.checkpoint_fields(),
                       "best_distance": torch.as_tensor(loop.best_distance[b:b + 1]),
                       "identity": torch.tensor(list(self._identities[b]), dtype=torch.uint8)}
             if self._step_figures:

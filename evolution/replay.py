@@ -22,6 +22,7 @@ from .bounds import BOUNDS
 from .cli import Parser, nonempty_path, summary
 from .controller import GaitController
 from .files import check_output_file, read_npz
+from .injury import hold
 from .recording import check as check_recording
 from .trial import TrialConfig
 
@@ -34,7 +35,7 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0, damag
     robot, protocol = config.load_robot(), config.protocol.rules()
     sim = config.simulator(robot=robot)
     controller = GaitController(robot, config.arm, protocol, 1, config.protocol.sensor_noise, [config.streams()[1]],
-                                gait_space=config.gait_space(robot))
+                                arrays=sim.arrays, gait_space=config.gait_space(robot))
     genome = torch.as_tensor(np.asarray(genome, dtype=np.float64)).reshape(1, -1)
     if genome.shape[1] != controller.policy.genome_size:
         raise ValueError(f"genome has {genome.shape[1]} genes, arm {config.arm!r} needs "
@@ -57,11 +58,7 @@ def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0, damag
 
     keep()
     for n in range(frames):
-        targets = controller.control(sim, n, genome)
-        if len(locked):
-            targets = np.array(targets, dtype=np.float64)
-            targets[:, locked] = held[:, locked]
-        sim.step(targets)
+        sim.step(hold(sim.arrays, controller.control(sim, n, genome), locked, held))
         keep()
     poses = np.array(poses)
     return {"distance": float(np.linalg.norm(poses[-1, :2] - poses[0, :2])), "times": np.array(times),

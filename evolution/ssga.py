@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import torch
 
 from . import operators as ops
+from .optimizers.rules import ga_rules, refuse_broken
 
 __all__ = ["SSGA", "SSGAConfig", "SSGAState", "init", "ask", "tell"]
 
@@ -36,8 +37,8 @@ __all__ = ["SSGA", "SSGAConfig", "SSGAState", "init", "ask", "tell"]
 @dataclass(frozen=True)
 class SSGAConfig:
     genome_size: int
-    population_size: int = 100
-    tournament_size: int = 5
+    population: int = 100
+    tournament: int = 5
     batch: int = 1
     mutation_rate: float = 0.003
     mutation_scale: float = 0.5
@@ -47,17 +48,11 @@ class SSGAConfig:
     device: torch.device = torch.device("cpu")
 
     def __post_init__(self):
+        """The GA's rules (evolution.optimizers.rules), then what only the GA itself needs."""
+        refuse_broken(ga_rules(self.population, self.tournament, self.mutation_rate, self.mutation_scale))
         checks = [
             (self.genome_size >= 2, f"genome_size={self.genome_size}: crossover needs at least 2 genes"),
-            (self.tournament_size >= 2, f"tournament={self.tournament_size}: needs at least 2 to pick two parents"),
-            (self.population_size >= self.tournament_size,
-             f"population={self.population_size} < tournament={self.tournament_size}: cannot draw that many "
-             "distinct individuals"),
             (self.batch >= 1, f"batch={self.batch}: needs at least one GA"),
-            (0.0 <= self.mutation_rate <= 1.0,
-             f"mutation_rate={self.mutation_rate}: a probability must lie in [0, 1]"),
-            (0.0 <= self.mutation_scale < float("inf"),
-             f"mutation_scale={self.mutation_scale}: a standard deviation must be finite and >= 0"),
             (self.init_low < self.init_high, f"init=({self.init_low}, {self.init_high}): low must be below high"),
         ]
         for ok, reason in checks:
@@ -83,8 +78,10 @@ class SSGAState:
 
 
 TENSORS = ("population", "fitness", "best_fitness", "best_genome", "children", "tournament", "ranked", "cut")
-_CONFIG = ("genome_size", "population_size", "tournament_size", "batch", "mutation_rate", "mutation_scale",
-           "init_low", "init_high")
+# The configuration as a state_dict stores it: stored key -> SSGAConfig field.
+_CONFIG = {"genome_size": "genome_size", "population_size": "population", "tournament_size": "tournament",
+           "batch": "batch", "mutation_rate": "mutation_rate", "mutation_scale": "mutation_scale",
+           "init_low": "init_low", "init_high": "init_high"}
 _COUNTERS = ("generation", "individual", "awaiting")
 
 
@@ -95,9 +92,9 @@ def init(config: SSGAConfig, seeds) -> SSGAState:
         raise ValueError(f"len(seeds)={len(seeds)} but batch={c.batch}: one seed per GA")
     rngs = [torch.Generator().manual_seed(s) for s in seeds]
     # Scale on the CPU too, so the initial genomes are the same bits on every device.
-    pop = torch.stack([torch.rand(c.population_size, c.genome_size, generator=g, dtype=c.dtype)
+    pop = torch.stack([torch.rand(c.population, c.genome_size, generator=g, dtype=c.dtype)
                        for g in rngs]) * (c.init_high - c.init_low) + c.init_low
-    B, P, G, k = c.batch, c.population_size, c.genome_size, c.tournament_size
+    B, P, G, k = c.batch, c.population, c.genome_size, c.tournament
     z = dict(dtype=c.dtype, device=c.device)
     nan = float("nan")
     return SSGAState(
@@ -143,7 +140,7 @@ def tell(config: SSGAConfig, state: SSGAState, fitness: torch.Tensor) -> SSGASta
         fit[rows, slot] = f
     better = f > state.best_fitness                                    # NaN never wins
     individual, generation = i + 1, state.generation
-    if individual == (config.population_size if generation == 0 else 2):
+    if individual == (config.population if generation == 0 else 2):
         generation, individual = generation + 1, 0
     return dataclasses.replace(
         state, population=population, fitness=fit,
@@ -159,7 +156,7 @@ def _breed(c: SSGAConfig, state: SSGAState) -> SSGAState:
         g = torch.Generator()
         g.set_state(st.clone())
         # Fixed order per generation: tournament, cut, mutation mask and steps.
-        draws.append((ops.draw_tournament(g, c.population_size, c.tournament_size),
+        draws.append((ops.draw_tournament(g, c.population, c.tournament),
                       ops.draw_cut(g, c.genome_size),
                       *ops.draw_mutation(g, (2, c.genome_size), c.mutation_rate, c.mutation_scale, c.dtype)))
         rng.append(g.get_state())
@@ -199,7 +196,7 @@ class SSGA:
         self.state = _init(self.config, seeds)
 
     def __getattr__(self, name):   # the configuration's fields read as the GA's own
-        if name in _CONFIG or name in ("dtype", "device"):
+        if name in _CONFIG.values() or name in ("dtype", "device"):
             return getattr(self.config, name)
         raise AttributeError(name)
 
@@ -251,7 +248,7 @@ class SSGA:
 
     def state_dict(self):
         """Plain CPU tensors and Python numbers: fits torch.save (weights_only) and savez."""
-        d = {name: getattr(self.config, name) for name in _CONFIG}
+        d = {key: getattr(self.config, name) for key, name in _CONFIG.items()}
         d.update({k: getattr(self.state, k).cpu().clone() for k in TENSORS})
         d["rng"] = self.state.rng.clone()
         d.update({k: getattr(self.state, k) for k in _COUNTERS})
@@ -259,12 +256,12 @@ class SSGA:
 
     def load_state_dict(self, d):
         """Restore a state_dict (values may be tensors or numpy arrays, as from np.load)."""
-        missing = [k for k in _CONFIG + TENSORS + ("rng",) + _COUNTERS if k not in d]
+        missing = [k for k in (*_CONFIG, *TENSORS, "rng", *_COUNTERS) if k not in d]
         if missing:
             raise KeyError(f"state is missing {missing}")
-        for name in _CONFIG:
-            if float(d[name]) != float(getattr(self.config, name)):
-                raise ValueError(f"state has {name}={d[name]!r} but this SSGA has "
+        for key, name in _CONFIG.items():
+            if float(d[key]) != float(getattr(self.config, name)):
+                raise ValueError(f"state has {key}={d[key]!r} but this SSGA has "
                                  f"{getattr(self.config, name)!r}")
         pop = torch.as_tensor(d["population"])
         if pop.dtype != self.config.dtype:
@@ -280,7 +277,7 @@ class SSGA:
         """One state_dict per GA of the batch, each as a GA of batch 1 gives it, so that a
         trial's checkpoint reads alone or in any batch (load_trial_state_dicts)."""
         d = self.state_dict()
-        return [{k: (v[b:b + 1].clone() if isinstance(v, torch.Tensor) else v) for k, v in d.items()} | {"batch": 1}
+        return [{k: (v[b:b + 1].clone() if k in TENSORS + ("rng",) else v) for k, v in d.items()} | {"batch": 1}
                 for b in range(self.config.batch)]
 
     def load_trial_state_dicts(self, states) -> None:

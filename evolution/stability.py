@@ -12,7 +12,6 @@ from functools import lru_cache
 from itertools import combinations
 
 import numpy as np
-import torch
 
 # A triple of feet whose triangle has sin(angle at its first corner) below this is a line:
 # like Qhull, we give collinear feet no support area.
@@ -28,25 +27,22 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
-def inside_support(point_xy, feet_xy, down, tolerance: float = 1e-9):
+def inside_support(point_xy, feet_xy, down, tolerance: float = 1e-9, xp=np):
     """(B,) bool: whether each robot's horizontal point (B, 2) lies in the convex hull of its
     feet that are down. feet_xy (B, F, 2), down (B, F) bool. Points within `tolerance` metres
     outside an edge count as inside. Fewer than three feet down, or all of them on a line,
     support nothing of positive area: False.
 
-    One kernel for numpy arrays and torch tensors: on tensors it runs the same operations on
-    their device (no host sync) and gives a bool tensor there; elsewhere numpy arrays."""
-    on_torch = isinstance(feet_xy, torch.Tensor)
-    xp = torch if on_torch else np
-    if not on_torch:
-        point_xy, feet_xy, down = np.asarray(point_xy, float), np.asarray(feet_xy, float), np.asarray(down, bool)
+    One kernel over an array namespace `xp`: numpy (arrays or anything numpy reads), or torch
+    (tensors, on their device, with no host sync: a bool tensor there), as the caller's array
+    world gives it (dynamics.arrays)."""
+    point_xy, feet_xy = xp.asarray(point_xy, dtype=xp.float64), xp.asarray(feet_xy, dtype=xp.float64)
+    down = xp.asarray(down, dtype=xp.bool)
     F = feet_xy.shape[1]
     triples = _triples(F)
     if triples.size == 0:
-        return (torch.zeros(len(point_xy), dtype=torch.bool, device=feet_xy.device) if on_torch
-                else np.zeros(len(point_xy), dtype=bool))
-    if on_torch:
-        triples = torch.as_tensor(triples, device=feet_xy.device)
+        return xp.zeros(len(point_xy), dtype=xp.bool, device=feet_xy.device)
+    triples = xp.asarray(triples, device=feet_xy.device)
     a, b, c = triples.T
     ab, bc, ca = a * F + b, b * F + c, c * F + a         # pairs of each triangle's edges, flat
     # Terms of every pair of feet once (F^2), then gathered per triangle: far fewer operations

@@ -39,7 +39,7 @@ from dynamics.gait_space import SPACES
 
 from .cli import Parser, given, nonempty_path, summary
 from .config import (DEFAULTS, FALL_POLICIES, FITNESS_MODES, FREE_ON_RESUME, GAIT_AUTO, ConfigError,  # noqa: F401
-                     TrialConfig, diff, physics_record, robot_hash)
+                     TrialConfig, diff)
 from .files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries
 from .loop import Batch, LoopObserver, LoopState  # noqa: F401
 from .optimizers import NAMES as OPTIMIZERS
@@ -97,7 +97,7 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
             with ExitStack() as tracked:
                 if log is not None and log.trackers:
                     observers.append(tracked.enter_context(TrialObserver(group_dirs, [configs[i] for i in group], log)))
-                batch = Batch([configs[i] for i in group], group_dirs, resume, device, dtype, observers)
+                batch = Batch.build([configs[i] for i in group], group_dirs, resume, device, dtype, observers)
                 for i, r in zip(group, batch.run(progress)):
                     results[i] = r
     return results
@@ -132,7 +132,8 @@ def _saved(config: TrialConfig, out: Path, named: dict) -> TrialConfig:
     return config
 
 
-def main(argv=None) -> int:
+def _parser() -> Parser:
+    """The command line: one option per stored setting, then where the trial goes and how it runs."""
     p = Parser(prog="python -m evolution.trial", description=summary(__doc__))
     p.add_argument("--robot", default=DEFAULTS["robot"], help="URDF of a legged robot")
     p.add_argument("--arm", help="scope-K1xK2[-pP][-dense], first54, sum or current (default: the robot's "
@@ -196,6 +197,11 @@ def main(argv=None) -> int:
     p.add_argument("--log", help="experiment trackers, comma-separated: " + ", ".join(TRACKERS) + " (each "
                    "generation's figures; TensorBoard into OUT/tensorboard; docs/tracking.md)")
     p.add_argument("--tracking-uri", default="", help="MLflow's tracking URI (default: the file store ./mlruns)")
+    return p
+
+
+def main(argv=None) -> int:
+    p = _parser()
     args = vars(p.parse_args(argv))
     named = given(p, argv)
     record = args.pop("record")

@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from . import checkpoint, consistency, logs
-from .config import FREE_ON_RESUME, TrialConfig, diff, physics_diff, physics_record, robot_hash
+from .config import FREE_ON_RESUME, TrialConfig, diff
 from .files import append_text, check_output_dir, read_npz, read_regular, versions, write_json, write_npz, write_text
+from .physics_record import physics_diff, physics_record, robot_hash
 
 STEPS = "steps.csv"   # the steps log, where the optimizer has step figures
 TRIAL_FILES = ("result.json", "log.csv", STEPS, "best.npz", "manifest.json", "checkpoint.pt")

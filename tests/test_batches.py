@@ -30,7 +30,7 @@ def _torch_frames(genomes: torch.Tensor, frames: int, backend: str = "torch", dt
     config = TrialConfig.of(backend=backend)
     robot = config.load_robot()
     sim = config.simulator(len(genomes), dtype=dtype, robot=robot)
-    ctrl = GaitController(robot, config.arm, get_protocol(config.protocol.name), len(genomes))
+    ctrl = GaitController(robot, config.arm, get_protocol(config.protocol.name), len(genomes), arrays=sim.arrays)
     for k in range(frames):
         sim.step(ctrl.control(sim, k, genomes), check=False)
     return torch.as_tensor(sim.state.q).double()

@@ -6,6 +6,8 @@ import pytest
 import torch
 
 from dynamics import PatternGenerator
+from dynamics.cpg import NumpyPattern, TorchPattern
+from evolution.protocols import get_protocol
 
 
 def expected(robot, gait, t, measured, frequency, rate_limit):
@@ -87,3 +89,31 @@ def test_non_finite_input_is_refused(mantis, which, bad):
     with pytest.raises(ValueError, match="not finite"):
         cpg(gait, t, measured)
     cpg(gait, t, measured, check=False)   # unchecked: no error (and no host sync)
+
+
+def test_the_numpy_face_is_the_torch_one(mantis):
+    """NumpyPattern (the native backend's face, libm's sine) against PatternGenerator itself
+    (TorchPattern's) on random gaits, with each clamp of both on both sides."""
+    B = 64
+    cpg = PatternGenerator(mantis, get_protocol("reference").frequency)
+    numpy_face, torch_face = NumpyPattern(cpg), TorchPattern(cpg)
+    rng = np.random.default_rng(5)
+    lower, upper = np.asarray(mantis.lower), np.asarray(mantis.upper)
+    worst, seen = 0.0, set()
+    for t in (0.0, 0.032, 1.5, 7.3, 123.456):
+        gait = np.stack([rng.uniform(-math.pi, math.pi, (B, mantis.n_joints)), rng.uniform(0, 1.5, (B, mantis.n_joints)),
+                         rng.uniform(-1.5, 1.5, (B, mantis.n_joints))], axis=-1)
+        measured = rng.uniform(lower - 0.05, upper + 0.05, (B, mantis.n_joints))
+        numpy_face.use(torch.from_numpy(gait))
+        torch_face.use(torch.from_numpy(gait))
+        fast = numpy_face(t, measured)
+        exact = cpg(torch.from_numpy(gait), t, torch.from_numpy(measured)).numpy()
+        assert np.array_equal(torch_face(t, torch.from_numpy(measured)).numpy(), exact)
+        worst = max(worst, float(np.abs(fast - exact).max()))
+        raw = cpg.raw(torch.from_numpy(gait), t).numpy()
+        rate = cpg.rate_limit
+        seen |= {"rate up" if (raw > measured + rate).any() else "", "rate down" if (raw < measured - rate).any() else "",
+                 "upper" if (exact == upper).any() else "", "lower" if (exact == lower).any() else "",
+                 "free" if (np.abs(exact - raw) == 0).any() else ""}
+    assert seen >= {"rate up", "rate down", "upper", "lower", "free"}
+    assert worst <= 4.5e-16, worst   # measured 2.2e-16: torch's sine and libm's differ in the last bit at most

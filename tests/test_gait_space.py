@@ -193,11 +193,13 @@ def test_the_swap_in_benchmark_prints_its_figures_per_robot(capsys):
 
 @pytest.mark.parametrize("on_numpy", [True, False], ids=["native", "torch"])
 def test_a_righted_robots_motors_hold_its_stance(on_numpy):
+    from dynamics.arrays import NumpyArrays, TorchArrays
     from evolution.controller import GaitController
     from evolution.protocols import get_protocol
 
     robot = load_robot(A1)
-    controller = GaitController(robot, "scope-4x9", get_protocol("reference"), 3)
+    arrays = NumpyArrays() if on_numpy else TorchArrays("cpu", torch.float64)
+    controller = GaitController(robot, "scope-4x9", get_protocol("reference"), 3, arrays=arrays)
     before = np.full((3, robot.n_joints), 0.3)
     controller.targets = before.copy() if on_numpy else torch.as_tensor(before)
     controller.hold(np.array([2, 0]), robot.stance)

@@ -12,14 +12,17 @@ from ribs.emitters import IsoLineEmitter
 from ribs.schedulers import Scheduler
 
 from evolution import optimizers
+from evolution.config import GAConfig
 from evolution.optimizers.cmaes import FULL_MAX_GENES
 from evolution.ssga import SSGA
 
-SSGA_SETTINGS = dict(tournament=5, mutation_rate=0.003, mutation_scale=0.5, init=(-1.0, 1.0))
+SSGA_SETTINGS = dict(tournament=5, mutation_rate=0.003, mutation_scale=0.5)
 
 
 def make(name, genes, seeds, population=10):
-    return optimizers.make(name, genes, seeds=list(seeds), population=population, **SSGA_SETTINGS)
+    """The optimizer `name` as a trial's GA part asks for it."""
+    ga = GAConfig(optimizer=name, population=population, **SSGA_SETTINGS)
+    return optimizers.make(ga, genes, seeds=list(seeds), init=(-1.0, 1.0))
 
 
 def sphere(x):
@@ -62,7 +65,7 @@ def same_bits(a: list[dict], b: list[dict]) -> bool:
 
 def test_names_and_bad_name():
     assert optimizers.NAMES == ("ssga", "cmaes", "map-elites")
-    with pytest.raises(ValueError, match="optimizer='cma-es': must be one of ssga, cmaes, map-elites"):
+    with pytest.raises(ValueError, match="optimizer='cma-es' must be one of ssga, cmaes, map-elites"):
         make("cma-es", 8, [0])
 
 

@@ -12,7 +12,7 @@ def sphere(x):
 
 
 def run_initial(ga, fitness=sphere):
-    for _ in range(ga.population_size):
+    for _ in range(ga.population):
         ga.tell(fitness(ga.ask()))
 
 

@@ -183,7 +183,7 @@ def test_a_foot_is_down_when_it_touches_not_when_it_pushes(backend, tmp_path):
     import torch
     from evolution.loop import Batch
 
-    batch = Batch([TrialConfig.of(population=5, generations=0, backend=backend)], [tmp_path / "t"], resume=False)
+    batch = Batch.build([TrialConfig.of(population=5, generations=0, backend=backend)], [tmp_path / "t"], resume=False)
     sim, F = batch.sim, batch.evaluation.n_feet
     for _ in range(30):            # settle on the ground under the robot's weight
         sim.step(batch.robot.stance)

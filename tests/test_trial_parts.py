@@ -6,7 +6,6 @@ settings that differ, and the numpy fast paths equal the kernels they stand for.
 from __future__ import annotations
 
 import json
-import math
 import shutil
 from pathlib import Path
 
@@ -14,10 +13,9 @@ import numpy as np
 import pytest
 import torch
 
-from dynamics import MANTIS_URDF, PatternGenerator
+from dynamics import MANTIS_URDF
 from evolution import checkpoint
 from evolution.config import DEFAULTS, OPTIONAL, STORED_KEYS, ConfigError, PhysicsConfig, TrialConfig, diff, robot_hash
-from evolution.controller import GaitController
 from evolution.files import read_npz, read_torch
 from evolution.loop import Batch, LoopObserver
 from evolution.protocols import get_protocol
@@ -237,33 +235,6 @@ def test_the_checkpoint_gives_each_part_back_what_it_gave():
         checkpoint.pack(fields, {"viewer": {}})
 
 
-def test_the_numpy_pattern_generator_is_dynamics_cpg(mantis):
-    """GaitController.cpg_numpy (the native backend's fast path, libm's sine) against
-    dynamics.cpg.PatternGenerator on random gaits, with each clamp of both on both sides."""
-    B = 64
-    protocol = get_protocol("reference")
-    controller = GaitController(mantis, "scope-6x9", protocol, B)
-    cpg = PatternGenerator(mantis, protocol.frequency)
-    rng = np.random.default_rng(5)
-    lower, upper = np.asarray(mantis.lower), np.asarray(mantis.upper)
-    worst, seen = 0.0, set()
-    for t in (0.0, 0.032, 1.5, 7.3, 123.456):
-        gait = np.stack([rng.uniform(-math.pi, math.pi, (B, mantis.n_joints)), rng.uniform(0, 1.5, (B, mantis.n_joints)),
-                         rng.uniform(-1.5, 1.5, (B, mantis.n_joints))], axis=-1)
-        measured = rng.uniform(lower - 0.05, upper + 0.05, (B, mantis.n_joints))
-        controller.use_gait(torch.from_numpy(gait))
-        fast = controller.cpg_numpy(t, measured)
-        exact = cpg(torch.from_numpy(gait), t, torch.from_numpy(measured)).numpy()
-        worst = max(worst, float(np.abs(fast - exact).max()))
-        raw = cpg.raw(torch.from_numpy(gait), t).numpy()
-        rate = cpg.rate_limit
-        seen |= {"rate up" if (raw > measured + rate).any() else "", "rate down" if (raw < measured - rate).any() else "",
-                 "upper" if (exact == upper).any() else "", "lower" if (exact == lower).any() else "",
-                 "free" if (np.abs(exact - raw) == 0).any() else ""}
-    assert seen >= {"rate up", "rate down", "upper", "lower", "free"}
-    assert worst <= 4.5e-16, worst   # measured 2.2e-16: torch's sine and libm's differ in the last bit at most
-
-
 def _edge_cases():
     """(point, feet, down) of the support test's edge cases, six feet each."""
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5], [0.5, 0.5]], float)
@@ -292,13 +263,13 @@ def test_the_support_test_on_tensors_is_the_numpy_one():
     cases = [(point, feet, down), _edge_cases()]
     for point, feet, down in cases:
         mine = inside_support(point, feet, down)
-        theirs = inside_support(torch.from_numpy(point), torch.from_numpy(feet), torch.from_numpy(down))
+        theirs = inside_support(torch.from_numpy(point), torch.from_numpy(feet), torch.from_numpy(down), xp=torch)
         assert isinstance(theirs, torch.Tensor) and theirs.dtype == torch.bool
         assert np.array_equal(theirs.numpy(), mine)
         assert 0 < mine.mean() < 1
     edge = inside_support(*_edge_cases())
     assert edge.tolist() == [True, True, True, False, True, True, True, False, False, False, False, False, False, False]
-    empty = inside_support(torch.zeros(3, 2), torch.zeros(3, 2, 2), torch.ones(3, 2, dtype=torch.bool))
+    empty = inside_support(torch.zeros(3, 2), torch.zeros(3, 2, 2), torch.ones(3, 2, dtype=torch.bool), xp=torch)
     assert empty.tolist() == [False] * 3   # two feet: no triangle
 
 
@@ -321,7 +292,7 @@ def test_a_torch_batch_measures_an_evaluation_as_the_native_one(tmp_path):
 def _measure_a_few_frames(figures: dict, tmp_path: Path) -> None:
     for backend in ("native", "torch"):
         configs = [TrialConfig.of(trial=k, backend=backend, population=5, generations=0) for k in range(2)]
-        batch = Batch(configs, [tmp_path / backend / f"t{k}" for k in range(2)], resume=False)
+        batch = Batch.build(configs, [tmp_path / backend / f"t{k}" for k in range(2)], resume=False)
         genomes = batch.optimizer.ask()
         batch.evaluation.start()
         for frame in range(12):

@@ -46,10 +46,10 @@ def _trajectory(backend: str, device, dtype, batch: int = 4, frames: int = FRAME
     preset, config = get_protocol("reference"), TrialConfig.of(backend=backend)
     robot = config.load_robot()
     sim = config.simulator(batch, device or "cpu", dtype or torch.float64, robot=robot)
-    ctrl = GaitController(robot, config.arm, preset, batch, device=sim.device if backend == "torch" else None)
+    ctrl = GaitController(robot, config.arm, preset, batch, arrays=sim.arrays)
     genomes = torch.rand(batch, ctrl.policy.genome_size, dtype=torch.float64,
                          generator=torch.Generator().manual_seed(1)) * 2 - 1
-    genomes = genomes.to(sim.device if backend == "torch" else "cpu")
+    genomes = genomes.to(sim.arrays.device)
     for k in range(frames):
         sim.step(ctrl.control(sim, k, genomes), check=False)
     return np.asarray(torch.as_tensor(sim.state.q).detach().cpu().double())
@@ -87,7 +87,7 @@ def throughput(device: str, batch: int, frames: int, arm: str = "scope-6x9", dty
     config = TrialConfig.of(arm=arm, backend="torch")
     robot = config.load_robot()
     sim = config.simulator(batch, device, dtype, robot=robot)
-    ctrl = GaitController(robot, arm, preset, batch, device=sim.device)
+    ctrl = GaitController(robot, arm, preset, batch, arrays=sim.arrays)
     genomes = torch.rand(batch, ctrl.policy.genome_size, dtype=torch.float64, device=sim.device) * 2 - 1
     F = len(robot.foot_frames)
     feet = torch.zeros(frames, batch, F, 2, device=sim.device, dtype=dtype)

@@ -14,7 +14,6 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from ..ssga import SSGA
 
 __all__ = ["GENE_RANGE", "NAMES", "Optimizer", "make"]
 
@@ -49,19 +48,20 @@ class Optimizer(Protocol):
         """Restore the batch from one `trial_state_dicts` entry per trial, in order."""
 
 
-def make(name: str, genome_size: int, *, seeds: list[int], population: int, tournament: int,
-         mutation_rate: float, mutation_scale: float, init: tuple[float, float],
-         dtype=torch.float64, device="cpu") -> Optimizer:
-    """One independent optimizer per seed (trial) of the batch. ``population``, ``tournament``
-    and the mutation figures are the SSGA's; the other optimizers take the library's defaults
-    and read ``init`` as the gene range."""
-    if name == "ssga":
-        return SSGA(genome_size, population, tournament, mutation_rate, mutation_scale, init,
+def make(ga, genome_size: int, *, seeds: list[int], init: tuple[float, float], dtype=torch.float64,
+         device="cpu") -> Optimizer:
+    """One independent optimizer per seed (trial) of the batch, of the trial configuration's GA
+    part `ga` (evolution.config.GAConfig, whose rules evolution.optimizers.rules holds): its
+    optimizer, population, tournament and mutation figures (the SSGA's; the other optimizers
+    take the library's defaults) and ``init`` as the gene range."""
+    if ga.optimizer == "ssga":
+        from ..ssga import SSGA
+        return SSGA(genome_size, ga.population, ga.tournament, ga.mutation_rate, ga.mutation_scale, init,
                     seeds=seeds, batch=len(seeds), device=device, dtype=dtype)
-    if name == "cmaes":
+    if ga.optimizer == "cmaes":
         from .cmaes import CMAES
         return CMAES(genome_size, seeds=seeds, init=init, dtype=dtype, device=device)
-    if name == "map-elites":
+    if ga.optimizer == "map-elites":
         from .map_elites import MapElites
-        return MapElites(genome_size, seeds=seeds, population=population, init=init, dtype=dtype, device=device)
-    raise ValueError(f"optimizer={name!r}: must be one of {', '.join(NAMES)}")
+        return MapElites(genome_size, seeds=seeds, population=ga.population, init=init, dtype=dtype, device=device)
+    raise ValueError(f"optimizer={ga.optimizer!r}: must be one of {', '.join(NAMES)}")

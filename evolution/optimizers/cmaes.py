@@ -22,6 +22,7 @@ import torch
 
 import cmaes
 
+from .rules import gene_range, trial_seeds
 from .state import BestSoFar, BestViews, check_stamp, load_random_state, random_state, stamp
 
 __all__ = ["CMAES", "FULL_MAX_GENES", "library_optimizer"]
@@ -106,14 +107,10 @@ class CMAES(BestViews):
 
     def __init__(self, genome_size: int, *, seeds, init=(-1.0, 1.0), dtype=torch.float64, device="cpu"):
         self.genome_size = int(genome_size)
-        self.low, self.high = (float(v) for v in init)
-        if not self.low < self.high:
-            raise ValueError(f"init=({self.low}, {self.high}): low must be below high")
+        self.low, self.high = gene_range(init)
         if self.genome_size < 2:
             raise ValueError(f"genome_size={self.genome_size}: CMA-ES needs at least 2 genes")
-        self.seeds = [int(s) for s in seeds]
-        if not self.seeds:
-            raise ValueError("seeds=[]: needs one seed per trial")
+        self.seeds = trial_seeds(seeds)
         self.dtype, self.device = dtype, torch.device(device)
         self.libraries = [self._new(s) for s in self.seeds]
         self.variant = type(self.libraries[0])

@@ -24,6 +24,7 @@ from ribs.archives import GridArchive
 from ribs.emitters import IsoLineEmitter
 from ribs.schedulers import Scheduler
 
+from .rules import gene_range, trial_seeds
 from .state import BestSoFar, BestViews, check_stamp, generator_state, load_generator_state, stamp
 
 __all__ = ["MapElites", "MEASURE", "CELLS"]
@@ -103,14 +104,10 @@ class MapElites(BestViews):
     def __init__(self, genome_size: int, *, seeds, population: int, init=(-1.0, 1.0), dtype=torch.float64,
                  device="cpu"):
         self.genome_size, self.population = int(genome_size), int(population)
-        self.low, self.high = (float(v) for v in init)
-        if not self.low < self.high:
-            raise ValueError(f"init=({self.low}, {self.high}): low must be below high")
+        self.low, self.high = gene_range(init)
         if self.population < 1:
             raise ValueError(f"population={self.population}: MAP-Elites needs at least one initial genome")
-        self.seeds = [int(s) for s in seeds]
-        if not self.seeds:
-            raise ValueError("seeds=[]: needs one seed per trial")
+        self.seeds = trial_seeds(seeds)
         self.dtype, self.device = dtype, torch.device(device)
         self._build()
         B, G = len(self.seeds), self.genome_size
