@@ -16,116 +16,26 @@ and manifest.json.
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import os
 import sys
 import time
 from pathlib import Path
 
-from benchmarks.analysis import findings, stats
 from benchmarks.analysis.bodies import reset_columns
-from benchmarks.analysis.damage import damage_cells, damage_columns, damage_stats, stat_columns
+from benchmarks.analysis.damage import damage_columns, stat_columns
+from benchmarks.analysis.tables import RESULT_COLUMNS, STATS_COLUMNS, results_row, stats_rows, write_csv
 from benchmarks.harness.checking import check_device, check_published, check_trials
 from benchmarks.harness.manifest import invocations, study_manifest
 from benchmarks.harness.machine import describe as describe_machine
-from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, Study, StudyError, Trial, load_study, read_toml
+from benchmarks.harness.paths import PUBLISHED
+from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, StudyError, load_study, read_toml
 from dynamics.simulator import BACKENDS
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, RawHelpFormatter, nonempty_path, robot_name
-from evolution.files import PUBLISHED, DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
-from scope.arms import parse_arm, robot_keep
+from evolution.files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
 
-__all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "PUBLISHED", "results_row", "stats_rows", "check_published", "main"]
-
-TIMING_COLUMNS = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")  # vary by run
-RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial", "seed", "protocol",
-                  "generations", "population", "sensor_noise", "optimizer", "backend", "final_best",
-                  "best_fitness", "evaluations", "falls", *TIMING_COLUMNS, "dir")
-STATS_COLUMNS = ("setting", "arm", "baseline", "alternative", "n_arm", "n_baseline", "median_arm", "median_baseline",
-                 "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high", "note")
-
-
-def write_csv(path: Path, columns, rows) -> None:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, columns, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)  # floats as repr: the numbers read back exactly
-    write_text(path, buffer.getvalue())
-
-
-def keep_on_robot(task: Trial, arm) -> tuple:
-    """The keep of a SCOPE arm on the task's robot (the arm `scope` takes the robot's own)."""
-    if arm.keep:
-        return arm.keep
-    robot = task.config.load_robot()
-    return robot_keep(arm, robot.n_legs, robot.joints_per_leg)
-
-
-def results_row(task: Trial, result: dict, out: Path) -> dict:
-    """The results-table row of a finished trial (from its result.json alone)."""
-    arm, stored = parse_arm(task.config.arm), task.config.to_dict()
-    return {
-        "setting": task.setting, "arm": task.config.arm, "kind": arm.kind,
-        "keep": "x".join(map(str, keep_on_robot(task, arm))) if arm.kind == "scope" else "",
-        "sparsity": arm.sparsity if arm.kind == "scope" else "", "dense": arm.dense,
-        **{k: stored[k] for k in ("trial", "seed", "protocol", "generations", "population", "sensor_noise",
-                                  "optimizer", "backend")},
-        **{k: result[k] for k in ("final_best", "best_fitness", "evaluations", *TIMING_COLUMNS[:2])},
-        "falls": "" if result.get("falls") is None else result["falls"],   # "": not recorded (an older trial)
-        "cpu_seconds_per_evaluation": result.get("cpu_seconds_per_evaluation") or "",
-        "dir": task.out.relative_to(out).as_posix(),
-    } | (damage_cells(task.config.damage, result) if task.config.damage else {}) \
-      | ({"resets": result.get("resets", 0)} if task.config.protocol.on_fall == "right" else {})
-
-
-def stats_rows(rows: list, seed: int = 0) -> list:
-    """Per setting: every SCOPE arm against every baseline (stats.compare, one-sided: SCOPE
-    greater, the paper's claim), then every other SCOPE arm against the study's first one (its
-    reference keep, two-sided: does the keep or the sparsity matter, either way). Where the
-    optimizer is a grid axis, each SCOPE arm's optimizers against each other (two-sided: which
-    one the arm prefers; findings.across_rows). Where a setting has a damage, the damage's own
-    measures (benchmarks.analysis.damage.damage_stats). Holm's correction across every comparison
-    of the study."""
-    out = []
-    for setting in dict.fromkeys(r["setting"] for r in rows):
-        arms = {}
-        for r in rows:
-            if r["setting"] == setting:
-                arms.setdefault(r["arm"], []).append(float(r["final_best"]))
-        baselines = [a for a in arms if parse_arm(a).kind != "scope"]
-        scope = [a for a in arms if a not in baselines]
-        if baselines and scope:
-            out += [{"setting": setting, **row} for row in stats.compare(arms, baselines, seed=seed)]
-        if len(scope) > 1:
-            within = {a: arms[a] for a in scope}
-            out += [{"setting": setting, **row}
-                    for row in stats.compare(within, scope[:1], seed=seed, alternative="two-sided")]
-    out += _across_optimizers(rows, seed)
-    out += damage_stats(rows, seed)
-    stats.holm_tested(out)
-    return out
-
-
-def _across_optimizers(rows: list, seed: int) -> list:
-    """Each SCOPE arm under every optimizer against itself under each earlier one (two-sided),
-    within each combination of the other grid axes; none where the study ran one optimizer."""
-    cells: dict = {}   # (other axes' label, arm) -> optimizer -> final bests
-    for r in rows:
-        axes = Study.axes_of(r["setting"])
-        if "optimizer" in axes and parse_arm(r["arm"]).kind == "scope":
-            rest = ",".join(f"{k}={v}" for k, v in axes.items() if k != "optimizer")
-            cells.setdefault((rest, r["arm"]), {}).setdefault(axes["optimizer"], []).append(float(r["final_best"]))
-    out = []
-    for (rest, arm), by_optimizer in cells.items():
-        names = list(by_optimizer)
-        setting = findings.across_setting(rest)
-        for i in range(len(names) - 1):
-            later = {findings.by_optimizer(arm, o): by_optimizer[o] for o in names[i:]}
-            for row in stats.compare(later, [findings.by_optimizer(arm, names[i])], seed=seed, alternative="two-sided"):
-                out.append({"setting": setting, **row})
-    return out
+__all__ = ["main"]
 
 
 def _check_same_study(out: Path, study) -> None:
@@ -397,7 +307,7 @@ def _report_check(study, tasks, out, args) -> int:
         try:
             check_published(study, published, subset=True)
             if not (out / "results.csv").exists():   # not a rerun: the published tables are its records'
-                from benchmarks.harness.records import check_tables
+                from benchmarks.analysis.tables import check_tables
                 check_tables(published)
         except (StudyError, ValueError) as e:
             return _fail(e)
@@ -408,7 +318,7 @@ def _report_check(study, tasks, out, args) -> int:
     print(estimate_line(tasks, out, args.records, args.workers, args.batch))
     rerun = out / "results.csv"
     if published.joinpath("study.toml").exists() and args.preset and not args.config and rerun.exists():
-        from benchmarks.harness.reproduce import compare_results, format_comparison
+        from benchmarks.analysis.reproduce import compare_results, format_comparison
 
         try:   # a rerun, whole or partial: does it reproduce the published tables?
             rows = compare_results(rerun, published / "results.csv")
@@ -420,7 +330,8 @@ def _report_check(study, tasks, out, args) -> int:
 
 
 def _run(study, tasks, out, args, argv, started, tracker) -> int:
-    from benchmarks.harness.execute import ExecutionError, execute, study_batch
+    from benchmarks.harness.batch import ExecutionError
+    from benchmarks.harness.execute import execute, study_batch
 
     remove_temporaries(out)
     _check_same_study(out, study)  # again, now that no other run can write it

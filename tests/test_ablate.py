@@ -18,6 +18,7 @@ import pytest
 from PIL import Image
 
 from benchmarks import ablate
+from benchmarks.analysis import tables
 
 from benchmarks.analysis import findings, plots, rliable_stats, stats
 from benchmarks.analysis.animation import GIF_SIZE
@@ -62,7 +63,7 @@ def read_table(path: Path) -> list:
 
 
 def without_timing(rows: list) -> list:
-    return [{k: v for k, v in r.items() if k not in ablate.TIMING_COLUMNS} for r in rows]
+    return [{k: v for k, v in r.items() if k not in tables.TIMING_COLUMNS} for r in rows]
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +85,7 @@ def test_results_table_has_one_row_per_trial(pool_run, tiny):
     rows = read_table(pool_run / "results.csv")
     tasks = load_study(config=tiny).tasks(pool_run)
     assert [(r["arm"], int(r["trial"])) for r in rows] == [(t.config.arm, t.config.trial) for t in tasks]
-    assert set(rows[0]) == set(ablate.RESULT_COLUMNS)
+    assert set(rows[0]) == set(tables.RESULT_COLUMNS)
     for r, t in zip(rows, tasks):
         assert int(r["evaluations"]) == t.evaluations == 12
         result = json.loads((t.out / "result.json").read_text())
@@ -114,7 +115,7 @@ def test_holm_runs_across_every_setting():
             for s in ("noise=0", "noise=0.1")
             for a, values in (("scope-6x9", [3.0, 4.0, 5.0]), ("sum", [1.0, 2.0, 3.5]))
             for v in values]
-    out = ablate.stats_rows(rows)
+    out = tables.stats_rows(rows)
     assert [r["setting"] for r in out] == ["noise=0", "noise=0.1"]
     np.testing.assert_array_equal([r["p_holm"] for r in out], stats.holm([r["p"] for r in out]))
     assert out[0]["p_holm"] == min(1.0, 2 * out[0]["p"])
@@ -241,7 +242,7 @@ def test_quick_preset_end_to_end(tmp_path):
     assert "## Findings" in report and " ".join(findings.headline(read_table(out / "stats.csv"), 6)) in report
     # where it ran and what a rerun gives: the machine from manifest.json, the project's statement
     from benchmarks.harness.machine import cpu_model
-    from benchmarks.harness.reproduce import STATEMENT
+    from benchmarks.analysis.reproduce import STATEMENT
     assert f"This run's CPU: {cpu_model()}" in report and STATEMENT in report
 
     published = publish(out, tmp_path / "published")   # without trials or replay pages, portable

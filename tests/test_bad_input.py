@@ -28,6 +28,7 @@ from benchmarks.validation import fidelity, reference
 from benchmarks.analysis import findings
 
 from benchmarks.harness import publish
+from benchmarks.harness.study import load_study
 from dynamics import MANTIS_URDF
 from evolution import logs, replay, trial
 from evolution.files import DirectoryLock
@@ -243,7 +244,7 @@ def _ablate_cases():
     def rerun(change):
         def make(tmp, fx):
             out = _study_out(tmp, fx, change)
-            _write(out / "study.toml", ablate.load_study(config=fx["study"]).to_toml().encode())
+            _write(out / "study.toml", load_study(config=fx["study"]).to_toml().encode())
             return ["--config", str(fx["study"]), "--out", str(out), "--check"]
         return make
 
@@ -315,7 +316,7 @@ def _finished_study(tmp: Path, fx: dict, results: bytes) -> list:
 def _study_with_toml(tmp: Path, fx: dict, text: bytes | None = None) -> Path:
     out = tmp / "prev"
     out.mkdir()
-    _write(out / "study.toml", text if text is not None else ablate.load_study(config=fx["study"]).to_toml().encode())
+    _write(out / "study.toml", text if text is not None else load_study(config=fx["study"]).to_toml().encode())
     return out
 
 
@@ -377,7 +378,7 @@ def _publishable(tmp: Path, first_line: str) -> Path:
 
 def _escape(tmp: Path) -> str:
     """A study name that climbs from docs/results/ to tmp/escaped."""
-    from benchmarks.ablate import PUBLISHED
+    from benchmarks.harness.paths import PUBLISHED
 
     return os.path.relpath(tmp / "escaped", PUBLISHED)
 
@@ -652,7 +653,7 @@ def _digest(root: Path) -> dict:
 
 def _outside() -> tuple:
     """What a case could write outside its own folder: the working directory and docs/results."""
-    from benchmarks.ablate import PUBLISHED
+    from benchmarks.harness.paths import PUBLISHED
 
     return tuple(sorted(os.listdir("."))), tuple(sorted(p.name for p in PUBLISHED.iterdir()))
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from benchmarks import ablate
+from benchmarks.analysis.tables import TIMING_COLUMNS
 
 from benchmarks.harness.execute import default_batch
 from evolution.controller import GaitController
@@ -73,7 +73,7 @@ def _study(study: Path, out: Path) -> subprocess.Popen:
 
 def _outputs(out: Path) -> dict:
     with (out / "results.csv").open(newline="") as f:
-        rows = [{k: v for k, v in r.items() if k not in ablate.TIMING_COLUMNS} for r in csv.DictReader(f)]
+        rows = [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(f)]
     files = {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.glob("trials/*/trial-*/log.csv"))}
     files |= {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.glob("trials/*/trial-*/best.npz"))}
     return {"results": rows, "stats": (out / "stats.csv").read_bytes(), "files": files}

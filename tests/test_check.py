@@ -11,7 +11,7 @@ import pytest
 
 from benchmarks import ablate
 from benchmarks.harness.execute import BATCH_COST
-from benchmarks.harness.reproduce import compare_results, format_comparison
+from benchmarks.analysis.reproduce import compare_results, format_comparison
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = """\

@@ -6,7 +6,8 @@ import shutil
 import numpy as np
 import pytest
 
-from benchmarks.validation import fidelity, reference
+from benchmarks.analysis import authors
+from benchmarks.validation import fidelity
 from dynamics import MANTIS_URDF
 
 
@@ -24,7 +25,7 @@ def test_authors_generation0_agrees_with_their_500_runs():
     it, against the authors' own figures over their 500 runs per arm (mean-curves.csv, generation
     0): the mean distance and the mean of each run's best lie within 3 standard errors of the 10
     runs (measured: within 1)."""
-    curves = reference.mean_curves(reference.MEAN_CURVES)
+    curves = authors.mean_curves(authors.MEAN_CURVES)
     for arm in ("scope", "baseline"):
         sample = fidelity.authors_sample(arm)
         row = sample.row()

@@ -208,7 +208,7 @@ def test_a_righted_robots_motors_hold_its_stance(on_numpy):
 
 
 def test_results_csv_counts_resets_where_the_study_rights_its_robots(tmp_path):
-    from benchmarks.ablate import results_row
+    from benchmarks.analysis.tables import results_row
     from benchmarks.analysis.bodies import reset_columns
     from benchmarks.harness.study import load_study
 

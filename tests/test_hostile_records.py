@@ -23,9 +23,9 @@ import torch
 
 from benchmarks import ablate
 from benchmarks.analysis import report
-from benchmarks.ablate import PUBLISHED
+from benchmarks.harness.paths import PUBLISHED
 from benchmarks.harness import cluster, records
-from benchmarks.harness.execute import ExecutionError
+from benchmarks.harness.batch import ExecutionError
 from benchmarks.harness.study import StudyError, load_study
 from dynamics import MANTIS_URDF
 from dynamics.collision import mesh_file

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from benchmarks import ablate
+from benchmarks.analysis.tables import TIMING_COLUMNS
 from benchmarks.analysis.stats import NOT_ENOUGH
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,7 +50,7 @@ def finish(proc: subprocess.Popen, timeout=300) -> tuple:
 
 def table(out: Path) -> list:
     with (out / "results.csv").open(newline="") as f:
-        return [{k: v for k, v in r.items() if k not in ablate.TIMING_COLUMNS} for r in csv.DictReader(f)]
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(f)]
 
 
 def logs(out: Path) -> dict:

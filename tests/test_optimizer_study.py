@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks import ablate
+from benchmarks.analysis.tables import stats_rows
 from benchmarks.analysis import figure_data, findings, stats
 from evolution import logs
 
@@ -31,7 +31,7 @@ def _table(noise=("0.0",)) -> list:
 
 
 def test_each_scope_arm_is_compared_across_optimizers_and_holm_covers_every_row():
-    rows = ablate.stats_rows(_table())
+    rows = stats_rows(_table())
     within = [r for r in rows if not findings.is_across(r)]
     across = [r for r in rows if findings.is_across(r)]
     assert [(r["setting"], r["arm"], r["baseline"]) for r in within] == [
@@ -48,18 +48,18 @@ def test_each_scope_arm_is_compared_across_optimizers_and_holm_covers_every_row(
 
 
 def test_the_other_axes_keep_the_across_rows_apart():
-    rows = [r for r in ablate.stats_rows(_table(noise=("0.0", "0.035"))) if findings.is_across(r)]
+    rows = [r for r in stats_rows(_table(noise=("0.0", "0.035"))) if findings.is_across(r)]
     assert [r["setting"] for r in rows] == ["sensor_noise=0.0,across optimizers"] * 3 + [
         "sensor_noise=0.035,across optimizers"] * 3
 
 
 def test_a_study_of_one_optimizer_has_no_across_rows():
     table = [r | {"setting": ""} for r in _table() if r["optimizer"] == "ssga"]
-    assert not any(findings.is_across(r) for r in ablate.stats_rows(table))
+    assert not any(findings.is_across(r) for r in stats_rows(table))
 
 
 def test_the_headline_names_the_optimizer_scope_prefers():
-    rows = ablate.stats_rows(_table())
+    rows = stats_rows(_table())
     text = " ".join(findings.headline(rows, 1000))
     assert text.startswith("Every optimizer had the SSGA's budget of 1000 generations")
     assert "With optimizer cmaes, `scope-6x9` reaches a median best distance of 11.00 m" in text
@@ -72,7 +72,7 @@ def test_the_headline_names_the_optimizer_scope_prefers():
 
 
 def test_the_headline_does_not_call_an_untested_preference_significant():
-    rows = ablate.stats_rows(_table())
+    rows = stats_rows(_table())
     for r in rows:
         if findings.is_across(r):
             r["p_holm"] = 0.5
@@ -106,7 +106,7 @@ def test_a_study_across_optimizers_tables_and_reports_them(optimizer_study):
     results = read_table(out / "results.csv")
     assert [(r["setting"], r["optimizer"]) for r in results] == [
         (f"optimizer={o}", o) for o in ("ssga", "map-elites") for _ in range(4)]
-    written, expected = read_table(out / "stats.csv"), ablate.stats_rows(results)
+    written, expected = read_table(out / "stats.csv"), stats_rows(results)
     assert [(r["setting"], r["arm"], r["baseline"]) for r in written] == [
         ("optimizer=ssga", "scope-6x9", "current"), ("optimizer=map-elites", "scope-6x9", "current"),
         ("across optimizers", "scope-6x9 with map-elites", "scope-6x9 with ssga")]

@@ -164,9 +164,9 @@ def test_the_advantage_table_reads_the_authors_ratios_and_ours():
     mean curves give (1.16 at generation 200, 1.25 at 500 and 1,000, 1.21 at 2,000, 1.17 at
     5,000, read off their mean curves to two decimals), ours the ratio of our arms' mean curves."""
     from benchmarks.analysis.report import advantage
-    from benchmarks.validation import reference
+    from benchmarks.analysis import authors
 
-    webots = reference.mean_curves(reference.MEAN_CURVES)
+    webots = authors.mean_curves(authors.MEAN_CURVES)
     g = np.arange(5001, dtype=float)
     ours = {"scope-6x9": [2 + g / 1000, 2 + g / 500], "first54": [1 + g / 1000, 1 + g / 1000]}
     columns, rows = advantage(ours, "scope-6x9", ["first54", "current"], webots, 5000)

@@ -13,7 +13,9 @@ import pytest
 from benchmarks import ablate
 
 from benchmarks.analysis import findings
-from benchmarks.ablate import PUBLISHED, STATS_COLUMNS, check_published, stats_rows
+from benchmarks.analysis.tables import STATS_COLUMNS, stats_rows
+from benchmarks.harness.checking import check_published
+from benchmarks.harness.paths import PUBLISHED
 from benchmarks.harness import records
 from benchmarks.harness.study import StudyError, load_study
 

@@ -3,7 +3,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.validation import reference as ref
+from benchmarks.analysis import authors as ref
+from benchmarks.validation import reference
 
 # The authors' data as the project ships it (benchmarks/data/webots).
 SUMMARY = ref.SUMMARY
@@ -117,16 +118,16 @@ def test_scan_logs_and_cli(tmp_path, capsys):
     scope = runs[runs["arm"] == "scope"]
     assert set(sample["scope"]["file"]) == set(scope["file"][np.argsort(scope["timestamp"])[-3:]])
 
-    assert ref.main([str(ref.LOGS)]) == 0
+    assert reference.main([str(ref.LOGS)]) == 0
     out = capsys.readouterr().out
     assert "scope     n =   10" in out and "baseline  n =   10" in out
 
-    assert ref.main([]) == 0   # the shipped summary by default: no path needed
+    assert reference.main([]) == 0   # the shipped summary by default: no path needed
     out = capsys.readouterr().out
     assert "U = 176524.0, p = 7.998e-30" in out
     assert "mean final best = 15.95" in out and "mean final best = 13.62" in out
 
-    assert ref.main([str(tmp_path)]) == 1
+    assert reference.main([str(tmp_path)]) == 1
     assert "no log files" in capsys.readouterr().err
 
 

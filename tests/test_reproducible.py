@@ -118,7 +118,7 @@ def _results(path: Path, rows: list) -> Path:
 
 
 def test_the_rerun_check_tells_identical_from_agreeing_from_differing(tmp_path):
-    from benchmarks.harness.reproduce import compare_results, format_comparison
+    from benchmarks.analysis.reproduce import compare_results, format_comparison
 
     rng = np.random.default_rng(0)
     published = [("noise=0", arm, t, float(d)) for arm in ("a", "b") for t, d in enumerate(rng.lognormal(1.5, 0.3, 20))]
@@ -140,8 +140,8 @@ def test_the_rerun_check_tells_identical_from_agreeing_from_differing(tmp_path):
 def test_a_table_that_names_the_protocol_matches_the_published_one_that_called_it_preset(tmp_path):
     """results.csv's column `protocol` was `preset` when the medium study was published: a rerun's
     table, written with today's name, still meets the published cells, matched on its value."""
-    from benchmarks.ablate import RESULT_COLUMNS
-    from benchmarks.harness.reproduce import compare_results
+    from benchmarks.analysis.tables import RESULT_COLUMNS
+    from benchmarks.analysis.reproduce import compare_results
 
     published = ROOT / "docs" / "results" / "medium" / "results.csv"
     header, body = published.read_text().split("\n", 1)
@@ -180,7 +180,7 @@ def test_published_baseline_trials_rerun_bit_for_bit(tmp_path):
 
 
 def test_the_readme_states_what_reproduces_where_as_the_reports_do():
-    from benchmarks.harness.reproduce import STATEMENT
+    from benchmarks.analysis.reproduce import STATEMENT
 
     block = re.search(r"<!-- reproduction: start -->\n(.*?)\n<!-- reproduction: end -->",
                       (ROOT / "README.md").read_text(), re.S)

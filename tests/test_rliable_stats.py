@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats as scipy_stats
 
-from benchmarks.ablate import PUBLISHED
+from benchmarks.harness.paths import PUBLISHED
 from benchmarks.analysis import rliable_stats
 
 

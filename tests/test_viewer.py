@@ -154,7 +154,7 @@ def test_bad_sources_end_in_one_line(recorded, tmp_path, capsys):
 
 def test_study_data_holds_one_replay_per_arm(tmp_path, capsys):
     from benchmarks.analysis import figure_data
-    from benchmarks.ablate import RESULT_COLUMNS, results_row, write_csv
+    from benchmarks.analysis.tables import RESULT_COLUMNS, results_row, write_csv
     from benchmarks.harness.study import load_study
     from evolution.viewer import write_html
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.validation import reference
+from benchmarks.analysis import authors
 from evolution import logs, trialdir
 from evolution.files import read_npz, write_json, write_npz
 
@@ -79,7 +79,7 @@ def compute(out: Path, tasks: list, table: list) -> None:
                                                           task_of[out / row["dir"]].config.ga.population)
                  for i, row in enumerate(table)})
 
-    farthest = float(reference.read_summary(reference.SUMMARY)["final_best"].max())
+    farthest = float(authors.read_summary(authors.SUMMARY)["final_best"].max())
     far, evaluations = [], 0
     for row in table:
         distance = trial_logs[row["dir"]]["DistanceDifference"]

@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.analysis import bodies, figure_data, findings, plots, rliable_stats
-from benchmarks.analysis.cost import cost_rows, duration
+from benchmarks.harness.cost import cost_rows, duration
 from benchmarks.analysis.damage import damage_section
 
-from benchmarks.validation import reference
+from benchmarks.analysis import authors
 from benchmarks.harness.paths import portable_path
-from benchmarks.harness.reproduce import STATEMENT
+from benchmarks.analysis.reproduce import STATEMENT
 from benchmarks.harness.study import DESIGNS, PRESETS
 from evolution.files import write_text
 from evolution.protocols import get_protocol
@@ -285,7 +285,7 @@ def _results_section(table: list, tasks: list, data) -> list:
            "`settings.fall_scores_zero` true they score 0; otherwise their distances count as they are.", ""]
     far = data.far
     md += [f"Plausibility: {len(far)} of the {data.evaluations:,} evaluations of these trials went farther in 15 s "
-           f"than the farthest of all the authors' {len(reference.read_summary(reference.SUMMARY)):,} Webots runs "
+           f"than the farthest of all the authors' {len(authors.read_summary(authors.SUMMARY)):,} Webots runs "
            f"({data.farthest:.2f} m, evolved gaits included)"
            + (": " + "; ".join(f"`{e['dir']}` evaluation {e['evaluation']}, {e['distance']:.1f} m"
                                + (" (its trial's final best)" if e["distance"] == e["final_best"] else "")
@@ -363,7 +363,7 @@ def farthest_replay(data) -> dict:
 
 def _figures_section(data, fell: bool = False) -> list:
     meta = farthest_replay(data)["meta"]
-    notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{reference.MEAN_CURVES.name}`.",
+    notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{authors.MEAN_CURVES.name}`.",
              "walk.gif": f" {meta['arm']} trial {meta['trial']}, {meta['evaluation_seconds']:.2f} s from a "
                          f"standing start, in which it {'moves' if fell else 'walks'} {meta['distance']:.2f} m; "
                          f"its trial's best evaluation, {meta['final_best']:.2f} m, was "
@@ -455,7 +455,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     (benchmarks.harness.machine.describe()).
     """
     data = figure_data.read(out)
-    webots = reference.mean_curves(reference.MEAN_CURVES)
+    webots = authors.mean_curves(authors.MEAN_CURVES)
     s = study.to_dict()["settings"]
     generations = int(min(s["generations"]) if isinstance(s["generations"], list) else s["generations"])
     config_of = {t.out: t.config for t in tasks}

@@ -8,10 +8,9 @@ import json
 import os
 from pathlib import Path
 
-from benchmarks.analysis.cost import duration
+from benchmarks.harness.cost import duration
 from benchmarks.harness.execute import batch_cost, batches, modelled_seconds, study_batch
 from benchmarks.harness.study import SETTING_DEFAULTS, StudyError, read_toml
-from evolution.files import PUBLISHED
 
 __all__ = ["check_device", "check_published", "check_trials", "published_part", "records_to_restore", "estimate_line"]
 
@@ -105,7 +104,7 @@ def check_trials(tasks: list, ray: str | None) -> None:
         raise StudyError(f"{len(problems)} trial(s) cannot resume: {problems[0]}{more}")
     if ray:
         from benchmarks.harness.cluster import check_ray
-        from benchmarks.harness.execute import ExecutionError
+        from benchmarks.harness.batch import ExecutionError
 
         try:
             check_ray(ray, [t.config for t in tasks])

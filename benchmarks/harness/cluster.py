@@ -32,7 +32,7 @@ from typing import Callable
 
 from dynamics.urdf import read_robot_file, robot_file
 
-from .execute import ExecutionError, run_batch
+from .batch import ExecutionError, run_batch
 
 __all__ = ["RETRIES", "installation", "differences", "connect", "check_ray", "check_nodes", "run"]
 

@@ -1,4 +1,5 @@
-"""Paths as published files show them: relative to the repository, never where one machine keeps it.
+"""Where the published studies are (PUBLISHED), and paths as published files show them: relative
+to the repository, never where one machine keeps it.
 
 A report, a published manifest or a reference page that names `/home/someone/scope/urdf/mantis.urdf`
 says nothing to a reader of another checkout; `urdf/mantis.urdf` does.
@@ -8,7 +9,11 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-__all__ = ["REPOSITORY", "git_commit", "portable_path"]
+# docs/results/, a folder per published study; evolution.files owns the name, as its guard keeps
+# every run but the publisher's out of it
+from evolution.files import PUBLISHED
+
+__all__ = ["PUBLISHED", "REPOSITORY", "git_commit", "portable_path"]
 
 REPOSITORY = Path(__file__).resolve().parents[2]
 

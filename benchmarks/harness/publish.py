@@ -28,9 +28,8 @@ import re
 import sys
 from pathlib import Path
 
-from benchmarks.ablate import PUBLISHED
 from benchmarks.harness import records
-from benchmarks.harness.paths import portable_path
+from benchmarks.harness.paths import PUBLISHED, portable_path
 from dynamics.urdf import PACKAGE
 from benchmarks.analysis import rliable_stats
 from benchmarks.analysis.report import FIGURES, for_publication

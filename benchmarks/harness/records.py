@@ -14,8 +14,6 @@ log's rows against result.json and the best genome. So only the trials not yet r
 """
 from __future__ import annotations
 
-import csv
-import io
 import lzma
 import json
 import tempfile
@@ -31,7 +29,7 @@ from evolution.trial import TrialError
 from evolution.trialdir import check_all_finished
 from evolution.trialdir import STEPS
 
-__all__ = ["FILES", "OPTIONAL", "LOG", "PACKED_LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "check_all", "check_tables", "parts", "record",
+__all__ = ["FILES", "OPTIONAL", "LOG", "PACKED_LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "check_all", "parts", "record",
            "recorded", "restore", "restore_all"]
 
 FILES = ("result.json", "manifest.json", "best.npz")
@@ -134,39 +132,6 @@ def check_all(folders: list, configs: list, replay: bool = True) -> None:
             for copy, folder in sorted(copies.items(), key=lambda c: -len(str(c[0]))):
                 message = message.replace(str(copy), str(folder))
             raise TrialError(message) from None
-
-
-def check_tables(folder: Path) -> None:
-    """TrialError unless the published folder's results.csv and stats.csv are, byte for byte,
-    the tables of its records (each row from its record's result.json, as the run wrote it),
-    where it publishes tables and a record of each trial of its study.toml."""
-    from benchmarks.ablate import RESULT_COLUMNS, STATS_COLUMNS, results_row, stats_rows
-    from benchmarks.harness.study import load_study
-
-    folder = Path(folder)
-    study = load_study(config=folder / "study.toml")   # the whole published study, whatever part reruns
-    tasks = study.tasks(folder)
-    if not (folder / "results.csv").is_file() or not all(recorded(t.out) for t in tasks):
-        return
-    rows = []
-    for task in tasks:
-        try:
-            result = json.loads(read_regular(task.out / "result.json", LIMIT_BYTES))
-            rows.append(results_row(task, result, folder))
-        except (OSError, ValueError, KeyError, TypeError) as e:
-            raise TrialError(f"{task.out / 'result.json'}: not a trial's result ({e})") from None
-    for name, columns, table in (("results.csv", RESULT_COLUMNS, rows),
-                                 ("stats.csv", STATS_COLUMNS, stats_rows(rows, study.seed))):
-        text = io.StringIO()
-        writer = csv.DictWriter(text, columns, lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(table)
-        published = read_regular(folder / name, LIMIT_BYTES).decode(errors="replace")
-        if published != text.getvalue():
-            ours, theirs = text.getvalue().splitlines(), published.splitlines()
-            line = next((i for i, (a, b) in enumerate(zip(ours, theirs)) if a != b), min(len(ours), len(theirs)))
-            raise TrialError(f"{folder / name}:{line + 1}: not the table of the study's records (they give "
-                             f"{(ours[line] if line < len(ours) else 'no line')[:120]!r})")
 
 
 def parts(folder: Path) -> list:

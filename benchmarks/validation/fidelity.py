@@ -36,7 +36,7 @@ from scipy import stats
 from benchmarks.harness.execute import execute
 from benchmarks.harness.paths import portable_path
 from benchmarks.harness.study import Trial
-from benchmarks.validation import reference
+from benchmarks.analysis import authors
 from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged
 from dynamics.contact import WEBOTS_SOFT_CFM, WEBOTS_SOFT_ERP, WEBOTS_STEP
 from dynamics.servo import WEBOTS_CFM
@@ -121,17 +121,17 @@ PROTOCOL = "reference"
 def authors_farthest() -> float:
     """The farthest any evaluation of the authors' runs (all of benchmarks/data/webots/runs-summary.csv)
     went in 15 s, evolved gaits included."""
-    return float(reference.read_summary(reference.SUMMARY)["final_best"].max())
+    return float(authors.read_summary(authors.SUMMARY)["final_best"].max())
 
 
 def authors_generation0(arm: str) -> list[np.ndarray]:
     """Per shipped log of `arm`, its generation-0 rows (DistanceDifference, StabilityRatio)."""
     runs = []
-    for path in sorted((reference.LOGS / arm).glob("*.csv.gz")):
-        log = reference.read_log(path)
+    for path in sorted((authors.LOGS / arm).glob("*.csv.gz")):
+        log = authors.read_log(path)
         runs.append(log[log["Generation"] == 0])
     if not runs:
-        raise FileNotFoundError(f"no logs of arm {arm!r} under {reference.LOGS}")
+        raise FileNotFoundError(f"no logs of arm {arm!r} under {authors.LOGS}")
     return runs
 
 
@@ -316,7 +316,7 @@ def report(command: str, authors: dict, ours: list, variants: dict, robots: dict
              "Kolmogorov-Smirnov test (scipy.stats.ks_2samp) of our distances against the authors' of the "
              "same arm; ratio: ours / authors.", "",
              f"Beyond: evaluations that went farther than any of the authors' "
-             f"{len(reference.read_summary(reference.SUMMARY)):,} runs ever did "
+             f"{len(authors.read_summary(authors.SUMMARY)):,} runs ever did "
              f"({authors_farthest():.1f} m, evolved gaits included), i.e. a simulation that gained energy "
              "without diverging.", "",
              "| sample | runs | evaluations | beyond | mean (m) | median (m) | 90th pct (m) | best per run, mean (m) "
