@@ -29,7 +29,9 @@ from benchmarks.harness.checking import check_device, check_published, check_tri
 from benchmarks.harness.manifest import invocations, study_manifest
 from benchmarks.harness.machine import describe as describe_machine
 from benchmarks.harness.paths import PUBLISHED
-from benchmarks.harness.study import PRESETS, SETTING_DEFAULTS, StudyError, load_study, read_toml
+from benchmarks.harness.presets import PRESETS
+from benchmarks.harness.study import StudyError, load_study, read_toml
+from benchmarks.harness.study_keys import SETTING_DEFAULTS
 from dynamics.simulator import BACKENDS
 from evolution.bounds import BOUNDS
 from evolution.cli import Parser, RawHelpFormatter, nonempty_path, robot_name
@@ -388,7 +390,6 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
     write_table()
     comparisons = stats_rows(table, study.seed) if table else []
     write_csv(out / "stats.csv", STATS_COLUMNS + stat_columns(study), comparisons)
-    failed = [(t, r) for t, r in zip(tasks, results) if isinstance(r, BaseException)]
     if table and not args.no_report:
         from benchmarks.analysis import figure_data
         from benchmarks.analysis.report import write_report
@@ -402,12 +403,18 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
         print(f"report: {out / 'report.md'}")
     wall["wall_seconds"] = time.time() - started
     write_text(out / "manifest.json", json.dumps(study_manifest(study, args, argv, wall), indent=2) + "\n")
+    return _finish(tasks, results, out, tracker)
+
+
+def _finish(tasks, results, out, tracker) -> int:
+    """The trackers get the study's files; the exit status: 1, with one line, if a trial failed."""
     if tracker is not None:
         from benchmarks.analysis.report import FIGURES
         from benchmarks.analysis.rliable_stats import FILES
 
         tracker.finished([out / name for name in ("study.toml", "results.csv", "stats.csv", "report.md",
                                                    "manifest.json", *FILES, *FIGURES)])
+    failed = [(t, r) for t, r in zip(tasks, results) if isinstance(r, BaseException)]
     if failed:  # each is listed above (FAILED ...); one line here
         task, error = failed[0]
         more = f" (and {len(failed) - 1} more, listed above)" if len(failed) > 1 else ""

@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 
 from benchmarks.analysis import authors
-from benchmarks.validation import fidelity
+from benchmarks.validation import fidelity, variants
 from dynamics import MANTIS_URDF
 
 
 def test_ode_spring_of_the_authors_world():
     # ODE manual: k = ERP / (h CFM), c = (1 - ERP) / CFM. With h = 32 ms and CFM = 1e-5:
-    assert fidelity.ode_spring(0.62, 1e-5, 0.032) == pytest.approx((1.9375e6, 3.8e4))
-    assert fidelity.ode_spring(0.2, 1e-5, 0.032) == pytest.approx((6.25e5, 8.0e4))
-    contact = fidelity.VARIANTS["webots-contact"].contact
+    assert variants.ode_spring(0.62, 1e-5, 0.032) == pytest.approx((1.9375e6, 3.8e4))
+    assert variants.ode_spring(0.2, 1e-5, 0.032) == pytest.approx((6.25e5, 8.0e4))
+    contact = variants.VARIANTS["webots-contact"].contact
     assert (contact.stiffness, contact.damping) == pytest.approx((6.25e5, 8.0e4))
     assert contact.friction == 12.0
 

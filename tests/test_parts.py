@@ -163,7 +163,7 @@ def test_the_advantage_table_reads_the_authors_ratios_and_ours():
     """The long study's table of SCOPE over the baseline: the authors' ratios are those their
     mean curves give (1.16 at generation 200, 1.25 at 500 and 1,000, 1.21 at 2,000, 1.17 at
     5,000, read off their mean curves to two decimals), ours the ratio of our arms' mean curves."""
-    from benchmarks.analysis.report import advantage
+    from benchmarks.analysis.curves import advantage
     from benchmarks.analysis import authors
 
     webots = authors.mean_curves(authors.MEAN_CURVES)

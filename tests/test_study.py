@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from benchmarks import ablate
-from benchmarks.harness.study import PRESETS, StudyError, load_study
+from benchmarks.harness.presets import PRESETS
+from benchmarks.harness.study import StudyError, load_study
 
 
 def write(tmp_path: Path, text: str, name: str = "study.toml") -> Path:
@@ -164,7 +165,7 @@ def test_the_reference_page_is_generated_from_the_reader(capsys):
 
 
 def test_the_reference_page_names_every_key_the_reader_takes():
-    from benchmarks.harness.study import SETTING_DEFAULTS, SETTING_HELP, TOP_KEYS, reference_page
+    from benchmarks.harness.study_keys import SETTING_DEFAULTS, SETTING_HELP, TOP_KEYS, reference_page
 
     page = reference_page()
     rows = {line.split("|")[1].strip().strip("`") for line in page.splitlines() if line.startswith("| `")}
@@ -175,7 +176,7 @@ def test_the_reference_page_names_every_key_the_reader_takes():
 
 
 def test_the_reference_page_example_is_a_valid_study(tmp_path):
-    from benchmarks.harness.study import reference_page
+    from benchmarks.harness.study_keys import reference_page
 
     example = reference_page().split("```toml\n", 1)[1].split("```", 1)[0]
     study = load_study(config=write(tmp_path, example))
@@ -184,8 +185,8 @@ def test_the_reference_page_example_is_a_valid_study(tmp_path):
 
 
 def test_a_setting_without_help_fails_the_page(monkeypatch):
-    from benchmarks.harness import study
+    from benchmarks.harness import study_keys
 
-    monkeypatch.setitem(study.SETTING_DEFAULTS, "new_field", 1)
+    monkeypatch.setitem(study_keys.SETTING_DEFAULTS, "new_field", 1)
     with pytest.raises(RuntimeError, match="new_field"):
-        study.reference_page()
+        study_keys.reference_page()

@@ -15,18 +15,18 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.analysis import bodies, figure_data, findings, plots, rliable_stats
+from benchmarks.analysis import bodies, curves, figure_data, findings, plots, rliable_stats
 from benchmarks.harness.cost import cost_rows, duration
 from benchmarks.analysis.damage import damage_section
-
+from benchmarks.analysis.markdown import table
 from benchmarks.analysis import authors
 from benchmarks.harness.paths import portable_path
 from benchmarks.analysis.reproduce import STATEMENT
-from benchmarks.harness.study import DESIGNS, PRESETS
+from benchmarks.harness.presets import DESIGNS, PRESETS
 from evolution.files import write_text
 from evolution.protocols import get_protocol
 
-__all__ = ["ADVANTAGE_GENERATIONS", "FIGURES", "advantage", "write_report", "for_publication"]
+__all__ = ["FIGURES", "write_report", "for_publication"]
 
 FIGURES = {  # file -> caption (the report names each file beside its image)
     "curves.png": "Mean best-so-far distance per generation over the trials of each arm (for CMA-ES and "
@@ -47,102 +47,8 @@ FIGURES = {  # file -> caption (the report names each file beside its image)
 }
 
 
-def _table(header, rows) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
 def _num(x, digits=3) -> str:
     return f"{float(x):.{digits}g}"
-
-
-# --- figures ---------------------------------------------------------------------------------
-RATIO_GENERATIONS = (10, 25, 50, 100, 150, 200, 500, 1000, 2000, 5000)  # the shape table's columns
-ADVANTAGE_GENERATIONS = (200, 500, 1000, 2000, 3000, 5000)   # the advantage table's columns
-
-
-def _ratio(runs) -> np.ndarray:
-    """Mean best-so-far per generation over its generation-0 value (the authors' curves are means)."""
-    mean = np.asarray(runs, dtype=float).mean(axis=0)
-    return mean / mean[0]
-
-
-def _shape(curves: dict, webots, generations: int) -> tuple:
-    """(setting, ours, theirs): our arm -> ratio per generation 0..generations for the first
-    setting, and the authors' ("scope" and "baseline") over the same generations."""
-    setting, by_arm = next(iter(curves.items()))
-    ours = {arm: _ratio(runs) for arm, runs in by_arm.items()}
-    theirs = {}
-    if webots is not None and len(webots["generation"]) > generations:
-        theirs = {arm: _ratio(np.asarray(webots[f"{arm}_mean_best_so_far"][None, :generations + 1], float))
-                  for arm in ("scope", "baseline")}
-    return setting, ours, theirs
-
-
-def _shape_labels(setting: str, ours: dict, theirs: dict) -> tuple:
-    """The curves' names as the figure and the table show them."""
-    return ({f"{arm}{' (' + setting + ')' if setting else ''}": r for arm, r in ours.items()},
-            {f"Webots {arm} (authors)": r for arm, r in theirs.items()})
-
-
-def _shape_section(setting: str, ours: dict, theirs: dict, generations: int, matched: tuple = ()) -> list:
-    """matched: (our SCOPE arm, our baseline) that the authors' two arms correspond to."""
-    columns = [g for g in RATIO_GENERATIONS if g <= generations]
-    if generations not in columns:
-        columns.append(generations)
-    named_ours, named_theirs = _shape_labels(setting, ours, theirs)
-    rows = [(f"**{label}**", *(f"{r[g]:.2f}" for g in columns)) for label, r in named_theirs.items()]
-    rows += [(f"`{label}`", *(f"{r[g]:.2f}" for g in columns)) for label, r in named_ours.items()]
-    md = ["## Shape of the curves against the authors' Webots runs", "",
-          "Distances differ between the two simulators, so the curves are compared by shape: the mean "
-          "best-so-far distance at generation g over its value at generation 0 (the best of the initial "
-          "population), for the authors' 500 runs per arm and for our arms (first setting):", "",
-          _table(("curve", *(f"g = {g}" for g in columns)), rows), ""]
-    if theirs and ours:
-        end = {arm: r[generations] for arm, r in ours.items()}
-        w = {arm: r[generations] for arm, r in theirs.items()}
-        label = dict(zip(ours, named_ours))
-        steepest, flattest = max(end, key=end.get), min(end, key=end.get)
-        ours_rose = (f"{end[flattest]:.2f} (`{label[flattest]}`) to {end[steepest]:.2f} (`{label[steepest]}`)"
-                     if len(end) > 1 else f"{end[steepest]:.2f} (`{label[steepest]}`)")
-        md += [f"By generation {generations} the authors' curves have risen by a factor of "
-               + " and ".join(f"{v:.2f} ({arm})" for arm, v in w.items()) + f"; ours by {ours_rose}."]
-        pairs = [(mine, arm) for mine, arm in zip(matched, theirs) if mine in end]
-        if pairs:
-            md[-1] += " Arm for arm: " + "; ".join(
-                f"`{mine}` {end[mine]:.2f} against {w[arm]:.2f} for the authors' {arm}" for mine, arm in pairs) + "."
-        md.append("")
-    return md
-
-
-def advantage(by_arm: dict, scope_arm: str, baselines: list, webots, generations: int) -> tuple:
-    """(columns, rows): SCOPE's mean best-so-far over each baseline's at ADVANTAGE_GENERATIONS up to
-    `generations`; rows map a label to its ratios, the authors' ("authors") first where their
-    mean curves reach that far. by_arm: arm -> best-so-far curves, one per trial."""
-    columns = [g for g in ADVANTAGE_GENERATIONS if g <= generations]
-    mean = {arm: np.asarray(runs, dtype=float).mean(axis=0) for arm, runs in by_arm.items()}
-    rows = {}
-    if columns and webots is not None and len(webots["generation"]) > columns[-1]:
-        theirs = webots["scope_mean_best_so_far"] / webots["baseline_mean_best_so_far"]
-        rows["authors"] = [float(theirs[g]) for g in columns]
-    for b in baselines:
-        if columns and scope_arm in mean and b in mean:
-            rows[f"{scope_arm}/{b}"] = [float(mean[scope_arm][g] / mean[b][g]) for g in columns]
-    return columns, rows
-
-
-def _advantage_section(curves: dict, webots, generations: int, scope_arm: str | None, baselines: list) -> list:
-    setting, by_arm = next(iter(curves.items()))
-    columns, rows = advantage(by_arm, scope_arm, baselines, webots, generations)
-    if not columns or len(rows) < 2:
-        return []
-    shown = [("**authors (Webots): scope / baseline**" if k == "authors" else "`{}` / `{}`".format(*k.split("/")),
-              *(f"{v:.2f}" for v in r)) for k, r in rows.items()]
-    return ["## SCOPE's advantage over the run", "",
-            "Mean best-so-far distance of the SCOPE arm over the baseline's, generation by generation"
-            + (f" ({setting})" if setting else "") + "; the authors' ratio from their mean curves:", "",
-            _table(("ratio", *(f"g = {g}" for g in columns)), shown), ""]
 
 
 def _medians(table: list) -> dict:
@@ -177,8 +83,8 @@ def _draw(out: Path, data, webots, table: list, generations: int, robot_of) -> t
     from evolution.viewer import write_html
 
     plots.curves(data.curves, webots, out / "curves.png")
-    first_setting, ours, theirs = _shape(data.curves, webots, generations)
-    plots.ratios(*_shape_labels(first_setting, ours, theirs), out / "ratios.png")
+    first_setting, ours, theirs = curves.shape(data.curves, webots, generations)
+    plots.ratios(*curves.shape_labels(first_setting, ours, theirs), out / "ratios.png")
     plots.heatmap(_medians(table), out / "heatmap.png")
     if data.dct is not None:
         d = data.dct["meta"]
@@ -248,7 +154,7 @@ def _name(text) -> str:
 
 def _configuration_section(study, s: dict, tasks: list, robot, command: str) -> list:
     return ["## Configuration", "",
-            _table(("", "value"), [
+            table(("", "value"), [
                 ("robot", f"{_plain(robot.name)}: {robot.n_legs} legs x {robot.joints_per_leg} joints, "
                           f"{robot.mass:.1f} kg; feet {', '.join(_name(f) for f in robot.feet)}; "
                           f"stance: {_plain(robot.stance_source)}"),
@@ -277,7 +183,7 @@ def _results_section(table: list, tasks: list, data) -> list:
     for r in table:
         groups.setdefault((r["setting"], r["arm"]), []).append(float(r["final_best"]))
         fallen.setdefault((r["setting"], r["arm"]), []).append((r.get("falls", ""), int(r["evaluations"])))
-    md += [_table(("setting", "arm", "n", "median", "mean", "min", "max", "fallen evaluations"),
+    md += [table(("setting", "arm", "n", "median", "mean", "min", "max", "fallen evaluations"),
                   [(k[0] or "-", f"`{k[1]}`", len(v), _num(np.median(v)), _num(np.mean(v)),
                     _num(min(v)), _num(max(v)), _falls(fallen[k])) for k, v in groups.items()]), "",
            "Fallen evaluations: those in which the robot's base turned upside down or its body lay on the "
@@ -312,7 +218,7 @@ def _quality_diversity_section(data) -> list:
     return ["## Quality diversity", "",
             "The archive of each trial whose optimizer keeps one (MAP-Elites), after its last step "
             "(each trial's steps.csv): median and range over the trials.", "",
-            _table(("setting", "arm", "n", "steps", *figures),
+            table(("setting", "arm", "n", "steps", *figures),
                    [(k[0] or "-", f"`{k[1]}`", len(rows), _num(np.median([r["Generation"] for r in rows])),
                      *(f"{_num(np.median(v))} [{_num(min(v))}, {_num(max(v))}]"
                        for v in ([r[name] for r in rows] for name in figures)))
@@ -344,7 +250,7 @@ def _statistics_section(comparisons: list) -> list:
                  "is two-sided compare SCOPE arms with the first (keep and sparsity) or, in the setting "
                  f"`{findings.ACROSS}`, a SCOPE arm under one optimizer with itself under another. A measure "
                  "in brackets is one of the damage's (section Damage), not the final best distance.", "",
-                 _table(("setting", "arm", "baseline", "U", "p", "p (Holm)", "Cliff's delta",
+                 table(("setting", "arm", "baseline", "U", "p", "p (Holm)", "Cliff's delta",
                          "median diff (m)", "95 % CI"),
                         [(_measured(r), f"`{r['arm']}`", f"`{r['baseline']}`", _num(r["U"], 6),
                           _num(r["p"]), _num(r["p_holm"]), _num(r["cliffs_delta"]),
@@ -397,7 +303,7 @@ def _replays_section(data, fell: bool = False) -> list:
             "with the feet's ground forces as arrows and the body's path on the ground. The trial's best "
             f"evaluation was {'covered' if fell else 'walked'} from wherever the never-reset robot stood when "
             "it ran, mid-stride, so the two distances differ: a gait can walk farther or less far from rest.", "",
-            _table(("arm", "trial", "replay", f"{'moved' if fell else 'walked'} in the replay (m)",
+            table(("arm", "trial", "replay", f"{'moved' if fell else 'walked'} in the replay (m)",
                     "trial's best evaluation (m)"), rows), ""]
 
 
@@ -441,7 +347,7 @@ def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
         "", f"Estimated wall time of the `reference` preset ({est['trials']:,} trials of "
         f"{est['evaluations_per_trial']:,} evaluations, {est['evaluations']:,} evaluations in all) on "
         "dedicated cores; each row says where its cost per evaluation was measured:", "",
-        _table(("where", "wall time", "cost per evaluation per core", "how"), rows), "",
+        table(("where", "wall time", "cost per evaluation per core", "how"), rows), "",
         "A trial is one robot that is never reset, so its evaluations run one after another; only "
         "trials run side by side, B per worker in lockstep. The Ray row assumes the measured "
         "per-core cost holds on every node (not measured on a cluster).", ""]
@@ -470,9 +376,9 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
           *_results_section(table, tasks, data), *bodies.distances_section(table, lambda d: config_of[out / d]),
           *damage_section(table, out), *_statistics_section(comparisons),
           *rliable_stats.write(out, table, study.seed), *_quality_diversity_section(data),
-          *_shape_section(first_setting, ours, theirs, generations,
+          *curves.shape_section(first_setting, ours, theirs, generations,
                           (scope_arms[0] if scope_arms else None, protocol_baseline)),
-          *_advantage_section(data.curves, webots, generations, scope_arms[0] if scope_arms else None,
+          *curves.advantage_section(data.curves, webots, generations, scope_arms[0] if scope_arms else None,
                               list(study.baselines)),
           *_figures_section(data, fell), *_replays_section(data, fell), *_timing_section(table, tasks, s, info)]
     write_text(out / "report.md", "\n".join(md))

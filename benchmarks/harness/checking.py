@@ -10,7 +10,8 @@ from pathlib import Path
 
 from benchmarks.harness.cost import duration
 from benchmarks.harness.execute import batch_cost, batches, modelled_seconds, study_batch
-from benchmarks.harness.study import SETTING_DEFAULTS, StudyError, read_toml
+from benchmarks.harness.study import StudyError, read_toml
+from benchmarks.harness.study_keys import SETTING_DEFAULTS
 
 __all__ = ["check_device", "check_published", "check_trials", "published_part", "records_to_restore", "estimate_line"]
 

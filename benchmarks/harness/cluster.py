@@ -255,6 +255,91 @@ def _retryable():
             rex.LocalRayletDiedError)
 
 
+class _Driver:
+    """The driver's side of a study's batches: each job's trials, what its current attempt has
+    done, the checkpoints of it this process holds, and what came back from its node."""
+
+    def __init__(self, jobs: list, address: str, progress: Callable, finished: Callable, device):
+        import ray
+
+        from evolution.trial import TrialConfig
+
+        self.raw = {j: c for j, c, _ in jobs}
+        self.configs = {j: [TrialConfig.from_dict(c) for c in cs] for j, cs, _ in jobs}
+        self.dirs = {j: [Path(d) for d in ds] for j, _, ds in jobs}
+        self.checked = _files([c for cs in self.configs.values() for c in cs])
+        self.ours = check_nodes(address, [c for cs in self.configs.values() for c in cs])
+        self.task = ray.remote(num_cpus=1, max_retries=0)(_batch_task)
+        self.progress, self.finished, self.device = progress, finished, device
+        self.running: dict = {}                 # generator -> job
+        self.attempts = dict.fromkeys(self.raw, 0)
+        self.base, self.shown = {}, {}          # evaluations the attempt has done, from its start; shown on the bar
+        self.held = {j: {} for j in self.raw}   # trial -> evaluations its checkpoint in the driver's hands holds
+        self.errors = {j: {} for j in self.raw}  # trial -> what went wrong writing its checkpoint
+        self.nodes = set()
+
+    def submit(self, j) -> None:
+        from evolution import transfer
+
+        snaps = [transfer.snapshot(c, d) for c, d in zip(self.configs[j], self.dirs[j])]
+        self.held[j] = dict(enumerate(s["done"] for s in snaps))
+        self.base[j] = sum(self.held[j].values())
+        self.shown.setdefault(j, self.base[j])   # as in the pool, what was done before shows at the end
+        self.attempts[j] += 1
+        gen = self.task.options(num_returns="streaming").remote(self.raw[j], [s["files"] for s in snaps], j,
+                                                                self.device, self.checked)
+        self.running[gen] = j
+
+    def end(self, gen, j, outcomes) -> None:
+        self.running.pop(gen, None)
+        self.finished(j, outcomes)
+
+    def handle(self, gen, j, message: dict) -> None:
+        import ray
+
+        from evolution import transfer
+        from evolution.trial import TrialError
+
+        if "installation" in message:
+            self.nodes.add(message["node"])
+            differ = differences(self.ours, message["installation"])
+            if differ:
+                ray.cancel(gen, force=True)
+                self.end(gen, j, ExecutionError(f"the node that ran this batch does not run the driver's "
+                                                f"installation: {'; '.join(differ)}"))
+        elif "evaluations" in message:
+            self.base[j] += message["evaluations"]
+            if self.base[j] > self.shown[j]:
+                self.progress(j, self.base[j] - self.shown[j])
+                self.shown[j] = self.base[j]
+        elif "checkpoint" in message:
+            k = message["checkpoint"]
+            try:
+                self.held[j][k] = transfer.receive_checkpoint(self.configs[j][k], self.dirs[j][k], message["packed"])
+            except (TrialError, OSError) as err:
+                self.errors[j][k] = err
+        elif "finished" in message:
+            self.end(gen, j, self._outcomes(j, message["finished"]))
+
+    def _outcomes(self, j, sent_back: list) -> list:
+        """A result or an exception per trial of job j, its finished files written and checked."""
+        from evolution import transfer
+        from evolution.trial import TrialError
+
+        outcomes = []
+        for k, sent in enumerate(sent_back):
+            if k in self.errors[j]:
+                outcomes.append(self.errors[j][k])
+            elif "error" in sent:
+                outcomes.append(sent["error"])
+            else:
+                try:
+                    outcomes.append(transfer.receive_finished(self.configs[j][k], self.dirs[j][k], sent["packed"]))
+                except (TrialError, OSError) as err:
+                    outcomes.append(err)
+        return outcomes
+
+
 def run(jobs: list, address: str, progress: Callable, finished: Callable, device=None,
         say: Callable = print) -> dict:
     """Run each job (index, configuration dicts, trial directories) as a batch on the cluster;
@@ -263,107 +348,45 @@ def run(jobs: list, address: str, progress: Callable, finished: Callable, device
     submitted again, "nodes": how many nodes ran batches}."""
     import ray
 
-    from evolution import transfer
-    from evolution.trial import TrialConfig, TrialError
-
     connect(address)
-    raw = {j: c for j, c, _ in jobs}
-    configs = {j: [TrialConfig.from_dict(c) for c in cs] for j, cs, _ in jobs}
-    dirs = {j: [Path(d) for d in ds] for j, _, ds in jobs}
-    checked = _files([c for cs in configs.values() for c in cs])
-    ours = check_nodes(address, [c for cs in configs.values() for c in cs])
-    task = ray.remote(num_cpus=1, max_retries=0)(_batch_task)
+    driver = _Driver(jobs, address, progress, finished, device)
     retryable = _retryable()
-
     waiting = deque(j for j, _, _ in jobs)
-    running: dict = {}                    # generator -> job
-    attempts = dict.fromkeys(raw, 0)
-    base, shown = {}, {}                  # evaluations the attempt has done, from its start; shown on the bar
-    held = {j: {} for j in raw}           # trial -> evaluations its checkpoint in the driver's hands holds
-    errors = {j: {} for j in raw}         # trial -> what went wrong writing its checkpoint
-    resubmitted, nodes = 0, set()
-
-    def submit(j):
-        snaps = [transfer.snapshot(c, d) for c, d in zip(configs[j], dirs[j])]
-        held[j] = dict(enumerate(s["done"] for s in snaps))
-        base[j] = sum(held[j].values())
-        shown.setdefault(j, base[j])      # as in the pool, what was done before shows at the end
-        attempts[j] += 1
-        gen = task.options(num_returns="streaming").remote(raw[j], [s["files"] for s in snaps], j, device, checked)
-        running[gen] = j
-
-    def end(gen, j, outcomes):
-        running.pop(gen, None)
-        finished(j, outcomes)
-
-    def handle(gen, j, message):
-        if "installation" in message:
-            nodes.add(message["node"])
-            differ = differences(ours, message["installation"])
-            if differ:
-                ray.cancel(gen, force=True)
-                end(gen, j, ExecutionError(f"the node that ran this batch does not run the driver's "
-                                           f"installation: {'; '.join(differ)}"))
-        elif "evaluations" in message:
-            base[j] += message["evaluations"]
-            if base[j] > shown[j]:
-                progress(j, base[j] - shown[j])
-                shown[j] = base[j]
-        elif "checkpoint" in message:
-            k = message["checkpoint"]
-            try:
-                held[j][k] = transfer.receive_checkpoint(configs[j][k], dirs[j][k], message["packed"])
-            except (TrialError, OSError) as err:
-                errors[j][k] = err
-        elif "finished" in message:
-            outcomes = []
-            for k, sent in enumerate(message["finished"]):
-                if k in errors[j]:
-                    outcomes.append(errors[j][k])
-                elif "error" in sent:
-                    outcomes.append(sent["error"])
-                else:
-                    try:
-                        outcomes.append(transfer.receive_finished(configs[j][k], dirs[j][k], sent["packed"]))
-                    except (TrialError, OSError) as err:
-                        outcomes.append(err)
-            end(gen, j, outcomes)
-
-    no_cpu_since = None
+    resubmitted, no_cpu_since = 0, None
     try:
-        while waiting or running:
+        while waiting or driver.running:
             cpus = int(ray.cluster_resources().get("CPU", 0))
             no_cpu_since = None if cpus else no_cpu_since or time.monotonic()
             if no_cpu_since and time.monotonic() - no_cpu_since > NO_CPU_SECONDS:
                 raise ExecutionError(f"--ray {address}: no node with a CPU has been in the cluster for "
                                      f"{NO_CPU_SECONDS} s; rerun the same command to resume")
-            room = max(1, cpus) - len(running)
+            room = max(1, cpus) - len(driver.running)
             while waiting and room > 0:
-                submit(waiting.popleft())
+                driver.submit(waiting.popleft())
                 room -= 1
-            ready, _ = ray.wait(list(running), num_returns=1, timeout=_POLL)
+            ready, _ = ray.wait(list(driver.running), num_returns=1, timeout=_POLL)
             for gen in ready:
-                j = running[gen]
+                j = driver.running[gen]
                 try:
                     message = ray.get(next(gen))
                 except StopIteration:
-                    end(gen, j, ExecutionError("the batch ended without sending its trials back"))
+                    driver.end(gen, j, ExecutionError("the batch ended without sending its trials back"))
                 except retryable as err:
-                    running.pop(gen)
+                    driver.running.pop(gen)
                     reason = (str(err).strip().splitlines() or [""])[0].split(". ")[0]   # Ray's first sentence
-                    if attempts[j] > RETRIES:
+                    if driver.attempts[j] > RETRIES:
                         finished(j, err)
                         continue
-                    say(f"lost     batch {j} ({type(err).__name__}: {reason}) after {base[j]} evaluations; "
-                        f"resubmitted from its last checkpoints, {sum(held[j].values())} evaluations")
+                    say(f"lost     batch {j} ({type(err).__name__}: {reason}) after {driver.base[j]} evaluations; "
+                        f"resubmitted from its last checkpoints, {sum(driver.held[j].values())} evaluations")
                     resubmitted += 1
                     waiting.appendleft(j)
                 except ray.exceptions.RayError as err:
-                    end(gen, j, err)
+                    driver.end(gen, j, err)
                 else:
-                    handle(gen, j, message)
+                    driver.handle(gen, j, message)
     except BaseException:
-        for gen in running:
+        for gen in driver.running:
             ray.cancel(gen, force=True)
         raise
-    return {"resubmitted": resubmitted, "nodes": len(nodes)}
+    return {"resubmitted": resubmitted, "nodes": len(driver.nodes)}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from benchmarks.harness.execute import BATCH_COST
-from benchmarks.harness.study import PRESETS
+from benchmarks.harness.presets import PRESETS
 
 __all__ = ["GPU_MEASURED", "TRIAL_SPEED", "cost_rows", "duration", "estimates"]
 

@@ -108,6 +108,28 @@ def _finished(task):
         return err
 
 
+def _scan(tasks: list, results: list, bar, finished: Callable, on_result: Callable | None) -> list:
+    """The indices of the tasks to run; a finished one's result goes into `results` (and to
+    on_result), a refused one's TrialError to finished()."""
+    todo = []
+    for i, task in enumerate(tasks):
+        found = _finished(task)
+        if found is None:
+            todo.append(i)
+        elif isinstance(found, BaseException):
+            bar.update(task.evaluations)
+            finished(i, found)
+        else:
+            bar.update(task.evaluations)
+            results[i] = found
+            if on_result is not None:
+                on_result(i, found)
+    found = sum(isinstance(r, dict) for r in results)
+    if found:
+        bar.write(f"skipped {found} finished trial(s) found in their directories")
+    return todo
+
+
 # --- the study's trials ----------------------------------------------------------------------
 # Measured seconds per evaluation on one core against the batch size (native backend, the
 # reference preset's scope-6x9 arm; `python -m benchmarks.speed.trial_speed`): the cost model of the
@@ -189,22 +211,7 @@ def execute(tasks: list, workers: int | None = None, ray_address: str | None = N
         if on_result is not None:
             on_result(i, result)
 
-    todo = []
-    for i, task in enumerate(tasks):
-        found = _finished(task)
-        if found is None:
-            todo.append(i)
-        elif isinstance(found, BaseException):
-            bar.update(task.evaluations)
-            finished(i, found)
-        else:
-            bar.update(task.evaluations)
-            results[i] = found
-            if on_result is not None:
-                on_result(i, found)
-    found = sum(isinstance(r, dict) for r in results)
-    if found:
-        bar.write(f"skipped {found} finished trial(s) found in their directories")
+    todo = _scan(tasks, results, bar, finished, on_result)
     if on_scanned is not None:
         on_scanned()
     cores = workers or os.cpu_count() or 1

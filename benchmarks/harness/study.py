@@ -19,9 +19,9 @@ wrong type, an arm that does not exist or does not fit the robot, a bad setting)
 StudyError naming where the value came from (`file:line`, `--flag` or `preset NAME`), raised
 by `load_study` before anything runs.
 
-Every key, its type, default and meaning: docs/study.md, which `python -m benchmarks.harness.study
---out docs/study.md` writes from the tables below (TOP_KEY_HELP, SETTING_HELP, PRESETS) that
-the reader itself uses.
+The presets are benchmarks.harness.presets'. Every key, its type, default and meaning:
+docs/study.md, which `python -m benchmarks.harness.study --out docs/study.md` writes from the
+tables of benchmarks.harness.study_keys that the reader itself uses.
 """
 
 from __future__ import annotations
@@ -37,218 +37,18 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from benchmarks.harness.paths import portable_path
+from benchmarks.harness.presets import DEFAULT_PRESET, PRESETS
+from benchmarks.harness.study_keys import DEFAULT_KEEPS, DEFAULT_SPARSITIES, SETTING_DEFAULTS, TOP_KEYS, reference_page
 from evolution.cli import Parser
 from evolution.bounds import BOUNDS
 from evolution.files import read_regular, write_text
-from evolution.protocols import PROTOCOLS
-from evolution.config import DEFAULTS, FORMER_KEYS, GAIT_AUTO, OPTIONAL, ConfigError, TrialConfig
-from evolution.optimizers import NAMES as OPTIMIZERS
+from evolution.config import FORMER_KEYS, OPTIONAL, ConfigError, TrialConfig
 from evolution.tracking import TRACKERS
-from dynamics import MANTIS_URDF
 from dynamics.urdf import PACKAGE
 from scope.arms import arm_name, default_arm, parse_arm
 
-__all__ = ["PRESETS", "DESIGNS", "Study", "StudyError", "Trial", "load_study", "read_toml", "reference_page"]
+__all__ = ["Study", "StudyError", "Trial", "load_study", "read_toml"]
 
-# The authors' scale (method section 7: `reference`, `paper`), the published studies (docs/results/)
-# and a smoke run (`quick`) that checks the pipeline.
-PRESETS = {
-    "quick": {
-        "seed": 0, "trials": 3,
-        "arms": ["scope-6x9", "scope-6x9-p50", "scope-3x18", "scope-3x18-p50", "first54", "sum", "current"],
-        "settings": {"protocol": "reference", "generations": 6, "population": 10},
-    },
-    # The first real answer, sized to run in about an hour (docs/results/medium/report.md):
-    # the keeps at sparsity 0 and the sparsities at 6x9, against the three baselines, without
-    # and with sensor noise. Noise 0.035 rad is half the median spread (standard deviation over
-    # an evaluation, 0.069 rad) of an evolved gait's joint readings: a signal-to-noise ratio of
-    # 2 on each raw reading. 30 trials per arm: the pilot's spread (log standard deviation 0.30
-    # of the best distance at generation 200) resolves a 25 % difference at 80 % power.
-    "medium": {
-        "seed": 0, "trials": 30,
-        "arms": ["scope-6x9", "scope-3x18", "scope-2x27", "scope-6x18-dense", "scope-6x9-p50", "scope-6x9-p90",
-                 "first54", "sum", "current"],
-        "settings": {"protocol": "reference", "generations": 200, "population": 100, "sensor_noise": [0.0, 0.035]},
-    },
-    "long": {
-        "seed": 0, "trials": 30, "arms": ["scope-6x9", "first54", "current"],
-        "settings": {"protocol": "reference", "generations": 5000, "population": 100, "sensor_noise": 0.0},
-    },
-    "optimizers": {
-        "seed": 0, "trials": 20, "arms": ["scope-6x9", "first54", "current"],
-        "settings": {"protocol": "reference", "generations": 1000, "population": 100, "sensor_noise": 0.0,
-                     "optimizer": ["ssga", "cmaes", "map-elites"]},
-    },
-    "reference": {
-        "seed": 0, "trials": 500, "arms": ["scope-6x9", PROTOCOLS["reference"].baseline],
-        "settings": {"protocol": "reference", "generations": 5000, "population": 100},
-    },
-    "paper": {
-        "seed": 0, "trials": 500, "arms": ["scope-6x9", PROTOCOLS["paper"].baseline],
-        "settings": {"protocol": "paper", "generations": 5000, "population": 100},
-    },
-    # A robot that breaks and keeps walking: undamaged, a middle leg lost, a front leg at 30 % of
-    # its torque, each struck after 1,000 of 2,000 generations (method section 9).
-    "damage": {
-        "seed": 0, "trials": 20, "arms": ["scope-6x9", "first54", "current"],
-        "settings": {"protocol": "reference", "generations": 2000, "population": 100, "sensor_noise": 0.0,
-                     "damage": ["", "lost:LM@gen=1000", "weak:RA:0.3@gen=1000"]},
-    },
-    # Does SCOPE's benefit carry over to other bodies? The Mantis and three quadrupeds of
-    # example-robot-data, each with its default keep (the arm `scope`), righted after a fall.
-    "robots": {
-        "seed": 0, "trials": 20, "arms": ["scope", "first54", "current"],
-        "settings": {"protocol": "reference", "generations": 1000, "population": 100, "sensor_noise": 0.0,
-                     "robot": [str(MANTIS_URDF), *(f"package://example-robot-data/robots/{p}" for p in (
-                         "solo_description/robots/solo12.urdf", "go1_description/urdf/go1.urdf",
-                         "a1_description/urdf/a1.urdf"))],
-                     "on_fall": "right", "fall_scores_zero": True},
-    },
-}
-DEFAULT_PRESET = "quick"
-# Why a preset is as large as it is: the report prints it.
-DESIGNS = {
-    "medium": (
-        "Nine arms: the keeps 6x9, 3x18, 2x27 and 6x18-dense at sparsity 0, and 6x9 at sparsities 50 "
-        "and 90 (one factor at a time around the paper's arm: crossing all twelve would leave 18 trials "
-        "per arm in the same budget), against the three baselines; sensor noise 0 and 0.035 rad, half the median "
-        "standard deviation (0.069 rad) of an evolved gait's joint readings over an evaluation, a "
-        "signal-to-noise ratio of 2 on each raw reading. 200 generations of population 100 (the authors' "
-        "population; their mean curves part after about 150 generations). n = 30 trials per arm and "
-        "setting: in a pilot (8 trials each of scope-6x9, first54, sum and current) the best distance at "
-        "generation 200 had a log standard deviation of 0.30 (pooled; 0.16 to 0.40 by arm), so a rank "
-        "test at alpha 0.05 with 80 % power resolves a ratio of exp(0.30 sqrt(2 (1.96 + 0.84)^2 / "
-        "(0.955 n))) = 1.25, a 25 % difference. Resolving 15 % would take n = 76, 2.5 times this study's "
-        "270,000 evaluations."),
-    "long": (
-        "The paper's run length: 5,000 generations of population 100 (10,100 evaluations per trial), "
-        "the reference protocol, no sensor noise. Three arms: scope-6x9, first54 (the authors' baseline "
-        "as their code runs it) and current (the baseline that tied with scope-6x9 in the medium study); "
-        "sum is left out, as it lost to every other arm there and a fourth arm costs a third more. "
-        "n = 30 trials per arm: the authors' final-best log standard deviations are 0.19 (SCOPE) and 0.39 "
-        "(baseline), 0.31 pooled (the medium study's pilot gave 0.30 at generation 200), so the paper's "
-        "one-sided rank test at alpha 0.05 with 80 % power resolves a ratio of exp(0.31 sqrt(2 (1.645 + "
-        "0.84)^2 / (0.955 n))) = 1.22. The authors' own ratio at generation 5,000 is 1.17 (their mean "
-        "best-so-far curves), which would take n = 50 per arm. 909,000 evaluations in all, 16 CPU hours at "
-        "the 63 ms per evaluation that the optimizers study's first part measured, so the study runs in "
-        "parts that publish their finished trials as records (python -m benchmarks.harness.publish --records) and continue from them on any machine."),
-    "damage": (
-        "Does a controller that reads its own pose history walk on when a leg fails, and does evolution "
-        "on a robot that is never reset recover? scope-6x9, first54 and current, the SSGA, the reference "
-        "protocol, no sensor noise, 2,000 generations of population 100 (4,100 evaluations, 17 hours of "
-        "the robot's life), each arm undamaged, with its middle left leg LM lost and with its front right "
-        "leg RA at 30 % of its torque, the damage striking after generation 1,000. n = 20 per cell, as the "
-        "optimizers study: at its log standard deviation of 0.31 a one-sided rank test with 80 % power "
-        "resolves a ratio of 1.28 at alpha 0.05. 738,000 evaluations: about 13 CPU hours at the 63 ms "
-        "per evaluation of the optimizers study, so it runs in parts published as records."),
-    "robots": (
-        "Does SCOPE's benefit carry over to other bodies? The Mantis (6 legs x 3 joints, the authors' raw "
-        "gait space at 0.5 Hz) and three quadrupeds of example-robot-data (solo12, go1 and a1, 4 legs x 3 "
-        "joints, the stance gait space at the Mantis' Froude number), each run with `scope` (its default "
-        "keep: a row per leg, all of the leg's features; 6x9 on the Mantis, 4x9 on a quadruped), first54 "
-        "and current, by the SSGA, the reference protocol, no sensor noise. A robot that fell is righted in "
-        "its stance and the evaluation scores 0, the same rules for every body, so that a quadruped that "
-        "tips over goes on learning. 1,000 generations of population 100 (2,100 evaluations per trial), "
-        "n = 20 per cell, as the optimizers study: at its log standard deviation of 0.31 a one-sided rank "
-        "test with 80 % power resolves a ratio of 1.28 at alpha 0.05. 504,000 evaluations, run in parts "
-        "published as records. The quadrupeds come from the example-robot-data package (the test extra), "
-        "named package://example-robot-data/..., so the study file reruns on any machine that has it."),
-    "optimizers": (
-        "Does SCOPE's benefit carry over to other optimizers? scope-6x9, first54 and current, "
-        "each run by the SSGA, CMA-ES (cmaes; full CMA on the 108 genes of scope-6x9 and current, the "
-        "separable variant on first54's 5,400) and MAP-Elites (pyribs, over the stability ratio), "
-        "the reference protocol, no sensor noise. Every optimizer gets the SSGA's budget of 1,000 "
-        "generations of population 100, 2,100 evaluations per trial: 116 CMA-ES generations on 108 "
-        "genes (lambda 18), 72 on 5,400 (lambda 29), and 31 MAP-Elites batches of 64 after its 100 "
-        "initial genomes. n = 20 trials per arm and optimizer: with the log standard deviation of the "
-        "best distance at 0.31 (the long study's pooled figure; the medium pilot's 0.30), a one-sided "
-        "rank test with 80 % power resolves a ratio of exp(0.31 sqrt(2 (1.645 + 0.84)^2 / (0.955 n))) "
-        "= 1.28 at alpha 0.05, and 1.40 at Holm's strictest threshold of the nine comparisons (SCOPE "
-        "against two baselines within each of three optimizers, and scope-6x9's three pairs of optimizers, "
-        "two-sided; z = 2.54). 378,000 evaluations: at the "
-        "63 ms of CPU per evaluation that its first part measured (result.json's cpu_seconds_per_evaluation; "
-        "lockstep batches of 10), 6.6 CPU hours, so the study runs in parts that "
-        "publish their finished trials as records (python -m benchmarks.harness.publish --records)."),
-}
-# The study file's keys: top level (type, meaning) and [settings] (meaning; the type and the
-# default are TrialConfig's). The reader accepts exactly these keys and docs/study.md is made
-# from them, so the page cannot drift from what is read.
-DEFAULT_KEEPS, DEFAULT_SPARSITIES = ["6x9"], [0]
-TOP_KEY_HELP = {
-    "extends": ("string", "The preset the file starts from: " + ", ".join(PRESETS) + ". "
-                "`--preset` overrides it; without either the study starts from the "
-                f"`{DEFAULT_PRESET}` preset."),
-    "seed": (f"integer in [0, {BOUNDS['seed']:,}]", "The study seed: with a trial's index it fixes the trial's random streams "
-             "(GA and sensor noise), whatever the batch or the process that runs it."),
-    "trials": (f"integer in [1, {BOUNDS['trials']:,}]", "Trials per arm and setting."),
-    "arms": ("list of strings", "The arms, as `python -m evolution.trial --arm` names them: "
-             "`scope-K1xK2`, `scope-K1xK2-pP` (sparsity percentile P), `scope-K1xK2-dense`, `first54`, "
-             "`sum`, `current`. A file that sets `arms`, `keeps` or `sparsities` names all its arms: the "
-             "preset's are dropped."),
-    "keeps": ("list of strings", "Adds an arm `scope-K1xK2[-pP][-dense]` for every keep (`K1xK2` or "
-              f"`K1xK2-dense`) and every sparsity; `{json.dumps(DEFAULT_KEEPS)}` where only `sparsities` is set."),
-    "sparsities": ("list of numbers in [0, 100)", "Sparsity percentiles crossed with `keeps` (0: no "
-                   f"sparsification); `{json.dumps(DEFAULT_SPARSITIES)}` where only `keeps` is set."),
-    "settings": ("table", "The trials' settings, the keys of the next table; a list of values is a grid "
-                 "axis (every combination of the lists is a setting, each run with every arm)."),
-    "log": ("list of strings", "Experiment trackers the study logs to: " + ", ".join(f"`{t}`" for t in TRACKERS)
-            + " (docs/tracking.md; `--log` overrides it). How a study is reported, not what it runs: a "
-            "rerun may change it."),
-    "tracking_uri": ("string", "MLflow's tracking URI (\"\": the file store `./mlruns`); `--tracking-uri` "
-                     "overrides it."),
-}
-TOP_KEYS = tuple(TOP_KEY_HELP)
-_PER_TRIAL = ("arm", "seed", "trial")
-# the gait space's default is `auto` (resolved per robot where a trial is made), not the Mantis' `raw`
-SETTING_DEFAULTS = {k: v for k, v in DEFAULTS.items() if k not in _PER_TRIAL} | {"gait_space": GAIT_AUTO}
-SETTING_HELP = {
-    "robot": "URDF of a legged robot; a relative path is relative to the study file, and package://NAME/PATH "
-             "is found in its package (ROS_PACKAGE_PATH, then the installed cmeel packages). The preset's arms "
-             "adapt to its legs (6x9 on the Mantis, 4x9 on a 3-joint quadruped); the arm `scope` is each "
-             "robot's own default keep.",
-    "protocol": "The trials' protocol of method section 8: " + " or ".join(f"`{name}`" for name in PROTOCOLS)
-                + " (`reference`: what the authors' code does; `paper`: what the paper says). A study file "
-                "may still call it `preset`, its former name.",
-    "generations": "Generations per trial after the initial population; each evaluates two children.",
-    "population": "The GA's population; generation 0 evaluates it one individual at a time.",
-    "sensor_noise": "Standard deviation (rad) of Gaussian noise on the joint readings the policy sees.",
-    "backend": "Physics backend: `native` (C++ on Pinocchio) or `torch` "
-               "(the same physics in batched tensor code).",
-    "substep": "Physics substep (s); it must divide the 32 ms control frame.",
-    "friction": "Coulomb friction coefficient of the robot's contact with the ground.",
-    "fitness": "`distance` (the distance walked in an evaluation) or `distance_x_stability` (times the "
-               "share of its frames with the body above the feet's support polygon).",
-    "checkpoint_every": "Generations between checkpoints (a killed trial resumes from its last one).",
-    "tournament": "Tournament size: the two fittest of it are the parents, the children replace its two worst.",
-    "mutation_rate": "Probability that each gene of a child mutates.",
-    "mutation_scale": "Standard deviation of a mutation's Gaussian step.",
-    "feet": "Comma-separated foot links, where the robot's cannot be told apart (\"\": found from the URDF).",
-    "joint_limits": "Limits for joints that have none: R (every one gets [-R, R] rad) or a TOML file "
-                    "(\"\": none needed).",
-    "effort": "Efforts (motor limits, N m or N) for leg joints that have none: N (every one gets N) or a TOML "
-              "file (\"\": none needed).",
-    "contact": "Contact parameters: \"\" (the robot's default set), `project`, `webots`, or NAME=VALUE,... "
-               "changes (dynamics.parameters).",
-    "servo": "Servo parameters, likewise.",
-    "optimizer": "The optimizer (evolution.optimizers): " + ", ".join(f"`{name}`" for name in OPTIMIZERS)
-                 + "; `ssga` is the steady-state GA of method section 6.",
-    "damage": "What breaks and when, `KIND:PART[:FACTOR]@gen=N` or `@t=SECONDS` (dynamics.damage; "
-              "docs/method.md, section 9): `limp` (motors off), `locked` (joint held), `weak` (torque "
-              "limits times FACTOR) or `lost` (the leg below a joint no longer touches the ground), PART a "
-              "leg or joint as `python -m dynamics.robot` names them; \"\" none.",
-    "fall_scores_zero": "An evaluation in which the robot fell (docs/method.md, section 5) scores 0 distance "
-                        "and fitness; false: its distance counts as it is.",
-    "gait_space": "How the policy's outputs become joint targets (dynamics.gait_space): `raw` (radians as "
-                  "they come, the authors' mapping for the Mantis), `stance` (offsets relative to the stance, "
-                  "amplitudes scaled to the joint ranges, both within the limits, the frequency scaled with "
-                  "leg length at the Mantis' Froude number) or `auto` (`raw` on the Mantis, `stance` elsewhere).",
-    "cpg_frequency": "The pattern generator's frequency (Hz); 0: the gait space's own (the protocol's for "
-                     "`raw`, scaled with leg length for `stance`).",
-    "on_fall": "`stay`: a robot that fell is never reset (the authors' protocol); `right`: after an "
-               "evaluation in which it fell it is righted in place in its stance (same x, y and heading, "
-               "zero velocities) and goes on; log.csv's Reset column and results.csv's resets count it.",
-}
 # Below these, rank tests have little power and the arms have not yet parted (the authors' mean
 # curves part after about 150 generations): the report says the study is a smoke test.
 SMOKE_TRIALS, SMOKE_GENERATIONS = 20, 150
@@ -623,55 +423,6 @@ def _check_runnable(study: Study) -> None:
             except ConfigError as e:
                 place = where[arm] if e.field == "arm" else where.get(f"settings.{e.field}", where.get(e.field, "settings"))
                 raise StudyError(f"{place}: {e}") from None
-
-
-# --- the reference page (docs/study.md) -------------------------------------------------------
-_TYPE_NAMES = {str: "string", int: "integer", float: "number", bool: "boolean"}
-
-
-def _shown(key: str, value) -> str:
-    def robot(path):
-        return path if path.startswith(PACKAGE) else portable_path(path)
-
-    if key == "robot":
-        value = [robot(v) for v in value] if isinstance(value, list) else robot(value)
-    return f"`{json.dumps(value)}`"
-
-
-def reference_page() -> str:
-    """docs/study.md: every key of a study file with its type, default and meaning, and the
-    presets' values, from the tables the reader uses (a setting without help is an error)."""
-    missing = sorted(set(SETTING_DEFAULTS) - set(SETTING_HELP))
-    if missing:
-        raise RuntimeError(f"SETTING_HELP has no meaning for the TrialConfig field(s) {missing}")
-    cell = lambda text: str(text).replace("|", "\\|")
-    md = ["# The study file", "",
-          "<!-- generated by `python -m benchmarks.harness.study --out docs/study.md` from benchmarks/harness/study.py; "
-          "tests/test_study.py holds this page to it -->", "",
-          "A study (`python -m benchmarks.ablate --config FILE.toml`) is a TOML file; every key is optional. "
-          "Values come from the preset, then the file, then the command line's flags; an unknown key, a "
-          "wrong type or an arm that does not fit the robot is refused before anything runs, with the "
-          "file and line. `--check` validates a file and prints it resolved, every value explicit.", "",
-          "```toml", 'extends = "quick"', "trials = 4", 'keeps = ["6x9", "3x18"]', "sparsities = [0, 50]",
-          'arms = ["first54"]', "", "[settings]", "generations = 50", "population = 20",
-          "sensor_noise = [0.0, 0.035]   # a grid axis: two settings", "```", "",
-          "## Top-level keys", "", "| key | type | default | meaning |", "|---|---|---|---|"]
-    for key, (kind, meaning) in TOP_KEY_HELP.items():
-        default = {"extends": f"`{json.dumps(DEFAULT_PRESET)}`", "settings": "the preset's, else the next table's",
-                   "keeps": "none", "sparsities": "none"}.get(key, "the preset's")
-        md.append(f"| `{key}` | {kind} | {default} | {cell(meaning)} |")
-    md += ["", "## `[settings]`", "",
-           "Each value may also be a list of values of its type: a grid axis. The default is the "
-           "preset's where the preset sets the key (next section), else this table's.", "",
-           "| key | type | default | meaning |", "|---|---|---|---|"]
-    for key, default in SETTING_DEFAULTS.items():
-        md.append(f"| `{key}` | {_TYPE_NAMES[type(default)]} | {_shown(key, default)} | {cell(SETTING_HELP[key])} |")
-    md += ["", "## Presets", "", "| preset | seed | trials | arms | settings |", "|---|---|---|---|---|"]
-    for name, preset in PRESETS.items():
-        settings = ", ".join(f"`{k}` = {_shown(k, v)}" for k, v in preset["settings"].items())
-        md.append(f"| `{name}` | {preset['seed']} | {preset['trials']} | "
-                  f"{', '.join(f'`{a}`' for a in preset['arms'])} | {settings} |")
-    return "\n".join(md) + "\n"
 
 
 def main(argv=None) -> int:

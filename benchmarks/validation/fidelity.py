@@ -36,9 +36,10 @@ from scipy import stats
 from benchmarks.harness.execute import execute
 from benchmarks.harness.paths import portable_path
 from benchmarks.harness.study import Trial
-from benchmarks.analysis import authors
+from benchmarks.analysis.authors import LOGS, SUMMARY, read_log, read_summary
+from benchmarks.validation.variants import C_SOFT, K_SOFT, VARIANTS, WEBOTS_ERP, Variant, ode_spring
 from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged
-from dynamics.contact import WEBOTS_SOFT_CFM, WEBOTS_SOFT_ERP, WEBOTS_STEP
+from dynamics.contact import WEBOTS_SOFT_CFM, WEBOTS_SOFT_ERP
 from dynamics.servo import WEBOTS_CFM
 from dynamics.urdf import read_robot_file
 from evolution import logs
@@ -47,73 +48,10 @@ from evolution.cli import Parser, nonempty_path, summary
 from evolution.config import TrialConfig
 from evolution.files import DirectoryBusy, check_output_dir, check_output_file, write_text
 
-# The authors' world (Webots R2025a, ODE): basic time step 32 ms (WorldInfo default), ERP 0.62
-# and CFM 1e-5 (WorldInfo), one ContactProperties with coulombFriction 12 and softCFM 1e-5;
-# it sets no softERP, so contacts use the ContactProperties default softERP 0.2 (and the
-# defaults bounce 0.5 above bounceVelocity 0.01 m/s). The values the physics uses are kept by
-# dynamics.contact (step, softERP, softCFM) and dynamics.servo (CFM); the world's ERP, which
-# applies to joints, not contacts, only by this comparison.
-WEBOTS_ERP = 0.62
 # Trials stored before the native backend was renamed sit under its former name and carry it in
 # their configurations; they are still read (the command line offers the current names only).
 FORMER_BACKEND_NAMES = {"native": "pinocchio"}
 
-
-def ode_spring(erp: float, cfm: float, h: float = WEBOTS_STEP) -> tuple[float, float]:
-    """The spring-damper an ODE constraint with (ERP, CFM) at step h amounts to: (k, c) with
-    k = ERP / (h CFM), c = (1 - ERP) / CFM (ODE manual, "Joint error and the ERP")."""
-    return erp / (h * cfm), (1.0 - erp) / cfm
-
-
-@dataclass(frozen=True)
-class Variant:
-    name: str
-    what: str
-    contact: ContactParams = field(default_factory=ContactParams)
-    servo: ServoParams = field(default_factory=ServoParams)
-    base: str = "project"    # the named set (dynamics.parameters) the parameters change
-
-    def texts(self) -> tuple[str, str]:
-        """(contact, servo) as a trial configuration names them (dynamics.parameters): the base
-        set, then the fields that differ from it, exactly; friction is the trial's own setting."""
-        webots = self.base == "webots"
-        out = []
-        for params, default in ((self.contact, ContactParams.webots() if webots else ContactParams()),
-                                (self.servo, ServoParams.webots() if webots else ServoParams())):
-            out.append(",".join([self.base] + [f"{f.name}={str(v).lower() if isinstance(v, bool) else repr(v)}"
-                                               for f in dataclasses.fields(params) if f.name != "friction"
-                                               and (v := getattr(params, f.name)) != getattr(default, f.name)]))
-        return out[0], out[1]
-
-    def changes(self) -> str:
-        """The parameters that differ from the project's defaults, as `name=value` pairs."""
-        out = []
-        for params, default in ((self.contact, ContactParams()), (self.servo, ServoParams())):
-            out += [f"{f.name}={getattr(params, f.name):.4g}" for f in dataclasses.fields(params)
-                    if getattr(params, f.name) != getattr(default, f.name)]
-        return ", ".join(out) or "project defaults"
-
-
-_K_SOFT, _C_SOFT = ode_spring(WEBOTS_SOFT_ERP, WEBOTS_SOFT_CFM)
-_K_WORLD, _C_WORLD = ode_spring(WEBOTS_ERP, WEBOTS_SOFT_CFM)
-VARIANTS = {
-    "ours": Variant("ours", "whole-body contact, the project's own contact and servo sets (the default for "
-                    "robots other than the Mantis)"),
-    "ours-feet": Variant("ours-feet", "foot-only contact (the physics before whole-body contact), "
-                         "the project's defaults otherwise", ContactParams(whole_body=False)),
-    "webots-contact": Variant(
-        "webots-contact", "whole-body contact, normal spring-damper from the contact's softERP 0.2 "
-        "(Webots default) and softCFM 1e-5 at 32 ms",
-        ContactParams(stiffness=_K_SOFT, damping=_C_SOFT)),
-    "webots-erp": Variant(
-        "webots-erp", "whole-body contact, normal spring-damper from the world's ERP 0.62 and "
-        "softCFM 1e-5 at 32 ms (the world's ERP in place of the contact's softERP)",
-        ContactParams(stiffness=_K_WORLD, damping=_C_WORLD)),
-    "webots": Variant(
-        "webots", "the Mantis's default: ContactParams.webots() and ServoParams.webots(), whole-body contact, softERP 0.2 "
-        "and softCFM 1e-5 at 32 ms, and the motor's velocity row as a loop of gain 1 / CFM",
-        ContactParams.webots(), ServoParams.webots(), "webots"),
-}
 ARMS = {"scope": "scope-6x9", "baseline": None}   # baseline: the preset's reading of it
 PROTOCOL = "reference"
 
@@ -121,17 +59,17 @@ PROTOCOL = "reference"
 def authors_farthest() -> float:
     """The farthest any evaluation of the authors' runs (all of benchmarks/data/webots/runs-summary.csv)
     went in 15 s, evolved gaits included."""
-    return float(authors.read_summary(authors.SUMMARY)["final_best"].max())
+    return float(read_summary(SUMMARY)["final_best"].max())
 
 
 def authors_generation0(arm: str) -> list[np.ndarray]:
     """Per shipped log of `arm`, its generation-0 rows (DistanceDifference, StabilityRatio)."""
     runs = []
-    for path in sorted((authors.LOGS / arm).glob("*.csv.gz")):
-        log = authors.read_log(path)
+    for path in sorted((LOGS / arm).glob("*.csv.gz")):
+        log = read_log(path)
         runs.append(log[log["Generation"] == 0])
     if not runs:
-        raise FileNotFoundError(f"no logs of arm {arm!r} under {authors.LOGS}")
+        raise FileNotFoundError(f"no logs of arm {arm!r} under {LOGS}")
     return runs
 
 
@@ -316,7 +254,7 @@ def report(command: str, authors: dict, ours: list, variants: dict, robots: dict
              "Kolmogorov-Smirnov test (scipy.stats.ks_2samp) of our distances against the authors' of the "
              "same arm; ratio: ours / authors.", "",
              f"Beyond: evaluations that went farther than any of the authors' "
-             f"{len(authors.read_summary(authors.SUMMARY)):,} runs ever did "
+             f"{len(read_summary(SUMMARY)):,} runs ever did "
              f"({authors_farthest():.1f} m, evolved gaits included), i.e. a simulation that gained energy "
              "without diverging.", "",
              "| sample | runs | evaluations | beyond | mean (m) | median (m) | 90th pct (m) | best per run, mean (m) "
@@ -351,7 +289,7 @@ def report(command: str, authors: dict, ours: list, variants: dict, robots: dict
         lines.append(f"| {what} | {erp} | {WEBOTS_SOFT_CFM:g} | {k:.3g} | {cc:.3g} |")
     lines.append(f"| the project's set (ContactParams defaults) | | | {c.stiffness:.3g} | {c.damping:.3g} |")
     lines += ["", "## Differences that remain, and why", "",
-              REMAINING.format(k_soft=_K_SOFT, c_soft=_C_SOFT, k_ours=c.stiffness, c_ours=c.damping,
+              REMAINING.format(k_soft=K_SOFT, c_soft=C_SOFT, k_ours=c.stiffness, c_ours=c.damping,
                                kt_ours=c.tangential_stiffness, kv=s.velocity_gain,
                                kv_webots=1.0 / WEBOTS_CFM)]
     return "\n".join(lines)
@@ -371,6 +309,23 @@ def _params(pairs, cls, what: str):
         except ValueError:
             raise ValueError(f"--{what} {pair!r}: {text!r} is not a number") from None
     return cls(**values)
+
+
+def _check_args(args) -> None:
+    """ValueError (OSError, DirectoryBusy) for the first argument that cannot be run or written."""
+    if (len(args.seeds) > BOUNDS["seeds"] or len(set(args.seeds)) != len(args.seeds)
+            or not all(0 <= s <= BOUNDS["seed"] for s in args.seeds)):
+        raise ValueError(f"--seeds {args.seeds}: need at most {BOUNDS['seeds']:,} distinct integers "
+                         f"in [0, {BOUNDS['seed']:,}]")
+    if not 5 <= args.population <= BOUNDS["population"]:
+        raise ValueError(f"--population {args.population}: need 5 (the tournament size) to "
+                         f"{BOUNDS['population']:,}")
+    if args.workers is not None and not 1 <= args.workers <= BOUNDS["workers"]:
+        raise ValueError(f"--workers {args.workers}: need 1 to {BOUNDS['workers']:,}")
+    if any(not (np.isfinite(h) and h > 0) for h in args.substep):
+        raise ValueError(f"--substep {args.substep}: need positive seconds")
+    check_output_file(args.report)
+    check_output_dir(args.runs)
 
 
 def main(argv=None) -> int:
@@ -402,20 +357,7 @@ def main(argv=None) -> int:
     args.population = args.population if args.population is not None else 20 if args.quick else 100
     args.report = args.report or args.runs / ("quick.md" if args.quick else "report.md")
     try:
-        # Every input and output is checked before the first simulation.
-        if (len(args.seeds) > BOUNDS["seeds"] or len(set(args.seeds)) != len(args.seeds)
-                or not all(0 <= s <= BOUNDS["seed"] for s in args.seeds)):
-            raise ValueError(f"--seeds {args.seeds}: need at most {BOUNDS['seeds']:,} distinct integers "
-                             f"in [0, {BOUNDS['seed']:,}]")
-        if not 5 <= args.population <= BOUNDS["population"]:
-            raise ValueError(f"--population {args.population}: need 5 (the tournament size) to "
-                             f"{BOUNDS['population']:,}")
-        if args.workers is not None and not 1 <= args.workers <= BOUNDS["workers"]:
-            raise ValueError(f"--workers {args.workers}: need 1 to {BOUNDS['workers']:,}")
-        if any(not (np.isfinite(h) and h > 0) for h in args.substep):
-            raise ValueError(f"--substep {args.substep}: need positive seconds")
-        check_output_file(args.report)
-        check_output_dir(args.runs)
+        _check_args(args)   # every input and output, before the first simulation
         variants = {n: VARIANTS[n] for n in (args.variant or VARIANTS)}
         if args.contact or args.servo:
             custom = Variant("custom", "the project's sets with the parameters given on the command line",
