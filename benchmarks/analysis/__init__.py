@@ -1,1 +1,1 @@
-"""Analysis and reporting: statistics (stats), generated findings (findings), the report (report) and its figures (plots, figure_data, animation)."""
+"""Analysis and reporting, above the harness: the results and stats tables (tables), statistics (stats, rliable_stats), generated findings (findings), a rerun against the published tables (reproduce), the authors' Webots results (authors), the report (report, curves, markdown) and its figures (plots, figure_data, animation)."""

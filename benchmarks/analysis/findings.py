@@ -1,6 +1,6 @@
 """What a study found, in sentences generated from its stats.csv rows (never written by hand).
 
-The rows are those of benchmarks.ablate.stats_rows: per setting, every SCOPE arm against every
+The rows are those of benchmarks.analysis.tables.stats_rows: per setting, every SCOPE arm against every
 baseline (one-sided, SCOPE greater) and every other SCOPE arm against the study's first one
 (two-sided); where the optimizer is a grid axis, also each SCOPE arm under one optimizer against
 itself under another (two-sided; their setting is across_setting's, their arms by_optimizer's);

@@ -45,7 +45,7 @@ def curves(curves_by_setting: dict, webots, path) -> None:
     """Mean best-so-far per generation with 95 % bands (the paper's Figure 3), per arm.
 
     curves_by_setting: setting label -> arm -> (runs, generations + 1) best-so-far array. One
-    panel per setting, on a shared scale; webots (benchmarks.validation.reference mean_curves, or None)
+    panel per setting, on a shared scale; webots (benchmarks.analysis.authors mean_curves, or None)
     gets the last panel: another simulator, another scale.
     """
     panels = len(curves_by_setting) + 1

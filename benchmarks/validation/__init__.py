@@ -1,1 +1,1 @@
-"""Validation against other systems: the authors' Webots logs (reference, fidelity) and the URDF fuzzer (urdf_fuzz)."""
+"""Validation against other systems, commands above the analysis: the paper's statistic from the authors' Webots results (reference), our robot against their logs (fidelity, with its physics variants), the URDF fuzzer (urdf_fuzz) and a swapped-in robot (swapin)."""
