@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmarks.analysis.markdown import table
+from benchmarks.analysis import markdown
 
 __all__ = ["RATIO_GENERATIONS", "ADVANTAGE_GENERATIONS", "shape", "shape_labels", "shape_section", "advantage",
            "advantage_section"]
@@ -51,7 +51,7 @@ def shape_section(setting: str, ours: dict, theirs: dict, generations: int, matc
           "Distances differ between the two simulators, so the curves are compared by shape: the mean "
           "best-so-far distance at generation g over its value at generation 0 (the best of the initial "
           "population), for the authors' 500 runs per arm and for our arms (first setting):", "",
-          table(("curve", *(f"g = {g}" for g in columns)), rows), ""]
+          markdown.table(("curve", *(f"g = {g}" for g in columns)), rows), ""]
     if theirs and ours:
         end = {arm: r[generations] for arm, r in ours.items()}
         w = {arm: r[generations] for arm, r in theirs.items()}
@@ -95,4 +95,4 @@ def advantage_section(curves: dict, webots, generations: int, scope_arm: str | N
     return ["## SCOPE's advantage over the run", "",
             "Mean best-so-far distance of the SCOPE arm over the baseline's, generation by generation"
             + (f" ({setting})" if setting else "") + "; the authors' ratio from their mean curves:", "",
-            table(("ratio", *(f"g = {g}" for g in columns)), shown), ""]
+            markdown.table(("ratio", *(f"g = {g}" for g in columns)), shown), ""]

@@ -18,7 +18,7 @@ import numpy as np
 from benchmarks.analysis import bodies, curves, figure_data, findings, plots, rliable_stats
 from benchmarks.harness.cost import cost_rows, duration
 from benchmarks.analysis.damage import damage_section
-from benchmarks.analysis.markdown import table
+from benchmarks.analysis import markdown
 from benchmarks.analysis import authors
 from benchmarks.harness.paths import portable_path
 from benchmarks.analysis.reproduce import STATEMENT
@@ -154,7 +154,7 @@ def _name(text) -> str:
 
 def _configuration_section(study, s: dict, tasks: list, robot, command: str) -> list:
     return ["## Configuration", "",
-            table(("", "value"), [
+            markdown.table(("", "value"), [
                 ("robot", f"{_plain(robot.name)}: {robot.n_legs} legs x {robot.joints_per_leg} joints, "
                           f"{robot.mass:.1f} kg; feet {', '.join(_name(f) for f in robot.feet)}; "
                           f"stance: {_plain(robot.stance_source)}"),
@@ -183,7 +183,7 @@ def _results_section(table: list, tasks: list, data) -> list:
     for r in table:
         groups.setdefault((r["setting"], r["arm"]), []).append(float(r["final_best"]))
         fallen.setdefault((r["setting"], r["arm"]), []).append((r.get("falls", ""), int(r["evaluations"])))
-    md += [table(("setting", "arm", "n", "median", "mean", "min", "max", "fallen evaluations"),
+    md += [markdown.table(("setting", "arm", "n", "median", "mean", "min", "max", "fallen evaluations"),
                   [(k[0] or "-", f"`{k[1]}`", len(v), _num(np.median(v)), _num(np.mean(v)),
                     _num(min(v)), _num(max(v)), _falls(fallen[k])) for k, v in groups.items()]), "",
            "Fallen evaluations: those in which the robot's base turned upside down or its body lay on the "
@@ -218,7 +218,7 @@ def _quality_diversity_section(data) -> list:
     return ["## Quality diversity", "",
             "The archive of each trial whose optimizer keeps one (MAP-Elites), after its last step "
             "(each trial's steps.csv): median and range over the trials.", "",
-            table(("setting", "arm", "n", "steps", *figures),
+            markdown.table(("setting", "arm", "n", "steps", *figures),
                    [(k[0] or "-", f"`{k[1]}`", len(rows), _num(np.median([r["Generation"] for r in rows])),
                      *(f"{_num(np.median(v))} [{_num(min(v))}, {_num(max(v))}]"
                        for v in ([r[name] for r in rows] for name in figures)))
@@ -250,7 +250,7 @@ def _statistics_section(comparisons: list) -> list:
                  "is two-sided compare SCOPE arms with the first (keep and sparsity) or, in the setting "
                  f"`{findings.ACROSS}`, a SCOPE arm under one optimizer with itself under another. A measure "
                  "in brackets is one of the damage's (section Damage), not the final best distance.", "",
-                 table(("setting", "arm", "baseline", "U", "p", "p (Holm)", "Cliff's delta",
+                 markdown.table(("setting", "arm", "baseline", "U", "p", "p (Holm)", "Cliff's delta",
                          "median diff (m)", "95 % CI"),
                         [(_measured(r), f"`{r['arm']}`", f"`{r['baseline']}`", _num(r["U"], 6),
                           _num(r["p"]), _num(r["p_holm"]), _num(r["cliffs_delta"]),
@@ -303,7 +303,7 @@ def _replays_section(data, fell: bool = False) -> list:
             "with the feet's ground forces as arrows and the body's path on the ground. The trial's best "
             f"evaluation was {'covered' if fell else 'walked'} from wherever the never-reset robot stood when "
             "it ran, mid-stride, so the two distances differ: a gait can walk farther or less far from rest.", "",
-            table(("arm", "trial", "replay", f"{'moved' if fell else 'walked'} in the replay (m)",
+            markdown.table(("arm", "trial", "replay", f"{'moved' if fell else 'walked'} in the replay (m)",
                     "trial's best evaluation (m)"), rows), ""]
 
 
@@ -347,7 +347,7 @@ def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
         "", f"Estimated wall time of the `reference` preset ({est['trials']:,} trials of "
         f"{est['evaluations_per_trial']:,} evaluations, {est['evaluations']:,} evaluations in all) on "
         "dedicated cores; each row says where its cost per evaluation was measured:", "",
-        table(("where", "wall time", "cost per evaluation per core", "how"), rows), "",
+        markdown.table(("where", "wall time", "cost per evaluation per core", "how"), rows), "",
         "A trial is one robot that is never reset, so its evaluations run one after another; only "
         "trials run side by side, B per worker in lockstep. The Ray row assumes the measured "
         "per-core cost holds on every node (not measured on a cluster).", ""]
