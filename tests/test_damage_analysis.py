@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from benchmarks import ablate
+from benchmarks.analysis.tables import stats_rows
 from benchmarks.analysis import damage, findings, plots
 from dynamics import FRAME
 from evolution.protocols import get_protocol
@@ -62,7 +62,7 @@ def test_each_measure_is_compared_with_its_alternative_and_a_censored_recovery_r
 
 
 def test_holm_runs_over_the_whole_grid_with_the_damage_measures():
-    rows = ablate.stats_rows(table(), seed=0)
+    rows = stats_rows(table(), seed=0)
     assert sum(bool(r.get("measure")) for r in rows) == 4 and len(rows) == 6   # + final best in each setting
     tested = [r for r in rows if not r["note"]]
     assert len(tested) == 6   # one family: Holm's step-down over all six p-values
@@ -101,7 +101,7 @@ def test_the_curves_are_the_median_of_each_trials_rolling_median(tmp_path):
 
 
 def test_the_findings_give_a_sentence_per_setting_and_per_damage():
-    rows = [{k: str(v) for k, v in r.items()} for r in ablate.stats_rows(table(), seed=0)]
+    rows = [{k: str(v) for k, v in r.items()} for r in stats_rows(table(), seed=0)]
     text = " ".join(findings.headline(rows, 40))
     assert text.startswith("After 40 generations: With damage lost_LM_gen_10, `scope-6x9` reaches a median best "
                            "distance of 4.00 m")
