@@ -1,9 +1,9 @@
 """Product modules of at most MODULE_LINES lines and functions of at most FUNCTION_LINES, so
 that each module holds one concept and each function reads at one sitting.
 
-PACKAGES names the packages held to it: benchmarks/ today. evolution/ and dynamics/ still have
-a module or function above the limits (evolution/config.py, evolution.trial.main,
-dynamics.torch_backend's Newton solve); each joins PACKAGES once it is within them.
+PACKAGES names the packages held to it: benchmarks/. scope/, dynamics/ and evolution/ are held
+to the same limits by tests/test_array_world.py; adding them here holds the whole product in
+one place.
 """
 from __future__ import annotations
 
