@@ -116,3 +116,34 @@ def test_the_findings_give_a_sentence_per_setting_and_per_damage():
     text = " ".join(findings.headline(robots, 40))
     assert "With robot solo12, `scope-6x9` reaches" in text and "With robot go1, `scope-6x9` reaches" in text
     assert "sensor noise" not in text and "damage" not in text
+
+
+def test_a_damaged_studys_replay_pages_mark_the_damaged_leg_and_short_trials_draw_no_curve(tmp_path):
+    """The report's replay pages mark the links below the damage as evolution.replay's do; trials
+    too short for the rolling window give no damage.png and no error."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from benchmarks.analysis import figure_data
+    from evolution.config import TrialConfig
+    from evolution.replay import damaged_joints
+    from evolution.viewer import replay_html
+
+    study = tmp_path / "study.toml"
+    study.write_text('arms = ["scope-6x9", "current"]\ntrials = 1\n[settings]\ngenerations = 3\npopulation = 6\n'
+                     'tournament = 3\ndamage = "lost:LM@gen=1"\n')
+    run = subprocess.run([sys.executable, "-m", "benchmarks.ablate", "--config", str(study), "--out",
+                          str(tmp_path / "run"), "--workers", "1"], capture_output=True, text=True, timeout=600,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert run.returncode == 0, run.stderr
+    config = TrialConfig.of(damage="lost:LM@gen=1")   # the Mantis
+    robot = config.load_robot()
+    replays = figure_data.read(tmp_path / "run").replays
+    assert sorted(r["meta"]["arm"] for r in replays) == ["current", "scope-6x9"]
+    for replay in replays:
+        title = f"{replay['meta']['arm']} trial {replay['meta']['trial']}"
+        page = (tmp_path / "run" / f"replay-{replay['meta']['arm']}.html").read_text()
+        assert page == replay_html(robot, replay, title, damaged_joints(config, robot)) != \
+            replay_html(robot, replay, title)
+    assert not (tmp_path / "run" / "damage.png").exists()

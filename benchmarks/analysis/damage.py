@@ -113,7 +113,8 @@ def recovery_panels(out: Path, table: list) -> dict:
     """From the trials' logs in `out`, per damaged setting ('DAMAGE (n = TRIALS per arm)'):
     ({(arm, 'damaged' | 'intact'): the median over trials of the rolling median of WINDOW
     evaluations' distances}, the evaluation the damage strikes in); intact is the undamaged
-    setting's same arm. Trials of one cell are cut to the shortest."""
+    setting's same arm. Trials of one cell are cut to the shortest; a cell shorter than WINDOW
+    evaluations has no line, and a damaged setting without one no panel."""
     damaged = list(dict.fromkeys(r["setting"] for r in table if r.get("damage")))
     panels = {}
     for setting in damaged:
@@ -122,11 +123,13 @@ def recovery_panels(out: Path, table: list) -> dict:
             for kind, label in (("damaged", setting), ("intact", intact_setting(setting))):
                 runs = [logs.read_log(out / r["dir"] / "log.csv")["DistanceDifference"]
                         for r in table if r["setting"] == label and r["arm"] == arm]
-                if runs:
-                    n = min(len(run) for run in runs)
+                n = min((len(run) for run in runs), default=0)
+                if n >= WINDOW:   # a trial shorter than the window has no rolling median
                     rolling = np.median(np.lib.stride_tricks.sliding_window_view(
                         np.stack([run[:n] for run in runs]), WINDOW, axis=1), axis=2)
                     lines[arm, kind] = np.median(rolling, axis=0)
+        if not any(kind == "damaged" for _, kind in lines):
+            continue
         first = next(r for r in table if r["setting"] == setting)
         n = max(sum(r["setting"] == setting and r["arm"] == arm for r in table) for arm, _ in lines)
         panels[f"{first['damage']} (n = {n} per arm)"] = (lines, strike(first))

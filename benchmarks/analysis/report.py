@@ -77,10 +77,13 @@ REPLAYS_UNPUBLISHED = ("(This copy of the report is published without them: the 
 
 
 # --- the report ------------------------------------------------------------------------------
-def _draw(out: Path, data, webots, table: list, generations: int, robot_of) -> tuple:
+def _draw(out: Path, data, webots, table: list, generations: int, config_of) -> tuple:
     """The figures, from the data files: (first setting, our shape ratios, the authors')."""
     from benchmarks.analysis.animation import walk_gif
+    from evolution.replay import damaged_joints
     from evolution.viewer import write_html
+
+    robot_of = lambda trial_dir: config_of(trial_dir).load_robot()
 
     plots.curves(data.curves, webots, out / "curves.png")
     first_setting, ours, theirs = curves.shape(data.curves, webots, generations)
@@ -97,8 +100,10 @@ def _draw(out: Path, data, webots, table: list, generations: int, robot_of) -> t
              title=f"{walked['meta']['arm']} trial {walked['meta']['trial']}: ")
     for replay in data.replays:
         m = replay["meta"]
-        write_html(out / f"replay-{m['arm']}.html", robot_of(m["dir"]), replay,
-                   f"{m['arm']} trial {m['trial']}" + (f" ({m['setting']})" if m["setting"] else ""))
+        robot = robot_of(m["dir"])   # a damaged trial's page marks its damaged leg, as evolution.replay's does
+        write_html(out / f"replay-{m['arm']}.html", robot, replay,
+                   f"{m['arm']} trial {m['trial']}" + (f" ({m['setting']})" if m["setting"] else ""),
+                   damaged_joints(config_of(m["dir"]), robot))
     return first_setting, ours, theirs
 
 
@@ -367,7 +372,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     config_of = {t.out: t.config for t in tasks}
     robot_of = lambda trial_dir: config_of[out / trial_dir].load_robot()
     robot = robot_of(data.best["meta"]["dir"])
-    first_setting, ours, theirs = _draw(out, data, webots, table, generations, robot_of)
+    first_setting, ours, theirs = _draw(out, data, webots, table, generations, lambda d: config_of[out / d])
     scope_arms = [a for a in study.arms if a not in study.baselines]
     protocol_baseline = get_protocol(s["protocol"]).baseline if isinstance(s["protocol"], str) else None
     fell = bodies.mostly_fell(table)
