@@ -116,13 +116,18 @@ def recovery_panels(out: Path, table: list) -> dict:
     setting's same arm. Trials of one cell are cut to the shortest; a cell shorter than WINDOW
     evaluations has no line, and a damaged setting without one no panel."""
     damaged = list(dict.fromkeys(r["setting"] for r in table if r.get("damage")))
-    panels = {}
+    panels, read = {}, {}
+
+    def distances(row):   # an undamaged trial's log serves every damage's panel: read it once
+        if row["dir"] not in read:
+            read[row["dir"]] = logs.read_log(out / row["dir"] / "log.csv")["DistanceDifference"]
+        return read[row["dir"]]
+
     for setting in damaged:
         lines = {}
         for arm in dict.fromkeys(r["arm"] for r in table):
             for kind, label in (("damaged", setting), ("intact", intact_setting(setting))):
-                runs = [logs.read_log(out / r["dir"] / "log.csv")["DistanceDifference"]
-                        for r in table if r["setting"] == label and r["arm"] == arm]
+                runs = [distances(r) for r in table if r["setting"] == label and r["arm"] == arm]
                 n = min((len(run) for run in runs), default=0)
                 if n >= WINDOW:   # a trial shorter than the window has no rolling median
                     rolling = np.median(np.lib.stride_tricks.sliding_window_view(
