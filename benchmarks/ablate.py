@@ -33,9 +33,9 @@ from benchmarks.harness.presets import PRESETS
 from benchmarks.harness.study import StudyError, load_study, read_toml
 from benchmarks.harness.study_keys import SETTING_DEFAULTS
 from dynamics.simulator import BACKENDS
-from evolution.bounds import BOUNDS
-from evolution.cli import Parser, RawHelpFormatter, nonempty_path, robot_name
-from evolution.files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
+from evolution.io.bounds import BOUNDS
+from evolution.io.cli import Parser, RawHelpFormatter, nonempty_path, robot_name
+from evolution.io.files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
 
 __all__ = ["main"]
 
@@ -45,7 +45,7 @@ def _check_same_study(out: Path, study) -> None:
     previous = out / "study.toml"
     if not previous.exists():
         return
-    from evolution.config import diff
+    from evolution.trial.config import diff
 
     old, _ = read_toml(previous)
     new = study.to_dict()
@@ -183,8 +183,8 @@ def _overrides(args, parser) -> dict:
 
 
 def _destination(study):
-    """Where the study logs (evolution.tracking.Destination), its trackers' libraries checked."""
-    from evolution.tracking import Destination, TrackingError, check_trackers
+    """Where the study logs (evolution.trial.tracking.Destination), its trackers' libraries checked."""
+    from evolution.trial.tracking import Destination, TrackingError, check_trackers
 
     try:
         return Destination(check_trackers(study.log), study.tracking_uri, experiment=study.name)

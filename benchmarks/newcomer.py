@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from benchmarks.harness.machine import cpu_model
-from evolution.cli import Parser, RawHelpFormatter, summary
+from evolution.io.cli import Parser, RawHelpFormatter, summary
 
 __all__ = ["BLOCK", "machine_words", "timed_path", "write_line", "main"]
 

@@ -113,7 +113,7 @@ def _shape_primitives(shape, where: str, rim_points: int, urdf: Path | None = No
         half = _positive(shape, "length", 1, where)[0] / 2.0
         if shape.tag == "capsule":
             return "capsule end", np.array([[0.0, 0.0, -half], [0.0, 0.0, half]]), np.full(2, radius)
-        angle = 2.0 * np.pi * np.arange(rim_points) / rim_points   # libm's, not numpy's (evolution.controller says why)
+        angle = 2.0 * np.pi * np.arange(rim_points) / rim_points   # libm's, not numpy's (evolution.trial.controller says why)
         ring = np.stack([radius * np.array([math.cos(a) for a in angle]),
                          radius * np.array([math.sin(a) for a in angle]), np.zeros(rim_points)], axis=1)
         centres = np.concatenate([ring + (0.0, 0.0, -half), ring + (0.0, 0.0, half)])

@@ -47,7 +47,7 @@ NEWTON_TOLERANCE = 1e-12
 # (rounding, alike in both backends' differently ordered sums).
 SECANT_SLACK = 1e-9
 
-# Which solve the code above is, for the records of trials (evolution.physics_record): a
+# Which solve the code above is, for the records of trials (evolution.trial.physics_record): a
 # change of the algorithm that keeps every constant moves the trajectories all the same, so a
 # resume across it must be refused. 1: the active sets (to 2026-12-13); 2: the convex solve with
 # halvings; 3: false position, the first step on the last substep's torque pieces (2026-12-14);

@@ -6,8 +6,8 @@ try:   # pyproject.toml's version, as installed
 except _metadata.PackageNotFoundError:   # sources on sys.path without an install
     __version__ = "unknown"
 
-from .protocols import PROTOCOLS, Protocol, get_protocol
-from .ssga import SSGA
+from .trial.protocols import PROTOCOLS, Protocol, get_protocol
+from .optimizers.ssga import SSGA
 
 __all__ = ["__version__", "PROTOCOLS", "Protocol", "SSGA", "TrialConfig", "get_protocol", "run_trial", "run_trials"]
 
@@ -15,6 +15,6 @@ __all__ = ["__version__", "PROTOCOLS", "Protocol", "SSGA", "TrialConfig", "get_p
 def __getattr__(name):
     # Lazy, so that `python -m evolution.trial` does not import the module twice.
     if name in ("TrialConfig", "run_trial", "run_trials"):
-        from . import trial
+        from .trial import run as trial
         return getattr(trial, name)
     raise AttributeError(f"module 'evolution' has no attribute {name!r}")

@@ -25,7 +25,7 @@ from benchmarks.analysis.animation import GIF_SIZE
 from benchmarks.harness.publish import publish
 from benchmarks.analysis.report import FIGURES
 from benchmarks.harness.study import load_study
-from evolution.logs import read_log
+from evolution.trial.logs import read_log
 
 ROOT = Path(__file__).resolve().parents[1]
 # 2 arms x 2 trials of 6 + 2 x 3 evaluations; a checkpoint every generation, so a kill
@@ -279,7 +279,7 @@ def test_the_report_only_reads_files(pool_run, tiny, tmp_path, monkeypatch):
     def replay(*args, **kwargs):
         raise AssertionError("the report replayed a genome")
 
-    monkeypatch.setattr("evolution.replay.replay", replay)
+    monkeypatch.setattr("evolution.replay.walk.replay", replay)
     monkeypatch.setattr(figure_data, "compute", lambda *args: None)
     assert ablate.main(["--config", str(tiny), "--out", str(out), "--workers", "1"]) == 0
     assert invocation((out / "report.md").read_text()) == first

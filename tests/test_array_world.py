@@ -22,7 +22,7 @@ ARRAY_METHODS = {"numpy", "detach", "cpu", "__array__", "__array_namespace__"}
 # Stored formats, not the simulator's arrays: the checkpoint turns the optimizers' stored
 # values (numpy arrays, numbers, tensors) into tensors and back, and the CMA-ES state is the
 # cmaes library's own attributes, numpy arrays and numbers.
-STORED_FORMATS = {("evolution/checkpoint.py", "_encode"), ("evolution/checkpoint.py", "_decode"),
+STORED_FORMATS = {("evolution/trial/checkpoint.py", "_encode"), ("evolution/trial/checkpoint.py", "_decode"),
                   ("evolution/optimizers/cmaes.py", "_library_state"),
                   ("evolution/optimizers/cmaes.py", "_load_library_state")}
 

@@ -30,9 +30,10 @@ from benchmarks.analysis import findings
 from benchmarks.harness import publish
 from benchmarks.harness.study import load_study
 from dynamics import MANTIS_URDF
-from evolution import logs, replay, trial
-from evolution.files import DirectoryLock
-from evolution.trial import TrialConfig, run_trial
+from evolution.trial import logs, run as trial
+from evolution.replay import walk as replay
+from evolution.io.files import DirectoryLock
+from evolution.trial.run import TrialConfig, run_trial
 
 COMMANDS = {"trial": trial.main, "replay": replay.main, "ablate": ablate.main, "findings": findings.main,
             "reference": reference.main, "fidelity": fidelity.main, "publish": publish.main}
@@ -764,7 +765,7 @@ def test_a_finished_trial_whose_records_disagree_is_moved_aside_and_rerun(fixtur
 
 
 def test_atomic_writes_get_the_mode_of_an_ordinary_new_file(tmp_path):
-    from evolution.files import write_text
+    from evolution.io.files import write_text
     (tmp_path / "plain").write_text("x")
     write_text(tmp_path / "atomic", "x")
     assert (tmp_path / "atomic").stat().st_mode & 0o777 == (tmp_path / "plain").stat().st_mode & 0o777

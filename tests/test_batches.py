@@ -18,9 +18,9 @@ import torch
 from benchmarks.analysis.tables import TIMING_COLUMNS
 
 from benchmarks.harness.execute import default_batch
-from evolution.controller import GaitController
-from evolution.protocols import get_protocol
-from evolution.trial import TrialConfig
+from evolution.trial.controller import GaitController
+from evolution.trial.protocols import get_protocol
+from evolution.trial.run import TrialConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -95,7 +95,7 @@ def test_study_killed_in_the_middle_of_a_batch_reruns_identical(tmp_path):
     proc.wait()
     trials = list(killed.glob("trials/*/trial-*"))
     assert not all((d / "result.json").exists() for d in trials), "the study finished before it could be killed"
-    time.sleep(1.0)   # the workers die with their parent (evolution.files.die_with_parent)
+    time.sleep(1.0)   # the workers die with their parent (evolution.io.files.die_with_parent)
     proc = _study(tmp_path / "study.toml", killed)
     assert proc.wait(timeout=300) == 0, proc.stderr.read()[-2000:]
     assert _outputs(killed) == _outputs(whole)

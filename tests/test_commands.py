@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from benchmarks.validation import fidelity
-from evolution import trial
+from evolution.trial import run as trial
 
 
 class _Terminal(io.StringIO):

@@ -7,7 +7,7 @@ import torch
 
 from dynamics import PatternGenerator
 from dynamics.cpg import NumpyPattern, TorchPattern
-from evolution.protocols import get_protocol
+from evolution.trial.protocols import get_protocol
 
 
 def expected(robot, gait, t, measured, frequency, rate_limit):

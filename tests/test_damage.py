@@ -1,4 +1,4 @@
-"""Damage during a trial (dynamics.damage, evolution.injury, evolution.recovery): the grammar and
+"""Damage during a trial (dynamics.damage, evolution.trial.injury, evolution.trial.recovery): the grammar and
 its refusals, each kind's physics on the Mantis and on solo12 in both backends (the two held
 together as the parity tests hold them), a damaged trial killed and resumed bit for bit, and the
 recovery figures on a log made by hand."""
@@ -14,11 +14,11 @@ import torch
 import dynamics
 from dynamics.damage import LOST_RADIUS, parse, resolve
 from benchmarks import ablate
-from evolution import trial
-from evolution.config import DEFAULTS, ConfigError, TrialConfig, diff
-from evolution.logs import read_log
-from evolution.recovery import LEVEL, SHARE, WINDOW, figures
-from evolution.trial import run_trial
+from evolution.trial import run as trial
+from evolution.trial.config import DEFAULTS, ConfigError, TrialConfig, diff
+from evolution.trial.logs import read_log
+from evolution.trial.recovery import LEVEL, SHARE, WINDOW, figures
+from evolution.trial.run import run_trial
 
 FRAMES, STRIKE = 20, 6            # a 0.64 s walk, damaged before frame 6
 TINY = dict(population=6, generations=5, checkpoint_every=1)
@@ -255,7 +255,7 @@ def test_recovery_figures_on_a_hand_made_log():
 
 def test_the_viewer_marks_the_damaged_leg(mantis):
     from dynamics.damage import frames_below
-    from evolution.viewer import replay_html
+    from evolution.replay.viewer import replay_html
 
     frames = frames_below(mantis, ("LMC",))
     names = {mantis.model.frames[f].name for f in frames}
@@ -267,7 +267,7 @@ def test_the_viewer_marks_the_damaged_leg(mantis):
 
 
 def test_a_damaged_replay_runs_the_damaged_robot(damaged):
-    from evolution.replay import replay
+    from evolution.replay.walk import replay
 
     config, d, _ = damaged
     genome = np.load(d / "best.npz")["genome"]

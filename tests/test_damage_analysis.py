@@ -9,8 +9,8 @@ import scipy.stats
 from benchmarks.analysis.tables import stats_rows
 from benchmarks.analysis import damage, findings, plots
 from dynamics import FRAME
-from evolution.protocols import get_protocol
-from evolution.recovery import WINDOW
+from evolution.trial.protocols import get_protocol
+from evolution.trial.recovery import WINDOW
 
 FRAMES = get_protocol("reference").evaluation_frames
 POPULATION, GENERATION = 6, 10        # lost:LM@gen=10 strikes in evaluation 6 + 2 x 10 = 26
@@ -126,9 +126,9 @@ def test_a_damaged_studys_replay_pages_mark_the_damaged_leg_and_short_trials_dra
     from pathlib import Path
 
     from benchmarks.analysis import figure_data
-    from evolution.config import TrialConfig
-    from evolution.replay import damaged_joints
-    from evolution.viewer import replay_html
+    from evolution.trial.config import TrialConfig
+    from evolution.replay.walk import damaged_joints
+    from evolution.replay.viewer import replay_html
 
     study = tmp_path / "study.toml"
     study.write_text('arms = ["scope-6x9", "current"]\ntrials = 1\n[settings]\ngenerations = 3\npopulation = 6\n'

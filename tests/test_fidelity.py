@@ -104,8 +104,8 @@ def test_a_second_run_reruns_nothing_and_a_diverged_trial_stays_diverged(small_r
 def test_mark_diverged_keeps_the_reason_and_raises_any_other_failure(tmp_path):
     from benchmarks.harness.study import Trial
     from dynamics import SimulationDiverged
-    from evolution.config import TrialConfig
-    from evolution.trialdir import TrialError
+    from evolution.trial.config import TrialConfig
+    from evolution.trial.directory import TrialError
     tasks = [Trial(TrialConfig.of(seed=s), tmp_path / f"seed{s}", "") for s in range(3)]
     for task in tasks:
         task.out.mkdir()

@@ -16,9 +16,9 @@ from scipy.spatial.transform import Rotation
 from dynamics import MANTIS_URDF, Simulator, load_robot
 from dynamics.body import body_length, leg_length
 from dynamics.gait_space import OFFSET_FRACTION, ROOM, SWING, SWING_SHARE, GaitSpace, mantis_leg_length
-from evolution import logs
-from evolution.config import TrialConfig
-from evolution.trial import run_trials
+from evolution.trial import logs
+from evolution.trial.config import TrialConfig
+from evolution.trial.run import run_trials
 from test_trial_parts import Kill
 
 ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \
@@ -194,8 +194,8 @@ def test_the_swap_in_benchmark_prints_its_figures_per_robot(capsys):
 @pytest.mark.parametrize("on_numpy", [True, False], ids=["native", "torch"])
 def test_a_righted_robots_motors_hold_its_stance(on_numpy):
     from dynamics.arrays import NumpyArrays, TorchArrays
-    from evolution.controller import GaitController
-    from evolution.protocols import get_protocol
+    from evolution.trial.controller import GaitController
+    from evolution.trial.protocols import get_protocol
 
     robot = load_robot(A1)
     arrays = NumpyArrays() if on_numpy else TorchArrays("cpu", torch.float64)

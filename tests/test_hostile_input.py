@@ -24,11 +24,11 @@ import pytest
 
 from benchmarks.harness import records
 from dynamics import MANTIS_URDF, load_robot
-from evolution import logs
-from evolution.config import ConfigError, TrialConfig, robot_hash
-from evolution.files import PUBLISHED, check_output_dir, check_output_file, remove_temporaries
-from evolution.trial import TrialError, run_trial
-from evolution.viewer import replay_html
+from evolution.trial import logs
+from evolution.trial.config import ConfigError, TrialConfig, robot_hash
+from evolution.io.files import PUBLISHED, check_output_dir, check_output_file, remove_temporaries
+from evolution.trial.run import TrialError, run_trial
+from evolution.replay.viewer import replay_html
 from test_bad_input import ARGS, SMALL, invoke, refused_clearly
 from test_viewer import CHROMIUM, _chromium, _status
 
@@ -376,7 +376,7 @@ def test_an_out_inside_the_published_studies_is_refused(made, tmp_path):
 
 
 def test_only_the_projects_temporaries_are_removed(tmp_path):
-    killed = ("import os, sys; from pathlib import Path; from evolution import files; "
+    killed = ("import os, sys; from pathlib import Path; from evolution.io import files; "
               "os.replace = lambda *a: os._exit(9); files.write_bytes(Path(sys.argv[1]) / 'log.csv', b'x')")
     assert subprocess.run([sys.executable, "-c", killed, str(tmp_path)], timeout=120).returncode == 9
     left = sorted(p.name for p in tmp_path.iterdir())

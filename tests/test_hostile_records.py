@@ -29,9 +29,9 @@ from benchmarks.harness.batch import ExecutionError
 from benchmarks.harness.study import StudyError, load_study
 from dynamics import MANTIS_URDF
 from dynamics.collision import mesh_file
-from evolution import logs
-from evolution.files import read_npz
-from evolution.trial import TrialConfig, TrialError, run_trial
+from evolution.trial import logs
+from evolution.io.files import read_npz
+from evolution.trial.run import TrialConfig, TrialError, run_trial
 from test_bad_input import invoke, refused_clearly
 
 LONG = PUBLISHED / "long"

@@ -126,9 +126,9 @@ def test_no_module_reaches_into_another():
 
 
 @pytest.mark.parametrize("source, caught", [
-    ("from evolution.controller import _x\n", "import _x"),
+    ("from evolution.trial.controller import _x\n", "import _x"),
     ("from . import ssga\nssga._whole(1, 'a')\n", "ssga._whole"),
-    ("import evolution.ssga as ga\nga.TENSORS = ()\n", "rebinds ga.TENSORS"),
+    ("import evolution.optimizers.ssga as ga\nga.TENSORS = ()\n", "rebinds ga.TENSORS"),
     ("def f(ctrl, timed):\n    ctrl.use_gait = timed(ctrl.use_gait)\n", "rebinds method ctrl.use_gait"),
     ("def f(self, timed):\n    self.sim.step = timed(self.sim.step)\n", "rebinds method self.sim.step"),
     ("def f(sim):\n    setattr(sim, 'step', None)\n", "setattr(sim"),

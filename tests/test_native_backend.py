@@ -13,10 +13,10 @@ from dynamics.collision import CollisionGeometry, contact_points
 from dynamics.native_backend import NativeBackend
 from dynamics.state import KEYS
 from dynamics.torch_backend import TorchBackend
-from evolution.controller import GaitController
-from evolution.protocols import get_protocol
-from evolution.ssga import SSGA
-from evolution.trial import TrialConfig
+from evolution.trial.controller import GaitController
+from evolution.trial.protocols import get_protocol
+from evolution.optimizers.ssga import SSGA
+from evolution.trial.run import TrialConfig
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -139,14 +139,15 @@ def test_random_gait_trajectories_match_torch(mantis):
 
 
 @pytest.mark.parametrize("sets", ["project", "webots"])
-def test_ground_never_pulls_over_100_random_genome_evaluations(mantis, sets):
+def test_the_ground_carries_the_robot_over_100_random_genome_evaluations(mantis, sets):
     """The trial loop's controller with 100 random genomes (100 GAs' first individuals), one
-    15 s evaluation each. The normal forces the solve applied on the feet at the end of every
-    substep (State.min_normal: their smallest over the feet and a frame's substeps, a foot off
-    the ground counting 0) and on every sphere at the end of each frame are never negative; and
-    they are the forces that carry the robot: on average over the frames the spheres' normal
-    forces add up to its weight (within 2 %; measured 0.6 % short on the project's sets, 0.9 % on
-    the Webots sets, each frame's last substep standing for the frame). The runaway guard redoes under 1 frame
+    15 s evaluation each. The forces the simulator reports are the forces that carry the robot:
+    on average over the frames the spheres' normal forces add up to its weight (within 2 %;
+    measured 0.6 % short on the project's sets, 0.9 % on the Webots sets, each frame's last
+    substep standing for the frame). A reported normal force is never negative by construction
+    (the contact law's clamp, end_contact in dynamics/native/physics.cpp), so its sign is not
+    tested here: a solve that pulled on the feet while its report clamps the pull away would show
+    as reported forces that carry more than the weight. The runaway guard redoes under 1 frame
     in 1,000 (measured: none on the Webots sets, 23 of 47,000 on the project's softer contact;
     1.5 % were redone on the Webots sets before the speculative broadphase)."""
     from dynamics import state as contract
@@ -154,15 +155,11 @@ def test_ground_never_pulls_over_100_random_genome_evaluations(mantis, sets):
     controller = GaitController(mantis, "scope-6x9", preset, 100)
     genomes = SSGA(controller.policy.genome_size, 100, seeds=range(100), batch=100).ask()   # first individuals
     sim = TrialConfig.of(contact=sets, servo=sets).simulator(100, robot=mantis)
-    lowest, lowest_end, fastest, carried = np.inf, np.inf, 0.0, 0.0
+    fastest, carried = 0.0, 0.0
     for frame in range(preset.evaluation_frames):
         sim.step(controller.control(sim, frame, genomes))
-        lowest = min(lowest, float(sim.state.min_normal.min()))
-        normal = sim.all_contact_forces()[..., 2]
-        lowest_end = min(lowest_end, float(normal.min()))
-        carried += float(normal.sum()) / (100 * preset.evaluation_frames)
+        carried += float(sim.all_contact_forces()[..., 2].sum()) / (100 * preset.evaluation_frames)
         fastest = max(fastest, float(np.abs(sim.state.v).max()))
-    assert lowest >= 0.0 and lowest_end >= 0.0
     assert carried == pytest.approx(mantis.mass * 9.81, rel=0.02)
     assert fastest < contract.SUSPECT_SPEED
     assert sim.refined_frames.sum() < 0.001 * 100 * preset.evaluation_frames

@@ -11,7 +11,7 @@ import pytest
 
 from benchmarks.analysis.tables import stats_rows
 from benchmarks.analysis import figure_data, findings, stats
-from evolution import logs
+from evolution.trial import logs
 
 from test_ablate import read_table, run_ablate
 

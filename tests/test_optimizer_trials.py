@@ -15,12 +15,12 @@ import pytest
 from ribs.archives import GridArchive
 
 from benchmarks.harness import records
-from evolution import logs
-from evolution.config import TrialConfig
-from evolution.files import read_npz, read_torch, write_torch
-from evolution.loop import LoopObserver
+from evolution.trial import logs
+from evolution.trial.config import TrialConfig
+from evolution.io.files import read_npz, read_torch, write_torch
+from evolution.trial.loop import LoopObserver
 from evolution.optimizers.map_elites import CELLS
-from evolution.trial import TrialError, run_trials
+from evolution.trial.run import TrialError, run_trials
 
 TIMING = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")
 # 40 evaluations: CMA-ES's lambda is 18 on SCOPE's 108 genes, so two generations and a third

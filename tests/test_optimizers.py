@@ -12,9 +12,9 @@ from ribs.emitters import IsoLineEmitter
 from ribs.schedulers import Scheduler
 
 from evolution import optimizers
-from evolution.config import GAConfig
+from evolution.trial.config import GAConfig
 from evolution.optimizers.cmaes import FULL_MAX_GENES
-from evolution.ssga import SSGA
+from evolution.optimizers.ssga import SSGA
 
 SSGA_SETTINGS = dict(tournament=5, mutation_rate=0.003, mutation_scale=0.5)
 

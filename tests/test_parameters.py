@@ -4,8 +4,8 @@ import pytest
 from benchmarks.validation.fidelity import VARIANTS
 from dynamics import ContactParams, ServoParams
 from dynamics.parameters import contact_params, servo_params
-from evolution.logs import read_log
-from evolution.trial import TrialConfig, run_trial
+from evolution.trial.logs import read_log
+from evolution.trial.run import TrialConfig, run_trial
 
 
 def test_the_texts_name_the_sets_and_their_changes(mantis):

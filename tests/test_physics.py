@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from dynamics import FRAME, ContactParams, PatternGenerator, Simulator, tripod_gait
-from evolution.trial import TrialConfig
+from evolution.trial.run import TrialConfig
 
 G = 9.81
 

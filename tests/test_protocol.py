@@ -4,10 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from evolution.controller import GaitController
-from evolution.files import read_npz
-from evolution.replay import replay
-from evolution.trial import TrialConfig, run_trial
+from evolution.trial.controller import GaitController
+from evolution.io.files import read_npz
+from evolution.replay.walk import replay
+from evolution.trial.run import TrialConfig, run_trial
 
 
 def _record_control(monkeypatch):

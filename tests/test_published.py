@@ -15,7 +15,7 @@ from benchmarks import ablate
 from benchmarks.analysis import findings
 from benchmarks.analysis.tables import STATS_COLUMNS, stats_rows
 from benchmarks.harness.checking import check_published
-from benchmarks.harness.paths import PUBLISHED
+from benchmarks.harness.paths import PUBLISHED, REPOSITORY, in_repository, portable_path
 from benchmarks.harness import records
 from benchmarks.harness.study import StudyError, load_study
 
@@ -33,6 +33,25 @@ def _rows(path: Path) -> list:
 def test_medium_check_validates_the_published_study(capsys):
     assert ablate.main(["--preset", "medium", "--check"]) == 0
     assert "the published study" in capsys.readouterr().out
+
+
+def test_a_study_published_in_parts_checks_from_this_checkout(capsys):
+    """The damage study, published from a worktree that ran it: its study.toml names this
+    checkout's robot, so --check finds the file and restores its records."""
+    assert ablate.main(["--preset", "damage", "--check"]) == 0
+    assert "restores 40 finished trial(s)" in capsys.readouterr().out
+    assert 'robot = "../../../urdf/mantis.urdf"' in (PUBLISHED / "damage" / "study.toml").read_text()
+
+
+def test_a_robot_of_another_checkout_is_published_as_this_checkouts_file(tmp_path):
+    worktree = tmp_path / "worktree"
+    (worktree / "urdf").mkdir(parents=True)
+    robot = worktree / "urdf" / "mantis.urdf"
+    shutil.copy(REPOSITORY / "urdf" / "mantis.urdf", robot)
+    assert in_repository(robot) == REPOSITORY / "urdf" / "mantis.urdf"
+    assert portable_path(robot) == "urdf/mantis.urdf"
+    robot.write_bytes(robot.read_bytes() + b"<!-- edited -->\n")   # another robot: not this checkout's
+    assert in_repository(robot) == robot.resolve() and portable_path(robot) == "mantis.urdf"
 
 
 def test_a_published_study_that_differs_is_refused(tmp_path):

@@ -12,7 +12,7 @@ import pytest
 
 from dynamics import MANTIS_URDF, load_robot
 from dynamics.urdf import robot_file
-from evolution.config import robot_hash
+from evolution.trial.config import robot_hash
 from scope.arms import build_policy
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -183,7 +183,7 @@ def test_preset_arms_adapt_to_the_robot():
 
 
 def test_default_arm_follows_the_robot(capsys, tmp_path):
-    from evolution.trial import main
+    from evolution.trial.run import main
     assert main(["--robot", str(GO1), "--out", str(tmp_path / "t"), "--check"]) == 0
     assert capsys.readouterr().out.startswith("ok: scope-4x9 trial 0")
 
@@ -193,7 +193,7 @@ def test_default_arm_follows_the_robot(capsys, tmp_path):
 # The contact and servo defaults scaled to the robot (ContactParams.for_robot,
 # ServoParams.for_robot); with the Mantis's values unscaled this diverged within 1.1 s at 16 ms.
 def test_short_trial_with_the_default_arm_on_a_quadruped(tmp_path):
-    from evolution.trial import TrialConfig, run_trial
+    from evolution.trial.run import TrialConfig, run_trial
     config = TrialConfig.of(robot=str(GO1), arm=default_arm(4, 3), population=6, generations=2, checkpoint_every=1)
     result = run_trial(config, tmp_path)
     assert result["evaluations"] == 6 + 2 * 2 and json.loads((tmp_path / "manifest.json").read_text())["genome_size"] == 2 * 4 * 9   # as scope-6x9's 108

@@ -3,8 +3,8 @@ import pytest
 import torch
 from scipy import stats
 
-from evolution import operators as ops
-from evolution.ssga import SSGA
+from evolution.optimizers import operators as ops
+from evolution.optimizers.ssga import SSGA
 
 
 def sphere(x):

@@ -2,7 +2,7 @@
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from evolution.stability import inside_support
+from evolution.trial.stability import inside_support
 
 
 def _qhull_inside(point, feet, tolerance=1e-9) -> bool:

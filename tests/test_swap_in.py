@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from dynamics import URDFError, load_robot
-from evolution import logs
-from evolution.trial import LoopObserver, TrialConfig, run_trials
+from evolution.trial import logs
+from evolution.trial.run import LoopObserver, TrialConfig, run_trials
 
 # example-robot-data is a declared test dependency (pyproject's test extra): a missing copy
 # fails at collection, as the conftest's solo12 fixture does, rather than skipping these tests.
@@ -48,7 +48,7 @@ def command(*argv):
 # --- the robot's file --------------------------------------------------------------------------
 
 def test_a_bad_visual_is_a_note_and_the_rest_is_drawn(tmp_path):
-    from evolution.viewer import robot_parts
+    from evolution.replay.viewer import robot_parts
 
     def zero_sphere(root):
         visual = root.find("link[@name='FL_UPPER_LEG']/visual")
@@ -68,7 +68,7 @@ def test_a_bad_visual_is_a_note_and_the_rest_is_drawn(tmp_path):
 
 
 def test_missing_meshes_are_named_in_one_note_and_left_undrawn(tmp_path):
-    from evolution.viewer import robot_parts
+    from evolution.replay.viewer import robot_parts
 
     def lose_meshes(root):
         for link in ("base_link", "FL_LOWER_LEG"):

@@ -1,4 +1,4 @@
-"""Experiment tracking (evolution.tracking, benchmarks.harness.tracking), read back with each
+"""Experiment tracking (evolution.trial.tracking, benchmarks.harness.tracking), read back with each
 tracker's own reader (TensorBoard's EventAccumulator, MLflow's MlflowClient) and compared with
 what log.csv and steps.csv say, computed here from the CSV rows."""
 
@@ -17,9 +17,9 @@ from mlflow.tracking import MlflowClient  # noqa: E402
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
 
 from benchmarks import ablate  # noqa: E402
-from evolution import trial as trial_cli  # noqa: E402
-from evolution.tracking import STATE, Destination  # noqa: E402
-from evolution.trial import TrialConfig, run_trials  # noqa: E402
+from evolution.trial import run as trial_cli
+from evolution.trial.tracking import STATE, Destination  # noqa: E402
+from evolution.trial.run import TrialConfig, run_trials  # noqa: E402
 from test_optimizer_trials import Kill  # noqa: E402
 
 TINY = dict(population=6, generations=8, checkpoint_every=2)

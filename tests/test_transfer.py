@@ -1,4 +1,4 @@
-"""A trial run elsewhere (evolution.transfer): what it sends back makes the owner's directory
+"""A trial run elsewhere (benchmarks.harness.transfer): what it sends back makes the owner's directory
 the one the run made, and a run lost after a checkpoint resumes from the owner's copy to the
 same files; what does not fit the owner's copy is refused."""
 from __future__ import annotations
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from evolution.transfer import Outbox, receive_checkpoint, receive_finished, snapshot
-from evolution.trial import TrialConfig, TrialError, run_trials
+from benchmarks.harness.transfer import Outbox, receive_checkpoint, receive_finished, snapshot
+from evolution.trial.run import TrialConfig, TrialError, run_trials
 
 # 6 + 2 x 2 evaluations; checkpoints after the population and after the first generation.
 CONFIG = TrialConfig.of(population=6, generations=2, checkpoint_every=1)

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evolution.logs import read_log
-from evolution.trial import LoopObserver, TrialConfig, run_trial, run_trials
+from evolution.trial.logs import read_log
+from evolution.trial.run import LoopObserver, TrialConfig, run_trial, run_trials
 
 ROOT = Path(__file__).resolve().parents[1]
 # The default 16 ms substeps (the native backend is stable there; the retired numpy one was not).
@@ -46,8 +46,8 @@ def test_the_first_evaluation_walks_the_first_genome_from_the_standing_start(alo
     distance's definition are the trial loop's own. Its stability ratios are the support test's:
     no constant (measured on these 12 evaluations: 0.23 to 0.99)."""
     import json
-    from evolution.replay import replay
-    from evolution.ssga import SSGA
+    from evolution.replay.walk import replay
+    from evolution.optimizers.ssga import SSGA
 
     config = TrialConfig.of(trial=0, **TINY)
     log = read_log(alone[0] / "log.csv")
@@ -181,7 +181,7 @@ def test_a_foot_is_down_when_it_touches_not_when_it_pushes(backend, tmp_path):
     """The support test's feet are the authors' TouchSensors, of Webots' default type "bumper": a
     foot in the ground counts with no force on it, a foot in the air not even with one."""
     import torch
-    from evolution.loop import Batch
+    from evolution.trial.loop import Batch
 
     batch = Batch.build([TrialConfig.of(population=5, generations=0, backend=backend)], [tmp_path / "t"], resume=False)
     sim, F = batch.sim, batch.evaluation.n_feet
@@ -205,7 +205,7 @@ def test_a_resume_refuses_a_trial_run_on_other_physics(finished, tmp_path):
     """The settings' text can stay while its numbers move (contact "" is the robot's default set):
     the manifest and result record the parameters the simulator ran, and a resume compares them."""
     import json
-    from evolution.trial import TrialError
+    from evolution.trial.run import TrialError
     config = TrialConfig.of(**{**TINY, "generations": 1 if finished else 3})
     d = tmp_path / "t"
     run_trial(config, d)

@@ -10,8 +10,8 @@ import pytest
 from PIL import Image
 
 from benchmarks.analysis import trials as plot_trials
-from evolution import trial
-from evolution.logs import read_log
+from evolution.trial import run as trial
+from evolution.trial.logs import read_log
 
 SMALL = ["--arm", "first54", "--generations", "2", "--population", "6", "--checkpoint-every", "1"]
 

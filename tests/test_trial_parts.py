@@ -1,4 +1,4 @@
-"""The trial in parts (evolution.config, trialdir, checkpoint, loop, evaluation): what the split
+"""The trial in parts (evolution.trial.config, directory, checkpoint, loop, evaluation): what the split
 must keep. A killed batch resumes to the bytes of an uninterrupted one, a batch of two gives the
 bytes of two trials alone, a trial directory of the earlier format (its protocol stored as
 `preset`, no `optimizer`) still resumes and reads as finished, config.diff names exactly the
@@ -14,13 +14,13 @@ import pytest
 import torch
 
 from dynamics import MANTIS_URDF
-from evolution import checkpoint
-from evolution.config import DEFAULTS, OPTIONAL, STORED_KEYS, ConfigError, PhysicsConfig, TrialConfig, diff, robot_hash
-from evolution.files import read_npz, read_torch
-from evolution.loop import Batch, LoopObserver
-from evolution.protocols import get_protocol
-from evolution.stability import inside_support
-from evolution.trial import finished_result, run_trials
+from evolution.trial import checkpoint
+from evolution.trial.config import DEFAULTS, OPTIONAL, STORED_KEYS, ConfigError, PhysicsConfig, TrialConfig, diff, robot_hash
+from evolution.io.files import read_npz, read_torch
+from evolution.trial.loop import Batch, LoopObserver
+from evolution.trial.protocols import get_protocol
+from evolution.trial.stability import inside_support
+from evolution.trial.run import finished_result, run_trials
 
 TIMING = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")
 # The smallest trial with a checkpoint: two initial individuals (checkpointed after them), one

@@ -1,4 +1,4 @@
-"""The 3-D replay page (evolution.viewer): geometry and kinematics against Pinocchio and the
+"""The 3-D replay page (evolution.replay.viewer): geometry and kinematics against Pinocchio and the
 simulator, and the page itself in headless Chromium with the network shut off."""
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ import pytest
 import torch
 
 from dynamics import Simulator
-from evolution.recording import FILE as RECORDING
-from evolution.replay import main as replay_main
-from evolution.trial import TrialConfig, run_trial
-from evolution.viewer import link_poses, robot_parts
+from evolution.trial.recording import FILE as RECORDING
+from evolution.replay.walk import main as replay_main
+from evolution.trial.run import TrialConfig, run_trial
+from evolution.replay.viewer import link_poses, robot_parts
 
 CHROMIUM = shutil.which("chromium")
 WINDOW = (1000, 700)
@@ -156,7 +156,7 @@ def test_study_data_holds_one_replay_per_arm(tmp_path, capsys):
     from benchmarks.analysis import figure_data
     from benchmarks.analysis.tables import RESULT_COLUMNS, results_row, write_csv
     from benchmarks.harness.study import load_study
-    from evolution.viewer import write_html
+    from evolution.replay.viewer import write_html
 
     torch.set_num_threads(1)
     (tmp_path / "tiny.toml").write_text('trials = 2\narms = ["scope-6x9", "first54"]\n'

@@ -5,10 +5,10 @@ import pinocchio as pin
 import pytest
 
 from dynamics import ContactParams, ServoParams, Simulator
-from evolution.controller import GaitController
-from evolution.protocols import get_protocol
-from evolution.ssga import SSGA
-from evolution.trial import TrialConfig
+from evolution.trial.controller import GaitController
+from evolution.trial.protocols import get_protocol
+from evolution.optimizers.ssga import SSGA
+from evolution.trial.run import TrialConfig
 
 
 # The authors' world as its file sets it (mantis.wbt, WorldInfo; SPEC.md, "World"): one

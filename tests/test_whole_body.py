@@ -12,10 +12,10 @@ import pytest
 import dynamics
 from dynamics import ContactParams, Simulator, load_robot
 from dynamics.collision import CollisionGeometry
-from evolution.controller import GaitController
-from evolution.protocols import get_protocol
-from evolution.ssga import SSGA
-from evolution.trial import TrialConfig
+from evolution.trial.controller import GaitController
+from evolution.trial.protocols import get_protocol
+from evolution.optimizers.ssga import SSGA
+from evolution.trial.run import TrialConfig
 from tests.test_native_backend import body_height, folded
 
 ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \

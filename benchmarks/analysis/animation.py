@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from evolution.files import write_bytes  # noqa: E402
+from evolution.io.files import write_bytes  # noqa: E402
 
 __all__ = ["GIF_SIZE", "GIF_FPS", "stick_points", "walk_gif"]
 

@@ -1,6 +1,6 @@
 """The authors' Webots results: raw logs, the per-run summary, the mean curves, the statistic.
 
-The raw logs are in the format our trials write too; evolution.logs owns it (read_log,
+The raw logs are in the format our trials write too; evolution.trial.logs owns it (read_log,
 best_so_far, ...), and this module re-exports those names for the Webots data.
 
 The paper's statistic (docs/method.md, "The published result"): per run, the best
@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.analysis import stats
-from evolution.logs import COLUMNS as LOG_COLUMNS
-from evolution.logs import best_so_far, final_best, finite, offspring_mean, read_log, read_table
+from evolution.trial.logs import COLUMNS as LOG_COLUMNS
+from evolution.trial.logs import best_so_far, final_best, finite, offspring_mean, read_log, read_table
 
 __all__ = [
     "DATA",

@@ -12,6 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from benchmarks.analysis import markdown
 from dynamics.body import body_length
 
 __all__ = ["MOSTLY_FELL", "FELL_WALK", "reset_columns", "fallen_share", "mostly_fell", "warning", "distances_section"]
@@ -77,9 +78,7 @@ def distances_section(table: list, config_of) -> list:
                      f"{sum(int(r.get('resets') or 0) for r in group):,}"))
     header = ("robot", "gait space", "body length (m)", "median final best (m)",
               "median final best (body lengths per evaluation)", "fallen evaluations", "resets")
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(map(str, row)) + " |" for row in rows]
     return ["## Distances across bodies", "",
             "Body length: the fore-aft extent of the standing robot's hips and feet (dynamics.body). "
             "Resets: evaluations after which a fallen robot was righted in place (settings.on_fall `right`).",
-            "", *lines, ""]
+            "", markdown.table(header, rows), ""]

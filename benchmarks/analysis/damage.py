@@ -20,14 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.analysis import plots, stats
+from benchmarks.analysis import markdown, plots, stats
 from benchmarks.harness.study import Study
 from dynamics import FRAME
 from dynamics.damage import parse
-from evolution import logs
-from evolution.injury import REACTIVITY
-from evolution.protocols import get_protocol
-from evolution.recovery import FIGURES, LEVEL, SHARE, WINDOW, strike_evaluation
+from evolution.trial import logs
+from evolution.trial.injury import REACTIVITY
+from evolution.trial.protocols import get_protocol
+from evolution.trial.recovery import FIGURES, LEVEL, SHARE, WINDOW, strike_evaluation
 from scope.arms import parse_arm
 
 MEASURES = {"retained": "greater", "recovery_evaluations": "less", "reactivity": "greater", "best_after": "greater"}
@@ -164,8 +164,6 @@ def damage_section(table: list, out: Path | None = None) -> list:
     header = ("setting", "arm", "damage", "n", "recovered", *(name for _, name in SHOWN))
     rows = [(k[0] or "-", f"`{k[1]}`", f"`{k[2]}`", len(v), sum(r["recovery_evaluations"] not in ("", None) for r in v),
              *(_median(v, key) for key, _ in SHOWN)) for k, v in groups.items()]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     return ["## Damage", "",
             f"Medians over each cell's trials (docs/method.md, section 9): the level before is the median "
             f"distance of the {LEVEL} evaluations before the damage; first after, the median of the first "
@@ -175,7 +173,7 @@ def damage_section(table: list, out: Path | None = None) -> list:
             f"run {REACTIVITY} evaluations on the damaged robot, as a share of the same on the intact one. "
             f"[stats.csv](stats.csv) compares the arms on the measures {', '.join(f'`{m}`' for m in MEASURES)} "
             "(section Statistics; a trial that did not recover ranks after every one that did).", "",
-            *lines, "", *_figure(table, out)]
+            markdown.table(header, rows), "", *_figure(table, out)]
 
 
 def _figure(table: list, out: Path | None) -> list:

@@ -2,7 +2,7 @@
 so that the report (benchmarks.analysis.report) only reads and draws:
 
 - curves.npz: each finished trial's best-so-far distance per SSGA generation of budget
-  (`evolution.logs.best_so_far_by_budget`: the SSGA's own generations, and the same budget for
+  (`evolution.trial.logs.best_so_far_by_budget`: the SSGA's own generations, and the same budget for
   the other optimizers), with an index (JSON) of its setting, arm and directory;
 - plausibility.json: the evaluations that went farther than the authors' farthest Webots run;
 - steps.json: the last row of each trial's steps log (steps.csv: MAP-Elites' archive coverage
@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.analysis import authors
-from evolution import logs, trialdir
-from evolution.files import read_npz, write_json, write_npz
+from evolution.trial import directory, logs
+from evolution.io.files import read_npz, write_json, write_npz
 
 __all__ = ["FigureData", "compute", "read"]
 
@@ -50,7 +50,7 @@ class FigureData:
 
 
 def _replayed(task, row: dict, seconds: float) -> dict:
-    from evolution.replay import replay
+    from evolution.replay.walk import replay
 
     recording = replay(task.config, read_npz(task.out / "best.npz")["genome"], seconds)
     meta = {key: row[key] for key in ("dir", "arm", "trial", "setting")} | {
@@ -66,7 +66,7 @@ def _write_recording(path: Path, recording: dict, **meta) -> None:
 def compute(out: Path, tasks: list, table: list) -> None:
     """Write OUT/data/ from the finished trials (`table`: results rows; `tasks`: the study's)."""
     from dynamics import FRAME
-    from evolution.controller import HISTORY_LENGTH
+    from evolution.trial.controller import HISTORY_LENGTH
 
     folder = out / FOLDER
     folder.mkdir(exist_ok=True)
@@ -93,7 +93,7 @@ def compute(out: Path, tasks: list, table: list) -> None:
 
     final_steps = []
     for row in table:
-        path = out / row["dir"] / trialdir.STEPS
+        path = out / row["dir"] / directory.STEPS
         if path.is_file():
             last = logs.read_steps(path)[-1]
             final_steps.append({key: row[key] for key in ("setting", "arm", "dir")}

@@ -19,10 +19,10 @@ from pathlib import Path
 
 from benchmarks.harness.study import Study
 from dynamics.urdf import NUMBER
-from evolution.bounds import BOUNDS
-from evolution.cli import Parser, nonempty_path, summary
-from evolution.files import read_regular
-from evolution.recovery import SHARE
+from evolution.io.bounds import BOUNDS
+from evolution.io.cli import Parser, nonempty_path, summary
+from evolution.io.files import read_regular
+from evolution.trial.recovery import SHARE
 
 __all__ = ["ALPHA", "ACROSS", "across_setting", "by_optimizer", "is_across", "best_arms", "significant", "headline",
            "findings", "main"]

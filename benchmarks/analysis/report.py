@@ -23,8 +23,8 @@ from benchmarks.analysis import authors
 from benchmarks.harness.paths import portable_path
 from benchmarks.analysis.reproduce import STATEMENT
 from benchmarks.harness.presets import DESIGNS, PRESETS
-from evolution.files import write_text
-from evolution.protocols import get_protocol
+from evolution.io.files import write_text
+from evolution.trial.protocols import get_protocol
 
 __all__ = ["FIGURES", "write_report", "for_publication"]
 
@@ -80,8 +80,8 @@ REPLAYS_UNPUBLISHED = ("(This copy of the report is published without them: the 
 def _draw(out: Path, data, webots, table: list, generations: int, config_of) -> tuple:
     """The figures, from the data files: (first setting, our shape ratios, the authors')."""
     from benchmarks.analysis.animation import walk_gif
-    from evolution.replay import damaged_joints
-    from evolution.viewer import write_html
+    from evolution.replay.walk import damaged_joints
+    from evolution.replay.viewer import write_html
 
     robot_of = lambda trial_dir: config_of(trial_dir).load_robot()
 
@@ -157,13 +157,24 @@ def _name(text) -> str:
     return f"`{text}`" if re.fullmatch(r"[\w.+-]+", str(text), re.ASCII) else _plain(text)
 
 
-def _configuration_section(study, s: dict, tasks: list, robot, command: str) -> list:
+def _robot_rows(robots: list) -> list:
+    """A row per robot of the study (a row "robot NAME" each where a grid has several), and what
+    was left out of its file."""
+    rows = []
+    for robot in robots:
+        name = "robot" if len(robots) == 1 else f"robot {_plain(robot.name)}"
+        rows += [(name, f"{_plain(robot.name)}: {robot.n_legs} legs x {robot.joints_per_leg} joints, "
+                        f"{robot.mass:.1f} kg; feet {', '.join(_name(f) for f in robot.feet)}; "
+                        f"stance: {_plain(robot.stance_source)}"),
+                 *((f"left out of {_plain(robot.name)}'s file" if len(robots) > 1 else "left out of the robot's file",
+                    _plain(note)) for note in robot.notes)]
+    return rows
+
+
+def _configuration_section(study, s: dict, tasks: list, robots: list, command: str) -> list:
     return ["## Configuration", "",
             markdown.table(("", "value"), [
-                ("robot", f"{_plain(robot.name)}: {robot.n_legs} legs x {robot.joints_per_leg} joints, "
-                          f"{robot.mass:.1f} kg; feet {', '.join(_name(f) for f in robot.feet)}; "
-                          f"stance: {_plain(robot.stance_source)}"),
-                *(("left out of the robot's file", _plain(note)) for note in robot.notes),
+                *_robot_rows(robots),
                 ("arms", ", ".join(f"`{a}`" for a in study.arms)),
                 ("baselines", ", ".join(f"`{a}`" for a in study.baselines) or "none"),
                 ("trials per arm and setting", study.trials), ("study seed", study.seed),
@@ -272,13 +283,19 @@ def farthest_replay(data) -> dict:
     return max(data.replays, key=lambda r: r["meta"]["distance"])
 
 
-def _figures_section(data, fell: bool = False) -> list:
+def _where_it_stood(righted: bool) -> str:
+    """Where a trial's best evaluation started: wherever its robot stood then, never reset (the
+    authors' protocol) or righted in place after each fall (on_fall = right)."""
+    return "the robot (righted in place after each fall) stood" if righted else "the never-reset robot stood"
+
+
+def _figures_section(data, fell: bool = False, righted: bool = False) -> list:
     meta = farthest_replay(data)["meta"]
     notes = {"curves.png": f" Authors' curves: `benchmarks/data/webots/{authors.MEAN_CURVES.name}`.",
              "walk.gif": f" {meta['arm']} trial {meta['trial']}, {meta['evaluation_seconds']:.2f} s from a "
                          f"standing start, in which it {'moves' if fell else 'walks'} {meta['distance']:.2f} m; "
                          f"its trial's best evaluation, {meta['final_best']:.2f} m, was "
-                         f"{'covered' if fell else 'walked'} from wherever the never-reset robot stood at the time."}
+                         f"{'covered' if fell else 'walked'} from wherever {_where_it_stood(righted)} at the time."}
     if data.dct is not None:
         d, seconds = data.dct["meta"], float(np.asarray(data.dct["times"])[-1])
         notes["dct.png"] = (f" History of {d['arm']} trial {d['trial']}, replayed for {seconds:.1f} s; "
@@ -293,7 +310,7 @@ def _figures_section(data, fell: bool = False) -> list:
     return md
 
 
-def _replays_section(data, fell: bool = False) -> list:
+def _replays_section(data, fell: bool = False, righted: bool = False) -> list:
     evaluation = data.best["meta"]["evaluation_seconds"]
     rows = []
     for replay in data.replays:
@@ -306,7 +323,7 @@ def _replays_section(data, fell: bool = False) -> list:
             "play, pause and scrub time): the best trial of the arm, its best genome replayed from a "
             f"standing start (the robot at rest in its home stance) for one evaluation ({evaluation:.2f} s), "
             "with the feet's ground forces as arrows and the body's path on the ground. The trial's best "
-            f"evaluation was {'covered' if fell else 'walked'} from wherever the never-reset robot stood when "
+            f"evaluation was {'covered' if fell else 'walked'} from wherever {_where_it_stood(righted)} when "
             "it ran, mid-stride, so the two distances differ: a gait can walk farther or less far from rest.", "",
             markdown.table(("arm", "trial", "replay", f"{'moved' if fell else 'walked'} in the replay (m)",
                     "trial's best evaluation (m)"), rows), ""]
@@ -370,14 +387,17 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     s = study.to_dict()["settings"]
     generations = int(min(s["generations"]) if isinstance(s["generations"], list) else s["generations"])
     config_of = {t.out: t.config for t in tasks}
-    robot_of = lambda trial_dir: config_of[out / trial_dir].load_robot()
-    robot = robot_of(data.best["meta"]["dir"])
+    first_of_each = {}   # robot as read -> its first trial's configuration, in the grid's order
+    for t in tasks:
+        p = t.config.physics
+        first_of_each.setdefault((p.robot, p.feet, p.joint_limits, p.effort), t.config)
+    robots = [config.load_robot() for config in first_of_each.values()]
     first_setting, ours, theirs = _draw(out, data, webots, table, generations, lambda d: config_of[out / d])
     scope_arms = [a for a in study.arms if a not in study.baselines]
     protocol_baseline = get_protocol(s["protocol"]).baseline if isinstance(s["protocol"], str) else None
-    fell = bodies.mostly_fell(table)
+    fell, righted = bodies.mostly_fell(table), bool(bodies.reset_columns(study))
     md = [*_header(study, s), *_findings_section(study, comparisons, generations, table),
-          *_configuration_section(study, s, tasks, robot, info["command"]), *_reproduction_section(info.get("cpu")),
+          *_configuration_section(study, s, tasks, robots, info["command"]), *_reproduction_section(info.get("cpu")),
           *_results_section(table, tasks, data), *bodies.distances_section(table, lambda d: config_of[out / d]),
           *damage_section(table, out), *_statistics_section(comparisons),
           *rliable_stats.write(out, table, study.seed), *_quality_diversity_section(data),
@@ -385,5 +405,5 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
                           (scope_arms[0] if scope_arms else None, protocol_baseline)),
           *curves.advantage_section(data.curves, webots, generations, scope_arms[0] if scope_arms else None,
                               list(study.baselines)),
-          *_figures_section(data, fell), *_replays_section(data, fell), *_timing_section(table, tasks, s, info)]
+          *_figures_section(data, fell, righted), *_replays_section(data, fell, righted), *_timing_section(table, tasks, s, info)]
     write_text(out / "report.md", "\n".join(md))

@@ -16,7 +16,7 @@ from pathlib import Path
 from scipy import stats as sps
 
 from benchmarks.analysis.stats import holm
-from evolution.config import stored
+from evolution.trial.config import stored
 
 __all__ = ["ALPHA", "STATEMENT", "compare_results", "format_comparison", "testable"]
 

@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats as scipy_stats
 
-from evolution.cli import Parser, nonempty_path, summary
-from evolution.files import write_text
+from evolution.io.cli import Parser, nonempty_path, summary
+from evolution.io.files import write_text
 from scope.arms import parse_arm
 
 __all__ = ["COLUMNS", "FILES", "HEADING", "IQM_RESAMPLES", "PROFILE_RESAMPLES", "iqm", "probability_of_improvement",

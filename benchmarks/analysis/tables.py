@@ -13,8 +13,8 @@ from benchmarks.analysis import findings, stats
 from benchmarks.analysis.damage import damage_cells, damage_stats
 from benchmarks.harness.records import LIMIT_BYTES, recorded
 from benchmarks.harness.study import Study, Trial, load_study
-from evolution.files import read_regular, write_text
-from evolution.trial import TrialError
+from evolution.io.files import read_regular, write_text
+from evolution.trial.run import TrialError
 from scope.arms import parse_arm, robot_keep
 
 __all__ = ["TIMING_COLUMNS", "RESULT_COLUMNS", "STATS_COLUMNS", "csv_text", "write_csv", "keep_on_robot", "results_row", "stats_rows",

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from evolution.cli import Parser, RawHelpFormatter, nonempty_path, summary
-from evolution.files import write_bytes
-from evolution.logs import read_log
+from evolution.io.cli import Parser, RawHelpFormatter, nonempty_path, summary
+from evolution.io.files import write_bytes
+from evolution.trial.logs import read_log
 
 __all__ = ["label", "summary_line", "plot", "main"]
 

@@ -25,7 +25,7 @@ def run_batch(configs: list, outs: list, index: int, report: Callable, device=No
     """
     import torch
 
-    from evolution.trial import TrialConfig, run_trials
+    from evolution.trial.run import TrialConfig, run_trials
 
     torch.set_num_threads(1)  # one worker per core: intra-op threads would only contend
 

@@ -22,7 +22,7 @@ def check_published(study, folder: Path, subset: bool = False) -> None:
     for its arms and trial count and, of a grid axis, some of its values, as a partial rerun is).
     The robot is compared by content (manifest.json's robot_sha256), not by where this checkout
     keeps it."""
-    from evolution.config import diff
+    from evolution.trial.config import diff
 
     published, _ = read_toml(folder / "study.toml")
     now = study.to_dict()
@@ -97,7 +97,7 @@ def estimate_line(tasks: list, out: Path, records: Path | None, workers: int | N
 
 def check_trials(tasks: list, ray: str | None) -> None:
     """Everything a run would refuse that needs no simulation: StudyError with the first problem."""
-    from evolution.trialdir import preflight_all
+    from evolution.trial.directory import preflight_all
 
     problems = preflight_all([t.config for t in tasks], [t.out for t in tasks])
     if problems:

@@ -2,7 +2,7 @@
 
 The driver owns --out. Each batch of trials runs as one Ray task in a temporary directory of
 its node: it receives the trials' configurations and, where they resume, their files as bytes
-(evolution.transfer), and streams back what it makes (a Ray streaming generator: the driver
+(benchmarks.harness.transfer), and streams back what it makes (a Ray streaming generator: the driver
 owns every value it yields): its progress, each checkpoint it takes and, at the end, each
 finished trial's files. The driver writes them into the trial directories and checks them as
 a resume would. Nothing on a worker node outlives its task: a batch whose node or worker dies
@@ -56,7 +56,7 @@ def _project() -> dict:
     import dynamics
     import evolution
     import scope
-    from evolution.files import versions
+    from evolution.io.files import versions
 
     sources = hashlib.sha256()
     for package in (scope, dynamics, evolution, benchmarks):
@@ -72,7 +72,7 @@ def _project() -> dict:
 def installation(files: list) -> dict:
     """What this process's results depend on: the project's version, a hash of its Python
     sources (the four packages' .py files by relative path) and of its native module, the versions
-    evolution.files.versions() records, and the sha256 of each of `files` (None where missing)."""
+    evolution.io.files.versions() records, and the sha256 of each of `files` (None where missing)."""
     return _project() | {f"file {f}": _file_sha256(f) for f in files}
 
 
@@ -196,7 +196,7 @@ def _batch_task(configs: list, files: list, index: int, device, checked: list):
     evaluations done (at most every _POLL s), each checkpoint, then every trial's outcome."""
     import ray
 
-    from evolution.transfer import Outbox
+    from benchmarks.harness.transfer import Outbox
 
     yield {"installation": installation(checked), "node": ray.get_runtime_context().get_node_id()}
     with tempfile.TemporaryDirectory(prefix="scope-batch-") as tmp:
@@ -262,7 +262,7 @@ class _Driver:
     def __init__(self, jobs: list, address: str, progress: Callable, finished: Callable, device):
         import ray
 
-        from evolution.trial import TrialConfig
+        from evolution.trial.run import TrialConfig
 
         self.raw = {j: c for j, c, _ in jobs}
         self.configs = {j: [TrialConfig.from_dict(c) for c in cs] for j, cs, _ in jobs}
@@ -279,7 +279,7 @@ class _Driver:
         self.nodes = set()
 
     def submit(self, j) -> None:
-        from evolution import transfer
+        from benchmarks.harness import transfer
 
         snaps = [transfer.snapshot(c, d) for c, d in zip(self.configs[j], self.dirs[j])]
         self.held[j] = dict(enumerate(s["done"] for s in snaps))
@@ -297,8 +297,8 @@ class _Driver:
     def handle(self, gen, j, message: dict) -> None:
         import ray
 
-        from evolution import transfer
-        from evolution.trial import TrialError
+        from benchmarks.harness import transfer
+        from evolution.trial.run import TrialError
 
         if "installation" in message:
             self.nodes.add(message["node"])
@@ -323,8 +323,8 @@ class _Driver:
 
     def _outcomes(self, j, sent_back: list) -> list:
         """A result or an exception per trial of job j, its finished files written and checked."""
-        from evolution import transfer
-        from evolution.trial import TrialError
+        from benchmarks.harness import transfer
+        from evolution.trial.run import TrialError
 
         outcomes = []
         for k, sent in enumerate(sent_back):

@@ -34,7 +34,7 @@ _progress_queue = None  # in pool workers: where progress messages go
 
 # --- process pool ----------------------------------------------------------------------------
 def _pool_init(messages, parent: int) -> None:
-    from evolution.files import die_with_parent
+    from evolution.io.files import die_with_parent
 
     global _progress_queue
     _progress_queue = messages
@@ -96,8 +96,8 @@ def _drain(messages, progress) -> None:
 
 def _finished(task):
     """The task's result if finished and intact, None to run it, or the TrialError that refuses it."""
-    from evolution.files import DirectoryBusy, DirectoryLock
-    from evolution.trial import TrialError, finished_result
+    from evolution.io.files import DirectoryBusy, DirectoryLock
+    from evolution.trial.run import TrialError, finished_result
 
     if not (task.out / "result.json").exists():
         return None

@@ -39,8 +39,8 @@ def invocations(out: Path, n_tasks: int) -> list:
 def study_manifest(study, args, argv, wall: dict) -> dict:
     """The manifest of a study run by `python -m benchmarks.ablate argv` (args: its options; wall:
     timings and the machine's CPU)."""
-    from evolution.config import robot_hashes
-    from evolution.files import versions
+    from evolution.trial.config import robot_hashes
+    from evolution.io.files import versions
     from scope import __version__
 
     extra = {}

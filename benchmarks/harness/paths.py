@@ -9,19 +9,34 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-# docs/results/, a folder per published study; evolution.files owns the name, as its guard keeps
+# docs/results/, a folder per published study; evolution.io.files owns the name, as its guard keeps
 # every run but the publisher's out of it
-from evolution.files import PUBLISHED
+from evolution.io.files import PUBLISHED
 
-__all__ = ["PUBLISHED", "REPOSITORY", "git_commit", "portable_path"]
+__all__ = ["PUBLISHED", "REPOSITORY", "git_commit", "in_repository", "portable_path"]
 
 REPOSITORY = Path(__file__).resolve().parents[2]
 
 
-def portable_path(path) -> str:
-    """`path` relative to the repository root where it lies inside it (POSIX separators), else
-    its bare file name: a path outside the checkout is the machine's business, its name is not."""
+def in_repository(path) -> Path:
+    """`path`, resolved, or its twin in this checkout: where it lies in another checkout of the
+    project (a worktree that ran a study), the file at the same place in this one if it holds the
+    same bytes, so that what one checkout ran is published as this one's file."""
     resolved = Path(path).resolve()
+    if resolved.is_relative_to(REPOSITORY) or not resolved.is_file():
+        return resolved
+    for k in range(1, len(resolved.parts)):   # the longest tail first: urdf/mantis.urdf before mantis.urdf
+        twin = REPOSITORY.joinpath(*resolved.parts[k:])
+        if twin.is_file() and twin.read_bytes() == resolved.read_bytes():
+            return twin
+    return resolved
+
+
+def portable_path(path) -> str:
+    """`path` relative to the repository root where it lies inside it (POSIX separators; a twin in
+    this checkout counts, in_repository), else its bare file name: a path outside the checkout is
+    the machine's business, its name is not."""
+    resolved = in_repository(path)
     if resolved.is_relative_to(REPOSITORY):
         return resolved.relative_to(REPOSITORY).as_posix()
     return resolved.name

@@ -5,7 +5,7 @@ as large as they are (DESIGNS, which the report prints). A study file starts fro
 from __future__ import annotations
 
 from dynamics import MANTIS_URDF
-from evolution.protocols import PROTOCOLS
+from evolution.trial.protocols import PROTOCOLS
 
 __all__ = ["PRESETS", "DEFAULT_PRESET", "DESIGNS"]
 

@@ -29,13 +29,13 @@ import sys
 from pathlib import Path
 
 from benchmarks.harness import records
-from benchmarks.harness.paths import PUBLISHED, portable_path
+from benchmarks.harness.paths import PUBLISHED, in_repository, portable_path
 from dynamics.urdf import PACKAGE
 from benchmarks.analysis import rliable_stats
 from benchmarks.analysis.report import FIGURES, for_publication
 from benchmarks.harness.study import NAME, NAME_RULE, StudyError, read_toml
-from evolution.cli import Parser, nonempty_path, summary
-from evolution.files import check_no_links, check_output_dir, write_bytes, write_text
+from evolution.io.cli import Parser, nonempty_path, summary
+from evolution.io.files import check_no_links, check_output_dir, write_bytes, write_text
 
 __all__ = ["LIMIT_BYTES", "RECORDS_LIMIT_BYTES", "publish", "main"]
 
@@ -64,7 +64,7 @@ def _publish_records(run: Path, target: Path, already: int, tasks: list) -> bool
     """Record each finished trial of the study in run (its `tasks`) that target has not, once
     every one of them is checked (StudyError, nothing recorded, where one fails or the published
     folder would pass RECORDS_LIMIT_BYTES); returns whether every trial of the study has finished."""
-    from evolution.trial import TrialError, check_finished
+    from evolution.trial.run import TrialError, check_finished
 
     new = []
     for task in tasks:
@@ -126,7 +126,7 @@ def _portable_study(run: Path, target: Path) -> str:
     for robot in robots if isinstance(robots, list) else [robots]:
         if robot.startswith(PACKAGE):   # found in its package on any machine
             continue
-        relative = Path(os.path.relpath(robot, target.resolve())).as_posix()
+        relative = Path(os.path.relpath(in_repository(robot), target.resolve())).as_posix()
         text = text.replace(f'"{robot}"', f'"{relative}"')
     return text
 

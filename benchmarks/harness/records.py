@@ -1,11 +1,11 @@
 """A study's finished trials as compact records, so that a study runs in parts on any machines.
 
 A record is what a resume checks of a finished trial, without its checkpoint: result.json,
-manifest.json, best.npz, the steps log where the trial has one (evolution.trialdir.STEPS: a row
+manifest.json, best.npz, the steps log where the trial has one (evolution.trial.directory.STEPS: a row
 per optimizer step, a few kB) and the log, xz-compressed (log.csv.xz; the format holds no timestamp,
 so the same trial gives the same bytes). xz rather than gzip: a 10,100-evaluation log is about
 0.66 MB of text, 250 kB gzipped and 205 kB in xz (measured on a synthetic log of that length:
-evolution.logs rows, gamma-distributed distances, stability ratios k/470), which keeps 90 such trials and their genomes under the 25 MB a
+evolution.trial.logs rows, gamma-distributed distances, stability ratios k/470), which keeps 90 such trials and their genomes under the 25 MB a
 published folder may hold. Records keep the study's own layout, trials/[SETTING/]ARM/trial-K/,
 under a published folder (docs/results/NAME/trials/). A later run of the study restores each
 record into its --out before anything runs, and the trial loop then checks it exactly as it
@@ -23,11 +23,11 @@ from pathlib import Path
 from benchmarks.harness.machine import describe
 from benchmarks.harness.paths import git_commit, portable_path
 from benchmarks.harness.study import StudyError
-from evolution import logs
-from evolution.files import check_no_links, read_regular, write_bytes, write_json
-from evolution.trial import TrialError
-from evolution.trialdir import check_all_finished
-from evolution.trialdir import STEPS
+from evolution.trial import logs
+from evolution.io.files import check_no_links, read_regular, write_bytes, write_json
+from evolution.trial.run import TrialError
+from evolution.trial.directory import check_all_finished
+from evolution.trial.directory import STEPS
 
 __all__ = ["FILES", "OPTIONAL", "LOG", "PACKED_LOG", "LIMIT_BYTES", "PARTS", "TRIALS", "add_part", "check", "check_all", "parts", "record",
            "recorded", "restore", "restore_all"]
@@ -120,7 +120,7 @@ def check(folder: Path, config) -> None:
 
 def check_all(folders: list, configs: list, replay: bool = True) -> None:
     """check of every record (folders[i] of configs[i]); the logs of trials alike are replayed
-    in one batch, or, without `replay`, not (evolution.trialdir.check_all_finished)."""
+    in one batch, or, without `replay`, not (evolution.trial.directory.check_all_finished)."""
     with tempfile.TemporaryDirectory() as scratch:
         copies = {Path(scratch) / f"trial-{i}": Path(folder) for i, folder in enumerate(folders)}
         for (copy, folder), config in zip(copies.items(), configs):

@@ -39,11 +39,11 @@ from pathlib import Path
 
 from benchmarks.harness.presets import DEFAULT_PRESET, PRESETS
 from benchmarks.harness.study_keys import DEFAULT_KEEPS, DEFAULT_SPARSITIES, SETTING_DEFAULTS, TOP_KEYS, reference_page
-from evolution.cli import Parser
-from evolution.bounds import BOUNDS
-from evolution.files import read_regular, write_text
-from evolution.config import FORMER_KEYS, OPTIONAL, ConfigError, TrialConfig
-from evolution.tracking import TRACKERS
+from evolution.io.cli import Parser
+from evolution.io.bounds import BOUNDS
+from evolution.io.files import read_regular, write_text
+from evolution.trial.config import FORMER_KEYS, OPTIONAL, ConfigError, TrialConfig
+from evolution.trial.tracking import TRACKERS
 from dynamics.urdf import PACKAGE
 from scope.arms import arm_name, default_arm, parse_arm
 
@@ -83,7 +83,7 @@ class Study:
     trials: int
     arms: tuple
     settings: dict                 # key -> value, or a tuple of values (a grid axis)
-    log: tuple = ()                # experiment trackers (evolution.tracking), and MLflow's URI
+    log: tuple = ()                # experiment trackers (evolution.trial.tracking), and MLflow's URI
     tracking_uri: str = ""
     origin: dict = field(default_factory=dict, compare=False, repr=False)  # key -> where from
 

@@ -11,11 +11,11 @@ import json
 from benchmarks.harness.paths import portable_path
 from benchmarks.harness.presets import DEFAULT_PRESET, PRESETS
 from dynamics.urdf import PACKAGE
-from evolution.bounds import BOUNDS
-from evolution.config import DEFAULTS, GAIT_AUTO
+from evolution.io.bounds import BOUNDS
+from evolution.trial.config import DEFAULTS, GAIT_AUTO
 from evolution.optimizers import NAMES as OPTIMIZERS
-from evolution.protocols import PROTOCOLS
-from evolution.tracking import TRACKERS
+from evolution.trial.protocols import PROTOCOLS
+from evolution.trial.tracking import TRACKERS
 
 __all__ = ["DEFAULT_KEEPS", "DEFAULT_SPARSITIES", "TOP_KEY_HELP", "TOP_KEYS", "SETTING_DEFAULTS", "SETTING_HELP",
            "reference_page"]

@@ -1,4 +1,4 @@
-"""A study in the experiment trackers (evolution.tracking): a run for the study, with its seed
+"""A study in the experiment trackers (evolution.trial.tracking): a run for the study, with its seed
 and settings as parameters and, once the report is written, its tables, figures and report as
 artifacts; and a run per trial, its figures per generation, logged from the trial's files as
 the trial finishes.
@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from evolution.tracking import Destination, log_trial_files, open_run
+from evolution.trial.tracking import Destination, log_trial_files, open_run
 
 __all__ = ["StudyTracker"]
 

@@ -14,7 +14,7 @@ import time
 import cmaes
 
 from benchmarks.harness.machine import cpu_model
-from evolution.cli import Parser, summary
+from evolution.io.cli import Parser, summary
 from evolution.optimizers.cmaes import FULL_MAX_GENES, library_optimizer
 
 GENERATIONS = 2

@@ -15,11 +15,11 @@ import numpy as np
 import torch
 
 from dynamics import PatternGenerator, tripod_gait
-from evolution.controller import GaitController
-from evolution.cli import Parser, summary
-from evolution.protocols import get_protocol
-from evolution.ssga import SSGA
-from evolution.trial import TrialConfig
+from evolution.trial.controller import GaitController
+from evolution.io.cli import Parser, summary
+from evolution.trial.protocols import get_protocol
+from evolution.optimizers.ssga import SSGA
+from evolution.trial.run import TrialConfig
 
 FRAMES = 470
 

@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from evolution.logs import read_log
-from evolution.cli import Parser, summary
-from evolution.controller import GaitController
-from evolution.protocols import get_protocol
-from evolution.trial import TrialConfig, run_trials
+from evolution.trial.logs import read_log
+from evolution.io.cli import Parser, summary
+from evolution.trial.controller import GaitController
+from evolution.trial.protocols import get_protocol
+from evolution.trial.run import TrialConfig, run_trials
 
 # Trials of three evaluations (population 3, no generation); tournament 2 fits.
 CHECK = dict(backend="torch", population=3, generations=0, tournament=2, checkpoint_every=1)

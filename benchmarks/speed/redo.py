@@ -24,8 +24,8 @@ from dynamics import state as contract
 from dynamics import torch_rigid_body as rb
 from dynamics.state import KEYS
 from dynamics.torch_backend import PhysicsState
-from evolution.cli import Parser, summary
-from evolution.trial import TrialConfig
+from evolution.io.cli import Parser, summary
+from evolution.trial.run import TrialConfig
 
 GUARDS = ("depth", "speed")
 KINDS = ("foot", "body")

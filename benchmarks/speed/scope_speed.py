@@ -19,7 +19,7 @@ import scipy.fft
 import torch
 
 import scope
-from evolution.cli import Parser, summary
+from evolution.io.cli import Parser, summary
 
 
 def _fft_dct_last(x: torch.Tensor) -> torch.Tensor:

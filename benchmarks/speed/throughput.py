@@ -22,9 +22,9 @@ import torch
 from benchmarks.harness.machine import cpu_model
 from dynamics import FRAME, ContactParams, PatternGenerator, ServoParams, SimulationDiverged, tripod_gait
 from dynamics.validation import mujoco_address, mujoco_spec, mujoco_state
-from evolution.cli import Parser, summary
-from evolution.config import PhysicsConfig
-from evolution.trial import TrialConfig
+from evolution.io.cli import Parser, summary
+from evolution.trial.config import PhysicsConfig
+from evolution.trial.run import TrialConfig
 
 FRAMES = 470                                    # one evaluation, 15.04 s (method section 5)
 NATIVE_STEPS = (0.002, 0.004, 0.008, 0.016, 0.032)

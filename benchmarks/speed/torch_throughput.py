@@ -25,8 +25,8 @@ from dynamics import FRAME, PatternGenerator, tripod_gait
 from dynamics import torch_rigid_body as rb
 from dynamics.torch_backend import PhysicsState
 from dynamics.validation import SwitchCounter, jacobian_against_differences, standing_start, walk_positions
-from evolution.cli import Parser, summary
-from evolution.trial import TrialConfig
+from evolution.io.cli import Parser, summary
+from evolution.trial.run import TrialConfig
 
 
 def _sync(device) -> None:

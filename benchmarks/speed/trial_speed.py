@@ -17,10 +17,10 @@ import torch
 from benchmarks.harness.machine import cpu_model
 from benchmarks.speed.throughput import mujoco_sweep, why_chosen
 from dynamics import FRAME
-from evolution.cli import Parser, summary
-from evolution.protocols import get_protocol
-from evolution.loop import LoopObserver
-from evolution.trial import TrialConfig, run_trials
+from evolution.io.cli import Parser, summary
+from evolution.trial.protocols import get_protocol
+from evolution.trial.loop import LoopObserver
+from evolution.trial.run import TrialConfig, run_trials
 
 # The smallest trial: a population of the default tournament size (5), no generation.
 MIN_EVALUATIONS = TrialConfig().ga.tournament

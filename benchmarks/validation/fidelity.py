@@ -42,11 +42,11 @@ from dynamics import MANTIS_URDF, ContactParams, ServoParams, SimulationDiverged
 from dynamics.contact import WEBOTS_SOFT_CFM, WEBOTS_SOFT_ERP
 from dynamics.servo import WEBOTS_CFM
 from dynamics.urdf import read_robot_file
-from evolution import logs
-from evolution.bounds import BOUNDS
-from evolution.cli import Parser, nonempty_path, summary
-from evolution.config import TrialConfig
-from evolution.files import DirectoryBusy, check_output_dir, check_output_file, write_text
+from evolution.trial import logs
+from evolution.io.bounds import BOUNDS
+from evolution.io.cli import Parser, nonempty_path, summary
+from evolution.trial.config import TrialConfig
+from evolution.io.files import DirectoryBusy, check_output_dir, check_output_file, write_text
 
 # Trials stored before the native backend was renamed sit under its former name and carry it in
 # their configurations; they are still read (the command line offers the current names only).
@@ -102,7 +102,7 @@ def trials(variant: Variant, arm: str, seeds, population: int, robot: Path, runs
     """Our generation 0 of one variant and arm as study trials (benchmarks.harness.study.Trial),
     one per seed, in RUNS/VARIANT-PHYSICS-ROBOT-BACKEND-SUBSTEP/ARM/populationP-seedS. Trials kept
     under the backend's former name (FORMER_BACKEND_NAMES) are reused."""
-    from evolution.protocols import get_protocol
+    from evolution.trial.protocols import get_protocol
 
     name = ARMS[arm] or get_protocol(PROTOCOL).baseline
     contact, servo = variant.texts()
@@ -113,7 +113,7 @@ def trials(variant: Variant, arm: str, seeds, population: int, robot: Path, runs
 
     where, former = folder(backend), FORMER_BACKEND_NAMES.get(backend)
     if former and not where.is_dir() and folder(former).is_dir():
-        where = folder(former)   # their stored backend "pinocchio" reads as "native" (evolution.config)
+        where = folder(former)   # their stored backend "pinocchio" reads as "native" (evolution.trial.config)
     tasks = [Trial(TrialConfig.of(robot=str(robot), arm=name, protocol=PROTOCOL, generations=0, population=population,
                                seed=s, backend=backend, substep=substep, friction=variant.contact.friction,
                                contact=contact, servo=servo),

@@ -10,8 +10,8 @@ from __future__ import annotations
 import sys
 
 from benchmarks.analysis.authors import PAPER_N, SUMMARY, most_recent, paper_statistic, read_summary, scan_logs
-from evolution.bounds import BOUNDS
-from evolution.cli import Parser, nonempty_path
+from evolution.io.bounds import BOUNDS
+from evolution.io.cli import Parser, nonempty_path
 
 __all__ = ["main"]
 

@@ -23,10 +23,10 @@ import numpy as np
 
 from benchmarks.harness.machine import cpu_model
 from dynamics.body import body_length
-from evolution import logs
-from evolution.cli import Parser, nonempty_path, robot_name
-from evolution.config import TrialConfig
-from evolution.trial import run_trials
+from evolution.trial import logs
+from evolution.io.cli import Parser, nonempty_path, robot_name
+from evolution.trial.config import TrialConfig
+from evolution.trial.run import run_trials
 from scope.arms import default_arm
 
 TRIALS, POPULATION, GENERATIONS = 5, 20, 100

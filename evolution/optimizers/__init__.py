@@ -5,7 +5,7 @@ The trial loop builds its optimizer only through `make` and uses only the member
 its fitness (higher is better) with the figures the loop measured for it. Every optimizer is
 asked exactly ``population + 2 * generations`` times per trial, so each gets the SSGA's budget.
 
-- ``ssga``: the steady-state GA of method section 6 (`evolution.ssga.SSGA`, unchanged).
+- ``ssga``: the steady-state GA of method section 6 (`evolution.optimizers.ssga.SSGA`, unchanged).
 - ``cmaes``: CMA-ES from CyberAgent's `cmaes` (`evolution.optimizers.cmaes`).
 - ``map-elites``: MAP-Elites from pyribs (`evolution.optimizers.map_elites`).
 """
@@ -51,11 +51,11 @@ class Optimizer(Protocol):
 def make(ga, genome_size: int, *, seeds: list[int], init: tuple[float, float], dtype=torch.float64,
          device="cpu") -> Optimizer:
     """One independent optimizer per seed (trial) of the batch, of the trial configuration's GA
-    part `ga` (evolution.config.GAConfig, whose rules evolution.optimizers.rules holds): its
+    part `ga` (evolution.trial.config.GAConfig, whose rules evolution.optimizers.rules holds): its
     optimizer, population, tournament and mutation figures (the SSGA's; the other optimizers
     take the library's defaults) and ``init`` as the gene range."""
     if ga.optimizer == "ssga":
-        from ..ssga import SSGA
+        from .ssga import SSGA
         return SSGA(genome_size, ga.population, ga.tournament, ga.mutation_rate, ga.mutation_scale, init,
                     seeds=seeds, batch=len(seeds), device=device, dtype=dtype)
     if ga.optimizer == "cmaes":

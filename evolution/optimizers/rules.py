@@ -1,13 +1,13 @@
 """The GA's settings and their rules, written once. The trial configuration's GA part
-(evolution.config.GAConfig) checks them where it is made, and so does a GA built on its own
-(evolution.ssga.SSGAConfig); the optimizers take the settings the part holds
+(evolution.trial.config.GAConfig) checks them where it is made, and so does a GA built on its own
+(evolution.optimizers.ssga.SSGAConfig); the optimizers take the settings the part holds
 (evolution.optimizers.make) and check only what is theirs alone (the genome, the seeds, the
 gene range)."""
 from __future__ import annotations
 
 import numpy as np
 
-from ..bounds import BOUNDS
+from ..io.bounds import BOUNDS
 
 
 def whole_number(value) -> bool:

@@ -1,6 +1,6 @@
 """Optimizer state as plain numpy arrays and numbers, for checkpoints read without pickle.
 
-A checkpoint keeps each value as a tensor (evolution.checkpoint): int64, float64 and bool
+A checkpoint keeps each value as a tensor (evolution.trial.checkpoint): int64, float64 and bool
 arrays and Python numbers come back bit for bit, so everything here is stored as one of those.
 Text (the optimizer's name, its library's version) is stored as its bytes; numpy's generators
 as their bit generator's state, 128-bit integers split into 32-bit words.

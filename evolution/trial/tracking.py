@@ -1,7 +1,7 @@
 """Experiment trackers: each trial's figures per generation in TensorBoard or MLflow, its
 configuration as parameters.
 
-Per generation of a trial's log (evolution.logs; the step is the log's Generation):
+Per generation of a trial's log (evolution.trial.logs; the step is the log's Generation):
 distance/best_so_far (the paper's statistic), the generation's fitness/mean, fitness/max,
 fitness/min, fitness/std, distance/mean and distance/max, its falls, and the optimizer's step
 figures from steps.csv (optimizer/coverage and optimizer/qd_score: MAP-Elites'). The same
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import logs
-from .files import write_json
+from ..io.files import write_json
 from .loop import LoopObserver
 
 __all__ = ["TRACKERS", "STATE", "LAST", "TrackingError", "Destination", "check_trackers", "figures",
@@ -86,7 +86,7 @@ def figures(distance, fitness, fell, best_before: float, step: dict | None = Non
 
 
 def log_figures(log: np.ndarray, steps: np.ndarray | None = None, before: int | None = None) -> list:
-    """[(generation, figures)] of a log (evolution.logs.read_log) and its steps log, for the
+    """[(generation, figures)] of a log (evolution.trial.logs.read_log) and its steps log, for the
     generations below `before` (None: all)."""
     starts = np.flatnonzero(np.diff(log["Generation"], prepend=-1))
     ends = np.append(starts[1:], log.size)

@@ -3,12 +3,12 @@ simulator steps; each evaluation window the optimizer asks an individual per tri
 its fitness, and the log gets a row per trial.
 
 The loop does no per-robot Python: the controller, the optimizer (evolution.optimizers) and the
-evaluation's tests (evolution.evaluation) work on the whole batch. Callers that watch the loop
-(timing: benchmarks.speed.trial_speed; recording: evolution.recording) do so through the hooks
+evaluation's tests (evolution.trial.evaluation) work on the whole batch. Callers that watch the loop
+(timing: benchmarks.speed.trial_speed; recording: evolution.trial.recording) do so through the hooks
 of LoopObserver, which the loop calls; nothing of the loop is rebound.
 
 An optimizer with figures per step (step_figures: MAP-Elites' coverage and QD score) gets a row
-of them in each trial's steps log (evolution.logs, trialdir.STEPS) whenever its generation
+of them in each trial's steps log (evolution.trial.logs, directory.STEPS) whenever its generation
 advances; a checkpoint counts that log's bytes as it counts the log's.
 
 Under the fall policy "right" (TrialConfig on_fall) a robot that fell during an evaluation is
@@ -26,19 +26,20 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from . import checkpoint, logs, optimizers, recovery, trialdir
+from . import checkpoint, directory, logs, recovery
+from .. import optimizers
 from .config import TrialConfig, shared
 from .controller import GaitController
 from .evaluation import Evaluation
-from .files import fsync_file
+from ..io.files import fsync_file
 from .injury import Injury
-from .optimizers import GENE_RANGE
-from .trialdir import TrialError, read_checkpoint
+from ..optimizers import GENE_RANGE
+from .directory import TrialError, read_checkpoint
 
 
 def _sha(d: Path, name: str) -> torch.Tensor:
     """The sha256 of d/name as a checkpoint keeps it (a resume checks that no row changed since)."""
-    return torch.tensor(list(trialdir.digest(d, name, (d / name).stat().st_size)), dtype=torch.uint8)
+    return torch.tensor(list(directory.digest(d, name, (d / name).stat().st_size)), dtype=torch.uint8)
 
 
 class LoopObserver:
@@ -102,7 +103,7 @@ class Parts:
     """The collaborators of a batch of B trials, made by `assemble`: each keeps its own state
     (and its own checkpoint fields), the loop drives them."""
     robot: object
-    protocol: object             # evolution.protocols.Protocol
+    protocol: object             # evolution.trial.protocols.Protocol
     sim: object                  # dynamics.Simulator of B robots
     controller: GaitController
     optimizer: object            # evolution.optimizers.Optimizer
@@ -156,7 +157,7 @@ class Batch:
         self._fell_column = [True] * B   # the log has the Fell column (a log begun before it had none)
         self._step_figures = list(self.optimizer.step_figures())   # the steps log's figures (none: no log)
         self.total = cfg.evaluations
-        self._identities = [trialdir.identity_bytes(c) for c in self.configs]   # each checkpoint carries its trial's
+        self._identities = [directory.identity_bytes(c) for c in self.configs]   # each checkpoint carries its trial's
         if resume and all((d / "checkpoint.pt").exists() for d in self.dirs):
             self.loop = self._load()
         else:
@@ -185,11 +186,11 @@ class Batch:
                                             device=self.device),
                          best_distance=np.full(B, -np.inf))
         for c, d in zip(self.configs, self.dirs):
-            trialdir.start(d, c, self.protocol, self.controller.policy.genome_size, header)
+            directory.start(d, c, self.protocol, self.controller.policy.genome_size, header)
         return loop
 
     def _save(self):
-        """One checkpoint per trial, in the format of a trial run alone (evolution.checkpoint)."""
+        """One checkpoint per trial, in the format of a trial run alone (evolution.trial.checkpoint)."""
         states = {name: part.trial_state_dicts() for name, part in self._parts().items()}
         best_genome, best_fitness = self.optimizer.best_genome.cpu(), self.optimizer.best_fitness.cpu()
         loop = self.loop
@@ -205,10 +206,10 @@ class Batch:
                       "best_distance": torch.as_tensor(loop.best_distance[b:b + 1]),
                       "identity": torch.tensor(list(self._identities[b]), dtype=torch.uint8)}
             if self._step_figures:
-                fsync_file(d / trialdir.STEPS)
-                fields |= {"steps_bytes": torch.tensor((d / trialdir.STEPS).stat().st_size),
+                fsync_file(d / directory.STEPS)
+                fields |= {"steps_bytes": torch.tensor((d / directory.STEPS).stat().st_size),
                            "steps_tail": torch.tensor(list(loop.steps_tail[b]), dtype=torch.uint8),
-                           "steps_sha256": _sha(d, trialdir.STEPS)}
+                           "steps_sha256": _sha(d, directory.STEPS)}
             if self.injury is not None:
                 fields |= self.injury.fields(b)
             checkpoint.write(d / "checkpoint.pt", fields, {name: s[b] for name, s in states.items()})
@@ -226,7 +227,7 @@ class Batch:
         except (KeyError, RuntimeError, ValueError, IndexError) as err:
             raise TrialError(f"{self.dirs[0] / 'checkpoint.pt'}: does not fit this trial ({err}); "
                              f"delete the directory to run the trial again") from None
-        self._fell_column = [trialdir.has_fell_column(d) for d in self.dirs]
+        self._fell_column = [directory.has_fell_column(d) for d in self.dirs]
         first = fields[0]
         return LoopState(frame=int(first["frame"]), done=int(first["done"]), wall=float(first["wall"]),
                          cpu=float(first.get("cpu", 0.0)),
@@ -242,15 +243,15 @@ class Batch:
         for name, part in self._parts().items():
             part.load_trial_state_dicts([parts[name] for _, parts in unpacked])
         for s, d in zip(states, self.dirs):
-            trialdir.truncate_log(d, int(s["log_bytes"]))
+            directory.truncate_log(d, int(s["log_bytes"]))
             if self._step_figures:
                 if "steps_bytes" not in s:
-                    raise ValueError(f"it counts no bytes of {trialdir.STEPS}, which this optimizer writes")
-                trialdir.truncate_log(d, int(s["steps_bytes"]), trialdir.STEPS)
+                    raise ValueError(f"it counts no bytes of {directory.STEPS}, which this optimizer writes")
+                directory.truncate_log(d, int(s["steps_bytes"]), directory.STEPS)
         return [fields for fields, _ in unpacked]
 
     def _write_best(self, b: int, best_genome: torch.Tensor, best_fitness: torch.Tensor):
-        trialdir.write_best(self.dirs[b], self.configs[b], best_genome[b].numpy(), best_fitness[b],
+        directory.write_best(self.dirs[b], self.configs[b], best_genome[b].numpy(), best_fitness[b],
                             self.loop.best_distance[b], self.optimizer.generation)
 
     # --- the run -------------------------------------------------------------------------
@@ -271,14 +272,14 @@ class Batch:
                                                                 fitness.tolist(), fell.tolist())):
             row = logs.format_row(generation, slot, dist, rat, fit, down if self._fell_column[b] else None,
                                   down if self.rights else None)
-            trialdir.append_row(d, row)
+            directory.append_row(d, row)
             self.loop.log_tail[b] = row.encode()
         ended, figures = self.optimizer.generation != generation, {}   # a step ended with this tell
         if self._step_figures and ended:
             figures = self.optimizer.step_figures()
             for b, d in enumerate(self.dirs):
                 row = logs.format_step_row(generation, [figures[name][b] for name in self._step_figures])
-                trialdir.append_step(d, row)
+                directory.append_step(d, row)
                 self.loop.steps_tail[b] = row.encode()
         measures = {"distance": distance, "stability_ratio": ratio, "fitness": fitness, "fell": fell}
         for observer in self.observers:
@@ -334,7 +335,7 @@ class Batch:
     def _result(self, b: int, best_genome: torch.Tensor, best_fitness: torch.Tensor) -> dict:
         self._write_best(b, best_genome, best_fitness)
         loop, B = self.loop, len(self.dirs)
-        return trialdir.finish(self.dirs[b], self.configs[b], {
+        return directory.finish(self.dirs[b], self.configs[b], {
             "final_best": float(loop.best_distance[b]), "best_fitness": float(best_fitness[b]),
             "evaluations": loop.done, "generations": self.cfg.ga.generations, "wall_seconds": loop.wall,
             "seconds_per_evaluation": loop.wall / max(loop.done, 1) / B,
@@ -345,7 +346,7 @@ class Batch:
     def _damage_figures(self, b: int) -> dict:
         """Trial b's damage figures (method section 9): where it struck, recovery, reactivity."""
         injury, E = self.injury, self.protocol.evaluation_frames
-        log = trialdir.read_log(self.dirs[b] / "log.csv")
+        log = directory.read_log(self.dirs[b] / "log.csv")
         return {"strike_frame": injury.frame, "strike_evaluation": recovery.strike_evaluation(injury.frame, E),
                 "struck": injury.struck, "legs": list(injury.impairment.legs), "joints": list(injury.impairment.joints),
                 **recovery.figures(log["DistanceDifference"], injury.frame, E, self.sim.frame), **injury.result(b)}

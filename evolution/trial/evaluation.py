@@ -23,9 +23,9 @@ def score(distance, ratio, fitness: str):
 class Evaluation:
     def __init__(self, sim, robot, protocol, fitness: str = "distance", fall_scores_zero: bool = False,
                  timed=None):
-        """sim: the batch's Simulator; robot: its robot; protocol: evolution.protocols' (its window
+        """sim: the batch's Simulator; robot: its robot; protocol: evolution.trial.protocols' (its window
         length); fitness, fall_scores_zero: TrialConfig's. timed(stage, fn): how a caller that
-        measures the loop wraps the support test's stages ("stability"; evolution.loop.LoopObserver)."""
+        measures the loop wraps the support test's stages ("stability"; evolution.trial.loop.LoopObserver)."""
         timed = timed or (lambda stage, fn: fn)
         self.sim, self.frames_per_window = sim, protocol.evaluation_frames
         self.arrays = arrays = sim.arrays   # the simulator's array world: the records are of it
@@ -48,7 +48,7 @@ class Evaluation:
         self.stable_frames = timed("stability", self._stable_frames)
 
     def checkpoint_fields(self) -> dict:
-        """What a trial's checkpoint keeps of the evaluation (evolution.checkpoint.FIELDS): where
+        """What a trial's checkpoint keeps of the evaluation (evolution.trial.checkpoint.FIELDS): where
         the window began and its stable frames, zeros, as a checkpoint is taken between two
         windows (the fields are kept so that older readers read newer checkpoints)."""
         return {"window_start": torch.zeros(1, 2, dtype=torch.float64), "stable": torch.zeros(1, dtype=torch.float64)}

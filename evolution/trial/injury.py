@@ -41,7 +41,7 @@ class Injury:
         return self.held is not None
 
     def strike(self, batch) -> None:
-        """The damage strikes the batch (evolution.loop.Batch) now: reactivity first, on copies."""
+        """The damage strikes the batch (evolution.trial.loop.Batch) now: reactivity first, on copies."""
         genomes = batch.optimizer.best_genome.to(batch.device)
         held = batch.sim.joint_positions().detach().cpu().double().numpy()
         self.reactivity = np.full((len(held), 2), np.nan)

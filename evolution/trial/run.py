@@ -14,9 +14,9 @@ resumes: the saved configuration field by field, the checkpoint, and the log's l
 last row; any mismatch is refused with the reason. A finished trial whose files disagree
 with each other is reported, moved to DIR/corrupt-N/ and run again.
 
-The parts: evolution.config (the settings), evolution.trialdir (the directory and its checks),
-evolution.checkpoint (the checkpoint format), evolution.loop (the frame loop) and
-evolution.evaluation (what a window measures); this module is the command line and run_trials.
+The parts: evolution.trial.config (the settings), evolution.trial.directory (the directory and its checks),
+evolution.trial.checkpoint (the checkpoint format), evolution.trial.loop (the frame loop) and
+evolution.trial.evaluation (what a window measures); this module is the command line and run_trials.
 """
 from __future__ import annotations
 
@@ -37,17 +37,17 @@ from scope.arms import default_arm
 
 from dynamics.gait_space import SPACES
 
-from .cli import Parser, given, nonempty_path, summary
+from ..io.cli import Parser, given, nonempty_path, summary
 from .config import (DEFAULTS, FALL_POLICIES, FITNESS_MODES, FREE_ON_RESUME, GAIT_AUTO, ConfigError,  # noqa: F401
                      TrialConfig, diff)
-from .files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries
+from ..io.files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries
 from .loop import Batch, LoopObserver, LoopState  # noqa: F401
-from .optimizers import NAMES as OPTIMIZERS
+from ..optimizers import NAMES as OPTIMIZERS
 from .protocols import PROTOCOLS
 from .recording import EvaluationRecorder
 from .tracking import TRACKERS, Destination, TrialObserver, check_trackers, log_trial_files
-from .trialdir import (TRIAL_FILES, CorruptTrial, TrialError, check_finished, check_manifest,  # noqa: F401
-                       finished_result, preflight, read_checkpoint, resume_frame)
+from .directory import (TRIAL_FILES, CorruptTrial, TrialError, check_finished, check_manifest,  # noqa: F401
+                        finished_result, preflight, read_checkpoint, resume_frame)
 
 
 def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume: bool = True,
@@ -58,10 +58,10 @@ def run_trials(configs: Sequence[TrialConfig], out_dirs: Sequence[Path], resume:
     Each directory is locked for the run (DirectoryBusy if another process holds it) and
     cleared of temporary files a killed writer left; what a resume would reuse is checked
     first (TrialError). record: keep each trial's best evaluation frame by frame
-    (evolution.recording). device, dtype: the torch backend's device (e.g. "cuda") and
+    (evolution.trial.recording). device, dtype: the torch backend's device (e.g. "cuda") and
     physics dtype (default float64); the native backend runs on the CPU in float64.
     observer: a LoopObserver that times the loop's stages (each batch reports to it). log: the
-    experiment trackers each generation goes to (evolution.tracking; one run per trial, which a
+    experiment trackers each generation goes to (evolution.trial.tracking; one run per trial, which a
     resume continues; a finished trial's runs get what they lack from its files).
     Each configuration is validated first (TrialConfig.validate: free where a reader, such as
     the command line, already did in this process).
@@ -244,6 +244,3 @@ def main(argv=None) -> int:
           f"after {result['evaluations']} evaluations ({result['wall_seconds']:.1f} s)")
     return 0
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())

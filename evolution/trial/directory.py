@@ -1,9 +1,9 @@
 """A trial directory: what it holds, the checks before a run reuses it, and its records.
 
 DIR holds log.csv (the authors' format, written as the run goes), manifest.json (what runs
-here, written at the start), checkpoint.pt (evolution.checkpoint, every few generations),
+here, written at the start), checkpoint.pt (evolution.trial.checkpoint, every few generations),
 best.npz and, at the end, result.json, which marks the trial finished. Under an optimizer with
-figures per step (MAP-Elites), also steps.csv (evolution.logs: one row per optimizer step),
+figures per step (MAP-Elites), also steps.csv (evolution.trial.logs: one row per optimizer step),
 which a checkpoint counts and a resume cuts exactly as it does the log.
 
 Resuming checks what it resumes: the saved configuration field by field (config.diff), the
@@ -24,7 +24,7 @@ import numpy as np
 
 from . import checkpoint, consistency, logs
 from .config import FREE_ON_RESUME, TrialConfig, diff
-from .files import append_text, check_output_dir, read_npz, read_regular, versions, write_json, write_npz, write_text
+from ..io.files import append_text, check_output_dir, read_npz, read_regular, versions, write_json, write_npz, write_text
 from .physics_record import physics_diff, physics_record, robot_hash
 
 STEPS = "steps.csv"   # the steps log, where the optimizer has step figures
@@ -124,7 +124,7 @@ def _read_whole(d: Path, config: TrialConfig) -> tuple:
 
 def _check_consistent(trials: list) -> None:
     """CorruptTrial unless each trial's log (_read_whole's tuples), told to a fresh optimizer of the
-    trial, gives its best genome, best fitness and steps log (evolution.consistency). Trials alike
+    trial, gives its best genome, best fitness and steps log (evolution.trial.consistency). Trials alike
     but for seed and index are replayed in one batch."""
     groups: dict = {}
     for whole in trials:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .files import read_torch, write_torch
+from ..io.files import read_torch, write_torch
 
 # The fields every checkpoint holds: the loop's, and the evaluation's "window_start" and "stable"
 # (Evaluation.checkpoint_fields: zeros, as a checkpoint is taken between two evaluation windows;

@@ -244,7 +244,7 @@ def _script_json(data) -> str:
 
 def write_html(path, robot, recording: dict, title: str = "", damaged=()) -> int:
     """Write the replay page to `path` (damaged: as replay_html); returns its size in bytes."""
-    from .files import write_text
+    from ..io.files import write_text
 
     page = replay_html(robot, recording, title, damaged)
     write_text(Path(path), page)

@@ -1,7 +1,7 @@
 """The trial log, in the authors' format, and the figures read from it.
 
 One owner for the format: its columns, the text of a row, the reader, and best-so-far. Our
-trials write it (evolution.trial); the authors' Webots logs (benchmarks.validation.reference) are read with
+trials write it (evolution.trial); the authors' Webots logs (benchmarks.analysis.authors) are read with
 it. Distances are written with repr(), so a row reads back as exactly the number written.
 Our trials add a last column, Fell (1 where the robot fell during the evaluation, else 0:
 docs/method.md, section 5); a log without it (the authors', or ours begun before it was
@@ -25,20 +25,20 @@ import numpy as np
 
 from dynamics.urdf import NUMBER
 
-from .files import read_regular
+from ..io.files import read_regular
 
 __all__ = ["COLUMNS", "FELL", "RESET", "HEADER", "ROW_BYTES", "header", "resets", "log_bytes", "format_row",
            "read_table", "read_log", "log_columns", "falls", "best_so_far", "best_so_far_by_budget", "final_best",
            "offspring_mean", "step_header", "format_step_row", "read_steps"]
 
-# A log of the largest run evolution.bounds allows (1,000,000 generations, 2 rows each) is
+# A log of the largest run evolution.io.bounds allows (1,000,000 generations, 2 rows each) is
 # about 130 MB; the longest of the authors' shipped logs is 0.7 MB.
 TABLE_BYTES = 256 * 2**20
 COLUMNS = ("Generation", "Individual", "DistanceDifference", "StabilityRatio", "Fitness")   # the authors'
 FELL = "Fell"
 HEADER = ",".join((*COLUMNS, FELL)) + "\n"
 RESET = "Reset"
-# The longest row format_row writes: generation and slot of at most 7 digits each (evolution.bounds:
+# The longest row format_row writes: generation and slot of at most 7 digits each (evolution.io.bounds:
 # 1,000,000 generations, a population of 100,000), three floats in repr (at most 24 characters,
 # as "-2.2250738585072014e-308"), the Fell and Reset flags, six commas and the newline.
 ROW_BYTES = 2 * 7 + 3 * 24 + 2 + 6 + 1

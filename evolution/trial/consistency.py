@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import logs, optimizers
+from . import logs
+from .. import optimizers
 from .evaluation import score
 
 

@@ -29,7 +29,7 @@ class GaitController:
         the native backend's): its joint readings and targets are of that world, and the pose
         history and the gait are tensors on its device.
         timed(stage, fn) -> callable: how a caller that measures the stages wraps the policy
-        and the pattern generator ("policy", "cpg"; evolution.loop.LoopObserver.timed).
+        and the pattern generator ("policy", "cpg"; evolution.trial.loop.LoopObserver.timed).
         gait_space: how the policy's outputs become the gait (default: raw, the protocol's frequency)."""
         self.robot, self.protocol, self.batch = robot, protocol, batch
         self.arrays = arrays or NumpyArrays()

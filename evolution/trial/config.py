@@ -40,10 +40,10 @@ from dynamics.robot import parse_effort, parse_feet, parse_joint_limits
 from dynamics.simulator import BACKENDS, substeps_per_frame
 from scope.arms import build_policy
 
-from .bounds import BOUNDS
+from ..io.bounds import BOUNDS
 from .controller import HISTORY_LENGTH
-from .optimizers import NAMES as OPTIMIZERS
-from .optimizers.rules import finite_number, ga_rules, whole_number
+from ..optimizers import NAMES as OPTIMIZERS
+from ..optimizers.rules import finite_number, ga_rules, whole_number
 from .physics_record import robot_hash
 from .protocols import get_protocol
 
@@ -133,7 +133,7 @@ class PhysicsConfig:
 
 @dataclass(frozen=True)
 class ProtocolConfig:
-    """How a trial's evaluations run and score: the protocol (evolution.protocols, method
+    """How a trial's evaluations run and score: the protocol (evolution.trial.protocols, method
     section 8), the noise on the joint readings, the fitness, and what a fall scores."""
     name: str = "reference"       # stored as `protocol`
     sensor_noise: float = 0.0     # std (rad) of Gaussian noise on the joint readings
@@ -154,7 +154,7 @@ class ProtocolConfig:
         ])
 
     def rules(self):
-        """The protocol itself (evolution.protocols.Protocol)."""
+        """The protocol itself (evolution.trial.protocols.Protocol)."""
         return get_protocol(self.name)
 
 
@@ -414,7 +414,7 @@ def shared(configs: Sequence[TrialConfig]) -> TrialConfig:
 
 
 # What an optimizer's population may hold: the SSGA keeps it as float64 and a step makes a second
-# copy (evolution.ssga.tell); 16 GB is 100,000 individuals of 10,000 genes.
+# copy (evolution.optimizers.ssga.tell); 16 GB is 100,000 individuals of 10,000 genes.
 POPULATION_COPIES, POPULATION_BYTES = 2, 16e9
 
 

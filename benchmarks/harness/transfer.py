@@ -8,7 +8,7 @@ the last one; at the end, Outbox.finished() packs the finished trial. The owner 
 receive_checkpoint() and receive_finished(), in the order a trial writes its own directory: the
 log's rows first (flushed to disk), then the checkpoint that counts them, atomically; and it
 checks what it wrote as a resume checks a trial (the checkpoint against the log; a finished trial
-by its files' cross-checks). Only bytes and numbers travel. A trial's steps log (trialdir.STEPS,
+by its files' cross-checks). Only bytes and numbers travel. A trial's steps log (directory.STEPS,
 a row per optimizer step, where its optimizer writes one) is small and travels whole, cut to the
 bytes its checkpoint counts.
 """
@@ -20,9 +20,9 @@ from pathlib import Path
 
 import torch
 
-from .files import DirectoryLock, fsync_file, read_regular, remove_temporaries, write_bytes
-from .trial import TrialConfig, TrialError, check_finished, read_checkpoint
-from .trialdir import STEPS
+from evolution.io.files import DirectoryLock, fsync_file, read_regular, remove_temporaries, write_bytes
+from evolution.trial.run import TrialConfig, TrialError, check_finished, read_checkpoint
+from evolution.trial.directory import STEPS
 
 __all__ = ["snapshot", "Outbox", "receive_checkpoint", "receive_finished"]
 

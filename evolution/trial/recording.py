@@ -13,14 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import write_npz
+from ..io.files import write_npz
 from .loop import LoopObserver
 
 FILE = "best_evaluation.npz"
 
 
 class EvaluationRecorder(LoopObserver):
-    """Watches the frame loop through its hooks (evolution.loop.LoopObserver)."""
+    """Watches the frame loop through its hooks (evolution.trial.loop.LoopObserver)."""
 
     def __init__(self, dirs, configs):
         self.dirs, self.configs = [Path(d) for d in dirs], list(configs)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import torch
 
 from . import operators as ops
-from .optimizers.rules import ga_rules, refuse_broken
+from .rules import ga_rules, refuse_broken
 
 __all__ = ["SSGA", "SSGAConfig", "SSGAState", "init", "ask", "tell"]
 

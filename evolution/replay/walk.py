@@ -4,7 +4,7 @@
 The source may also be a trial directory (its best.npz), a study's output directory (its best
 trial, or the best trial of `--arm`), or a recording that `evolution.trial --record` kept
 (best_evaluation.npz, or a trial directory with `--recorded`): that one is shown as it was run,
-not replayed. `--html OUT.html` writes the walk as an interactive 3-D page (evolution.viewer).
+not replayed. `--html OUT.html` writes the walk as an interactive 3-D page (evolution.replay.viewer).
 """
 from __future__ import annotations
 
@@ -18,13 +18,13 @@ import torch
 from dynamics.collision import contact_points
 from dynamics.damage import resolve
 
-from .bounds import BOUNDS
-from .cli import Parser, nonempty_path, summary
-from .controller import GaitController
-from .files import check_output_file, read_npz
-from .injury import hold
-from .recording import check as check_recording
-from .trial import TrialConfig
+from ..io.bounds import BOUNDS
+from ..io.cli import Parser, nonempty_path, summary
+from ..trial.controller import GaitController
+from ..io.files import check_output_file, read_npz
+from ..trial.injury import hold
+from ..trial.recording import check as check_recording
+from ..trial.run import TrialConfig
 
 
 def replay(config: TrialConfig, genome: np.ndarray, seconds: float = 15.0, damaged: bool = False) -> dict:
@@ -155,6 +155,3 @@ def main(argv=None) -> int:
     print(f"{config.arm}: {what}")
     return 0
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -59,7 +59,7 @@ class DirectoryLock:
 
 
 # The studies published with the project: benchmarks.harness.publish alone writes there.
-PUBLISHED = Path(__file__).resolve().parents[1] / "docs" / "results"
+PUBLISHED = Path(__file__).resolve().parents[2] / "docs" / "results"
 
 
 def check_output_dir(path: Path, published: bool = False) -> None:
