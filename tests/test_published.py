@@ -163,3 +163,16 @@ def test_the_noise_sentence_compares_sparse_with_dense_arms():
     assert "With sensor noise 0.035, sparsifying against `scope-6x9` gives `scope-6x9-p90` +2.00 m" in text
     assert "(without noise -0.50 m)" in text and "sparsification helps significantly" in text
     assert [r["arm"] for r in findings.significant(rows)] == ["scope-6x9", "scope-6x9", "scope-6x9-p90"]
+
+
+@pytest.mark.parametrize("name", ["robots", "damage"])
+def test_the_readme_counts_the_trials_a_study_in_parts_has_published(name):
+    """The README's line for a study published in parts gives its records' count (parts.json)
+    and its preset's trials."""
+    block = re.search(r"<!-- parts: start -->\n(.*?)\n<!-- parts: end -->", README.read_text(), re.S)
+    assert block, "README.md has no parts block"
+    line = next(" ".join(item.split()) for item in block[1].split("\n- ") if item.lstrip("- ").startswith(f"`{name}`"))
+    published, total = map(int, re.search(r"(\d+) of (\d+) trials published", line).groups())
+    listed = [trial for part in records.parts(PUBLISHED / name) for trial in part["trials"]]
+    assert published == len(listed) == len(set(listed))
+    assert total == len(load_study(name).tasks(Path("x")))
