@@ -389,8 +389,7 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     config_of = {t.out: t.config for t in tasks}
     first_of_each = {}   # robot as read -> its first trial's configuration, in the grid's order
     for t in tasks:
-        p = t.config.physics
-        first_of_each.setdefault((p.robot, p.feet, p.joint_limits, p.effort), t.config)
+        first_of_each.setdefault(t.config.physics.robot_reading, t.config)
     robots = [config.load_robot() for config in first_of_each.values()]
     first_setting, ours, theirs = _draw(out, data, webots, table, generations, lambda d: config_of[out / d])
     scope_arms = [a for a in study.arms if a not in study.baselines]

@@ -6,6 +6,7 @@ says nothing to a reader of another checkout; `urdf/mantis.urdf` does.
 """
 from __future__ import annotations
 
+import filecmp
 import subprocess
 from pathlib import Path
 
@@ -27,7 +28,7 @@ def in_repository(path) -> Path:
         return resolved
     for k in range(1, len(resolved.parts)):   # the longest tail first: urdf/mantis.urdf before mantis.urdf
         twin = REPOSITORY.joinpath(*resolved.parts[k:])
-        if twin.is_file() and twin.read_bytes() == resolved.read_bytes():
+        if twin.is_file() and filecmp.cmp(twin, resolved, shallow=False):
             return twin
     return resolved
 

@@ -107,6 +107,11 @@ class PhysicsConfig:
         return load_robot(self.robot, feet=parse_feet(self.feet), joint_limits=parse_joint_limits(self.joint_limits),
                           effort=parse_effort(self.effort))
 
+    @property
+    def robot_reading(self) -> tuple:
+        """What load_robot reads: two configurations with the same reading load the same robot."""
+        return self.robot, self.feet, self.joint_limits, self.effort
+
     def params(self, robot) -> dict:
         """The Simulator's contact and servo parameters for `robot` (ConfigError for bad text)."""
         out = {}
