@@ -22,9 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks.analysis.bodies import reset_columns
-from benchmarks.analysis.damage import damage_columns, stat_columns
-from benchmarks.analysis.tables import RESULT_COLUMNS, STATS_COLUMNS, results_row, stats_rows, write_csv
+from benchmarks.analysis.tables import result_columns, results_row, stats_columns, stats_rows, write_csv
 from benchmarks.harness.checking import check_device, check_published, check_trials
 from benchmarks.harness.manifest import invocations, study_manifest
 from benchmarks.harness.machine import describe as describe_machine
@@ -350,7 +348,7 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
         parts = records.parts(args.records)
         print(f"restored {restored} finished trial(s) from the records in {args.records}; they are checked, not rerun")
     rows = [None] * len(tasks)
-    scanned, columns = [False], RESULT_COLUMNS + reset_columns(study) + damage_columns(study)
+    scanned, columns = [False], result_columns(study)
 
     def write_table():
         write_csv(out / "results.csv", columns, [{k: r.get(k, "") for k in columns} for r in rows if r is not None])
@@ -389,7 +387,7 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
     table = [r for r in rows if r is not None]
     write_table()
     comparisons = stats_rows(table, study.seed) if table else []
-    write_csv(out / "stats.csv", STATS_COLUMNS + stat_columns(study), comparisons)
+    write_csv(out / "stats.csv", stats_columns(study), comparisons)
     if table and not args.no_report:
         from benchmarks.analysis import figure_data
         from benchmarks.analysis.report import write_report

@@ -117,23 +117,30 @@ def test_the_optimizers_study_is_whole_and_its_readme_block_is_its_stats():
     _assert_stats_and_readme_block(OPTIMIZERS, study, "optimizers headline")
 
 
-def test_the_long_study_is_whole_its_records_are_its_trials_and_its_readme_block_is_its_stats(capsys):
-    """All 90 trials of the long preset are published: every record is a trial that parts.json
-    lists once and passes the checks a resume makes of a finished trial (configuration, robot
-    sha256, physics record, log rows against result.json and the best genome); results.csv has a
-    row for each, stats.csv is regenerated from it, and the README's long block is its headline."""
-    assert ablate.main(["--preset", "long", "--check"]) == 0
+@pytest.mark.parametrize("name, trials, replayed", [
+    ("long", 90, ("trials/scope-6x9/trial-0", "trials/first54/trial-29", "trials/current/trial-17")),
+    ("robots", 240, ("trials/robot=mantis/scope/trial-0", "trials/robot=a1/current/trial-19")),
+])
+def test_a_study_in_records_is_whole_its_records_are_its_trials_and_its_readme_block_is_its_stats(
+        name, trials, replayed, capsys):
+    """Every trial of the preset is published: every record is a trial that parts.json lists once
+    and passes the checks a resume makes of a finished trial (configuration, robot sha256, physics
+    record, log rows against result.json and the best genome), a few also replayed from their logs;
+    results.csv has a row for each, stats.csv is regenerated from it, and the README's block is
+    its headline."""
+    published = PUBLISHED / name
+    assert ablate.main(["--preset", name, "--check"]) == 0
     assert "the published study" in capsys.readouterr().out
-    study = load_study("long")
+    study = load_study(name)
     tasks = {str(t.out.relative_to("run")): t for t in study.tasks(Path("run"))}
-    listed = [trial for part in records.parts(LONG) for trial in part["trials"]]
-    on_disk = [str(p.parent.relative_to(LONG)) for p in (LONG / records.TRIALS).glob("*/trial-*/result.json")]
+    listed = [trial for part in records.parts(published) for trial in part["trials"]]
+    on_disk = [str(p.relative_to(published).parent) for p in (published / records.TRIALS).rglob("trial-*/result.json")]
     assert len(listed) == len(set(listed)) and sorted(listed) == sorted(on_disk) == sorted(tasks)
-    records.check_all([LONG / trial for trial in listed], [tasks[trial].config for trial in listed], replay=False)
-    for trial in ("trials/scope-6x9/trial-0", "trials/first54/trial-29", "trials/current/trial-17"):
-        records.check(LONG / trial, tasks[trial].config)   # and the log replays into it (a few s each)
-    assert len(_rows(LONG / "results.csv")) == len(tasks) == 90
-    _assert_stats_and_readme_block(LONG, study, "long headline")
+    records.check_all([published / trial for trial in listed], [tasks[trial].config for trial in listed], replay=False)
+    for trial in replayed:
+        records.check(published / trial, tasks[trial].config)   # and the log replays into it
+    assert len(_rows(published / "results.csv")) == len(tasks) == trials
+    _assert_stats_and_readme_block(published, study, f"{name} headline")
 
 
 def _row(setting, arm, baseline, diff, p_holm, alternative="greater"):
@@ -165,7 +172,7 @@ def test_the_noise_sentence_compares_sparse_with_dense_arms():
     assert [r["arm"] for r in findings.significant(rows)] == ["scope-6x9", "scope-6x9", "scope-6x9-p90"]
 
 
-@pytest.mark.parametrize("name", ["robots", "damage"])
+@pytest.mark.parametrize("name", ["damage"])
 def test_the_readme_counts_the_trials_a_study_in_parts_has_published(name):
     """The README's line for a study published in parts gives its records' count (parts.json)
     and its preset's trials."""

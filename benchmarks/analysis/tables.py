@@ -10,14 +10,15 @@ import json
 from pathlib import Path
 
 from benchmarks.analysis import findings, stats
-from benchmarks.analysis.damage import damage_cells, damage_stats
+from benchmarks.analysis.bodies import reset_columns
+from benchmarks.analysis.damage import damage_cells, damage_columns, damage_stats, stat_columns
 from benchmarks.harness.records import LIMIT_BYTES, recorded
 from benchmarks.harness.study import Study, Trial, load_study
 from evolution.io.files import read_regular, write_text
 from evolution.trial.run import TrialError
 from scope.arms import parse_arm, robot_keep
 
-__all__ = ["TIMING_COLUMNS", "RESULT_COLUMNS", "STATS_COLUMNS", "csv_text", "write_csv", "keep_on_robot", "results_row", "stats_rows",
+__all__ = ["TIMING_COLUMNS", "RESULT_COLUMNS", "STATS_COLUMNS", "result_columns", "stats_columns", "csv_text", "write_csv", "keep_on_robot", "results_row", "stats_rows",
            "check_tables"]
 
 TIMING_COLUMNS = ("wall_seconds", "seconds_per_evaluation", "cpu_seconds_per_evaluation")  # vary by run
@@ -26,6 +27,17 @@ RESULT_COLUMNS = ("setting", "arm", "kind", "keep", "sparsity", "dense", "trial"
                   "best_fitness", "evaluations", "falls", *TIMING_COLUMNS, "dir")
 STATS_COLUMNS = ("setting", "arm", "baseline", "alternative", "n_arm", "n_baseline", "median_arm", "median_baseline",
                  "U", "p", "p_holm", "cliffs_delta", "median_diff", "ci_low", "ci_high", "note")
+
+
+def result_columns(study: Study) -> tuple:
+    """results.csv's columns for the study: its resets where it rights fallen robots, its damage
+    columns where it damages them."""
+    return RESULT_COLUMNS + reset_columns(study) + damage_columns(study)
+
+
+def stats_columns(study: Study) -> tuple:
+    """stats.csv's columns for the study (its recovery statistics where it damages robots)."""
+    return STATS_COLUMNS + stat_columns(study)
 
 
 def csv_text(columns, rows) -> str:
@@ -130,8 +142,8 @@ def check_tables(folder: Path) -> None:
             rows.append(results_row(task, result, folder))
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise TrialError(f"{task.out / 'result.json'}: not a trial's result ({e})") from None
-    for name, columns, table in (("results.csv", RESULT_COLUMNS, rows),
-                                 ("stats.csv", STATS_COLUMNS, stats_rows(rows, study.seed))):
+    for name, columns, table in (("results.csv", result_columns(study), rows),
+                                 ("stats.csv", stats_columns(study), stats_rows(rows, study.seed))):
         text = csv_text(columns, table)
         published = read_regular(folder / name, LIMIT_BYTES).decode(errors="replace")
         if published != text:

@@ -17,6 +17,7 @@ import torch
 from benchmarks.harness.machine import cpu_model
 from benchmarks.speed.throughput import mujoco_sweep, why_chosen
 from dynamics import FRAME
+from dynamics.simulator import substeps_per_frame
 from evolution.io.cli import Parser, summary
 from evolution.trial.protocols import get_protocol
 from evolution.trial.loop import LoopObserver
@@ -79,7 +80,9 @@ def measure(arm: str, evaluations: int, protocol: str = "reference", batch: int 
     frames = (population + 2 * generations) * get_protocol(protocol).evaluation_frames
     shares = {k: v / timed.wall for k, v in timed.totals.items()}
     shares["bookkeeping"] = 1 - sum(shares.values())
-    return {"arm": arm, "batch": batch, "evaluations": n, "wall": plain.wall, "evaluations_per_s": n / plain.wall,
+    substeps = substeps_per_frame(configs[0].physics.substep)
+    return {"us_per_robot_substep": 1e6 * plain.wall * shares["physics"] / (frames * batch * substeps),
+            "arm": arm, "batch": batch, "evaluations": n, "wall": plain.wall, "evaluations_per_s": n / plain.wall,
             "evaluations_per_cpu_s": n / plain.cpu, "us_per_frame": 1e6 * plain.wall / frames, "shares": shares}
 
 
@@ -101,13 +104,15 @@ def main(argv=None) -> int:
     mujoco_rate = mj["physics"] / seconds
     print(f"CPU: {cpu_model()}")
     print(f"MuJoCo physics only: {mj['physics']:.1f} x RT at {mj['step']:g} s ({why_chosen(mj_rows, mj)}), "
-          f"{mujoco_rate:.2f} evaluations of {seconds:.2f} s per CPU second")
+          f"{mujoco_rate:.2f} evaluations of {seconds:.2f} s per CPU second, "
+          f"{1e6 * mj['step'] / mj['physics']:.1f} us per step")
     print(f"one core, {args.backend} backend, protocol {args.protocol}, {args.evaluations} evaluations of "
           f"{get_protocol(args.protocol).evaluation_frames} frames per trial; us/frame is per batch frame")
     print("eval/s: evaluations per second of wall time (per CPU second in brackets); shares of a frame's "
-          "wall time from a second, timed run; x MuJoCo: eval/s per CPU second over MuJoCo's")
+          "wall time from a second, timed run; x MuJoCo: eval/s per CPU second over MuJoCo's; "
+          "us/substep: the physics share's time per robot-substep")
     print(f"{'arm':<12} {'batch':>5} {'eval/s':>7} {'(cpu)':>7} {'us/frame':>9} {'physics':>8} {'policy':>7} "
-          f"{'cpg':>6} {'stability':>9} {'other':>6} {'x MuJoCo':>8}")
+          f"{'cpg':>6} {'stability':>9} {'other':>6} {'x MuJoCo':>8} {'us/substep':>10}")
     measure(args.arms[0], 5, args.protocol, 1, args.backend)   # warm-up: the process's first trial pays one-off costs
     for arm in args.arms:
         for batch in args.batches:
@@ -116,7 +121,8 @@ def main(argv=None) -> int:
             print(f"{arm:<12} {batch:5d} {r['evaluations_per_s']:7.2f} {r['evaluations_per_cpu_s']:7.2f} "
                   f"{r['us_per_frame']:9.0f} "
                   f"{s['physics']:8.1%} {s['policy']:7.1%} {s['cpg']:6.1%} {s['stability']:9.1%} "
-                  f"{s['bookkeeping']:6.1%} {r['evaluations_per_cpu_s'] / mujoco_rate:8.2f}", flush=True)
+                  f"{s['bookkeeping']:6.1%} {r['evaluations_per_cpu_s'] / mujoco_rate:8.2f} "
+                  f"{r['us_per_robot_substep']:10.1f}", flush=True)
     return 0
 
 
