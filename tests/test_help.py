@@ -11,7 +11,7 @@ COMMANDS = ["evolution.trial", "evolution.replay", "benchmarks.ablate", "benchma
             "benchmarks.validation.fidelity", "benchmarks.analysis.findings", "benchmarks.speed.gpu_check", "benchmarks.harness.publish",
             "benchmarks.validation.reference", "benchmarks.speed.scope_speed", "benchmarks.harness.study", "benchmarks.speed.throughput",
             "benchmarks.speed.torch_throughput", "benchmarks.speed.trial_speed", "benchmarks.validation.urdf_fuzz", "dynamics.robot",
-            "benchmarks.speed.cma_cost", "benchmarks.newcomer", "benchmarks.analysis.trials"]
+            "benchmarks.speed.cma_cost", "benchmarks.speed.fingerprint", "benchmarks.newcomer", "benchmarks.analysis.trials"]
 
 
 def _help(module: str, monkeypatch, capsys) -> tuple:
