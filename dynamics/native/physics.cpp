@@ -310,12 +310,29 @@ void placements(const Model &m, pin::Data &data) {
   }
 }
 
+// The mass matrix M's upper triangle as pinocchio::crba(model, data, q) makes it (the local
+// convention), but without its forward pass over the joints' own placements at q (their sines and
+// cosines, data.liMi): nonLinearEffects has just made them by the same arithmetic, so M is the
+// same to the last bit. Its backward, mimic and armature steps are Pinocchio's own.
+void mass_matrix(const Model &m, pin::Data &data) {
+  using Backward = pin::impl::CrbaLocalConventionBackwardStep<double, 0, pin::JointCollectionDefaultTpl>;
+  using Mimic = pin::impl::CrbaLocalConventionMimicStep<double, 0, pin::JointCollectionDefaultTpl>;
+  const auto n = static_cast<pin::JointIndex>(m.pin.njoints);
+  for (pin::JointIndex i = 1; i < n; ++i) data.Ycrb[i] = m.pin.inertias[i];
+  for (pin::JointIndex i = n - 1; i > 0; --i)
+    Backward::run(m.pin.joints[i], data.joints[i], Backward::ArgsType(m.pin, data));
+  for (size_t k = 0; k < m.pin.mimicking_joints.size(); ++k)
+    Mimic::run(m.pin.joints[m.pin.mimicking_joints[k]], data.joints[m.pin.mimicking_joints[k]],
+               Mimic::ArgsType(m.pin, data, k));
+  data.M.diagonal() += m.pin.armature;
+}
+
 // Kinematics at the substep's start: the bias nle (and the joints' velocities data.v), the mass
 // matrix M (made symmetric), the joint Jacobians and placements data.oMi.
 void kinematics(const Model &m, Workspace &ws, const VecMap &q, const VecMap &v) {
   pin::Data &data = ws.data;
   pin::nonLinearEffects(m.pin, data, q, v);  // and the joints' velocities data.v, placements data.liMi
-  pin::crba(m.pin, data, q);
+  mass_matrix(m, data);
   placements(m, data);
   pin::computeJointJacobians(m.pin, data);  // from data.oMi
   data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
