@@ -38,8 +38,9 @@ def test_medium_check_validates_the_published_study(capsys):
 def test_a_study_published_in_parts_checks_from_this_checkout(capsys):
     """The damage study, published from a worktree that ran it: its study.toml names this
     checkout's robot, so --check finds the file and restores its records."""
+    listed = [trial for part in records.parts(PUBLISHED / "damage") for trial in part["trials"]]
     assert ablate.main(["--preset", "damage", "--check"]) == 0
-    assert "restores 40 finished trial(s)" in capsys.readouterr().out
+    assert listed and f"restores {len(listed)} finished trial(s)" in capsys.readouterr().out
     assert 'robot = "../../../urdf/mantis.urdf"' in (PUBLISHED / "damage" / "study.toml").read_text()
 
 
