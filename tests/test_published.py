@@ -3,7 +3,6 @@ files are the presets, their statistics follow from their results, their records
 trials, and the README's headlines are what benchmarks.analysis.findings says of them."""
 
 import csv
-import io
 import re
 import shutil
 from pathlib import Path
@@ -13,7 +12,7 @@ import pytest
 from benchmarks import ablate
 
 from benchmarks.analysis import findings
-from benchmarks.analysis.tables import STATS_COLUMNS, stats_rows
+from benchmarks.analysis.tables import csv_text, stats_columns, stats_rows
 from benchmarks.harness.checking import check_published
 from benchmarks.harness.paths import PUBLISHED, REPOSITORY, in_repository, portable_path
 from benchmarks.harness import records
@@ -21,7 +20,6 @@ from benchmarks.harness.study import StudyError, load_study
 
 MEDIUM = PUBLISHED / "medium"
 OPTIMIZERS = PUBLISHED / "optimizers"
-LONG = PUBLISHED / "long"
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 
@@ -88,11 +86,7 @@ def _assert_stats_and_readme_block(published: Path, study, block: str):
     `<!-- {block}: start -->` and `<!-- {block}: end -->` is its findings' headline, which its
     report states too."""
     rows = _rows(published / "results.csv")
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, STATS_COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(stats_rows(rows, study.seed))
-    assert buffer.getvalue() == (published / "stats.csv").read_text()
+    assert csv_text(stats_columns(study), stats_rows(rows, study.seed)) == (published / "stats.csv").read_text()
     text = re.search(rf"<!-- {block}: start -->\n(.*?)\n<!-- {block}: end -->", README.read_text(), re.S)
     assert text, f"README.md has no {block} block"
     stats = _rows(published / "stats.csv")
