@@ -261,6 +261,22 @@ def test_quick_preset_end_to_end(tmp_path):
         assert manifest["versions"][package]
 
 
+@pytest.mark.parametrize("shared", [True, False])
+def test_the_curves_share_one_scale_only_for_one_body(monkeypatch, tmp_path, shared):
+    """Settings of one robot are drawn on one scale; different robots (a Mantis walking 12 m,
+    a quadruped 1.5 m) each on its own, so that the small one's curves are not flat."""
+    limits = []
+    monkeypatch.setattr("matplotlib.figure.Figure.savefig",
+                        lambda fig, *args, **kwargs: limits.extend(ax.get_ylim() for ax in fig.axes))
+    rng = np.random.default_rng(0)
+    runs = lambda top: np.linspace(top / 10, top, 51) * rng.uniform(0.9, 1.1, (5, 1))
+    plots.curves({"robot=mantis": {"scope": runs(12.0)}, "robot=go1": {"scope": runs(1.5)}}, None,
+                 tmp_path / "curves.png", shared_scale=shared)
+    (big_low, big_top), (small_low, small_top) = limits[:2]
+    assert big_low == small_low == 0 and 12 <= big_top < 14
+    assert small_top == big_top if shared else 1.5 <= small_top < 1.8
+
+
 @pytest.mark.slow
 def test_the_report_only_reads_files(pool_run, tiny, tmp_path, monkeypatch):
     """Drawn again from the same output directory, with replaying a genome made to fail and

@@ -41,12 +41,13 @@ def _save(fig, path) -> None:
     plt.close(fig)
 
 
-def curves(curves_by_setting: dict, webots, path) -> None:
+def curves(curves_by_setting: dict, webots, path, shared_scale: bool = True) -> None:
     """Mean best-so-far per generation with 95 % bands (the paper's Figure 3), per arm.
 
     curves_by_setting: setting label -> arm -> (runs, generations + 1) best-so-far array. One
-    panel per setting, on a shared scale; webots (benchmarks.analysis.authors mean_curves, or None)
-    gets the last panel: another simulator, another scale.
+    panel per setting, on a shared scale unless shared_scale is False (settings of different
+    bodies, whose distances differ several times over); webots (benchmarks.analysis.authors
+    mean_curves, or None) gets the last panel: another simulator, another scale.
     """
     panels = len(curves_by_setting) + 1
     w, h = SIZES["curves"]
@@ -69,10 +70,9 @@ def curves(curves_by_setting: dict, webots, path) -> None:
         ax.set(title=f"This simulator{': ' + setting if setting else ''}", xlabel="generation",
                ylabel="mean best distance so far (m), 95 % band")
         ax.legend(fontsize="x-small")
-    if len(ours) > 1:
-        top = max(ax.get_ylim()[1] for ax in ours)
-        for ax in ours:
-            ax.set_ylim(0, top)
+    top = max(ax.get_ylim()[1] for ax in ours)
+    for ax in ours:
+        ax.set_ylim(0, top if shared_scale else None)
     if webots is not None:
         for arm, colour in (("scope", "tab:blue"), ("baseline", "tab:red")):
             theirs.plot(webots["generation"], webots[f"{arm}_mean_best_so_far"], color=colour,

@@ -33,7 +33,8 @@ FIGURES = {  # file -> caption (the report names each file beside its image)
                   "MAP-Elites, per the SSGA's generation of budget: the best of the first population + 2 x "
                   "generation evaluations), with 95 % "
                   "bands (percentile bootstrap of the mean over trials, inside the trials' range; the paper's "
-                  "Figure 3). Right: the authors' mean curves "
+                  "Figure 3), one panel per setting on one scale (each robot on its own where the robots "
+                  "differ). Right: the authors' mean curves "
                   "over their 500 runs per arm, from Webots, a different simulator: compare shapes, not values.",
     "ratios.png": "The shape of the curves: each arm's mean best-so-far over its generation-0 value, ours "
                   "(first setting) and the authors' Webots curves (black) over the same generations.",
@@ -77,15 +78,16 @@ REPLAYS_UNPUBLISHED = ("(This copy of the report is published without them: the 
 
 
 # --- the report ------------------------------------------------------------------------------
-def _draw(out: Path, data, webots, table: list, generations: int, config_of) -> tuple:
-    """The figures, from the data files: (first setting, our shape ratios, the authors')."""
+def _draw(out: Path, data, webots, table: list, generations: int, config_of, one_body: bool) -> tuple:
+    """The figures, from the data files: (first setting, our shape ratios, the authors').
+    one_body: every trial's robot is the same (the curves' panels then share a scale)."""
     from benchmarks.analysis.animation import walk_gif
     from evolution.replay.walk import damaged_joints
     from evolution.replay.viewer import write_html
 
     robot_of = lambda trial_dir: config_of(trial_dir).load_robot()
 
-    plots.curves(data.curves, webots, out / "curves.png")
+    plots.curves(data.curves, webots, out / "curves.png", shared_scale=one_body)
     first_setting, ours, theirs = curves.shape(data.curves, webots, generations)
     plots.ratios(*curves.shape_labels(first_setting, ours, theirs), out / "ratios.png")
     plots.heatmap(_medians(table), out / "heatmap.png")
@@ -391,7 +393,8 @@ def write_report(out: Path, study, tasks: list, table: list, comparisons: list, 
     for t in tasks:
         first_of_each.setdefault(t.config.physics.robot_reading, t.config)
     robots = [config.load_robot() for config in first_of_each.values()]
-    first_setting, ours, theirs = _draw(out, data, webots, table, generations, lambda d: config_of[out / d])
+    first_setting, ours, theirs = _draw(out, data, webots, table, generations, lambda d: config_of[out / d],
+                                         len(robots) == 1)
     scope_arms = [a for a in study.arms if a not in study.baselines]
     protocol_baseline = get_protocol(s["protocol"]).baseline if isinstance(s["protocol"], str) else None
     fell, righted = bodies.mostly_fell(table), bool(bodies.reset_columns(study))
