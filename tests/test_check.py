@@ -4,6 +4,7 @@ verdict on cells too small to test, and `--report-only`."""
 from __future__ import annotations
 
 import csv
+import json
 import shutil
 from pathlib import Path
 
@@ -80,8 +81,12 @@ def test_report_only_redraws_a_finished_study_and_refuses_an_unfinished_one(tmp_
     out = tmp_path / "run"
     assert ablate.main(["--config", str(config), "--out", str(out), "--workers", "1", "--no-report"]) == 0
     assert not (out / "report.md").exists()
+    written = (out / "study.toml").read_text()
+    assert written.startswith("# study tiny,")
     assert ablate.main(["--out", str(out), "--report-only", "--workers", "1"]) == 0
     assert (out / "report.md").is_file() and "restored" not in capsys.readouterr().out
+    # the study keeps its name (not the file's stem, "study")
+    assert (out / "study.toml").read_text() == written and json.loads((out / "manifest.json").read_text())["study"]["name"] == "tiny"
     shutil.rmtree(out / "trials" / "first54")
     assert ablate.main(["--out", str(out), "--report-only"]) == 2
     assert "--report-only: 2 of the 4 trials in" in capsys.readouterr().err

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import sys
 from pathlib import Path
 
@@ -33,7 +32,7 @@ from benchmarks.harness.paths import PUBLISHED, in_repository, portable_path
 from dynamics.urdf import PACKAGE
 from benchmarks.analysis import rliable_stats
 from benchmarks.analysis.report import FIGURES, for_publication
-from benchmarks.harness.study import NAME, NAME_RULE, StudyError, read_toml
+from benchmarks.harness.study import NAME, NAME_RULE, StudyError, read_toml, written_name
 from evolution.io.cli import Parser, nonempty_path, summary
 from evolution.io.files import check_no_links, check_output_dir, write_bytes, write_text
 
@@ -154,9 +153,7 @@ def publish(run: Path, target: Path | None = None, with_records: bool = False) -
     run = Path(run)
     if not (run / "study.toml").is_file():
         raise StudyError(f"{run}: no study.toml, so not a study's output directory")
-    first = ((run / "study.toml").read_text().splitlines() or [""])[0]
-    name = re.fullmatch(r"# study (\S+), every value explicit", first)
-    name = name[1] if name else run.resolve().name
+    name = written_name(run / "study.toml") or run.resolve().name
     if not target and not NAME.fullmatch(name):   # it names a folder: no '..', no '/'
         raise StudyError(f"{run / 'study.toml'}:1: the study's name {name!r} {NAME_RULE}")
     chosen, target = target, (Path(target) if target else PUBLISHED / name).resolve()

@@ -47,7 +47,7 @@ from evolution.trial.tracking import TRACKERS
 from dynamics.urdf import PACKAGE
 from scope.arms import arm_name, default_arm, parse_arm
 
-__all__ = ["Study", "StudyError", "Trial", "load_study", "read_toml"]
+__all__ = ["Study", "StudyError", "Trial", "load_study", "read_toml", "written_name"]
 
 # Below these, rank tests have little power and the arms have not yet parted (the authors' mean
 # curves part after about 150 generations): the report says the study is a smoke test.
@@ -135,10 +135,24 @@ class Study:
         """The resolved study as a study file: `--config` reads it back to the same trials."""
         d = self.to_dict()
         # JSON strings, numbers, booleans and flat arrays are valid TOML values.
-        lines = [f"# study {self.name}, every value explicit"]
+        lines = [WRITTEN.format(self.name)]
         lines += [f"{k} = {json.dumps(d[k])}" for k in ("seed", "trials", "arms", "log", "tracking_uri") if k in d]
         lines += ["", "[settings]"] + [f"{k} = {json.dumps(v)}" for k, v in d["settings"].items()]
         return "\n".join(lines) + "\n"
+
+
+WRITTEN = "# study {}, every value explicit"   # to_toml's first line: the study's name
+
+
+def written_name(path) -> str | None:
+    """The study's name in the first line of a file to_toml wrote (a study's output directory
+    keeps its study as study.toml), or None for any other file."""
+    try:
+        first = (read_regular(Path(path), STUDY_BYTES).decode(errors="replace").splitlines() or [""])[0]
+    except (OSError, ValueError):
+        return None
+    name = re.fullmatch(re.escape(WRITTEN).replace(r"\{\}", r"(\S+)"), first)
+    return name[1] if name else None
 
 
 def _short(key: str, value) -> str:
@@ -234,8 +248,10 @@ def read_toml(path) -> tuple:
 
 
 # --- building and checking a study -----------------------------------------------------------
-def load_study(preset: str | None = None, config=None, overrides: dict | None = None) -> Study:
+def load_study(preset: str | None = None, config=None, overrides: dict | None = None,
+               name: str | None = None) -> Study:
     """The study from a preset, a study file and overrides, checked in full before it runs.
+    name: the study's name (default the file's stem, else the preset's).
 
     overrides: key ('trials', 'arms', 'settings.population', ...) -> (value, where), e.g.
     {'trials': (8, '--trials')}; 'arms' given there replaces the file's arms, keeps and
@@ -267,9 +283,12 @@ def load_study(preset: str | None = None, config=None, overrides: dict | None = 
         else:
             merged[key] = value
         where[key] = flag
-    name = Path(config).stem if config is not None else base
-    if not NAME.fullmatch(name):
-        raise StudyError(f"{config}: the study's name {name!r} (the file's name) {NAME_RULE}")
+    if name is None:
+        name = Path(config).stem if config is not None else base
+        if not NAME.fullmatch(name):
+            raise StudyError(f"{config}: the study's name {name!r} (the file's name) {NAME_RULE}")
+    elif not NAME.fullmatch(name):
+        raise StudyError(f"the study's name {name!r} {NAME_RULE}")
     _adapt_preset_arms(merged, where)
     study = _resolve(name, merged, where)
     total = len(study.arms) * study.trials * math.prod(len(v) for v in study.settings.values() if isinstance(v, tuple))
