@@ -32,7 +32,7 @@ from benchmarks.harness.study import StudyError, load_study, read_toml, written_
 from benchmarks.harness.study_keys import SETTING_DEFAULTS
 from dynamics.simulator import BACKENDS
 from evolution.io.bounds import BOUNDS
-from evolution.io.cli import Parser, RawHelpFormatter, nonempty_path, robot_name
+from evolution.io.cli import Parser, RawHelpFormatter, nonempty_path, robot_name, run_main
 from evolution.io.files import DirectoryBusy, DirectoryLock, check_output_dir, remove_temporaries, write_text
 
 __all__ = ["main"]
@@ -425,4 +425,4 @@ def _finish(tasks, results, out, tracker) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

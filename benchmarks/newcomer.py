@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from benchmarks.harness.machine import cpu_model
-from evolution.io.cli import Parser, RawHelpFormatter, summary
+from evolution.io.cli import Parser, RawHelpFormatter, run_main, summary
 
 __all__ = ["BLOCK", "machine_words", "timed_path", "write_line", "main"]
 
@@ -102,4 +102,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

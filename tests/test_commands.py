@@ -5,10 +5,12 @@ from __future__ import annotations
 import io
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from benchmarks.validation import fidelity
+from evolution.io import cli
 from evolution.trial import run as trial
 
 
@@ -42,3 +44,19 @@ def test_fidelity_writes_under_runs_not_over_docs(tmp_path, monkeypatch):
     assert fidelity.main(args) == 0
     assert (tmp_path / "runs" / "fidelity" / "report.md").is_file()
     assert not (tmp_path / "docs").exists()
+
+
+@pytest.mark.parametrize("command", [
+    ["benchmarks.harness.study"],   # the study file's reference page
+    ["benchmarks.ablate", "--preset", "robots", "--check"],
+])
+def test_output_cut_short_by_its_reader_ends_quietly(command):
+    """`command | head`: the reader closes the pipe before the command writes; the command stops
+    with a closed pipe's status (141, as if killed by SIGPIPE) and says nothing, no traceback."""
+    root = Path(__file__).resolve().parents[1]
+    process = subprocess.Popen([sys.executable, "-m", *command], cwd=root, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    process.stdout.close()
+    err = process.stderr.read()
+    assert process.wait(timeout=120) == cli.BROKEN_PIPE_STATUS == 141, err
+    assert "Traceback" not in err and "BrokenPipe" not in err and "Exception ignored" not in err, err

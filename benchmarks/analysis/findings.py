@@ -20,7 +20,7 @@ from pathlib import Path
 from benchmarks.harness.study import Study
 from dynamics.urdf import NUMBER
 from evolution.io.bounds import BOUNDS
-from evolution.io.cli import Parser, nonempty_path, summary
+from evolution.io.cli import Parser, nonempty_path, run_main, summary
 from evolution.io.files import read_regular
 from evolution.trial.recovery import SHARE
 
@@ -331,4 +331,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

@@ -23,13 +23,12 @@ from __future__ import annotations
 import csv
 import io
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
 from scipy import stats as scipy_stats
 
-from evolution.io.cli import Parser, nonempty_path, summary
+from evolution.io.cli import Parser, nonempty_path, run_main, summary
 from evolution.io.files import write_text
 from scope.arms import parse_arm
 
@@ -187,4 +186,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import io
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from evolution.io.cli import Parser, RawHelpFormatter, nonempty_path, summary
+from evolution.io.cli import Parser, RawHelpFormatter, nonempty_path, run_main, summary
 from evolution.io.files import write_bytes
 from evolution.trial.logs import read_log
 
@@ -86,4 +85,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

@@ -33,7 +33,7 @@ from dynamics.urdf import PACKAGE
 from benchmarks.analysis import rliable_stats
 from benchmarks.analysis.report import FIGURES, for_publication
 from benchmarks.harness.study import NAME, NAME_RULE, StudyError, read_toml, written_name
-from evolution.io.cli import Parser, nonempty_path, summary
+from evolution.io.cli import Parser, nonempty_path, run_main, summary
 from evolution.io.files import check_no_links, check_output_dir, write_bytes, write_text
 
 __all__ = ["LIMIT_BYTES", "RECORDS_LIMIT_BYTES", "publish", "main"]
@@ -207,4 +207,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

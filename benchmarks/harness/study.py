@@ -39,7 +39,7 @@ from pathlib import Path
 
 from benchmarks.harness.presets import DEFAULT_PRESET, PRESETS
 from benchmarks.harness.study_keys import DEFAULT_KEEPS, DEFAULT_SPARSITIES, SETTING_DEFAULTS, TOP_KEYS, reference_page
-from evolution.io.cli import Parser
+from evolution.io.cli import Parser, run_main
 from evolution.io.bounds import BOUNDS
 from evolution.io.files import read_regular, write_text
 from evolution.trial.config import FORMER_KEYS, OPTIONAL, ConfigError, TrialConfig
@@ -462,4 +462,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main)

@@ -14,7 +14,7 @@ import time
 import cmaes
 
 from benchmarks.harness.machine import cpu_model
-from evolution.io.cli import Parser, summary
+from evolution.io.cli import Parser, run_main, summary
 from evolution.optimizers.cmaes import FULL_MAX_GENES, library_optimizer
 
 GENERATIONS = 2
@@ -46,4 +46,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main)

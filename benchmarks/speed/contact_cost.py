@@ -16,7 +16,7 @@ import torch
 
 from dynamics import PatternGenerator, tripod_gait
 from evolution.trial.controller import GaitController
-from evolution.io.cli import Parser, summary
+from evolution.io.cli import Parser, run_main, summary
 from evolution.trial.protocols import get_protocol
 from evolution.optimizers.ssga import SSGA
 from evolution.trial.run import TrialConfig
@@ -74,4 +74,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main)

@@ -18,7 +18,7 @@ import torch
 
 from dynamics import RandomSinusoids
 from dynamics.state import KEYS
-from evolution.io.cli import Parser, summary
+from evolution.io.cli import Parser, run_main, summary
 from evolution.trial.run import TrialConfig
 
 ROBOTS = {"mantis": None,
@@ -59,4 +59,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main)

@@ -11,7 +11,6 @@
 """
 from __future__ import annotations
 
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy as np
 import torch
 
 from evolution.trial.logs import read_log
-from evolution.io.cli import Parser, summary
+from evolution.io.cli import Parser, run_main, summary
 from evolution.trial.controller import GaitController
 from evolution.trial.protocols import get_protocol
 from evolution.trial.run import TrialConfig, run_trials
@@ -150,4 +149,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

@@ -24,7 +24,7 @@ from dynamics import state as contract
 from dynamics import torch_rigid_body as rb
 from dynamics.state import KEYS
 from dynamics.torch_backend import PhysicsState
-from evolution.io.cli import Parser, summary
+from evolution.io.cli import Parser, run_main, summary
 from evolution.trial.run import TrialConfig
 
 GUARDS = ("depth", "speed")
@@ -139,4 +139,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main)

@@ -19,7 +19,7 @@ import scipy.fft
 import torch
 
 import scope
-from evolution.io.cli import Parser, summary
+from evolution.io.cli import Parser, run_main, summary
 
 
 def _fft_dct_last(x: torch.Tensor) -> torch.Tensor:
@@ -81,4 +81,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

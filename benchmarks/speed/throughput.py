@@ -22,7 +22,7 @@ import torch
 from benchmarks.harness.machine import cpu_model
 from dynamics import FRAME, ContactParams, PatternGenerator, ServoParams, SimulationDiverged, tripod_gait
 from dynamics.validation import mujoco_address, mujoco_spec, mujoco_state
-from evolution.io.cli import Parser, summary
+from evolution.io.cli import Parser, run_main, summary
 from evolution.trial.config import PhysicsConfig
 from evolution.trial.run import TrialConfig
 
@@ -275,4 +275,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

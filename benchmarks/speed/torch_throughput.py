@@ -25,7 +25,7 @@ from dynamics import FRAME, PatternGenerator, tripod_gait
 from dynamics import torch_rigid_body as rb
 from dynamics.torch_backend import PhysicsState
 from dynamics.validation import SwitchCounter, jacobian_against_differences, standing_start, walk_positions
-from evolution.io.cli import Parser, summary
+from evolution.io.cli import Parser, run_main, summary
 from evolution.trial.run import TrialConfig
 
 
@@ -297,4 +297,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

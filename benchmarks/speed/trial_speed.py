@@ -18,7 +18,7 @@ from benchmarks.harness.machine import cpu_model
 from benchmarks.speed.throughput import mujoco_sweep, why_chosen
 from dynamics import FRAME
 from dynamics.simulator import substeps_per_frame
-from evolution.io.cli import Parser, summary
+from evolution.io.cli import Parser, run_main, summary
 from evolution.trial.protocols import get_protocol
 from evolution.trial.loop import LoopObserver
 from evolution.trial.run import TrialConfig, run_trials
@@ -127,4 +127,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main)

@@ -44,7 +44,7 @@ from dynamics.servo import WEBOTS_CFM
 from dynamics.urdf import read_robot_file
 from evolution.trial import logs
 from evolution.io.bounds import BOUNDS
-from evolution.io.cli import Parser, nonempty_path, summary
+from evolution.io.cli import Parser, nonempty_path, run_main, summary
 from evolution.trial.config import TrialConfig
 from evolution.io.files import DirectoryBusy, check_output_dir, check_output_file, write_text
 
@@ -404,4 +404,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

@@ -11,7 +11,7 @@ import sys
 
 from benchmarks.analysis.authors import PAPER_N, SUMMARY, most_recent, paper_statistic, read_summary, scan_logs
 from evolution.io.bounds import BOUNDS
-from evolution.io.cli import Parser, nonempty_path
+from evolution.io.cli import Parser, nonempty_path, run_main
 
 __all__ = ["main"]
 
@@ -50,4 +50,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_main(main)

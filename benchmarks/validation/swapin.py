@@ -24,7 +24,7 @@ import numpy as np
 from benchmarks.harness.machine import cpu_model
 from dynamics.body import body_length
 from evolution.trial import logs
-from evolution.io.cli import Parser, nonempty_path, robot_name
+from evolution.io.cli import Parser, nonempty_path, robot_name, run_main
 from evolution.trial.config import TrialConfig
 from evolution.trial.run import run_trials
 from scope.arms import default_arm
@@ -110,4 +110,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main)

@@ -26,7 +26,7 @@ import pinocchio as pin
 from dynamics import MANTIS_URDF, URDFError, load_robot
 from dynamics import urdf
 from dynamics.urdf import captured_stderr
-from evolution.io.cli import Parser, summary
+from evolution.io.cli import Parser, run_main, summary
 
 _ROBOTS = Path(importlib.metadata.distribution("example-robot-data").locate_file("")) \
     / "cmeel.prefix/share/example-robot-data/robots"
@@ -324,4 +324,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_main(main)

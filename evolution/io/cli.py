@@ -1,8 +1,10 @@
 """The project's command lines: bad input ends in one line on stderr and exit status 2; --help
-shows every option's default and the command's whole first paragraph."""
+shows every option's default and the command's whole first paragraph; output cut short by the
+reader (`| head`) ends the command quietly (run_main)."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 
@@ -62,3 +64,21 @@ def nonempty_path(text: str):
     if not text.strip():
         raise argparse.ArgumentTypeError(f"{text!r} is not a path")
     return Path(text)
+
+
+# A process killed by SIGPIPE exits so; Python ignores the signal and raises BrokenPipeError instead.
+BROKEN_PIPE_STATUS = 128 + 13
+
+
+def run_main(main) -> None:
+    """Exit with main()'s status. If the reader of stdout has gone (`| head`), stop quietly with
+    BROKEN_PIPE_STATUS instead of a traceback, as a command killed by SIGPIPE would."""
+    try:
+        try:
+            status = main()
+        finally:
+            sys.stdout.flush()   # here, not at exit, where a closed pipe prints "Exception ignored"
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())   # nothing left to flush at exit
+        status = BROKEN_PIPE_STATUS
+    raise SystemExit(status)
