@@ -49,6 +49,7 @@ def test_fidelity_writes_under_runs_not_over_docs(tmp_path, monkeypatch):
 @pytest.mark.parametrize("command", [
     ["benchmarks.harness.study"],   # the study file's reference page
     ["benchmarks.ablate", "--preset", "robots", "--check"],
+    ["benchmarks.analysis.findings", "docs/results/robots/stats.csv", "--generations", "1000"],
 ])
 def test_output_cut_short_by_its_reader_ends_quietly(command):
     """`command | head`: the reader closes the pipe before the command writes; the command stops

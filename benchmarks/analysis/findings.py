@@ -322,11 +322,11 @@ def main(argv=None) -> int:
     if not 0 <= args.generations <= BOUNDS["generations"]:
         p.error(f"--generations must be in [0, {BOUNDS['generations']:,}], got {args.generations}")
     try:
-        rows = read_stats(args.stats)
-        print(" ".join(headline(rows, args.generations)))
+        text = " ".join(headline(read_stats(args.stats), args.generations))
     except (OSError, KeyError, ValueError) as e:
         print(f"python -m benchmarks.analysis.findings: error: {e}", file=sys.stderr)   # each names the file
         return 2
+    print(text)
     return 0
 
 
