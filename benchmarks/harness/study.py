@@ -38,10 +38,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from benchmarks.harness.presets import DEFAULT_PRESET, PRESETS
-from benchmarks.harness.study_keys import DEFAULT_KEEPS, DEFAULT_SPARSITIES, SETTING_DEFAULTS, TOP_KEYS, reference_page
-from evolution.io.cli import Parser, run_main
+from benchmarks.harness.study_keys import DEFAULT_KEEPS, DEFAULT_SPARSITIES, SETTING_DEFAULTS, TOP_KEYS
+from benchmarks.harness.study_keys import main   # the reference page's command: python -m benchmarks.harness.study
+from evolution.io.cli import run_main
 from evolution.io.bounds import BOUNDS
-from evolution.io.files import read_regular, write_text
+from evolution.io.files import read_regular
 from evolution.trial.config import FORMER_KEYS, OPTIONAL, ConfigError, TrialConfig
 from evolution.trial.tracking import TRACKERS
 from dynamics.urdf import PACKAGE
@@ -57,6 +58,7 @@ _KEEP = re.compile(r"([1-9][0-9]*)x([1-9][0-9]*)(-dense)?")
 NAME = re.compile(r"[A-Za-z0-9_-]+")
 NAME_RULE = "must be letters, digits, '-' and '_' only"
 STUDY_BYTES = 1_000_000     # a study file is a few hundred bytes; the published ones are under 1 kB
+WRITTEN = "# study {}, every value explicit"   # to_toml's first line: the study's name
 
 
 class StudyError(ValueError):
@@ -139,9 +141,6 @@ class Study:
         lines += [f"{k} = {json.dumps(d[k])}" for k in ("seed", "trials", "arms", "log", "tracking_uri") if k in d]
         lines += ["", "[settings]"] + [f"{k} = {json.dumps(v)}" for k, v in d["settings"].items()]
         return "\n".join(lines) + "\n"
-
-
-WRITTEN = "# study {}, every value explicit"   # to_toml's first line: the study's name
 
 
 def written_name(path) -> str | None:
@@ -283,12 +282,9 @@ def load_study(preset: str | None = None, config=None, overrides: dict | None = 
         else:
             merged[key] = value
         where[key] = flag
-    if name is None:
-        name = Path(config).stem if config is not None else base
-        if not NAME.fullmatch(name):
-            raise StudyError(f"{config}: the study's name {name!r} (the file's name) {NAME_RULE}")
-    elif not NAME.fullmatch(name):
-        raise StudyError(f"the study's name {name!r} {NAME_RULE}")
+    name = name or (Path(config).stem if config is not None else base)
+    if not NAME.fullmatch(name):
+        raise StudyError(f"{config}: the study's name {name!r} {NAME_RULE}")
     _adapt_preset_arms(merged, where)
     study = _resolve(name, merged, where)
     total = len(study.arms) * study.trials * math.prod(len(v) for v in study.settings.values() if isinstance(v, tuple))
@@ -442,23 +438,6 @@ def _check_runnable(study: Study) -> None:
             except ConfigError as e:
                 place = where[arm] if e.field == "arm" else where.get(f"settings.{e.field}", where.get(e.field, "settings"))
                 raise StudyError(f"{place}: {e}") from None
-
-
-def main(argv=None) -> int:
-    p = Parser(prog="python -m benchmarks.harness.study",
-               description="Print the reference page of the study file (docs/study.md): every key, its "
-                           "type, default and meaning, and the presets.")
-    p.add_argument("--out", type=Path, help="write the page to this file instead of printing it")
-    args = p.parse_args(argv)
-    page = reference_page()
-    if args.out is None:
-        print(page, end="")
-        return 0
-    try:
-        write_text(args.out, page)
-    except OSError as err:
-        p.error(f"--out {args.out}: {err.strerror}")
-    return 0
 
 
 if __name__ == "__main__":

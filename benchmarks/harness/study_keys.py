@@ -7,11 +7,14 @@ with SETTING_HELP's meaning), so the page cannot drift from what is read.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from benchmarks.harness.paths import portable_path
 from benchmarks.harness.presets import DEFAULT_PRESET, PRESETS
 from dynamics.urdf import PACKAGE
 from evolution.io.bounds import BOUNDS
+from evolution.io.cli import Parser
+from evolution.io.files import write_text
 from evolution.trial.config import DEFAULTS, GAIT_AUTO
 from evolution.optimizers import NAMES as OPTIMIZERS
 from evolution.trial.protocols import PROTOCOLS
@@ -143,3 +146,20 @@ def reference_page() -> str:
         md.append(f"| `{name}` | {preset['seed']} | {preset['trials']} | "
                   f"{', '.join(f'`{a}`' for a in preset['arms'])} | {settings} |")
     return "\n".join(md) + "\n"
+
+
+def main(argv=None) -> int:
+    p = Parser(prog="python -m benchmarks.harness.study",
+               description="Print the reference page of the study file (docs/study.md): every key, its "
+                           "type, default and meaning, and the presets.")
+    p.add_argument("--out", type=Path, help="write the page to this file instead of printing it")
+    args = p.parse_args(argv)
+    page = reference_page()
+    if args.out is None:
+        print(page, end="")
+        return 0
+    try:
+        write_text(args.out, page)
+    except OSError as err:
+        p.error(f"--out {args.out}: {err.strerror}")
+    return 0
