@@ -28,7 +28,7 @@ from benchmarks.harness.manifest import invocations, study_manifest
 from benchmarks.harness.machine import describe as describe_machine
 from benchmarks.harness.paths import PUBLISHED
 from benchmarks.harness.presets import PRESETS
-from benchmarks.harness.study import StudyError, load_study, read_toml, written_name
+from benchmarks.harness.study import StudyError, load_study, read_toml
 from benchmarks.harness.study_keys import SETTING_DEFAULTS
 from dynamics.simulator import BACKENDS
 from evolution.io.bounds import BOUNDS
@@ -245,12 +245,10 @@ def main(argv=None) -> int:
     started = time.time()
     if args.report_only and not (args.out and (args.out / "study.toml").is_file()):
         return _fail(f"--report-only: --out {args.out} is not a study's output directory (it has no study.toml)")
-    name = None
     if args.report_only and not (args.config or args.preset):
         args.config = args.out / "study.toml"
-        name = written_name(args.config)   # the study's, not the file's "study"
     try:
-        study = load_study(args.preset, args.config, _overrides(args, parser), name)
+        study = load_study(args.preset, args.config, _overrides(args, parser))
         out = (args.out or Path("runs") / f"ablate-{study.name}").resolve()
         try:
             check_output_dir(out)

@@ -247,10 +247,10 @@ def read_toml(path) -> tuple:
 
 
 # --- building and checking a study -----------------------------------------------------------
-def load_study(preset: str | None = None, config=None, overrides: dict | None = None,
-               name: str | None = None) -> Study:
+def load_study(preset: str | None = None, config=None, overrides: dict | None = None) -> Study:
     """The study from a preset, a study file and overrides, checked in full before it runs.
-    name: the study's name (default the file's stem, else the preset's).
+    Its name: the one a resolved study file's first line gives (an output directory's study.toml),
+    else the file's stem, else the preset's.
 
     overrides: key ('trials', 'arms', 'settings.population', ...) -> (value, where), e.g.
     {'trials': (8, '--trials')}; 'arms' given there replaces the file's arms, keeps and
@@ -282,7 +282,7 @@ def load_study(preset: str | None = None, config=None, overrides: dict | None = 
         else:
             merged[key] = value
         where[key] = flag
-    name = name or (Path(config).stem if config is not None else base)
+    name = (written_name(config) or Path(config).stem) if config is not None else base
     if not NAME.fullmatch(name):
         raise StudyError(f"{config}: the study's name {name!r} {NAME_RULE}")
     _adapt_preset_arms(merged, where)
