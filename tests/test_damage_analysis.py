@@ -147,3 +147,13 @@ def test_a_damaged_studys_replay_pages_mark_the_damaged_leg_and_short_trials_dra
         assert page == replay_html(robot, replay, title, damaged_joints(config, robot)) != \
             replay_html(robot, replay, title)
     assert not (tmp_path / "run" / "damage.png").exists()
+
+
+def test_a_count_of_evaluations_is_written_whole():
+    """A median of 2,001 evaluations reads as 2001, not the 2e+03 three significant digits give."""
+    rows = [{k: str(v) for k, v in r.items()} for r in stats_rows(table(), seed=0)]
+    for r in rows:
+        if r.get("measure") == "recovery_evaluations":
+            r["median_arm"], r["median_baseline"] = "2001.0", "1534.5"
+    text = " ".join(findings.headline(rows, 40))
+    assert "takes a median 2001 evaluations to return to 80% of it" in text and "(`current` 1534)" in text

@@ -211,6 +211,11 @@ MEASURED = {"retained": "keeps a median {} of its level right after the damage",
             "best_after": "its best after the damage is a median {} m"}
 
 
+def _measured(measure: str, value) -> str:
+    """A median of a damage measure: a count of evaluations whole, a distance or ratio to 3 digits."""
+    return f"{_float(value):.0f}" if measure == "recovery_evaluations" else f"{_float(value):.3g}"
+
+
 def _damage_sentences(rows) -> list:
     """A sentence per damaged setting: its reference SCOPE arm's medians of each measure, the
     baselines' beside them, and the measures whose differences are significant after Holm."""
@@ -222,8 +227,8 @@ def _damage_sentences(rows) -> list:
         for measure, words in MEASURED.items():
             these = [r for r in mine if r["measure"] == measure and r["arm"] == arm]
             if these:
-                others = ", ".join(f"`{r['baseline']}` {_float(r['median_baseline']):.3g}" for r in these)
-                parts.append(words.format(f"{_float(these[0]['median_arm']):.3g}") + f" ({others})")
+                others = ", ".join(f"`{r['baseline']}` {_measured(measure, r['median_baseline'])}" for r in these)
+                parts.append(words.format(_measured(measure, these[0]["median_arm"])) + f" ({others})")
         hits = [r for r in mine if r["arm"] == arm and _tested(r) and _float(r["p_holm"]) < ALPHA]
         verdict = ("; significant after Holm: " + ", ".join(f"{r['measure']} against `{r['baseline']}` {_diff(r)}"
                                                             for r in hits)) if hits else \
