@@ -24,7 +24,7 @@ from benchmarks.analysis import findings, plots, rliable_stats, stats
 from benchmarks.analysis.animation import GIF_SIZE
 from benchmarks.harness.publish import publish
 from benchmarks.analysis.report import FIGURES
-from benchmarks.harness.study import load_study
+from benchmarks.harness.study import StudyError, load_study
 from evolution.trial.logs import read_log
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -302,6 +302,22 @@ def test_the_report_only_reads_files(pool_run, tiny, tmp_path, monkeypatch):
     assert all((out / name).is_file() for name in FIGURES)
     with pytest.raises(ValueError, match=r"data: the report's data files are missing"):
         figure_data.read(tmp_path)
+
+
+def test_every_figure_the_report_shows_is_published_beside_it(pool_run, tmp_path):
+    """An image the report links beyond the usual figures (a damaged study's damage.png) is
+    published with it; a report that links one its study did not draw is refused, naming it."""
+    out = tmp_path / "out"
+    shutil.copytree(pool_run, out)
+    assert ablate.main(["--out", str(out), "--report-only"]) == 0
+    report = (out / "report.md").read_text() + "\n![damage.png](damage.png)\n"
+    (out / "report.md").write_text(report)
+    with pytest.raises(StudyError, match=r"missing damage\.png\)"):
+        publish(out, tmp_path / "refused")
+    shutil.copy(out / "curves.png", out / "damage.png")
+    published = publish(out, tmp_path / "published")
+    assert (published / "damage.png").read_bytes() == (out / "damage.png").read_bytes()
+    assert "![damage.png](damage.png)" in (published / "report.md").read_text()
 
 
 @pytest.mark.slow

@@ -42,6 +42,11 @@ def test_a_study_published_in_parts_checks_from_this_checkout(capsys):
     assert 'robot = "../../../urdf/mantis.urdf"' in (PUBLISHED / "damage" / "study.toml").read_text()
 
 
+@pytest.mark.parametrize("report", sorted(PUBLISHED.glob("*/report.md")), ids=lambda p: p.parent.name)
+def test_every_image_a_published_report_shows_is_published_beside_it(report):
+    shown = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report.read_text())
+    assert shown and [name for name in shown if not (report.parent / name).is_file()] == []
+
 def test_a_robot_of_another_checkout_is_published_as_this_checkouts_file(tmp_path):
     worktree = tmp_path / "worktree"
     (worktree / "urdf").mkdir(parents=True)

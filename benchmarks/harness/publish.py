@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -42,13 +43,16 @@ LIMIT_BYTES = 5_000_000
 RECORDS_LIMIT_BYTES = 25_000_000   # a published folder with its trials' records
 TABLES = ("report.md", "results.csv", "stats.csv", "manifest.json", *rliable_stats.FILES)
 LEFT_OUT = ("walk.gif",)   # 2 MB of animation: it stays in the study's output directory
+IMAGE_LINK = re.compile(r"!\[([\w.+-]+\.png)\]\(\1\)")   # a still figure beside the report
 
 
 def _files(run: Path, partial: bool = False) -> list:
-    """The tables, and the figures the report shows (dct.png only where the study has a SCOPE arm);
-    partial: those of them that exist (a study still running in parts has no report yet)."""
+    """The tables, and the figures the report shows (dct.png only where the study has a SCOPE arm;
+    any other image it links, such as a damaged study's damage.png); partial: those of them that
+    exist (a study still running in parts has no report yet)."""
     report = (run / "report.md").read_text() if (run / "report.md").is_file() else ""
     shown = [f for f in FIGURES if f not in LEFT_OUT and (f"![{f}]({f})" in report or f != "dct.png")]
+    shown += [f for f in dict.fromkeys(IMAGE_LINK.findall(report)) if f not in shown and f not in LEFT_OUT]
     names = [*TABLES, *shown]
     missing = [n for n in names if not (run / n).is_file()]
     if partial:
