@@ -50,11 +50,15 @@ def test_fidelity_writes_under_runs_not_over_docs(tmp_path, monkeypatch):
     ["benchmarks.harness.study"],   # the study file's reference page
     ["benchmarks.ablate", "--preset", "robots", "--check"],
     ["benchmarks.analysis.findings", "docs/results/robots/stats.csv", "--generations", "1000"],
+    ["evolution.trial", "--check", "--out", "{tmp}"],
+    # its progress lines are printed where its errors are caught
+    ["benchmarks.validation.fidelity", "--seeds", "0", "--population", "5", "--variant", "ours", "--runs", "{tmp}"],
 ])
-def test_output_cut_short_by_its_reader_ends_quietly(command):
+def test_output_cut_short_by_its_reader_ends_quietly(command, tmp_path):
     """`command | head`: the reader closes the pipe before the command writes; the command stops
     with a closed pipe's status (141, as if killed by SIGPIPE) and says nothing, no traceback."""
     root = Path(__file__).resolve().parents[1]
+    command = [word.format(tmp=tmp_path / "runs") for word in command]
     process = subprocess.Popen([sys.executable, "-m", *command], cwd=root, stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
     process.stdout.close()

@@ -390,6 +390,8 @@ def main(argv=None) -> int:
             if robot == args.before_robot:
                 found.label = "before: " + found.label
             ours.append((arm, robot, variant, found))
+    except BrokenPipeError:   # the reader of the progress lines has gone: run_main stops quietly
+        raise
     except (ValueError, OSError, DirectoryBusy) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1

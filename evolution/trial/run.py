@@ -228,18 +228,19 @@ def main(argv=None) -> int:
                              f"python -m evolution.replay {out} replays its best genome from a standing start")
         preflight(config, out, resume)
         log = Destination(check_trackers(t.strip() for t in trackers.split(",") if t.strip()) if trackers else (), uri)
-        if check:
-            print(f"ok: {config.arm} trial {config.trial} into {out}")
-            return 0
-        total = config.evaluations
-        done = resume_frame(config, out) // config.protocol.rules().evaluation_frames if resume else 0
-        # A trial of the default 5,000 generations runs for hours: a terminal sees it move
-        # (disable=None: no bar where stderr is not a terminal, as in the study's workers' logs).
-        with tqdm(total=total, initial=min(done, total), unit="eval", desc=f"{config.arm} trial {config.trial}",
-                  disable=None, file=sys.stderr, dynamic_ncols=True, smoothing=0.05) as bar:
-            result = run_trial(config, out, resume=resume, record=record, progress=bar.update, log=log)
+        if not check:
+            total = config.evaluations
+            done = resume_frame(config, out) // config.protocol.rules().evaluation_frames if resume else 0
+            # A trial of the default 5,000 generations runs for hours: a terminal sees it move
+            # (disable=None: no bar where stderr is not a terminal, as in the study's workers' logs).
+            with tqdm(total=total, initial=min(done, total), unit="eval", desc=f"{config.arm} trial {config.trial}",
+                      disable=None, file=sys.stderr, dynamic_ncols=True, smoothing=0.05) as bar:
+                result = run_trial(config, out, resume=resume, record=record, progress=bar.update, log=log)
     except (ValueError, DirectoryBusy, OSError, SimulationDiverged) as err:  # bad input, busy or unusable --out
         p.error(str(err))
+    if check:
+        print(f"ok: {config.arm} trial {config.trial} into {out}")
+        return 0
     print(f"{config.arm} trial {config.trial}: best distance {result['final_best']:.3f} m "
           f"after {result['evaluations']} evaluations ({result['wall_seconds']:.1f} s)")
     return 0
