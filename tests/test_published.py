@@ -33,9 +33,9 @@ def test_medium_check_validates_the_published_study(capsys):
     assert "the published study" in capsys.readouterr().out
 
 
-def test_a_study_published_in_parts_checks_from_this_checkout(capsys):
-    """The damage study, published from a worktree that ran it: its study.toml names this
-    checkout's robot, so --check finds the file and restores its records."""
+def test_a_study_published_from_a_worktree_checks_from_this_checkout(capsys):
+    """The damage study, published in parts from a worktree that ran it: its study.toml names
+    this checkout's robot, so --check finds the file and restores its records."""
     listed = [trial for part in records.parts(PUBLISHED / "damage") for trial in part["trials"]]
     assert ablate.main(["--preset", "damage", "--check"]) == 0
     assert listed and f"restores {len(listed)} finished trial(s)" in capsys.readouterr().out
@@ -172,14 +172,21 @@ def test_the_noise_sentence_compares_sparse_with_dense_arms():
     assert [r["arm"] for r in findings.significant(rows)] == ["scope-6x9", "scope-6x9", "scope-6x9-p90"]
 
 
-@pytest.mark.parametrize("name", ["damage"])
-def test_the_readme_counts_the_trials_a_study_in_parts_has_published(name):
-    """The README's line for a study published in parts gives its records' count (parts.json)
-    and its preset's trials."""
-    block = re.search(r"<!-- parts: start -->\n(.*?)\n<!-- parts: end -->", README.read_text(), re.S)
-    assert block, "README.md has no parts block"
-    line = next(" ".join(item.split()) for item in block[1].split("\n- ") if item.lstrip("- ").startswith(f"`{name}`"))
-    published, total = map(int, re.search(r"(\d+) of (\d+) trials published", line).groups())
+@pytest.mark.parametrize("name", sorted(p.parent.name for p in PUBLISHED.glob("*/parts.json")))
+def test_the_readme_gives_a_study_in_records_its_headline_once_whole_and_its_count_until_then(name):
+    """A study published as records has, once every trial of its preset is in, its headline block
+    in the README (the whole-study tests hold it to its stats) and no line in the parts block;
+    until then, a line there that gives its records' count (parts.json) and its preset's trials."""
+    text = README.read_text()
     listed = [trial for part in records.parts(PUBLISHED / name) for trial in part["trials"]]
-    assert published == len(listed) == len(set(listed))
-    assert total == len(load_study(name).tasks(Path("x")))
+    total = len(load_study(name).tasks(Path("x")))
+    assert listed and len(listed) == len(set(listed)) <= total
+    block = re.search(r"<!-- parts: start -->\n(.*?)\n<!-- parts: end -->", text, re.S)
+    lines = [" ".join(item.split()) for item in block[1].split("\n- ")] if block else []
+    line = next((item for item in lines if item.lstrip("- ").startswith(f"`{name}`")), None)
+    if len(listed) == total:
+        assert f"<!-- {name} headline: start -->" in text and line is None
+    else:
+        assert line, f"README.md's parts block has no line for `{name}`"
+        counts = re.search(r"(\d+) of (\d+) trials published", line)
+        assert counts and counts.groups() == (str(len(listed)), str(total)), line
