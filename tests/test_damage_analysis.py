@@ -157,3 +157,21 @@ def test_a_count_of_evaluations_is_written_whole():
             r["median_arm"], r["median_baseline"] = "2001.0", "1534.5"
     text = " ".join(findings.headline(rows, 40))
     assert "takes a median 2001 evaluations to return to 80% of it" in text and "(`current` 1534)" in text
+
+
+def test_the_reports_damage_table_gives_each_cells_medians():
+    """A row per damaged cell: its trials, how many recovered, and the medians over them (the
+    evaluations to recover whole: 1160, not 1.16e+03)."""
+    rows = [dict(r, recovery_evaluations=r["recovery_evaluations"] and r["recovery_evaluations"] + 1150)
+            if r["arm"] == "scope-6x9" else r for r in table()]
+    section = damage.damage_section(rows)
+    assert section[0] == "## Damage"
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in "\n".join(section).splitlines()
+             if line.startswith("| ")]
+    header, rows = cells[0], {row[1]: row for row in cells[1:]}
+    assert sorted(rows) == ["`current`", "`scope-6x9`"]
+    scope, current = rows["`scope-6x9`"], rows["`current`"]
+    assert scope[3:5] == ["3", "3"] and current[3:5] == ["3", "1"]   # trials, recovered
+    column = header.index("evaluations to recover")
+    assert scope[column] == "1162" and current[column] == "30"
+    assert scope[header.index("reactivity")] == "0.8" and scope[header.index("first after (m)")] == "1.5"

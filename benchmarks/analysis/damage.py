@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.analysis import markdown, plots, stats
+from benchmarks.analysis.findings import damage_figure
 from benchmarks.harness.study import Study
 from dynamics import FRAME
 from dynamics.damage import parse
@@ -149,7 +150,7 @@ def damage_cells(damage: str, result: dict) -> dict:
 
 def _median(rows: list, key: str) -> str:
     values = [float(r[key]) for r in rows if r.get(key) not in ("", None)]
-    return f"{np.median(values):.3g}" if values else "-"
+    return damage_figure(key, np.median(values)) if values else "-"
 
 
 def damage_section(table: list, out: Path | None = None) -> list:

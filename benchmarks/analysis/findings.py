@@ -25,7 +25,7 @@ from evolution.io.files import read_regular
 from evolution.trial.recovery import SHARE
 
 __all__ = ["ALPHA", "ACROSS", "across_setting", "by_optimizer", "is_across", "best_arms", "significant", "headline",
-           "findings", "main"]
+           "damage_figure", "findings", "main"]
 
 ALPHA = 0.05
 ACROSS = "across optimizers"   # the setting of the rows that compare optimizers
@@ -211,9 +211,10 @@ MEASURED = {"retained": "keeps a median {} of its level right after the damage",
             "best_after": "its best after the damage is a median {} m"}
 
 
-def _measured(measure: str, value) -> str:
-    """A median of a damage measure: a count of evaluations whole, a distance or ratio to 3 digits."""
-    return f"{_float(value):.0f}" if measure == "recovery_evaluations" else f"{_float(value):.3g}"
+def damage_figure(name: str, value) -> str:
+    """A median of a damage's figure as the findings and the report write it: a count of
+    evaluations whole, a distance, time or ratio to 3 significant digits."""
+    return f"{_float(value):.0f}" if name == "recovery_evaluations" else f"{_float(value):.3g}"
 
 
 def _damage_sentences(rows) -> list:
@@ -227,8 +228,8 @@ def _damage_sentences(rows) -> list:
         for measure, words in MEASURED.items():
             these = [r for r in mine if r["measure"] == measure and r["arm"] == arm]
             if these:
-                others = ", ".join(f"`{r['baseline']}` {_measured(measure, r['median_baseline'])}" for r in these)
-                parts.append(words.format(_measured(measure, these[0]["median_arm"])) + f" ({others})")
+                others = ", ".join(f"`{r['baseline']}` {damage_figure(measure, r['median_baseline'])}" for r in these)
+                parts.append(words.format(damage_figure(measure, these[0]["median_arm"])) + f" ({others})")
         hits = [r for r in mine if r["arm"] == arm and _tested(r) and _float(r["p_holm"]) < ALPHA]
         verdict = ("; significant after Holm: " + ", ".join(f"{r['measure']} against `{r['baseline']}` {_diff(r)}"
                                                             for r in hits)) if hits else \
