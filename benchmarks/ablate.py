@@ -377,12 +377,14 @@ def _run(study, tasks, out, args, argv, started, tracker) -> int:
         return 130
     except ExecutionError as e:
         return _fail(e)
-    wall = {"started": started, "execution_seconds": time.time() - ran, "skipped": skipped,
+    # the trials this invocation finished: a failed or interrupted one is not among them
+    finished = sum(not isinstance(r, BaseException) for r in results) - skipped
+    wall = {"started": started, "execution_seconds": time.time() - ran, "skipped": skipped, "ran": finished,
             "load_average": os.getloadavg(), "batch": batch, "batch_how": batch_how,
             "device": args.device or "cpu", "cpu": describe_machine(), "parts": parts}
     where = f"Ray ({args.ray})" if args.ray else f"{args.workers or os.cpu_count()} local worker(s)"
     wall["invocations"] = invocations(out, len(tasks)) + [
-        {"started": started, "execution_seconds": wall["execution_seconds"], "ran": len(tasks) - skipped,
+        {"started": started, "execution_seconds": wall["execution_seconds"], "ran": finished,
          "skipped": skipped, "where": f"{where}, {os.cpu_count()} cores"}]
     table = [r for r in rows if r is not None]
     write_table()

@@ -201,3 +201,29 @@ def test_the_timing_of_a_study_in_parts_counts_only_the_trials_run_here():
                                       info | {"parts": [], "skipped": 0, "invocations": [
                                           {"ran": 6, "execution_seconds": 300.0, "where": "2 local worker(s)"}]}))
     assert "The study's 6 trials (12,600 evaluations) took 300 s wall" in whole and "trials run here" in whole
+    stopped = "\n".join(_timing_section(table, tasks, {"backend": "native"},
+                                        info | {"parts": [], "skipped": 0, "invocations": [
+                                            {"ran": 1, "execution_seconds": 50.0, "where": "2 local worker(s)"},
+                                            {"ran": 2, "execution_seconds": 70.0, "where": "2 local worker(s)"}]}))
+    assert ("3 of the 6 trials that ran in this output directory (the others ran in invocations stopped before "
+            "their end, which record no time) took 120 s wall") in stopped
+    assert "study's 6 trials (12,600 evaluations) took" not in stopped
+
+
+def test_an_invocation_counts_the_trials_it_finished_not_those_it_started(tmp_path):
+    """A study whose trial fails records, in manifest.json's invocations, the trials it finished
+    (a stopped run once recorded all 180 trials of the study as run in it)."""
+    import json
+
+    from benchmarks import ablate
+
+    study = tmp_path / "study.toml"
+    study.write_text('arms = ["current"]\ntrials = 2\n[settings]\ngenerations = 1\npopulation = 4\ntournament = 2\n')
+    out = tmp_path / "run"
+    assert ablate.main(["--config", str(study), "--out", str(out), "--workers", "1", "--no-report"]) == 0
+    broken = out / "trials" / "current" / "trial-1"
+    (broken / "result.json").unlink()   # unfinished now, and its checkpoint unreadable: it fails
+    (broken / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    assert ablate.main(["--config", str(study), "--out", str(out), "--workers", "1", "--no-report"]) == 1
+    last = json.loads((out / "manifest.json").read_text())["invocations"][-1]
+    assert (last["ran"], last["skipped"]) == (0, 1)

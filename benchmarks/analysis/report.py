@@ -349,17 +349,20 @@ def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
                            f"published {p['published']}" for k, p in enumerate(info["parts"])) + "."]
     if runs:
         ran = sum(r["ran"] for r in runs)
+        here = len(tasks) - sum(len(p["trials"]) for p in info.get("parts") or [])   # not restored from records
         which = (f"The study's {len(tasks)} trials ({sum(t.evaluations for t in tasks):,} evaluations)"
                  if ran >= len(tasks) else
                  f"The {ran} of the study's {len(tasks)} trials that ran in this output directory (the others "
-                 "came from the records above)")
+                 "came from the records above)" if ran >= here else
+                 f"{ran} of the {here} trials that ran in this output directory (the others ran in invocations "
+                 "stopped before their end, which record no time)")
         md += [f"- {which} took "
                f"{sum(r['execution_seconds'] for r in runs):.0f} s wall ({duration(sum(r['execution_seconds'] for r in runs))}) "
                f"over {len(runs)} invocation(s) that ran trials, from manifest.json's invocations: "
                + "; ".join(f"{r['ran']} trial(s) in {r['execution_seconds']:.0f} s on {r['where']}"
                            + (f" ({r['note']})" if r.get("note") else "") for r in runs) + "."]
     return md + [
-        f"- This invocation ran {len(tasks) - info['skipped']} trial(s) in {info['execution_seconds']:.1f} s "
+        f"- This invocation ran {info.get('ran', len(tasks) - info['skipped'])} trial(s) in {info['execution_seconds']:.1f} s "
         f"wall on {info['where']}, {elapsed:.1f} s up to this report (figures included); "
         f"{info['skipped']} trial(s) were found finished in the output directory and read, not rerun. "
         f"Load average afterwards (1, 5, 15 min): {load} on {os.cpu_count()} cores.",
