@@ -1,4 +1,4 @@
-"""The published studies (docs/results/medium, docs/results/optimizers, docs/results/long): their
+"""The published studies (docs/results/medium, optimizers, long, robots and damage): their
 files are the presets, their statistics follow from their results, their records are their
 trials, and the README's headlines are what benchmarks.analysis.findings says of them."""
 
@@ -120,6 +120,8 @@ def test_the_optimizers_study_is_whole_and_its_readme_block_is_its_stats():
 @pytest.mark.parametrize("name, trials, replayed", [
     ("long", 90, ("trials/scope-6x9/trial-0", "trials/first54/trial-29", "trials/current/trial-17")),
     ("robots", 240, ("trials/robot=mantis/scope/trial-0", "trials/robot=a1/current/trial-19")),
+    ("damage", 180, ("trials/damage=lost_LM_gen_1000/scope-6x9/trial-0",
+                     "trials/damage=weak_RA_0.3_gen_1000/current/trial-19")),
 ])
 def test_a_study_in_records_is_whole_its_records_are_its_trials_and_its_readme_block_is_its_stats(
         name, trials, replayed, capsys):
