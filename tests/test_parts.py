@@ -190,7 +190,7 @@ def test_the_timing_of_a_study_in_parts_counts_only_the_trials_run_here():
     table = [{"seconds_per_evaluation": "0.07", "cpu_seconds_per_evaluation": "0.06"}] * 6
     part = {"trials": ["a", "b", "c", "d"], "commit": "46aca1e", "published": "2026-12-18",
             "machine": {"cpu": "AMD EPYC", "kernel_features": ["fma", "avx2"]}}
-    info = {"started": 0.0, "load_average": (1.0, 1.0, 1.0), "execution_seconds": 120.0, "skipped": 4,
+    info = {"started": 0.0, "load_average": (1.0, 1.0, 1.0), "execution_seconds": 120.0, "skipped": 4, "ran": 2,
             "where": "2 local worker(s)", "batch": 2, "parts": [part],
             "invocations": [{"ran": 2, "execution_seconds": 120.0, "where": "2 local worker(s), 2 cores"}]}
     text = "\n".join(_timing_section(table, tasks, {"backend": "native"}, info))

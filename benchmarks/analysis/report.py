@@ -362,7 +362,7 @@ def _timing_section(table: list, tasks: list, s: dict, info: dict) -> list:
                + "; ".join(f"{r['ran']} trial(s) in {r['execution_seconds']:.0f} s on {r['where']}"
                            + (f" ({r['note']})" if r.get("note") else "") for r in runs) + "."]
     return md + [
-        f"- This invocation ran {info.get('ran', len(tasks) - info['skipped'])} trial(s) in {info['execution_seconds']:.1f} s "
+        f"- This invocation ran {info['ran']} trial(s) in {info['execution_seconds']:.1f} s "
         f"wall on {info['where']}, {elapsed:.1f} s up to this report (figures included); "
         f"{info['skipped']} trial(s) were found finished in the output directory and read, not rerun. "
         f"Load average afterwards (1, 5, 15 min): {load} on {os.cpu_count()} cores.",
